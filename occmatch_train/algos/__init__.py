@@ -1,0 +1,1 @@
+"""Training loops, one module per algorithm; importing a module registers its command."""

@@ -1,0 +1,539 @@
+"""Trust Region Policy Optimisation as small, separately tested functions.
+
+The update :func:`trpo_update` takes an :class:`~occmatch_train.rollout.EpisodeBatch`
+*and* the per-sample rewards to optimise, so the same code trains experts on the
+environment reward and imitators (SIL, GAIL, AIRL) on learned rewards:
+``trpo_update(policy, value_fn, batch, rewards, config)``.
+
+Steps of one update:
+
+1. values of every state and of every truncated episode's final next-state;
+2. :func:`gae` per episode (bootstrap on truncation, zero value after termination);
+3. advantages normalised over the batch;
+4. surrogate gradient ``g``, natural direction ``x ~ F^-1 g`` by :func:`conjugate_gradient`
+   with :func:`fisher_vector_product` (KL Hessian plus damping);
+5. step ``sqrt(2 max_kl / x^T F x) x`` shortened by :func:`line_search` until the mean KL
+   is within ``max_kl`` and the surrogate improves;
+6. value fit to the GAE returns (:func:`fit_value_lbfgs` or :func:`fit_value_adam`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+
+from .policies import GaussianPolicy, ValueFunction, gaussian_kl, gaussian_log_prob
+from .rollout import EpisodeBatch
+
+__all__ = [
+    "TRPOConfig",
+    "compute_advantages",
+    "conjugate_gradient",
+    "fisher_vector_product",
+    "fit_value_adam",
+    "fit_value_lbfgs",
+    "flat_grad",
+    "gae",
+    "get_flat_params",
+    "line_search",
+    "make_value_optimizer",
+    "set_flat_params",
+    "trpo_update",
+]
+
+
+def _help(text: str, **kw):
+    return field(metadata={"help": text}, **kw)
+
+
+@dataclass
+class TRPOConfig:
+    """TRPO settings; defaults follow the SIL reference (imitation, max KL 0.1)."""
+
+    gamma: float = _help("Discount factor for GAE and value targets.", default=0.99)
+    lam: float = _help("GAE lambda.", default=0.97)
+    max_kl: float = _help("Trust-region bound on the mean KL(old || new).", default=0.1)
+    damping: float = _help("Damping added to the Fisher-vector product.", default=0.1)
+    cg_iters: int = _help("Conjugate-gradient iterations.", default=10)
+    cg_residual_tol: float = _help("Stop CG when the squared residual is below.", default=1e-10)
+    backtracks: int = _help("Maximum line-search halvings of the step.", default=10)
+    backtrack_ratio: float = _help("Step shrink factor per line-search step.", default=0.5)
+    normalize_advantages: bool = _help("Normalise advantages per batch.", default=True)
+    fvp_subsample: int = _help(
+        "Use every k-th sample for the Fisher-vector product (1 = all samples).", default=1
+    )
+    vf_method: str = _help("Value-function fit: 'lbfgs' (reference) or 'adam'.", default="lbfgs")
+    vf_iters: int = _help("L-BFGS iterations of the value fit.", default=25)
+    vf_l2: float = _help("L2 penalty on value parameters (L-BFGS fit).", default=1e-3)
+    vf_lr: float = _help("Adam learning rate of the value fit.", default=1e-3)
+    vf_epochs: int = _help("Adam epochs over the batch per value fit.", default=5)
+    vf_minibatch: int = _help("Adam minibatch size of the value fit.", default=256)
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first invalid field."""
+        checks = {
+            "gamma": 0 <= self.gamma <= 1,
+            "lam": 0 <= self.lam <= 1,
+            "max_kl": self.max_kl > 0,
+            "damping": self.damping >= 0,
+            "cg_iters": self.cg_iters >= 1,
+            "cg_residual_tol": self.cg_residual_tol >= 0,
+            "backtracks": self.backtracks >= 1,
+            "backtrack_ratio": 0 < self.backtrack_ratio < 1,
+            "fvp_subsample": self.fvp_subsample >= 1,
+            "vf_method": self.vf_method in ("lbfgs", "adam"),
+            "vf_iters": self.vf_iters >= 1,
+            "vf_l2": self.vf_l2 >= 0,
+            "vf_lr": self.vf_lr > 0,
+            "vf_epochs": self.vf_epochs >= 1,
+            "vf_minibatch": self.vf_minibatch >= 1,
+        }
+        for name, ok in checks.items():
+            if not ok:
+                raise ValueError(f"invalid TRPO setting {name}={getattr(self, name)!r}")
+
+
+def gae(
+    rewards: np.ndarray,
+    values: np.ndarray,
+    bootstrap_value: float,
+    gamma: float,
+    lam: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Generalised advantage estimation over one complete episode.
+
+    ``delta_t = r_t + gamma V(s_{t+1}) - V(s_t)`` with ``V(s_T) = bootstrap_value``;
+    ``A_t = sum_k (gamma lam)^k delta_{t+k}``. Pass ``bootstrap_value = 0`` for a
+    terminated episode and ``V(final next-observation)`` for a truncated one.
+
+    Parameters
+    ----------
+    rewards : numpy.ndarray, shape (T,)
+    values : numpy.ndarray, shape (T,)
+        ``V(s_0) .. V(s_{T-1})``.
+    bootstrap_value : float
+    gamma, lam : float
+
+    Returns
+    -------
+    advantages : numpy.ndarray, shape (T,), float64
+    returns : numpy.ndarray, shape (T,), float64
+        ``advantages + values`` (the lambda-returns, the value-fit targets).
+    """
+    rewards = np.asarray(rewards, dtype=np.float64)
+    values = np.asarray(values, dtype=np.float64)
+    if rewards.ndim != 1 or values.shape != rewards.shape:
+        raise ValueError(
+            f"rewards and values must be 1-D of equal shape, got {rewards.shape}, {values.shape}"
+        )
+    next_values = np.append(values[1:], float(bootstrap_value))
+    deltas = rewards + gamma * next_values - values
+    adv = np.zeros_like(deltas)
+    acc = 0.0
+    decay = gamma * lam
+    for t in range(len(deltas) - 1, -1, -1):
+        acc = deltas[t] + decay * acc
+        adv[t] = acc
+    return adv, adv + values
+
+
+def conjugate_gradient(
+    matvec: Callable[[torch.Tensor], torch.Tensor],
+    b: torch.Tensor,
+    iters: int = 10,
+    residual_tol: float = 1e-10,
+) -> torch.Tensor:
+    """Approximately solve ``A x = b`` for symmetric positive-definite ``A``.
+
+    Parameters
+    ----------
+    matvec : callable
+        ``v -> A v`` on vectors of shape (n,).
+    b : torch.Tensor, shape (n,)
+    iters : int
+        Maximum iterations (exact after ``n`` in exact arithmetic).
+    residual_tol : float
+        Stop when ``|r|^2`` falls below this.
+
+    Returns
+    -------
+    torch.Tensor, shape (n,)
+        The approximate solution, starting from ``x = 0``.
+    """
+    if b.ndim != 1:
+        raise ValueError(f"b must be 1-D, got shape {tuple(b.shape)}")
+    if iters < 1:
+        raise ValueError(f"iters must be >= 1, got {iters}")
+    x = torch.zeros_like(b)
+    r = b.clone()
+    p = b.clone()
+    rr = torch.dot(r, r)
+    for _ in range(iters):
+        if rr <= residual_tol:
+            break
+        ap = matvec(p)
+        alpha = rr / torch.dot(p, ap)
+        x = x + alpha * p
+        r = r - alpha * ap
+        rr_new = torch.dot(r, r)
+        p = r + (rr_new / rr) * p
+        rr = rr_new
+    return x
+
+
+def get_flat_params(module: nn.Module) -> torch.Tensor:
+    """All parameters concatenated, shape (n_params,)."""
+    return torch.cat([p.data.reshape(-1) for p in module.parameters()])
+
+
+def set_flat_params(module: nn.Module, flat: torch.Tensor) -> None:
+    """Copy a flat vector of shape (n_params,) into the module's parameters."""
+    n = sum(p.numel() for p in module.parameters())
+    if flat.shape != (n,):
+        raise ValueError(f"flat must have shape ({n},), got {tuple(flat.shape)}")
+    i = 0
+    for p in module.parameters():
+        p.data.copy_(flat[i : i + p.numel()].view_as(p))
+        i += p.numel()
+
+
+def flat_grad(output: torch.Tensor, params: Sequence[torch.Tensor], **kwargs) -> torch.Tensor:
+    """Gradient of a scalar ``output`` w.r.t. ``params``, concatenated, shape (n_params,)."""
+    grads = torch.autograd.grad(output, params, allow_unused=True, **kwargs)
+    return torch.cat(
+        [
+            (torch.zeros_like(p) if g is None else g).reshape(-1)
+            for g, p in zip(grads, params, strict=True)
+        ]
+    )
+
+
+def fisher_vector_product(
+    policy: GaussianPolicy,
+    obs: torch.Tensor,
+    vector: torch.Tensor,
+    damping: float,
+) -> torch.Tensor:
+    """Product of the policy's Fisher matrix (KL Hessian) with ``vector``, plus damping.
+
+    Computes ``(H + damping I) v`` where ``H`` is the Hessian at the current parameters of
+    the mean over ``obs`` of ``KL(pi_fixed || pi_theta)``, ``pi_fixed`` being the current
+    policy with gradients stopped (the Fisher information matrix of the policy).
+
+    Parameters
+    ----------
+    policy : GaussianPolicy
+    obs : torch.Tensor, shape (n, obs_dim)
+    vector : torch.Tensor, shape (n_params,)
+    damping : float
+
+    Returns
+    -------
+    torch.Tensor, shape (n_params,)
+    """
+    params = list(policy.parameters())
+    mean, log_std = policy(obs)
+    kl = gaussian_kl(mean.detach(), log_std.detach(), mean, log_std).mean()
+    grad = flat_grad(kl, params, create_graph=True)
+    hvp = flat_grad(torch.dot(grad, vector), params)
+    return hvp + damping * vector
+
+
+def line_search(
+    evaluate: Callable[[torch.Tensor], tuple[float, float]],
+    x0: torch.Tensor,
+    full_step: torch.Tensor,
+    max_kl: float,
+    backtracks: int = 10,
+    backtrack_ratio: float = 0.5,
+) -> tuple[torch.Tensor, dict]:
+    """Backtracking line search that enforces the KL bound and surrogate improvement.
+
+    Tries ``x0 + ratio^k full_step`` for ``k = 0 .. backtracks - 1`` and accepts the first
+    candidate with ``kl <= max_kl`` and ``surrogate > surrogate(x0)``.
+
+    Parameters
+    ----------
+    evaluate : callable
+        ``params -> (surrogate, kl)`` for flat parameters ``params``; ``kl`` is the mean
+        KL(old || candidate). ``evaluate(x0)`` gives the baseline surrogate.
+    x0 : torch.Tensor, shape (n,)
+    full_step : torch.Tensor, shape (n,)
+    max_kl : float
+    backtracks : int
+    backtrack_ratio : float
+
+    Returns
+    -------
+    params : torch.Tensor, shape (n,)
+        The accepted candidate, or ``x0`` when none was accepted.
+    info : dict
+        ``accepted`` (bool), ``step_fraction`` (float, 0 if rejected), ``surrogate`` and
+        ``kl`` of the returned parameters, ``improvement`` (float).
+    """
+    if x0.shape != full_step.shape:
+        raise ValueError(f"x0 {tuple(x0.shape)} and full_step {tuple(full_step.shape)} differ")
+    base, _ = evaluate(x0)
+    frac = 1.0
+    for _ in range(backtracks):
+        candidate = x0 + frac * full_step
+        surr, kl = evaluate(candidate)
+        if math.isfinite(surr) and math.isfinite(kl) and kl <= max_kl and surr > base:
+            return candidate, {
+                "accepted": True,
+                "step_fraction": frac,
+                "surrogate": surr,
+                "kl": kl,
+                "improvement": surr - base,
+            }
+        frac *= backtrack_ratio
+    return x0.clone(), {
+        "accepted": False,
+        "step_fraction": 0.0,
+        "surrogate": base,
+        "kl": 0.0,
+        "improvement": 0.0,
+    }
+
+
+def fit_value_lbfgs(
+    value_fn: ValueFunction,
+    obs: torch.Tensor,
+    targets: torch.Tensor,
+    iters: int = 25,
+    l2: float = 1e-3,
+) -> float:
+    """Fit the value function to ``targets`` by full-batch L-BFGS (the reference's fit).
+
+    Minimises ``mean((V(obs) - targets)^2) + l2 * |theta|^2``.
+
+    Parameters
+    ----------
+    value_fn : ValueFunction
+    obs : torch.Tensor, shape (n, obs_dim)
+    targets : torch.Tensor, shape (n,)
+    iters : int
+    l2 : float
+
+    Returns
+    -------
+    float
+        The mean squared error after fitting.
+    """
+    params = list(value_fn.parameters())
+    opt = torch.optim.LBFGS(params, max_iter=iters, line_search_fn="strong_wolfe")
+
+    def closure():
+        opt.zero_grad()
+        loss = (value_fn(obs) - targets).pow(2).mean()
+        loss = loss + l2 * sum(p.pow(2).sum() for p in params)
+        loss.backward()
+        return loss
+
+    opt.step(closure)
+    with torch.no_grad():
+        return float((value_fn(obs) - targets).pow(2).mean())
+
+
+def make_value_optimizer(value_fn: ValueFunction, config: TRPOConfig):
+    """The persistent optimiser of the value fit: Adam for ``vf_method='adam'``, else None.
+
+    Returns
+    -------
+    torch.optim.Adam or None
+    """
+    if config.vf_method == "adam":
+        return torch.optim.Adam(value_fn.parameters(), lr=config.vf_lr)
+    return None
+
+
+def fit_value_adam(
+    value_fn: ValueFunction,
+    optimizer: torch.optim.Optimizer,
+    obs: torch.Tensor,
+    targets: torch.Tensor,
+    epochs: int,
+    minibatch: int,
+    generator: torch.Generator | None = None,
+) -> float:
+    """Fit the value function by minibatch Adam epochs over the batch.
+
+    Returns
+    -------
+    float
+        The mean squared error after fitting.
+    """
+    n = obs.shape[0]
+    for _ in range(epochs):
+        perm = torch.randperm(n, generator=generator)
+        for start in range(0, n, minibatch):
+            idx = perm[start : start + minibatch]
+            optimizer.zero_grad()
+            loss = (value_fn(obs[idx]) - targets[idx]).pow(2).mean()
+            loss.backward()
+            optimizer.step()
+    with torch.no_grad():
+        return float((value_fn(obs) - targets).pow(2).mean())
+
+
+def _flat_rewards(batch: EpisodeBatch, rewards) -> np.ndarray:
+    if isinstance(rewards, np.ndarray) or torch.is_tensor(rewards):
+        flat = np.asarray(rewards, dtype=np.float64)
+    else:
+        parts = list(rewards)
+        if len(parts) != len(batch):
+            raise ValueError(f"rewards has {len(parts)} episodes, the batch has {len(batch)}")
+        for i, (part, length) in enumerate(zip(parts, batch.lengths, strict=True)):
+            if np.shape(part) != (length,):
+                raise ValueError(
+                    f"rewards[{i}] has shape {np.shape(part)}, episode {i} has length {length}"
+                )
+        flat = np.concatenate([np.asarray(p, dtype=np.float64) for p in parts])
+    if flat.shape != (batch.n_steps,):
+        raise ValueError(f"rewards must have shape ({batch.n_steps},), got {flat.shape}")
+    if not np.all(np.isfinite(flat)):
+        raise ValueError("rewards contain non-finite values")
+    return flat
+
+
+def compute_advantages(
+    value_fn: ValueFunction,
+    batch: EpisodeBatch,
+    rewards: np.ndarray,
+    gamma: float,
+    lam: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """GAE advantages and returns for a whole batch with the current value function.
+
+    Returns
+    -------
+    advantages, returns : numpy.ndarray, shape (n_steps,), float64
+    """
+    with torch.no_grad():
+        values = value_fn(torch.from_numpy(batch.obs_norm)).double().numpy()
+        final_values = value_fn(torch.from_numpy(batch.final_obs_norm)).double().numpy()
+    adv = np.empty(batch.n_steps)
+    ret = np.empty(batch.n_steps)
+    for i, s in enumerate(batch.slices):
+        boot = final_values[i] if batch.truncated[i] else 0.0
+        adv[s], ret[s] = gae(rewards[s], values[s], boot, gamma, lam)
+    return adv, ret
+
+
+def trpo_update(
+    policy: GaussianPolicy,
+    value_fn: ValueFunction,
+    batch: EpisodeBatch,
+    rewards,
+    config: TRPOConfig,
+    value_optimizer: torch.optim.Optimizer | None = None,
+    generator: torch.Generator | None = None,
+) -> dict:
+    """One TRPO policy step followed by a value fit, on any per-sample rewards.
+
+    Parameters
+    ----------
+    policy : GaussianPolicy
+        Updated in place.
+    value_fn : ValueFunction
+        Updated in place (fitted after the policy step on the GAE returns).
+    batch : EpisodeBatch
+        Complete episodes collected by the current ``policy``.
+    rewards : numpy.ndarray of shape (n_steps,) or sequence of per-episode arrays
+        The rewards to optimise: ``batch.rewards`` for an expert, a reward model's
+        output for an imitator.
+    config : TRPOConfig
+    value_optimizer : torch.optim.Optimizer, optional
+        Required for ``config.vf_method == 'adam'`` (see :func:`make_value_optimizer`).
+    generator : torch.Generator, optional
+        Minibatch shuffling for the Adam value fit.
+
+    Returns
+    -------
+    dict
+        Scalars: ``kl``, ``surrogate_improvement``, ``step_fraction``, ``accepted``,
+        ``entropy``, ``value_loss``, ``explained_variance``, ``adv_mean``, ``adv_std``.
+    """
+    config.validate()
+    if not isinstance(batch, EpisodeBatch):
+        raise TypeError(f"batch must be an EpisodeBatch, got {type(batch).__name__}")
+    if config.vf_method == "adam" and value_optimizer is None:
+        raise ValueError("value_optimizer is required when config.vf_method == 'adam'")
+    flat_r = _flat_rewards(batch, rewards)
+    adv, returns = compute_advantages(value_fn, batch, flat_r, config.gamma, config.lam)
+    adv_mean, adv_std = float(adv.mean()), float(adv.std())
+    if config.normalize_advantages:
+        adv = (adv - adv_mean) / (adv_std + 1e-8)
+
+    obs = torch.from_numpy(batch.obs_norm)
+    actions = torch.from_numpy(batch.actions)
+    adv_t = torch.from_numpy(adv).float()
+    params = list(policy.parameters())
+    with torch.no_grad():
+        old_mean, old_log_std = policy(obs)
+        old_logp = gaussian_log_prob(old_mean, old_log_std, actions)
+
+    def surrogate() -> torch.Tensor:
+        mean, log_std = policy(obs)
+        ratio = torch.exp(gaussian_log_prob(mean, log_std, actions) - old_logp)
+        return (ratio * adv_t).mean()
+
+    grad = flat_grad(surrogate(), params)
+    fvp_obs = obs[:: config.fvp_subsample]
+
+    def matvec(v):
+        return fisher_vector_product(policy, fvp_obs, v, config.damping)
+
+    direction = conjugate_gradient(matvec, grad, config.cg_iters, config.cg_residual_tol)
+    shs = float(torch.dot(direction, matvec(direction)))
+    x0 = get_flat_params(policy)
+    info = {"accepted": False, "step_fraction": 0.0, "kl": 0.0, "improvement": 0.0}
+    if shs > 0 and math.isfinite(shs) and torch.isfinite(direction).all():
+        full_step = direction * math.sqrt(2.0 * config.max_kl / shs)
+
+        @torch.no_grad()
+        def evaluate(flat):
+            set_flat_params(policy, flat)
+            mean, log_std = policy(obs)
+            ratio = torch.exp(gaussian_log_prob(mean, log_std, actions) - old_logp)
+            kl = gaussian_kl(old_mean, old_log_std, mean, log_std).mean()
+            return float((ratio * adv_t).mean()), float(kl)
+
+        new_params, info = line_search(
+            evaluate, x0, full_step, config.max_kl, config.backtracks, config.backtrack_ratio
+        )
+        set_flat_params(policy, new_params)
+
+    targets = torch.from_numpy(returns).float()
+    if config.vf_method == "lbfgs":
+        v_loss = fit_value_lbfgs(value_fn, obs, targets, config.vf_iters, config.vf_l2)
+    else:
+        v_loss = fit_value_adam(
+            value_fn,
+            value_optimizer,
+            obs,
+            targets,
+            config.vf_epochs,
+            config.vf_minibatch,
+            generator,
+        )
+    with torch.no_grad():
+        var_t = float(targets.var())
+        resid = float((targets - value_fn(obs)).var())
+        entropy = float((policy.log_std + 0.5 * math.log(2 * math.pi * math.e)).sum())
+    return {
+        "kl": float(info["kl"]),
+        "surrogate_improvement": float(info["improvement"]),
+        "step_fraction": float(info["step_fraction"]),
+        "accepted": bool(info["accepted"]),
+        "entropy": entropy,
+        "value_loss": v_loss,
+        "explained_variance": 1.0 - resid / var_t if var_t > 0 else float("nan"),
+        "adv_mean": adv_mean,
+        "adv_std": adv_std,
+    }
