@@ -1,0 +1,484 @@
+"""Demonstration files: a single ``.npz`` with Minari's field names.
+
+File format (``format = "occmatch_train.demos/1"``), all arrays, loaded with
+``np.load(allow_pickle=False)``. ``N`` is the number of episodes, ``T_i`` their lengths,
+``S = sum T_i``:
+
+===================  =====================  ===========================================
+key                  shape, dtype           meaning
+===================  =====================  ===========================================
+``format``           (), str                format tag and version
+``observations``     (S + N, obs_dim), f4   raw observations; episode ``i`` has
+                                            ``T_i + 1`` rows, the last being the final
+                                            next-observation (Minari's convention)
+``actions``          (S, act_dim), f4       actions as produced by the policy
+``rewards``          (S,), f8               environment rewards
+``terminations``     (S,), bool             true on a terminal transition
+``truncations``      (S,), bool             true on a time-limit cut
+``episode_lengths``  (N,), i8               ``T_i``
+``episode_starts``   (N,), i8               offset of episode ``i`` in ``actions``
+                                            (its observations start at
+                                            ``episode_starts[i] + i``)
+``obs_mean``         (obs_dim,), f8         frozen normaliser mean of the expert
+``obs_std``          (obs_dim,), f8         frozen normaliser scale of the expert
+``obs_clip``         (), f8                 clip of normalised observations
+``metadata``         (), str                JSON object (env_id, seed, returns, ...)
+===================  =====================  ===========================================
+
+The normalised observation used by SIL's cost is
+``clip((obs - obs_mean) / obs_std, -obs_clip, obs_clip)``
+(:meth:`Demonstrations.normalized_observations`).
+
+Real Minari datasets can be written and read with :func:`to_minari` and
+:func:`from_minari` when the optional ``minari`` package is installed.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .checkpoint import atomic_write_bytes
+from .envs import RunningNormalizer
+from .rollout import EpisodeBatch
+
+__all__ = [
+    "DEMOS_FORMAT",
+    "DemoEpisode",
+    "Demonstrations",
+    "from_minari",
+    "load_demonstrations",
+    "save_demonstrations",
+    "to_minari",
+]
+
+DEMOS_FORMAT = "occmatch_train.demos/1"
+_KEYS = (
+    "format",
+    "observations",
+    "actions",
+    "rewards",
+    "terminations",
+    "truncations",
+    "episode_lengths",
+    "episode_starts",
+    "obs_mean",
+    "obs_std",
+    "obs_clip",
+    "metadata",
+)
+
+
+@dataclass(frozen=True)
+class DemoEpisode:
+    """One demonstration episode (Minari's ``EpisodeData`` fields).
+
+    Attributes
+    ----------
+    observations : numpy.ndarray, shape (T + 1, obs_dim)
+    actions : numpy.ndarray, shape (T, act_dim)
+    rewards, terminations, truncations : numpy.ndarray, shape (T,)
+    """
+
+    observations: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    terminations: np.ndarray
+    truncations: np.ndarray
+
+    @property
+    def length(self) -> int:
+        """Number of transitions ``T``."""
+        return int(self.actions.shape[0])
+
+
+@dataclass(frozen=True, eq=False)
+class Demonstrations:
+    """Validated demonstrations: flat arrays, episode boundaries, expert statistics.
+
+    Build with :meth:`from_episodes` or :meth:`from_batch`, or load with
+    :func:`load_demonstrations`; fields follow the file format in the module docstring.
+    """
+
+    observations: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    terminations: np.ndarray
+    truncations: np.ndarray
+    episode_lengths: np.ndarray
+    obs_mean: np.ndarray
+    obs_std: np.ndarray
+    obs_clip: float
+    metadata: dict
+
+    def __post_init__(self):
+        _validate(self)
+
+    @property
+    def n_episodes(self) -> int:
+        """Number of episodes ``N``."""
+        return int(self.episode_lengths.shape[0])
+
+    @property
+    def episode_starts(self) -> np.ndarray:
+        """Offsets of the episodes in ``actions``, shape (N,), int64."""
+        return np.concatenate([[0], np.cumsum(self.episode_lengths)[:-1]]).astype(np.int64)
+
+    @property
+    def returns(self) -> np.ndarray:
+        """Undiscounted episode returns, shape (N,), float64."""
+        return np.add.reduceat(self.rewards, self.episode_starts).astype(np.float64)
+
+    @property
+    def env_id(self) -> str | None:
+        """The environment id recorded in the metadata, if any."""
+        return self.metadata.get("env_id")
+
+    def episode(self, i: int) -> DemoEpisode:
+        """Episode ``i``.
+
+        Returns
+        -------
+        DemoEpisode
+        """
+        if not 0 <= i < self.n_episodes:
+            raise IndexError(f"episode index {i} out of range for {self.n_episodes} episodes")
+        a = int(self.episode_starts[i])
+        t = int(self.episode_lengths[i])
+        return DemoEpisode(
+            observations=self.observations[a + i : a + i + t + 1],
+            actions=self.actions[a : a + t],
+            rewards=self.rewards[a : a + t],
+            terminations=self.terminations[a : a + t],
+            truncations=self.truncations[a : a + t],
+        )
+
+    def normalizer(self) -> RunningNormalizer:
+        """The expert's frozen observation normaliser.
+
+        Returns
+        -------
+        RunningNormalizer
+            Frozen, with ``mean == obs_mean`` and ``std == obs_std``.
+        """
+        return RunningNormalizer.from_stats(self.obs_mean, self.obs_std, clip=self.obs_clip)
+
+    def normalized_observations(self, i: int) -> np.ndarray:
+        """Episode ``i``'s states ``s_0 .. s_{T-1}`` normalised with the expert statistics.
+
+        Returns
+        -------
+        numpy.ndarray, shape (T, obs_dim), float32
+        """
+        obs = self.episode(i).observations[:-1]
+        z = (obs.astype(np.float64) - self.obs_mean) / self.obs_std
+        return np.clip(z, -self.obs_clip, self.obs_clip).astype(np.float32)
+
+    @classmethod
+    def from_episodes(
+        cls,
+        episodes,
+        obs_mean: np.ndarray,
+        obs_std: np.ndarray,
+        obs_clip: float = 5.0,
+        metadata: dict | None = None,
+    ) -> Demonstrations:
+        """Build from a sequence of :class:`DemoEpisode` (or objects with its fields).
+
+        Returns
+        -------
+        Demonstrations
+        """
+        episodes = list(episodes)
+        if not episodes:
+            raise ValueError("episodes must contain at least one episode")
+        return cls(
+            observations=np.concatenate([np.asarray(e.observations) for e in episodes]).astype(
+                np.float32
+            ),
+            actions=np.concatenate([np.asarray(e.actions) for e in episodes]).astype(np.float32),
+            rewards=np.concatenate([np.asarray(e.rewards) for e in episodes]).astype(np.float64),
+            terminations=np.concatenate([np.asarray(e.terminations) for e in episodes]).astype(
+                bool
+            ),
+            truncations=np.concatenate([np.asarray(e.truncations) for e in episodes]).astype(bool),
+            episode_lengths=np.array([len(e.actions) for e in episodes], dtype=np.int64),
+            obs_mean=np.asarray(obs_mean, dtype=np.float64),
+            obs_std=np.asarray(obs_std, dtype=np.float64),
+            obs_clip=float(obs_clip),
+            metadata=dict(metadata or {}),
+        )
+
+    @classmethod
+    def from_batch(
+        cls, batch: EpisodeBatch, normalizer: RunningNormalizer, metadata: dict | None = None
+    ) -> Demonstrations:
+        """Build from collected episodes and the (frozen) normaliser they were collected with.
+
+        Returns
+        -------
+        Demonstrations
+        """
+        if not isinstance(batch, EpisodeBatch):
+            raise TypeError(f"batch must be an EpisodeBatch, got {type(batch).__name__}")
+        term, trunc = batch.step_flags()
+        eps = []
+        for ep, s in zip(batch, batch.slices, strict=True):
+            eps.append(
+                DemoEpisode(
+                    observations=np.concatenate([ep.obs, ep.final_obs[None]]),
+                    actions=ep.actions,
+                    rewards=ep.rewards,
+                    terminations=term[s],
+                    truncations=trunc[s],
+                )
+            )
+        return cls.from_episodes(eps, normalizer.mean, normalizer.std, normalizer.clip, metadata)
+
+
+def _fail(msg: str):
+    raise ValueError(f"invalid demonstrations: {msg}")
+
+
+def _validate(d: Demonstrations) -> None:
+    lengths = np.asarray(d.episode_lengths)
+    if lengths.ndim != 1 or lengths.size == 0 or np.any(lengths < 1):
+        _fail(f"episode_lengths must be a non-empty 1-D array of positive ints, got {lengths}")
+    s, n = int(lengths.sum()), int(lengths.size)
+    if d.actions.ndim != 2 or d.actions.shape[0] != s:
+        _fail(f"actions has shape {d.actions.shape}, expected ({s}, act_dim)")
+    if d.observations.ndim != 2 or d.observations.shape[0] != s + n:
+        _fail(f"observations has shape {d.observations.shape}, expected ({s + n}, obs_dim)")
+    for name in ("rewards", "terminations", "truncations"):
+        if getattr(d, name).shape != (s,):
+            _fail(f"{name} has shape {getattr(d, name).shape}, expected ({s},)")
+    obs_dim = d.observations.shape[1]
+    for name in ("obs_mean", "obs_std"):
+        if getattr(d, name).shape != (obs_dim,):
+            _fail(f"{name} has shape {getattr(d, name).shape}, expected ({obs_dim},)")
+    if np.any(d.obs_std <= 0) or not np.all(np.isfinite(d.obs_std)):
+        _fail("obs_std must be finite and positive")
+    if not d.obs_clip > 0:
+        _fail(f"obs_clip must be positive, got {d.obs_clip}")
+    for name in ("observations", "actions", "rewards", "obs_mean"):
+        if not np.all(np.isfinite(getattr(d, name))):
+            _fail(f"{name} contains non-finite values")
+    ends = np.cumsum(lengths) - 1
+    flags = d.terminations | d.truncations
+    inner = np.ones(s, dtype=bool)
+    inner[ends] = False
+    if np.any(flags[inner]):
+        _fail("terminations/truncations are set before the last step of an episode")
+    if np.any(d.terminations[ends] & d.truncations[ends]):
+        _fail("an episode is marked both terminated and truncated")
+    if not isinstance(d.metadata, dict):
+        _fail("metadata must be a dict")
+
+
+def save_demonstrations(path: str | os.PathLike, demos: Demonstrations) -> Path:
+    """Write demonstrations to a compressed ``.npz`` atomically.
+
+    Returns
+    -------
+    pathlib.Path
+        The written path.
+    """
+    if not isinstance(demos, Demonstrations):
+        raise TypeError(f"demos must be Demonstrations, got {type(demos).__name__}")
+    buf = io.BytesIO()
+    np.savez_compressed(
+        buf,
+        format=np.array(DEMOS_FORMAT),
+        observations=demos.observations,
+        actions=demos.actions,
+        rewards=demos.rewards,
+        terminations=demos.terminations,
+        truncations=demos.truncations,
+        episode_lengths=demos.episode_lengths,
+        episode_starts=demos.episode_starts,
+        obs_mean=demos.obs_mean,
+        obs_std=demos.obs_std,
+        obs_clip=np.float64(demos.obs_clip),
+        metadata=np.array(json.dumps(demos.metadata, sort_keys=True)),
+    )
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+def load_demonstrations(
+    path: str | os.PathLike,
+    *,
+    env_id: str | None = None,
+    obs_dim: int | None = None,
+    act_dim: int | None = None,
+) -> Demonstrations:
+    """Load and validate a demonstrations file.
+
+    Parameters
+    ----------
+    path : path-like
+    env_id, obs_dim, act_dim : optional
+        When given, the file must match them.
+
+    Returns
+    -------
+    Demonstrations
+
+    Raises
+    ------
+    FileNotFoundError
+        If ``path`` does not exist.
+    ValueError
+        If the file is corrupt, lacks a field, has inconsistent shapes, or does not match
+        ``env_id`` / ``obs_dim`` / ``act_dim``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"demonstrations file {str(path)!r} does not exist")
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            if not hasattr(f, "files"):
+                _fail(f"{str(path)!r} is a single array, not an .npz archive")
+            missing = [k for k in _KEYS if k not in f.files]
+            if missing:
+                _fail(f"{str(path)!r} lacks fields {missing}")
+            data = {k: f[k] for k in _KEYS}
+    except (OSError, zipfile.BadZipFile, EOFError) as exc:
+        raise ValueError(f"invalid demonstrations: {str(path)!r} is corrupt: {exc}") from exc
+    if str(data["format"]) != DEMOS_FORMAT:
+        _fail(f"{str(path)!r} has format {str(data['format'])!r}, expected {DEMOS_FORMAT!r}")
+    try:
+        metadata = json.loads(str(data["metadata"]))
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"invalid demonstrations: metadata is not JSON: {exc}") from exc
+    demos = Demonstrations(
+        observations=data["observations"],
+        actions=data["actions"],
+        rewards=data["rewards"],
+        terminations=data["terminations"].astype(bool),
+        truncations=data["truncations"].astype(bool),
+        episode_lengths=data["episode_lengths"].astype(np.int64),
+        obs_mean=data["obs_mean"].astype(np.float64),
+        obs_std=data["obs_std"].astype(np.float64),
+        obs_clip=float(data["obs_clip"]),
+        metadata=metadata,
+    )
+    if not np.array_equal(data["episode_starts"], demos.episode_starts):
+        _fail("episode_starts do not match episode_lengths")
+    if env_id is not None and demos.env_id != env_id:
+        _fail(f"file was recorded on env_id {demos.env_id!r}, expected {env_id!r}")
+    if obs_dim is not None and demos.observations.shape[1] != obs_dim:
+        _fail(f"observation dimension is {demos.observations.shape[1]}, expected {obs_dim}")
+    if act_dim is not None and demos.actions.shape[1] != act_dim:
+        _fail(f"action dimension is {demos.actions.shape[1]}, expected {act_dim}")
+    return demos
+
+
+def to_minari(demos: Demonstrations, dataset_id: str, **kwargs):
+    """Write demonstrations as a Minari dataset (requires the optional ``minari`` package).
+
+    The expert statistics and metadata go into the dataset description as JSON.
+
+    Parameters
+    ----------
+    demos : Demonstrations
+    dataset_id : str
+        Minari id such as ``"mujoco/hopper/occmatch-expert-v0"``.
+    **kwargs
+        Passed to :func:`minari.create_dataset_from_buffers`.
+
+    Returns
+    -------
+    minari.MinariDataset
+    """
+    try:
+        import minari
+        from minari.data_collector import EpisodeBuffer
+    except ImportError as exc:
+        raise ImportError("to_minari needs the optional package 'minari'") from exc
+    if demos.env_id is None:
+        raise ValueError("demos.metadata has no env_id, which Minari requires")
+    buffers = []
+    for i in range(demos.n_episodes):
+        ep = demos.episode(i)
+        buffers.append(
+            EpisodeBuffer(
+                id=i,
+                observations=list(ep.observations.astype(np.float64)),
+                actions=list(ep.actions),
+                rewards=list(ep.rewards),
+                terminations=list(ep.terminations),
+                truncations=list(ep.truncations),
+                infos={},
+            )
+        )
+    description = json.dumps(
+        {
+            "occmatch_train": DEMOS_FORMAT,
+            "obs_mean": demos.obs_mean.tolist(),
+            "obs_std": demos.obs_std.tolist(),
+            "obs_clip": demos.obs_clip,
+            "metadata": demos.metadata,
+        }
+    )
+    kwargs.setdefault("algorithm_name", "occmatch_train TRPO expert")
+    return minari.create_dataset_from_buffers(
+        dataset_id, buffers, env=demos.env_id, description=description, **kwargs
+    )
+
+
+def from_minari(
+    dataset_id: str,
+    *,
+    obs_mean: np.ndarray | None = None,
+    obs_std: np.ndarray | None = None,
+    obs_clip: float = 5.0,
+) -> Demonstrations:
+    """Read a Minari dataset (requires the optional ``minari`` package).
+
+    Statistics come from the dataset description when it was written by :func:`to_minari`;
+    otherwise pass ``obs_mean`` and ``obs_std`` (or they are computed from the data).
+
+    Returns
+    -------
+    Demonstrations
+    """
+    try:
+        import minari
+    except ImportError as exc:
+        raise ImportError("from_minari needs the optional package 'minari'") from exc
+    dataset = minari.load_dataset(dataset_id)
+    episodes = [
+        DemoEpisode(
+            observations=np.asarray(e.observations),
+            actions=np.asarray(e.actions),
+            rewards=np.asarray(e.rewards),
+            terminations=np.asarray(e.terminations),
+            truncations=np.asarray(e.truncations),
+        )
+        for e in dataset.iterate_episodes()
+    ]
+    meta = {"env_id": None, "minari_dataset_id": dataset_id}
+    desc = getattr(dataset.spec, "description", None)
+    try:
+        stored = json.loads(desc) if desc else {}
+    except json.JSONDecodeError:
+        stored = {}
+    if isinstance(stored, dict) and stored.get("occmatch_train") == DEMOS_FORMAT:
+        obs_mean = stored["obs_mean"] if obs_mean is None else obs_mean
+        obs_std = stored["obs_std"] if obs_std is None else obs_std
+        obs_clip = float(stored["obs_clip"])
+        meta.update(stored["metadata"])
+    env_spec = getattr(dataset.spec, "env_spec", None)
+    if meta.get("env_id") is None and env_spec is not None:
+        meta["env_id"] = env_spec.id
+    if obs_mean is None or obs_std is None:
+        allobs = np.concatenate([e.observations[:-1] for e in episodes]).astype(np.float64)
+        obs_mean = allobs.mean(axis=0) if obs_mean is None else obs_mean
+        obs_std = np.sqrt(allobs.var(axis=0) + 1e-8) if obs_std is None else obs_std
+    return Demonstrations.from_episodes(episodes, obs_mean, obs_std, obs_clip, meta)
