@@ -348,8 +348,10 @@ def load_demonstrations(
             if missing:
                 _fail(f"{str(path)!r} lacks fields {missing}")
             data = {k: f[k] for k in _KEYS}
-    except (OSError, zipfile.BadZipFile, EOFError) as exc:
-        raise ValueError(f"invalid demonstrations: {str(path)!r} is corrupt: {exc}") from exc
+    except (OSError, zipfile.BadZipFile, EOFError, ValueError) as exc:
+        if str(exc).startswith("invalid demonstrations"):
+            raise
+        raise ValueError(f"invalid demonstrations: {str(path)!r} is unreadable: {exc}") from exc
     if str(data["format"]) != DEMOS_FORMAT:
         _fail(f"{str(path)!r} has format {str(data['format'])!r}, expected {DEMOS_FORMAT!r}")
     try:
