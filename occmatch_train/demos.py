@@ -341,9 +341,10 @@ def load_demonstrations(
     if not path.is_file():
         raise FileNotFoundError(f"demonstrations file {str(path)!r} does not exist")
     try:
-        with np.load(path, allow_pickle=False) as f:
-            if not hasattr(f, "files"):
-                _fail(f"{str(path)!r} is a single array, not an .npz archive")
+        f = np.load(path, allow_pickle=False)
+        if not isinstance(f, np.lib.npyio.NpzFile):
+            _fail(f"{str(path)!r} is a single array, not an .npz archive")
+        with f:
             missing = [k for k in _KEYS if k not in f.files]
             if missing:
                 _fail(f"{str(path)!r} lacks fields {missing}")

@@ -1,0 +1,189 @@
+import io
+import json
+import zipfile
+
+import numpy as np
+import pytest
+import torch
+
+from occmatch_train.demos import (
+    DemoEpisode,
+    Demonstrations,
+    load_demonstrations,
+    save_demonstrations,
+)
+from occmatch_train.envs import EnvGroup, RunningNormalizer
+from occmatch_train.policies import GaussianPolicy
+from occmatch_train.rollout import collect_episodes
+
+from .toy_envs import CountingEnv
+
+
+def _demos():
+    envs = EnvGroup([CountingEnv, CountingEnv])
+    torch.manual_seed(0)
+    norm = RunningNormalizer(2)
+    norm.update(np.array([[0.0, 1.0], [4.0, 9.0]]))
+    norm.freeze()
+    batch = collect_episodes(
+        envs,
+        GaussianPolicy(2, 1, (4,)),
+        norm,
+        episodes=5,
+        seed=3,
+        deterministic=True,
+        max_episode_steps=100,
+    )
+    return batch, norm, Demonstrations.from_batch(batch, norm, {"env_id": "Counting-v0"})
+
+
+def test_from_batch_layout_and_round_trip(tmp_path):
+    batch, norm, demos = _demos()
+    assert demos.n_episodes == len(batch)
+    assert demos.observations.shape == (batch.n_steps + len(batch), 2)
+    for i, ep in enumerate(batch):
+        d = demos.episode(i)
+        np.testing.assert_allclose(d.observations[:-1], ep.obs)
+        np.testing.assert_allclose(d.observations[-1], ep.final_obs)
+        np.testing.assert_allclose(d.actions, ep.actions)
+        assert d.terminations[-1] == ep.terminated and d.truncations[-1] == ep.truncated
+        assert not (d.terminations[:-1] | d.truncations[:-1]).any()
+        np.testing.assert_allclose(demos.normalized_observations(i), ep.obs_norm, rtol=1e-6)
+    np.testing.assert_allclose(demos.returns, batch.returns)
+    path = save_demonstrations(tmp_path / "d.npz", demos)
+    back = load_demonstrations(path, env_id="Counting-v0", obs_dim=2, act_dim=1)
+    for name in ("observations", "actions", "rewards", "terminations", "truncations",
+                 "episode_lengths", "obs_mean", "obs_std"):  # fmt: skip
+        np.testing.assert_array_equal(getattr(back, name), getattr(demos, name))
+    assert back.metadata == demos.metadata and back.obs_clip == demos.obs_clip
+    np.testing.assert_allclose(back.normalizer().std, norm.std, rtol=1e-12)
+    with np.load(path, allow_pickle=False) as f:  # plain arrays, Minari's names
+        assert {"observations", "actions", "rewards", "terminations", "truncations"} <= set(f.files)
+
+
+def _write(path, **arrays):
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    path.write_bytes(buf.getvalue())
+
+
+def _arrays(demos):
+    return {
+        "format": np.array("occmatch_train.demos/1"),
+        "observations": demos.observations,
+        "actions": demos.actions,
+        "rewards": demos.rewards,
+        "terminations": demos.terminations,
+        "truncations": demos.truncations,
+        "episode_lengths": demos.episode_lengths,
+        "episode_starts": demos.episode_starts,
+        "obs_mean": demos.obs_mean,
+        "obs_std": demos.obs_std,
+        "obs_clip": np.float64(demos.obs_clip),
+        "metadata": np.array(json.dumps(demos.metadata)),
+    }
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (lambda a: a.pop("actions"), "lacks fields"),
+        (lambda a: a.update(format=np.array("other/9")), "format"),
+        (lambda a: a.update(actions=a["actions"][:-1]), "actions has shape"),
+        (lambda a: a.update(observations=a["observations"][:-1]), "observations has shape"),
+        (lambda a: a.update(rewards=a["rewards"][:-1]), "rewards has shape"),
+        (lambda a: a.update(obs_std=-a["obs_std"]), "obs_std"),
+        (lambda a: a.update(obs_mean=a["obs_mean"][:1]), "obs_mean has shape"),
+        (lambda a: a.update(metadata=np.array("{not json")), "metadata"),
+        (lambda a: a.update(episode_starts=a["episode_starts"] + 1), "episode_starts"),
+        (lambda a: a.update(episode_lengths=np.zeros(0, np.int64)), "episode_lengths"),
+        (lambda a: a.update(terminations=np.ones_like(a["terminations"])), "before the last"),
+        (lambda a: a.update(observations=np.full_like(a["observations"], np.nan)), "non-finite"),
+        (lambda a: a.update(obs_clip=np.float64(0)), "obs_clip"),
+    ],
+)
+def test_bad_files_raise_clear_errors(tmp_path, change, message):
+    *_, demos = _demos()
+    arrays = _arrays(demos)
+    change(arrays)
+    path = tmp_path / "bad.npz"
+    _write(path, **arrays)
+    with pytest.raises(ValueError, match="invalid demonstrations") as info:
+        load_demonstrations(path)
+    assert message in str(info.value)
+
+
+def test_good_file_written_by_hand_loads(tmp_path):
+    *_, demos = _demos()
+    path = tmp_path / "ok.npz"
+    _write(path, **_arrays(demos))
+    assert load_demonstrations(path).n_episodes == demos.n_episodes
+
+
+def test_corrupt_mismatched_and_object_files(tmp_path):
+    *_, demos = _demos()
+    good = save_demonstrations(tmp_path / "good.npz", demos)
+    truncated = tmp_path / "trunc.npz"
+    truncated.write_bytes(good.read_bytes()[:200])
+    with pytest.raises(ValueError, match="unreadable"):
+        load_demonstrations(truncated)
+    text = tmp_path / "text.npz"
+    text.write_text("hello")
+    with pytest.raises(ValueError, match="invalid demonstrations"):
+        load_demonstrations(text)
+    single = tmp_path / "single.npy"
+    np.save(single, np.zeros(3))
+    with pytest.raises(ValueError, match="single array"):
+        load_demonstrations(single)
+    obj = tmp_path / "obj.npz"
+    arrays = _arrays(demos)
+    arrays["metadata"] = np.array([{"a": 1}], dtype=object)
+    np.savez(obj, **arrays)
+    with pytest.raises(ValueError, match="invalid demonstrations"):
+        load_demonstrations(obj)
+    with pytest.raises(ValueError, match="env_id"):
+        load_demonstrations(good, env_id="Hopper-v5")
+    with pytest.raises(ValueError, match="observation dimension"):
+        load_demonstrations(good, obs_dim=11)
+    with pytest.raises(ValueError, match="action dimension"):
+        load_demonstrations(good, act_dim=3)
+    with pytest.raises(FileNotFoundError):
+        load_demonstrations(tmp_path / "none.npz")
+    assert zipfile.is_zipfile(good)
+
+
+def test_from_episodes_validation():
+    ep = DemoEpisode(
+        observations=np.zeros((4, 2)),
+        actions=np.zeros((3, 1)),
+        rewards=np.ones(3),
+        terminations=np.array([False, False, True]),
+        truncations=np.zeros(3, bool),
+    )
+    demos = Demonstrations.from_episodes([ep, ep], np.zeros(2), np.ones(2))
+    assert demos.n_episodes == 2 and list(demos.returns) == [3.0, 3.0]
+    assert demos.episode(1).length == 3
+    with pytest.raises(IndexError):
+        demos.episode(2)
+    bad = DemoEpisode(
+        observations=np.zeros((3, 2)),
+        actions=np.zeros((3, 1)),
+        rewards=np.ones(3),
+        terminations=np.zeros(3, bool),
+        truncations=np.zeros(3, bool),
+    )
+    with pytest.raises(ValueError, match="observations has shape"):
+        Demonstrations.from_episodes([bad], np.zeros(2), np.ones(2))
+    with pytest.raises(ValueError, match="at least one"):
+        Demonstrations.from_episodes([], np.zeros(2), np.ones(2))
+    both = DemoEpisode(
+        observations=np.zeros((2, 2)),
+        actions=np.zeros((1, 1)),
+        rewards=np.ones(1),
+        terminations=np.ones(1, bool),
+        truncations=np.ones(1, bool),
+    )
+    with pytest.raises(ValueError, match="both"):
+        Demonstrations.from_episodes([both], np.zeros(2), np.ones(2))
+    with pytest.raises(TypeError, match="demos"):
+        save_demonstrations("x.npz", {"observations": 1})
