@@ -1,0 +1,51 @@
+"""occmatch: distances between occupancy measures (sets of state-action samples).
+
+The metric tier (a scalar per call): :func:`sinkhorn_distance` (the paper's
+metric), :func:`sinkhorn_distances` (many pairs in one batched solve),
+:func:`sinkhorn_divergence` (debiased) and :func:`sinkhorn_rewards` (the SIL
+reward proxy). The solver tier: :func:`sinkhorn` and :func:`sinkhorn_batch` on
+cost matrices, returning frozen results with plans, potentials and convergence
+information. ``import occmatch`` imports neither torch nor POT.
+"""
+
+from occmatch._arrays import as_samples
+from occmatch.costs import (
+    LearnedCosineCost,
+    cosine_cost,
+    euclidean_cost,
+    sqeuclidean_cost,
+)
+from occmatch.sinkhorn import (
+    sinkhorn_distance,
+    sinkhorn_distances,
+    sinkhorn_divergence,
+    sinkhorn_rewards,
+    transport_rewards,
+)
+from occmatch.solver import (
+    ConvergenceWarning,
+    SinkhornBatchResult,
+    SinkhornResult,
+    sinkhorn,
+    sinkhorn_batch,
+)
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "ConvergenceWarning",
+    "LearnedCosineCost",
+    "SinkhornBatchResult",
+    "SinkhornResult",
+    "as_samples",
+    "cosine_cost",
+    "euclidean_cost",
+    "sinkhorn",
+    "sinkhorn_batch",
+    "sinkhorn_distance",
+    "sinkhorn_distances",
+    "sinkhorn_divergence",
+    "sinkhorn_rewards",
+    "sqeuclidean_cost",
+    "transport_rewards",
+]

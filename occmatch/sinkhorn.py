@@ -1,0 +1,327 @@
+r"""Sinkhorn distances between sample sets: the metric-user tier.
+
+Each function reads as the pipeline *validate -> cost matrix -> solve -> value*.
+Samples come first (expert, then learner), options are keyword-only, and the
+result keeps the input's array type, dtype and device. Plans are
+(n_expert, n_learner), following the argument order.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from occmatch._arrays import as_samples, backend_of, check_reg, check_sequence, is_tensor
+from occmatch.costs import cost_matrix
+from occmatch.solver import sinkhorn, sinkhorn_batch
+
+__all__ = [
+    "sinkhorn_distance",
+    "sinkhorn_distances",
+    "sinkhorn_divergence",
+    "sinkhorn_rewards",
+    "transport_rewards",
+]
+
+
+def _pair(expert: Any, learner: Any) -> tuple[Any, Any]:
+    x = as_samples(expert, "expert")
+    y = as_samples(learner, "learner")
+    backend_of(x, y)
+    if x.shape[1] != y.shape[1]:
+        raise ValueError(
+            f"expert and learner must have the same feature dimension, got shapes "
+            f"{tuple(x.shape)} and {tuple(y.shape)}"
+        )
+    if is_tensor(x) and x.dtype != y.dtype:
+        y = y.to(x.dtype)
+    return x, y
+
+
+def sinkhorn_distance(
+    expert: Any,
+    learner: Any,
+    *,
+    cost: Any = "cosine",
+    reg: float = 0.01,
+    expert_weights: Any = None,
+    learner_weights: Any = None,
+    max_iter: int = 100_000,
+    tol: float = 1e-9,
+) -> Any:
+    r"""Sinkhorn distance between expert and learner samples (the paper's metric).
+
+    .. math::
+
+        W_\varepsilon(x, y) = \langle P_\varepsilon, C \rangle
+        = \sum_{i,j} P_{ij}\, c(x_i, y_j),
+
+    the transport cost of the entropic plan :math:`P_\varepsilon` (see
+    :func:`occmatch.sinkhorn`): not the regularised objective and not debiased
+    (use :func:`sinkhorn_divergence` for that). The defaults reproduce the
+    metric of Sinkhorn Imitation Learning: cosine cost, ``reg=0.01`` in POT's
+    convention (kernel :math:`e^{-C/0.01}`), uniform weights, marginal error
+    at most 1e-9.
+
+    Parameters
+    ----------
+    expert : array_like (n, d), tuple (observations, actions), mapping, or list of episodes
+        Expert samples (see :func:`occmatch.as_samples` for the accepted forms).
+    learner : same forms, (m, d)
+        Learner samples, of the same array type and feature dimension.
+    cost : str or callable, default "cosine"
+        ``"cosine"``, ``"sqeuclidean"``, ``"euclidean"``, or ``cost(x, y) -> (n, m)``
+        such as :class:`occmatch.LearnedCosineCost`.
+    reg : float, default 0.01
+        Entropic regularisation (POT's convention).
+    expert_weights, learner_weights : None or array_like, shapes (n,) and (m,)
+        Sample weights (nonnegative, summing to 1); None means uniform.
+    max_iter : int, default 100000
+    tol : float, default 1e-9
+        Stop when both marginal errors are at most ``tol`` (L2 norm).
+
+    Returns
+    -------
+    distance : numpy scalar or 0-d torch.Tensor
+        :math:`\langle P, C\rangle`, in the input's dtype (and device). With torch
+        inputs the gradient flows through the cost (inputs and any learned
+        embedding) with the plan held fixed.
+
+    Warns
+    -----
+    ConvergenceWarning
+        When ``max_iter`` is reached first.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> rng = np.random.default_rng(0)
+    >>> expert, learner = rng.normal(size=(50, 14)), rng.normal(size=(200, 14))
+    >>> d = sinkhorn_distance(expert, learner)
+    >>> bool(0.0 <= d <= 2.0)
+    True
+    >>> float(sinkhorn_distance(expert, expert)) < 1e-3
+    True
+    """
+    x, y = _pair(expert, learner)
+    C = cost_matrix(cost, x, y)
+    res = sinkhorn(expert_weights, learner_weights, C, reg=reg, max_iter=max_iter, tol=tol)
+    return res.value
+
+
+def sinkhorn_distances(
+    experts: Any,
+    learners: Any,
+    *,
+    cost: Any = "cosine",
+    reg: float = 0.01,
+    expert_weights: Any = None,
+    learner_weights: Any = None,
+    max_iter: int = 100_000,
+    tol: float = 1e-9,
+) -> Any:
+    r"""Sinkhorn distances of many (expert, learner) pairs in one batched solve.
+
+    Pair ``k`` compares ``experts[k]`` with ``learners[k]``; sizes may differ
+    between pairs. The pairs are solved together (see :func:`occmatch.sinkhorn_batch`),
+    each leaving the batch once converged, and each value equals
+    :func:`sinkhorn_distance` on that pair alone (to the tolerance).
+
+    Parameters
+    ----------
+    experts : list of B sample sets
+        Each as accepted by :func:`sinkhorn_distance` (an array, an
+        (observations, actions) tuple, ...). The same set may appear in several pairs.
+    learners : list of B sample sets
+    cost, reg, max_iter, tol
+        As in :func:`sinkhorn_distance`.
+    expert_weights, learner_weights : None or list of B weight vectors
+        Per-pair weights; None (or None entries) means uniform.
+
+    Returns
+    -------
+    distances : numpy.ndarray or torch.Tensor, shape (B,)
+        :math:`\langle P_k, C_k \rangle` for each pair, in the inputs' dtype; with
+        torch the gradient flows through the costs with the plans held fixed.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> rng = np.random.default_rng(0)
+    >>> experts = [rng.normal(size=(50, 4)) for _ in range(3)]
+    >>> learners = [rng.normal(size=(n, 4)) for n in (10, 100, 1000)]
+    >>> sinkhorn_distances(experts, learners).shape
+    (3,)
+    """
+    experts = check_sequence(experts, "experts")
+    learners = check_sequence(learners, "learners")
+    if len(experts) != len(learners):
+        raise ValueError(
+            f"experts and learners must pair up one to one, got {len(experts)} experts "
+            f"and {len(learners)} learners"
+        )
+    costs = []
+    for k, (e, l) in enumerate(zip(experts, learners, strict=True)):
+        try:
+            x, y = _pair(e, l)
+        except (ValueError, TypeError) as exc:
+            raise type(exc)(f"pair {k}: {exc}") from None
+        costs.append(cost_matrix(cost, x, y))
+    backend_of(*costs)
+    res = sinkhorn_batch(
+        costs, reg=reg, a=expert_weights, b=learner_weights, max_iter=max_iter, tol=tol
+    )
+    return res.values
+
+
+def sinkhorn_divergence(
+    expert: Any,
+    learner: Any,
+    *,
+    cost: Any = "cosine",
+    reg: float = 0.01,
+    expert_weights: Any = None,
+    learner_weights: Any = None,
+    max_iter: int = 100_000,
+    tol: float = 1e-9,
+) -> Any:
+    r"""Debiased Sinkhorn divergence (Genevay et al. 2018; Feydy et al. 2019).
+
+    .. math::
+
+        S_\varepsilon(x, y) = \mathrm{OT}_\varepsilon(x, y)
+            - \tfrac12 \mathrm{OT}_\varepsilon(x, x) - \tfrac12 \mathrm{OT}_\varepsilon(y, y),
+
+    where :math:`\mathrm{OT}_\varepsilon = \langle P, C\rangle + \varepsilon
+    \mathrm{KL}(P \| a b^\top)` is the regularised objective. It is 0 for a set
+    against itself, and nonnegative for costs whose Gibbs kernel is positive
+    definite (such as ``"sqeuclidean"`` and ``"euclidean"``).
+
+    Parameters
+    ----------
+    expert, learner, cost, reg, expert_weights, learner_weights, max_iter, tol
+        As in :func:`sinkhorn_distance`.
+
+    Returns
+    -------
+    divergence : numpy scalar or 0-d torch.Tensor
+        :math:`S_\varepsilon`, in the input's dtype (with the envelope gradient for torch).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> x = np.random.default_rng(0).normal(size=(30, 3))
+    >>> abs(float(sinkhorn_divergence(x, x, cost="sqeuclidean", reg=0.1))) < 1e-8
+    True
+    """
+    x, y = _pair(expert, learner)
+    costs = [cost_matrix(cost, x, y), cost_matrix(cost, x, x), cost_matrix(cost, y, y)]
+    res = sinkhorn_batch(
+        costs,
+        reg=reg,
+        a=[expert_weights, expert_weights, learner_weights],
+        b=[learner_weights, expert_weights, learner_weights],
+        max_iter=max_iter,
+        tol=tol,
+    )
+    o = res.objectives
+    return o[0] - 0.5 * o[1] - 0.5 * o[2]
+
+
+def transport_rewards(plan: Any, C: Any, *, shaped: bool = False) -> Any:
+    r"""Per-learner-sample reward proxy from a plan and its cost matrix.
+
+    The reward of learner sample :math:`j` is minus its transported cost
+    (equation 8 of the paper),
+
+    .. math:: r_j = -c_j, \qquad c_j = \sum_i P_{ij} C_{ij},
+
+    so that the rewards sum to minus the Sinkhorn distance. With ``shaped=True``
+    it is the paper's shaped form :math:`r_j = 2 (2 b_j - c_j)` where
+    :math:`b_j = \sum_i P_{ij}` is the sample's weight (``1/L`` for an episode of
+    ``L`` uniform samples, giving :math:`2(2/L - c_j)`); for costs in [0, 2] each
+    reward lies in :math:`[0, 4 b_j]` and the rewards sum to :math:`4 - 2 W`.
+
+    Parameters
+    ----------
+    plan : array, shape (n_expert, n_learner)
+    C : array, shape (n_expert, n_learner)
+    shaped : bool, default False
+
+    Returns
+    -------
+    rewards : array, shape (n_learner,)
+        Of the plan's type; no gradient flows (rewards are data for the policy step).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> P = np.array([[0.25, 0.25], [0.25, 0.25]])
+    >>> C = np.array([[1.0, 2.0], [1.0, 2.0]])
+    >>> transport_rewards(P, C)
+    array([-0.5, -1. ])
+    >>> transport_rewards(P, C, shaped=True)
+    array([1., 0.])
+    """
+    if tuple(plan.shape) != tuple(C.shape) or len(plan.shape) != 2:
+        raise ValueError(
+            f"plan and C must be matrices of the same shape, got {tuple(plan.shape)} "
+            f"and {tuple(C.shape)}"
+        )
+    backend_of(plan, C)
+    if is_tensor(plan):
+        plan, C = plan.detach(), C.detach().to(plan.dtype)
+        transported = (plan * C).sum(dim=0)
+        weights = plan.sum(dim=0)
+    else:
+        transported = np.einsum("ij,ij->j", plan, C)
+        weights = plan.sum(axis=0)
+    if shaped:
+        return 2.0 * (2.0 * weights - transported)
+    return -transported
+
+
+def sinkhorn_rewards(
+    expert: Any,
+    learner: Any,
+    *,
+    cost: Any = "cosine",
+    reg: float = 0.01,
+    shaped: bool = False,
+    expert_weights: Any = None,
+    learner_weights: Any = None,
+    max_iter: int = 100_000,
+    tol: float = 1e-9,
+) -> Any:
+    r"""The SIL reward proxy of every learner sample against an expert set.
+
+    Solves the entropic plan between ``expert`` and ``learner`` and returns
+    :func:`transport_rewards` of it: :math:`-\sum_i P_{ij} C_{ij}` per learner
+    sample, or the shaped :math:`2(2 b_j - c_j)` with ``shaped=True``.
+
+    Parameters
+    ----------
+    expert, learner, cost, reg, expert_weights, learner_weights, max_iter, tol
+        As in :func:`sinkhorn_distance`.
+    shaped : bool, default False
+
+    Returns
+    -------
+    rewards : array, shape (n_learner,)
+        In the learner's array type and dtype, without gradient.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> rng = np.random.default_rng(0)
+    >>> expert, learner = rng.normal(size=(50, 5)), rng.normal(size=(40, 5))
+    >>> r = sinkhorn_rewards(expert, learner)
+    >>> r.shape, bool(np.isclose(-r.sum(), sinkhorn_distance(expert, learner)))
+    ((40,), True)
+    """
+    check_reg(reg)
+    x, y = _pair(expert, learner)
+    C = cost_matrix(cost, x, y)
+    res = sinkhorn(expert_weights, learner_weights, C, reg=reg, max_iter=max_iter, tol=tol)
+    return transport_rewards(res.plan, C, shaped=shaped)

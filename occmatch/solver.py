@@ -1,0 +1,733 @@
+r"""Entropic optimal transport solver (Sinkhorn), single and batched.
+
+The problem solved, for weights :math:`a \in \Delta^n`, :math:`b \in \Delta^m`, a
+cost :math:`C \in \mathbb{R}^{n \times m}` and regularisation :math:`\varepsilon`:
+
+.. math::
+
+    P^\star = \arg\min_{P 1 = a,\ P^\top 1 = b} \langle P, C \rangle
+              + \varepsilon\, \mathrm{KL}(P \,\|\, a b^\top),
+
+whose solution is :math:`P^\star_{ij} = a_i b_j \exp((f_i + g_j - C_{ij})/\varepsilon)`.
+This is the plan of POT's ``ot.sinkhorn`` with ``reg = eps`` (kernel
+:math:`\exp(-C/\varepsilon)`); the KL form only shifts the objective by a constant.
+
+The iteration is Sinkhorn-Knopp on a stabilised kernel (scalings absorbed into
+log-domain potentials, Schmitzer 2019), so it is exact in float64 at any
+``reg``; with epsilon-scaling (a geometric schedule of ``reg`` from the cost's
+scale down to the target, each stage warm-starting the next) and adaptive
+over-relaxation (Thibault et al. 2021) it needs far fewer iterations than plain
+Sinkhorn at small ``reg``. Convergence is declared when the L2 norms of both
+marginal errors of the returned plan are at most ``tol`` (POT checks one
+marginal with the same norm, so this stop rule is at least as tight).
+
+A batch of problems of different sizes is solved together, padded; a problem
+leaves the batch as soon as it has converged, so the batch runs at the speed of
+its problems, not of its slowest one.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from occmatch import _kernels as kern
+from occmatch._arrays import (
+    backend_of,
+    check_reg,
+    check_weights,
+    from_float64,
+    is_tensor,
+    to_float64,
+)
+
+__all__ = [
+    "ConvergenceWarning",
+    "SinkhornBatchResult",
+    "SinkhornResult",
+    "sinkhorn",
+    "sinkhorn_batch",
+]
+
+#: Scalings whose log exceeds this are absorbed into the potentials.
+_ABSORB_LOG = 50.0
+#: Bytes of one padded kernel chunk of the batched solver.
+_CHUNK_BYTES = 64 * 2**20
+#: Epsilon-scaling is on by default when the cost's range exceeds this many regs.
+_AUTO_SCALING_RATIO = 1000.0
+#: Newton polishing starts when the marginal error falls below this (times 1/sqrt(n)).
+_NEWTON_START = 1e-3
+#: Newton polishing is used while the smaller side has at most this many points.
+_NEWTON_MAX_SIDE = 256
+#: Plain iterations after a Newton step that made the error grow.
+_NEWTON_COOLDOWN = 10
+#: Cap of the over-relaxation parameter.
+_OMEGA_MAX = 1.9
+
+
+class ConvergenceWarning(UserWarning):
+    """Sinkhorn stopped at ``max_iter`` before its marginal error reached ``tol``."""
+
+
+@dataclass(frozen=True)
+class SinkhornResult:
+    """The outcome of one Sinkhorn solve. Arrays have the cost matrix's type.
+
+    Attributes
+    ----------
+    value : scalar (numpy scalar or 0-d tensor)
+        The transport cost :math:`\\langle P, C \\rangle` of the entropic plan:
+        the paper's "Sinkhorn distance". With a torch cost that requires
+        gradients, its gradient flows through ``C`` with ``P`` held fixed.
+    objective : scalar
+        The regularised objective
+        :math:`\\langle P, C \\rangle + \\varepsilon \\mathrm{KL}(P \\| a b^\\top)`,
+        whose gradient with respect to ``C`` is exactly ``P`` (envelope theorem).
+    plan : array, shape (n, m)
+        The entropic transport plan :math:`P`; rows follow ``a`` (first argument,
+        the expert), columns follow ``b`` (the learner).
+    f : array, shape (n,)
+        Dual potential of the rows: :math:`P_{ij} = a_i b_j e^{(f_i+g_j-C_{ij})/\\varepsilon}`.
+        Zero-weight rows get the c-transform value.
+    g : array, shape (m,)
+        Dual potential of the columns.
+    n_iter : int
+        Sinkhorn iterations run (all epsilon-scaling stages included).
+    converged : bool
+        Whether ``error <= tol`` was reached within ``max_iter``.
+    error : float
+        The larger of the L2 norms of the plan's two marginal errors,
+        :math:`\\max(\\|P 1 - a\\|_2, \\|P^\\top 1 - b\\|_2)`.
+    """
+
+    value: Any
+    objective: Any
+    plan: Any
+    f: Any
+    g: Any
+    n_iter: int
+    converged: bool
+    error: float
+
+
+@dataclass(frozen=True)
+class SinkhornBatchResult:
+    """The outcome of a batched Sinkhorn solve over ``B`` problems.
+
+    Attributes
+    ----------
+    values : array, shape (B,)
+        :math:`\\langle P_k, C_k \\rangle` for each problem (the Sinkhorn distances).
+    objectives : array, shape (B,)
+        The regularised objectives (see :class:`SinkhornResult`).
+    plans : tuple of B arrays, shapes (n_k, m_k)
+    f : tuple of B arrays, shapes (n_k,)
+    g : tuple of B arrays, shapes (m_k,)
+    n_iter : numpy.ndarray of int, shape (B,)
+    converged : numpy.ndarray of bool, shape (B,)
+    errors : numpy.ndarray of float, shape (B,)
+        Marginal errors as in :class:`SinkhornResult`.
+
+    Indexing a batch result, ``result[k]``, gives problem ``k`` as a
+    :class:`SinkhornResult`.
+    """
+
+    values: Any
+    objectives: Any
+    plans: tuple
+    f: tuple
+    g: tuple
+    n_iter: np.ndarray
+    converged: np.ndarray
+    errors: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.plans)
+
+    def __getitem__(self, k: int) -> SinkhornResult:
+        return SinkhornResult(
+            value=self.values[k],
+            objective=self.objectives[k],
+            plan=self.plans[k],
+            f=self.f[k],
+            g=self.g[k],
+            n_iter=int(self.n_iter[k]),
+            converged=bool(self.converged[k]),
+            error=float(self.errors[k]),
+        )
+
+
+def _check_int(x: Any, name: str, minimum: int) -> int:
+    if isinstance(x, bool) or not isinstance(x, (int, np.integer)):
+        raise TypeError(f"{name} must be an integer, got {x!r}")
+    if x < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {x}")
+    return int(x)
+
+
+def _check_tol(tol: Any) -> float:
+    if isinstance(tol, bool) or not isinstance(tol, (int, float, np.floating)):
+        raise TypeError(f"tol must be a positive number, got {tol!r}")
+    if not (np.isfinite(tol) and tol > 0):
+        raise ValueError(f"tol must be a positive finite number, got {tol}")
+    return float(tol)
+
+
+def _check_cost_matrix(C: Any, name: str) -> Any:
+    if not (is_tensor(C) or isinstance(C, np.ndarray)):
+        C = np.asarray(C, dtype=np.float64)
+    if C.ndim != 2:
+        raise ValueError(f"{name} must be a 2-D matrix (n, m), got shape {tuple(C.shape)}")
+    if C.shape[0] == 0 or C.shape[1] == 0:
+        raise ValueError(f"{name} is empty (shape {tuple(C.shape)})")
+    C64 = to_float64(C)
+    if not np.isfinite(C64).all():
+        raise ValueError(f"{name} contains non-finite entries (NaN or inf)")
+    return C64
+
+
+class _Solved:
+    """Float64 numpy outcome of one problem (internal)."""
+
+    __slots__ = ("converged", "error", "f", "g", "n_iter", "objective", "plan", "value")
+
+
+def _solve(
+    costs: list[np.ndarray],
+    a_list: list[np.ndarray],
+    b_list: list[np.ndarray],
+    reg: float,
+    max_iter: int,
+    tol: float,
+    eps_scaling: bool | None,
+    overrelax: bool,
+) -> list[_Solved]:
+    """Solve float64 problems, chunked by padded size; returns one _Solved each.
+
+    Problems with more rows than columns are solved transposed, so that the
+    Newton polish always works on the smaller side.
+    """
+    flip = [c.shape[0] > c.shape[1] for c in costs]
+    costs = [c.T if t else c for c, t in zip(costs, flip, strict=True)]
+    a_list, b_list = (
+        [b if t else a for a, b, t in zip(a_list, b_list, flip, strict=True)],
+        [a if t else b for a, b, t in zip(a_list, b_list, flip, strict=True)],
+    )
+    order = sorted(range(len(costs)), key=lambda k: costs[k].size, reverse=True)
+    out: list[_Solved | None] = [None] * len(costs)
+    start = 0
+    while start < len(order):
+        n_max, m_max = costs[order[start]].shape
+        stop = start + 1
+        while stop < len(order):
+            n_k, m_k = costs[order[stop]].shape
+            n_new, m_new = max(n_max, n_k), max(m_max, m_k)
+            if (stop - start + 1) * n_new * m_new * 8 > _CHUNK_BYTES:
+                break
+            n_max, m_max, stop = n_new, m_new, stop + 1
+        idx = order[start:stop]
+        solved = _solve_chunk(
+            [costs[k] for k in idx],
+            [a_list[k] for k in idx],
+            [b_list[k] for k in idx],
+            reg,
+            max_iter,
+            tol,
+            eps_scaling,
+            overrelax,
+        )
+        for k, s in zip(idx, solved, strict=True):
+            if flip[k]:
+                s.plan, s.f, s.g = s.plan.T, s.g, s.f
+            out[k] = s
+        start = stop
+    return out  # type: ignore[return-value]
+
+
+def _eps_schedule(costs: list[np.ndarray], reg: float, eps_scaling: bool | None) -> list[float]:
+    spread = max(float(c.max() - c.min()) for c in costs)
+    if eps_scaling is None:
+        eps_scaling = spread > _AUTO_SCALING_RATIO * reg
+    if not eps_scaling:
+        return [reg]
+    schedule = [reg]
+    while schedule[-1] * 4.0 < spread:
+        schedule.append(schedule[-1] * 4.0)
+    return schedule[::-1]
+
+
+def _solve_chunk(
+    costs: list[np.ndarray],
+    a_list: list[np.ndarray],
+    b_list: list[np.ndarray],
+    reg: float,
+    max_iter: int,
+    tol: float,
+    eps_scaling: bool | None,
+    overrelax: bool,
+) -> list[_Solved]:
+    B = len(costs)
+    sizes = np.array([c.shape for c in costs])
+    n, m = sizes.max(axis=0)
+    C = np.zeros((B, n, m))
+    a = np.zeros((B, n))
+    b = np.zeros((B, m))
+    for k, (c, ak, bk) in enumerate(zip(costs, a_list, b_list, strict=True)):
+        C[k, : c.shape[0], : c.shape[1]] = c
+        a[k, : ak.shape[0]] = ak
+        b[k, : bk.shape[0]] = bk
+    row_ok, col_ok = a > 0, b > 0
+    mask = row_ok[:, :, None] & col_ok[:, None, :]
+    F, G = kern.initial_potentials(C, mask)
+    schedule = _eps_schedule(costs, reg, eps_scaling)
+    newton_ok = n <= _NEWTON_MAX_SIDE
+    out: list[_Solved | None] = [None] * B
+    n_iter = np.zeros(B, dtype=np.int64)
+
+    for stage, eps_s in enumerate(schedule):
+        final = stage == len(schedule) - 1
+        st = _State(C, a, b, mask, row_ok, col_ok, F, G, np.arange(B), eps_s)
+        budget = max_iter if final else max(1, min(max_iter, 30))
+        it_stage = 0
+        while True:
+            st.KTu = kern.kernel_t_times(st.K, st.u)
+            # Marginal errors of the current plan u K v (Kv is from v, unchanged).
+            err = np.maximum(
+                np.linalg.norm(st.u * st.Kv - st.a, axis=1),
+                np.linalg.norm(st.v * st.KTu - st.b, axis=1),
+            )
+            if final:
+                done = (err <= tol) & ~st.recorded
+                capped = (n_iter[st.alive] >= max_iter) & ~st.recorded & ~done
+                if done.any() or capped.any():
+                    _record(done | capped, st, out, err, done, n_iter, sizes)
+                if st.recorded.all():
+                    break
+                if st.recorded.sum() * 8 >= len(st.alive) or it_stage % 16 == 0:
+                    if st.recorded.any():
+                        err = err[st.compact(sizes)]
+            else:
+                if (
+                    (err <= max(tol, 1e-3 * eps_s)).all()
+                    or it_stage >= budget
+                    or (n_iter >= max_iter).any()
+                ):
+                    # Carry the scalings into the potentials for the next stage.
+                    st.absorb(np.ones(len(st.alive), dtype=bool))
+                    C, a, b, mask, row_ok, col_ok, F, G = (
+                        st.C,
+                        st.a,
+                        st.b,
+                        st.mask,
+                        st.row_ok,
+                        st.col_ok,
+                        st.F,
+                        st.G,
+                    )
+                    break
+            st.history.append(err)
+
+            polish = np.zeros(len(st.alive), dtype=bool)
+            if final and newton_ok:
+                polish = _newton_schedule(st, err, n)
+            omega = np.where(polish, 1.0, st.omega)
+            v_new = np.where(st.col_ok, st.b / np.maximum(st.KTu, kern._TINY), 1.0)
+            st.v = _relax(st.v, v_new, omega, st.col_ok)
+            st.Kv = kern.kernel_times(st.K, st.v)
+            u_new = np.where(st.row_ok, st.a / np.maximum(st.Kv, kern._TINY), 1.0)
+            if polish.any():
+                # Newton on the row potentials, the columns being exact (plain v update).
+                u_new[polish] = _newton_scalings(
+                    st.K[polish],
+                    st.u[polish],
+                    st.v[polish],
+                    st.a[polish],
+                    st.b[polish],
+                    st.row_ok[polish],
+                    st.col_ok[polish],
+                )
+            st.u = _relax(st.u, u_new, omega, st.row_ok)
+            n_iter[st.alive[~st.recorded]] += 1
+            it_stage += 1
+            if overrelax and final and len(st.history) > 10 and it_stage % 10 == 0:
+                st.omega = _adapt_omega(st.omega, st.history[-11], st.history[-1])
+            st.absorb_if_large()
+    return out  # type: ignore[return-value]
+
+
+class _State:
+    """The arrays of one epsilon stage of a chunk, compacted as problems finish."""
+
+    def __init__(self, C, a, b, mask, row_ok, col_ok, F, G, alive, eps_s):
+        self.C, self.a, self.b, self.mask = C, a, b, mask
+        self.row_ok, self.col_ok, self.F, self.G = row_ok, col_ok, F, G
+        self.alive = alive
+        B = len(alive)
+        self.eps = np.full(B, eps_s)
+        self.K = kern.stabilised_kernel(C, mask, F, G, self.eps)
+        self.u = np.ones_like(F)
+        self.v = np.ones_like(G)
+        self.Kv = kern.kernel_times(self.K, self.v)
+        self.KTu = None
+        self.omega = np.ones(B)
+        self.history: list[np.ndarray] = []
+        self.recorded = np.zeros(B, dtype=bool)
+        self.cooldown = np.zeros(B, dtype=np.int64)  # iterations before Newton again
+        self.polished = np.zeros(B, dtype=bool)  # the last iteration was a Newton step
+        self.polish_err = np.full(B, np.inf)  # the error before that step
+
+    def absorb(self, which: np.ndarray) -> None:
+        eps = self.eps[which, None]
+        self.F[which] += eps * np.log(self.u[which])
+        self.G[which] += eps * np.log(self.v[which])
+        self.u[which], self.v[which] = 1.0, 1.0
+        self.K[which] = kern.stabilised_kernel(
+            self.C[which], self.mask[which], self.F[which], self.G[which], self.eps[which]
+        )
+        self.Kv[which] = kern.kernel_times(self.K[which], self.v[which])
+
+    def absorb_if_large(self) -> None:
+        big = (np.abs(np.log(self.u)) > _ABSORB_LOG).any(axis=1) | (
+            np.abs(np.log(self.v)) > _ABSORB_LOG
+        ).any(axis=1)
+        if big.any():
+            self.absorb(big)
+
+    def compact(self, sizes: np.ndarray) -> np.ndarray:
+        """Drop the recorded problems and crop the padding; returns the kept mask."""
+        keep = ~self.recorded
+        self.alive = self.alive[keep]
+        n, m = sizes[self.alive].max(axis=0)
+        for name in ("C", "mask", "K"):
+            setattr(self, name, getattr(self, name)[keep, :n, :m])
+        for name in ("a", "row_ok", "F", "u", "Kv"):
+            setattr(self, name, getattr(self, name)[keep, :n])
+        for name in ("b", "col_ok", "G", "v", "KTu"):
+            setattr(self, name, getattr(self, name)[keep, :m])
+        for name in ("eps", "omega", "recorded", "cooldown", "polished", "polish_err"):
+            setattr(self, name, getattr(self, name)[keep])
+        self.history = [h[keep] for h in self.history[-11:]]
+        return keep
+
+
+def _newton_schedule(st: _State, err: np.ndarray, n: int) -> np.ndarray:
+    """Decide which problems take a Newton step now.
+
+    Newton steps run once the error is below ``_NEWTON_START / sqrt(n)``. A step
+    after which the error grew hands the problem back to plain Sinkhorn for
+    ``_NEWTON_COOLDOWN`` iterations (a safeguard against a poor Hessian).
+    """
+    failed = st.polished & (err > st.polish_err)
+    st.cooldown = np.where(failed, _NEWTON_COOLDOWN, np.maximum(st.cooldown - 1, 0))
+    polish = (st.cooldown == 0) & (err <= _NEWTON_START / np.sqrt(n)) & ~st.recorded
+    st.polished = polish
+    st.omega[polish] = 1.0  # Newton needs the exact column update; relaxation ends
+    st.polish_err = np.where(polish, err, np.inf)
+    return polish
+
+
+def _newton_scalings(K, u, v, a, b, row_ok, col_ok) -> np.ndarray:
+    """One Newton step on the semi-dual in the row potentials.
+
+    With the columns exact (``v = b / K^T u``), the row marginals are
+    ``r = u * (K v)`` and the Hessian of the semi-dual, in units of ``1/eps``, is
+    ``M = diag(r) - P diag(1/b) P^T`` (null vector 1). Solving ``M d = a - r``
+    and scaling ``u <- u exp(d)`` converges quadratically near the solution.
+    """
+    P = u[:, :, None] * K * v[:, None, :]
+    r = P.sum(axis=2)
+    Pb = P / np.where(col_ok, b, 1.0)[:, None, :]
+    M = -np.matmul(Pb, np.swapaxes(P, 1, 2))
+    idx = np.arange(M.shape[1])
+    M[:, idx, idx] += np.where(row_ok, r, 1.0)
+    # The null direction 1 is removed by coupling the rows (rhs sums to ~0).
+    M += (np.where(row_ok, r, 0.0).mean(axis=1))[:, None, None] * (
+        row_ok[:, :, None] & row_ok[:, None, :]
+    )
+    rhs = np.where(row_ok, a - r, 0.0)
+    d = np.linalg.solve(M, rhs[:, :, None])[:, :, 0]
+    d = np.clip(d, -_ABSORB_LOG, _ABSORB_LOG)
+    return np.where(row_ok, u * np.exp(d), 1.0)
+
+
+def _relax(x: np.ndarray, x_new: np.ndarray, omega: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """Over-relaxed update ``x^(1-w) x_new^w`` (plain Sinkhorn where ``w == 1``)."""
+    if np.all(omega == 1.0):
+        return x_new
+    w = omega[:, None]
+    with np.errstate(divide="ignore"):
+        out = np.exp((1.0 - w) * np.log(x) + w * np.log(x_new))
+    return np.where(ok, out, 1.0)
+
+
+def _adapt_omega(omega: np.ndarray, err_then: np.ndarray, err_now: np.ndarray) -> np.ndarray:
+    """Adapt the over-relaxation of each problem from its last 10 iterations.
+
+    The observed linear rate ``rho`` of the marginal error under relaxation ``w``
+    gives, through Young's relation for two-block SOR,
+    ``theta = (rho + w - 1)^2 / (rho w^2)``, the rate of plain Sinkhorn; the
+    optimal relaxation for it is ``2 / (1 + sqrt(1 - theta))``. ``w`` only grows
+    this way (capped at 1.9); an error that grew over the window halves ``w - 1``.
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rho = (err_now / err_then) ** 0.1
+    omega = omega.copy()
+    grew = ~(rho < 1.0)
+    omega[grew] = 1.0 + 0.5 * (omega[grew] - 1.0)
+    ok = ~grew & (rho > 0.0)
+    r, w = rho[ok], omega[ok]
+    theta = np.clip((r + w - 1.0) ** 2 / (r * w * w), 0.0, 1.0 - 1e-9)
+    omega[ok] = np.minimum(np.maximum(w, 2.0 / (1.0 + np.sqrt(1.0 - theta))), _OMEGA_MAX)
+    return omega
+
+
+def _record(finished, st: _State, out, err, done, n_iter, sizes) -> None:
+    """Store the outcome of the problems that just finished (in place of st)."""
+    for j in np.flatnonzero(finished):
+        k = st.alive[j]
+        n_k, m_k = sizes[k]
+        uj, vj = st.u[j, :n_k], st.v[j, :m_k]
+        Kj, Cj = st.K[j, :n_k, :m_k], st.C[j, :n_k, :m_k]
+        P = uj[:, None] * Kj * vj[None, :]
+        ej = st.eps[j]
+        aj, bj = st.a[j, :n_k], st.b[j, :m_k]
+        ok_r, ok_c = st.row_ok[j, :n_k], st.col_ok[j, :m_k]
+        with np.errstate(divide="ignore"):
+            f = st.F[j, :n_k] + ej * np.log(uj) - ej * np.log(aj)
+            g = st.G[j, :m_k] + ej * np.log(vj) - ej * np.log(bj)
+        # Zero-weight points: report the soft c-transform of the other potential.
+        if not ok_r.all():
+            f[~ok_r] = _ctransform(Cj[~ok_r], g, bj, ej)
+        if not ok_c.all():
+            g[~ok_c] = _ctransform(Cj[:, ~ok_c].T, f, aj, ej)
+        s = _Solved()
+        s.plan = P
+        s.value = float(np.sum(P * Cj))
+        rows, cols = P.sum(axis=1), P.sum(axis=0)
+        s.objective = float(rows[ok_r] @ f[ok_r] + cols[ok_c] @ g[ok_c] + ej * (1.0 - P.sum()))
+        s.f, s.g = f, g
+        s.n_iter = int(n_iter[k])
+        s.converged = bool(done[j])
+        s.error = float(err[j])
+        out[k] = s
+        st.recorded[j] = True
+
+
+def _ctransform(C_rows: np.ndarray, g: np.ndarray, b: np.ndarray, eps: float) -> np.ndarray:
+    """Soft c-transform ``-eps log sum_j b_j exp((g_j - C_ij)/eps)`` over ``b > 0``."""
+    ok = b > 0
+    z = (g[ok][None, :] - C_rows[:, ok]) / eps + np.log(b[ok])[None, :]
+    zmax = z.max(axis=1, keepdims=True)
+    return -eps * (zmax[:, 0] + np.log(np.exp(z - zmax).sum(axis=1)))
+
+
+def _warn_unconverged(n_bad: int, n_total: int, max_iter: int, tol: float, worst: float) -> None:
+    warnings.warn(
+        f"Sinkhorn did not converge for {n_bad} of {n_total} problem(s) within "
+        f"max_iter={max_iter} (marginal error {worst:.3g} > tol={tol:g}); raise max_iter, "
+        "loosen tol or increase reg. The results are flagged converged=False.",
+        ConvergenceWarning,
+        stacklevel=3,
+    )
+
+
+def _finish(solved: _Solved, like: Any, C_orig: Any) -> SinkhornResult:
+    plan = from_float64(solved.plan, like)
+    if is_tensor(C_orig) and C_orig.requires_grad:
+        # Envelope theorem: d objective / dC = P; value = <P, C> with P fixed.
+        value = (plan.detach() * C_orig).sum()
+        objective = value + (solved.objective - solved.value)
+    else:
+        value = from_float64(np.asarray(solved.value), like)
+        objective = from_float64(np.asarray(solved.objective), like)
+        if not is_tensor(like):
+            value, objective = value[()], objective[()]
+    return SinkhornResult(
+        value=value,
+        objective=objective,
+        plan=plan,
+        f=from_float64(solved.f, like),
+        g=from_float64(solved.g, like),
+        n_iter=solved.n_iter,
+        converged=solved.converged,
+        error=solved.error,
+    )
+
+
+def sinkhorn(
+    a: Any,
+    b: Any,
+    C: Any,
+    *,
+    reg: float,
+    max_iter: int = 100_000,
+    tol: float = 1e-9,
+    eps_scaling: bool | None = None,
+    overrelax: bool = True,
+) -> SinkhornResult:
+    r"""Solve one entropic optimal transport problem on a cost matrix.
+
+    Parameters
+    ----------
+    a : None or array_like, shape (n,)
+        Weights of the rows (the expert samples); nonnegative, summing to 1.
+        None means uniform.
+    b : None or array_like, shape (m,)
+        Weights of the columns (the learner samples). None means uniform.
+    C : numpy.ndarray or torch.Tensor, shape (n, m)
+        Cost matrix. Computation runs in float64 on the CPU whatever its dtype;
+        the result is returned in ``C``'s type, dtype and device.
+    reg : float
+        Entropic regularisation :math:`\varepsilon > 0` in POT's convention
+        (kernel :math:`\exp(-C/\varepsilon)`).
+    max_iter : int, default 100000
+        Cap on Sinkhorn iterations (all epsilon-scaling stages together).
+    tol : float, default 1e-9
+        Stop when both marginal errors of the plan are at most ``tol`` in L2 norm.
+    eps_scaling : bool or None, default None
+        Anneal ``reg`` geometrically (factor 4) from the cost's range down to the
+        target, each stage warm-starting the next. None turns it on when the
+        cost's range exceeds 1000 ``reg``. Changes only the iteration count.
+    overrelax : bool, default True
+        Adaptive over-relaxation of the final stage, then Newton steps on the
+        smaller side's potentials once the error is small (quadratic
+        convergence). Changes only the iteration count.
+
+    Returns
+    -------
+    SinkhornResult
+        ``value`` (:math:`\langle P, C\rangle`), ``objective``, ``plan`` (n, m),
+        potentials ``f`` (n,) and ``g`` (m,), ``n_iter``, ``converged``, ``error``.
+        With a torch ``C`` that requires grad, ``value`` and ``objective`` carry the
+        envelope gradient (``P`` held fixed).
+
+    Warns
+    -----
+    ConvergenceWarning
+        When ``max_iter`` is reached before ``tol``; ``converged`` is then False.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> C = np.array([[0.0, 1.0], [1.0, 0.0]])
+    >>> res = sinkhorn(None, None, C, reg=0.01)
+    >>> res.plan.round(6)
+    array([[0.5, 0. ],
+           [0. , 0.5]])
+    >>> float(res.value) < 1e-12, res.converged
+    (True, True)
+    """
+    backend_of(a, b, C)
+    reg = check_reg(reg)
+    max_iter = _check_int(max_iter, "max_iter", 1)
+    tol = _check_tol(tol)
+    C64 = _check_cost_matrix(C, "C")
+    n, m = C64.shape
+    a64 = check_weights(a, n, "a")
+    b64 = check_weights(b, m, "b")
+    (solved,) = _solve([C64], [a64], [b64], reg, max_iter, tol, eps_scaling, overrelax)
+    if not solved.converged:
+        _warn_unconverged(1, 1, max_iter, tol, solved.error)
+    like = C if (is_tensor(C) or isinstance(C, np.ndarray)) else C64
+    return _finish(solved, like, C)
+
+
+def sinkhorn_batch(
+    costs: Any,
+    *,
+    reg: float,
+    a: Any = None,
+    b: Any = None,
+    max_iter: int = 100_000,
+    tol: float = 1e-9,
+    eps_scaling: bool | None = None,
+    overrelax: bool = True,
+) -> SinkhornBatchResult:
+    r"""Solve many entropic optimal transport problems of different sizes at once.
+
+    The problems are padded into a few dense chunks and iterated together; each
+    problem leaves its chunk as soon as it has converged. The result for every
+    problem equals that of :func:`sinkhorn` on it alone (to the tolerance).
+
+    Parameters
+    ----------
+    costs : sequence of B arrays, shapes (n_k, m_k)
+        Cost matrices, all numpy or all torch.
+    reg : float
+        Entropic regularisation :math:`\varepsilon > 0` (POT's convention).
+    a : None or sequence of B weight vectors (n_k,), optional
+        Row weights per problem (None entries, or None altogether, mean uniform).
+    b : None or sequence of B weight vectors (m_k,), optional
+        Column weights per problem.
+    max_iter, tol, eps_scaling, overrelax
+        As in :func:`sinkhorn`, applied to each problem.
+
+    Returns
+    -------
+    SinkhornBatchResult
+        ``values`` (B,), ``objectives`` (B,), ``plans`` (B arrays (n_k, m_k)),
+        ``f``, ``g``, ``n_iter`` (B,), ``converged`` (B,), ``errors`` (B,).
+        ``values`` and ``objectives`` are numpy arrays of the first cost's dtype,
+        or torch tensors (carrying the envelope gradient where the costs do).
+
+    Warns
+    -----
+    ConvergenceWarning
+        When some problem reaches ``max_iter`` before ``tol``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> rng = np.random.default_rng(0)
+    >>> costs = [rng.random((3, 5)), rng.random((4, 2))]
+    >>> res = sinkhorn_batch(costs, reg=0.1)
+    >>> res.values.shape, [p.shape for p in res.plans], bool(res.converged.all())
+    ((2,), [(3, 5), (4, 2)], True)
+    """
+    from occmatch._arrays import check_sequence
+
+    costs = check_sequence(costs, "costs")
+    backend_of(*costs)
+    reg = check_reg(reg)
+    max_iter = _check_int(max_iter, "max_iter", 1)
+    tol = _check_tol(tol)
+    B = len(costs)
+    a_seq = [None] * B if a is None else check_sequence(a, "a")
+    b_seq = [None] * B if b is None else check_sequence(b, "b")
+    if len(a_seq) != B or len(b_seq) != B:
+        raise ValueError(
+            f"a and b must hold one weight vector per cost matrix ({B}), "
+            f"got {len(a_seq)} and {len(b_seq)}"
+        )
+    C64 = [_check_cost_matrix(c, f"costs[{k}]") for k, c in enumerate(costs)]
+    a64 = [check_weights(w, c.shape[0], f"a[{k}]") for k, (w, c) in enumerate(zip(a_seq, C64))]
+    b64 = [check_weights(w, c.shape[1], f"b[{k}]") for k, (w, c) in enumerate(zip(b_seq, C64))]
+    solved = _solve(C64, a64, b64, reg, max_iter, tol, eps_scaling, overrelax)
+    n_bad = sum(not s.converged for s in solved)
+    if n_bad:
+        _warn_unconverged(n_bad, B, max_iter, tol, max(s.error for s in solved))
+    results = [
+        _finish(s, c if (is_tensor(c) or isinstance(c, np.ndarray)) else c64, c)
+        for s, c, c64 in zip(solved, costs, C64, strict=True)
+    ]
+    if is_tensor(costs[0]):
+        torch = __import__("torch")
+        values = torch.stack([r.value for r in results])
+        objectives = torch.stack([r.objective for r in results])
+    else:
+        dtype = np.asarray(costs[0]).dtype if isinstance(costs[0], np.ndarray) else np.float64
+        values = np.array([r.value for r in results], dtype=dtype)
+        objectives = np.array([r.objective for r in results], dtype=dtype)
+    return SinkhornBatchResult(
+        values=values,
+        objectives=objectives,
+        plans=tuple(r.plan for r in results),
+        f=tuple(r.f for r in results),
+        g=tuple(r.g for r in results),
+        n_iter=np.array([r.n_iter for r in results], dtype=np.int64),
+        converged=np.array([r.converged for r in results], dtype=bool),
+        errors=np.array([r.error for r in results]),
+    )
