@@ -169,12 +169,21 @@ def _check_resume_config(saved: ExpertConfig, cfg: ExpertConfig) -> None:
         raise ValueError("resume config differs from the checkpoint's: " + "; ".join(diffs))
 
 
+def _complete(row: dict) -> bool:
+    """A CSV row is complete when every column is present and the iteration parses."""
+    if any(row.get(k) in (None, "") for k in CSV_FIELDS):
+        return False
+    return row["iteration"].isdigit()
+
+
 def _truncate_csv(path: Path, last_iteration: int) -> None:
     """Keep only CSV rows with iteration <= last_iteration (drop the iteration in flight)."""
     if not path.exists():
         return
     with path.open(newline="") as f:
-        rows = [r for r in csv.DictReader(f) if int(r["iteration"]) <= last_iteration]
+        rows = [
+            r for r in csv.DictReader(f) if _complete(r) and int(r["iteration"]) <= last_iteration
+        ]
     text = ",".join(CSV_FIELDS) + "\n"
     text += "".join(",".join(r[k] for k in CSV_FIELDS) + "\n" for r in rows)
     atomic_write_bytes(path, text.encode())

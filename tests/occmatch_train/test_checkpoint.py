@@ -131,13 +131,15 @@ def test_resume_after_real_sigkill(tmp_path):
     try:
         deadline = time.time() + 120
         while time.time() < deadline:
-            if (killed / "progress.csv").exists() and len(_rows(killed)) >= 3:
+            if (killed / "progress.csv").exists() and len(_rows(killed)) >= 4:
                 break
             time.sleep(0.05)
         os.kill(proc.pid, signal.SIGKILL)
     finally:
         proc.wait()
     assert proc.returncode == -signal.SIGKILL
+    # the CSV row of iteration k is written before checkpoint k, so a fourth row means
+    # checkpoint 2 exists; the kill may have hit any later point
     last = int(load_checkpoint(killed / "checkpoint.pt")["iteration"])
     assert last >= 2
     train_expert(_cfg(killed, last + 2, resume=True, snapshot_every=10))
