@@ -12,7 +12,14 @@ from typing import Any
 
 import numpy as np
 
-from occmatch._arrays import as_samples, backend_of, check_reg, check_sequence, is_tensor
+from occmatch._arrays import (
+    as_samples,
+    backend_of,
+    check_reg,
+    check_sequence,
+    check_weights,
+    is_tensor,
+)
 from occmatch.costs import cost_matrix
 from occmatch.solver import sinkhorn, sinkhorn_batch
 
@@ -37,6 +44,24 @@ def _pair(expert: Any, learner: Any) -> tuple[Any, Any]:
     if is_tensor(x) and x.dtype != y.dtype:
         y = y.to(x.dtype)
     return x, y
+
+
+def _check_pair_weights(x: Any, y: Any, expert_weights: Any, learner_weights: Any, k=None) -> None:
+    """Validate the weights under the caller's names (the solver calls them a and b)."""
+    suffix = "" if k is None else f"[{k}]"
+    check_weights(expert_weights, x.shape[0], f"expert_weights{suffix}")
+    check_weights(learner_weights, y.shape[0], f"learner_weights{suffix}")
+
+
+def _weights_per_pair(weights: Any, n_pairs: int, name: str) -> list:
+    if weights is None:
+        return [None] * n_pairs
+    weights = check_sequence(weights, name)
+    if len(weights) != n_pairs:
+        raise ValueError(
+            f"{name} must hold one weight vector per pair ({n_pairs}), got {len(weights)}"
+        )
+    return weights
 
 
 def sinkhorn_distance(
@@ -105,6 +130,7 @@ def sinkhorn_distance(
     True
     """
     x, y = _pair(expert, learner)
+    _check_pair_weights(x, y, expert_weights, learner_weights)
     C = cost_matrix(cost, x, y)
     res = sinkhorn(expert_weights, learner_weights, C, reg=reg, max_iter=max_iter, tol=tol)
     return res.value
@@ -161,12 +187,15 @@ def sinkhorn_distances(
             f"experts and learners must pair up one to one, got {len(experts)} experts "
             f"and {len(learners)} learners"
         )
+    expert_weights = _weights_per_pair(expert_weights, len(experts), "expert_weights")
+    learner_weights = _weights_per_pair(learner_weights, len(learners), "learner_weights")
     costs = []
     for k, (e, l) in enumerate(zip(experts, learners, strict=True)):
         try:
             x, y = _pair(e, l)
         except (ValueError, TypeError) as exc:
             raise type(exc)(f"pair {k}: {exc}") from None
+        _check_pair_weights(x, y, expert_weights[k], learner_weights[k], k)
         costs.append(cost_matrix(cost, x, y))
     backend_of(*costs)
     res = sinkhorn_batch(
@@ -216,6 +245,7 @@ def sinkhorn_divergence(
     True
     """
     x, y = _pair(expert, learner)
+    _check_pair_weights(x, y, expert_weights, learner_weights)
     costs = [cost_matrix(cost, x, y), cost_matrix(cost, x, x), cost_matrix(cost, y, y)]
     res = sinkhorn_batch(
         costs,
@@ -322,6 +352,7 @@ def sinkhorn_rewards(
     """
     check_reg(reg)
     x, y = _pair(expert, learner)
+    _check_pair_weights(x, y, expert_weights, learner_weights)
     C = cost_matrix(cost, x, y)
     res = sinkhorn(expert_weights, learner_weights, C, reg=reg, max_iter=max_iter, tol=tol)
     return transport_rewards(res.plan, C, shaped=shaped)
