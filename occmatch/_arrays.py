@@ -180,7 +180,9 @@ def as_samples(x: Any, name: str) -> Any:
     TypeError
         Non-numeric data, or numpy and torch mixed.
     """
-    if isinstance(x, list) and x and all(_is_episode_like(e) for e in x):
+    if isinstance(x, list) and not x:
+        raise ValueError(f"{name} holds no samples (an empty list)")
+    if isinstance(x, list) and all(_is_episode_like(e) for e in x):
         parts = [_one_episode(e, f"{name}[{i}]") for i, e in enumerate(x)]
         backend_of(*parts)
         widths = {p.shape[1] for p in parts}
