@@ -467,7 +467,8 @@ def from_minari(
         for e in dataset.iterate_episodes()
     ]
     meta = {"env_id": None, "minari_dataset_id": dataset_id}
-    desc = getattr(dataset.spec, "description", None)
+    storage = getattr(dataset, "storage", None)
+    desc = getattr(storage, "metadata", {}).get("description") if storage is not None else None
     try:
         stored = json.loads(desc) if desc else {}
     except json.JSONDecodeError:

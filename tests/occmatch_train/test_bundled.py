@@ -1,0 +1,54 @@
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from occmatch_train.demos import load_demonstrations
+from occmatch_train.envs import make_env_group
+from occmatch_train.experts import bundled_expert_dir, evaluate_policy, load_expert
+
+
+def test_bundled_hopper_files_are_consistent():
+    root = bundled_expert_dir("Hopper-v5")
+    record = json.loads((root / "expert.json").read_text())
+    assert record["env_id"] == "Hopper-v5"
+    assert record["evaluation"]["episodes"] == 50
+    assert record["evaluation"]["return_mean"] >= 3000
+    expert = load_expert(root)
+    assert expert.env_id == "Hopper-v5" and expert.normalizer.frozen
+    with np.load(root / "normalizer.npz", allow_pickle=False) as f:
+        np.testing.assert_allclose(f["mean"], expert.normalizer.mean)
+        np.testing.assert_allclose(f["std"], expert.normalizer.std)
+    demos = load_demonstrations(root / "demos.npz", env_id="Hopper-v5", obs_dim=11, act_dim=3)
+    assert demos.n_episodes == 32
+    assert np.all(demos.episode_lengths == 1000)
+    np.testing.assert_allclose(demos.obs_mean, expert.normalizer.mean)
+    np.testing.assert_allclose(demos.obs_std, expert.normalizer.std)
+    assert demos.returns.mean() >= 3000
+    total = sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
+    assert total < 4 * 2**20
+    with pytest.raises(ValueError, match="no bundled expert"):
+        bundled_expert_dir("Nope-v0")
+
+
+@pytest.mark.slow
+def test_bundled_hopper_expert_reaches_its_return():
+    torch.set_num_threads(1)
+    expert = load_expert(bundled_expert_dir("Hopper-v5"))
+    envs = make_env_group("Hopper-v5", 4)
+    batch = evaluate_policy(envs, expert.policy, expert.normalizer, 4, seed=2024)
+    assert batch.returns.min() >= 3000
+    assert np.all(batch.lengths == 1000)
+
+
+def test_bundled_demos_reproduce_expert_actions():
+    root = bundled_expert_dir("Hopper-v5")
+    expert = load_expert(root)
+    demos = load_demonstrations(root / "demos.npz")
+    ep = demos.episode(0)
+    with torch.no_grad():
+        obs = torch.from_numpy(expert.normalizer.normalize(ep.observations[:-1]))
+        mean, _ = expert.policy(obs)
+    # actions are the deterministic policy mean (observations were stored as float32)
+    np.testing.assert_allclose(mean.numpy(), ep.actions, atol=2e-3)
