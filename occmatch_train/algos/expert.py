@@ -34,6 +34,7 @@ from ..cli import config_from_json, config_to_json, register_command
 from ..envs import RunningNormalizer, make_env_group
 from ..experts import EXPERT_FORMAT, evaluate_policy
 from ..policies import GaussianPolicy, ValueFunction
+from ..rewards import EnvironmentReward, check_rewards
 from ..rollout import collect_episodes, episode_seed
 from ..trpo import TRPOConfig, make_value_optimizer, trpo_update
 
@@ -232,6 +233,7 @@ def train_expert(cfg: ExpertConfig) -> dict:
     atomic_write_bytes(run_dir / "config.json", (config_to_json(cfg) + "\n").encode())
 
     trpo_cfg = cfg.trpo()
+    reward_model = EnvironmentReward()
     bar = None
     if cfg.progress:
         from tqdm import tqdm
@@ -249,7 +251,8 @@ def train_expert(cfg: ExpertConfig) -> dict:
             generator=gen,
         )
         t1 = time.perf_counter()
-        stats = trpo_update(policy, value_fn, batch, batch.rewards, trpo_cfg, v_opt, gen)
+        rewards = check_rewards(batch, reward_model.rewards(batch))
+        stats = trpo_update(policy, value_fn, batch, rewards, trpo_cfg, v_opt, gen)
         t2 = time.perf_counter()
         steps += batch.n_steps
         wall += t2 - t0

@@ -59,7 +59,8 @@ def test_normaliser_bad_input():
 
 
 @pytest.mark.parametrize("env_id", MUJOCO_ENVS)
-def test_mujoco_env_groups(env_id):
+def test_mujoco_env_groups(env_id, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes MUJOCO_LOG.TXT warnings into the cwd
     envs = make_env_group(env_id, 2)
     assert envs.num_envs == 2 and envs.max_episode_steps == 1000
     obs = envs.reset(0, seed=0)

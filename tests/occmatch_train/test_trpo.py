@@ -238,3 +238,17 @@ def test_trpo_improves_return_on_toy_task(vf_method):
     assert returns[0] < -25
     assert final.returns.mean() > -3.0
     assert np.mean(returns[-3:]) > returns[0] + 15
+
+
+def test_reward_model_interface():
+    from occmatch_train.rewards import EnvironmentReward, RewardModel, check_rewards
+
+    envs, policy, _, norm = _toy_setup()
+    batch = collect_episodes(envs, policy, norm, episodes=3, seed=0, max_episode_steps=16)
+    model = EnvironmentReward()
+    assert isinstance(model, RewardModel) and model.update(None, batch) == {}
+    np.testing.assert_array_equal(check_rewards(batch, model.rewards(batch)), batch.rewards)
+    with pytest.raises(ValueError, match="shape"):
+        check_rewards(batch, batch.rewards[:-1])
+    with pytest.raises(ValueError, match="non-finite"):
+        check_rewards(batch, np.full(batch.n_steps, np.inf))
