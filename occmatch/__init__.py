@@ -3,7 +3,7 @@
 The metric tier (a scalar per call): :func:`sinkhorn_distance` (the paper's
 metric), :func:`sinkhorn_distances` (many pairs in one batched solve),
 :func:`sinkhorn_divergence` (debiased) and :func:`sinkhorn_rewards` (the SIL
-reward proxy). The solver tier: :func:`sinkhorn` and :func:`sinkhorn_batch` on
+reward proxy), :func:`wasserstein_distance` (exact optimal transport). The solver tier: :func:`sinkhorn` and :func:`sinkhorn_batch` on
 cost matrices, returning frozen results with plans, potentials and convergence
 information. ``import occmatch`` imports neither torch nor POT.
 """
@@ -29,6 +29,7 @@ from occmatch.solver import (
     sinkhorn,
     sinkhorn_batch,
 )
+from occmatch.wasserstein import wasserstein_distance
 
 __version__ = "0.1.0"
 
@@ -48,4 +49,5 @@ __all__ = [
     "sinkhorn_rewards",
     "sqeuclidean_cost",
     "transport_rewards",
+    "wasserstein_distance",
 ]
