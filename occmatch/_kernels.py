@@ -1,10 +1,11 @@
 """Kernel operations of the Sinkhorn solver, kept in one place.
 
-The solver works on a batch of padded problems: costs ``C`` of shape (B, n, m),
-a validity mask for each entry, and absorbed potentials ``F`` (B, n) and ``G``
-(B, m) in cost units. The stabilised kernel is
+The solver works on a batch of padded problems: kernels of shape (B, n, m),
+zero on padding and on the rows and columns of zero-weight points, built from
+each problem's cost ``C`` and absorbed potentials ``F`` (n,) and ``G`` (m,) in
+cost units. The stabilised kernel is
 
-    K_ij = exp((F_i + G_j - C_ij) / eps)        (0 outside the mask),
+    K_ij = exp((F_i + G_j - C_ij) / eps),
 
 so that the plan is ``u_i K_ij v_j`` with scalings ``u`` and ``v`` that stay near
 one; whenever they drift too far they are absorbed into ``F`` and ``G`` and the
@@ -26,17 +27,25 @@ _TINY = 1e-300
 
 
 def stabilised_kernel(
-    C: np.ndarray, mask: np.ndarray, F: np.ndarray, G: np.ndarray, eps: np.ndarray
+    C: np.ndarray,
+    F: np.ndarray,
+    G: np.ndarray,
+    eps: float,
+    row_ok: np.ndarray,
+    col_ok: np.ndarray,
 ) -> np.ndarray:
-    """Return ``exp((F_i + G_j - C_ij) / eps)`` (B, n, m), zero off the mask.
+    """Return one problem's kernel ``exp((F_i + G_j - C_ij) / eps)`` (n, m).
 
-    ``eps`` has shape (B,), one regularisation per problem.
+    Rows and columns of zero-weight points (``row_ok``/``col_ok`` False) are 0.
     """
-    z = F[:, :, None] + G[:, None, :]
+    z = F[:, None] + G[None, :]
     z -= C
-    z /= eps[:, None, None]
-    z[~mask] = -np.inf
+    z *= 1.0 / eps
     z[z < -_EXP_FLOOR] = -np.inf
+    if not row_ok.all():
+        z[~row_ok] = -np.inf
+    if not col_ok.all():
+        z[:, ~col_ok] = -np.inf
     np.exp(z, out=z)
     return z
 
@@ -56,16 +65,14 @@ def plan_from_scalings(K: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarra
     return u[:, :, None] * K * v[:, None, :]
 
 
-def initial_potentials(C: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def initial_potentials(C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Potentials with ``F_i + G_j <= C_ij`` and equality in every row and column.
 
+    ``C`` is one problem's cost restricted to its positive-weight points.
     ``F_i = min_j C_ij`` and ``G_j = min_i (C_ij - F_i)``: the kernel built from
-    them has entries in (0, 1] with a 1 in every valid row and column, so no row
-    or column underflows to zero however large the costs are.
+    them has entries in (0, 1] with a 1 in every row and column, so no row or
+    column underflows to zero however large the costs are.
     """
-    big = np.where(mask, C, np.inf)
-    F = big.min(axis=2)
-    F[~np.isfinite(F)] = 0.0
-    G = (big - F[:, :, None]).min(axis=1)
-    G[~np.isfinite(G)] = 0.0
+    F = C.min(axis=1)
+    G = (C - F[:, None]).min(axis=0)
     return F, G

@@ -59,9 +59,11 @@ _CHUNK_BYTES = 64 * 2**20
 #: Epsilon-scaling is on by default when the cost's range exceeds this many regs.
 _AUTO_SCALING_RATIO = 1000.0
 #: Newton polishing starts when the marginal error falls below this (times 1/sqrt(n)).
-_NEWTON_START = 1e-3
+_NEWTON_START = 1e-2
 #: Newton polishing is used while the smaller side has at most this many points.
 _NEWTON_MAX_SIDE = 256
+#: A reused (chord) Hessian is kept while each step shrinks the error by this factor.
+_CHORD_GAIN = 0.25
 #: Plain iterations after a Newton step that made the error grow.
 _NEWTON_COOLDOWN = 10
 #: Cap of the over-relaxation parameter.
@@ -272,16 +274,20 @@ def _solve_chunk(
     B = len(costs)
     sizes = np.array([c.shape for c in costs])
     n, m = sizes.max(axis=0)
-    C = np.zeros((B, n, m))
     a = np.zeros((B, n))
     b = np.zeros((B, m))
+    F = np.zeros((B, n))
+    G = np.zeros((B, m))
     for k, (c, ak, bk) in enumerate(zip(costs, a_list, b_list, strict=True)):
-        C[k, : c.shape[0], : c.shape[1]] = c
-        a[k, : ak.shape[0]] = ak
-        b[k, : bk.shape[0]] = bk
+        n_k, m_k = c.shape
+        a[k, :n_k], b[k, :m_k] = ak, bk
+        ok_r, ok_c = ak > 0, bk > 0
+        if ok_r.all() and ok_c.all():
+            F[k, :n_k], G[k, :m_k] = kern.initial_potentials(c)
+        else:
+            F_k, G_k = kern.initial_potentials(c[np.ix_(ok_r, ok_c)])
+            F[k, np.flatnonzero(ok_r)], G[k, np.flatnonzero(ok_c)] = F_k, G_k
     row_ok, col_ok = a > 0, b > 0
-    mask = row_ok[:, :, None] & col_ok[:, None, :]
-    F, G = kern.initial_potentials(C, mask)
     schedule = _eps_schedule(costs, reg, eps_scaling)
     newton_ok = n <= _NEWTON_MAX_SIDE
     out: list[_Solved | None] = [None] * B
@@ -289,7 +295,7 @@ def _solve_chunk(
 
     for stage, eps_s in enumerate(schedule):
         final = stage == len(schedule) - 1
-        st = _State(C, a, b, mask, row_ok, col_ok, F, G, np.arange(B), eps_s)
+        st = _State(costs, a, b, row_ok, col_ok, F, G, np.arange(B), eps_s)
         budget = max_iter if final else max(1, min(max_iter, 30))
         it_stage = 0
         while True:
@@ -303,10 +309,10 @@ def _solve_chunk(
                 done = (err <= tol) & ~st.recorded
                 capped = (n_iter[st.alive] >= max_iter) & ~st.recorded & ~done
                 if done.any() or capped.any():
-                    _record(done | capped, st, out, err, done, n_iter, sizes)
+                    _record(done | capped, st, out, err, done, n_iter, sizes, costs)
                 if st.recorded.all():
                     break
-                if st.recorded.sum() * 8 >= len(st.alive) or it_stage % 16 == 0:
+                if st.recorded.sum() * 4 >= len(st.alive) or it_stage % 16 == 0:
                     if st.recorded.any():
                         err = err[st.compact(sizes)]
             else:
@@ -317,38 +323,24 @@ def _solve_chunk(
                 ):
                     # Carry the scalings into the potentials for the next stage.
                     st.absorb(np.ones(len(st.alive), dtype=bool))
-                    C, a, b, mask, row_ok, col_ok, F, G = (
-                        st.C,
-                        st.a,
-                        st.b,
-                        st.mask,
-                        st.row_ok,
-                        st.col_ok,
-                        st.F,
-                        st.G,
-                    )
+                    a, b, row_ok, col_ok, F, G = (st.a, st.b, st.row_ok, st.col_ok, st.F, st.G)
                     break
             st.history.append(err)
 
-            polish = np.zeros(len(st.alive), dtype=bool)
             if final and newton_ok:
-                polish = _newton_schedule(st, err, n)
-            omega = np.where(polish, 1.0, st.omega)
+                # Newton mode: entered on a small error, with plain column updates.
+                st.newton |= (st.cooldown == 0) & (err <= _NEWTON_START / np.sqrt(n))
+                st.cooldown = np.maximum(st.cooldown - 1, 0)
+            omega = np.where(st.newton, 1.0, st.omega)
             v_new = np.where(st.col_ok, st.b / np.maximum(st.KTu, kern._TINY), 1.0)
             st.v = _relax(st.v, v_new, omega, st.col_ok)
             st.Kv = kern.kernel_times(st.K, st.v)
             u_new = np.where(st.row_ok, st.a / np.maximum(st.Kv, kern._TINY), 1.0)
-            if polish.any():
-                # Newton on the row potentials, the columns being exact (plain v update).
-                u_new[polish] = _newton_scalings(
-                    st.K[polish],
-                    st.u[polish],
-                    st.v[polish],
-                    st.a[polish],
-                    st.b[polish],
-                    st.row_ok[polish],
-                    st.col_ok[polish],
-                )
+            if st.newton.any():
+                polish = _newton_schedule(st)
+                if polish.any():
+                    sel = slice(None) if polish.all() else polish
+                    u_new[sel] = _newton_step(st, sel)
             st.u = _relax(st.u, u_new, omega, st.row_ok)
             n_iter[st.alive[~st.recorded]] += 1
             it_stage += 1
@@ -361,13 +353,14 @@ def _solve_chunk(
 class _State:
     """The arrays of one epsilon stage of a chunk, compacted as problems finish."""
 
-    def __init__(self, C, a, b, mask, row_ok, col_ok, F, G, alive, eps_s):
-        self.C, self.a, self.b, self.mask = C, a, b, mask
+    def __init__(self, costs, a, b, row_ok, col_ok, F, G, alive, eps_s):
+        self.costs, self.a, self.b = costs, a, b
         self.row_ok, self.col_ok, self.F, self.G = row_ok, col_ok, F, G
         self.alive = alive
         B = len(alive)
         self.eps = np.full(B, eps_s)
-        self.K = kern.stabilised_kernel(C, mask, F, G, self.eps)
+        self.K = np.zeros((len(alive), a.shape[1], b.shape[1]))
+        self._build_kernel(np.ones(len(alive), dtype=bool))
         self.u = np.ones_like(F)
         self.v = np.ones_like(G)
         self.Kv = kern.kernel_times(self.K, self.v)
@@ -376,18 +369,32 @@ class _State:
         self.history: list[np.ndarray] = []
         self.recorded = np.zeros(B, dtype=bool)
         self.cooldown = np.zeros(B, dtype=np.int64)  # iterations before Newton again
-        self.polished = np.zeros(B, dtype=bool)  # the last iteration was a Newton step
-        self.polish_err = np.full(B, np.inf)  # the error before that step
+        self.newton = np.zeros(B, dtype=bool)  # in Newton mode
+        self.polish_err = np.full(B, np.inf)  # semi-dual gradient norm at the last step
+        self.fresh = np.zeros(B, dtype=bool)  # that step formed a new Hessian
+        self.has_hessian = np.zeros(B, dtype=bool)  # hinv holds a usable inverse
+        self.hinv = np.zeros((B, F.shape[1], F.shape[1]))
 
     def absorb(self, which: np.ndarray) -> None:
         eps = self.eps[which, None]
         self.F[which] += eps * np.log(self.u[which])
         self.G[which] += eps * np.log(self.v[which])
         self.u[which], self.v[which] = 1.0, 1.0
-        self.K[which] = kern.stabilised_kernel(
-            self.C[which], self.mask[which], self.F[which], self.G[which], self.eps[which]
-        )
+        self._build_kernel(which)
         self.Kv[which] = kern.kernel_times(self.K[which], self.v[which])
+
+    def _build_kernel(self, which: np.ndarray) -> None:
+        for j in np.flatnonzero(which):
+            c = self.costs[self.alive[j]]
+            n_k, m_k = c.shape
+            self.K[j, :n_k, :m_k] = kern.stabilised_kernel(
+                c,
+                self.F[j, :n_k],
+                self.G[j, :m_k],
+                self.eps[j],
+                self.row_ok[j, :n_k],
+                self.col_ok[j, :m_k],
+            )
 
     def absorb_if_large(self) -> None:
         big = (np.abs(np.log(self.u)) > _ABSORB_LOG).any(axis=1) | (
@@ -401,54 +408,84 @@ class _State:
         keep = ~self.recorded
         self.alive = self.alive[keep]
         n, m = sizes[self.alive].max(axis=0)
-        for name in ("C", "mask", "K"):
-            setattr(self, name, getattr(self, name)[keep, :n, :m])
+        self.K = self.K[keep, :n, :m]
         for name in ("a", "row_ok", "F", "u", "Kv"):
             setattr(self, name, getattr(self, name)[keep, :n])
         for name in ("b", "col_ok", "G", "v", "KTu"):
             setattr(self, name, getattr(self, name)[keep, :m])
-        for name in ("eps", "omega", "recorded", "cooldown", "polished", "polish_err"):
+        for name in ("eps", "omega", "recorded", "cooldown", "newton", "polish_err"):
             setattr(self, name, getattr(self, name)[keep])
+        for name in ("fresh", "has_hessian"):
+            setattr(self, name, getattr(self, name)[keep])
+        self.hinv = self.hinv[keep, :n, :n]
         self.history = [h[keep] for h in self.history[-11:]]
         return keep
 
 
-def _newton_schedule(st: _State, err: np.ndarray, n: int) -> np.ndarray:
-    """Decide which problems take a Newton step now.
+def _newton_schedule(st: _State) -> np.ndarray:
+    """Decide which problems in Newton mode take a Newton step now.
 
-    Newton steps run once the error is below ``_NEWTON_START / sqrt(n)``. A step
-    after which the error grew hands the problem back to plain Sinkhorn for
-    ``_NEWTON_COOLDOWN`` iterations (a safeguard against a poor Hessian).
+    Called after a plain column update, when ``g = ||a - u (K v)||`` is the
+    gradient norm of the semi-dual in the row potentials. The inverse Hessian is
+    reused (a chord method) while each step shrinks ``g`` by ``_CHORD_GAIN``;
+    otherwise it is formed anew. If ``g`` grew after a step with a fresh Hessian,
+    the problem leaves Newton mode for ``_NEWTON_COOLDOWN`` plain iterations.
     """
-    failed = st.polished & (err > st.polish_err)
-    st.cooldown = np.where(failed, _NEWTON_COOLDOWN, np.maximum(st.cooldown - 1, 0))
-    polish = (st.cooldown == 0) & (err <= _NEWTON_START / np.sqrt(n)) & ~st.recorded
-    st.polished = polish
-    st.omega[polish] = 1.0  # Newton needs the exact column update; relaxation ends
-    st.polish_err = np.where(polish, err, np.inf)
-    return polish
+    g = np.linalg.norm(np.where(st.row_ok, st.a - st.u * st.Kv, 0.0), axis=1)
+    grew = st.newton & (g > st.polish_err)
+    failed = grew & st.fresh
+    st.has_hessian &= ~(st.newton & (g > _CHORD_GAIN * st.polish_err))
+    st.newton &= ~failed & ~st.recorded
+    st.cooldown[failed] = _NEWTON_COOLDOWN
+    st.polish_err = np.where(st.newton, g, np.inf)
+    st.fresh = st.newton & ~st.has_hessian
+    st.omega[st.newton] = 1.0  # relaxation ends with Newton
+    return st.newton
 
 
-def _newton_scalings(K, u, v, a, b, row_ok, col_ok) -> np.ndarray:
-    """One Newton step on the semi-dual in the row potentials.
+def _inverse_hessian(K, u, v, Kv, b, row_ok, col_ok) -> np.ndarray:
+    """Inverse of the semi-dual's Hessian in the row potentials (B, n, n).
 
     With the columns exact (``v = b / K^T u``), the row marginals are
-    ``r = u * (K v)`` and the Hessian of the semi-dual, in units of ``1/eps``, is
-    ``M = diag(r) - P diag(1/b) P^T`` (null vector 1). Solving ``M d = a - r``
-    and scaling ``u <- u exp(d)`` converges quadratically near the solution.
+    ``r = u * (K v)`` and the Hessian, in units of ``1/eps``, is
+    ``M = diag(r) - P diag(1/b) P^T = diag(r) - diag(u) K diag(v^2 / b) K^T diag(u)``,
+    whose null vector 1 is removed by adding a rank-one coupling of the rows
+    (the Newton right-hand side sums to zero, so the step is unchanged).
+    The Hessian is symmetric positive semi-definite.
     """
-    P = u[:, :, None] * K * v[:, None, :]
-    r = P.sum(axis=2)
-    Pb = P / np.where(col_ok, b, 1.0)[:, None, :]
-    M = -np.matmul(Pb, np.swapaxes(P, 1, 2))
+    r = u * Kv
+    w = np.where(col_ok, v * v / np.where(col_ok, b, 1.0), 0.0)
+    M = np.matmul(K * w[:, None, :], np.swapaxes(K, 1, 2))
+    M *= -(u[:, :, None] * u[:, None, :])
     idx = np.arange(M.shape[1])
     M[:, idx, idx] += np.where(row_ok, r, 1.0)
-    # The null direction 1 is removed by coupling the rows (rhs sums to ~0).
     M += (np.where(row_ok, r, 0.0).mean(axis=1))[:, None, None] * (
         row_ok[:, :, None] & row_ok[:, None, :]
     )
-    rhs = np.where(row_ok, a - r, 0.0)
-    d = np.linalg.solve(M, rhs[:, :, None])[:, :, 0]
+    # Separated clusters make the Hessian block-diagonal with one null direction
+    # per block (moving a block's potentials together); the pseudo-inverse takes
+    # no step along them.
+    return np.linalg.pinv(M, rcond=1e-12, hermitian=True)
+
+
+def _newton_step(st: _State, sel: Any) -> np.ndarray:
+    """New row scalings ``u exp(H^-1 (a - r))`` of the selected problems."""
+    need = st.fresh[sel]
+    if need.any():
+        which = np.flatnonzero(sel)[need] if not isinstance(sel, slice) else np.flatnonzero(need)
+        st.hinv[which] = _inverse_hessian(
+            st.K[which],
+            st.u[which],
+            st.v[which],
+            st.Kv[which],
+            st.b[which],
+            st.row_ok[which],
+            st.col_ok[which],
+        )
+        st.has_hessian[which] = True
+    u, row_ok = st.u[sel], st.row_ok[sel]
+    rhs = np.where(row_ok, st.a[sel] - u * st.Kv[sel], 0.0)
+    d = np.matmul(st.hinv[sel], rhs[:, :, None])[:, :, 0]
     d = np.clip(d, -_ABSORB_LOG, _ABSORB_LOG)
     return np.where(row_ok, u * np.exp(d), 1.0)
 
@@ -484,13 +521,13 @@ def _adapt_omega(omega: np.ndarray, err_then: np.ndarray, err_now: np.ndarray) -
     return omega
 
 
-def _record(finished, st: _State, out, err, done, n_iter, sizes) -> None:
+def _record(finished, st: _State, out, err, done, n_iter, sizes, costs) -> None:
     """Store the outcome of the problems that just finished (in place of st)."""
     for j in np.flatnonzero(finished):
         k = st.alive[j]
         n_k, m_k = sizes[k]
         uj, vj = st.u[j, :n_k], st.v[j, :m_k]
-        Kj, Cj = st.K[j, :n_k, :m_k], st.C[j, :n_k, :m_k]
+        Kj, Cj = st.K[j, :n_k, :m_k], costs[k]
         P = uj[:, None] * Kj * vj[None, :]
         ej = st.eps[j]
         aj, bj = st.a[j, :n_k], st.b[j, :m_k]
@@ -703,8 +740,14 @@ def sinkhorn_batch(
             f"got {len(a_seq)} and {len(b_seq)}"
         )
     C64 = [_check_cost_matrix(c, f"costs[{k}]") for k, c in enumerate(costs)]
-    a64 = [check_weights(w, c.shape[0], f"a[{k}]") for k, (w, c) in enumerate(zip(a_seq, C64))]
-    b64 = [check_weights(w, c.shape[1], f"b[{k}]") for k, (w, c) in enumerate(zip(b_seq, C64))]
+    a64 = [
+        check_weights(w, c.shape[0], f"a[{k}]")
+        for k, (w, c) in enumerate(zip(a_seq, C64, strict=True))
+    ]
+    b64 = [
+        check_weights(w, c.shape[1], f"b[{k}]")
+        for k, (w, c) in enumerate(zip(b_seq, C64, strict=True))
+    ]
     solved = _solve(C64, a64, b64, reg, max_iter, tol, eps_scaling, overrelax)
     n_bad = sum(not s.converged for s in solved)
     if n_bad:

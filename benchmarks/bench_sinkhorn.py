@@ -1,0 +1,225 @@
+"""Side-by-side benchmarks of occmatch's Sinkhorn against POT (and GeomLoss).
+
+Run ``python benchmarks/bench_sinkhorn.py`` (add ``--quick`` for fewer
+repetitions). Each benchmark runs the peers on the same data in the same
+process and prints medians over repetitions and the ratios:
+
+1. SIL workload: 50 learner episodes of 1000 points against 50-point expert
+   trajectories (d = 14, cosine cost, reg 0.01, marginal error 1e-9):
+   ``occmatch.sinkhorn_distances`` (one batched call) against a loop of
+   ``ot.sinkhorn2`` (the reference implementation's solver).
+2. Stability: reg 0.01 on float32 data and reg 1e-3 on float64 data, against a
+   float64 log-domain reference (POT ``sinkhorn_log``, tight tolerance).
+3. Dense n = m = 5000, d = 14: time per iteration against two matrix-vector
+   products over a float64 kernel measured here (the memory-bandwidth floor),
+   and total time against POT and GeomLoss.
+
+The numbers depend on the machine and on what else runs on it; thread settings
+are printed with the results.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import time
+import warnings
+
+import numpy as np
+
+import occmatch
+from occmatch.__main__ import _gait
+
+
+def _median_time(fn, repeat: int) -> tuple[float, object]:
+    times, out = [], None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), out
+
+
+def _machine() -> str:
+    threads = os.environ.get("OPENBLAS_NUM_THREADS", "default")
+    return (
+        f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+        f"numpy {np.__version__}, OPENBLAS_NUM_THREADS={threads}"
+    )
+
+
+def sil_workload(repeat: int, seed: int = 0) -> dict:
+    """Benchmark 1: batched occmatch against a loop of POT ``sinkhorn2``."""
+    import ot
+
+    rng = np.random.default_rng(seed)
+    experts = [_gait(rng, 50, phase_noise=0.0, drift=0.0) for _ in range(16)]
+    learners = [_gait(rng, 1000, phase_noise=0.2, drift=0.1) for _ in range(50)]
+    pairing = rng.integers(0, len(experts), size=len(learners))
+    paired = [experts[k] for k in pairing]
+    reg, tol = 0.01, 1e-9
+
+    def occ():
+        return occmatch.sinkhorn_distances(paired, learners, reg=reg, tol=tol)
+
+    def pot():
+        out, iters = [], []
+        for e, l in zip(paired, learners, strict=True):
+            C = occmatch.cosine_cost(e, l)
+            a, b = np.full(len(e), 1 / len(e)), np.full(len(l), 1 / len(l))
+            v, log = ot.sinkhorn2(a, b, C, reg, numItermax=1_000_000, stopThr=tol, log=True)
+            out.append(float(v))
+            iters.append(log["niter"])
+        return np.array(out), iters
+
+    t_occ, d_occ = _median_time(occ, repeat)
+    t_pot, (d_pot, pot_iters) = _median_time(pot, repeat)
+    costs = [occmatch.cosine_cost(e, l) for e, l in zip(paired, learners, strict=True)]
+    res = occmatch.sinkhorn_batch(costs, reg=reg, tol=tol)
+    rel = float(np.max(np.abs(d_occ - d_pot) / d_pot))
+    return {
+        "occmatch_s": t_occ,
+        "pot_s": t_pot,
+        "speedup": t_pot / t_occ,
+        "max_rel_diff": rel,
+        "occ_iters_median": float(np.median(res.n_iter)),
+        "occ_iters_total": int(res.n_iter.sum()),
+        "pot_iters_median": float(np.median(pot_iters)),
+        "pot_iters_total": int(np.sum(pot_iters)),
+    }
+
+
+def stability(seed: int = 0) -> list[dict]:
+    """Benchmark 2: small reg in float32 and float64 against a log-domain reference."""
+    import ot
+
+    rng = np.random.default_rng(seed)
+    rows = []
+    for dtype, reg in ((np.float32, 0.01), (np.float64, 1e-3)):
+        x = _gait(rng, 50, phase_noise=0.0, drift=0.0).astype(dtype)
+        y = _gait(rng, 400, phase_noise=0.3, drift=0.2).astype(dtype)
+        C64 = occmatch.cosine_cost(x.astype(np.float64), y.astype(np.float64))
+        a, b = np.full(len(x), 1 / len(x)), np.full(len(y), 1 / len(y))
+        P_ref = ot.sinkhorn(a, b, C64, reg, method="sinkhorn_log", numItermax=200_000,
+                            stopThr=1e-12)
+        ref = float(np.sum(P_ref * C64))
+        t0 = time.perf_counter()
+        d = occmatch.sinkhorn_distance(x, y, reg=reg)
+        t_occ = time.perf_counter() - t0
+        C = occmatch.cosine_cost(x, y)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            with np.errstate(all="ignore"):
+                try:
+                    pot_default = float(ot.sinkhorn2(a.astype(dtype), b.astype(dtype), C, reg))
+                except Exception as exc:  # report whatever POT does, as data
+                    pot_default = f"error: {type(exc).__name__}"
+        rows.append({
+            "case": f"{np.dtype(dtype).name}, reg {reg:g}",
+            "reference": ref,
+            "occmatch": float(d),
+            "occmatch_dtype": str(np.asarray(d).dtype),
+            "occmatch_abs_err": abs(float(d) - ref),
+            "occmatch_s": t_occ,
+            "pot_default": pot_default,
+        })
+    return rows
+
+
+def dense(repeat: int, n: int = 5000, seed: int = 0) -> dict:
+    """Benchmark 3: one dense n x n problem; per-iteration cost and totals."""
+    import ot
+
+    rng = np.random.default_rng(seed)
+    x = _gait(rng, n, phase_noise=0.0, drift=0.0)
+    y = _gait(rng, n, phase_noise=0.3, drift=0.2)
+    reg, tol = 0.01, 1e-9
+    C = occmatch.cosine_cost(x, y)
+    K = np.exp(-C / reg)
+    u = np.full(n, 1.0 / n)
+
+    def two_matvecs():
+        return K @ (K.T @ u)
+
+    t_mv, _ = _median_time(two_matvecs, 5 * repeat)
+    del K
+    t_occ, res = _median_time(lambda: occmatch.sinkhorn(None, None, C, reg=reg, tol=tol), repeat)
+    a = np.full(n, 1.0 / n)
+
+    def pot():
+        return ot.sinkhorn2(a, a, C, reg, numItermax=1_000_000, stopThr=tol, log=True)
+
+    t_pot, (v_pot, log) = _median_time(pot, repeat)
+    out = {
+        "n": n,
+        "two_matvecs_s": t_mv,
+        "occmatch_s": t_occ,
+        "occmatch_iters": res.n_iter,
+        "occmatch_per_iter_s": t_occ / res.n_iter,
+        "per_iter_over_floor": t_occ / res.n_iter / t_mv,
+        "pot_s": t_pot,
+        "pot_iters": log["niter"],
+        "pot_per_iter_s": t_pot / log["niter"],
+        "speedup_vs_pot": t_pot / t_occ,
+        "rel_diff_vs_pot": abs(float(res.value) - float(v_pot)) / float(v_pot),
+    }
+    try:
+        import torch
+        from geomloss import SamplesLoss
+    except ImportError:
+        out["geomloss_s"] = None
+        return out
+    torch.set_num_threads(int(os.environ.get("OPENBLAS_NUM_THREADS", os.cpu_count() or 1)))
+    xt, yt = torch.as_tensor(x), torch.as_tensor(y)
+    # GeomLoss's regularised OT (eps-scaling, fixed schedule) with its squared
+    # Euclidean cost |x - y|^2 / 2, blur^2 = eps: a timing peer, not the same value.
+    loss = SamplesLoss("sinkhorn", p=2, blur=reg**0.5, debias=False, scaling=0.9,
+                       backend="tensorized")
+    t_geo, _ = _median_time(lambda: loss(xt, yt), repeat)
+    C2 = occmatch.sqeuclidean_cost(x, y) / 2
+    t_occ2, _ = _median_time(lambda: occmatch.sinkhorn(None, None, C2, reg=reg, tol=1e-6),
+                             repeat)
+    out["geomloss_s"] = t_geo
+    out["occmatch_sqeuclid_tol1e-6_s"] = t_occ2
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer repetitions")
+    parser.add_argument("--skip-dense", action="store_true", help="skip benchmark 3")
+    args = parser.parse_args()
+    repeat = 3 if args.quick else 7
+    print("machine:", _machine())
+    r = sil_workload(repeat)
+    print("\n1. SIL workload (50 x [50 vs 1000], d=14, cosine, reg 0.01, tol 1e-9)")
+    print(f"   occmatch batched : {r['occmatch_s'] * 1e3:8.1f} ms  "
+          f"(iterations median {r['occ_iters_median']:.0f}, total {r['occ_iters_total']})")
+    print(f"   POT sinkhorn2 loop: {r['pot_s'] * 1e3:8.1f} ms  "
+          f"(iterations median {r['pot_iters_median']:.0f}, total {r['pot_iters_total']})")
+    print(f"   speed-up {r['speedup']:.1f}x, max relative difference {r['max_rel_diff']:.1e}")
+    print("\n2. Stability (log-domain float64 reference)")
+    for row in stability():
+        print(f"   {row['case']:<18} reference {row['reference']:.6f}  occmatch "
+              f"{row['occmatch']:.6f} ({row['occmatch_dtype']}, |err| "
+              f"{row['occmatch_abs_err']:.1e})  POT default: {row['pot_default']}")
+    if not args.skip_dense:
+        d = dense(max(1, repeat // 3))
+        print(f"\n3. Dense n = m = {d['n']}, d = 14, cosine, reg 0.01, tol 1e-9")
+        print(f"   two kernel matvecs (floor): {d['two_matvecs_s'] * 1e3:.1f} ms")
+        print(f"   occmatch: {d['occmatch_s']:.2f} s, {d['occmatch_iters']} iterations, "
+              f"{d['occmatch_per_iter_s'] * 1e3:.1f} ms/iter = "
+              f"{d['per_iter_over_floor']:.2f}x the floor")
+        print(f"   POT     : {d['pot_s']:.2f} s, {d['pot_iters']} iterations, "
+              f"{d['pot_per_iter_s'] * 1e3:.1f} ms/iter; occmatch {d['speedup_vs_pot']:.1f}x "
+              f"faster, relative difference {d['rel_diff_vs_pot']:.1e}")
+        if d.get("geomloss_s") is not None:
+            print(f"   GeomLoss (sqeuclidean/2, eps-scaling, tensorized): {d['geomloss_s']:.2f} s;"
+                  f" occmatch on the same cost to tol 1e-6: "
+                  f"{d['occmatch_sqeuclid_tol1e-6_s']:.2f} s")
+
+
+if __name__ == "__main__":
+    main()
