@@ -3,9 +3,11 @@
 The metric tier (a scalar per call): :func:`sinkhorn_distance` (the paper's
 metric), :func:`sinkhorn_distances` (many pairs in one batched solve),
 :func:`sinkhorn_divergence` (debiased) and :func:`sinkhorn_rewards` (the SIL
-reward proxy), :func:`wasserstein_distance` (exact optimal transport). The solver tier: :func:`sinkhorn` and :func:`sinkhorn_batch` on
-cost matrices, returning frozen results with plans, potentials and convergence
-information. ``import occmatch`` imports neither torch nor POT.
+reward proxy), :func:`wasserstein_distance` (exact optimal transport, POT's
+network simplex), :func:`mmd` (squared maximum mean discrepancy, with
+:func:`median_bandwidth`). The solver tier: :func:`sinkhorn` and
+:func:`sinkhorn_batch` on cost matrices, returning frozen results with plans,
+potentials and convergence information. ``import occmatch`` imports neither torch nor POT.
 """
 
 from occmatch._arrays import as_samples
@@ -15,6 +17,7 @@ from occmatch.costs import (
     euclidean_cost,
     sqeuclidean_cost,
 )
+from occmatch.mmd import median_bandwidth, mmd
 from occmatch.sinkhorn import (
     sinkhorn_distance,
     sinkhorn_distances,
@@ -41,6 +44,8 @@ __all__ = [
     "as_samples",
     "cosine_cost",
     "euclidean_cost",
+    "median_bandwidth",
+    "mmd",
     "sinkhorn",
     "sinkhorn_batch",
     "sinkhorn_distance",

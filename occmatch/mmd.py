@@ -1,0 +1,281 @@
+r"""Maximum mean discrepancy between sample sets.
+
+The squared MMD (Gretton et al., 2012) of two distributions under a kernel
+:math:`k` is the squared distance of their mean embeddings in the kernel's
+reproducing kernel Hilbert space,
+
+.. math::
+
+    \mathrm{MMD}^2(p, q) = \mathbb{E}\,k(x, x') + \mathbb{E}\,k(y, y')
+        - 2\,\mathbb{E}\,k(x, y), \qquad x, x' \sim p,\ y, y' \sim q.
+
+It needs no transport plan: a cheap, plan-free companion to the Sinkhorn and
+Wasserstein distances. Kernel matrices are dense, so memory grows as
+:math:`(n + m)^2`.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from occmatch._arrays import check_reg, is_tensor, to_float64
+from occmatch.costs import cost_matrix
+from occmatch.sinkhorn import _pair
+from occmatch.solver import _check_int
+
+__all__ = ["KERNELS", "median_bandwidth", "mmd"]
+
+#: Pooled points used by the median heuristic before it subsamples.
+_MEDIAN_MAX_POINTS = 2000
+#: Seed of the median heuristic's subsample (it is deterministic).
+_MEDIAN_SEED = 0
+
+
+def _distances(x: Any, y: Any) -> Any:
+    """Euclidean distance matrix (n, m) from coordinate differences.
+
+    Not the ``|x|^2 + |y|^2 - 2 x.y`` expansion: its rounding, about
+    ``1e-16 |x|^2``, becomes ``1e-8 |x|`` under the square root, so coinciding
+    points would be 1e-8 apart. With torch the gradient at a zero distance is 0.
+    """
+    if is_tensor(x):
+        return sys.modules["torch"].cdist(x, y, compute_mode="donot_use_mm_for_euclid_dist")
+    from scipy.spatial.distance import cdist
+
+    return cdist(x, y)
+
+
+def _exp(z: Any) -> Any:
+    return sys.modules["torch"].exp(z) if is_tensor(z) else np.exp(z)
+
+
+def _rbf(x: Any, y: Any, s: float) -> Any:
+    d = _distances(x, y)
+    return _exp(-(d * d) / (2.0 * s * s))
+
+
+def _laplacian(x: Any, y: Any, s: float) -> Any:
+    return _exp(-_distances(x, y) / s)
+
+
+#: Built-in kernels: name -> ``k(x, y, bandwidth) -> (n, m)`` kernel matrix.
+KERNELS: dict[str, Callable[[Any, Any, float], Any]] = {"rbf": _rbf, "laplacian": _laplacian}
+
+
+def _pooled_distances(x: np.ndarray, y: np.ndarray, max_points: int, seed: int) -> np.ndarray:
+    """Condensed pairwise Euclidean distances of the pooled float64 samples."""
+    from scipy.spatial.distance import pdist
+
+    z = np.concatenate([x, y], axis=0)
+    if z.shape[0] > max_points:
+        rng = np.random.default_rng(seed)
+        z = z[np.sort(rng.choice(z.shape[0], size=max_points, replace=False))]
+    return pdist(z)
+
+
+def median_bandwidth(
+    expert: Any, learner: Any, *, max_points: int = _MEDIAN_MAX_POINTS, seed: int = _MEDIAN_SEED
+) -> float:
+    r"""Median heuristic for a kernel bandwidth: the median pairwise distance.
+
+    .. math::
+
+        s = \operatorname{median}\{\|z_i - z_j\| : i < j\},
+
+    over the pooled samples :math:`z = (x_1, \dots, x_n, y_1, \dots, y_m)`, each
+    pair of distinct indices counted once (self-distances are excluded; duplicated
+    points at different indices count, with distance 0). Above ``max_points``
+    pooled points a uniformly random subset of ``max_points`` of them, drawn with
+    the fixed ``seed``, stands in for the whole, so the result is deterministic.
+
+    When the median is 0 (at least half of the pairs coincide) it is replaced by
+    the median of the positive distances, which keeps the kernel informative and
+    scales with the data. When every distance is 0 (all points identical) it is
+    1.0: every kernel value is then 1 whatever the bandwidth, and the MMD is 0.
+
+    Parameters
+    ----------
+    expert : array_like (n, d), tuple (observations, actions), mapping, or list of episodes
+        Expert samples (see :func:`occmatch.as_samples`).
+    learner : same forms, (m, d)
+        Learner samples, of the same array type and feature dimension.
+    max_points : int, default 2000
+        Largest number of pooled points used (a subsample above it).
+    seed : int, default 0
+        Seed of that subsample.
+
+    Returns
+    -------
+    bandwidth : float
+        A positive Python float (computed in float64, without gradient).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> median_bandwidth(np.array([[0.0], [1.0]]), np.array([[3.0]]))
+    2.0
+    """
+    max_points = _check_int(max_points, "max_points", 2)
+    seed = _check_int(seed, "seed", 0)
+    x, y = _pair(expert, learner)
+    d = _pooled_distances(to_float64(x), to_float64(y), max_points, seed)
+    s = float(np.median(d))
+    if s > 0.0:
+        return s
+    positive = d[d > 0.0]
+    return float(np.median(positive)) if positive.size else 1.0
+
+
+def _resolve_kernel(kernel: Any) -> Any:
+    if isinstance(kernel, str):
+        if kernel not in KERNELS:
+            raise ValueError(
+                f"unknown kernel {kernel!r}; choose one of {sorted(KERNELS)} or pass a "
+                "callable (x, y) -> (n, m) kernel matrix"
+            )
+        return kernel
+    if callable(kernel):
+        return kernel
+    raise TypeError(f"kernel must be a string or a callable (x, y) -> (n, m), got {kernel!r}")
+
+
+def _to64(x: Any) -> Any:
+    if is_tensor(x):
+        return x.to(sys.modules["torch"].float64)
+    return np.asarray(x, dtype=np.float64)
+
+
+def _sum(K: Any) -> Any:
+    return K.sum()
+
+
+def _trace(K: Any) -> Any:
+    return K.diagonal().sum()
+
+
+def mmd(
+    expert: Any,
+    learner: Any,
+    *,
+    kernel: Any = "rbf",
+    bandwidth: Any = "median",
+    unbiased: bool = True,
+) -> Any:
+    r"""Squared maximum mean discrepancy between expert and learner samples.
+
+    With kernel matrices :math:`K^{xx}_{ii'} = k(x_i, x_{i'})`,
+    :math:`K^{yy}_{jj'} = k(y_j, y_{j'})` and :math:`K^{xy}_{ij} = k(x_i, y_j)`,
+    the unbiased estimator (U-statistic, diagonal terms dropped) is
+
+    .. math::
+
+        \widehat{\mathrm{MMD}}^2_u = \frac{1}{n(n-1)} \sum_{i \ne i'} K^{xx}_{ii'}
+            + \frac{1}{m(m-1)} \sum_{j \ne j'} K^{yy}_{jj'}
+            - \frac{2}{nm} \sum_{i,j} K^{xy}_{ij},
+
+    whose expectation is exactly :math:`\mathrm{MMD}^2`; it can be negative. The
+    biased estimator (V-statistic) keeps the diagonals, averaging each matrix
+    over all its entries: it is the squared RKHS distance between the two
+    empirical mean embeddings, so it is nonnegative (rounding below 0 is clipped
+    for the built-in kernels) and 0 for identical sets.
+
+    Built-in kernels, with bandwidth :math:`s`:
+
+    - ``"rbf"``: :math:`k(x, y) = \exp(-\|x - y\|^2 / (2 s^2))`;
+    - ``"laplacian"``: :math:`k(x, y) = \exp(-\|x - y\| / s)`.
+
+    Parameters
+    ----------
+    expert : array_like (n, d), tuple (observations, actions), mapping, or list of episodes
+        Expert samples (see :func:`occmatch.as_samples` for the accepted forms).
+    learner : same forms, (m, d)
+        Learner samples, of the same array type and feature dimension.
+    kernel : {"rbf", "laplacian"} or callable, default "rbf"
+        A built-in kernel, or ``kernel(x, y) -> (n, m)`` returning the kernel
+        matrix in the inputs' array type (called on the samples as given).
+    bandwidth : "median" or float, default "median"
+        The built-in kernels' scale :math:`s > 0`; ``"median"`` uses
+        :func:`median_bandwidth` of the two sets (held constant under autograd).
+        A callable kernel carries its own scale: ``bandwidth`` must then be left at
+        ``"median"``, which is ignored.
+    unbiased : bool, default True
+        The U-statistic (needs at least 2 samples on each side) or, when False,
+        the V-statistic.
+
+    Returns
+    -------
+    mmd2 : numpy scalar or 0-d torch.Tensor
+        The estimate of :math:`\mathrm{MMD}^2` (the square, not its root), in the
+        input's dtype (and device), computed in float64. With torch inputs it
+        keeps autograd (through the samples, and through a callable kernel).
+
+    Raises
+    ------
+    ValueError
+        ``unbiased=True`` with fewer than 2 samples on a side; an unknown kernel
+        name; a bandwidth that is not positive and finite, or a numeric bandwidth
+        with a callable kernel; invalid samples (as in :func:`occmatch.sinkhorn_distance`).
+    TypeError
+        Non-numeric data, numpy and torch mixed, or a kernel of the wrong kind.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> x = np.array([[0.0, 0.0]])
+    >>> y = np.array([[3.0, 4.0]])
+    >>> v = mmd(x, y, bandwidth=5.0, unbiased=False)  # 2 - 2 exp(-25 / (2 * 25))
+    >>> bool(np.isclose(v, 2 - 2 * np.exp(-0.5)))
+    True
+    >>> rng = np.random.default_rng(0)
+    >>> expert, learner = rng.normal(size=(100, 3)), rng.normal(size=(120, 3)) + 1.0
+    >>> bool(mmd(expert, learner) > 0.1), bool(abs(mmd(expert, expert[::-1])) < 0.05)
+    (True, True)
+    """
+    kernel = _resolve_kernel(kernel)
+    if not isinstance(unbiased, (bool, np.bool_)):
+        raise TypeError(f"unbiased must be a bool, got {unbiased!r}")
+    builtin = isinstance(kernel, str)
+    if isinstance(bandwidth, str):
+        if bandwidth != "median":
+            raise ValueError(f"bandwidth must be 'median' or a positive number, got {bandwidth!r}")
+    elif not builtin:
+        raise ValueError(
+            f"bandwidth={bandwidth!r} applies to the built-in kernels only; a callable "
+            "kernel carries its own scale"
+        )
+    else:
+        bandwidth = check_reg(bandwidth, "bandwidth")
+    x, y = _pair(expert, learner)
+    n, m = x.shape[0], y.shape[0]
+    if unbiased and (n < 2 or m < 2):
+        raise ValueError(
+            "the unbiased estimator needs at least 2 samples on each side, got expert "
+            f"shape {tuple(x.shape)} and learner shape {tuple(y.shape)}; "
+            "use unbiased=False for the V-statistic"
+        )
+    if builtin:
+        s = median_bandwidth(x, y) if bandwidth == "median" else bandwidth
+        k = KERNELS[kernel]
+        x64, y64 = _to64(x), _to64(y)
+        Kxx, Kyy, Kxy = k(x64, x64, s), k(y64, y64, s), k(x64, y64, s)
+    else:
+        Kxx = _to64(cost_matrix(kernel, x, x, name="kernel"))
+        Kyy = _to64(cost_matrix(kernel, y, y, name="kernel"))
+        Kxy = _to64(cost_matrix(kernel, x, y, name="kernel"))
+    if unbiased:
+        value = (
+            (_sum(Kxx) - _trace(Kxx)) / (n * (n - 1))
+            + (_sum(Kyy) - _trace(Kyy)) / (m * (m - 1))
+            - 2.0 * _sum(Kxy) / (n * m)
+        )
+    else:
+        value = _sum(Kxx) / (n * n) + _sum(Kyy) / (m * m) - 2.0 * _sum(Kxy) / (n * m)
+        if builtin:
+            value = value.clamp(min=0.0) if is_tensor(value) else max(value, 0.0)
+    if is_tensor(x):
+        return value.to(x.dtype)
+    return np.asarray(value, dtype=x.dtype)[()]
