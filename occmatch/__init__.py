@@ -5,9 +5,11 @@ metric), :func:`sinkhorn_distances` (many pairs in one batched solve),
 :func:`sinkhorn_divergence` (debiased) and :func:`sinkhorn_rewards` (the SIL
 reward proxy), :func:`wasserstein_distance` (exact optimal transport, POT's
 network simplex), :func:`mmd` (squared maximum mean discrepancy, with
-:func:`median_bandwidth`). The solver tier: :func:`sinkhorn` and
-:func:`sinkhorn_batch` on cost matrices, returning frozen results with plans,
-potentials and convergence information. ``import occmatch`` imports neither torch nor POT.
+:func:`median_bandwidth`). The evaluation protocol of the paper, seeded:
+:func:`subsample`, :func:`pair_episodes` and :func:`evaluate` (returning an
+:class:`Evaluation`). The solver tier: :func:`sinkhorn` and :func:`sinkhorn_batch` on
+cost matrices, returning frozen results with plans, potentials and convergence
+information. ``import occmatch`` imports neither torch nor POT.
 """
 
 from occmatch._arrays import as_samples
@@ -18,6 +20,7 @@ from occmatch.costs import (
     sqeuclidean_cost,
 )
 from occmatch.mmd import median_bandwidth, mmd
+from occmatch.protocol import Evaluation, evaluate, pair_episodes, subsample
 from occmatch.sinkhorn import (
     sinkhorn_distance,
     sinkhorn_distances,
@@ -38,14 +41,17 @@ __version__ = "0.1.0"
 
 __all__ = [
     "ConvergenceWarning",
+    "Evaluation",
     "LearnedCosineCost",
     "SinkhornBatchResult",
     "SinkhornResult",
     "as_samples",
     "cosine_cost",
     "euclidean_cost",
+    "evaluate",
     "median_bandwidth",
     "mmd",
+    "pair_episodes",
     "sinkhorn",
     "sinkhorn_batch",
     "sinkhorn_distance",
@@ -53,6 +59,7 @@ __all__ = [
     "sinkhorn_divergence",
     "sinkhorn_rewards",
     "sqeuclidean_cost",
+    "subsample",
     "transport_rewards",
     "wasserstein_distance",
 ]

@@ -1,0 +1,413 @@
+r"""The evaluation protocol of Sinkhorn Imitation Learning, seeded.
+
+The paper's Table 1 metric compares each learner test episode (all its steps,
+uniform weights) with one uniformly random expert trajectory (50 points, the
+expert's 1000 steps taken every 20th from a random offset) by the fixed-cosine
+Sinkhorn distance at ``reg=0.01``, and reports the mean and standard deviation
+over the episodes. Here that protocol is three small functions,
+:func:`subsample`, :func:`pair_episodes` and :func:`evaluate`, with every random
+choice drawn from a seed. :func:`evaluate` adds what the reference code does not
+offer: the average over all expert trajectories, one distance between the
+pooled data sets, and a bootstrap confidence interval of the mean.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import numbers
+import sys
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from occmatch._arrays import as_samples, backend_of, check_reg, is_tensor, to_float64
+from occmatch.sinkhorn import sinkhorn_distances
+from occmatch.solver import _check_int, _check_tol
+
+__all__ = ["Evaluation", "evaluate", "pair_episodes", "subsample"]
+
+
+def _generator(rng: Any, name: str) -> np.random.Generator:
+    """Return a numpy Generator from a Generator or a nonnegative int seed."""
+    if isinstance(rng, np.random.Generator):
+        return rng
+    if isinstance(rng, (int, np.integer)) and not isinstance(rng, bool):
+        if rng < 0:
+            raise ValueError(f"{name} must be a nonnegative seed, got {rng}")
+        return np.random.default_rng(int(rng))
+    raise TypeError(f"{name} must be an int seed or a numpy.random.Generator, got {rng!r}")
+
+
+def subsample(episode: Any, *, every: int = 20, offset: int | None = None, rng: Any = None) -> Any:
+    r"""Every ``every``-th step of an episode, starting at ``offset``.
+
+    Returns the rows ``offset, offset + every, offset + 2 every, ...`` of the
+    episode's samples: a 1000-step episode with ``every=20`` gives 50 points, as
+    the paper's expert demonstrations. Without ``offset``, it is drawn uniformly
+    from ``[0, every)`` (from ``[0, n)`` for an episode of ``n < every`` steps, so
+    that a sample remains) with ``rng``.
+
+    Parameters
+    ----------
+    episode : array_like (n, d), tuple (observations, actions), mapping, or list of episodes
+        The steps, read by :func:`occmatch.as_samples` (an (observations,
+        actions) tuple becomes ``[observation, action]`` rows).
+    every : int, default 20
+        The step between kept rows, at least 1.
+    offset : int, optional
+        The first kept row, in ``[0, every)`` and below ``n``.
+    rng : int or numpy.random.Generator, optional
+        Seed or generator of the random offset; required when ``offset`` is None,
+        and not allowed with it.
+
+    Returns
+    -------
+    samples : numpy.ndarray or torch.Tensor, shape (ceil((n - offset) / every), d)
+        Of the episode's array type and dtype (a view where no conversion was needed).
+
+    Raises
+    ------
+    ValueError
+        ``every < 1``, ``offset`` outside ``[0, every)`` or not below ``n``, both or
+        neither of ``offset`` and ``rng``, or invalid samples.
+    TypeError
+        ``every``, ``offset`` or ``rng`` of the wrong type.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> steps = np.arange(20.0).reshape(10, 2)
+    >>> subsample(steps, every=4, offset=1)
+    array([[ 2.,  3.],
+           [10., 11.],
+           [18., 19.]])
+    >>> subsample(steps, every=5, rng=0).shape  # a random offset in [0, 5)
+    (2, 2)
+    """
+    every = _check_int(every, "every", 1)
+    samples = as_samples(episode, "episode")
+    n = samples.shape[0]
+    if offset is None:
+        if rng is None:
+            raise ValueError(
+                "subsample needs offset (a fixed first row) or rng (a seed or "
+                "numpy.random.Generator for a random one); got neither"
+            )
+        offset = int(_generator(rng, "rng").integers(min(every, n)))
+    else:
+        if rng is not None:
+            raise ValueError("give offset or rng, not both: rng only draws a missing offset")
+        offset = _check_int(offset, "offset", 0)
+        if offset >= every:
+            raise ValueError(f"offset must lie in [0, every) = [0, {every}), got {offset}")
+        if offset >= n:
+            raise ValueError(
+                f"offset {offset} leaves no sample of an episode of shape {tuple(samples.shape)}"
+            )
+    return samples[offset::every]
+
+
+def pair_episodes(n_learner: int, n_expert: int, *, rng: Any) -> np.ndarray:
+    """One uniformly random expert trajectory for each learner episode.
+
+    Parameters
+    ----------
+    n_learner : int
+        Number of learner episodes, at least 1.
+    n_expert : int
+        Number of expert trajectories, at least 1.
+    rng : int or numpy.random.Generator
+        Seed or generator of the draw (with replacement: experts may repeat).
+
+    Returns
+    -------
+    pairing : numpy.ndarray of int64, shape (n_learner,)
+        ``pairing[i]`` in ``[0, n_expert)`` is the expert index of episode ``i``.
+
+    Examples
+    --------
+    >>> p = pair_episodes(5, 3, rng=0)
+    >>> p.shape, bool(((0 <= p) & (p < 3)).all())
+    ((5,), True)
+    """
+    n_learner = _check_int(n_learner, "n_learner", 1)
+    n_expert = _check_int(n_expert, "n_expert", 1)
+    return _generator(rng, "rng").integers(0, n_expert, size=n_learner, dtype=np.int64)
+
+
+@dataclass(frozen=True, eq=False)
+class Evaluation:
+    """The outcome of :func:`evaluate`: Python floats and read-only numpy arrays.
+
+    Attributes
+    ----------
+    per_episode : numpy.ndarray of float64, shape (n_learner,)
+        Sinkhorn distance of each learner episode to its paired expert trajectory
+        (the paper's Table 1 protocol).
+    mean : float
+        Mean of ``per_episode``.
+    std : float
+        Population standard deviation of ``per_episode`` (``ddof=0``, as the
+        reference code's ``np.std``).
+    pairing : numpy.ndarray of int64, shape (n_learner,)
+        The expert trajectory index of each learner episode.
+    all_trajectories : float or None
+        Mean over episodes of each episode's mean distance to *all* expert
+        trajectories (None when not computed).
+    pooled : float or None
+        One Sinkhorn distance between all expert samples pooled and all learner
+        samples pooled, each sample weighted equally (None when not computed).
+    ci : tuple (float, float) or None
+        Percentile bootstrap confidence interval ``(low, high)`` of ``mean``
+        (None when ``bootstrap=0``).
+    confidence : float
+        The level of ``ci``.
+    distances : numpy.ndarray of float64, shape (n_learner, n_expert), or None
+        Every episode's distance to every expert trajectory, when
+        ``all_trajectories`` was computed.
+    """
+
+    per_episode: np.ndarray
+    mean: float
+    std: float
+    pairing: np.ndarray
+    all_trajectories: float | None
+    pooled: float | None
+    ci: tuple[float, float] | None
+    confidence: float
+    distances: np.ndarray | None
+
+
+def _sample_sets(xs: Any, name: str, what: str) -> list:
+    if isinstance(xs, (np.ndarray, Mapping, str)) or is_tensor(xs):
+        raise TypeError(
+            f"{name} must be a list with one {what} per entry, got {type(xs).__name__} "
+            "(for a 3-D array use list(array))"
+        )
+    if not isinstance(xs, (list, tuple)):
+        raise TypeError(f"{name} must be a list with one {what} per entry, got {type(xs).__name__}")
+    if len(xs) == 0:
+        raise ValueError(f"{name} is empty: give at least one {what}")
+    return [as_samples(x, f"{name}[{i}]") for i, x in enumerate(xs)]
+
+
+def _check_dims(experts: list, learners: list) -> None:
+    backend_of(*experts, *learners)
+    d = experts[0].shape[1]
+    for name, sets in (("expert_trajectories", experts), ("learner_episodes", learners)):
+        for i, s in enumerate(sets):
+            if s.shape[1] != d:
+                raise ValueError(
+                    f"{name}[{i}] has shape {tuple(s.shape)}, but expert_trajectories[0] "
+                    f"has {d} features (shape {tuple(experts[0].shape)}); all sample "
+                    "sets must have the same feature dimension"
+                )
+
+
+def _concat_rows(sets: list) -> Any:
+    if is_tensor(sets[0]):
+        torch = sys.modules["torch"]
+        return torch.cat([s.to(sets[0].dtype) for s in sets], dim=0)
+    return np.concatenate(sets, axis=0)
+
+
+def _check_flag(x: Any, name: str) -> bool:
+    if not isinstance(x, (bool, np.bool_)):
+        raise TypeError(f"{name} must be a bool, got {x!r}")
+    return bool(x)
+
+
+def _check_confidence(confidence: Any) -> float:
+    if isinstance(confidence, bool) or not isinstance(confidence, numbers.Real):
+        raise TypeError(f"confidence must be a number in (0, 1), got {confidence!r}")
+    confidence = float(confidence)
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence must lie in (0, 1), got {confidence}")
+    return confidence
+
+
+def _bootstrap_ci(
+    values: np.ndarray, n_boot: int, confidence: float, rng: np.random.Generator
+) -> tuple[float, float]:
+    """Percentile bootstrap interval of the mean of ``values``."""
+    idx = rng.integers(0, len(values), size=(n_boot, len(values)))
+    means = values[idx].mean(axis=1)
+    alpha = 1.0 - confidence
+    low, high = np.quantile(means, [alpha / 2.0, 1.0 - alpha / 2.0])
+    return float(low), float(high)
+
+
+def _read_only(x: np.ndarray) -> np.ndarray:
+    x.setflags(write=False)
+    return x
+
+
+def evaluate(
+    expert_trajectories: Any,
+    learner_episodes: Any,
+    *,
+    cost: Any = "cosine",
+    reg: float = 0.01,
+    seed: int = 0,
+    subsample_every: int | None = None,
+    all_trajectories: bool = True,
+    pooled: bool = True,
+    bootstrap: int = 1000,
+    confidence: float = 0.95,
+    max_iter: int = 100_000,
+    tol: float = 1e-9,
+) -> Evaluation:
+    r"""Sinkhorn metric of learner episodes against expert trajectories.
+
+    The paper's protocol: each learner episode :math:`y^{(i)}` (all its steps,
+    weights :math:`1/L_i`) is paired with one uniformly random expert trajectory
+    :math:`x^{(\pi_i)}` (weights :math:`1/50` for 50 points) and scored by
+
+    .. math:: d_i = W_\varepsilon\big(x^{(\pi_i)}, y^{(i)}\big) = \langle P_i, C_i \rangle,
+
+    the transport cost of the entropic plan (:func:`occmatch.sinkhorn_distance`,
+    no entropy term, no debiasing); the report is the mean and standard
+    deviation of :math:`d_1, \dots, d_N`. Optionally also:
+
+    - ``all_trajectories``: :math:`\frac1N \sum_i \frac1K \sum_k
+      W_\varepsilon(x^{(k)}, y^{(i)})`, the same metric without the pairing's
+      randomness;
+    - ``pooled``: :math:`W_\varepsilon(\bigcup_k x^{(k)}, \bigcup_i y^{(i)})`, one
+      distance between the whole data sets (every sample weighted equally, so a
+      longer episode counts more). Its plan has
+      :math:`\sum_k |x^{(k)}| \times \sum_i |y^{(i)}|` entries: 1600 x 50000 for
+      32 trajectories and 50 full episodes, a few gigabytes while it is solved;
+    - ``ci``: a percentile bootstrap interval of the mean over episodes.
+
+    All distances are computed in one batched call of
+    :func:`occmatch.sinkhorn_distances`. The expert trajectories are used as
+    given (the paper's data are already subsampled) unless ``subsample_every``
+    is set; learner episodes are never subsampled, as in the paper.
+
+    Parameters
+    ----------
+    expert_trajectories : list of K sample sets
+        Each an array (n_k, d), an (observations, actions) tuple, a mapping or an
+        episode object (see :func:`occmatch.as_samples`).
+    learner_episodes : list of N sample sets
+        Of the same forms, array type and feature dimension.
+    cost : str or callable, default "cosine"
+        The ground cost (see :func:`occmatch.sinkhorn_distance`).
+    reg : float, default 0.01
+        Entropic regularisation (POT's convention), the paper's value by default.
+    seed : int, default 0
+        Seeds the pairing, the subsampling offsets and the bootstrap (three
+        independent streams spawned from it, so turning one on or off leaves the
+        others unchanged).
+    subsample_every : int, optional
+        Subsample each expert trajectory every this many steps, from its own
+        random offset (see :func:`subsample`).
+    all_trajectories : bool, default True
+        Also compute every episode against every expert trajectory.
+    pooled : bool, default True
+        Also compute the pooled distance.
+    bootstrap : int, default 1000
+        Number of bootstrap resamples of the episodes; 0 for no interval.
+    confidence : float, default 0.95
+        Level of the interval, in (0, 1).
+    max_iter : int, default 100000
+    tol : float, default 1e-9
+        As in :func:`occmatch.sinkhorn_distance`, for every solve.
+
+    Returns
+    -------
+    Evaluation
+        ``per_episode`` (N,), ``mean``, ``std``, ``pairing`` (N,),
+        ``all_trajectories``, ``pooled``, ``ci``, ``confidence`` and ``distances``
+        (N, K): Python floats and read-only float64 / int64 numpy arrays, whatever
+        the inputs' array type (no gradient).
+
+    Raises
+    ------
+    ValueError
+        Empty lists, mismatched feature dimensions, invalid samples or options.
+    TypeError
+        Options of the wrong type, lists given as arrays, or numpy and torch mixed.
+
+    Warns
+    -----
+    ConvergenceWarning
+        When some solve reaches ``max_iter`` before ``tol``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> rng = np.random.default_rng(0)
+    >>> experts = [rng.normal(size=(50, 4)) for _ in range(3)]
+    >>> episodes = [rng.normal(size=(n, 4)) for n in (80, 100, 120, 90)]
+    >>> ev = evaluate(experts, episodes, seed=0)
+    >>> ev.per_episode.shape, ev.pairing.shape, ev.distances.shape
+    ((4,), (4,), (4, 3))
+    >>> bool(np.isclose(ev.mean, ev.per_episode.mean()))
+    True
+    >>> bool(ev.ci[0] <= ev.mean <= ev.ci[1])
+    True
+    """
+    reg = check_reg(reg)
+    seed = _check_int(seed, "seed", 0)
+    all_trajectories = _check_flag(all_trajectories, "all_trajectories")
+    pooled = _check_flag(pooled, "pooled")
+    n_boot = 0 if bootstrap is None else _check_int(bootstrap, "bootstrap", 0)
+    confidence = _check_confidence(confidence)
+    max_iter = _check_int(max_iter, "max_iter", 1)
+    tol = _check_tol(tol)
+    if subsample_every is not None:
+        subsample_every = _check_int(subsample_every, "subsample_every", 1)
+
+    experts = _sample_sets(expert_trajectories, "expert_trajectories", "expert trajectory")
+    learners = _sample_sets(learner_episodes, "learner_episodes", "learner episode")
+    _check_dims(experts, learners)
+    sub_seq, pair_seq, boot_seq = np.random.SeedSequence(seed).spawn(3)
+    if subsample_every is not None:
+        sub_rng = np.random.default_rng(sub_seq)
+        experts = [subsample(e, every=subsample_every, rng=sub_rng) for e in experts]
+    n_learner, n_expert = len(learners), len(experts)
+    pairing = pair_episodes(n_learner, n_expert, rng=np.random.default_rng(pair_seq))
+
+    if all_trajectories:
+        pair_experts = [e for _ in learners for e in experts]
+        pair_learners = [y for y in learners for _ in experts]
+    else:
+        pair_experts = [experts[k] for k in pairing]
+        pair_learners = list(learners)
+    if pooled:
+        pair_experts.append(_concat_rows(experts))
+        pair_learners.append(_concat_rows(learners))
+    no_grad = sys.modules["torch"].no_grad() if is_tensor(experts[0]) else contextlib.nullcontext()
+    with no_grad:
+        values = sinkhorn_distances(
+            pair_experts, pair_learners, cost=cost, reg=reg, max_iter=max_iter, tol=tol
+        )
+    values = np.array(to_float64(values), dtype=np.float64)
+
+    pooled_value = float(values[-1]) if pooled else None
+    distances = None
+    if all_trajectories:
+        distances = values[: n_learner * n_expert].reshape(n_learner, n_expert)
+        per_episode = distances[np.arange(n_learner), pairing].copy()
+        all_value = float(distances.mean(axis=1).mean())
+        distances = _read_only(distances.copy())
+    else:
+        per_episode = values[:n_learner].copy()
+        all_value = None
+    ci = None
+    if n_boot:
+        ci = _bootstrap_ci(per_episode, n_boot, confidence, np.random.default_rng(boot_seq))
+    return Evaluation(
+        per_episode=_read_only(per_episode),
+        mean=float(per_episode.mean()),
+        std=float(per_episode.std()),
+        pairing=_read_only(pairing),
+        all_trajectories=all_value,
+        pooled=pooled_value,
+        ci=ci,
+        confidence=confidence,
+        distances=distances,
+    )
