@@ -448,24 +448,30 @@ def _inverse_hessian(K, u, v, Kv, b, row_ok, col_ok) -> np.ndarray:
 
     With the columns exact (``v = b / K^T u``), the row marginals are
     ``r = u * (K v)`` and the Hessian, in units of ``1/eps``, is
-    ``M = diag(r) - P diag(1/b) P^T = diag(r) - diag(u) K diag(v^2 / b) K^T diag(u)``,
+    ``M = diag(r) - P diag(1/b) P^T``,
     whose null vector 1 is removed by adding a rank-one coupling of the rows
     (the Newton right-hand side sums to zero, so the step is unchanged).
     The Hessian is symmetric positive semi-definite.
     """
     r = u * Kv
-    w = np.where(col_ok, v * v / np.where(col_ok, b, 1.0), 0.0)
-    M = np.matmul(K * w[:, None, :], np.swapaxes(K, 1, 2))
-    M *= -(u[:, :, None] * u[:, None, :])
+    # Q = P diag(b)^-1/2 has entries in [0, 1]; Q Q^T is formed in float32 (the
+    # chord iteration's fixed point does not depend on the Hessian's accuracy).
+    s = np.where(col_ok, v / np.sqrt(np.where(col_ok, b, 1.0)), 0.0)
+    Q = np.multiply(K, s[:, None, :], dtype=np.float32)
+    Q *= u[:, :, None].astype(np.float32)
+    M = -np.matmul(Q, np.swapaxes(Q, 1, 2)).astype(np.float64)
     idx = np.arange(M.shape[1])
     M[:, idx, idx] += np.where(row_ok, r, 1.0)
     M += (np.where(row_ok, r, 0.0).mean(axis=1))[:, None, None] * (
         row_ok[:, :, None] & row_ok[:, None, :]
     )
-    # Separated clusters make the Hessian block-diagonal with one null direction
-    # per block (moving a block's potentials together); the pseudo-inverse takes
-    # no step along them.
-    return np.linalg.pinv(M, rcond=1e-12, hermitian=True)
+    try:
+        return np.linalg.inv(M)
+    except np.linalg.LinAlgError:
+        # Separated clusters make the Hessian block-diagonal with one null
+        # direction per block (moving a block's potentials together); the
+        # pseudo-inverse takes no step along them.
+        return np.linalg.pinv(M, rcond=1e-12, hermitian=True)
 
 
 def _newton_step(st: _State, sel: Any) -> np.ndarray:
