@@ -206,6 +206,51 @@ def episode_seed(seed: int, *keys: int) -> int:
     return int(ss.generate_state(1, dtype=np.uint32)[0])
 
 
+def _make_actor(policy: GaussianPolicy, deterministic: bool, generator):
+    """A fast ``obs_norm (n, obs_dim) float32 -> actions (n, act_dim) float32`` function.
+
+    The policy is fixed during a collection, so its MLP is evaluated with numpy on copies
+    of the weights (torch's per-call overhead dominates for 8 rows). Noise comes from a
+    numpy generator seeded by one draw from ``generator`` (or torch's global generator),
+    so a collection is reproducible from the torch RNG state. Policies whose mean network
+    is not a plain Linear/ReLU stack fall back to :meth:`GaussianPolicy.act`.
+    """
+    seed = int(torch.randint(0, 2**62, (1,), generator=generator).item())
+    rng = np.random.default_rng(seed)
+    layers = []
+    for m in getattr(policy, "mean_net", ()):
+        if isinstance(m, torch.nn.Linear):
+            w = m.weight.detach().numpy().astype(np.float32).T.copy()
+            layers.append(("linear", w, m.bias.detach().numpy().astype(np.float32).copy()))
+        elif isinstance(m, torch.nn.ReLU):
+            layers.append(("relu", None, None))
+        else:
+            layers = None
+            break
+    std = policy.log_std.detach().exp().numpy().astype(np.float32)
+
+    if not layers or type(policy).forward is not GaussianPolicy.forward:
+
+        def torch_actor(obs_norm):
+            mean, log_std = policy(torch.from_numpy(obs_norm))
+            if deterministic:
+                return mean.detach().numpy()
+            noise = rng.standard_normal(mean.shape, dtype=np.float32)
+            return (mean + torch.from_numpy(noise) * log_std.exp()).detach().numpy()
+
+        return torch_actor
+
+    def numpy_actor(obs_norm):
+        x = obs_norm
+        for kind, w, b in layers:
+            x = x @ w + b if kind == "linear" else np.maximum(x, 0.0)
+        if deterministic:
+            return x
+        return x + rng.standard_normal(x.shape, dtype=np.float32) * std
+
+    return numpy_actor
+
+
 class _Builder:
     __slots__ = ("actions", "obs", "obs_norm", "order", "rewards")
 
@@ -278,6 +323,7 @@ def collect_episodes(
     if limit is None:
         raise ValueError("max_episode_steps is required for environments without a time limit")
 
+    actor = _make_actor(policy, deterministic, generator)
     n_env = envs.num_envs
     started = 0
     samples = 0
@@ -298,7 +344,7 @@ def collect_episodes(
         active = [i for i in range(n_env) if builders[i] is not None]
         obs = current[active]
         obs_norm = normalizer.normalize(obs)
-        act = policy.act(torch.from_numpy(obs_norm), deterministic, generator).numpy()
+        act = actor(obs_norm)
         for j, i in enumerate(active):
             b = builders[i]
             next_obs, reward, terminated, truncated = envs.step(i, act[j].astype(np.float64))

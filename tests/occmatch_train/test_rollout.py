@@ -169,3 +169,36 @@ def test_episode_and_batch_validation():
         EpisodeBatch([])
     with pytest.raises(TypeError, match="Episode"):
         EpisodeBatch([good])
+
+
+def test_sampled_actions_have_policy_mean_and_std():
+    envs, policy, norm = _setup()
+    with torch.no_grad():
+        policy.log_std.fill_(np.log(0.5))
+    batch = collect_episodes(
+        envs,
+        policy,
+        norm,
+        steps=3000,
+        seed=0,
+        max_episode_steps=100,
+        update_normalizer=False,
+        generator=torch.Generator().manual_seed(0),
+    )
+    with torch.no_grad():
+        mean, _ = policy(torch.from_numpy(batch.obs_norm))
+    noise = batch.actions - mean.numpy()
+    assert abs(noise.mean()) < 0.05
+    assert abs(noise.std() - 0.5) < 0.03
+
+
+def test_custom_policy_network_falls_back_to_torch():
+    envs, policy, norm = _setup()
+    policy.mean_net.append(torch.nn.Tanh())
+    batch = collect_episodes(
+        envs, policy, norm, episodes=3, seed=0, deterministic=True, max_episode_steps=10
+    )
+    with torch.no_grad():
+        mean, _ = policy(torch.from_numpy(batch.obs_norm))
+    np.testing.assert_allclose(batch.actions, mean.numpy(), rtol=1e-6)
+    assert np.all(np.abs(batch.actions) <= 1)
