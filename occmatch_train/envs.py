@@ -188,7 +188,13 @@ class RunningNormalizer:
         return np.sqrt(self.var + self.eps)
 
     def freeze(self) -> RunningNormalizer:
-        """Stop updating the statistics; returns ``self``."""
+        """Stop updating the statistics.
+
+        Returns
+        -------
+        RunningNormalizer
+            ``self``, now frozen.
+        """
         self.frozen = True
         return self
 

@@ -29,11 +29,23 @@ class RewardModel(Protocol):
     """Protocol of a batch-level reward model (see the module docstring)."""
 
     def update(self, expert: Any, batch: EpisodeBatch) -> dict:
-        """Learn from expert data and a learner batch; returns scalar diagnostics."""
+        """Learn from expert data and a learner batch.
+
+        Returns
+        -------
+        dict
+            Scalar diagnostics (losses, accuracies) for logging.
+        """
         ...
 
     def rewards(self, batch: EpisodeBatch) -> np.ndarray:
-        """Per-sample rewards of shape (batch.n_steps,)."""
+        """Per-sample rewards for ``batch``.
+
+        Returns
+        -------
+        numpy.ndarray, shape (batch.n_steps,)
+            Aligned with the batch's flat arrays.
+        """
         ...
 
 

@@ -187,7 +187,12 @@ def conjugate_gradient(
 
 
 def get_flat_params(module: nn.Module) -> torch.Tensor:
-    """All parameters concatenated, shape (n_params,)."""
+    """All parameters of ``module`` concatenated.
+
+    Returns
+    -------
+    torch.Tensor, shape (n_params,)
+    """
     return torch.cat([p.data.reshape(-1) for p in module.parameters()])
 
 
@@ -203,7 +208,14 @@ def set_flat_params(module: nn.Module, flat: torch.Tensor) -> None:
 
 
 def flat_grad(output: torch.Tensor, params: Sequence[torch.Tensor], **kwargs) -> torch.Tensor:
-    """Gradient of a scalar ``output`` w.r.t. ``params``, concatenated, shape (n_params,)."""
+    """Gradient of a scalar ``output`` with respect to ``params``, concatenated.
+
+    Unused parameters get zero gradients.
+
+    Returns
+    -------
+    torch.Tensor, shape (n_params,)
+    """
     grads = torch.autograd.grad(output, params, allow_unused=True, **kwargs)
     return torch.cat(
         [

@@ -112,13 +112,24 @@ class ExpertConfig(TRPOConfig):
                 raise ValueError(f"invalid expert setting {name}={getattr(self, name)!r}")
 
     def resolved_run_dir(self) -> Path:
-        """The run directory, derived from env_id and seed when ``run_dir`` is None."""
+        """The run directory.
+
+        Returns
+        -------
+        pathlib.Path
+            ``run_dir``, or ``runs/expert/<env_id>-seed<seed>`` when it is None.
+        """
         if self.run_dir:
             return Path(self.run_dir)
         return Path("runs") / "expert" / f"{self.env_id}-seed{self.seed}"
 
     def trpo(self) -> TRPOConfig:
-        """The TRPO part of this config."""
+        """The TRPO part of this config.
+
+        Returns
+        -------
+        TRPOConfig
+        """
         names = [f.name for f in dataclasses.fields(TRPOConfig)]
         return TRPOConfig(**{n: getattr(self, n) for n in names})
 
