@@ -1,0 +1,46 @@
+"""Shared fixtures: the array backends every array test runs over."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+
+
+@dataclass(frozen=True)
+class Backend:
+    """Converts numpy test data to one array backend and results back to numpy."""
+
+    name: str
+
+    def __call__(self, x: Any, dtype: Any = None) -> Any:
+        """Return ``x`` (a numpy array) as this backend's array, float64 unless told."""
+        x = np.asarray(x, dtype=np.float64 if dtype is None else dtype)
+        if self.name == "torch":
+            return torch.from_numpy(x.copy())
+        return x
+
+    def is_native(self, x: Any) -> bool:
+        """Whether ``x`` has this backend's array type (a scalar result included)."""
+        if self.name == "torch":
+            return isinstance(x, torch.Tensor)
+        return isinstance(x, (np.ndarray, np.generic))
+
+    @staticmethod
+    def numpy(x: Any) -> np.ndarray:
+        """Return a float64 numpy copy of an array, tensor or scalar."""
+        if isinstance(x, torch.Tensor):
+            return x.detach().cpu().to(torch.float64).numpy()
+        return np.asarray(x, dtype=np.float64)
+
+
+BACKENDS = (Backend("numpy"), Backend("torch"))
+
+
+@pytest.fixture(params=BACKENDS, ids=lambda b: b.name, scope="session")
+def backend(request: pytest.FixtureRequest) -> Backend:
+    """Each array backend in turn (session-scoped, so hypothesis tests may use it)."""
+    return request.param

@@ -1,0 +1,340 @@
+"""Input validation of the public API (one test per kind of bad input, each checking
+the exception type and that the message names the argument) and the sample adapter
+(tuples, mappings, Minari-style episodes, lists of episodes)."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from occmatch import (
+    as_samples,
+    sinkhorn,
+    sinkhorn_batch,
+    sinkhorn_distance,
+    sinkhorn_distances,
+    sinkhorn_divergence,
+    sinkhorn_rewards,
+)
+
+RNG = np.random.default_rng(0)
+X = RNG.normal(size=(5, 3))
+Y = RNG.normal(size=(6, 3))
+C = RNG.random((5, 6))
+
+# Every metric-tier function takes (expert, learner, **options).
+METRICS = {
+    "distance": sinkhorn_distance,
+    "divergence": sinkhorn_divergence,
+    "rewards": sinkhorn_rewards,
+    "distances": lambda x, y, **kw: sinkhorn_distances([x], [y], **_listed(kw)),
+}
+
+
+def _listed(kw: dict) -> dict:
+    return {k: [v] if k.endswith("_weights") else v for k, v in kw.items()}
+
+
+@pytest.fixture(params=sorted(METRICS))
+def metric(request):
+    return METRICS[request.param]
+
+
+# --------------------------------------------------------------------------- bad samples
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_samples(metric, backend, bad):
+    x = X.copy()
+    x[2, 1] = bad
+    with pytest.raises(ValueError, match=r"expert.*non-finite.*row 2"):
+        metric(backend(x), backend(Y))
+    with pytest.raises(ValueError, match=r"learner.*non-finite.*row 2"):
+        metric(backend(Y), backend(x))
+
+
+def test_non_finite_cost_matrix(backend):
+    c = C.copy()
+    c[0, 0] = np.nan
+    with pytest.raises(ValueError, match="C contains non-finite"):
+        sinkhorn(None, None, backend(c), reg=0.1)
+    with pytest.raises(ValueError, match=r"costs\[1\] contains non-finite"):
+        sinkhorn_batch([backend(C), backend(c)], reg=0.1)
+
+
+def test_empty_sets(metric, backend):
+    with pytest.raises(ValueError, match="expert holds no samples"):
+        metric(backend(np.empty((0, 3))), backend(Y))
+    with pytest.raises(ValueError, match="learner holds no samples"):
+        metric(backend(X), backend(np.empty((0, 3))))
+    with pytest.raises(ValueError, match="expert holds no samples"):
+        metric([], backend(Y))
+    with pytest.raises(ValueError, match="expert has no features"):
+        metric(backend(X[:, :0]), backend(Y[:, :0]))
+    with pytest.raises(ValueError, match="learner has no features"):
+        metric(backend(X), backend(Y[:, :0]))
+
+
+def test_empty_cost_matrix(backend):
+    with pytest.raises(ValueError, match="C is empty"):
+        sinkhorn(None, None, backend(np.empty((0, 4))), reg=0.1)
+    with pytest.raises(ValueError, match="costs is empty"):
+        sinkhorn_batch([], reg=0.1)
+
+
+def test_one_dimensional_samples(metric, backend):
+    with pytest.raises(ValueError, match=r"expert must be 2-D.*1-D"):
+        metric(backend(X[0]), backend(Y))
+    with pytest.raises(ValueError, match=r"learner must be 2-D.*1-D"):
+        metric(backend(X), backend(Y[0]))
+    with pytest.raises(ValueError, match="C must be a 2-D matrix"):
+        sinkhorn(None, None, backend(C[0]), reg=0.1)
+
+
+def test_three_dimensional_samples(metric, backend):
+    with pytest.raises(ValueError, match=r"expert must be 2-D.*\(1, 5, 3\)"):
+        metric(backend(X[None]), backend(Y))
+    with pytest.raises(ValueError, match=r"learner must be 2-D.*\(2, 3, 3\)"):
+        metric(backend(X), backend(Y.reshape(2, 3, 3)))
+    with pytest.raises(ValueError, match="C must be a 2-D matrix"):
+        sinkhorn(None, None, backend(C[None]), reg=0.1)
+
+
+def test_mismatched_feature_dimensions(metric, backend):
+    with pytest.raises(ValueError, match=r"expert and learner .* same feature dimension"):
+        metric(backend(X), backend(Y[:, :2]))
+
+
+def test_non_numeric_samples(metric):
+    with pytest.raises(TypeError, match="expert must be a numeric array"):
+        metric(np.array([["a", "b"]]), Y[:, :2])
+    with pytest.raises(TypeError, match="learner must hold real numbers"):
+        metric(X, Y.astype(np.complex128))
+
+
+def test_mixed_numpy_and_torch_samples(metric):
+    with pytest.raises(TypeError, match="mix numpy arrays and torch tensors"):
+        metric(X, torch.from_numpy(Y))
+    with pytest.raises(TypeError, match="mix numpy arrays and torch tensors"):
+        metric(torch.from_numpy(X), Y)
+
+
+def test_mixed_numpy_and_torch_solver_inputs():
+    with pytest.raises(TypeError, match="mix numpy arrays and torch tensors"):
+        sinkhorn(np.full(5, 0.2), None, torch.from_numpy(C), reg=0.1)
+    with pytest.raises(TypeError, match="mix numpy arrays and torch tensors"):
+        sinkhorn_batch([C, torch.from_numpy(C)], reg=0.1)
+    with pytest.raises(TypeError, match="mix numpy arrays and torch tensors"):
+        as_samples((torch.from_numpy(X), Y[:5]), "expert")
+
+
+# --------------------------------------------------------------------------- bad weights
+
+
+def test_negative_weights(metric):
+    w = np.array([0.5, -0.1, 0.2, 0.2, 0.2])
+    with pytest.raises(ValueError, match=r"expert_weights.* nonnegative.*\[1\]"):
+        metric(X, Y, expert_weights=w)
+    with pytest.raises(ValueError, match=r"learner_weights.* nonnegative"):
+        metric(X, Y, learner_weights=np.append(w, 0.0))
+    with pytest.raises(ValueError, match=r"a must be nonnegative"):
+        sinkhorn(w, None, C, reg=0.1)
+
+
+def test_weights_not_summing_to_one(metric):
+    with pytest.raises(ValueError, match=r"expert_weights.* must sum to 1"):
+        metric(X, Y, expert_weights=np.full(5, 0.3))
+    with pytest.raises(ValueError, match=r"learner_weights.* must sum to 1"):
+        metric(X, Y, learner_weights=np.full(6, 1.0))
+    with pytest.raises(ValueError, match="b must sum to 1"):
+        sinkhorn(None, np.full(6, 0.1), C, reg=0.1)
+
+
+def test_weights_of_the_wrong_length(metric):
+    with pytest.raises(ValueError, match=r"expert_weights.* must have shape \(5,\)"):
+        metric(X, Y, expert_weights=np.full(4, 0.25))
+    with pytest.raises(ValueError, match=r"learner_weights.* must have shape \(6,\)"):
+        metric(X, Y, learner_weights=np.full(5, 0.2))
+    with pytest.raises(ValueError, match=r"a must have shape \(5,\)"):
+        sinkhorn(np.full(6, 1 / 6), None, C, reg=0.1)
+    with pytest.raises(ValueError, match=r"a\[0\] must have shape \(5,\)"):
+        sinkhorn_batch([C], a=[np.full(6, 1 / 6)], reg=0.1)
+
+
+def test_non_finite_weights(metric):
+    with pytest.raises(ValueError, match=r"expert_weights.* non-finite"):
+        metric(X, Y, expert_weights=np.array([np.nan, 0.25, 0.25, 0.25, 0.25]))
+
+
+def test_weight_lists_of_the_batched_api():
+    with pytest.raises(ValueError, match="expert_weights must hold one weight vector per pair"):
+        sinkhorn_distances([X, X], [Y, Y], expert_weights=[None])
+    with pytest.raises(TypeError, match="learner_weights must be a list"):
+        sinkhorn_distances([X], [Y], learner_weights=np.full(6, 1 / 6))
+    with pytest.raises(ValueError, match=r"a and b must hold one weight vector per cost matrix"):
+        sinkhorn_batch([C, C], a=[None], reg=0.1)
+
+
+# --------------------------------------------------------------------------- bad options
+
+
+@pytest.mark.parametrize("reg", [0.0, -0.1, np.nan, np.inf])
+def test_reg_not_positive_finite(metric, reg):
+    with pytest.raises(ValueError, match="reg must be a positive finite number"):
+        metric(X, Y, reg=reg)
+    with pytest.raises(ValueError, match="reg must be a positive finite number"):
+        sinkhorn(None, None, C, reg=reg)
+
+
+@pytest.mark.parametrize("reg", ["0.1", None, True, [0.1], 1j])
+def test_reg_not_a_number(metric, reg):
+    with pytest.raises(TypeError, match="reg must be a positive real number"):
+        metric(X, Y, reg=reg)
+    with pytest.raises(TypeError, match="reg must be a positive real number"):
+        sinkhorn_batch([C], reg=reg)
+
+
+def test_unknown_cost_name(metric):
+    with pytest.raises(ValueError, match=r"unknown cost 'cityblock'.*cosine"):
+        metric(X, Y, cost="cityblock")
+
+
+def test_cost_callable_returning_the_wrong_shape(metric):
+    with pytest.raises(ValueError, match=r"cost must return a matrix of shape"):
+        metric(X, Y, cost=lambda x, y: np.zeros((len(y), len(x))))
+
+
+def test_cost_callable_returning_the_wrong_type(metric):
+    with pytest.raises(TypeError, match="cost must return a numpy array"):
+        metric(X, Y, cost=lambda x, y: torch.zeros(len(x), len(y)))
+    with pytest.raises(TypeError, match="cost must return a torch tensor"):
+        metric(torch.from_numpy(X), torch.from_numpy(Y), cost=lambda x, y: (x @ y.T).numpy())
+    with pytest.raises(TypeError, match="cost must be a string or a callable"):
+        metric(X, Y, cost=0.5)
+
+
+@pytest.mark.parametrize("max_iter", [0, -3])
+def test_max_iter_below_one(metric, max_iter):
+    with pytest.raises(ValueError, match="max_iter must be >= 1"):
+        metric(X, Y, max_iter=max_iter)
+
+
+@pytest.mark.parametrize("max_iter", [2.5, "10", True])
+def test_max_iter_not_an_integer(max_iter):
+    with pytest.raises(TypeError, match="max_iter must be an integer"):
+        sinkhorn(None, None, C, reg=0.1, max_iter=max_iter)
+
+
+@pytest.mark.parametrize("tol", [0.0, -1e-9, np.nan, np.inf])
+def test_tol_not_positive(metric, tol):
+    with pytest.raises(ValueError, match="tol must be a positive finite number"):
+        metric(X, Y, tol=tol)
+
+
+def test_tol_not_a_number():
+    with pytest.raises(TypeError, match="tol must be a positive number"):
+        sinkhorn(None, None, C, reg=0.1, tol="1e-9")
+
+
+def test_batched_api_reports_the_pair_and_its_lengths():
+    with pytest.raises(ValueError, match="pair 1: learner must be 2-D"):
+        sinkhorn_distances([X, X], [Y, Y[0]])
+    with pytest.raises(ValueError, match="2 experts and 1 learners"):
+        sinkhorn_distances([X, X], [Y])
+    with pytest.raises(TypeError, match="experts must be a list"):
+        sinkhorn_distances(X, [Y])
+    with pytest.raises(ValueError, match="experts is empty"):
+        sinkhorn_distances([], [])
+
+
+def test_a_zero_vector_under_the_cosine_cost_is_finite(backend):
+    x = X.copy()
+    x[0] = 0.0
+    d = sinkhorn_distance(backend(x), backend(Y))
+    assert np.isfinite(float(d)) and 0.0 <= float(d) <= 2.0
+    r = sinkhorn_rewards(backend(x), backend(np.zeros((4, 3))), shaped=True)
+    assert np.isfinite(backend.numpy(r)).all()
+
+
+# --------------------------------------------------------------------------- the adapter
+
+
+@st.composite
+def episodes(draw):
+    """A few (observations, actions) episodes of random lengths, and their pooled rows."""
+    d_obs, d_act = draw(st.integers(1, 4)), draw(st.integers(1, 3))
+    lengths = draw(st.lists(st.integers(1, 12), min_size=1, max_size=4))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    obs = [rng.normal(size=(L + 1, d_obs)) for L in lengths]  # Minari: one extra row
+    act = [rng.normal(size=(L, d_act)) for L in lengths]
+    pooled = np.concatenate([np.hstack([o[:-1], a]) for o, a in zip(obs, act, strict=True)])
+    return obs, act, pooled
+
+
+@settings(max_examples=25, deadline=None)
+@given(ep=episodes(), other=episodes())
+def test_episode_forms_give_the_distance_of_the_pooled_array(ep, other):
+    obs, act, pooled = ep
+    d = pooled.shape[1]
+    rng = np.random.default_rng(len(pooled))
+    learner = rng.normal(size=(7, d))
+    ref = sinkhorn_distance(pooled, learner, reg=0.1)
+    forms = {
+        "tuples": [(o[:-1], a) for o, a in zip(obs, act, strict=True)],
+        "minari tuples": [(o, a) for o, a in zip(obs, act, strict=True)],
+        "mappings": [{"observations": o, "actions": a} for o, a in zip(obs, act, strict=True)],
+        "episode objects": [
+            SimpleNamespace(observations=o, actions=a, id=k)
+            for k, (o, a) in enumerate(zip(obs, act, strict=True))
+        ],
+        "arrays": [np.hstack([o[:-1], a]) for o, a in zip(obs, act, strict=True)],
+    }
+    for form, expert in forms.items():
+        samples = as_samples(expert, "expert")
+        np.testing.assert_array_equal(samples, pooled, err_msg=form)
+        assert sinkhorn_distance(expert, learner, reg=0.1) == pytest.approx(ref, rel=1e-12), form
+    # One episode on its own, and on the learner side too.
+    single = (obs[0], act[0])
+    np.testing.assert_array_equal(as_samples(single, "x"), np.hstack([obs[0][:-1], act[0]]))
+    if other[2].shape[1] == d:
+        assert sinkhorn_distance(pooled, other[2], reg=0.1) == pytest.approx(
+            sinkhorn_distance(
+                pooled, [(o, a) for o, a in zip(other[0], other[1], strict=True)], reg=0.1
+            ),
+            rel=1e-12,
+        )
+
+
+def test_adapter_on_torch_episodes_keeps_torch_and_gradients():
+    obs = torch.randn(6, 2, dtype=torch.float64, requires_grad=True)
+    act = torch.randn(5, 1, dtype=torch.float64)
+    samples = as_samples({"observations": obs, "actions": act}, "expert")
+    assert isinstance(samples, torch.Tensor) and samples.shape == (5, 3)
+    torch.testing.assert_close(samples, torch.cat([obs[:5], act], dim=1))
+    d = sinkhorn_distance([(obs, act)], torch.randn(4, 3, dtype=torch.float64))
+    d.backward()
+    assert obs.grad is not None and torch.all(obs.grad[5] == 0)  # the dropped final row
+
+
+def test_adapter_casts_integers_and_reads_one_dimensional_fields():
+    obs, act = np.arange(8), np.arange(7) * 2  # 1-D: one feature per step
+    samples = as_samples((obs, act), "expert")
+    assert samples.dtype == np.float64
+    np.testing.assert_array_equal(samples, np.stack([obs[:7], act], axis=1).astype(float))
+    assert as_samples([[1, 2], [3, 4]], "x").dtype == np.float64
+
+
+def test_adapter_rejects_malformed_episodes():
+    with pytest.raises(ValueError, match=r"expert: observations and actions .* got 6 and 3"):
+        as_samples((np.zeros((6, 2)), np.zeros((3, 1))), "expert")
+    with pytest.raises(ValueError, match=r"expert\[1\]: a mapping needs the keys"):
+        as_samples([{"observations": X, "actions": X}, {"observations": X}], "expert")
+    with pytest.raises(ValueError, match="expert: a tuple is read as"):
+        as_samples((X, X, X), "expert")
+    with pytest.raises(ValueError, match="expert: episodes have different feature dimensions"):
+        as_samples([X, Y[:, :2]], "expert")

@@ -1,0 +1,494 @@
+"""Property tests of the Sinkhorn solver tier: ``sinkhorn`` and ``sinkhorn_batch``.
+
+The generators carry their own answers where one is known in closed form:
+
+- a *planted* problem starts from a positive plan ``P`` and potentials ``f, g``
+  and builds ``C_ij = f_i + g_j - reg log(P_ij / (a_i b_j))`` with ``a, b`` the
+  marginals of ``P``; the optimality conditions of entropic OT then hold at
+  ``P``, so ``P`` is the unique solution for ``(a, b, C, reg)``;
+- a *separable* cost ``C_ij = p_i + q_j`` makes every feasible plan cost the
+  same, so the entropic plan is the independent coupling ``a b^T``;
+- one point on a side leaves a single feasible plan.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+import ot
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from occmatch import (
+    ConvergenceWarning,
+    SinkhornBatchResult,
+    SinkhornResult,
+    sinkhorn,
+    sinkhorn_batch,
+)
+
+TOL = 1e-9
+MAX_SIDE = 40
+
+
+@dataclass
+class Problem:
+    a: np.ndarray
+    b: np.ndarray
+    C: np.ndarray
+    reg: float
+
+
+@dataclass
+class Planted(Problem):
+    plan: np.ndarray
+    value: float
+    objective: float
+    fg: np.ndarray  # f_i + g_j of the planted potentials, up to one constant
+
+
+def _weights(rng: np.random.Generator, n: int, zero_fraction: float) -> np.ndarray:
+    w = rng.uniform(0.1, 1.0, n)
+    zero = rng.random(n) < zero_fraction
+    zero[rng.integers(n)] = False  # at least one point carries mass
+    w[zero] = 0.0
+    return w / w.sum()
+
+
+@st.composite
+def sides(draw, max_side: int = MAX_SIDE) -> tuple[int, int]:
+    return draw(st.integers(1, max_side)), draw(st.integers(1, max_side))
+
+
+@st.composite
+def problems(draw, zeros: bool = True, max_side: int = MAX_SIDE) -> Problem:
+    """Nonnegative costs (uniform entries or squared distances of points), reg in
+    [0.05, 1] times the cost's scale, random weights with some zeros."""
+    n, m = draw(sides(max_side))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    scale = draw(st.sampled_from([1e-2, 1.0, 30.0]))
+    if draw(st.booleans()):
+        C = rng.random((n, m))
+    else:
+        d = draw(st.integers(1, 6))
+        x, y = rng.normal(size=(n, d)), rng.normal(size=(m, d))
+        C = ((x[:, None, :] - y[None, :, :]) ** 2).sum(axis=2)
+        C /= max(C.max(), 1e-12)
+    C *= scale
+    reg = draw(st.floats(0.05, 1.0)) * scale
+    zero_fraction = draw(st.sampled_from([0.0, 0.0, 0.3])) if zeros else 0.0
+    return Problem(_weights(rng, n, zero_fraction), _weights(rng, m, zero_fraction), C, reg)
+
+
+@st.composite
+def planted_problems(draw, zeros: bool = True) -> Planted:
+    """A problem whose entropic plan, value, objective and potentials are known."""
+    n, m = draw(sides())
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    reg = draw(st.floats(0.05, 1.0))
+    P = rng.uniform(0.05, 1.0, (n, m))
+    zero_fraction = draw(st.sampled_from([0.0, 0.25])) if zeros else 0.0
+    rows = _weights(rng, n, zero_fraction) > 0
+    cols = _weights(rng, m, zero_fraction) > 0
+    P[~rows] = 0.0
+    P[:, ~cols] = 0.0
+    P /= P.sum()
+    a, b = P.sum(axis=1), P.sum(axis=0)
+    f, g = rng.uniform(-1.0, 1.0, n), rng.uniform(-1.0, 1.0, m)
+    support = np.outer(rows, cols)
+    C = rng.uniform(0.0, 3.0, (n, m))  # entries of zero-weight points are free
+    with np.errstate(divide="ignore", invalid="ignore"):
+        log_ratio = np.log(P / np.outer(a, b))
+    C[support] = (f[:, None] + g[None, :] - reg * log_ratio)[support]
+    shift = C.min()
+    C -= shift  # a constant shift of C only moves the potentials
+    value = float((P * C).sum())
+    kl = float((P[support] * np.log(P[support] / np.outer(a, b)[support])).sum())
+    fg = f[:, None] + g[None, :] - shift
+    return Planted(a, b, C, reg, P, value, value + reg * kl, fg)
+
+
+def _marginal_errors(plan: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    return max(np.linalg.norm(plan.sum(axis=1) - a), np.linalg.norm(plan.sum(axis=0) - b))
+
+
+def _entropic_objective(plan: np.ndarray, a: np.ndarray, b: np.ndarray, C: np.ndarray, reg):
+    """<P, C> + reg KL(P | a b^T), computed from the plan (0 log 0 = 0)."""
+    ab = np.outer(a, b)
+    pos = plan > 0
+    return float((plan * C).sum() + reg * (plan[pos] * np.log(plan[pos] / ab[pos])).sum())
+
+
+def _solve(p: Problem, backend=None, **kw) -> SinkhornResult:
+    if backend is None:
+        return sinkhorn(p.a, p.b, p.C, reg=p.reg, **kw)
+    return sinkhorn(backend(p.a), backend(p.b), backend(p.C), reg=p.reg, **kw)
+
+
+# --------------------------------------------------------------------------- known answers
+
+
+@settings(max_examples=40, deadline=None)
+@given(p=planted_problems())
+def test_planted_problem_returns_its_plan_value_objective_and_potentials(backend, p):
+    res = _solve(p, backend)
+    assert backend.is_native(res.plan) and backend.is_native(res.value)
+    assert res.converged and res.error <= TOL
+    plan = backend.numpy(res.plan)
+    np.testing.assert_allclose(plan, p.plan, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(float(res.value), p.value, rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(float(res.objective), p.objective, rtol=1e-7, atol=1e-9)
+    # The potentials are unique up to f + c, g - c on the support.
+    fg = backend.numpy(res.f)[:, None] + backend.numpy(res.g)[None, :]
+    support = np.outer(p.a > 0, p.b > 0)
+    offset = (fg - p.fg)[support]
+    assert np.ptp(offset) <= 1e-6
+    assert abs(offset.mean()) <= 1e-6
+
+
+@settings(max_examples=40, deadline=None)
+@given(n_m=sides(), seed=st.integers(0, 2**32 - 1), reg=st.floats(1e-3, 10.0))
+def test_separable_cost_gives_the_independent_coupling(n_m, seed, reg):
+    n, m = n_m
+    rng = np.random.default_rng(seed)
+    a, b = _weights(rng, n, 0.2), _weights(rng, m, 0.2)
+    p, q = rng.uniform(0, 1, n), rng.uniform(0, 1, m)
+    C = p[:, None] + q[None, :]
+    res = sinkhorn(a, b, C, reg=reg)
+    assert res.converged
+    np.testing.assert_allclose(res.plan, np.outer(a, b), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(res.value, a @ p + b @ q, rtol=1e-9)
+    np.testing.assert_allclose(res.objective, a @ p + b @ q, rtol=1e-9)  # KL(ab^T | ab^T) = 0
+
+
+@settings(max_examples=30, deadline=None)
+@given(m=st.integers(1, MAX_SIDE), seed=st.integers(0, 2**32 - 1), reg=st.floats(1e-3, 1.0))
+def test_one_point_on_a_side_has_a_single_feasible_plan(backend, m, seed, reg):
+    rng = np.random.default_rng(seed)
+    b = _weights(rng, m, 0.2)
+    c = rng.uniform(0, 5, m)
+    row = sinkhorn(None, backend(b), backend(c[None, :]), reg=reg)
+    col = sinkhorn(backend(b), None, backend(c[:, None]), reg=reg)
+    np.testing.assert_allclose(backend.numpy(row.plan), b[None, :], atol=1e-12)
+    np.testing.assert_allclose(backend.numpy(col.plan), b[:, None], atol=1e-12)
+    for res in (row, col):
+        np.testing.assert_allclose(float(res.value), b @ c, rtol=1e-12)
+        np.testing.assert_allclose(float(res.objective), b @ c, rtol=1e-12)
+    one = sinkhorn(None, None, backend(c[:1, None]), reg=reg)
+    assert float(one.value) == pytest.approx(c[0], rel=1e-12)
+    assert backend.numpy(one.plan).tolist() == [[1.0]]
+
+
+# --------------------------------------------------------------------------- marginals, value
+
+
+@settings(max_examples=60, deadline=None)
+@given(p=problems())
+def test_plan_marginals_equal_the_weights(backend, p):
+    res = _solve(p, backend)
+    plan = backend.numpy(res.plan)
+    assert res.converged and res.error <= TOL
+    assert np.isfinite(plan).all() and (plan >= 0).all()
+    assert _marginal_errors(plan, p.a, p.b) <= 2 * TOL
+    np.testing.assert_allclose(plan.sum(axis=1), p.a, rtol=0, atol=2 * TOL)
+    np.testing.assert_allclose(plan.sum(axis=0), p.b, rtol=0, atol=2 * TOL)
+    # Zero-weight points receive exactly nothing.
+    assert (plan[p.a == 0] == 0).all() and (plan[:, p.b == 0] == 0).all()
+
+
+@settings(max_examples=40, deadline=None)
+@given(p=problems())
+def test_value_and_objective_match_the_plan(p):
+    res = _solve(p)
+    value = float((res.plan * p.C).sum())
+    assert res.value >= 0  # nonnegative costs
+    assert res.value == pytest.approx(value, rel=1e-12, abs=1e-15)
+    # The plan is (to the tolerance) a probability matrix, so <P, C> is an average of C.
+    slack = 4 * TOL * np.sqrt(p.C.size) * p.C.max()
+    assert p.C.min() - slack <= res.value <= p.C.max() + slack
+    # The dual objective equals the primal one, <P, C> + reg KL(P | a b^T) >= <P, C>.
+    primal = _entropic_objective(res.plan, p.a, p.b, p.C, p.reg)
+    assert res.objective == pytest.approx(primal, rel=1e-7, abs=1e-7 * p.reg)
+    assert res.objective >= res.value - 1e-7 * p.reg
+
+
+@settings(max_examples=40, deadline=None)
+@given(p=problems())
+def test_potentials_reproduce_the_plan_and_zero_weights_get_the_c_transform(p):
+    res = _solve(p)
+    rows, cols = p.a > 0, p.b > 0
+    gibbs = np.outer(p.a, p.b) * np.exp((res.f[:, None] + res.g[None, :] - p.C) / p.reg)
+    sub = np.ix_(rows, cols)
+    np.testing.assert_allclose(res.plan[sub], gibbs[sub], rtol=1e-8, atol=1e-14)
+    # f_i = -reg log sum_j b_j exp((g_j - C_ij) / reg) where a_i = 0 (and likewise for g).
+    for i in np.flatnonzero(~rows):
+        z = (res.g[cols] - p.C[i, cols]) / p.reg + np.log(p.b[cols])
+        assert res.f[i] == pytest.approx(-p.reg * np.logaddexp.reduce(z), rel=1e-9, abs=1e-9)
+    for j in np.flatnonzero(~cols):
+        z = (res.f[rows] - p.C[rows, j]) / p.reg + np.log(p.a[rows])
+        assert res.g[j] == pytest.approx(-p.reg * np.logaddexp.reduce(z), rel=1e-9, abs=1e-9)
+
+
+@settings(max_examples=30, deadline=None)
+@given(p=problems())
+def test_value_lies_within_the_entropic_bias_of_exact_ot(p):
+    """0 <= <P, C> - OT_0 <= reg KL(P | a b^T) <= reg min(H(a), H(b))."""
+    res = _solve(p)
+    exact = ot.emd2(p.a, p.b, p.C)
+    entropy = min(-(w[w > 0] * np.log(w[w > 0])).sum() for w in (p.a, p.b))
+    slack = 4 * TOL * np.sqrt(p.C.size) * p.C.max() + 1e-12
+    assert res.value >= exact - slack
+    assert res.value <= exact + p.reg * entropy + slack
+    assert res.objective <= exact + p.reg * entropy + slack
+
+
+# --------------------------------------------------------------------------- invariances
+
+
+@settings(max_examples=40, deadline=None)
+@given(p=problems())
+def test_swapping_the_sides_transposes_the_plan(backend, p):
+    res = _solve(p, backend)
+    swapped = sinkhorn(backend(p.b), backend(p.a), backend(p.C.T.copy()), reg=p.reg)
+    np.testing.assert_allclose(backend.numpy(swapped.plan), backend.numpy(res.plan).T, atol=1e-8)
+    assert float(swapped.value) == pytest.approx(float(res.value), rel=1e-7, abs=1e-10)
+    assert float(swapped.objective) == pytest.approx(float(res.objective), rel=1e-7, abs=1e-10)
+
+
+@settings(max_examples=40, deadline=None)
+@given(p=problems(), seed=st.integers(0, 2**32 - 1))
+def test_permuting_samples_permutes_the_plan(p, seed):
+    rng = np.random.default_rng(seed)
+    pi, pj = rng.permutation(len(p.a)), rng.permutation(len(p.b))
+    res = _solve(p)
+    perm = sinkhorn(p.a[pi], p.b[pj], p.C[np.ix_(pi, pj)], reg=p.reg)
+    np.testing.assert_allclose(perm.plan, res.plan[np.ix_(pi, pj)], atol=1e-8)
+    assert perm.value == pytest.approx(res.value, rel=1e-7, abs=1e-10)
+
+
+@settings(max_examples=40, deadline=None)
+@given(p=problems(), s=st.sampled_from([1e-3, 0.37, 5.0, 1e3]))
+def test_scaling_cost_and_reg_together_scales_the_value(p, s):
+    res = _solve(p)
+    scaled = sinkhorn(p.a, p.b, s * p.C, reg=s * p.reg)
+    np.testing.assert_allclose(scaled.plan, res.plan, atol=1e-8)
+    assert scaled.value == pytest.approx(s * res.value, rel=1e-7, abs=1e-10 * s)
+    assert scaled.objective == pytest.approx(s * res.objective, rel=1e-7, abs=1e-10 * s)
+
+
+@settings(max_examples=30, deadline=None)
+@given(p=problems(), shift=st.floats(-5.0, 5.0))
+def test_adding_a_constant_to_the_cost_keeps_the_plan(p, shift):
+    res = _solve(p)
+    moved = sinkhorn(p.a, p.b, p.C + shift, reg=p.reg)
+    np.testing.assert_allclose(moved.plan, res.plan, atol=1e-8)
+    assert moved.value == pytest.approx(res.value + shift, rel=1e-7, abs=1e-9)
+
+
+@settings(max_examples=30, deadline=None)
+@given(p=problems(), eps_scaling=st.booleans(), overrelax=st.booleans())
+def test_acceleration_options_change_only_the_iteration_count(p, eps_scaling, overrelax):
+    res = _solve(p)
+    other = _solve(p, eps_scaling=eps_scaling, overrelax=overrelax)
+    assert other.converged and other.error <= TOL
+    np.testing.assert_allclose(other.plan, res.plan, atol=1e-8)
+    assert other.value == pytest.approx(res.value, rel=1e-7, abs=1e-10)
+
+
+# --------------------------------------------------------------------------- references
+
+
+@settings(max_examples=30, deadline=None)
+@given(p=problems(zeros=False))
+def test_agrees_with_pot_log_domain_sinkhorn(p):
+    res = _solve(p)
+    kw = dict(method="sinkhorn_log", numItermax=100_000, stopThr=1e-10)
+    ref_value = ot.sinkhorn2(p.a, p.b, p.C, p.reg, **kw)
+    ref_plan = ot.sinkhorn(p.a, p.b, p.C, p.reg, **kw)
+    assert res.value == pytest.approx(float(ref_value), rel=1e-6, abs=1e-12)
+    np.testing.assert_allclose(res.plan, ref_plan, rtol=0, atol=1e-7)
+
+
+@settings(max_examples=30, deadline=None)
+@given(p=problems())
+def test_numpy_and_torch_backends_agree(p):
+    ref = _solve(p)
+    res = sinkhorn(torch.from_numpy(p.a), torch.from_numpy(p.b), torch.from_numpy(p.C), reg=p.reg)
+    assert isinstance(res.plan, torch.Tensor) and isinstance(res.value, torch.Tensor)
+    np.testing.assert_allclose(res.plan.numpy(), ref.plan, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(res.f.numpy(), ref.f, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(res.g.numpy(), ref.g, rtol=0, atol=1e-10)
+    assert float(res.value) == pytest.approx(float(ref.value), rel=1e-12, abs=1e-15)
+    assert float(res.objective) == pytest.approx(float(ref.objective), rel=1e-12, abs=1e-15)
+    assert (res.n_iter, res.converged) == (ref.n_iter, ref.converged)
+
+
+# --------------------------------------------------------------------------- batches
+
+
+@settings(max_examples=25, deadline=None)
+@given(ps=st.lists(problems(), min_size=1, max_size=5), reg=st.floats(0.05, 1.0))
+def test_batch_equals_single_solves(backend, ps, reg):
+    # Rectangular problems both ways round (n > m ones are solved transposed inside).
+    costs = [p.C / max(p.C.max(), 1e-12) for p in ps]
+    batch = sinkhorn_batch(
+        [backend(c) for c in costs],
+        reg=reg,
+        a=[backend(p.a) for p in ps],
+        b=[backend(p.b) for p in ps],
+    )
+    assert isinstance(batch, SinkhornBatchResult) and len(batch) == len(ps)
+    assert tuple(batch.values.shape) == (len(ps),) and backend.is_native(batch.values)
+    assert batch.converged.all() and (batch.errors <= TOL).all()
+    for k, (p, c) in enumerate(zip(ps, costs, strict=True)):
+        single = sinkhorn(p.a, p.b, c, reg=reg)
+        item = batch[k]
+        assert isinstance(item, SinkhornResult)
+        plan = backend.numpy(batch.plans[k])
+        assert plan.shape == c.shape
+        np.testing.assert_allclose(plan, single.plan, rtol=0, atol=1e-8)
+        np.testing.assert_allclose(backend.numpy(item.plan), plan)
+        assert float(batch.values[k]) == pytest.approx(single.value, rel=1e-7, abs=1e-10)
+        assert float(batch.objectives[k]) == pytest.approx(single.objective, rel=1e-7, abs=1e-10)
+        assert float(item.value) == float(batch.values[k])
+        assert batch.f[k].shape == (c.shape[0],) and batch.g[k].shape == (c.shape[1],)
+        # Potentials agree up to the constant they are defined up to.
+        support = np.ix_(p.a > 0, p.b > 0)
+        fg = backend.numpy(batch.f[k])[:, None] + backend.numpy(batch.g[k])[None, :]
+        fg1 = single.f[:, None] + single.g[None, :]
+        np.testing.assert_allclose(fg[support], fg1[support], rtol=0, atol=1e-7)
+        assert _marginal_errors(plan, p.a, p.b) <= 2 * TOL
+
+
+def test_batch_mixes_tall_wide_and_tiny_problems():
+    rng = np.random.default_rng(7)
+    shapes = [(40, 3), (3, 40), (1, 1), (1, 17), (23, 1), (12, 12), (31, 29)]
+    costs = [rng.random(s) for s in shapes]
+    batch = sinkhorn_batch(costs, reg=0.1)
+    for k, c in enumerate(costs):
+        single = sinkhorn(None, None, c, reg=0.1)
+        assert batch.plans[k].shape == c.shape
+        np.testing.assert_allclose(batch.plans[k], single.plan, atol=1e-8)
+        assert batch.values[k] == pytest.approx(single.value, rel=1e-7)
+        n, m = c.shape
+        np.testing.assert_allclose(batch.plans[k].sum(axis=1), np.full(n, 1 / n), atol=2 * TOL)
+        np.testing.assert_allclose(batch.plans[k].sum(axis=0), np.full(m, 1 / m), atol=2 * TOL)
+
+
+# --------------------------------------------------------------------------- gradients
+
+
+@settings(max_examples=25, deadline=None)
+@given(p=problems())
+def test_objective_gradient_is_the_plan(p):
+    C = torch.tensor(p.C, requires_grad=True)
+    res = sinkhorn(torch.from_numpy(p.a), torch.from_numpy(p.b), C, reg=p.reg)
+    assert res.objective.requires_grad and not res.plan.requires_grad
+    res.objective.backward()
+    np.testing.assert_allclose(C.grad.numpy(), res.plan.numpy(), rtol=0, atol=1e-15)
+    # value = <P, C> with the plan held fixed has the same gradient.
+    C2 = torch.tensor(p.C, requires_grad=True)
+    res2 = sinkhorn(torch.from_numpy(p.a), torch.from_numpy(p.b), C2, reg=p.reg)
+    res2.value.backward()
+    np.testing.assert_allclose(C2.grad.numpy(), res2.plan.numpy(), rtol=0, atol=1e-15)
+    assert res2.value.item() == pytest.approx(float((res2.plan * C2.detach()).sum()), rel=1e-12)
+
+
+@settings(max_examples=25, deadline=None)
+@given(p=problems(zeros=False), seed=st.integers(0, 2**32 - 1))
+def test_objective_matches_finite_differences_along_a_random_direction(p, seed):
+    """d/dh objective(C + h D) at 0 equals <P, D> (the envelope theorem)."""
+    D = np.random.default_rng(seed).normal(size=p.C.shape)
+    tight = 1e-12
+    res = sinkhorn(p.a, p.b, p.C, reg=p.reg, tol=tight)
+    h = 1e-5 * max(p.C.max(), p.reg)
+    up = sinkhorn(p.a, p.b, p.C + h * D, reg=p.reg, tol=tight).objective
+    down = sinkhorn(p.a, p.b, p.C - h * D, reg=p.reg, tol=tight).objective
+    fd = (up - down) / (2 * h)
+    exact = float((res.plan * D).sum())
+    assert fd == pytest.approx(exact, rel=1e-5, abs=1e-6 * np.abs(D).max())
+
+
+# --------------------------------------------------------------------------- dtypes, devices
+
+
+@settings(max_examples=20, deadline=None)
+@given(p=problems())
+def test_float32_numpy_gives_float32_results_matching_float64(p):
+    C32 = p.C.astype(np.float32)
+    res = sinkhorn(p.a, p.b, C32, reg=p.reg)
+    for x in (res.value, res.objective, res.plan, res.f, res.g):
+        assert x.dtype == np.float32
+    ref = sinkhorn(p.a, p.b, C32.astype(np.float64), reg=p.reg)
+    np.testing.assert_allclose(res.plan, ref.plan, rtol=1e-6, atol=1e-9)
+    assert float(res.value) == pytest.approx(ref.value, rel=1e-6, abs=1e-9)
+    # And the float32 cost's own rounding moves the value by no more than float32 precision.
+    assert float(res.value) == pytest.approx(_solve(p).value, rel=1e-5, abs=1e-7 * p.C.max())
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_torch_dtype_and_device_are_preserved(dtype):
+    rng = np.random.default_rng(3)
+    C = torch.tensor(rng.random((6, 9)), dtype=dtype)
+    res = sinkhorn(None, None, C, reg=0.1)
+    for x in (res.value, res.objective, res.plan, res.f, res.g):
+        assert isinstance(x, torch.Tensor)
+        assert x.dtype == dtype and x.device == C.device
+    assert res.value.shape == () and res.plan.shape == (6, 9)
+    assert res.f.shape == (6,) and res.g.shape == (9,)
+    ref = sinkhorn(None, None, C.double().numpy(), reg=0.1)
+    tol = 1e-6 if dtype == torch.float32 else 1e-14
+    np.testing.assert_allclose(res.plan.double().numpy(), ref.plan, rtol=tol, atol=1e-12)
+    batch = sinkhorn_batch([C, C[:4].T], reg=0.1)
+    assert batch.values.dtype == dtype and batch.plans[1].dtype == dtype
+    Cg = C.clone().requires_grad_(True)
+    resg = sinkhorn(None, None, Cg, reg=0.1)
+    assert resg.value.dtype == dtype and resg.objective.dtype == dtype
+
+
+def test_numpy_scalars_and_plain_lists():
+    res = sinkhorn(None, None, np.array([[0.0, 1.0], [1.0, 0.0]]), reg=0.05)
+    assert isinstance(res.value, np.floating) and np.ndim(res.value) == 0
+    listed = sinkhorn([0.5, 0.5], [0.5, 0.5], [[0.0, 1.0], [1.0, 0.0]], reg=0.05)
+    assert isinstance(listed.plan, np.ndarray) and listed.plan.dtype == np.float64
+    np.testing.assert_allclose(listed.plan, res.plan)
+
+
+# --------------------------------------------------------------------------- convergence flag
+
+
+def _hard_problem(n=20, m=30, seed=0):
+    return np.random.default_rng(seed).random((n, m))
+
+
+def test_max_iter_reached_warns_and_flags_the_result():
+    C = _hard_problem()
+    with pytest.warns(ConvergenceWarning, match="max_iter=3"):
+        res = sinkhorn(None, None, C, reg=0.05, max_iter=3)
+    assert res.converged is False
+    assert res.n_iter <= 3
+    assert res.error > TOL
+    n, m = C.shape
+    assert res.error == pytest.approx(
+        _marginal_errors(res.plan, np.full(n, 1 / n), np.full(m, 1 / m)), rel=1e-6
+    )
+    assert np.isfinite(res.plan).all()
+
+
+def test_batch_flags_only_the_unconverged_problems():
+    easy = np.array([[0.0, 1.0], [1.0, 0.0]]) * 1e-6  # separable to rounding: one iteration
+    with pytest.warns(ConvergenceWarning, match="1 of 2"):
+        batch = sinkhorn_batch([_hard_problem(), easy], reg=0.05, max_iter=3)
+    assert batch.converged.tolist() == [False, True]
+    assert batch.errors[0] > TOL and batch.errors[1] <= TOL
+
+
+def test_a_converged_solve_emits_no_warning():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        res = sinkhorn(None, None, _hard_problem(), reg=0.05)
+    assert res.converged and res.n_iter >= 1
