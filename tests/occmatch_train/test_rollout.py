@@ -202,3 +202,15 @@ def test_custom_policy_network_falls_back_to_torch():
         mean, _ = policy(torch.from_numpy(batch.obs_norm))
     np.testing.assert_allclose(batch.actions, mean.numpy(), rtol=1e-6)
     assert np.all(np.abs(batch.actions) <= 1)
+
+
+def test_actions_clipped_for_the_env_but_stored_raw():
+    envs, policy, norm = _setup(1)
+    with torch.no_grad():
+        policy.mean_net[-1].bias.fill_(3.0)
+        policy.mean_net[-1].weight.zero_()
+    batch = collect_episodes(
+        envs, policy, norm, episodes=2, seed=0, deterministic=True, max_episode_steps=10
+    )
+    np.testing.assert_allclose(batch.actions, 3.0)
+    assert envs.envs[0].actions_seen == [1.0] * batch.n_steps
