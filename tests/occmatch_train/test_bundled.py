@@ -52,3 +52,21 @@ def test_bundled_demos_reproduce_expert_actions():
         mean, _ = expert.policy(obs)
     # actions are the deterministic policy mean (observations were stored as float32)
     np.testing.assert_allclose(mean.numpy(), ep.actions, atol=2e-3)
+
+
+@pytest.mark.parametrize("env_id", ["Hopper-v5", "Walker2d-v5"])
+def test_every_bundled_expert_loads_and_records_its_evaluation(env_id):
+    root = bundled_expert_dir(env_id)
+    record = json.loads((root / "expert.json").read_text())
+    assert record["env_id"] == env_id
+    assert record["evaluation"]["episodes"] == 50 and record["evaluation"]["deterministic"]
+    assert record["provenance"]["config"]["env_id"] == env_id
+    expert = load_expert(root)
+    envs = make_env_group(env_id, 1)
+    assert expert.policy.obs_dim == envs.obs_dim and expert.policy.act_dim == envs.act_dim
+    batch = evaluate_policy(envs, expert.policy, expert.normalizer, 1, seed=5)
+    # one deterministic episode lands within 5 standard deviations (and 10%) of the record
+    ev = record["evaluation"]
+    assert abs(batch.returns[0] - ev["return_mean"]) < max(
+        5 * ev["return_std"], 0.1 * ev["return_mean"]
+    )
