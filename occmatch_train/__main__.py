@@ -19,7 +19,8 @@ def main(argv: list[str] | None = None) -> int:
     Returns
     -------
     int
-        The process exit status.
+        The process exit status: 0 on success, 2 when the command rejects its input
+        (the message goes to stderr). Invalid options exit through argparse.
     """
     parser = build_parser()
     ns = parser.parse_args(sys.argv[1:] if argv is None else argv)
@@ -28,7 +29,11 @@ def main(argv: list[str] | None = None) -> int:
         config = config_from_namespace(command.config_cls, ns)
     except ValueError as exc:
         parser.error(str(exc))
-    return int(command.run(config) or 0)
+    try:
+        return int(command.run(config) or 0)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"{parser.prog} {ns.command}: error: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

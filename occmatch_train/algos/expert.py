@@ -227,6 +227,11 @@ def train_expert(cfg: ExpertConfig) -> dict:
     gen = torch.Generator().manual_seed(cfg.seed)
     start, steps, wall = 0, 0, 0.0
 
+    if ckpt_path.exists() and not cfg.resume:
+        raise ValueError(
+            f"run_dir {str(run_dir)!r} already holds a checkpoint; pass resume=True "
+            "(--resume) to continue it or choose another run_dir"
+        )
     if cfg.resume and ckpt_path.exists():
         state = load_checkpoint(ckpt_path)
         _check_resume_config(config_from_json(ExpertConfig, state["config"]), cfg)

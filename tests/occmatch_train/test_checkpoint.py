@@ -116,6 +116,8 @@ def test_resume_refuses_a_different_config(tmp_path):
     train_expert(_cfg(tmp_path, 1))
     with pytest.raises(ValueError, match="max_kl"):
         train_expert(_cfg(tmp_path, 2, resume=True, max_kl=0.5))
+    with pytest.raises(ValueError, match="already holds a checkpoint"):
+        train_expert(_cfg(tmp_path, 2))
 
 
 @pytest.mark.slow

@@ -115,6 +115,11 @@ def test_expert_export_demos_smoke(tmp_path, capsys):
     demos = load_demonstrations(demos_path, env_id="Hopper-v5", obs_dim=11, act_dim=3)
     assert demos.n_episodes == 3
     np.testing.assert_allclose(demos.obs_mean, expert.normalizer.mean)
-    with pytest.raises(ValueError, match="trained on"):
-        main(["demos", "--env", "Walker2d-v5", "--expert", str(exported), "--episodes", "1",
-              "--output", str(tmp_path / "w.npz")])  # fmt: skip
+    capsys.readouterr()
+    code = main(["demos", "--env", "Walker2d-v5", "--expert", str(exported), "--episodes", "1",
+                 "--output", str(tmp_path / "w.npz")])  # fmt: skip
+    assert code == 2 and "trained on" in capsys.readouterr().err
+    assert not (tmp_path / "w.npz").exists()
+    # a second run into the same directory without --resume is refused
+    code = main(["expert", "--run-dir", str(run), "--iterations", "1", "--no-progress"])
+    assert code == 2 and "--resume" in capsys.readouterr().err
