@@ -64,7 +64,10 @@ _NEWTON_START = 1e-2
 _NEWTON_MAX_SIDE = 256
 #: A reused (chord) Hessian is kept while each step shrinks the error by this factor.
 _CHORD_GAIN = 0.25
-#: Plain iterations after a Newton step that made the error grow.
+#: Levenberg-Marquardt damping after a first failed Newton step, and the give-up level.
+_LAM_MIN = 1e-4
+_LAM_MAX = 1e4
+#: Plain iterations after Newton gave up.
 _NEWTON_COOLDOWN = 10
 #: Cap of the over-relaxation parameter.
 _OMEGA_MAX = 1.9
@@ -309,7 +312,7 @@ def _solve_chunk(
                 done = (err <= tol) & ~st.recorded
                 capped = (n_iter[st.alive] >= max_iter) & ~st.recorded & ~done
                 if done.any() or capped.any():
-                    _record(done | capped, st, out, err, done, n_iter, sizes, costs)
+                    _record(done | capped, st, out, n_iter, sizes, costs, tol)
                 if st.recorded.all():
                     break
                 if st.recorded.sum() * 4 >= len(st.alive) or it_stage % 16 == 0:
@@ -328,6 +331,8 @@ def _solve_chunk(
             st.history.append(err)
 
             if final and newton_ok:
+                st.J = _semi_dual(st)
+            if final and newton_ok:
                 # Newton mode: entered on a small error, with plain column updates.
                 st.newton |= (st.cooldown == 0) & (err <= _NEWTON_START / np.sqrt(n))
                 st.cooldown = np.maximum(st.cooldown - 1, 0)
@@ -337,7 +342,12 @@ def _solve_chunk(
             st.Kv = kern.kernel_times(st.K, st.v)
             u_new = np.where(st.row_ok, st.a / np.maximum(st.Kv, kern._TINY), 1.0)
             if st.newton.any():
-                polish = _newton_schedule(st)
+                # With the columns exact, the plan's error is the row error g.
+                g = np.linalg.norm(np.where(st.row_ok, st.a - st.u * st.Kv, 0.0), axis=1)
+                finished = st.newton & (g <= tol) & ~st.recorded
+                if finished.any():
+                    _record(finished, st, out, n_iter, sizes, costs, tol)
+                polish = _newton_schedule(st, u_new, g)
                 if polish.any():
                     sel = slice(None) if polish.all() else polish
                     u_new[sel] = _newton_step(st, sel)
@@ -370,10 +380,17 @@ class _State:
         self.recorded = np.zeros(B, dtype=bool)
         self.cooldown = np.zeros(B, dtype=np.int64)  # iterations before Newton again
         self.newton = np.zeros(B, dtype=bool)  # in Newton mode
+        self.polished = np.zeros(B, dtype=bool)  # took a Newton step last iteration
+        self.lam = np.zeros(B)  # Levenberg-Marquardt damping of the Newton steps
+        self.saved_f = np.zeros_like(F)  # row potentials where the last step started
+        self.saved_g = np.zeros_like(G)  # column potentials there
+        self.J = np.full(B, -np.inf)  # semi-dual objective at this iteration
+        self.saved_J = np.full(B, -np.inf)  # semi-dual objective where the step started
         self.polish_err = np.full(B, np.inf)  # semi-dual gradient norm at the last step
         self.fresh = np.zeros(B, dtype=bool)  # that step formed a new Hessian
-        self.has_hessian = np.zeros(B, dtype=bool)  # hinv holds a usable inverse
-        self.hinv = np.zeros((B, F.shape[1], F.shape[1]))
+        self.has_hessian = np.zeros(B, dtype=bool)  # hess holds a usable Hessian
+        self.hess = np.zeros((B, F.shape[1], F.shape[1]))
+        self.hess_r = np.ones_like(F)
 
     def absorb(self, which: np.ndarray) -> None:
         eps = self.eps[which, None]
@@ -415,71 +432,116 @@ class _State:
             setattr(self, name, getattr(self, name)[keep, :m])
         for name in ("eps", "omega", "recorded", "cooldown", "newton", "polish_err"):
             setattr(self, name, getattr(self, name)[keep])
-        for name in ("fresh", "has_hessian"):
+        for name in ("fresh", "has_hessian", "polished", "lam", "J", "saved_J"):
             setattr(self, name, getattr(self, name)[keep])
-        self.hinv = self.hinv[keep, :n, :n]
+        self.saved_f, self.saved_g = self.saved_f[keep, :n], self.saved_g[keep, :m]
+        self.hess, self.hess_r = self.hess[keep, :n, :n], self.hess_r[keep, :n]
         self.history = [h[keep] for h in self.history[-11:]]
         return keep
 
 
-def _newton_schedule(st: _State) -> np.ndarray:
+def _semi_dual(st: _State) -> np.ndarray:
+    """Semi-dual objective (B,) at the current row scalings, columns made exact.
+
+    ``J = sum_i a_i (F_i + eps log u_i) + sum_j b_j (G_j + eps log(b_j / (K^T u)_j))``,
+    concave in the row potentials and maximised by the optimal plan. Uses
+    ``st.KTu``, the column sums of the current iteration.
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rows = np.where(st.row_ok, st.a * (st.F + st.eps[:, None] * np.log(st.u)), 0.0)
+        logs = np.log(np.where(st.col_ok, st.b, 1.0) / np.maximum(st.KTu, kern._TINY))
+        cols = np.where(st.col_ok, st.b * (st.G + st.eps[:, None] * logs), 0.0)
+    return rows.sum(axis=1) + cols.sum(axis=1)
+
+
+def _newton_schedule(st: _State, u_new: np.ndarray, g: np.ndarray) -> np.ndarray:
     """Decide which problems in Newton mode take a Newton step now.
 
     Called after a plain column update, when ``g = ||a - u (K v)||`` is the
-    gradient norm of the semi-dual in the row potentials. The inverse Hessian is
-    reused (a chord method) while each step shrinks ``g`` by ``_CHORD_GAIN``;
-    otherwise it is formed anew. If ``g`` grew after a step with a fresh Hessian,
-    the problem leaves Newton mode for ``_NEWTON_COOLDOWN`` plain iterations.
+    gradient norm of the semi-dual in the row potentials. This is a
+    Levenberg-Marquardt-damped Newton method on a concave objective: a step is
+    kept only if it raised the semi-dual (or, within rounding of the optimum,
+    lowered ``g``); otherwise the potentials go back to where it started and
+    the damping ``lam`` grows tenfold (a fresh Hessian is formed first when the
+    failed step reused an old one). Each kept step divides ``lam`` by ten. The
+    Hessian is reused (a chord method) while each step shrinks ``g`` by
+    ``_CHORD_GAIN``. A problem whose damping exceeds ``_LAM_MAX`` leaves Newton
+    mode for ``_NEWTON_COOLDOWN`` plain iterations. ``u_new`` (the plain row
+    update) is corrected in place for the problems whose potentials were restored.
     """
-    g = np.linalg.norm(np.where(st.row_ok, st.a - st.u * st.Kv, 0.0), axis=1)
-    grew = st.newton & (g > st.polish_err)
-    failed = grew & st.fresh
-    st.has_hessian &= ~(st.newton & (g > _CHORD_GAIN * st.polish_err))
-    st.newton &= ~failed & ~st.recorded
-    st.cooldown[failed] = _NEWTON_COOLDOWN
-    st.polish_err = np.where(st.newton, g, np.inf)
-    st.fresh = st.newton & ~st.has_hessian
-    st.omega[st.newton] = 1.0  # relaxation ends with Newton
-    return st.newton
+    g = g.copy()
+    stepped = st.newton & st.polished
+    rounding = 1e-13 * (np.abs(st.saved_J) + st.eps)
+    worse = stepped & ~((st.J >= st.saved_J - rounding) | (g < st.polish_err))
+    if worse.any():
+        j = np.flatnonzero(worse)
+        eps = st.eps[j, None]
+        st.u[j] = np.where(st.row_ok[j], np.exp((st.saved_f[j] - st.F[j]) / eps), 1.0)
+        st.v[j] = np.where(st.col_ok[j], np.exp((st.saved_g[j] - st.G[j]) / eps), 1.0)
+        st.Kv[j] = kern.kernel_times(st.K[j], st.v[j])
+        u_new[j] = np.where(st.row_ok[j], st.a[j] / np.maximum(st.Kv[j], kern._TINY), 1.0)
+        g[j], st.J[j] = st.polish_err[j], st.saved_J[j]
+        st.lam[j] = np.where(st.fresh[j], np.maximum(10.0 * st.lam[j], _LAM_MIN), st.lam[j])
+        st.has_hessian[j] = False
+        gave_up = worse & (st.lam > _LAM_MAX)
+        st.newton &= ~gave_up
+        st.cooldown[gave_up] = _NEWTON_COOLDOWN
+        st.lam[gave_up] = 0.0
+    better = stepped & ~worse
+    st.lam[better] = np.where(st.lam[better] > _LAM_MIN, 0.1 * st.lam[better], 0.0)
+    st.has_hessian &= ~(better & (g > _CHORD_GAIN * st.polish_err))
+    st.newton &= ~st.recorded
+    live = st.newton
+    if live.any():
+        eps = st.eps[live, None]
+        with np.errstate(divide="ignore"):
+            st.saved_f[live] = st.F[live] + eps * np.log(st.u[live])
+            st.saved_g[live] = st.G[live] + eps * np.log(st.v[live])
+        st.saved_J[live] = st.J[live]
+    st.polish_err = np.where(live, g, np.inf)
+    st.fresh = live & ~st.has_hessian
+    st.polished = live.copy()
+    st.omega[live] = 1.0  # relaxation ends with Newton
+    return live
 
 
-def _inverse_hessian(K, u, v, Kv, b, row_ok, col_ok) -> np.ndarray:
-    """Inverse of the semi-dual's Hessian in the row potentials (B, n, n).
+def _hessian(K, u, v, Kv, b, row_ok, col_ok) -> tuple[np.ndarray, np.ndarray]:
+    """Hessian of the semi-dual in the row potentials and its diagonal scale.
 
     With the columns exact (``v = b / K^T u``), the row marginals are
     ``r = u * (K v)`` and the Hessian, in units of ``1/eps``, is
-    ``M = diag(r) - P diag(1/b) P^T``,
-    whose null vector 1 is removed by adding a rank-one coupling of the rows
-    (the Newton right-hand side sums to zero, so the step is unchanged).
-    The Hessian is symmetric positive semi-definite.
+    ``M = diag(r) - P diag(1/b) P^T`` (symmetric positive semi-definite), whose
+    null vector 1 is removed by adding a rank-one coupling of the rows (the
+    Newton right-hand side sums to zero, so the step is unchanged).
+
+    Returns
+    -------
+    M : (B, n, n)
+    r : (B, n)
+        The row marginals, the scale of the Levenberg-Marquardt damping.
     """
     r = u * Kv
-    # Q = P diag(b)^-1/2 has entries in [0, 1]; Q Q^T is formed in float32 (the
-    # chord iteration's fixed point does not depend on the Hessian's accuracy).
+    # Q = P diag(b)^-1/2. The Gram product must be float64: at small reg the
+    # diagonal of M is a small difference of nearly equal numbers.
     s = np.where(col_ok, v / np.sqrt(np.where(col_ok, b, 1.0)), 0.0)
-    Q = np.multiply(K, s[:, None, :], dtype=np.float32)
-    Q *= u[:, :, None].astype(np.float32)
-    M = -np.matmul(Q, np.swapaxes(Q, 1, 2)).astype(np.float64)
+    Q = K * s[:, None, :]
+    Q *= u[:, :, None]
+    M = -np.matmul(Q, np.swapaxes(Q, 1, 2))
     idx = np.arange(M.shape[1])
-    M[:, idx, idx] += np.where(row_ok, r, 1.0)
+    r_ok = np.where(row_ok, r, 1.0)
+    M[:, idx, idx] += r_ok
     M += (np.where(row_ok, r, 0.0).mean(axis=1))[:, None, None] * (
         row_ok[:, :, None] & row_ok[:, None, :]
     )
-    try:
-        return np.linalg.inv(M)
-    except np.linalg.LinAlgError:
-        # Separated clusters make the Hessian block-diagonal with one null
-        # direction per block (moving a block's potentials together); the
-        # pseudo-inverse takes no step along them.
-        return np.linalg.pinv(M, rcond=1e-12, hermitian=True)
+    return M, r_ok
 
 
 def _newton_step(st: _State, sel: Any) -> np.ndarray:
-    """New row scalings ``u exp(H^-1 (a - r))`` of the selected problems."""
+    """New row scalings ``u exp((M + lam diag(r))^-1 (a - r))`` of the selected problems."""
     need = st.fresh[sel]
     if need.any():
         which = np.flatnonzero(sel)[need] if not isinstance(sel, slice) else np.flatnonzero(need)
-        st.hinv[which] = _inverse_hessian(
+        st.hess[which], st.hess_r[which] = _hessian(
             st.K[which],
             st.u[which],
             st.v[which],
@@ -491,8 +553,19 @@ def _newton_step(st: _State, sel: Any) -> np.ndarray:
         st.has_hessian[which] = True
     u, row_ok = st.u[sel], st.row_ok[sel]
     rhs = np.where(row_ok, st.a[sel] - u * st.Kv[sel], 0.0)
-    d = np.matmul(st.hinv[sel], rhs[:, :, None])[:, :, 0]
-    d = np.clip(d, -_ABSORB_LOG, _ABSORB_LOG)
+    A = st.hess[sel].copy()
+    idx = np.arange(A.shape[1])
+    A[:, idx, idx] += st.lam[sel, None] * st.hess_r[sel]
+    try:
+        d = np.linalg.solve(A, rhs[:, :, None])[:, :, 0]
+    except np.linalg.LinAlgError:
+        # Separated clusters make M block-diagonal with one null direction per
+        # block; the least-squares solution takes no step along them.
+        d = np.stack(
+            [np.linalg.lstsq(Ak, rk, rcond=1e-12)[0] for Ak, rk in zip(A, rhs, strict=True)]
+        )
+    # A near-singular system may give non-finite steps: no step (then more damping).
+    d = np.clip(np.nan_to_num(d, nan=0.0, posinf=0.0, neginf=0.0), -_ABSORB_LOG, _ABSORB_LOG)
     return np.where(row_ok, u * np.exp(d), 1.0)
 
 
@@ -527,8 +600,11 @@ def _adapt_omega(omega: np.ndarray, err_then: np.ndarray, err_now: np.ndarray) -
     return omega
 
 
-def _record(finished, st: _State, out, err, done, n_iter, sizes, costs) -> None:
-    """Store the outcome of the problems that just finished (in place of st)."""
+def _record(finished, st: _State, out, n_iter, sizes, costs, tol) -> None:
+    """Store the outcome of the problems that just finished (in place of st).
+
+    The reported error is measured on the stored plan itself.
+    """
     for j in np.flatnonzero(finished):
         k = st.alive[j]
         n_k, m_k = sizes[k]
@@ -553,8 +629,8 @@ def _record(finished, st: _State, out, err, done, n_iter, sizes, costs) -> None:
         s.objective = float(rows[ok_r] @ f[ok_r] + cols[ok_c] @ g[ok_c] + ej * (1.0 - P.sum()))
         s.f, s.g = f, g
         s.n_iter = int(n_iter[k])
-        s.converged = bool(done[j])
-        s.error = float(err[j])
+        s.error = float(max(np.linalg.norm(rows - aj), np.linalg.norm(cols - bj)))
+        s.converged = s.error <= tol
         out[k] = s
         st.recorded[j] = True
 
