@@ -89,12 +89,17 @@ def sqeuclidean_cost(x: Any, y: Any) -> Any:
     """
     backend_of(x, y)
     if is_tensor(x):
-        xx = (x * x).sum(dim=1, keepdim=True)
-        yy = (y * y).sum(dim=1, keepdim=True).T
-    else:
-        xx = np.einsum("ij,ij->i", x, x)[:, None]
-        yy = np.einsum("ij,ij->i", y, y)[None, :]
-    return _clip(xx + yy - 2.0 * (x @ y.T), 0.0, None)
+        # Centring first keeps the expansion |x|^2 + |y|^2 - 2 x.y accurate for
+        # data far from the origin (the error scales with |x - c|^2, not |x|^2).
+        c = y.detach().mean(dim=0, keepdim=True)
+        xc, yc = x - c, y - c
+        xx = (xc * xc).sum(dim=1, keepdim=True)
+        yy = (yc * yc).sum(dim=1, keepdim=True).T
+        return _clip(xx + yy - 2.0 * (xc @ yc.T), 0.0, None)
+    from scipy.spatial.distance import cdist
+
+    # Coordinate differences: exactly 0 between identical points.
+    return cdist(x, y, "sqeuclidean").astype(np.result_type(x.dtype, y.dtype), copy=False)
 
 
 def euclidean_cost(x: Any, y: Any) -> Any:
@@ -117,6 +122,11 @@ def euclidean_cost(x: Any, y: Any) -> Any:
     >>> euclidean_cost(np.array([[0.0, 0.0]]), np.array([[3.0, 4.0]]))
     array([[5.]])
     """
+    backend_of(x, y)
+    if not is_tensor(x):
+        from scipy.spatial.distance import cdist
+
+        return cdist(x, y, "euclidean").astype(np.result_type(x.dtype, y.dtype), copy=False)
     d2 = sqeuclidean_cost(x, y)
     if is_tensor(d2):
         torch = sys.modules["torch"]
