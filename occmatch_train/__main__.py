@@ -8,6 +8,7 @@ from . import algos as _algos  # noqa: F401
 from . import plots as _plots  # noqa: F401
 from . import tools as _tools  # noqa: F401
 from .algos import expert as _expert  # noqa: F401
+from .algos import sil as _sil  # noqa: F401
 from .cli import COMMANDS, build_parser, config_from_namespace
 
 __all__ = ["main"]
