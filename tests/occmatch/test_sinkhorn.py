@@ -59,27 +59,25 @@ def _reg_for(cost: str, x, y, rel: float) -> float:
     return rel * max(float(C.max()), 1e-3)
 
 
-def _pot_log_reference(a, b, C, reg):
-    """Float64 log-domain reference plan from POT: its epsilon-scaling solver, polished by
-    its log-domain Sinkhorn (POT's plain sinkhorn_log alone needs >1e5 iterations here)."""
+def _pot_log_reference(a, b, C, reg, f, g):
+    """Transport cost of POT's float64 log-domain Sinkhorn (``sinkhorn_log``) started from
+    the potentials under test.
+
+    A cold start needs more than 1e5 POT iterations at these regs. Started at the
+    returned potentials, POT keeps them only if they are its fixed point: otherwise its
+    plan moves and, at this reg, cannot reach correct marginals within its iterations,
+    which the marginal check below catches. (Zero-weight points are dropped.)
+    """
+    rows, cols = a > 0, b > 0
+    a, b, C = a[rows], b[cols], C[np.ix_(rows, cols)]
+    warm = (np.log(a) + f[rows] / reg, np.log(b) + g[cols] / reg)
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # POT warns at its iteration caps; checked below
-        _, log = ot.sinkhorn(
-            a, b, C, reg, method="sinkhorn_epsilon_scaling", stopThr=1e-10, log=True
-        )
+        warnings.simplefilter("ignore")  # POT's iteration cap; the marginals are checked
         P = ot.sinkhorn(
-            a,
-            b,
-            C,
-            reg,
-            method="sinkhorn_log",
-            numItermax=2000,
-            stopThr=1e-9,
-            warmstart=(log["alpha"] / reg, log["beta"] / reg),
+            a, b, C, reg, method="sinkhorn_log", numItermax=1000, stopThr=1e-10, warmstart=warm
         )
-    # Marginals to 1e-6 move <P, C> by at most ~1e-6 max|C|, far below the tolerances used.
-    assert np.abs(P.sum(axis=1) - a).max() <= 1e-6 and np.abs(P.sum(axis=0) - b).max() <= 1e-6
-    return P
+    assert np.abs(P.sum(axis=1) - a).sum() <= 1e-7 and np.abs(P.sum(axis=0) - b).sum() <= 1e-7
+    return float((P * C).sum())
 
 
 # --------------------------------------------------------------------------- distance
@@ -350,8 +348,9 @@ def test_cosine_at_reg_0_01_on_float32_inputs_is_stable(pair):
     assert d.dtype == np.float32 and float(d) == pytest.approx(float(res.value))
     C = cosine_cost(x32.astype(np.float64), y32.astype(np.float64))
     n, m = C.shape
-    P = _pot_log_reference(np.full(n, 1 / n), np.full(m, 1 / m), C, 0.01)
-    assert abs(float(d) - float((P * C).sum())) <= 1e-4
+    res64 = sinkhorn(None, None, C, reg=0.01)
+    a, b = np.full(n, 1 / n), np.full(m, 1 / m)
+    assert abs(float(d) - _pot_log_reference(a, b, C, 0.01, res64.f, res64.g)) <= 1e-4
 
 
 @settings(max_examples=25, deadline=None)
@@ -370,3 +369,24 @@ def test_sqeuclidean_costs_of_1e4_at_small_reg_are_finite(pair, scale):
     entropy = min(-(w[w > 0] * np.log(w[w > 0])).sum() for w in (a, b))
     slack = 4 * TOL * np.sqrt(C.size) * C.max()
     assert exact - slack <= res.value <= exact + reg * entropy + slack
+
+
+@settings(max_examples=20, deadline=None)
+@given(pair=sample_pairs())
+def test_cosine_at_reg_1e_3_on_float64_is_stable(pair):
+    x, y, a, b = pair
+    C = cosine_cost(x, y)
+    res = sinkhorn(a, b, C, reg=1e-3)
+    assert res.converged and res.error <= TOL
+    assert np.isfinite(res.plan).all() and np.isfinite(res.value) and np.isfinite(res.objective)
+    d = sinkhorn_distance(x, y, reg=1e-3, expert_weights=a, learner_weights=b)
+    assert d == pytest.approx(res.value, rel=1e-12)
+    a, b = _uniform(a, len(x)), _uniform(b, len(y))
+    # The returned potentials give, in the log domain, a Gibbs plan with the right marginals.
+    rows, cols = a > 0, b > 0
+    log_p = (res.f[rows, None] + res.g[None, cols] - C[np.ix_(rows, cols)]) / 1e-3
+    gibbs = np.exp(log_p + np.log(a[rows])[:, None] + np.log(b[cols])[None, :])
+    np.testing.assert_allclose(gibbs.sum(axis=1), a[rows], rtol=0, atol=1e-8)
+    np.testing.assert_allclose(gibbs.sum(axis=0), b[cols], rtol=0, atol=1e-8)
+    np.testing.assert_allclose(res.plan[np.ix_(rows, cols)], gibbs, rtol=0, atol=1e-8)
+    assert abs(d - _pot_log_reference(a, b, C, 1e-3, res.f, res.g)) <= 1e-4

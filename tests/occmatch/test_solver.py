@@ -22,6 +22,7 @@ import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.optimize import linear_sum_assignment
 
 from occmatch import (
     ConvergenceWarning,
@@ -492,3 +493,17 @@ def test_a_converged_solve_emits_no_warning():
         warnings.simplefilter("error")
         res = sinkhorn(None, None, _hard_problem(), reg=0.05)
     assert res.converged and res.n_iter >= 1
+
+
+@settings(max_examples=40, deadline=None)
+@given(n=st.integers(1, MAX_SIDE), seed=st.integers(0, 2**32 - 1))
+def test_small_reg_approaches_the_exact_assignment(n, seed):
+    """Equal-size uniform sets, costs in [0, 1], reg 1e-3: the entropic value lies
+    between the optimal assignment and the assignment plus the bias reg log(n)."""
+    C = np.random.default_rng(seed).random((n, n))
+    res = sinkhorn(None, None, C, reg=1e-3)
+    assert res.converged and res.error <= TOL
+    rows, cols = linear_sum_assignment(C)
+    exact = C[rows, cols].mean()
+    slack = 4 * TOL * n
+    assert exact - slack <= res.value <= exact + 1e-3 * np.log(n) + slack
