@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 
 from . import algos as _algos  # noqa: F401
+from . import evaluation as _evaluation  # noqa: F401
 from . import plots as _plots  # noqa: F401
 from . import tools as _tools  # noqa: F401
 from .algos import expert as _expert  # noqa: F401

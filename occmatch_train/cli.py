@@ -98,6 +98,8 @@ def add_config_arguments(parser: argparse.ArgumentParser, config_cls: type) -> N
 
     Options default to :data:`argparse.SUPPRESS`, so the namespace only holds the
     options that were given; :func:`config_from_namespace` applies them over a preset.
+    A field whose metadata has ``positional=True`` may also be given as an optional
+    positional argument (``evaluate RUN_DIR``).
     """
     hints = typing.get_type_hints(config_cls)
     defaults = config_cls()
@@ -138,6 +140,15 @@ def add_config_arguments(parser: argparse.ArgumentParser, config_cls: type) -> N
                 default=argparse.SUPPRESS,
                 metavar=scalar.__name__.upper(),
                 help=help_text,
+            )
+        if f.metadata.get("positional"):
+            parser.add_argument(
+                f"{f.name}_positional",
+                nargs="?",
+                type=_parse_optional(scalar) if optional else scalar,
+                default=argparse.SUPPRESS,
+                metavar=f.name.upper(),
+                help=f"Same as --{f.name.replace('_', '-')}.",
             )
 
 
@@ -185,6 +196,11 @@ def config_from_namespace(config_cls: type, namespace: argparse.Namespace):
         for f in dataclasses.fields(config_cls)
         if hasattr(namespace, f.name)
     }
+    for f in dataclasses.fields(config_cls):
+        if f.metadata.get("positional") and hasattr(namespace, f"{f.name}_positional"):
+            if f.name in given:
+                raise ValueError(f"give {f.name} once, as an argument or as an option")
+            given[f.name] = getattr(namespace, f"{f.name}_positional")
     return make_config(config_cls, getattr(namespace, "preset", None), **given)
 
 
