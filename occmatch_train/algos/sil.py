@@ -421,19 +421,47 @@ class SinkhornRewardModel:
             self.optimizer = torch.optim.Adam(self.critic.parameters(), lr=critic_lr)
         self._cached: tuple[int, np.ndarray] | None = None
 
-    def _costs(self, expert: list[torch.Tensor], learner: torch.Tensor, slices, pairing, learned):
-        """Cost matrices (n_expert_k, L_i) for every pair, from one embedding pass."""
+    def _grouped_costs(self, expert, learner, slices, pairing, learned):
+        """Cost blocks per expert trajectory and per-pair cost views, one embedding pass.
+
+        Every point of the iteration (all expert trajectories, all learner samples) is
+        embedded in one forward pass (learned cost) or used as is (fixed cost). For each
+        expert trajectory ``k`` one cosine cost block ``(n_k, sum of its episodes'
+        lengths)`` is built against the learner episodes paired with it; each pair's cost
+        matrix is a detached view of its block's columns.
+
+        Returns
+        -------
+        blocks : dict of int to (torch.Tensor, list of int)
+            Expert index -> (cost block, episode indices in column order); the block
+            carries the critic's gradient for the learned cost.
+        costs : list of torch.Tensor
+            Per-episode cost matrices ``(n_k, L_i)`` in episode order, without gradient.
+        """
+        ex = [torch.as_tensor(e) for e in expert]
+        ln = torch.as_tensor(learner)
         if learned:
-            points = torch.cat([*expert, learner], dim=0)
-            feats = self.critic(points)
-            sizes = [e.shape[0] for e in expert]
+            sizes = [e.shape[0] for e in ex]
+            feats = self.critic(torch.cat([*ex, ln], dim=0))
             ends = np.cumsum(sizes)
-            starts = ends - np.asarray(sizes)
-            fe = [feats[int(a) : int(b)] for a, b in zip(starts, ends, strict=True)]
+            fe = [feats[int(b) - n : int(b)] for b, n in zip(ends, sizes, strict=True)]
             fl = feats[int(ends[-1]) :]
         else:
-            fe, fl = expert, learner
-        return [occmatch.cosine_cost(fe[k], fl[s]) for s, k in zip(slices, pairing, strict=True)]
+            fe, fl = ex, ln
+        blocks: dict[int, tuple[torch.Tensor, list[int]]] = {}
+        costs: list[torch.Tensor | None] = [None] * len(slices)
+        for k in np.unique(pairing):
+            members = [int(i) for i in np.flatnonzero(pairing == k)]
+            cols = np.concatenate([np.arange(slices[i].start, slices[i].stop) for i in members])
+            block = occmatch.cosine_cost(fe[int(k)], fl[torch.from_numpy(cols)])
+            blocks[int(k)] = (block, members)
+            flat = block.detach()
+            offset = 0
+            for i in members:
+                n = slices[i].stop - slices[i].start
+                costs[i] = flat[:, offset : offset + n]
+                offset += n
+        return blocks, costs
 
     def distances(
         self, expert, learner: np.ndarray, slices, pairing, *, learned: bool
@@ -446,14 +474,34 @@ class SinkhornRewardModel:
         """
         if learned and self.critic is None:
             raise ValueError("learned distances need cost='learned'")
-        ex = [torch.as_tensor(e) for e in expert]
+        pairing = self._check_pairing(expert, slices, pairing)
         with torch.no_grad():
-            costs = self._costs(ex, torch.as_tensor(learner), slices, pairing, learned)
+            _, costs = self._grouped_costs(expert, learner, slices, pairing, learned)
             res = occmatch.sinkhorn_batch(costs, reg=self.reg)
         return res.values.double().numpy()
 
+    @staticmethod
+    def _check_pairing(expert, slices, pairing) -> np.ndarray:
+        pairing = np.asarray(pairing, dtype=np.int64)
+        if pairing.shape != (len(slices),):
+            raise ValueError(
+                f"pairing must have shape ({len(slices)},) for {len(slices)} episodes, "
+                f"got {pairing.shape}"
+            )
+        if len(expert) == 0:
+            raise ValueError("expert must hold at least one trajectory")
+        if pairing.size and (pairing.min() < 0 or pairing.max() >= len(expert)):
+            raise ValueError(f"pairing indices must lie in [0, {len(expert)})")
+        return pairing
+
     def step(self, expert, learner: np.ndarray, slices, pairing) -> tuple[np.ndarray, dict]:
         """One SIL reward-and-critic step on learner samples already paired with experts.
+
+        All pairs are solved in one :func:`occmatch.sinkhorn_batch` call. The rewards
+        come from the plans and the costs before the critic moves. The critic loss is
+        ``-(1/B) sum_i <P_i, C_w,i>`` with every plan held fixed: the value and the
+        envelope gradient of ``-values.mean()``, evaluated as one masked sum per expert
+        block rather than through ``B`` separate cost graphs.
 
         Parameters
         ----------
@@ -475,32 +523,29 @@ class SinkhornRewardModel:
             loss that was stepped; nan for the fixed cost), ``converged`` (fraction of
             converged solves), ``distances`` (per-pair values, numpy (n_episodes,)).
         """
-        pairing = np.asarray(pairing, dtype=np.int64)
-        if len(slices) != len(pairing):
-            raise ValueError(f"pairing has {len(pairing)} entries for {len(slices)} episodes")
-        if pairing.size and (pairing.min() < 0 or pairing.max() >= len(expert)):
-            raise ValueError(f"pairing indices must lie in [0, {len(expert)})")
+        pairing = self._check_pairing(expert, slices, pairing)
         learned = self.cost == "learned"
-        ex = [torch.as_tensor(e) for e in expert]
-        ln = torch.as_tensor(learner)
         with torch.set_grad_enabled(learned):
-            costs = self._costs(ex, ln, slices, pairing, learned)
-            res = occmatch.sinkhorn_batch(costs, reg=self.reg)
+            blocks, costs = self._grouped_costs(expert, learner, slices, pairing, learned)
+        res = occmatch.sinkhorn_batch(costs, reg=self.reg)
         rewards = torch.cat(
             [
                 occmatch.transport_rewards(p, c, shaped=True)
                 for p, c in zip(res.plans, costs, strict=True)
             ]
         )
-        values = res.values
         loss = float("nan")
         if learned:
-            objective = -values.mean()
+            objective = 0.0
+            for block, members in blocks.values():
+                plan = torch.cat([res.plans[i] for i in members], dim=1).to(block.dtype)
+                objective = objective - (plan * block).sum()
+            objective = objective / len(costs)
             self.optimizer.zero_grad()
             objective.backward()
             self.optimizer.step()
             loss = float(objective.detach())
-        dist = values.detach().double().numpy()
+        dist = res.values.detach().double().numpy()
         info = {
             "distance": float(dist.mean()),
             "critic_loss": loss,
