@@ -97,9 +97,12 @@ def stability(seed: int = 0) -> list[dict]:
 
     rng = np.random.default_rng(seed)
     rows = []
+    # A learner far from the expert (early in training): every cosine cost is
+    # above 1, so exp(-C / reg) underflows in float32 at reg 0.01 and in
+    # float64 at reg 1e-3 (plain-kernel Sinkhorn then divides 0 by 0).
     for dtype, reg in ((np.float32, 0.01), (np.float64, 1e-3)):
         x = _gait(rng, 50, phase_noise=0.0, drift=0.0).astype(dtype)
-        y = _gait(rng, 400, phase_noise=0.3, drift=0.2).astype(dtype)
+        y = (-_gait(rng, 400, phase_noise=0.3, drift=0.2) + 1.0).astype(dtype)
         C64 = occmatch.cosine_cost(x.astype(np.float64), y.astype(np.float64))
         a, b = np.full(len(x), 1 / len(x)), np.full(len(y), 1 / len(y))
         P_ref = ot.sinkhorn(a, b, C64, reg, method="sinkhorn_log", numItermax=200_000,
