@@ -59,6 +59,7 @@ __all__ = [
     "SILConfig",
     "SinkhornRewardModel",
     "expert_trajectories",
+    "iteration_pairing",
     "learner_samples",
     "make_critic",
     "plot_sinkhorn",
@@ -262,6 +263,25 @@ def expert_trajectories(
         )
         out.append(np.ascontiguousarray(occmatch.subsample(full, every=every, rng=rng)))
     return out
+
+
+def iteration_pairing(n_learner: int, n_expert: int, *, seed: int, iteration: int) -> np.ndarray:
+    """The expert trajectory of each learner episode in one training iteration.
+
+    :func:`occmatch.pair_episodes` with a generator derived from ``(seed, iteration)``,
+    so a resumed run pairs exactly as an uninterrupted one.
+
+    Returns
+    -------
+    numpy.ndarray of int64, shape (n_learner,)
+        Entries in ``[0, n_expert)``.
+    """
+    if isinstance(iteration, bool) or not isinstance(iteration, (int, np.integer)) or iteration < 0:
+        raise ValueError(f"iteration must be a nonnegative int, got {iteration!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be a nonnegative int, got {seed!r}")
+    rng = np.random.default_rng([int(seed), int(iteration), 1])
+    return occmatch.pair_episodes(n_learner, n_expert, rng=rng)
 
 
 def learner_samples(batch: EpisodeBatch, normalizer) -> np.ndarray:
@@ -830,9 +850,7 @@ def train_sil(cfg: SILConfig) -> dict:
         )
         t1 = time.perf_counter()
         learner = learner_samples(batch, normalizer)
-        pairing = occmatch.pair_episodes(
-            len(batch), len(expert), rng=np.random.default_rng([cfg.seed, it, 1])
-        )
+        pairing = iteration_pairing(len(batch), len(expert), seed=cfg.seed, iteration=it)
         raw, info = model.step(expert, learner, batch.slices, pairing)
         rewards = scaler(raw)
         t2 = time.perf_counter()
