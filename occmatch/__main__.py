@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     print("-" * len(header))
     for name, episodes in learners.items():
         t0 = time.perf_counter()
-        ev = occmatch.evaluate(experts, episodes, seed=args.seed)
+        ev = occmatch.evaluate(experts, episodes, seed=args.seed, pooled=False)
         pool = np.concatenate(episodes)
         sub = pool[:: max(1, len(pool) // 1000)]
         div = occmatch.sinkhorn_divergence(expert_pool, sub, reg=0.05)
