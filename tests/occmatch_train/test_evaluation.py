@@ -1,0 +1,101 @@
+"""The evaluate command: documented fields, the paper's metric, the expert sanity check."""
+
+import json
+
+import numpy as np
+import pytest
+
+import occmatch
+from occmatch_train.__main__ import main
+from occmatch_train.algos.sil import expert_trajectories
+from occmatch_train.demos import load_demonstrations
+from occmatch_train.evaluation import EVALUATION_FIELDS, evaluate_run
+from occmatch_train.experts import bundled_expert_dir
+
+
+@pytest.fixture(scope="module")
+def sil_run(tmp_path_factory):
+    run = tmp_path_factory.mktemp("sil") / "run"
+    code = main([
+        "sil", "--iterations", "1", "--steps-per-iteration", "200", "--num-envs", "2",
+        "--trajectories", "3", "--seed", "4", "--run-dir", str(run), "--no-progress",
+    ])  # fmt: skip
+    assert code == 0
+    return run
+
+
+@pytest.mark.slow
+def test_evaluate_run_fields_and_metric(sil_run, capsys):
+    capsys.readouterr()
+    result = evaluate_run(sil_run, episodes=3, pool_points=100, bootstrap=50, num_envs=2)
+    assert set(EVALUATION_FIELDS) <= set(result)
+    written = json.loads((sil_run / "evaluation.json").read_text())
+    assert set(written) == set(EVALUATION_FIELDS)
+    assert written["sinkhorn_mean"] == result["sinkhorn_mean"]
+    assert result["episodes"] == 3 and result["deterministic"] is True
+    assert len(result["returns"]) == 3 and len(result["sinkhorn_per_episode"]) == 3
+    assert result["return_mean"] == pytest.approx(np.mean(result["returns"]))
+    assert result["return_std"] == pytest.approx(np.std(result["returns"]))
+    per = np.array(result["sinkhorn_per_episode"])
+    assert result["sinkhorn_mean"] == pytest.approx(per.mean())
+    assert result["sinkhorn_std"] == pytest.approx(per.std())
+    low, high = result["sinkhorn_ci"]
+    assert low <= result["sinkhorn_mean"] <= high
+    assert 0 < result["sinkhorn_mean"] <= 2 and 0 < result["sinkhorn_all_trajectories"] <= 2
+    # the exact distance never exceeds an entropic plan's cost on the same points
+    assert 0 <= result["wasserstein_pooled"] <= 2
+    assert np.isfinite(result["mmd_pooled"])
+    # the run's expert set: its demos, trajectory count, subsampling and seed
+    assert result["expert"] == {
+        "demos": "demos.npz",
+        "trajectories": 3,
+        "subsample_every": 20,
+        "subsample_seed": 4,
+        "points": 150,
+    }
+    assert set(result["pairing"]) <= {0, 1, 2}
+    assert result["iteration"] == 0 and result["env_steps"] >= 200
+    # the same through the command line, RUN_DIR as a positional argument
+    out = sil_run / "again.json"
+    assert main([
+        "evaluate", str(sil_run), "--episodes", "3", "--pool-points", "100",
+        "--bootstrap", "50", "--num-envs", "2", "--output", str(out),
+    ]) == 0  # fmt: skip
+    printed = json.loads(capsys.readouterr().out)
+    again = json.loads(out.read_text())
+    assert printed["sinkhorn_mean"] == again["sinkhorn_mean"] == result["sinkhorn_mean"]
+    assert again["returns"] == result["returns"]
+
+
+@pytest.mark.slow
+def test_evaluate_bundled_expert_against_its_demos(tmp_path):
+    out = tmp_path / "expert.json"
+    result = evaluate_run(
+        bundled_expert_dir("Hopper-v5"),
+        episodes=2,
+        trajectories=4,
+        pool_points=200,
+        bootstrap=0,
+        output=out,
+    )
+    assert out.is_file() and result["sinkhorn_ci"] is None
+    assert result["return_mean"] > 3000 and result["length_mean"] == 1000
+    assert result["sinkhorn_mean"] < 0.1  # the expert matches its own demonstrations
+    # the metric is occmatch.evaluate's paired distance on [normalised state, action]
+    demos = load_demonstrations(bundled_expert_dir("Hopper-v5") / "demos.npz")
+    experts = expert_trajectories(demos, 4, every=20, seed=0)
+    assert result["expert"]["points"] == sum(len(e) for e in experts)
+    for k, d in zip(result["pairing"], result["sinkhorn_per_episode"], strict=True):
+        assert 0 <= k < 4 and 0 < d < 0.1
+    assert occmatch.sinkhorn_distance(experts[0], experts[0]) < result["sinkhorn_mean"]
+
+
+def test_evaluate_rejects_bad_input(tmp_path):
+    with pytest.raises(ValueError, match="episodes"):
+        evaluate_run(bundled_expert_dir("Hopper-v5"), episodes=0)
+    with pytest.raises(ValueError, match="pool_points"):
+        evaluate_run(bundled_expert_dir("Hopper-v5"), pool_points=1)
+    with pytest.raises(FileNotFoundError, match="policy.pt"):
+        evaluate_run(tmp_path)
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        evaluate_run(tmp_path / "missing.pt")
