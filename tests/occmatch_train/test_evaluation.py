@@ -95,7 +95,7 @@ def test_evaluate_rejects_bad_input(tmp_path):
         evaluate_run(bundled_expert_dir("Hopper-v5"), episodes=0)
     with pytest.raises(ValueError, match="pool_points"):
         evaluate_run(bundled_expert_dir("Hopper-v5"), pool_points=1)
-    with pytest.raises(FileNotFoundError, match="policy.pt"):
+    with pytest.raises(FileNotFoundError, match=r"policy\.pt"):
         evaluate_run(tmp_path)
     with pytest.raises(FileNotFoundError, match="does not exist"):
         evaluate_run(tmp_path / "missing.pt")
