@@ -37,7 +37,14 @@ from .envs import make_env_group
 from .experts import bundled_expert_dir, evaluate_policy, load_expert
 from .rollout import episode_seed
 
-__all__ = ["EVALUATION_FIELDS", "EvaluateConfig", "evaluate_run"]
+__all__ = [
+    "EVALUATION_FIELDS",
+    "EvaluateConfig",
+    "SummarizeConfig",
+    "evaluate_run",
+    "markdown_table",
+    "summarize_runs",
+]
 
 #: Keys of the evaluation dict (and of ``evaluation.json``).
 EVALUATION_FIELDS = (
@@ -343,4 +350,102 @@ def _run(cfg: EvaluateConfig) -> int:
         "output",
     )
     print(json.dumps({k: result[k] for k in keys}, indent=2))
+    return 0
+
+
+def summarize_runs(run_dirs) -> list[dict]:
+    """One summary row per evaluated run: test metrics, budget and Sinkhorn overhead.
+
+    Parameters
+    ----------
+    run_dirs : sequence of path-like
+        SIL run directories holding ``evaluation.json`` and ``progress.jsonl``.
+
+    Returns
+    -------
+    list of dict
+        Per run: ``run`` (directory name), ``cost``, ``seed``, ``trajectories``,
+        ``return_mean``, ``return_std``, ``sinkhorn_mean``, ``sinkhorn_std``,
+        ``sinkhorn_all_trajectories``, ``wasserstein_pooled``, ``mmd_pooled``,
+        ``iterations``, ``env_steps``, ``wall_s`` (training time as logged),
+        ``overhead`` (total ``time_sinkhorn_s`` over total ``time_iteration_s``) and
+        ``overhead_last`` (the same over the last 10 iterations).
+
+    Raises
+    ------
+    FileNotFoundError
+        If a directory lacks ``evaluation.json`` or ``progress.jsonl``.
+    """
+    rows = []
+    for d in map(Path, run_dirs):
+        for name in ("evaluation.json", "progress.jsonl", "config.json"):
+            if not (d / name).is_file():
+                raise FileNotFoundError(f"{str(d / name)!r} does not exist")
+        ev = json.loads((d / "evaluation.json").read_text())
+        cfg = json.loads((d / "config.json").read_text())
+        prog = [json.loads(line) for line in (d / "progress.jsonl").read_text().splitlines()]
+        if not prog:
+            raise ValueError(f"{str(d / 'progress.jsonl')!r} has no rows")
+        sink = np.array([r["time_sinkhorn_s"] for r in prog])
+        total = np.array([r["time_iteration_s"] for r in prog])
+        rows.append(
+            {
+                "run": d.name,
+                "cost": cfg["cost"],
+                "seed": cfg["seed"],
+                "trajectories": cfg["trajectories"],
+                "return_mean": ev["return_mean"],
+                "return_std": ev["return_std"],
+                "sinkhorn_mean": ev["sinkhorn_mean"],
+                "sinkhorn_std": ev["sinkhorn_std"],
+                "sinkhorn_all_trajectories": ev["sinkhorn_all_trajectories"],
+                "wasserstein_pooled": ev["wasserstein_pooled"],
+                "mmd_pooled": ev["mmd_pooled"],
+                "iterations": len(prog),
+                "env_steps": prog[-1]["env_steps"],
+                "wall_s": prog[-1]["wall_s"],
+                "overhead": float(sink.sum() / total.sum()),
+                "overhead_last": float(sink[-10:].sum() / total[-10:].sum()),
+            }
+        )
+    return rows
+
+
+def markdown_table(rows: list[dict]) -> str:
+    """A markdown table of :func:`summarize_runs` rows.
+
+    Returns
+    -------
+    str
+        Header, separator and one line per row.
+    """
+    head = (
+        "| run | cost | seed | return | Sinkhorn metric | all-traj. | Wasserstein | MMD "
+        "| iterations | env steps | train wall | Sinkhorn share (all / last 10) |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+    )
+    lines = [
+        f"| {r['run']} | {r['cost']} | {r['seed']} | {r['return_mean']:.1f} +- "
+        f"{r['return_std']:.1f} | {r['sinkhorn_mean']:.4f} +- {r['sinkhorn_std']:.4f} | "
+        f"{r['sinkhorn_all_trajectories']:.4f} | {r['wasserstein_pooled']:.4f} | "
+        f"{r['mmd_pooled']:.4f} | {r['iterations']} | {r['env_steps']:,} | "
+        f"{r['wall_s'] / 60:.1f} min | {100 * r['overhead']:.1f}% / "
+        f"{100 * r['overhead_last']:.1f}% |\n"
+        for r in rows
+    ]
+    return head + "".join(lines)
+
+
+@dataclass
+class SummarizeConfig:
+    """Print a markdown table of evaluated SIL runs (return, metric, budget, overhead)."""
+
+    runs: tuple[str, ...] = _help(
+        "Evaluated SIL run directories.", default=("runs/sil/Hopper-v5-learned-traj4-seed0",)
+    )
+
+
+@register_command("summarize", SummarizeConfig, "Markdown table of evaluated SIL runs.")
+def _summarize(cfg: SummarizeConfig) -> int:
+    print(markdown_table(summarize_runs(cfg.runs)), end="")
     return 0

@@ -9,7 +9,12 @@ import occmatch
 from occmatch_train.__main__ import main
 from occmatch_train.algos.sil import expert_trajectories
 from occmatch_train.demos import load_demonstrations
-from occmatch_train.evaluation import EVALUATION_FIELDS, evaluate_run
+from occmatch_train.evaluation import (
+    EVALUATION_FIELDS,
+    evaluate_run,
+    markdown_table,
+    summarize_runs,
+)
 from occmatch_train.experts import bundled_expert_dir
 
 
@@ -65,6 +70,17 @@ def test_evaluate_run_fields_and_metric(sil_run, capsys):
     again = json.loads(out.read_text())
     assert printed["sinkhorn_mean"] == again["sinkhorn_mean"] == result["sinkhorn_mean"]
     assert again["returns"] == result["returns"]
+    # the summary table reads the evaluation and the progress log
+    (row,) = summarize_runs([sil_run])
+    assert row["return_mean"] == result["return_mean"] and row["iterations"] == 1
+    assert row["cost"] == "learned" and row["seed"] == 4 and row["env_steps"] >= 200
+    assert 0 < row["overhead"] < 1 and row["overhead_last"] == row["overhead"]
+    table = markdown_table([row])
+    assert table.count("\n") == 3 and f"{result['sinkhorn_mean']:.4f}" in table
+    assert main(["summarize", "--runs", str(sil_run)]) == 0
+    assert f"{result['return_mean']:.1f}" in capsys.readouterr().out
+    with pytest.raises(FileNotFoundError, match="evaluation"):
+        summarize_runs([sil_run.parent / "nothing"])
 
 
 @pytest.mark.slow
