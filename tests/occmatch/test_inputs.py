@@ -155,6 +155,21 @@ def test_weights_not_summing_to_one(metric):
         sinkhorn(None, np.full(6, 0.1), C, reg=0.1)
 
 
+def test_weights_off_by_more_than_the_tolerance_are_rejected_and_rounding_is_renormalised():
+    w = np.full(5, 0.2)
+    w[0] += 1e-4  # sums to 1.0001: beyond the relative 1e-6 allowed
+    with pytest.raises(ValueError, match="expert_weights must sum to 1"):
+        sinkhorn_distance(X, Y, expert_weights=w)
+    with pytest.raises(ValueError, match="a must sum to 1"):
+        sinkhorn(w, None, C, reg=0.1)
+    # Rounding-level drift (1e-9) is accepted and renormalised: the plan's rows sum to w / sum(w).
+    w = np.full(5, 0.2)
+    w[0] += 1e-9
+    res = sinkhorn(w, None, C, reg=0.1)
+    np.testing.assert_allclose(res.plan.sum(axis=1), w / w.sum(), rtol=0, atol=2e-9)
+    assert res.plan.sum() == pytest.approx(1.0, abs=1e-9)
+
+
 def test_weights_of_the_wrong_length(metric):
     with pytest.raises(ValueError, match=r"expert_weights.* must have shape \(5,\)"):
         metric(X, Y, expert_weights=np.full(4, 0.25))

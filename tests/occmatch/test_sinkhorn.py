@@ -287,6 +287,25 @@ def test_transport_rewards_of_a_hand_made_plan(backend):
     np.testing.assert_allclose(far, [0.0, 2.0], atol=1e-15)
 
 
+def test_shaped_rewards_use_each_sample_s_own_weight(backend):
+    # Learner weights 0.5, 0.3, 0.2 (the plan's column sums), not a uniform 1/L.
+    P = np.array([[0.4, 0.0, 0.1], [0.1, 0.3, 0.1]])
+    C = np.array([[0.5, 2.0, 1.0], [1.0, 0.0, 2.0]])
+    c = (P * C).sum(axis=0)
+    shaped = backend.numpy(transport_rewards(backend(P), backend(C), shaped=True))
+    np.testing.assert_allclose(shaped, 2 * (2 * np.array([0.5, 0.3, 0.2]) - c), atol=1e-15)
+    np.testing.assert_allclose(shaped, [1.4, 1.2, 0.2], atol=1e-15)
+    assert shaped.sum() == pytest.approx(4 - 2 * c.sum())
+    # The same through sinkhorn_rewards with weighted learners: each reward in [0, 4 b_j].
+    rng = np.random.default_rng(5)
+    x, y = rng.normal(size=(6, 3)), rng.normal(size=(4, 3))
+    b = np.array([0.1, 0.2, 0.3, 0.4])
+    r = sinkhorn_rewards(x, y, reg=0.05, learner_weights=b, shaped=True)
+    W = sinkhorn_distance(x, y, reg=0.05, learner_weights=b)
+    assert r.sum() == pytest.approx(4 - 2 * W, rel=1e-9)
+    assert ((r >= -1e-9) & (r <= 4 * b + 1e-9)).all()
+
+
 def test_transport_rewards_keep_the_type_and_drop_the_gradient():
     P = torch.full((2, 3), 1 / 6, dtype=torch.float32)
     C = torch.rand(2, 3, dtype=torch.float64, requires_grad=True)
