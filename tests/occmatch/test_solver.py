@@ -507,3 +507,26 @@ def test_small_reg_approaches_the_exact_assignment(n, seed):
     exact = C[rows, cols].mean()
     slack = 4 * TOL * n
     assert exact - slack <= res.value <= exact + 1e-3 * np.log(n) + slack
+
+
+@pytest.mark.parametrize("reg", [0.05, 0.01])
+def test_problems_above_the_newton_size_match_pot(reg):
+    """Both sides above 256 points: the plain (unpolished) iteration, single and batched."""
+    rng = np.random.default_rng(11)
+    x = rng.normal(size=(300, 2)) + rng.integers(0, 3, (300, 1))  # a few clusters
+    y = rng.normal(size=(270, 2)) * 0.7
+    C = ((x[:, None, :] - y[None, :, :]) ** 2).sum(axis=2)
+    C /= C.max()
+    a, b = _weights(rng, 300, 0.1), _weights(rng, 270, 0.1)
+    res = sinkhorn(a, b, C, reg=reg)
+    assert res.converged and _marginal_errors(res.plan, a, b) <= 2 * TOL
+    rows, cols = a > 0, b > 0
+    sub = np.ix_(rows, cols)
+    ref = ot.sinkhorn(
+        a[rows], b[cols], C[sub], reg, method="sinkhorn_log", numItermax=100_000, stopThr=1e-10
+    )
+    np.testing.assert_allclose(res.plan[sub], ref, rtol=0, atol=1e-8)
+    assert res.value == pytest.approx(float((ref * C[sub]).sum()), rel=1e-6)
+    batch = sinkhorn_batch([C, C.T], reg=reg, a=[a, b], b=[b, a])
+    np.testing.assert_allclose(batch.plans[0], res.plan, atol=1e-9)
+    np.testing.assert_allclose(batch.plans[1], res.plan.T, atol=1e-9)
