@@ -62,7 +62,7 @@ def bundled_expert_dir(env_id: str) -> Path:
     """
     path = _DATA / env_id.lower()
     if not (path / "policy.pt").is_file():
-        available = sorted(p.name for p in _DATA.iterdir() if p.is_dir()) if _DATA.is_dir() else []
+        available = sorted(p.parent.name for p in _DATA.glob("*/policy.pt"))
         raise ValueError(f"no bundled expert for env_id {env_id!r}; available: {available}")
     return path
 
