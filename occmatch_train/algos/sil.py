@@ -55,6 +55,7 @@ from ..trpo import TRPOConfig, make_value_optimizer, trpo_update
 
 __all__ = [
     "CSV_FIELDS",
+    "PlotSILConfig",
     "RewardScaler",
     "SILConfig",
     "SinkhornRewardModel",
@@ -62,6 +63,7 @@ __all__ = [
     "iteration_pairing",
     "learner_samples",
     "make_critic",
+    "plot_sil_runs",
     "plot_sinkhorn",
     "train_sil",
 ]
@@ -955,4 +957,79 @@ def train_sil(cfg: SILConfig) -> dict:
 def _run(cfg: SILConfig) -> int:
     result = train_sil(cfg)
     print(json.dumps(result, indent=2))
+    return 0
+
+
+def plot_sil_runs(run_dirs, output, labels=None, title: str | None = None) -> Path:
+    """Overlay several SIL runs: Sinkhorn distance (fixed cost) and return against steps.
+
+    Parameters
+    ----------
+    run_dirs : sequence of path-like
+        Run directories holding ``progress.jsonl``.
+    output : path-like
+        PNG file to write.
+    labels : sequence of str, optional
+        Legend labels (default: directory names).
+    title : str, optional
+
+    Returns
+    -------
+    pathlib.Path
+        The written PNG path.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    run_dirs = [Path(d) for d in run_dirs]
+    if not run_dirs:
+        raise ValueError("run_dirs must name at least one run directory")
+    labels = list(labels) if labels else [d.name for d in run_dirs]
+    if len(labels) != len(run_dirs):
+        raise ValueError(f"labels has {len(labels)} entries for {len(run_dirs)} run_dirs")
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(10.4, 3.8), dpi=110)
+    for d, label in zip(run_dirs, labels, strict=True):
+        rows = _read_rows(d / "progress.jsonl")
+        if not rows:
+            raise ValueError(f"{str(d / 'progress.jsonl')!r} has no complete rows")
+        steps = np.array([r["env_steps"] for r in rows], dtype=float) / 1e6
+        ax.plot(steps, [r["sinkhorn_fixed"] for r in rows], label=label)
+        ax2.plot(steps, [r["return_mean"] for r in rows], label=label)
+    ax.set_xlabel("environment steps (millions)")
+    ax.set_ylabel("Sinkhorn distance, fixed cosine cost")
+    ax.set_yscale("log")
+    ax2.set_xlabel("environment steps (millions)")
+    ax2.set_ylabel("environment return (training episodes)")
+    for a in (ax, ax2):
+        a.grid(alpha=0.3)
+    ax2.legend(loc="lower right", fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    output = Path(output)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(output)
+    plt.close(fig)
+    return output
+
+
+@dataclass
+class PlotSILConfig:
+    """Overlay SIL runs: training Sinkhorn distance (fixed cost) and return."""
+
+    runs: tuple[str, ...] = _help(
+        "SIL run directories.", default=("runs/sil/Hopper-v5-learned-traj4-seed0",)
+    )
+    output: str = _help("PNG file to write.", default="runs/sil/sinkhorn-runs.png")
+    labels: tuple[str, ...] = _help(
+        "Legend labels, one per run (default: directory names).", default=()
+    )
+    title: str | None = _help("Figure title.", default=None)
+
+
+@register_command("plot-sil", PlotSILConfig, "Overlay the training curves of SIL runs.")
+def _plot_runs(cfg: PlotSILConfig) -> int:
+    print(plot_sil_runs(cfg.runs, cfg.output, cfg.labels, cfg.title))
     return 0

@@ -16,6 +16,7 @@ from occmatch_train.algos.sil import (
     SinkhornRewardModel,
     expert_trajectories,
     iteration_pairing,
+    plot_sil_runs,
 )
 from occmatch_train.checkpoint import load_checkpoint, save_checkpoint
 from occmatch_train.cli import make_config
@@ -282,6 +283,13 @@ def test_sil_cli_smoke_run_writes_artefacts_and_resumes(tmp_path, capsys):
     for name, tensor in ref["reward_model"]["critic"].items():
         torch.testing.assert_close(resumed["reward_model"]["critic"][name], tensor)
     assert _rows(straight / "progress.jsonl")[-1]["env_steps"] == rows[-1]["env_steps"]
+
+    # the overlay plot of several runs
+    png = tmp_path / "runs.png"
+    assert main(["plot-sil", "--runs", str(run), str(straight), "--output", str(png)]) == 0
+    assert png.stat().st_size > 1000 and str(png) in capsys.readouterr().out
+    with pytest.raises(ValueError, match="labels"):
+        plot_sil_runs([run], png, labels=["a", "b"])
 
     # a changed training setting is refused on resume
     code = main([*common, "--iterations", "4", "--run-dir", str(run), "--resume", "--reg", "0.1"])
