@@ -120,6 +120,11 @@ class SILConfig(TRPOConfig):
     steps_per_iteration: int = _help(
         "Minimum environment steps per iteration (whole episodes are finished).", default=5000
     )
+    max_env_steps: int | None = _help(
+        "Total environment-step budget: no iteration starts whose batch (estimated by the "
+        "previous batch's size) would take env_steps past it (None = no budget).",
+        default=None,
+    )
     hidden_sizes: tuple[int, ...] = _help(
         "Hidden layer sizes of the policy and value MLPs.", default=(128, 128)
     )
@@ -134,7 +139,12 @@ class SILConfig(TRPOConfig):
     progress: bool = _help("Show a progress bar and one line per iteration.", default=True)
 
     PRESETS: ClassVar[dict[str, dict]] = {
-        "small": {"iterations": 150, "steps_per_iteration": 20000, "max_kl": 0.03},
+        "small": {
+            "iterations": 150,
+            "steps_per_iteration": 20000,
+            "max_env_steps": 3_000_000,
+            "max_kl": 0.03,
+        },
         "paper": {
             "iterations": None,
             "steps_per_iteration": 50000,
@@ -144,7 +154,7 @@ class SILConfig(TRPOConfig):
     }
 
     #: Fields that may differ when resuming (they do not change the training state).
-    RUN_CONTROL = ("iterations", "resume", "progress", "threads", "plot_every")
+    RUN_CONTROL = ("iterations", "max_env_steps", "resume", "progress", "threads", "plot_every")
 
     def validate(self) -> None:
         """Raise ValueError naming the first invalid field."""
@@ -162,6 +172,7 @@ class SILConfig(TRPOConfig):
             "num_envs": self.num_envs >= 1,
             "iterations": self.iterations is None or self.iterations >= 0,
             "steps_per_iteration": self.steps_per_iteration >= 1,
+            "max_env_steps": self.max_env_steps is None or self.max_env_steps >= 1,
             "hidden_sizes": len(self.hidden_sizes) >= 1 and min(self.hidden_sizes) >= 1,
             "plot_every": self.plot_every >= 0,
             "threads": self.threads >= 1,
@@ -840,6 +851,13 @@ def train_sil(cfg: SILConfig) -> dict:
 
         bar = tqdm(total=n_iter, initial=min(start, n_iter), desc=label)
     for it in range(start, n_iter):
+        if cfg.max_env_steps is not None:
+            last_batch = 0
+            if rows:
+                last_batch = rows[-1]["env_steps"] - (rows[-2]["env_steps"] if len(rows) > 1 else 0)
+            expected = max(last_batch, cfg.steps_per_iteration)
+            if steps + expected > cfg.max_env_steps:
+                break
         t0 = time.perf_counter()
         batch = collect_episodes(
             envs,

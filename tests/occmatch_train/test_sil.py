@@ -222,6 +222,7 @@ def test_config_presets_and_validation():
     assert make_config(SILConfig, "paper", iterations=7).n_iterations() == 7
     small = make_config(SILConfig, "small")
     assert small.n_iterations() * small.steps_per_iteration == 3_000_000
+    assert small.max_env_steps == 3_000_000
     for name, bad in (("cost", "l2"), ("trajectories", 0), ("critic_lr", 0.0), ("reg", -1.0)):
         with pytest.raises(ValueError, match=name):
             make_config(SILConfig, **{name: bad})
@@ -290,6 +291,16 @@ def test_sil_cli_smoke_run_writes_artefacts_and_resumes(tmp_path, capsys):
     assert png.stat().st_size > 1000 and str(png) in capsys.readouterr().out
     with pytest.raises(ValueError, match="labels"):
         plot_sil_runs([run], png, labels=["a", "b"])
+
+    # a step budget stops before an iteration that would exceed it
+    budget = tmp_path / "budget"
+    code = main(
+        [*common, "--iterations", "10", "--max-env-steps", "1000", "--run-dir", str(budget)]
+    )
+    assert code == 0
+    capsys.readouterr()
+    budget_rows = _rows(budget / "progress.jsonl")
+    assert 1 <= len(budget_rows) < 10 and budget_rows[-1]["env_steps"] <= 1000
 
     # a changed training setting is refused on resume
     code = main([*common, "--iterations", "4", "--run-dir", str(run), "--resume", "--reg", "0.1"])
