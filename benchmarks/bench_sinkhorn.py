@@ -105,9 +105,10 @@ def stability(seed: int = 0) -> list[dict]:
         y = (-_gait(rng, 400, phase_noise=0.3, drift=0.2) + 1.0).astype(dtype)
         C64 = occmatch.cosine_cost(x.astype(np.float64), y.astype(np.float64))
         a, b = np.full(len(x), 1 / len(x)), np.full(len(y), 1 / len(y))
-        P_ref = ot.sinkhorn(a, b, C64, reg, method="sinkhorn_log", numItermax=200_000,
-                            stopThr=1e-12)
+        P_ref = ot.sinkhorn(a, b, C64, reg, method="sinkhorn_log", numItermax=20_000,
+                            stopThr=1e-10)
         ref = float(np.sum(P_ref * C64))
+        ref_err = float(max(np.abs(P_ref.sum(1) - a).sum(), np.abs(P_ref.sum(0) - b).sum()))
         t0 = time.perf_counter()
         d = occmatch.sinkhorn_distance(x, y, reg=reg)
         t_occ = time.perf_counter() - t0
@@ -122,6 +123,7 @@ def stability(seed: int = 0) -> list[dict]:
         rows.append({
             "case": f"{np.dtype(dtype).name}, reg {reg:g}",
             "reference": ref,
+            "reference_marginal_l1": ref_err,
             "occmatch": float(d),
             "occmatch_dtype": str(np.asarray(d).dtype),
             "occmatch_abs_err": abs(float(d) - ref),
@@ -193,6 +195,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repetitions")
     parser.add_argument("--skip-dense", action="store_true", help="skip benchmark 3")
+    parser.add_argument("--dense-n", type=int, default=5000, help="points a side in benchmark 3")
     args = parser.parse_args()
     repeat = 3 if args.quick else 7
     print("machine:", _machine())
@@ -205,11 +208,12 @@ def main() -> None:
     print(f"   speed-up {r['speedup']:.1f}x, max relative difference {r['max_rel_diff']:.1e}")
     print("\n2. Stability (log-domain float64 reference)")
     for row in stability():
-        print(f"   {row['case']:<18} reference {row['reference']:.6f}  occmatch "
+        print(f"   {row['case']:<18} reference {row['reference']:.6f} (marginal L1 "
+              f"{row['reference_marginal_l1']:.0e})  occmatch "
               f"{row['occmatch']:.6f} ({row['occmatch_dtype']}, |err| "
               f"{row['occmatch_abs_err']:.1e})  POT default: {row['pot_default']}")
     if not args.skip_dense:
-        d = dense(max(1, repeat // 3))
+        d = dense(1, n=args.dense_n)
         print(f"\n3. Dense n = m = {d['n']}, d = 14, cosine, reg 0.01, tol 1e-9")
         print(f"   two kernel matvecs (floor): {d['two_matvecs_s'] * 1e3:.1f} ms")
         print(f"   occmatch: {d['occmatch_s']:.2f} s, {d['occmatch_iters']} iterations, "

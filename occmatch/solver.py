@@ -67,6 +67,12 @@ _CHORD_GAIN = 0.25
 #: Levenberg-Marquardt damping after a first failed Newton step, and the give-up level.
 _LAM_MIN = 1e-4
 _LAM_MAX = 1e4
+#: A Newton step after which a column potential moved by more than this many
+#: reg has starved that column (the truncated kernel then misjudges the step).
+_NEWTON_STARVED = 30.0
+#: An epsilon-scaling stage ends at this marginal error (or after _STAGE_ITERS).
+_STAGE_TOL = 1e-5
+_STAGE_ITERS = 300
 #: Plain iterations after Newton gave up.
 _NEWTON_COOLDOWN = 10
 #: Cap of the over-relaxation parameter.
@@ -299,7 +305,7 @@ def _solve_chunk(
     for stage, eps_s in enumerate(schedule):
         final = stage == len(schedule) - 1
         st = _State(costs, a, b, row_ok, col_ok, F, G, np.arange(B), eps_s)
-        budget = max_iter if final else max(1, min(max_iter, 30))
+        budget = max_iter if final else max(1, min(max_iter, _STAGE_ITERS))
         it_stage = 0
         while True:
             st.KTu = kern.kernel_t_times(st.K, st.u)
@@ -320,7 +326,7 @@ def _solve_chunk(
                         err = err[st.compact(sizes)]
             else:
                 if (
-                    (err <= max(tol, 1e-3 * eps_s)).all()
+                    (err <= max(tol, _STAGE_TOL)).all()
                     or it_stage >= budget
                     or (n_iter >= max_iter).any()
                 ):
@@ -330,9 +336,9 @@ def _solve_chunk(
                     break
             st.history.append(err)
 
-            if final and newton_ok:
+            if newton_ok:
                 st.J = _semi_dual(st)
-            if final and newton_ok:
+            if newton_ok:
                 # Newton mode: entered on a small error, with plain column updates.
                 st.newton |= (st.cooldown == 0) & (err <= _NEWTON_START / np.sqrt(n))
                 st.cooldown = np.maximum(st.cooldown - 1, 0)
@@ -344,7 +350,7 @@ def _solve_chunk(
             if st.newton.any():
                 # With the columns exact, the plan's error is the row error g.
                 g = np.linalg.norm(np.where(st.row_ok, st.a - st.u * st.Kv, 0.0), axis=1)
-                finished = st.newton & (g <= tol) & ~st.recorded
+                finished = st.newton & (g <= tol) & ~st.recorded & final
                 if finished.any():
                     _record(finished, st, out, n_iter, sizes, costs, tol)
                 polish = _newton_schedule(st, u_new, g)
@@ -472,7 +478,12 @@ def _newton_schedule(st: _State, u_new: np.ndarray, g: np.ndarray) -> np.ndarray
     g = g.copy()
     stepped = st.newton & st.polished
     rounding = 1e-13 * (np.abs(st.saved_J) + st.eps)
-    worse = stepped & ~((st.J >= st.saved_J - rounding) | (g < st.polish_err))
+    # The semi-dual is evaluated on the truncated kernel, which overrates it when
+    # a step starves columns (their scalings then explode): such a step is worse.
+    with np.errstate(divide="ignore", invalid="ignore"):
+        moved = (st.G + st.eps[:, None] * np.log(st.v) - st.saved_g) / st.eps[:, None]
+    starved = (np.where(st.col_ok, np.abs(moved), 0.0) > _NEWTON_STARVED).any(axis=1)
+    worse = stepped & (~((st.J >= st.saved_J - rounding) | (g < st.polish_err)) | starved)
     if worse.any():
         j = np.flatnonzero(worse)
         eps = st.eps[j, None]
