@@ -105,8 +105,7 @@ def stability(seed: int = 0) -> list[dict]:
         y = (-_gait(rng, 400, phase_noise=0.3, drift=0.2) + 1.0).astype(dtype)
         C64 = occmatch.cosine_cost(x.astype(np.float64), y.astype(np.float64))
         a, b = np.full(len(x), 1 / len(x)), np.full(len(y), 1 / len(y))
-        P_ref = ot.sinkhorn(a, b, C64, reg, method="sinkhorn_log", numItermax=20_000,
-                            stopThr=1e-10)
+        P_ref = ot.sinkhorn(a, b, C64, reg, method="sinkhorn_log", numItermax=20_000, stopThr=1e-10)
         ref = float(np.sum(P_ref * C64))
         ref_err = float(max(np.abs(P_ref.sum(1) - a).sum(), np.abs(P_ref.sum(0) - b).sum()))
         t0 = time.perf_counter()
@@ -120,17 +119,26 @@ def stability(seed: int = 0) -> list[dict]:
                     pot_default = float(ot.sinkhorn2(a.astype(dtype), b.astype(dtype), C, reg))
                 except Exception as exc:  # report whatever POT does, as data
                     pot_default = f"error: {type(exc).__name__}"
-        rows.append({
-            "case": f"{np.dtype(dtype).name}, reg {reg:g}",
-            "reference": ref,
-            "reference_marginal_l1": ref_err,
-            "occmatch": float(d),
-            "occmatch_dtype": str(np.asarray(d).dtype),
-            "occmatch_abs_err": abs(float(d) - ref),
-            "occmatch_s": t_occ,
-            "pot_default": pot_default,
-        })
+        rows.append(
+            {
+                "case": f"{np.dtype(dtype).name}, reg {reg:g}",
+                "reference": ref,
+                "reference_marginal_l1": ref_err,
+                "occmatch": float(d),
+                "occmatch_dtype": str(np.asarray(d).dtype),
+                "occmatch_abs_err": abs(float(d) - ref),
+                "occmatch_s": t_occ,
+                "pot_default": pot_default,
+            }
+        )
     return rows
+
+
+def _two_matvecs_time(K: np.ndarray, repeat: int) -> float:
+    """Median time of ``K @ (K.T @ u)``: the memory floor of one Sinkhorn iteration."""
+    u = np.full(K.shape[0], 1.0 / K.shape[0])
+    t, _ = _median_time(lambda: K @ (K.T @ u), repeat)
+    return t
 
 
 def dense(repeat: int, n: int = 5000, seed: int = 0) -> dict:
@@ -142,14 +150,7 @@ def dense(repeat: int, n: int = 5000, seed: int = 0) -> dict:
     y = _gait(rng, n, phase_noise=0.3, drift=0.2)
     reg, tol = 0.01, 1e-9
     C = occmatch.cosine_cost(x, y)
-    K = np.exp(-C / reg)
-    u = np.full(n, 1.0 / n)
-
-    def two_matvecs():
-        return K @ (K.T @ u)
-
-    t_mv, _ = _median_time(two_matvecs, 5 * repeat)
-    del K
+    t_mv = _two_matvecs_time(np.exp(-C / reg), 5 * repeat)
     t_occ, res = _median_time(lambda: occmatch.sinkhorn(None, None, C, reg=reg, tol=tol), repeat)
     a = np.full(n, 1.0 / n)
 
@@ -180,12 +181,12 @@ def dense(repeat: int, n: int = 5000, seed: int = 0) -> dict:
     xt, yt = torch.as_tensor(x), torch.as_tensor(y)
     # GeomLoss's regularised OT (eps-scaling, fixed schedule) with its squared
     # Euclidean cost |x - y|^2 / 2, blur^2 = eps: a timing peer, not the same value.
-    loss = SamplesLoss("sinkhorn", p=2, blur=reg**0.5, debias=False, scaling=0.9,
-                       backend="tensorized")
+    loss = SamplesLoss(
+        "sinkhorn", p=2, blur=reg**0.5, debias=False, scaling=0.9, backend="tensorized"
+    )
     t_geo, _ = _median_time(lambda: loss(xt, yt), repeat)
     C2 = occmatch.sqeuclidean_cost(x, y) / 2
-    t_occ2, _ = _median_time(lambda: occmatch.sinkhorn(None, None, C2, reg=reg, tol=1e-6),
-                             repeat)
+    t_occ2, _ = _median_time(lambda: occmatch.sinkhorn(None, None, C2, reg=reg, tol=1e-6), repeat)
     out["geomloss_s"] = t_geo
     out["occmatch_sqeuclid_tol1e-6_s"] = t_occ2
     return out
@@ -201,31 +202,43 @@ def main() -> None:
     print("machine:", _machine())
     r = sil_workload(repeat)
     print("\n1. SIL workload (50 x [50 vs 1000], d=14, cosine, reg 0.01, tol 1e-9)")
-    print(f"   occmatch batched : {r['occmatch_s'] * 1e3:8.1f} ms  "
-          f"(iterations median {r['occ_iters_median']:.0f}, total {r['occ_iters_total']})")
-    print(f"   POT sinkhorn2 loop: {r['pot_s'] * 1e3:8.1f} ms  "
-          f"(iterations median {r['pot_iters_median']:.0f}, total {r['pot_iters_total']})")
+    print(
+        f"   occmatch batched : {r['occmatch_s'] * 1e3:8.1f} ms  "
+        f"(iterations median {r['occ_iters_median']:.0f}, total {r['occ_iters_total']})"
+    )
+    print(
+        f"   POT sinkhorn2 loop: {r['pot_s'] * 1e3:8.1f} ms  "
+        f"(iterations median {r['pot_iters_median']:.0f}, total {r['pot_iters_total']})"
+    )
     print(f"   speed-up {r['speedup']:.1f}x, max relative difference {r['max_rel_diff']:.1e}")
     print("\n2. Stability (log-domain float64 reference)")
     for row in stability():
-        print(f"   {row['case']:<18} reference {row['reference']:.6f} (marginal L1 "
-              f"{row['reference_marginal_l1']:.0e})  occmatch "
-              f"{row['occmatch']:.6f} ({row['occmatch_dtype']}, |err| "
-              f"{row['occmatch_abs_err']:.1e})  POT default: {row['pot_default']}")
+        print(
+            f"   {row['case']:<18} reference {row['reference']:.6f} (marginal L1 "
+            f"{row['reference_marginal_l1']:.0e})  occmatch "
+            f"{row['occmatch']:.6f} ({row['occmatch_dtype']}, |err| "
+            f"{row['occmatch_abs_err']:.1e})  POT default: {row['pot_default']}"
+        )
     if not args.skip_dense:
         d = dense(1, n=args.dense_n)
         print(f"\n3. Dense n = m = {d['n']}, d = 14, cosine, reg 0.01, tol 1e-9")
         print(f"   two kernel matvecs (floor): {d['two_matvecs_s'] * 1e3:.1f} ms")
-        print(f"   occmatch: {d['occmatch_s']:.2f} s, {d['occmatch_iters']} iterations, "
-              f"{d['occmatch_per_iter_s'] * 1e3:.1f} ms/iter = "
-              f"{d['per_iter_over_floor']:.2f}x the floor")
-        print(f"   POT     : {d['pot_s']:.2f} s, {d['pot_iters']} iterations, "
-              f"{d['pot_per_iter_s'] * 1e3:.1f} ms/iter; occmatch {d['speedup_vs_pot']:.1f}x "
-              f"faster, relative difference {d['rel_diff_vs_pot']:.1e}")
+        print(
+            f"   occmatch: {d['occmatch_s']:.2f} s, {d['occmatch_iters']} iterations, "
+            f"{d['occmatch_per_iter_s'] * 1e3:.1f} ms/iter = "
+            f"{d['per_iter_over_floor']:.2f}x the floor"
+        )
+        print(
+            f"   POT     : {d['pot_s']:.2f} s, {d['pot_iters']} iterations, "
+            f"{d['pot_per_iter_s'] * 1e3:.1f} ms/iter; occmatch {d['speedup_vs_pot']:.1f}x "
+            f"faster, relative difference {d['rel_diff_vs_pot']:.1e}"
+        )
         if d.get("geomloss_s") is not None:
-            print(f"   GeomLoss (sqeuclidean/2, eps-scaling, tensorized): {d['geomloss_s']:.2f} s;"
-                  f" occmatch on the same cost to tol 1e-6: "
-                  f"{d['occmatch_sqeuclid_tol1e-6_s']:.2f} s")
+            print(
+                f"   GeomLoss (sqeuclidean/2, eps-scaling, tensorized): {d['geomloss_s']:.2f} s;"
+                f" occmatch on the same cost to tol 1e-6: "
+                f"{d['occmatch_sqeuclid_tol1e-6_s']:.2f} s"
+            )
 
 
 if __name__ == "__main__":

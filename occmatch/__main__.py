@@ -35,12 +35,9 @@ def sample_data(seed: int = 0) -> tuple[list[np.ndarray], dict[str, list[np.ndar
     rng = np.random.default_rng(seed)
     experts = [_gait(rng, 50, phase_noise=0.0, drift=0.0) for _ in range(32)]
     learners = {
-        "close imitator": [
-            _gait(rng, 1000, phase_noise=0.05, drift=0.02) for _ in range(10)
-        ],
+        "close imitator": [_gait(rng, 1000, phase_noise=0.05, drift=0.02) for _ in range(10)],
         "rough imitator": [
-            _gait(rng, int(rng.integers(300, 1000)), phase_noise=0.3, drift=0.3)
-            for _ in range(10)
+            _gait(rng, int(rng.integers(300, 1000)), phase_noise=0.3, drift=0.3) for _ in range(10)
         ],
         "random policy": [rng.normal(size=(int(rng.integers(20, 200)), 14)) for _ in range(10)],
     }
@@ -77,8 +74,10 @@ def main(argv: list[str] | None = None) -> int:
             f"{float(div):>12.4f}{float(w):>13.4f}{float(m):>10.4f}   ({dt:.2f} s)"
         )
     r = occmatch.sinkhorn_rewards(experts[0], learners["close imitator"][0], shaped=True)
-    print(f"SIL shaped rewards of one 1000-step episode: sum {r.sum():.4f} = 4 - 2 W, "
-          f"range [{r.min():.2e}, {r.max():.2e}] within [0, 4/L = 4.00e-03]")
+    print(
+        f"SIL shaped rewards of one 1000-step episode: sum {r.sum():.4f} = 4 - 2 W, "
+        f"range [{r.min():.2e}, {r.max():.2e}] within [0, 4/L = 4.00e-03]"
+    )
     return 0
 
 
