@@ -722,9 +722,9 @@ def sinkhorn(
         target, each stage warm-starting the next. None turns it on when the
         cost's range exceeds 1000 ``reg``. Changes only the iteration count.
     overrelax : bool, default True
-        Adaptive over-relaxation of the final stage, then Newton steps on the
-        smaller side's potentials once the error is small (quadratic
-        convergence). Changes only the iteration count.
+        Adaptive over-relaxation of the final stage. Changes only the iteration
+        count. (Damped Newton steps on the smaller side's potentials, once the
+        error is small, run either way while that side has at most 256 points.)
 
     Returns
     -------
