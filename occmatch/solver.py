@@ -60,8 +60,9 @@ _CHUNK_BYTES = 64 * 2**20
 _AUTO_SCALING_RATIO = 1000.0
 #: Newton polishing starts when the marginal error falls below this (times 1/sqrt(n)).
 _NEWTON_START = 1e-2
-#: Newton polishing is used while the smaller side has at most this many points.
-_NEWTON_MAX_SIDE = 256
+#: Newton polishing is used while the smaller side has at most this many points
+#: (its Hessian costs n^2 m, about n Sinkhorn iterations).
+_NEWTON_MAX_SIDE = 1024
 #: A reused (chord) Hessian is kept while each step shrinks the error by this factor.
 _CHORD_GAIN = 0.25
 #: Levenberg-Marquardt damping after a first failed Newton step, and the give-up level.
@@ -360,7 +361,7 @@ def _solve_chunk(
             st.u = _relax(st.u, u_new, omega, st.row_ok)
             n_iter[st.alive[~st.recorded]] += 1
             it_stage += 1
-            if overrelax and final and len(st.history) > 10 and it_stage % 10 == 0:
+            if overrelax and len(st.history) > 10 and it_stage % 10 == 0:
                 st.omega = _adapt_omega(st.omega, st.history[-11], st.history[-1])
             st.absorb_if_large()
     return out  # type: ignore[return-value]
