@@ -54,8 +54,15 @@ __all__ = [
 
 #: Scalings whose log exceeds this are absorbed into the potentials.
 _ABSORB_LOG = 50.0
+_ABSORB_HI, _ABSORB_LO = float(np.exp(_ABSORB_LOG)), float(np.exp(-_ABSORB_LOG))
 #: Bytes of one padded kernel chunk of the batched solver.
 _CHUNK_BYTES = 64 * 2**20
+#: A chunk that already holds this many padded kernel entries is closed before a
+#: problem whose own kernel is smaller than the chunk's by more than _PAD_RATIO:
+#: below it, one more chunk's per-iteration Python overhead costs more than the
+#: padding saved.
+_CHUNK_MIN_ENTRIES = 2**18
+_PAD_RATIO = 1.3
 #: Epsilon-scaling is on by default when the cost's range exceeds this many regs.
 _AUTO_SCALING_RATIO = 1000.0
 #: Newton polishing starts when the marginal error falls below this (times 1/sqrt(n)).
@@ -219,6 +226,10 @@ def _solve(
 ) -> list[_Solved]:
     """Solve float64 problems, chunked by padded size; returns one _Solved each.
 
+    Problems are taken largest first; a chunk ends at the memory bound or, once it
+    holds enough work to amortise its overhead, before a problem that padding to the
+    chunk's shape would inflate by more than ``_PAD_RATIO``.
+
     Problems with more rows than columns are solved transposed, so that the
     Newton polish always works on the smaller side.
     """
@@ -238,6 +249,11 @@ def _solve(
             n_k, m_k = costs[order[stop]].shape
             n_new, m_new = max(n_max, n_k), max(m_max, m_k)
             if (stop - start + 1) * n_new * m_new * 8 > _CHUNK_BYTES:
+                break
+            if (
+                n_new * m_new > _PAD_RATIO * n_k * m_k
+                and (stop - start) * n_max * m_max >= _CHUNK_MIN_ENTRIES
+            ):
                 break
             n_max, m_max, stop = n_new, m_new, stop + 1
         idx = order[start:stop]
@@ -338,11 +354,12 @@ def _solve_chunk(
             st.history.append(err)
 
             if newton_ok:
-                st.J = _semi_dual(st)
-            if newton_ok:
                 # Newton mode: entered on a small error, with plain column updates.
                 st.newton |= (st.cooldown == 0) & (err <= _NEWTON_START / np.sqrt(n))
                 st.cooldown = np.maximum(st.cooldown - 1, 0)
+                if st.newton.any():
+                    # Only the Newton schedule reads it (steps' acceptance).
+                    st.J = _semi_dual(st)
             omega = np.where(st.newton, 1.0, st.omega)
             v_new = np.where(st.col_ok, st.b / np.maximum(st.KTu, kern._TINY), 1.0)
             st.v = _relax(st.v, v_new, omega, st.col_ok)
@@ -421,9 +438,10 @@ class _State:
             )
 
     def absorb_if_large(self) -> None:
-        big = (np.abs(np.log(self.u)) > _ABSORB_LOG).any(axis=1) | (
-            np.abs(np.log(self.v)) > _ABSORB_LOG
-        ).any(axis=1)
+        # |log x| > _ABSORB_LOG, without taking logs of the whole batch.
+        hi, lo = _ABSORB_HI, _ABSORB_LO
+        big = (self.u.max(axis=1) > hi) | (self.u.min(axis=1) < lo)
+        big |= (self.v.max(axis=1) > hi) | (self.v.min(axis=1) < lo)
         if big.any():
             self.absorb(big)
 

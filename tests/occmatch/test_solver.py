@@ -31,6 +31,7 @@ from occmatch import (
     sinkhorn,
     sinkhorn_batch,
 )
+from occmatch import solver as solver_module
 
 TOL = 1e-9
 MAX_SIDE = 40
@@ -378,6 +379,35 @@ def test_batch_mixes_tall_wide_and_tiny_problems():
         n, m = c.shape
         np.testing.assert_allclose(batch.plans[k].sum(axis=1), np.full(n, 1 / n), atol=2 * TOL)
         np.testing.assert_allclose(batch.plans[k].sum(axis=0), np.full(m, 1 / m), atol=2 * TOL)
+
+
+def test_batch_splits_unequal_sizes_into_chunks_and_matches_singles(monkeypatch):
+    # Lower the thresholds so that small problems exercise the size split: the long
+    # problems share a chunk, the short ones are not padded to their length.
+    monkeypatch.setattr(solver_module, "_CHUNK_MIN_ENTRIES", 200)
+    rng = np.random.default_rng(3)
+    shapes = [(10, 60), (10, 57), (10, 55), (10, 20), (10, 18), (10, 8), (10, 7), (60, 10)]
+    costs = [rng.random(s) for s in shapes]
+    chunks = []
+    real = solver_module._solve_chunk
+
+    def spy(cs, *args):
+        chunks.append(sorted(c.shape for c in cs))
+        return real(cs, *args)
+
+    monkeypatch.setattr(solver_module, "_solve_chunk", spy)
+    batch = sinkhorn_batch(costs, reg=0.05)
+    # Largest first, (60, 10) solved transposed: 57 and 55 columns pad to 60 within
+    # the ratio, 20 would not (and the chunk holds 2,400 >= 200 entries), and so on.
+    assert chunks == [
+        [(10, 55), (10, 57), (10, 60), (10, 60)],
+        [(10, 18), (10, 20)],
+        [(7, 10), (8, 10)],  # solved transposed too
+    ]
+    for k, c in enumerate(costs):
+        single = sinkhorn(None, None, c, reg=0.05)
+        np.testing.assert_allclose(batch.plans[k], single.plan, atol=1e-8)
+        assert batch.values[k] == pytest.approx(single.value, rel=1e-7)
 
 
 # --------------------------------------------------------------------------- gradients
