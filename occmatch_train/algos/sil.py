@@ -316,6 +316,11 @@ def learner_samples(batch: EpisodeBatch, normalizer) -> np.ndarray:
     return np.concatenate([obs, batch.actions.astype(np.float32)], axis=1)
 
 
+def _unit_rows(x: torch.Tensor) -> torch.Tensor:
+    """Rows scaled to unit length (zero rows stay zero), as occmatch's cosine cost does."""
+    return torch.nn.functional.normalize(x, dim=1, eps=1e-12)
+
+
 def make_critic(in_dim: int, hidden_sizes=(128, 128), features: int = 30) -> torch.nn.Module:
     """The SIL critic ``f_w``: ReLU MLP ``in_dim -> hidden... -> features``, linear output.
 
@@ -460,14 +465,16 @@ class SinkhornRewardModel:
         Every point of the iteration (all expert trajectories, all learner samples) is
         embedded in one forward pass (learned cost) or used as is (fixed cost). For each
         expert trajectory ``k`` one cosine cost block ``(n_k, sum of its episodes'
-        lengths)`` is built against the learner episodes paired with it; each pair's cost
-        matrix is a detached view of its block's columns.
+        lengths)`` is built, without gradient, against the learner episodes paired with
+        it; each pair's cost matrix is a view of its block's columns.
 
         Returns
         -------
-        blocks : dict of int to (torch.Tensor, list of int)
-            Expert index -> (cost block, episode indices in column order); the block
-            carries the critic's gradient for the learned cost.
+        groups : list of (int, numpy.ndarray, torch.Tensor, torch.Tensor, list of int)
+            Per expert index ``k`` in use: ``k``, the learner rows of its block in column
+            order (int64), the block's row-normalised expert features ``(n_k, d')`` and
+            learner features ``(len(cols), d')`` (carrying the critic's gradient for the
+            learned cost) and its episode indices in column order.
         costs : list of torch.Tensor
             Per-episode cost matrices ``(n_k, L_i)`` in episode order, without gradient.
         """
@@ -481,20 +488,23 @@ class SinkhornRewardModel:
             fl = feats[int(ends[-1]) :]
         else:
             fe, fl = ex, ln
-        blocks: dict[int, tuple[torch.Tensor, list[int]]] = {}
+        groups = []
         costs: list[torch.Tensor | None] = [None] * len(slices)
         for k in np.unique(pairing):
             members = [int(i) for i in np.flatnonzero(pairing == k)]
             cols = np.concatenate([np.arange(slices[i].start, slices[i].stop) for i in members])
-            block = occmatch.cosine_cost(fe[int(k)], fl[torch.from_numpy(cols)])
-            blocks[int(k)] = (block, members)
-            flat = block.detach()
+            ue = _unit_rows(fe[int(k)])
+            ul = _unit_rows(fl[torch.from_numpy(cols)])
+            with torch.no_grad():
+                # occmatch's cosine cost on the same unit vectors: 1 - cos, in [0, 2].
+                block = occmatch.cosine_cost(ue.detach(), ul.detach())
+            groups.append((int(k), cols, ue, ul, members))
             offset = 0
             for i in members:
                 n = slices[i].stop - slices[i].start
-                costs[i] = flat[:, offset : offset + n]
+                costs[i] = block[:, offset : offset + n]
                 offset += n
-        return blocks, costs
+        return groups, costs
 
     def distances(
         self, expert, learner: np.ndarray, slices, pairing, *, learned: bool
@@ -533,8 +543,9 @@ class SinkhornRewardModel:
         All pairs are solved in one :func:`occmatch.sinkhorn_batch` call. The rewards
         come from the plans and the costs before the critic moves. The critic loss is
         ``-(1/B) sum_i <P_i, C_w,i>`` with every plan held fixed: the value and the
-        envelope gradient of ``-values.mean()``, evaluated as one masked sum per expert
-        block rather than through ``B`` separate cost graphs.
+        envelope gradient of ``-values.mean()``, evaluated per expert block as
+        ``sum P - sum_ij P_ij e_i . l_j`` on unit critic features rather than through
+        ``B`` separate cost graphs.
 
         Parameters
         ----------
@@ -559,20 +570,25 @@ class SinkhornRewardModel:
         pairing = self._check_pairing(expert, slices, pairing)
         learned = self.cost == "learned"
         with torch.set_grad_enabled(learned):
-            blocks, costs = self._grouped_costs(expert, learner, slices, pairing, learned)
+            groups, costs = self._grouped_costs(expert, learner, slices, pairing, learned)
         res = occmatch.sinkhorn_batch(costs, reg=self.reg)
-        rewards = torch.cat(
-            [
-                occmatch.transport_rewards(p, c, shaped=True)
-                for p, c in zip(res.plans, costs, strict=True)
-            ]
-        )
+        rewards = torch.empty(len(learner), dtype=torch.float64)
+        objective = 0.0
+        for _, cols, ue, ul, members in groups:
+            plan = torch.cat([res.plans[i] for i in members], dim=1)
+            block = torch.cat([costs[i] for i in members], dim=1)
+            # Columns are independent: the block's rewards are its episodes' rewards.
+            rewards[torch.from_numpy(cols)] = occmatch.transport_rewards(
+                plan, block, shaped=True
+            ).double()
+            if learned:
+                # <P, C_w> = sum P - sum_ij P_ij e_i . l_j for unit features e, l: the
+                # plan-weighted cosine without a (n_k, L) graph; same gradient as the
+                # cost block's wherever the [0, 2] clip is inactive (all but rounding).
+                plan = plan.to(ue.dtype)
+                objective = objective - (plan.sum() - (ue * (plan @ ul)).sum())
         loss = float("nan")
         if learned:
-            objective = 0.0
-            for block, members in blocks.values():
-                plan = torch.cat([res.plans[i] for i in members], dim=1).to(block.dtype)
-                objective = objective - (plan * block).sum()
             objective = objective / len(costs)
             self.optimizer.zero_grad()
             objective.backward()
