@@ -13,6 +13,9 @@ process and prints medians over repetitions and the ratios:
 3. Dense n = m = 5000, d = 14: time per iteration against two matrix-vector
    products over a float64 kernel measured here (the memory-bandwidth floor),
    and total time against POT and GeomLoss.
+4. GeomLoss values: its ``SamplesLoss("sinkhorn", debias=False)``
+   against occmatch's regularised objective on the same cost ``|x - y|^2 / 2``
+   and epsilon, for three of GeomLoss's annealing factors (n = 300, d = 5).
 
 The numbers depend on the machine and on what else runs on it; thread settings
 are printed with the results.
@@ -192,6 +195,32 @@ def dense(repeat: int, n: int = 5000, seed: int = 0) -> dict:
     return out
 
 
+def geomloss_values(n: int = 300, reg: float = 0.01) -> dict | None:
+    """GeomLoss's regularised OT value against occmatch's converged objective.
+
+    Both use the KL-to-product entropy (occmatch's ``objective``); GeomLoss runs one
+    symmetric update per epsilon of its annealing schedule, so its value at the final
+    epsilon depends on the annealing factor ``scaling`` and approaches the converged
+    objective as ``scaling`` tends to 1.
+    """
+    try:
+        import torch
+        from geomloss import SamplesLoss
+    except ImportError:
+        return None
+    rng = np.random.default_rng(0)
+    x, y = rng.normal(size=(n, 5)), rng.normal(size=(n, 5)) + 0.5
+    res = occmatch.sinkhorn(None, None, occmatch.sqeuclidean_cost(x, y) / 2, reg=reg)
+    xt, yt = torch.as_tensor(x), torch.as_tensor(y)
+    out = {"occmatch_objective": float(res.objective), "geomloss": {}}
+    for scaling in (0.5, 0.9, 0.99):
+        loss = SamplesLoss(
+            "sinkhorn", p=2, blur=reg**0.5, debias=False, scaling=scaling, backend="tensorized"
+        )
+        out["geomloss"][scaling] = float(loss(xt, yt))
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repetitions")
@@ -239,6 +268,13 @@ def main() -> None:
                 f" occmatch on the same cost to tol 1e-6: "
                 f"{d['occmatch_sqeuclid_tol1e-6_s']:.2f} s"
             )
+    g = geomloss_values()
+    if g is not None:
+        print("\n4. GeomLoss value (n = 300, d = 5, |x - y|^2 / 2, reg 0.01, debias=False)")
+        print(f"   occmatch objective (converged, tol 1e-9): {g['occmatch_objective']:.6f}")
+        for scaling, v in g["geomloss"].items():
+            rel = v / g["occmatch_objective"] - 1
+            print(f"   GeomLoss scaling {scaling:<4}: {v:.6f} ({rel:+.2%})")
 
 
 if __name__ == "__main__":
