@@ -26,26 +26,28 @@ _EXP_FLOOR = 700.0
 _TINY = 1e-300
 
 
-def stabilised_kernel(
+def stabilised_kernels(
     C: np.ndarray,
     F: np.ndarray,
     G: np.ndarray,
-    eps: float,
+    eps: np.ndarray,
     row_ok: np.ndarray,
     col_ok: np.ndarray,
 ) -> np.ndarray:
-    """Return one problem's kernel ``exp((F_i + G_j - C_ij) / eps)`` (n, m).
+    """Return padded problems' kernels ``exp((F_i + G_j - C_ij) / eps)`` (B, n, m).
 
-    Rows and columns of zero-weight points (``row_ok``/``col_ok`` False) are 0.
+    ``C`` (B, n, m) holds each problem's cost (anything on padding), ``F`` (B, n) and
+    ``G`` (B, m) its potentials, ``eps`` (B,) its regularisation. Padding and the rows
+    and columns of zero-weight points (``row_ok``/``col_ok`` False) are exactly 0.
     """
-    z = F[:, None] + G[None, :]
+    z = F[:, :, None] + G[:, None, :]
     z -= C
-    z *= 1.0 / eps
+    z *= (1.0 / eps)[:, None, None]
     z[z < -_EXP_FLOOR] = -np.inf
     if not row_ok.all():
         z[~row_ok] = -np.inf
     if not col_ok.all():
-        z[:, ~col_ok] = -np.inf
+        z[np.broadcast_to(~col_ok[:, None, :], z.shape)] = -np.inf
     np.exp(z, out=z)
     return z
 
@@ -63,6 +65,21 @@ def kernel_t_times(K: np.ndarray, u: np.ndarray) -> np.ndarray:
 def plan_from_scalings(K: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Return the plans ``u_i K_ij v_j`` (B, n, m)."""
     return u[:, :, None] * K * v[:, None, :]
+
+
+def batch_initial_potentials(
+    C: np.ndarray, row_ok: np.ndarray, col_ok: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`initial_potentials` of padded problems over their positive-weight points.
+
+    ``C`` (B, n, m); returns ``F`` (B, n) and ``G`` (B, m), 0 outside ``row_ok`` and
+    ``col_ok``.
+    """
+    Cm = np.where(row_ok[:, :, None] & col_ok[:, None, :], C, np.inf)
+    F = np.where(row_ok, Cm.min(axis=2), 0.0)
+    Cm -= F[:, :, None]
+    G = np.where(col_ok, Cm.min(axis=1), 0.0)
+    return F, G
 
 
 def initial_potentials(C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

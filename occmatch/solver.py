@@ -302,18 +302,19 @@ def _solve_chunk(
     n, m = sizes.max(axis=0)
     a = np.zeros((B, n))
     b = np.zeros((B, m))
-    F = np.zeros((B, n))
-    G = np.zeros((B, m))
-    for k, (c, ak, bk) in enumerate(zip(costs, a_list, b_list, strict=True)):
-        n_k, m_k = c.shape
-        a[k, :n_k], b[k, :m_k] = ak, bk
-        ok_r, ok_c = ak > 0, bk > 0
-        if ok_r.all() and ok_c.all():
-            F[k, :n_k], G[k, :m_k] = kern.initial_potentials(c)
-        else:
-            F_k, G_k = kern.initial_potentials(c[np.ix_(ok_r, ok_c)])
-            F[k, np.flatnonzero(ok_r)], G[k, np.flatnonzero(ok_c)] = F_k, G_k
+    for k, (ak, bk) in enumerate(zip(a_list, b_list, strict=True)):
+        a[k, : ak.shape[0]], b[k, : bk.shape[0]] = ak, bk
     row_ok, col_ok = a > 0, b > 0
+    if B == 1:
+        C = costs[0][None]  # a view: no padding, no copy of a large cost
+    else:
+        C = np.zeros((B, n, m))
+        for k, c in enumerate(costs):
+            C[k, : c.shape[0], : c.shape[1]] = c
+    if B == 1 and row_ok.all() and col_ok.all():
+        F, G = (x[None] for x in kern.initial_potentials(costs[0]))
+    else:
+        F, G = kern.batch_initial_potentials(C, row_ok, col_ok)
     schedule = _eps_schedule(costs, reg, eps_scaling)
     newton_ok = n <= _NEWTON_MAX_SIDE
     out: list[_Solved | None] = [None] * B
@@ -321,7 +322,7 @@ def _solve_chunk(
 
     for stage, eps_s in enumerate(schedule):
         final = stage == len(schedule) - 1
-        st = _State(costs, a, b, row_ok, col_ok, F, G, np.arange(B), eps_s)
+        st = _State(C, a, b, row_ok, col_ok, F, G, np.arange(B), eps_s)
         budget = max_iter if final else max(1, min(max_iter, _STAGE_ITERS))
         it_stage = 0
         while True:
@@ -335,7 +336,7 @@ def _solve_chunk(
                 done = (err <= tol) & ~st.recorded
                 capped = (n_iter[st.alive] >= max_iter) & ~st.recorded & ~done
                 if done.any() or capped.any():
-                    _record(done | capped, st, out, n_iter, sizes, costs, tol)
+                    _record(done | capped, st, out, n_iter, sizes, tol)
                 if st.recorded.all():
                     break
                 if st.recorded.sum() * 4 >= len(st.alive) or it_stage % 16 == 0:
@@ -370,7 +371,7 @@ def _solve_chunk(
                 g = np.linalg.norm(np.where(st.row_ok, st.a - st.u * st.Kv, 0.0), axis=1)
                 finished = st.newton & (g <= tol) & ~st.recorded & final
                 if finished.any():
-                    _record(finished, st, out, n_iter, sizes, costs, tol)
+                    _record(finished, st, out, n_iter, sizes, tol)
                 polish = _newton_schedule(st, u_new, g)
                 if polish.any():
                     sel = slice(None) if polish.all() else polish
@@ -387,13 +388,12 @@ def _solve_chunk(
 class _State:
     """The arrays of one epsilon stage of a chunk, compacted as problems finish."""
 
-    def __init__(self, costs, a, b, row_ok, col_ok, F, G, alive, eps_s):
-        self.costs, self.a, self.b = costs, a, b
+    def __init__(self, C, a, b, row_ok, col_ok, F, G, alive, eps_s):
+        self.C, self.a, self.b = C, a, b
         self.row_ok, self.col_ok, self.F, self.G = row_ok, col_ok, F, G
         self.alive = alive
         B = len(alive)
         self.eps = np.full(B, eps_s)
-        self.K = np.zeros((len(alive), a.shape[1], b.shape[1]))
         self._build_kernel(np.ones(len(alive), dtype=bool))
         self.u = np.ones_like(F)
         self.v = np.ones_like(G)
@@ -425,17 +425,15 @@ class _State:
         self.Kv[which] = kern.kernel_times(self.K[which], self.v[which])
 
     def _build_kernel(self, which: np.ndarray) -> None:
-        for j in np.flatnonzero(which):
-            c = self.costs[self.alive[j]]
-            n_k, m_k = c.shape
-            self.K[j, :n_k, :m_k] = kern.stabilised_kernel(
-                c,
-                self.F[j, :n_k],
-                self.G[j, :m_k],
-                self.eps[j],
-                self.row_ok[j, :n_k],
-                self.col_ok[j, :m_k],
+        if which.all():
+            self.K = kern.stabilised_kernels(
+                self.C, self.F, self.G, self.eps, self.row_ok, self.col_ok
             )
+            return
+        j = np.flatnonzero(which)
+        self.K[j] = kern.stabilised_kernels(
+            self.C[j], self.F[j], self.G[j], self.eps[j], self.row_ok[j], self.col_ok[j]
+        )
 
     def absorb_if_large(self) -> None:
         # |log x| > _ABSORB_LOG, without taking logs of the whole batch.
@@ -451,6 +449,7 @@ class _State:
         self.alive = self.alive[keep]
         n, m = sizes[self.alive].max(axis=0)
         self.K = self.K[keep, :n, :m]
+        self.C = self.C[keep, :n, :m]
         for name in ("a", "row_ok", "F", "u", "Kv"):
             setattr(self, name, getattr(self, name)[keep, :n])
         for name in ("b", "col_ok", "G", "v", "KTu"):
@@ -630,39 +629,52 @@ def _adapt_omega(omega: np.ndarray, err_then: np.ndarray, err_now: np.ndarray) -
     return omega
 
 
-def _record(finished, st: _State, out, n_iter, sizes, costs, tol) -> None:
+def _record(finished, st: _State, out, n_iter, sizes, tol) -> None:
     """Store the outcome of the problems that just finished (in place of st).
 
-    The reported error is measured on the stored plan itself.
+    Plans, values, marginals and potentials are computed for all of them at once on
+    the padded arrays; the reported error is measured on the stored plan itself.
     """
-    for j in np.flatnonzero(finished):
+    J = np.flatnonzero(finished)
+    P = st.u[J, :, None] * st.K[J] * st.v[J, None, :]
+    values = (P * st.C[J]).sum(axis=(1, 2))
+    rows, cols = P.sum(axis=2), P.sum(axis=1)
+    eps = st.eps[J, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        f = st.F[J] + eps * np.log(st.u[J]) - eps * np.log(st.a[J])
+        g = st.G[J] + eps * np.log(st.v[J]) - eps * np.log(st.b[J])
+    ok_r, ok_c = st.row_ok[J], st.col_ok[J]
+    with np.errstate(invalid="ignore"):  # 0 * -inf on padding and zero weights
+        dual = np.where(ok_r, rows * f, 0.0).sum(axis=1)
+        dual += np.where(ok_c, cols * g, 0.0).sum(axis=1)
+    objectives = dual + eps[:, 0] * (1.0 - P.sum(axis=(1, 2)))
+    errors = np.maximum(
+        np.linalg.norm(rows - st.a[J], axis=1), np.linalg.norm(cols - st.b[J], axis=1)
+    )
+    for i, j in enumerate(J):
         k = st.alive[j]
         n_k, m_k = sizes[k]
-        uj, vj = st.u[j, :n_k], st.v[j, :m_k]
-        Kj, Cj = st.K[j, :n_k, :m_k], costs[k]
-        P = uj[:, None] * Kj * vj[None, :]
-        ej = st.eps[j]
-        aj, bj = st.a[j, :n_k], st.b[j, :m_k]
-        ok_r, ok_c = st.row_ok[j, :n_k], st.col_ok[j, :m_k]
-        with np.errstate(divide="ignore"):
-            f = st.F[j, :n_k] + ej * np.log(uj) - ej * np.log(aj)
-            g = st.G[j, :m_k] + ej * np.log(vj) - ej * np.log(bj)
-        # Zero-weight points: report the soft c-transform of the other potential.
-        if not ok_r.all():
-            f[~ok_r] = _ctransform(Cj[~ok_r], g, bj, ej)
-        if not ok_c.all():
-            g[~ok_c] = _ctransform(Cj[:, ~ok_c].T, f, aj, ej)
         s = _Solved()
-        s.plan = P
-        s.value = float(np.sum(P * Cj))
-        rows, cols = P.sum(axis=1), P.sum(axis=0)
-        s.objective = float(rows[ok_r] @ f[ok_r] + cols[ok_c] @ g[ok_c] + ej * (1.0 - P.sum()))
-        s.f, s.g = f, g
+        # A copy unless it is the whole array: a view would keep the batch alive.
+        whole = len(J) == 1 and P.shape[1:] == (n_k, m_k)
+        s.plan = P[i] if whole else P[i, :n_k, :m_k].copy()
+        fi, gi = f[i, :n_k].copy(), g[i, :m_k].copy()
+        # Zero-weight points: report the soft c-transform of the other potential.
+        r_ok, c_ok = ok_r[i, :n_k], ok_c[i, :m_k]
+        if not (r_ok.all() and c_ok.all()):
+            Cj, ej = st.C[j, :n_k, :m_k], float(eps[i, 0])
+            aj, bj = st.a[j, :n_k], st.b[j, :m_k]
+            if not r_ok.all():
+                fi[~r_ok] = _ctransform(Cj[~r_ok], gi, bj, ej)
+            if not c_ok.all():
+                gi[~c_ok] = _ctransform(Cj[:, ~c_ok].T, fi, aj, ej)
+        s.value, s.objective = float(values[i]), float(objectives[i])
+        s.f, s.g = fi, gi
         s.n_iter = int(n_iter[k])
-        s.error = float(max(np.linalg.norm(rows - aj), np.linalg.norm(cols - bj)))
+        s.error = float(errors[i])
         s.converged = s.error <= tol
         out[k] = s
-        st.recorded[j] = True
+    st.recorded[J] = True
 
 
 def _ctransform(C_rows: np.ndarray, g: np.ndarray, b: np.ndarray, eps: float) -> np.ndarray:
