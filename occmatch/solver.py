@@ -55,7 +55,7 @@ __all__ = [
 #: Scalings whose log exceeds this are absorbed into the potentials.
 _ABSORB_LOG = 50.0
 _ABSORB_HI, _ABSORB_LO = float(np.exp(_ABSORB_LOG)), float(np.exp(-_ABSORB_LOG))
-#: Bytes of one padded kernel chunk of the batched solver.
+#: Bytes of one chunk of the batched solver: its padded kernel and cost (8 bytes each).
 _CHUNK_BYTES = 64 * 2**20
 #: A chunk that already holds this many padded kernel entries is closed before a
 #: problem whose own kernel is smaller than the chunk's by more than _PAD_RATIO:
@@ -248,7 +248,7 @@ def _solve(
         while stop < len(order):
             n_k, m_k = costs[order[stop]].shape
             n_new, m_new = max(n_max, n_k), max(m_max, m_k)
-            if (stop - start + 1) * n_new * m_new * 8 > _CHUNK_BYTES:
+            if (stop - start + 1) * n_new * m_new * 16 > _CHUNK_BYTES:
                 break
             if (
                 n_new * m_new > _PAD_RATIO * n_k * m_k
