@@ -37,6 +37,17 @@ def _unit_rows(x: Any) -> Any:
     return x / np.maximum(norm, _TINY_NORM)
 
 
+def _promote(x: Any, y: Any) -> tuple[Any, Any]:
+    """Both inputs in their common float dtype, before any arithmetic on either."""
+    if x.dtype == y.dtype:
+        return x, y
+    if is_tensor(x):
+        dtype = sys.modules["torch"].promote_types(x.dtype, y.dtype)
+        return x.to(dtype), y.to(dtype)
+    dtype = np.result_type(x.dtype, y.dtype)
+    return x.astype(dtype, copy=False), y.astype(dtype, copy=False)
+
+
 def _clip(c: Any, lo: float, hi: float | None) -> Any:
     if is_tensor(c):
         return c.clamp(min=lo, max=hi)
@@ -64,6 +75,7 @@ def cosine_cost(x: Any, y: Any) -> Any:
            [1., 1.]])
     """
     backend_of(x, y)
+    x, y = _promote(x, y)
     c = 1.0 - _unit_rows(x) @ _unit_rows(y).T
     return _clip(c, 0.0, 2.0)
 
@@ -127,12 +139,12 @@ def euclidean_cost(x: Any, y: Any) -> Any:
         from scipy.spatial.distance import cdist
 
         return cdist(x, y, "euclidean").astype(np.result_type(x.dtype, y.dtype), copy=False)
-    d2 = sqeuclidean_cost(x, y)
-    if is_tensor(d2):
-        torch = sys.modules["torch"]
-        positive = d2 > 0
-        return torch.where(positive, d2.clamp_min(1e-300).sqrt(), torch.zeros_like(d2))
-    return np.sqrt(d2)
+    torch = sys.modules["torch"]
+    x, y = _promote(x, y)
+    # Coordinate differences, not the |x|^2 + |y|^2 - 2 x.y expansion: the square
+    # root of the expansion's rounding error (about 1e-8 of the data's scale) would
+    # swamp small distances. The gradient at a zero distance is 0.
+    return torch.cdist(x, y, p=2.0, compute_mode="donot_use_mm_for_euclid_dist")
 
 
 COSTS: dict[str, Callable[[Any, Any], Any]] = {

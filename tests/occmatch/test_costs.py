@@ -80,6 +80,16 @@ def test_float32_is_kept(backend, name):
     np.testing.assert_allclose(backend.numpy(C), backend.numpy(C64), rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.parametrize("name", sorted(COSTS))
+def test_mixed_float_dtypes_promote_like_numpy(backend, name):
+    rng = np.random.default_rng(1)
+    x32, y64 = rng.normal(size=(4, 3)).astype(np.float32), rng.normal(size=(5, 3))
+    C = COSTS[name](backend(x32, np.float32), backend(y64))
+    assert str(C.dtype).endswith("float64")
+    ref = COSTS[name](x32.astype(np.float64), y64)
+    np.testing.assert_allclose(backend.numpy(C), ref, rtol=1e-12, atol=1e-12)
+
+
 @settings(max_examples=40, deadline=None)
 @given(xy=point_sets(), seed=st.integers(0, 2**32 - 1))
 def test_cosine_cost_ignores_positive_rescaling_of_rows(backend, xy, seed):
