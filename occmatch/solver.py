@@ -66,7 +66,7 @@ _PAD_RATIO = 1.3
 #: Epsilon-scaling is on by default when the cost's range exceeds this many regs.
 _AUTO_SCALING_RATIO = 1000.0
 #: Newton polishing starts when the marginal error falls below this (times 1/sqrt(n)).
-_NEWTON_START = 1e-2
+_NEWTON_START = 3e-2
 #: Newton polishing is used while the smaller side has at most this many points
 #: (its Hessian costs n^2 m, about n Sinkhorn iterations).
 _NEWTON_MAX_SIDE = 1024
