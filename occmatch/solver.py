@@ -66,10 +66,13 @@ _PAD_RATIO = 1.3
 #: Epsilon-scaling is on by default when the cost's range exceeds this many regs.
 _AUTO_SCALING_RATIO = 1000.0
 #: Newton polishing starts when the marginal error falls below this (times 1/sqrt(n)).
-_NEWTON_START = 3e-2
+_NEWTON_START = 1e-2
 #: Newton polishing is used while the smaller side has at most this many points
 #: (its Hessian costs n^2 m, about n Sinkhorn iterations).
 _NEWTON_MAX_SIDE = 1024
+#: Relative decrease of the semi-dual within which a Newton step that lowered the
+#: gradient norm still counts as an improvement (J is flat to rounding there).
+_FLAT_J = 1e-10
 #: A reused (chord) Hessian is kept while each step shrinks the error by this factor.
 _CHORD_GAIN = 0.25
 #: Levenberg-Marquardt damping after a first failed Newton step, and the give-up level.
@@ -501,7 +504,13 @@ def _newton_schedule(st: _State, u_new: np.ndarray, g: np.ndarray) -> np.ndarray
     with np.errstate(divide="ignore", invalid="ignore"):
         moved = (st.G + st.eps[:, None] * np.log(st.v) - st.saved_g) / st.eps[:, None]
     starved = (np.where(st.col_ok, np.abs(moved), 0.0) > _NEWTON_STARVED).any(axis=1)
-    worse = stepped & (~((st.J >= st.saved_J - rounding) | (g < st.polish_err)) | starved)
+    # A lower gradient norm only vouches for a step that did not lower J beyond
+    # what evaluating J can resolve near the optimum (_FLAT_J): accepting steps that
+    # lower J because g fell lets the iteration cycle and, with the truncated
+    # kernel, leave the basin.
+    flat = st.J >= st.saved_J - _FLAT_J * (np.abs(st.saved_J) + st.eps)
+    keep = (st.J >= st.saved_J - rounding) | ((g < st.polish_err) & flat)
+    worse = stepped & (~keep | starved)
     if worse.any():
         j = np.flatnonzero(worse)
         eps = st.eps[j, None]

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import ot
@@ -28,6 +29,7 @@ from occmatch import (
     ConvergenceWarning,
     SinkhornBatchResult,
     SinkhornResult,
+    cosine_cost,
     sinkhorn,
     sinkhorn_batch,
 )
@@ -408,6 +410,21 @@ def test_batch_splits_unequal_sizes_into_chunks_and_matches_singles(monkeypatch)
         single = sinkhorn(None, None, c, reg=0.05)
         np.testing.assert_allclose(batch.plans[k], single.plan, atol=1e-8)
         assert batch.values[k] == pytest.approx(single.value, rel=1e-7)
+
+
+@pytest.mark.parametrize("overrelax", [True, False])
+def test_newton_steps_that_lower_the_semi_dual_are_not_kept(overrelax):
+    # A 50-point expert trajectory against a 1000-step learner episode (cosine cost
+    # on [normalised state, action], reg 0.01) on which accepting Newton steps that
+    # lowered the semi-dual, because they lowered the gradient norm, made the
+    # iteration cycle and then settle on a plan of mass 446 (marginal error 434).
+    data = np.load(Path(__file__).parent / "data" / "newton_cycle.npz")
+    C = cosine_cost(data["expert"].astype(np.float64), data["learner"].astype(np.float64))
+    res = sinkhorn(None, None, C, reg=0.01, overrelax=overrelax)
+    assert res.converged and res.error <= TOL
+    a, b = np.full(50, 1 / 50), np.full(1000, 1 / 1000)
+    ref = ot.sinkhorn(a, b, C, 0.01, method="sinkhorn_log", stopThr=1e-11, numItermax=200_000)
+    assert float(res.value) == pytest.approx(float((ref * C).sum()), rel=1e-7)
 
 
 # --------------------------------------------------------------------------- gradients
