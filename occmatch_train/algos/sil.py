@@ -140,8 +140,10 @@ class SILConfig(TRPOConfig):
 
     PRESETS: ClassVar[dict[str, dict]] = {
         "small": {
-            "iterations": 150,
-            "steps_per_iteration": 20000,
+            # 3M steps in 300 TRPO steps of 10,000: on Hopper-v5 this learns much
+            # faster than 150 steps of 20,000 (docs/sil.md, "Choosing the budget").
+            "iterations": 300,
+            "steps_per_iteration": 10000,
             "max_env_steps": 3_000_000,
             "max_kl": 0.03,
         },
