@@ -141,11 +141,14 @@ class SILConfig(TRPOConfig):
     PRESETS: ClassVar[dict[str, dict]] = {
         "small": {
             # 3M steps in 300 TRPO steps of 10,000: on Hopper-v5 this learns much
-            # faster than 150 steps of 20,000 (docs/sil.md, "Choosing the budget").
+            # faster than 150 steps of 20,000, and a critic slower than the paper's
+            # 5e-4 keeps the policy on the expert's gait once it has found it
+            # (docs/sil.md, "Choosing the budget").
             "iterations": 300,
             "steps_per_iteration": 10000,
             "max_env_steps": 3_000_000,
             "max_kl": 0.03,
+            "critic_lr": 2e-4,
         },
         "paper": {
             "iterations": None,

@@ -223,6 +223,10 @@ def test_config_presets_and_validation():
     small = make_config(SILConfig, "small")
     assert small.n_iterations() * small.steps_per_iteration == 3_000_000
     assert small.max_env_steps == 3_000_000
+    # The paper's critic learning rate is the default; the 3M-step preset uses 2e-4.
+    assert make_config(SILConfig).critic_lr == paper.critic_lr == 5e-4
+    assert small.critic_lr == 2e-4
+    assert make_config(SILConfig, "small", critic_lr=5e-4).critic_lr == 5e-4
     for name, bad in (("cost", "l2"), ("trajectories", 0), ("critic_lr", 0.0), ("reg", -1.0)):
         with pytest.raises(ValueError, match=name):
             make_config(SILConfig, **{name: bad})
