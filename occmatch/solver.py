@@ -645,8 +645,11 @@ def _record(finished, st: _State, out, n_iter, sizes, tol) -> None:
     the padded arrays; the reported error is measured on the stored plan itself.
     """
     J = np.flatnonzero(finished)
-    P = st.u[J, :, None] * st.K[J] * st.v[J, None, :]
-    values = (P * st.C[J]).sum(axis=(1, 2))
+    # One problem: a slice, so that the kernel and cost are views, not copies.
+    sel = slice(J[0], J[0] + 1) if len(J) == 1 else J
+    P = st.K[sel] * st.u[sel, :, None]
+    P *= st.v[sel, None, :]
+    values = np.einsum("bij,bij->b", P, st.C[sel])
     rows, cols = P.sum(axis=2), P.sum(axis=1)
     eps = st.eps[J, None]
     with np.errstate(divide="ignore", invalid="ignore"):
