@@ -63,8 +63,10 @@ def kernel_t_times(K: np.ndarray, u: np.ndarray) -> np.ndarray:
 
 
 def plan_from_scalings(K: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Return the plans ``u_i K_ij v_j`` (B, n, m)."""
-    return u[:, :, None] * K * v[:, None, :]
+    """Return the plans ``u_i K_ij v_j`` (B, n, m), with no temporary beyond the result."""
+    P = K * u[:, :, None]
+    P *= v[:, None, :]
+    return P
 
 
 def batch_initial_potentials(

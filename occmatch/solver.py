@@ -647,8 +647,7 @@ def _record(finished, st: _State, out, n_iter, sizes, tol) -> None:
     J = np.flatnonzero(finished)
     # One problem: a slice, so that the kernel and cost are views, not copies.
     sel = slice(J[0], J[0] + 1) if len(J) == 1 else J
-    P = st.K[sel] * st.u[sel, :, None]
-    P *= st.v[sel, None, :]
+    P = kern.plan_from_scalings(st.K[sel], st.u[sel], st.v[sel])
     values = np.einsum("bij,bij->b", P, st.C[sel])
     rows, cols = P.sum(axis=2), P.sum(axis=1)
     eps = st.eps[J, None]

@@ -475,11 +475,12 @@ class SinkhornRewardModel:
 
         Returns
         -------
-        groups : list of (int, numpy.ndarray, torch.Tensor, torch.Tensor, list of int)
-            Per expert index ``k`` in use: ``k``, the learner rows of its block in column
-            order (int64), the block's row-normalised expert features ``(n_k, d')`` and
-            learner features ``(len(cols), d')`` (carrying the critic's gradient for the
-            learned cost) and its episode indices in column order.
+        groups : list of (list of int, numpy.ndarray, torch.Tensor, torch.Tensor, torch.Tensor)
+            Per expert trajectory in use: its episode indices in column order, the
+            learner rows of its block in that order (int64), the cost block ``(n_k,
+            len(cols))`` without gradient, and the row-normalised expert features
+            ``(n_k, d')`` and learner features ``(len(cols), d')`` (carrying the critic's
+            gradient for the learned cost).
         costs : list of torch.Tensor
             Per-episode cost matrices ``(n_k, L_i)`` in episode order, without gradient.
         """
@@ -503,7 +504,7 @@ class SinkhornRewardModel:
             with torch.no_grad():
                 # occmatch's cosine cost on the same unit vectors: 1 - cos, in [0, 2].
                 block = occmatch.cosine_cost(ue.detach(), ul.detach())
-            groups.append((int(k), cols, ue, ul, members))
+            groups.append((members, cols, block, ue, ul))
             offset = 0
             for i in members:
                 n = slices[i].stop - slices[i].start
@@ -579,9 +580,8 @@ class SinkhornRewardModel:
         res = occmatch.sinkhorn_batch(costs, reg=self.reg)
         rewards = torch.empty(len(learner), dtype=torch.float64)
         objective = 0.0
-        for _, cols, ue, ul, members in groups:
+        for members, cols, block, ue, ul in groups:
             plan = torch.cat([res.plans[i] for i in members], dim=1)
-            block = torch.cat([costs[i] for i in members], dim=1)
             # Columns are independent: the block's rewards are its episodes' rewards.
             rewards[torch.from_numpy(cols)] = occmatch.transport_rewards(
                 plan, block, shaped=True
