@@ -14,6 +14,30 @@ from .cli import register_command
 __all__ = ["PlotConfig", "plot_progress", "read_progress"]
 
 
+def pyplot():
+    """``matplotlib.pyplot`` on the headless Agg backend (imported on first use)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def paths_and_labels(paths, labels, name, default_label) -> tuple[list[Path], list[str]]:
+    """``paths`` as Paths and one legend label each (``default_label(path)`` if none).
+
+    Raises ValueError naming ``name`` when ``paths`` is empty or the counts differ.
+    """
+    paths = [Path(p) for p in paths]
+    if not paths:
+        raise ValueError(f"{name} must name at least one path")
+    labels = list(labels) if labels else [default_label(p) for p in paths]
+    if len(labels) != len(paths):
+        raise ValueError(f"labels has {len(labels)} entries for {len(paths)} {name}")
+    return paths, labels
+
+
 def read_progress(path: str | os.PathLike) -> dict[str, np.ndarray]:
     """Read a training ``progress.csv`` into columns.
 
@@ -52,17 +76,8 @@ def plot_progress(
     pathlib.Path
         The written PNG path.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    csv_paths = [Path(p) for p in csv_paths]
-    if not csv_paths:
-        raise ValueError("csv_paths must name at least one file")
-    labels = list(labels) if labels else [p.parent.name for p in csv_paths]
-    if len(labels) != len(csv_paths):
-        raise ValueError(f"labels has {len(labels)} entries for {len(csv_paths)} csv_paths")
+    plt = pyplot()
+    csv_paths, labels = paths_and_labels(csv_paths, labels, "csv_paths", lambda p: p.parent.name)
     fig, ax = plt.subplots(figsize=(6.4, 3.8), dpi=120)
     for path, label in zip(csv_paths, labels, strict=True):
         cols = read_progress(path)

@@ -49,6 +49,7 @@ from ..cli import config_from_json, config_to_json, register_command
 from ..demos import Demonstrations, load_demonstrations
 from ..envs import make_env_group
 from ..experts import EXPERT_FORMAT, bundled_expert_dir
+from ..plots import paths_and_labels, pyplot
 from ..policies import GaussianPolicy, ValueFunction, mlp
 from ..rollout import EpisodeBatch, collect_episodes, episode_seed
 from ..trpo import TRPOConfig, make_value_optimizer, trpo_update
@@ -748,11 +749,7 @@ def plot_sinkhorn(rows: list[dict], output, title: str | None = None) -> Path:
     pathlib.Path
         The written PNG path.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     if not rows:
         raise ValueError("rows must hold at least one progress row")
     steps = np.array([r["env_steps"] for r in rows], dtype=float) / 1e6
@@ -1017,17 +1014,8 @@ def plot_sil_runs(run_dirs, output, labels=None, title: str | None = None) -> Pa
     pathlib.Path
         The written PNG path.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    run_dirs = [Path(d) for d in run_dirs]
-    if not run_dirs:
-        raise ValueError("run_dirs must name at least one run directory")
-    labels = list(labels) if labels else [d.name for d in run_dirs]
-    if len(labels) != len(run_dirs):
-        raise ValueError(f"labels has {len(labels)} entries for {len(run_dirs)} run_dirs")
+    plt = pyplot()
+    run_dirs, labels = paths_and_labels(run_dirs, labels, "run_dirs", lambda d: d.name)
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(10.4, 3.8), dpi=110)
     for d, label in zip(run_dirs, labels, strict=True):
         rows = _read_rows(d / "progress.jsonl")
