@@ -24,6 +24,15 @@ def pyplot():
     return plt
 
 
+def save_figure(fig, output) -> Path:
+    """Write ``fig`` to the PNG ``output`` (parents created), close it, return the path."""
+    output = Path(output)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(output)
+    pyplot().close(fig)
+    return output
+
+
 def paths_and_labels(paths, labels, name, default_label) -> tuple[list[Path], list[str]]:
     """``paths`` as Paths and one legend label each (``default_label(path)`` if none).
 
@@ -93,11 +102,7 @@ def plot_progress(
     if title:
         ax.set_title(title)
     fig.tight_layout()
-    output = Path(output)
-    output.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(output)
-    plt.close(fig)
-    return output
+    return save_figure(fig, output)
 
 
 @dataclass

@@ -49,7 +49,7 @@ from ..cli import config_from_json, config_to_json, register_command
 from ..demos import Demonstrations, load_demonstrations
 from ..envs import make_env_group
 from ..experts import EXPERT_FORMAT, bundled_expert_dir
-from ..plots import paths_and_labels, pyplot
+from ..plots import paths_and_labels, pyplot, save_figure
 from ..policies import GaussianPolicy, ValueFunction, mlp
 from ..rollout import EpisodeBatch, collect_episodes, episode_seed
 from ..trpo import TRPOConfig, make_value_optimizer, trpo_update
@@ -772,11 +772,7 @@ def plot_sinkhorn(rows: list[dict], output, title: str | None = None) -> Path:
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    output = Path(output)
-    output.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(output)
-    plt.close(fig)
-    return output
+    return save_figure(fig, output)
 
 
 # ----------------------------------------------------------------------------- training
@@ -1035,11 +1031,7 @@ def plot_sil_runs(run_dirs, output, labels=None, title: str | None = None) -> Pa
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    output = Path(output)
-    output.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(output)
-    plt.close(fig)
-    return output
+    return save_figure(fig, output)
 
 
 @dataclass
