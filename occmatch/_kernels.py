@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 _EXP_FLOOR = 700.0
+_FLOOR = float(np.exp(-_EXP_FLOOR))
 #: A column or row sum below this is treated as zero (guards divisions).
 _TINY = 1e-300
 
@@ -50,6 +51,18 @@ def stabilised_kernels(
         z[np.broadcast_to(~col_ok[:, None, :], z.shape)] = -np.inf
     np.exp(z, out=z)
     return z
+
+
+def rescale_kernel(K: np.ndarray, u: np.ndarray, v: np.ndarray) -> None:
+    """Absorb scalings into one problem's kernel in place: ``K_ij <- u_i K_ij v_j``.
+
+    ``K`` (n, m), ``u`` (n,), ``v`` (m,) positive (1 on padding). Entries that fall
+    below ``exp(-_EXP_FLOOR)`` become exactly zero, as in :func:`stabilised_kernels`.
+    """
+    K *= u[:, None]
+    K *= v[None, :]
+    if u.min() * v.min() < 1.0:
+        K[K < _FLOOR] = 0.0
 
 
 def kernel_times(K: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -66,7 +66,7 @@ _PAD_RATIO = 1.3
 #: Epsilon-scaling is on by default when the cost's range exceeds this many regs.
 _AUTO_SCALING_RATIO = 1000.0
 #: Newton polishing starts when the marginal error falls below this (times 1/sqrt(n)).
-_NEWTON_START = 1e-2
+_NEWTON_START = 3e-2
 #: Newton polishing is used while the smaller side has at most this many points
 #: (its Hessian costs n^2 m, about n Sinkhorn iterations).
 _NEWTON_MAX_SIDE = 1024
@@ -88,6 +88,7 @@ _STAGE_ITERS = 300
 _NEWTON_COOLDOWN = 10
 #: Cap of the over-relaxation parameter.
 _OMEGA_MAX = 1.9
+_ADAPT_FIRST = 6
 
 
 class ConvergenceWarning(UserWarning):
@@ -321,7 +322,7 @@ def _solve_chunk(
     schedule = _eps_schedule(costs, reg, eps_scaling)
     newton_ok = n <= _NEWTON_MAX_SIDE
     out: list[_Solved | None] = [None] * B
-    n_iter = np.zeros(B, dtype=np.int64)
+    n_iter = 0  # iterations so far, all stages (every live problem takes every one)
 
     for stage, eps_s in enumerate(schedule):
         final = stage == len(schedule) - 1
@@ -329,49 +330,58 @@ def _solve_chunk(
         budget = max_iter if final else max(1, min(max_iter, _STAGE_ITERS))
         it_stage = 0
         while True:
-            st.KTu = kern.kernel_t_times(st.K, st.u)
+            # Column sums K^T u, floored at _TINY (padding: exactly _TINY, as K is 0 there).
+            st.KTu = np.maximum(kern.kernel_t_times(st.K, st.u), kern._TINY)
             # Marginal errors of the current plan u K v (Kv is from v, unchanged).
-            err = np.maximum(
-                np.linalg.norm(st.u * st.Kv - st.a, axis=1),
-                np.linalg.norm(st.v * st.KTu - st.b, axis=1),
-            )
+            cols = st.v * st.KTu
+            err = np.maximum(_norms(st.u * st.Kv - st.a), _norms(cols - st.b))
             if final:
-                done = (err <= tol) & ~st.recorded
-                capped = (n_iter[st.alive] >= max_iter) & ~st.recorded & ~done
-                if done.any() or capped.any():
-                    _record(done | capped, st, out, n_iter, sizes, tol)
-                if st.recorded.all():
-                    break
-                if st.recorded.sum() * 4 >= len(st.alive) or it_stage % 16 == 0:
-                    if st.recorded.any():
-                        err = err[st.compact(sizes)]
+                # Converged, or out of iterations (recorded as unconverged).
+                done = err <= tol if n_iter < max_iter else np.ones(len(err), dtype=bool)
+                done &= ~st.recorded
+                if done.any():
+                    _record(done, st, out, n_iter, sizes, tol)
+                if st.recorded.any():
+                    if st.recorded.all():
+                        break
+                    if st.recorded.sum() * 4 >= len(st.alive) or it_stage % 16 == 0:
+                        keep = st.compact(sizes)
+                        err, cols = err[keep], cols[keep, : st.v.shape[1]]
             else:
-                if (
-                    (err <= max(tol, _STAGE_TOL)).all()
-                    or it_stage >= budget
-                    or (n_iter >= max_iter).any()
-                ):
+                if (err <= max(tol, _STAGE_TOL)).all() or it_stage >= budget or n_iter >= max_iter:
                     # Carry the scalings into the potentials for the next stage.
                     st.absorb(np.ones(len(st.alive), dtype=bool))
                     a, b, row_ok, col_ok, F, G = (st.a, st.b, st.row_ok, st.col_ok, st.F, st.G)
                     break
             st.history.append(err)
 
+            any_newton = False
             if newton_ok:
                 # Newton mode: entered on a small error, with plain column updates.
-                st.newton |= (st.cooldown == 0) & (err <= _NEWTON_START / np.sqrt(n))
-                st.cooldown = np.maximum(st.cooldown - 1, 0)
-                if st.newton.any():
+                entry = err <= _NEWTON_START / np.sqrt(n)
+                if st.cooling:
+                    entry &= st.cooldown == 0
+                    st.cooldown = np.maximum(st.cooldown - 1, 0)
+                    st.cooling = bool(st.cooldown.any())
+                st.newton |= entry
+                any_newton = bool(st.newton.any())
+                if any_newton:
                     # Only the Newton schedule reads it (steps' acceptance).
                     st.J = _semi_dual(st)
-            omega = np.where(st.newton, 1.0, st.omega)
-            v_new = np.where(st.col_ok, st.b / np.maximum(st.KTu, kern._TINY), 1.0)
-            st.v = _relax(st.v, v_new, omega, st.col_ok)
+            omega = np.where(st.newton, 1.0, st.omega) if any_newton else st.omega
+            plain = bool((omega == 1.0).all())
+            # b_fill is b on the problem's columns and _TINY elsewhere, where the update
+            # is then _TINY / _TINY = 1: padding and zero-weight columns stay at one.
+            if plain:
+                st.v = st.b_fill / st.KTu
+            else:
+                st.v = _relaxed(st.v, st.b_fill / np.maximum(cols, kern._TINY), omega)
             st.Kv = kern.kernel_times(st.K, st.v)
-            u_new = np.where(st.row_ok, st.a / np.maximum(st.Kv, kern._TINY), 1.0)
-            if st.newton.any():
-                # With the columns exact, the plan's error is the row error g.
-                g = np.linalg.norm(np.where(st.row_ok, st.a - st.u * st.Kv, 0.0), axis=1)
+            u_new = st.a_fill / np.maximum(st.Kv, kern._TINY)
+            if any_newton:
+                # With the columns exact, the plan's error is the row error g (a is 0,
+                # u is 1 and K v is 0 off the problems' rows).
+                g = _norms(st.a - st.u * st.Kv)
                 finished = st.newton & (g <= tol) & ~st.recorded & final
                 if finished.any():
                     _record(finished, st, out, n_iter, sizes, tol)
@@ -379,11 +389,13 @@ def _solve_chunk(
                 if polish.any():
                     sel = slice(None) if polish.all() else polish
                     u_new[sel] = _newton_step(st, sel)
-            st.u = _relax(st.u, u_new, omega, st.row_ok)
-            n_iter[st.alive[~st.recorded]] += 1
+            st.u = u_new if plain else _relaxed(st.u, u_new / st.u, omega)
+            n_iter += 1
             it_stage += 1
-            if overrelax and len(st.history) > 10 and it_stage % 10 == 0:
-                st.omega = _adapt_omega(st.omega, st.history[-11], st.history[-1])
+            if overrelax and it_stage == _ADAPT_FIRST:
+                st.omega = _adapt_omega(st.omega, st.history[1], st.history[-1], it_stage - 2)
+            elif overrelax and len(st.history) > 10 and it_stage % 10 == 0:
+                st.omega = _adapt_omega(st.omega, st.history[-11], st.history[-1], 10)
             st.absorb_if_large()
     return out  # type: ignore[return-value]
 
@@ -402,10 +414,14 @@ class _State:
         self.v = np.ones_like(G)
         self.Kv = kern.kernel_times(self.K, self.v)
         self.KTu = None
+        self.a_fill = np.where(row_ok, a, kern._TINY)
+        self.b_fill = np.where(col_ok, b, kern._TINY)
+        self.b_log_b = np.einsum("bj,bj->b", b, np.log(self.b_fill))  # sum_j b_j log b_j
         self.omega = np.ones(B)
         self.history: list[np.ndarray] = []
         self.recorded = np.zeros(B, dtype=bool)
         self.cooldown = np.zeros(B, dtype=np.int64)  # iterations before Newton again
+        self.cooling = False  # whether any cooldown is positive
         self.newton = np.zeros(B, dtype=bool)  # in Newton mode
         self.polished = np.zeros(B, dtype=bool)  # took a Newton step last iteration
         self.lam = np.zeros(B)  # Levenberg-Marquardt damping of the Newton steps
@@ -420,12 +436,19 @@ class _State:
         self.hess_r = np.ones_like(F)
 
     def absorb(self, which: np.ndarray) -> None:
+        """Carry the scalings of the selected problems into their potentials and kernels.
+
+        ``exp((F + eps log u + G + eps log v - C) / eps) = u_i K_ij v_j``: the kernel is
+        rescaled in place rather than rebuilt from the cost (two products instead of an
+        exponential, and no rounding of ``(F + G - C) / eps`` in the exponent).
+        """
         eps = self.eps[which, None]
         self.F[which] += eps * np.log(self.u[which])
         self.G[which] += eps * np.log(self.v[which])
+        for j in np.flatnonzero(which):
+            kern.rescale_kernel(self.K[j], self.u[j], self.v[j])
+            self.Kv[j] = self.K[j].sum(axis=1)  # K v with v = 1
         self.u[which], self.v[which] = 1.0, 1.0
-        self._build_kernel(which)
-        self.Kv[which] = kern.kernel_times(self.K[which], self.v[which])
 
     def _build_kernel(self, which: np.ndarray) -> None:
         if which.all():
@@ -441,6 +464,9 @@ class _State:
     def absorb_if_large(self) -> None:
         # |log x| > _ABSORB_LOG, without taking logs of the whole batch.
         hi, lo = _ABSORB_HI, _ABSORB_LO
+        u, v = self.u, self.v
+        if u.max() <= hi and u.min() >= lo and v.max() <= hi and v.min() >= lo:
+            return
         big = (self.u.max(axis=1) > hi) | (self.u.min(axis=1) < lo)
         big |= (self.v.max(axis=1) > hi) | (self.v.min(axis=1) < lo)
         if big.any():
@@ -453,11 +479,11 @@ class _State:
         n, m = sizes[self.alive].max(axis=0)
         self.K = self.K[keep, :n, :m]
         self.C = self.C[keep, :n, :m]
-        for name in ("a", "row_ok", "F", "u", "Kv"):
+        for name in ("a", "a_fill", "row_ok", "F", "u", "Kv"):
             setattr(self, name, getattr(self, name)[keep, :n])
-        for name in ("b", "col_ok", "G", "v", "KTu"):
+        for name in ("b", "b_fill", "col_ok", "G", "v", "KTu"):
             setattr(self, name, getattr(self, name)[keep, :m])
-        for name in ("eps", "omega", "recorded", "cooldown", "newton", "polish_err"):
+        for name in ("eps", "omega", "recorded", "cooldown", "newton", "polish_err", "b_log_b"):
             setattr(self, name, getattr(self, name)[keep])
         for name in ("fresh", "has_hessian", "polished", "lam", "J", "saved_J"):
             setattr(self, name, getattr(self, name)[keep])
@@ -474,11 +500,12 @@ def _semi_dual(st: _State) -> np.ndarray:
     concave in the row potentials and maximised by the optimal plan. Uses
     ``st.KTu``, the column sums of the current iteration.
     """
-    with np.errstate(divide="ignore", invalid="ignore"):
-        rows = np.where(st.row_ok, st.a * (st.F + st.eps[:, None] * np.log(st.u)), 0.0)
-        logs = np.log(np.where(st.col_ok, st.b, 1.0) / np.maximum(st.KTu, kern._TINY))
-        cols = np.where(st.col_ok, st.b * (st.G + st.eps[:, None] * logs), 0.0)
-    return rows.sum(axis=1) + cols.sum(axis=1)
+    # a, b are 0 off the problems' points, where u, v are 1, F, G are 0 and K^T u is
+    # floored at _TINY: every term there is exactly 0.
+    rows = np.einsum("bi,bi->b", st.a, st.F + st.eps[:, None] * np.log(st.u))
+    cols = np.einsum("bj,bj->b", st.b, st.G)
+    cols += st.eps * (st.b_log_b - np.einsum("bj,bj->b", st.b, np.log(st.KTu)))
+    return rows + cols
 
 
 def _newton_schedule(st: _State, u_new: np.ndarray, g: np.ndarray) -> np.ndarray:
@@ -498,12 +525,35 @@ def _newton_schedule(st: _State, u_new: np.ndarray, g: np.ndarray) -> np.ndarray
     """
     g = g.copy()
     stepped = st.newton & st.polished
+    if stepped.any():
+        _judge_steps(st, stepped, u_new, g)
+    st.newton &= ~st.recorded
+    live = st.newton
+    if live.any():
+        eps = st.eps[live, None]
+        with np.errstate(divide="ignore"):
+            st.saved_f[live] = st.F[live] + eps * np.log(st.u[live])
+            st.saved_g[live] = st.G[live] + eps * np.log(st.v[live])
+        st.saved_J[live] = st.J[live]
+    st.polish_err = np.where(live, g, np.inf)
+    st.fresh = live & ~st.has_hessian
+    st.polished = live.copy()
+    st.omega[live] = 1.0  # relaxation ends with Newton
+    return live
+
+
+def _judge_steps(st: _State, stepped: np.ndarray, u_new: np.ndarray, g: np.ndarray) -> None:
+    """Keep or undo the Newton steps of the ``stepped`` problems (see _newton_schedule).
+
+    Updates the damping and Hessian flags in place; for undone steps restores the
+    scalings, the plain row update ``u_new`` and the gradient norm ``g``.
+    """
     rounding = 1e-13 * (np.abs(st.saved_J) + st.eps)
     # The semi-dual is evaluated on the truncated kernel, which overrates it when
     # a step starves columns (their scalings then explode): such a step is worse.
-    with np.errstate(divide="ignore", invalid="ignore"):
-        moved = (st.G + st.eps[:, None] * np.log(st.v) - st.saved_g) / st.eps[:, None]
-    starved = (np.where(st.col_ok, np.abs(moved), 0.0) > _NEWTON_STARVED).any(axis=1)
+    # Off the problems' columns v = 1 and G = saved_g = 0: nothing moved there.
+    moved = np.log(st.v) + (st.G - st.saved_g) / st.eps[:, None]
+    starved = (np.abs(moved) > _NEWTON_STARVED).any(axis=1)
     # A lower gradient norm only vouches for a step that did not lower J beyond
     # what evaluating J can resolve near the optimum (_FLAT_J): accepting steps that
     # lower J because g fell lets the iteration cycle and, with the truncated
@@ -524,23 +574,11 @@ def _newton_schedule(st: _State, u_new: np.ndarray, g: np.ndarray) -> np.ndarray
         gave_up = worse & (st.lam > _LAM_MAX)
         st.newton &= ~gave_up
         st.cooldown[gave_up] = _NEWTON_COOLDOWN
+        st.cooling = st.cooling or bool(gave_up.any())
         st.lam[gave_up] = 0.0
     better = stepped & ~worse
     st.lam[better] = np.where(st.lam[better] > _LAM_MIN, 0.1 * st.lam[better], 0.0)
     st.has_hessian &= ~(better & (g > _CHORD_GAIN * st.polish_err))
-    st.newton &= ~st.recorded
-    live = st.newton
-    if live.any():
-        eps = st.eps[live, None]
-        with np.errstate(divide="ignore"):
-            st.saved_f[live] = st.F[live] + eps * np.log(st.u[live])
-            st.saved_g[live] = st.G[live] + eps * np.log(st.v[live])
-        st.saved_J[live] = st.J[live]
-    st.polish_err = np.where(live, g, np.inf)
-    st.fresh = live & ~st.has_hessian
-    st.polished = live.copy()
-    st.omega[live] = 1.0  # relaxation ends with Newton
-    return live
 
 
 def _hessian(K, u, v, Kv, b, row_ok, col_ok) -> tuple[np.ndarray, np.ndarray]:
@@ -563,8 +601,8 @@ def _hessian(K, u, v, Kv, b, row_ok, col_ok) -> tuple[np.ndarray, np.ndarray]:
     # diagonal of M is a small difference of nearly equal numbers.
     s = np.where(col_ok, v / np.sqrt(np.where(col_ok, b, 1.0)), 0.0)
     Q = K * s[:, None, :]
-    Q *= u[:, :, None]
-    M = -np.matmul(Q, np.swapaxes(Q, 1, 2))
+    M = np.matmul(Q, np.swapaxes(Q, 1, 2))
+    M *= -(u[:, :, None] * u[:, None, :])
     idx = np.arange(M.shape[1])
     r_ok = np.where(row_ok, r, 1.0)
     M[:, idx, idx] += r_ok
@@ -603,21 +641,27 @@ def _newton_step(st: _State, sel: Any) -> np.ndarray:
             [np.linalg.lstsq(Ak, rk, rcond=1e-12)[0] for Ak, rk in zip(A, rhs, strict=True)]
         )
     # A near-singular system may give non-finite steps: no step (then more damping).
-    d = np.clip(np.nan_to_num(d, nan=0.0, posinf=0.0, neginf=0.0), -_ABSORB_LOG, _ABSORB_LOG)
+    d[~np.isfinite(d)] = 0.0
+    np.clip(d, -_ABSORB_LOG, _ABSORB_LOG, out=d)
     return np.where(row_ok, u * np.exp(d), 1.0)
 
 
-def _relax(x: np.ndarray, x_new: np.ndarray, omega: np.ndarray, ok: np.ndarray) -> np.ndarray:
-    """Over-relaxed update ``x^(1-w) x_new^w`` (plain Sinkhorn where ``w == 1``)."""
-    if np.all(omega == 1.0):
-        return x_new
-    w = omega[:, None]
-    with np.errstate(divide="ignore"):
-        out = np.exp((1.0 - w) * np.log(x) + w * np.log(x_new))
-    return np.where(ok, out, 1.0)
+def _relaxed(x: np.ndarray, ratio: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    """Over-relaxed update ``x^(1-w) x_new^w = x (x_new / x)^w`` from ``ratio = x_new / x``.
+
+    Plain Sinkhorn where ``w == 1``; a ratio of one (padding) leaves ``x`` unchanged.
+    """
+    return x * ratio ** omega[:, None]
 
 
-def _adapt_omega(omega: np.ndarray, err_then: np.ndarray, err_now: np.ndarray) -> np.ndarray:
+def _norms(x: np.ndarray) -> np.ndarray:
+    """Euclidean norm of every row of ``x`` (B, k) -> (B,)."""
+    return np.sqrt(np.einsum("bk,bk->b", x, x))
+
+
+def _adapt_omega(
+    omega: np.ndarray, err_then: np.ndarray, err_now: np.ndarray, window: int
+) -> np.ndarray:
     """Adapt the over-relaxation of each problem from its last 10 iterations.
 
     The observed linear rate ``rho`` of the marginal error under relaxation ``w``
@@ -627,7 +671,7 @@ def _adapt_omega(omega: np.ndarray, err_then: np.ndarray, err_now: np.ndarray) -
     this way (capped at 1.9); an error that grew over the window halves ``w - 1``.
     """
     with np.errstate(divide="ignore", invalid="ignore"):
-        rho = (err_now / err_then) ** 0.1
+        rho = (err_now / err_then) ** (1.0 / window)
     omega = omega.copy()
     grew = ~(rho < 1.0)
     omega[grew] = 1.0 + 0.5 * (omega[grew] - 1.0)
@@ -681,7 +725,7 @@ def _record(finished, st: _State, out, n_iter, sizes, tol) -> None:
                 gi[~c_ok] = _ctransform(Cj[:, ~c_ok].T, fi, aj, ej)
         s.value, s.objective = float(values[i]), float(objectives[i])
         s.f, s.g = fi, gi
-        s.n_iter = int(n_iter[k])
+        s.n_iter = int(n_iter)
         s.error = float(errors[i])
         s.converged = s.error <= tol
         out[k] = s
