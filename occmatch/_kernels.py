@@ -34,20 +34,24 @@ def stabilised_kernels(
     eps: np.ndarray,
     row_ok: np.ndarray,
     col_ok: np.ndarray,
+    *,
+    masked: bool = True,
 ) -> np.ndarray:
     """Return padded problems' kernels ``exp((F_i + G_j - C_ij) / eps)`` (B, n, m).
 
-    ``C`` (B, n, m) holds each problem's cost (anything on padding), ``F`` (B, n) and
-    ``G`` (B, m) its potentials, ``eps`` (B,) its regularisation. Padding and the rows
-    and columns of zero-weight points (``row_ok``/``col_ok`` False) are exactly 0.
+    ``C`` (B, n, m) holds each problem's cost, ``F`` (B, n) and ``G`` (B, m) its
+    potentials, ``eps`` (B,) its regularisation. Padding and the rows and columns of
+    zero-weight points (``row_ok``/``col_ok`` False) are exactly 0: by masking, or,
+    with ``masked=False``, because the cost there is so large (the solver pads with
+    ``1e300``, and ``F``, ``G`` are 0 there) that the exponent is below the floor.
     """
     z = F[:, :, None] + G[:, None, :]
     z -= C
     z *= (1.0 / eps)[:, None, None]
     z[z < -_EXP_FLOOR] = -np.inf
-    if not row_ok.all():
+    if masked and not row_ok.all():
         z[~row_ok] = -np.inf
-    if not col_ok.all():
+    if masked and not col_ok.all():
         z[np.broadcast_to(~col_ok[:, None, :], z.shape)] = -np.inf
     np.exp(z, out=z)
     return z
@@ -97,14 +101,18 @@ def batch_initial_potentials(
     return F, G
 
 
-def initial_potentials(C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def initial_potentials(
+    C: np.ndarray, row_ok: np.ndarray, col_ok: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Potentials with ``F_i + G_j <= C_ij`` and equality in every row and column.
 
-    ``C`` is one problem's cost restricted to its positive-weight points.
-    ``F_i = min_j C_ij`` and ``G_j = min_i (C_ij - F_i)``: the kernel built from
-    them has entries in (0, 1] with a 1 in every row and column, so no row or
-    column underflows to zero however large the costs are.
+    ``C`` (B, n, m) holds problems whose weights are all positive, padded with a
+    cost far above every real one (so that minima ignore it); ``row_ok`` (B, n)
+    and ``col_ok`` (B, m) mark the problems' own rows and columns.
+    ``F_i = min_j C_ij`` and ``G_j = min_i (C_ij - F_i)``, 0 on padding: the kernel
+    built from them has entries in (0, 1] with a 1 in every row and column, so no
+    row or column underflows to zero however large the costs are.
     """
-    F = C.min(axis=1)
-    G = (C - F[:, None]).min(axis=0)
+    F = np.where(row_ok, C.min(axis=2), 0.0)
+    G = np.where(col_ok, (C - F[:, :, None]).min(axis=1), 0.0)
     return F, G

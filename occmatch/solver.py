@@ -88,6 +88,8 @@ _STAGE_ITERS = 300
 _NEWTON_COOLDOWN = 10
 #: Cap of the over-relaxation parameter.
 _OMEGA_MAX = 1.9
+#: Cost on a chunk's padding: far above any real cost, finite so that 0 * it is 0.
+_PAD_COST = 1e300
 _ADAPT_FIRST = 6
 
 
@@ -309,16 +311,24 @@ def _solve_chunk(
     for k, (ak, bk) in enumerate(zip(a_list, b_list, strict=True)):
         a[k, : ak.shape[0]], b[k, : bk.shape[0]] = ak, bk
     row_ok, col_ok = a > 0, b > 0
+    # Whether any weight is zero on a problem's own points (not only on padding).
+    zero_weights = any(
+        (ak <= 0).any() or (bk <= 0).any() for ak, bk in zip(a_list, b_list, strict=True)
+    )
     if B == 1:
         C = costs[0][None]  # a view: no padding, no copy of a large cost
     else:
-        C = np.zeros((B, n, m))
+        # Padding costs _PAD_COST: the kernel underflows to exactly 0 there and the
+        # potentials' minima ignore it, with no masks; plans are 0 there, so values too.
+        C = np.full((B, n, m), _PAD_COST)
         for k, c in enumerate(costs):
             C[k, : c.shape[0], : c.shape[1]] = c
-    if B == 1 and row_ok.all() and col_ok.all():
-        F, G = (x[None] for x in kern.initial_potentials(costs[0]))
-    else:
+    # Without zero weights the padding needs no masks (far above any real cost).
+    masked = zero_weights or max(float(c.max()) for c in costs) > 1e-3 * _PAD_COST
+    if masked:
         F, G = kern.batch_initial_potentials(C, row_ok, col_ok)
+    else:
+        F, G = kern.initial_potentials(C, row_ok, col_ok)
     schedule = _eps_schedule(costs, reg, eps_scaling)
     newton_ok = n <= _NEWTON_MAX_SIDE
     out: list[_Solved | None] = [None] * B
@@ -326,7 +336,7 @@ def _solve_chunk(
 
     for stage, eps_s in enumerate(schedule):
         final = stage == len(schedule) - 1
-        st = _State(C, a, b, row_ok, col_ok, F, G, np.arange(B), eps_s)
+        st = _State(C, a, b, row_ok, col_ok, F, G, np.arange(B), eps_s, masked)
         budget = max_iter if final else max(1, min(max_iter, _STAGE_ITERS))
         it_stage = 0
         while True:
@@ -403,13 +413,14 @@ def _solve_chunk(
 class _State:
     """The arrays of one epsilon stage of a chunk, compacted as problems finish."""
 
-    def __init__(self, C, a, b, row_ok, col_ok, F, G, alive, eps_s):
+    def __init__(self, C, a, b, row_ok, col_ok, F, G, alive, eps_s, masked):
         self.C, self.a, self.b = C, a, b
+        self.masked = masked  # kernels need masks (zero weights), not just padding
         self.row_ok, self.col_ok, self.F, self.G = row_ok, col_ok, F, G
         self.alive = alive
         B = len(alive)
         self.eps = np.full(B, eps_s)
-        self._build_kernel(np.ones(len(alive), dtype=bool))
+        self._build_kernel()
         self.u = np.ones_like(F)
         self.v = np.ones_like(G)
         self.Kv = kern.kernel_times(self.K, self.v)
@@ -450,15 +461,9 @@ class _State:
             self.Kv[j] = self.K[j].sum(axis=1)  # K v with v = 1
         self.u[which], self.v[which] = 1.0, 1.0
 
-    def _build_kernel(self, which: np.ndarray) -> None:
-        if which.all():
-            self.K = kern.stabilised_kernels(
-                self.C, self.F, self.G, self.eps, self.row_ok, self.col_ok
-            )
-            return
-        j = np.flatnonzero(which)
-        self.K[j] = kern.stabilised_kernels(
-            self.C[j], self.F[j], self.G[j], self.eps[j], self.row_ok[j], self.col_ok[j]
+    def _build_kernel(self) -> None:
+        self.K = kern.stabilised_kernels(
+            self.C, self.F, self.G, self.eps, self.row_ok, self.col_ok, masked=self.masked
         )
 
     def absorb_if_large(self) -> None:
