@@ -36,7 +36,7 @@ def stabilised_kernels(
     col_ok: np.ndarray,
     *,
     masked: bool = True,
-) -> np.ndarray:
+) -> tuple[np.ndarray, np.ndarray]:
     """Return padded problems' kernels ``exp((F_i + G_j - C_ij) / eps)`` (B, n, m).
 
     ``C`` (B, n, m) holds each problem's cost, ``F`` (B, n) and ``G`` (B, m) its
@@ -44,29 +44,40 @@ def stabilised_kernels(
     zero-weight points (``row_ok``/``col_ok`` False) are exactly 0: by masking, or,
     with ``masked=False``, because the cost there is so large (the solver pads with
     ``1e300``, and ``F``, ``G`` are 0 there) that the exponent is below the floor.
+    Also returns how many entries of each problem fell below the floor (B,), padding
+    included.
     """
     z = F[:, :, None] + G[:, None, :]
     z -= C
     z *= (1.0 / eps)[:, None, None]
-    z[z < -_EXP_FLOOR] = -np.inf
+    low = z < -_EXP_FLOOR
+    z[low] = -np.inf
+    n_low = low.sum(axis=(1, 2))
     if masked and not row_ok.all():
         z[~row_ok] = -np.inf
     if masked and not col_ok.all():
         z[np.broadcast_to(~col_ok[:, None, :], z.shape)] = -np.inf
     np.exp(z, out=z)
-    return z
+    return z, n_low
 
 
-def rescale_kernel(K: np.ndarray, u: np.ndarray, v: np.ndarray) -> None:
+def rescale_kernel(K: np.ndarray, u: np.ndarray, v: np.ndarray) -> bool:
     """Absorb scalings into one problem's kernel in place: ``K_ij <- u_i K_ij v_j``.
 
     ``K`` (n, m), ``u`` (n,), ``v`` (m,) positive (1 on padding). Entries that fall
-    below ``exp(-_EXP_FLOOR)`` become exactly zero, as in :func:`stabilised_kernels`.
+    below ``exp(-_EXP_FLOOR)`` become exactly zero, as in :func:`stabilised_kernels`;
+    returns whether any nonzero entry did (a rescaled kernel cannot bring it back).
     """
     K *= u[:, None]
     K *= v[None, :]
-    if u.min() * v.min() < 1.0:
-        K[K < _FLOOR] = 0.0
+    if u.min() * v.min() >= 1.0:
+        return False
+    low = K < _FLOOR
+    if not low.any():
+        return False
+    dropped = bool(K[low].any())
+    K[low] = 0.0
+    return dropped
 
 
 def kernel_times(K: np.ndarray, v: np.ndarray) -> np.ndarray:

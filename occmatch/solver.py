@@ -201,6 +201,23 @@ def _check_tol(tol: Any) -> float:
     return float(tol)
 
 
+def _check_init_f(f: Any, n: int, name: str) -> np.ndarray | None:
+    """Validate starting row potentials: None, or a finite vector of shape (n,)."""
+    if f is None:
+        return None
+    if is_tensor(f):
+        f = f.detach().cpu().numpy()
+    try:
+        arr = np.asarray(f, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be a numeric vector, got {type(f).__name__}") from None
+    if arr.shape != (n,):
+        raise ValueError(f"{name} must have shape ({n},) like the rows, got shape {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} contains non-finite values")
+    return arr
+
+
 def _check_cost_matrix(C: Any, name: str) -> Any:
     if not (is_tensor(C) or isinstance(C, np.ndarray)):
         C = np.asarray(C, dtype=np.float64)
@@ -229,6 +246,7 @@ def _solve(
     tol: float,
     eps_scaling: bool | None,
     overrelax: bool,
+    init_f: list[np.ndarray | None] | None = None,
 ) -> list[_Solved]:
     """Solve float64 problems, chunked by padded size; returns one _Solved each.
 
@@ -238,7 +256,21 @@ def _solve(
 
     Problems with more rows than columns are solved transposed, so that the
     Newton polish always works on the smaller side.
+
+    ``init_f`` holds, per problem, None or row potentials to start from (in the
+    convention of the returned ``f``), converted here to the solver's internal
+    potentials ``f + reg log a`` on the problem's own side: ("rows", F0) or, for a
+    transposed problem, ("cols", G0).
     """
+    init: list[tuple[str, np.ndarray] | None] = [None] * len(costs)
+    if init_f is not None:
+        for k, f0 in enumerate(init_f):
+            if f0 is not None:
+                a_k = a_list[k]
+                with np.errstate(divide="ignore"):
+                    x = np.where(a_k > 0, f0 + reg * np.log(a_k), 0.0)
+                side = "cols" if costs[k].shape[0] > costs[k].shape[1] else "rows"
+                init[k] = (side, x)
     flip = [c.shape[0] > c.shape[1] for c in costs]
     costs = [c.T if t else c for c, t in zip(costs, flip, strict=True)]
     a_list, b_list = (
@@ -272,6 +304,7 @@ def _solve(
             tol,
             eps_scaling,
             overrelax,
+            [init[k] for k in idx],
         )
         for k, s in zip(idx, solved, strict=True):
             if flip[k]:
@@ -281,16 +314,49 @@ def _solve(
     return out  # type: ignore[return-value]
 
 
-def _eps_schedule(costs: list[np.ndarray], reg: float, eps_scaling: bool | None) -> list[float]:
+def _eps_schedule(
+    costs: list[np.ndarray], reg: float, eps_scaling: bool | None, warm: bool = False
+) -> list[float]:
     spread = max(float(c.max() - c.min()) for c in costs)
     if eps_scaling is None:
-        eps_scaling = spread > _AUTO_SCALING_RATIO * reg
+        # A warm start replaces the annealing.
+        eps_scaling = not warm and spread > _AUTO_SCALING_RATIO * reg
     if not eps_scaling:
         return [reg]
     schedule = [reg]
     while schedule[-1] * 4.0 < spread:
         schedule.append(schedule[-1] * 4.0)
     return schedule[::-1]
+
+
+def _warm_potentials(C, row_ok, col_ok, F, G, init, masked) -> None:
+    """Replace the initial potentials of warm-started problems, in place.
+
+    From given row potentials ``F0``: ``G_j = min_i (C_ij - F0_i)``, then
+    ``F_i = min_j (C_ij - G_j)`` (given column potentials: the same the other way
+    round). Both c-transforms are hard minima over the problem's positive-weight
+    points, so that, as from the default start, the kernel has entries in (0, 1]
+    with a 1 in every row and column however stale the given potentials are.
+    """
+    Cm = np.where(row_ok[:, :, None] & col_ok[:, None, :], C, np.inf) if masked else C
+    for side in ("rows", "cols"):
+        sel = [k for k, x in enumerate(init) if x is not None and x[0] == side]
+        if not sel:
+            continue
+        Cs, r_ok, c_ok = Cm[sel], row_ok[sel], col_ok[sel]
+        if side == "rows":
+            X = np.zeros(r_ok.shape)
+            for i, k in enumerate(sel):
+                X[i, : len(init[k][1])] = init[k][1]
+            g = np.where(c_ok, (Cs - X[:, :, None]).min(axis=1), 0.0)
+            f = np.where(r_ok, (Cs - g[:, None, :]).min(axis=2), 0.0)
+        else:
+            Y = np.zeros(c_ok.shape)
+            for i, k in enumerate(sel):
+                Y[i, : len(init[k][1])] = init[k][1]
+            f = np.where(r_ok, (Cs - Y[:, None, :]).min(axis=2), 0.0)
+            g = np.where(c_ok, (Cs - f[:, :, None]).min(axis=1), 0.0)
+        F[sel], G[sel] = f, g
 
 
 def _solve_chunk(
@@ -302,6 +368,7 @@ def _solve_chunk(
     tol: float,
     eps_scaling: bool | None,
     overrelax: bool,
+    init: list[tuple[str, np.ndarray] | None],
 ) -> list[_Solved]:
     B = len(costs)
     sizes = np.array([c.shape for c in costs])
@@ -329,14 +396,17 @@ def _solve_chunk(
         F, G = kern.batch_initial_potentials(C, row_ok, col_ok)
     else:
         F, G = kern.initial_potentials(C, row_ok, col_ok)
-    schedule = _eps_schedule(costs, reg, eps_scaling)
+    warm = [x is not None for x in init]
+    if any(warm):
+        _warm_potentials(C, row_ok, col_ok, F, G, init, masked)
+    schedule = _eps_schedule(costs, reg, eps_scaling, warm=all(warm))
     newton_ok = n <= _NEWTON_MAX_SIDE
     out: list[_Solved | None] = [None] * B
     n_iter = 0  # iterations so far, all stages (every live problem takes every one)
 
     for stage, eps_s in enumerate(schedule):
         final = stage == len(schedule) - 1
-        st = _State(C, a, b, row_ok, col_ok, F, G, np.arange(B), eps_s, masked)
+        st = _State(C, a, b, row_ok, col_ok, F, G, np.arange(B), eps_s, masked, sizes)
         budget = max_iter if final else max(1, min(max_iter, _STAGE_ITERS))
         it_stage = 0
         while True:
@@ -413,7 +483,7 @@ def _solve_chunk(
 class _State:
     """The arrays of one epsilon stage of a chunk, compacted as problems finish."""
 
-    def __init__(self, C, a, b, row_ok, col_ok, F, G, alive, eps_s, masked):
+    def __init__(self, C, a, b, row_ok, col_ok, F, G, alive, eps_s, masked, sizes):
         self.C, self.a, self.b = C, a, b
         self.masked = masked  # kernels need masks (zero weights), not just padding
         self.row_ok, self.col_ok, self.F, self.G = row_ok, col_ok, F, G
@@ -421,6 +491,12 @@ class _State:
         B = len(alive)
         self.eps = np.full(B, eps_s)
         self._build_kernel()
+        # Problems with kernel entries truncated to zero are rebuilt from the cost on
+        # absorption (so that entries can come back as the potentials move); the
+        # others are rescaled. Padding is below the floor by construction.
+        n, m = C.shape[1:]
+        padding = n * m - sizes[alive].prod(axis=1)
+        self.truncated = masked | (self._low > padding)
         self.u = np.ones_like(F)
         self.v = np.ones_like(G)
         self.Kv = kern.kernel_times(self.K, self.v)
@@ -457,12 +533,24 @@ class _State:
         self.F[which] += eps * np.log(self.u[which])
         self.G[which] += eps * np.log(self.v[which])
         for j in np.flatnonzero(which):
-            kern.rescale_kernel(self.K[j], self.u[j], self.v[j])
+            if self.truncated[j]:
+                k = slice(j, j + 1)
+                self.K[k] = kern.stabilised_kernels(
+                    self.C[k],
+                    self.F[k],
+                    self.G[k],
+                    self.eps[k],
+                    self.row_ok[k],
+                    self.col_ok[k],
+                    masked=self.masked,
+                )[0]
+            elif kern.rescale_kernel(self.K[j], self.u[j], self.v[j]):
+                self.truncated[j] = True
             self.Kv[j] = self.K[j].sum(axis=1)  # K v with v = 1
         self.u[which], self.v[which] = 1.0, 1.0
 
     def _build_kernel(self) -> None:
-        self.K = kern.stabilised_kernels(
+        self.K, self._low = kern.stabilised_kernels(
             self.C, self.F, self.G, self.eps, self.row_ok, self.col_ok, masked=self.masked
         )
 
@@ -489,6 +577,8 @@ class _State:
         for name in ("b", "b_fill", "col_ok", "G", "v", "KTu"):
             setattr(self, name, getattr(self, name)[keep, :m])
         for name in ("eps", "omega", "recorded", "cooldown", "newton", "polish_err", "b_log_b"):
+            setattr(self, name, getattr(self, name)[keep])
+        for name in ("truncated",):
             setattr(self, name, getattr(self, name)[keep])
         for name in ("fresh", "has_hessian", "polished", "lam", "J", "saved_J"):
             setattr(self, name, getattr(self, name)[keep])
@@ -553,7 +643,8 @@ def _judge_steps(st: _State, stepped: np.ndarray, u_new: np.ndarray, g: np.ndarr
     Updates the damping and Hessian flags in place; for undone steps restores the
     scalings, the plain row update ``u_new`` and the gradient norm ``g``.
     """
-    rounding = 1e-13 * (np.abs(st.saved_J) + st.eps)
+    # (saved_J is -inf for problems that took no step: no rounding there.)
+    rounding = np.where(np.isfinite(st.saved_J), 1e-13 * (np.abs(st.saved_J) + st.eps), 0.0)
     # The semi-dual is evaluated on the truncated kernel, which overrates it when
     # a step starves columns (their scalings then explode): such a step is worse.
     # Off the problems' columns v = 1 and G = saved_g = 0: nothing moved there.
@@ -564,7 +655,10 @@ def _judge_steps(st: _State, stepped: np.ndarray, u_new: np.ndarray, g: np.ndarr
     # lower J because g fell lets the iteration cycle and, with the truncated
     # kernel, leave the basin.
     flat = st.J >= st.saved_J - _FLAT_J * (np.abs(st.saved_J) + st.eps)
-    keep = (st.J >= st.saved_J - rounding) | ((g < st.polish_err) & flat)
+    # A step that left J within rounding must lower g to count: on a singular
+    # Hessian (separated clusters) the undamped step can be empty, and keeping it
+    # would repeat it forever; refusing it raises the damping, which moves on.
+    keep = (st.J > st.saved_J + rounding) | ((g < st.polish_err) & flat)
     worse = stepped & (~keep | starved)
     if worse.any():
         j = np.flatnonzero(worse)
@@ -788,6 +882,7 @@ def sinkhorn(
     tol: float = 1e-9,
     eps_scaling: bool | None = None,
     overrelax: bool = True,
+    init_f: Any = None,
 ) -> SinkhornResult:
     r"""Solve one entropic optimal transport problem on a cost matrix.
 
@@ -816,6 +911,13 @@ def sinkhorn(
         Adaptive over-relaxation of the final stage. Changes only the iteration
         count. (Damped Newton steps on the smaller side's potentials, once the
         error is small, run either way while that side has at most 256 points.)
+    init_f : None or array_like, shape (n,), optional
+        Row potentials to start from (a warm start), in the convention of the
+        result's ``f``: typically the ``f`` of an earlier, similar problem. The
+        column potentials start at the c-transform of ``f``, and the row potentials
+        at the c-transform of those (hard minima, so that a poor guess cannot
+        underflow the kernel). Changes only the iteration count; with ``eps_scaling``
+        None it also turns the annealing off.
 
     Returns
     -------
@@ -849,7 +951,8 @@ def sinkhorn(
     n, m = C64.shape
     a64 = check_weights(a, n, "a")
     b64 = check_weights(b, m, "b")
-    (solved,) = _solve([C64], [a64], [b64], reg, max_iter, tol, eps_scaling, overrelax)
+    f0 = _check_init_f(init_f, n, "init_f")
+    (solved,) = _solve([C64], [a64], [b64], reg, max_iter, tol, eps_scaling, overrelax, [f0])
     if not solved.converged:
         _warn_unconverged(1, 1, max_iter, tol, solved.error)
     like = C if (is_tensor(C) or isinstance(C, np.ndarray)) else C64
@@ -866,6 +969,7 @@ def sinkhorn_batch(
     tol: float = 1e-9,
     eps_scaling: bool | None = None,
     overrelax: bool = True,
+    init_f: Any = None,
 ) -> SinkhornBatchResult:
     r"""Solve many entropic optimal transport problems of different sizes at once.
 
@@ -885,6 +989,10 @@ def sinkhorn_batch(
         Column weights per problem.
     max_iter, tol, eps_scaling, overrelax
         As in :func:`sinkhorn`, applied to each problem.
+    init_f : None or sequence of B entries, each None or a vector (n_k,), optional
+        Row potentials to start each problem from, as ``init_f`` of :func:`sinkhorn`
+        (None entries start cold). With ``eps_scaling`` None, annealing stays off
+        for a chunk whose problems are all warm-started.
 
     Returns
     -------
@@ -932,7 +1040,17 @@ def sinkhorn_batch(
         check_weights(w, c.shape[1], f"b[{k}]")
         for k, (w, c) in enumerate(zip(b_seq, C64, strict=True))
     ]
-    solved = _solve(C64, a64, b64, reg, max_iter, tol, eps_scaling, overrelax)
+    if init_f is None:
+        f0 = None
+    else:
+        f_seq = check_sequence(init_f, "init_f")
+        if len(f_seq) != B:
+            raise ValueError(f"init_f must hold one entry per cost matrix ({B}), got {len(f_seq)}")
+        f0 = [
+            _check_init_f(f, c.shape[0], f"init_f[{k}]")
+            for k, (f, c) in enumerate(zip(f_seq, C64, strict=True))
+        ]
+    solved = _solve(C64, a64, b64, reg, max_iter, tol, eps_scaling, overrelax, f0)
     n_bad = sum(not s.converged for s in solved)
     if n_bad:
         _warn_unconverged(n_bad, B, max_iter, tol, max(s.error for s in solved))

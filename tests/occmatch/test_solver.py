@@ -303,6 +303,59 @@ def test_acceleration_options_change_only_the_iteration_count(p, eps_scaling, ov
     assert other.value == pytest.approx(res.value, rel=1e-7, abs=1e-10)
 
 
+@settings(max_examples=30, deadline=None)
+@given(p=problems(), noise=st.sampled_from([0.0, 0.1, 10.0]), seed=st.integers(0, 2**16))
+def test_a_warm_start_changes_only_the_iteration_count(p, noise, seed):
+    # From the solution's own potentials (noise 0), a perturbed copy, or a poor
+    # guess far off (noise 10 times the cost scale), the solution is the same.
+    res = _solve(p)
+    rng = np.random.default_rng(seed)
+    f0 = res.f + noise * p.C.max() * rng.normal(size=res.f.shape)
+    warm = _solve(p, init_f=f0)
+    assert warm.converged and warm.error <= TOL
+    np.testing.assert_allclose(warm.plan, res.plan, atol=1e-8)
+    assert warm.value == pytest.approx(res.value, rel=1e-7, abs=1e-10)
+
+
+def test_batch_warm_start_from_an_earlier_solve_cuts_iterations():
+    # Learner episodes of different lengths against one expert trajectory, then new
+    # episodes of the same policy: the mean potentials of the first solve start the
+    # second, which converges to the same plans in fewer iterations.
+    rng = np.random.default_rng(11)
+    expert = rng.normal(size=(50, 6))
+    center = rng.normal(size=6)
+    first = [rng.normal(size=(int(m), 6)) + center for m in (300, 120, 40, 500)]
+    second = [rng.normal(size=(int(m), 6)) + center for m in (280, 30, 450, 200)]
+    res = sinkhorn_batch([cosine_cost(expert, y) for y in first], reg=0.01)
+    f0 = np.mean([f - f.mean() for f in res.f], axis=0)
+    costs = [cosine_cost(expert, y) for y in second]
+    cold = sinkhorn_batch(costs, reg=0.01)
+    warm = sinkhorn_batch(costs, reg=0.01, init_f=[f0, None, f0, f0])
+    assert warm.converged.all() and (warm.errors <= TOL).all()
+    for k in range(4):
+        np.testing.assert_allclose(warm.plans[k], cold.plans[k], atol=1e-8)
+    np.testing.assert_allclose(warm.values, cold.values, rtol=1e-7)
+    assert warm.n_iter[1] == cold.n_iter[1]  # the cold-started problem is unchanged
+    assert warm.n_iter[[0, 2, 3]].sum() < cold.n_iter[[0, 2, 3]].sum()
+
+
+def test_warm_start_arguments_are_checked():
+    C = np.random.default_rng(0).random((4, 6))
+    with pytest.raises(ValueError, match=r"init_f must have shape \(4,\)"):
+        sinkhorn(None, None, C, reg=0.1, init_f=np.zeros(6))
+    with pytest.raises(ValueError, match="init_f contains non-finite"):
+        sinkhorn(None, None, C, reg=0.1, init_f=np.array([0.0, np.nan, 0.0, 0.0]))
+    with pytest.raises(TypeError, match="init_f must be a numeric vector"):
+        sinkhorn(None, None, C, reg=0.1, init_f="zeros")
+    with pytest.raises(ValueError, match=r"one entry per cost matrix \(2\), got 1"):
+        sinkhorn_batch([C, C], reg=0.1, init_f=[None])
+    with pytest.raises(ValueError, match=r"init_f\[1\] must have shape"):
+        sinkhorn_batch([C, C], reg=0.1, init_f=[None, np.zeros(3)])
+    res = sinkhorn(None, None, torch.from_numpy(C), reg=0.1)
+    warm = sinkhorn(None, None, torch.from_numpy(C), reg=0.1, init_f=res.f)  # a tensor
+    torch.testing.assert_close(warm.plan, res.plan, atol=1e-8, rtol=0)
+
+
 # --------------------------------------------------------------------------- references
 
 

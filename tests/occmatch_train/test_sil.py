@@ -128,6 +128,48 @@ def test_critic_step_increases_the_distance_on_a_fixed_batch():
     assert after > one + 0.01
 
 
+def test_solves_are_warm_started_per_expert_and_the_starts_are_checkpointed(tmp_path):
+    # The second iteration's pairs start from the first's mean potentials per expert
+    # trajectory: same distances and rewards as a cold solve, fewer iterations; the
+    # starts travel in the state dict, so a restored model solves identically.
+    rng = np.random.default_rng(5)
+    torch.manual_seed(5)
+    expert = [rng.normal(loc=0.2, size=(50, 6)).astype(np.float32) for _ in range(2)]
+    model = SinkhornRewardModel(6)
+    learner, slices = _episodes(rng, [200, 150, 90, 260], 6)
+    model.step(expert, learner, slices, np.array([0, 1, 0, 1]))
+    learner, slices = _episodes(rng, [180, 240, 60], 6)
+    pairing = np.array([1, 0, 0])
+    cold = copy.deepcopy(model)
+    cold.load_state_dict({**model.state_dict(), "warm": None})
+    calls = []
+    real = occmatch.sinkhorn_batch
+
+    def spy(costs, **kw):
+        res = real(costs, **kw)
+        calls.append((kw.get("init_f"), res.n_iter.sum()))
+        return res
+
+    occmatch.sinkhorn_batch = spy
+    try:
+        state = model.state_dict()
+        save_checkpoint(tmp_path / "ck.pt", {"reward_model": state})
+        restored = SinkhornRewardModel(6)
+        restored.load_state_dict(load_checkpoint(tmp_path / "ck.pt")["reward_model"])
+        r_warm, i_warm = model.step(expert, learner, slices, pairing)
+        r_cold, i_cold = cold.step(expert, learner, slices, pairing)
+        r_rest, _ = restored.step(expert, learner, slices, pairing)
+    finally:
+        occmatch.sinkhorn_batch = real
+    (init_w, iters_w), (init_c, iters_c), (_, iters_r) = calls
+    assert all(f is not None and f.shape == (50,) for f in init_w)
+    assert all(f is None for f in init_c)
+    assert iters_w < iters_c and iters_r == iters_w
+    np.testing.assert_allclose(i_warm["distances"], i_cold["distances"], rtol=1e-6)
+    np.testing.assert_allclose(r_warm, r_cold, rtol=1e-5, atol=1e-7)
+    np.testing.assert_array_equal(r_rest, r_warm)
+
+
 def test_reward_model_interface_and_bad_input():
     rng = np.random.default_rng(0)
     demos = load_demonstrations(bundled_expert_dir("Hopper-v5") / "demos.npz")
