@@ -82,7 +82,45 @@ def sil_workload(repeat: int, seed: int = 0) -> dict:
     costs = [occmatch.cosine_cost(e, l) for e, l in zip(paired, learners, strict=True)]
     res = occmatch.sinkhorn_batch(costs, reg=reg, tol=tol)
     rel = float(np.max(np.abs(d_occ - d_pot) / d_pot))
+
+    # The next training iteration: new episodes of the same policy, each pair
+    # started from the mean row potentials of this batch's pairs with its expert.
+    starts = {
+        int(k): np.mean([res.f[i] - res.f[i].mean() for i in np.flatnonzero(pairing == k)], 0)
+        for k in np.unique(pairing)
+    }
+    nxt = [_gait(rng, 1000, phase_noise=0.2, drift=0.1) for _ in range(50)]
+    costs2 = [occmatch.cosine_cost(e, l) for e, l in zip(paired, nxt, strict=True)]
+    init = [starts[int(k)] for k in pairing]
+
+    def occ_warm():
+        return occmatch.sinkhorn_batch(costs2, reg=reg, tol=tol, init_f=init)
+
+    def pot_warm():
+        # POT's warm start takes log scalings; its first update overwrites v.
+        out, iters = [], []
+        for C, f0 in zip(costs2, init, strict=True):
+            n, m = C.shape
+            a, b = np.full(n, 1 / n), np.full(m, 1 / m)
+            start = (np.log(a) + f0 / reg, np.zeros(m))
+            P, log = ot.sinkhorn(
+                a, b, C, reg, numItermax=1_000_000, stopThr=tol, log=True, warmstart=start
+            )
+            out.append(float((P * C).sum()))
+            iters.append(log["niter"])
+        return np.array(out), iters
+
+    t_occ_w, res_w = _median_time(occ_warm, repeat)
+    t_pot_w, (d_pot_w, pot_iters_w) = _median_time(pot_warm, repeat)
+    res_cold = occmatch.sinkhorn_batch(costs2, reg=reg, tol=tol)
     return {
+        "warm_occmatch_s": t_occ_w,
+        "warm_pot_s": t_pot_w,
+        "warm_speedup": t_pot_w / t_occ_w,
+        "warm_max_rel_diff": float(np.max(np.abs(np.asarray(res_w.values) - d_pot_w) / d_pot_w)),
+        "warm_occ_iters_median": float(np.median(res_w.n_iter)),
+        "warm_occ_cold_iters_median": float(np.median(res_cold.n_iter)),
+        "warm_pot_iters_median": float(np.median(pot_iters_w)),
         "occmatch_s": t_occ,
         "pot_s": t_pot,
         "speedup": t_pot / t_occ,
@@ -240,6 +278,20 @@ def main() -> None:
         f"(iterations median {r['pot_iters_median']:.0f}, total {r['pot_iters_total']})"
     )
     print(f"   speed-up {r['speedup']:.1f}x, max relative difference {r['max_rel_diff']:.1e}")
+    print("   next iteration's batch, warm-started from this one's potentials per expert:")
+    print(
+        f"   occmatch batched : {r['warm_occmatch_s'] * 1e3:8.1f} ms  "
+        f"(iterations median {r['warm_occ_iters_median']:.0f}; cold "
+        f"{r['warm_occ_cold_iters_median']:.0f})"
+    )
+    print(
+        f"   POT sinkhorn loop: {r['warm_pot_s'] * 1e3:8.1f} ms  "
+        f"(iterations median {r['warm_pot_iters_median']:.0f})"
+    )
+    print(
+        f"   speed-up {r['warm_speedup']:.1f}x, max relative difference "
+        f"{r['warm_max_rel_diff']:.1e}"
+    )
     print("\n2. Stability (log-domain float64 reference)")
     for row in stability():
         print(

@@ -23,7 +23,9 @@ marginal with the same norm, so this stop rule is at least as tight).
 
 A batch of problems of different sizes is solved together, padded; a problem
 leaves the batch as soon as it has converged, so the batch runs at the speed of
-its problems, not of its slowest one.
+its problems, not of its slowest one. A solve can be warm-started from the row
+potentials of an earlier, similar one (``init_f``); this changes only the
+iteration count.
 """
 
 from __future__ import annotations
@@ -74,7 +76,7 @@ _NEWTON_MAX_SIDE = 1024
 #: gradient norm still counts as an improvement (J is flat to rounding there).
 _FLAT_J = 1e-10
 #: A reused (chord) Hessian is kept while each step shrinks the error by this factor.
-_CHORD_GAIN = 0.25
+_CHORD_GAIN = 0.05
 #: Levenberg-Marquardt damping after a first failed Newton step, and the give-up level.
 _LAM_MIN = 1e-4
 _LAM_MAX = 1e4
@@ -91,6 +93,8 @@ _OMEGA_MAX = 1.9
 #: Cost on a chunk's padding: far above any real cost, finite so that 0 * it is 0.
 _PAD_COST = 1e300
 _ADAPT_FIRST = 6
+#: A chunk is compacted once this fraction (its inverse) of its problems finished.
+_COMPACT_SHARE = 4
 
 
 class ConvergenceWarning(UserWarning):
@@ -424,7 +428,7 @@ def _solve_chunk(
                 if st.recorded.any():
                     if st.recorded.all():
                         break
-                    if st.recorded.sum() * 4 >= len(st.alive) or it_stage % 16 == 0:
+                    if st.recorded.sum() * _COMPACT_SHARE >= len(st.alive) or it_stage % 16 == 0:
                         keep = st.compact(sizes)
                         err, cols = err[keep], cols[keep, : st.v.shape[1]]
             else:
@@ -910,7 +914,7 @@ def sinkhorn(
     overrelax : bool, default True
         Adaptive over-relaxation of the final stage. Changes only the iteration
         count. (Damped Newton steps on the smaller side's potentials, once the
-        error is small, run either way while that side has at most 256 points.)
+        error is small, run either way while that side has at most 1024 points.)
     init_f : None or array_like, shape (n,), optional
         Row potentials to start from (a warm start), in the convention of the
         result's ``f``: typically the ``f`` of an earlier, similar problem. The
