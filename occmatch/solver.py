@@ -347,19 +347,24 @@ def _warm_potentials(C, row_ok, col_ok, F, G, init, masked) -> None:
         sel = [k for k, x in enumerate(init) if x is not None and x[0] == side]
         if not sel:
             continue
-        Cs, r_ok, c_ok = Cm[sel], row_ok[sel], col_ok[sel]
+        if len(sel) == len(init):  # the whole chunk: no copy
+            Cs, r_ok, c_ok = Cm, row_ok, col_ok
+        else:
+            Cs, r_ok, c_ok = Cm[sel], row_ok[sel], col_ok[sel]
         if side == "rows":
             X = np.zeros(r_ok.shape)
             for i, k in enumerate(sel):
                 X[i, : len(init[k][1])] = init[k][1]
-            g = np.where(c_ok, (Cs - X[:, :, None]).min(axis=1), 0.0)
-            f = np.where(r_ok, (Cs - g[:, None, :]).min(axis=2), 0.0)
+            buf = Cs - X[:, :, None]
+            g = np.where(c_ok, buf.min(axis=1), 0.0)
+            f = np.where(r_ok, np.subtract(Cs, g[:, None, :], out=buf).min(axis=2), 0.0)
         else:
             Y = np.zeros(c_ok.shape)
             for i, k in enumerate(sel):
                 Y[i, : len(init[k][1])] = init[k][1]
-            f = np.where(r_ok, (Cs - Y[:, None, :]).min(axis=2), 0.0)
-            g = np.where(c_ok, (Cs - f[:, :, None]).min(axis=1), 0.0)
+            buf = Cs - Y[:, None, :]
+            f = np.where(r_ok, buf.min(axis=2), 0.0)
+            g = np.where(c_ok, np.subtract(Cs, f[:, :, None], out=buf).min(axis=1), 0.0)
         F[sel], G[sel] = f, g
 
 
@@ -396,11 +401,13 @@ def _solve_chunk(
             C[k, : c.shape[0], : c.shape[1]] = c
     # Without zero weights the padding needs no masks (far above any real cost).
     masked = zero_weights or max(float(c.max()) for c in costs) > 1e-3 * _PAD_COST
-    if masked:
+    warm = [x is not None for x in init]
+    if all(warm):
+        F, G = np.zeros((B, n)), np.zeros((B, m))
+    elif masked:
         F, G = kern.batch_initial_potentials(C, row_ok, col_ok)
     else:
         F, G = kern.initial_potentials(C, row_ok, col_ok)
-    warm = [x is not None for x in init]
     if any(warm):
         _warm_potentials(C, row_ok, col_ok, F, G, init, masked)
     schedule = _eps_schedule(costs, reg, eps_scaling, warm=all(warm))
