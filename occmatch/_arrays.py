@@ -243,6 +243,33 @@ def check_reg(reg: Any, name: str = "reg") -> float:
     return reg
 
 
+def check_vector(x: Any, n: int, name: str) -> np.ndarray:
+    """Validate a finite numeric vector of length ``n`` (array, list or tensor).
+
+    Returns
+    -------
+    numpy.ndarray of float64, shape (n,)
+
+    Raises
+    ------
+    TypeError
+        If ``x`` is not numeric.
+    ValueError
+        If its shape is not ``(n,)`` or it holds NaN or inf.
+    """
+    if is_tensor(x):
+        x = x.detach().cpu().numpy()
+    try:
+        arr = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be a numeric vector, got {type(x).__name__}") from None
+    if arr.ndim != 1 or arr.shape[0] != n:
+        raise ValueError(f"{name} must have shape ({n},), got shape {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} contains non-finite values")
+    return arr
+
+
 def check_weights(w: Any, n: int, name: str) -> np.ndarray:
     """Validate sample weights and return them as a float64 numpy vector.
 
@@ -262,16 +289,7 @@ def check_weights(w: Any, n: int, name: str) -> np.ndarray:
     """
     if w is None:
         return np.full(n, 1.0 / n)
-    if is_tensor(w):
-        w = w.detach().cpu().numpy()
-    try:
-        arr = np.asarray(w, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise TypeError(f"{name} must be a numeric vector, got {type(w).__name__}") from None
-    if arr.ndim != 1 or arr.shape[0] != n:
-        raise ValueError(f"{name} must have shape ({n},), got shape {arr.shape}")
-    if not np.isfinite(arr).all():
-        raise ValueError(f"{name} contains non-finite values")
+    arr = check_vector(w, n, name)
     if (arr < 0).any():
         i = int(np.flatnonzero(arr < 0)[0])
         raise ValueError(f"{name} must be nonnegative, got {name}[{i}] = {arr[i]}")

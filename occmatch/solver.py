@@ -40,6 +40,7 @@ from occmatch import _kernels as kern
 from occmatch._arrays import (
     backend_of,
     check_reg,
+    check_vector,
     check_weights,
     from_float64,
     is_tensor,
@@ -203,23 +204,6 @@ def _check_tol(tol: Any) -> float:
     if not (np.isfinite(tol) and tol > 0):
         raise ValueError(f"tol must be a positive finite number, got {tol}")
     return float(tol)
-
-
-def _check_init_f(f: Any, n: int, name: str) -> np.ndarray | None:
-    """Validate starting row potentials: None, or a finite vector of shape (n,)."""
-    if f is None:
-        return None
-    if is_tensor(f):
-        f = f.detach().cpu().numpy()
-    try:
-        arr = np.asarray(f, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise TypeError(f"{name} must be a numeric vector, got {type(f).__name__}") from None
-    if arr.shape != (n,):
-        raise ValueError(f"{name} must have shape ({n},) like the rows, got shape {arr.shape}")
-    if not np.isfinite(arr).all():
-        raise ValueError(f"{name} contains non-finite values")
-    return arr
 
 
 def _check_cost_matrix(C: Any, name: str) -> Any:
@@ -962,7 +946,7 @@ def sinkhorn(
     n, m = C64.shape
     a64 = check_weights(a, n, "a")
     b64 = check_weights(b, m, "b")
-    f0 = _check_init_f(init_f, n, "init_f")
+    f0 = None if init_f is None else check_vector(init_f, n, "init_f")
     (solved,) = _solve([C64], [a64], [b64], reg, max_iter, tol, eps_scaling, overrelax, [f0])
     if not solved.converged:
         _warn_unconverged(1, 1, max_iter, tol, solved.error)
@@ -1058,7 +1042,7 @@ def sinkhorn_batch(
         if len(f_seq) != B:
             raise ValueError(f"init_f must hold one entry per cost matrix ({B}), got {len(f_seq)}")
         f0 = [
-            _check_init_f(f, c.shape[0], f"init_f[{k}]")
+            None if f is None else check_vector(f, c.shape[0], f"init_f[{k}]")
             for k, (f, c) in enumerate(zip(f_seq, C64, strict=True))
         ]
     solved = _solve(C64, a64, b64, reg, max_iter, tol, eps_scaling, overrelax, f0)
