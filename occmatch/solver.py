@@ -94,7 +94,7 @@ _OMEGA_MAX = 1.9
 #: Cost on a chunk's padding: far above any real cost, finite so that 0 * it is 0.
 _PAD_COST = 1e300
 _ADAPT_FIRST = 6
-#: A chunk is compacted once this fraction (its inverse) of its problems finished.
+#: A chunk is compacted once 1 / _COMPACT_SHARE of its live problems have finished.
 _COMPACT_SHARE = 4
 
 
