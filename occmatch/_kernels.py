@@ -97,33 +97,30 @@ def plan_from_scalings(K: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarra
     return P
 
 
-def batch_initial_potentials(
-    C: np.ndarray, row_ok: np.ndarray, col_ok: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`initial_potentials` of padded problems over their positive-weight points.
-
-    ``C`` (B, n, m); returns ``F`` (B, n) and ``G`` (B, m), 0 outside ``row_ok`` and
-    ``col_ok``.
-    """
-    Cm = np.where(row_ok[:, :, None] & col_ok[:, None, :], C, np.inf)
-    F = np.where(row_ok, Cm.min(axis=2), 0.0)
-    Cm -= F[:, :, None]
-    G = np.where(col_ok, Cm.min(axis=1), 0.0)
-    return F, G
-
-
 def initial_potentials(
-    C: np.ndarray, row_ok: np.ndarray, col_ok: np.ndarray
+    Cm: np.ndarray,
+    row_ok: np.ndarray,
+    col_ok: np.ndarray,
+    *,
+    F0: np.ndarray | None = None,
+    G0: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Potentials with ``F_i + G_j <= C_ij`` and equality in every row and column.
 
-    ``C`` (B, n, m) holds problems whose weights are all positive, padded with a
-    cost far above every real one (so that minima ignore it); ``row_ok`` (B, n)
-    and ``col_ok`` (B, m) mark the problems' own rows and columns.
-    ``F_i = min_j C_ij`` and ``G_j = min_i (C_ij - F_i)``, 0 on padding: the kernel
-    built from them has entries in (0, 1] with a 1 in every row and column, so no
-    row or column underflows to zero however large the costs are.
+    ``Cm`` (B, n, m) holds the problems' costs, with every entry off their
+    positive-weight points (``row_ok`` (B, n), ``col_ok`` (B, m)) far above the real
+    ones (``inf``, or the solver's padding cost), so that minima ignore it. From
+    column potentials ``G0`` (B, m; default 0): ``F_i = min_j (C_ij - G0_j)``, then
+    ``G_j = min_i (C_ij - F_i)``; from row potentials ``F0`` (B, n) the same the
+    other way round. Both are 0 off the problems' points. The kernel built from them
+    has entries in (0, 1] with a 1 in every row and column, so no row or column
+    underflows to zero however large the costs are or however poor the start.
     """
-    F = np.where(row_ok, C.min(axis=2), 0.0)
-    G = np.where(col_ok, (C - F[:, :, None]).min(axis=1), 0.0)
+    if F0 is not None:
+        buf = Cm - F0[:, :, None]
+        G = np.where(col_ok, buf.min(axis=1), 0.0)
+        F = np.where(row_ok, np.subtract(Cm, G[:, None, :], out=buf).min(axis=2), 0.0)
+        return F, G
+    F = np.where(row_ok, (Cm if G0 is None else Cm - G0[:, None, :]).min(axis=2), 0.0)
+    G = np.where(col_ok, (Cm - F[:, :, None]).min(axis=1), 0.0)
     return F, G

@@ -317,39 +317,24 @@ def _eps_schedule(
     return schedule[::-1]
 
 
-def _warm_potentials(C, row_ok, col_ok, F, G, init, masked) -> None:
+def _warm_potentials(Cm, row_ok, col_ok, F, G, init) -> None:
     """Replace the initial potentials of warm-started problems, in place.
 
-    From given row potentials ``F0``: ``G_j = min_i (C_ij - F0_i)``, then
-    ``F_i = min_j (C_ij - G_j)`` (given column potentials: the same the other way
-    round). Both c-transforms are hard minima over the problem's positive-weight
-    points, so that, as from the default start, the kernel has entries in (0, 1]
-    with a 1 in every row and column however stale the given potentials are.
+    :func:`_kernels.initial_potentials` from the given row (or, for a transposed
+    problem, column) potentials: hard c-transforms, so that the kernel has a 1 in
+    every row and column however stale the given potentials are.
     """
-    Cm = np.where(row_ok[:, :, None] & col_ok[:, None, :], C, np.inf) if masked else C
-    for side in ("rows", "cols"):
+    for side, axis in (("rows", 1), ("cols", 2)):
         sel = [k for k, x in enumerate(init) if x is not None and x[0] == side]
         if not sel:
             continue
-        if len(sel) == len(init):  # the whole chunk: no copy
-            Cs, r_ok, c_ok = Cm, row_ok, col_ok
-        else:
-            Cs, r_ok, c_ok = Cm[sel], row_ok[sel], col_ok[sel]
-        if side == "rows":
-            X = np.zeros(r_ok.shape)
-            for i, k in enumerate(sel):
-                X[i, : len(init[k][1])] = init[k][1]
-            buf = Cs - X[:, :, None]
-            g = np.where(c_ok, buf.min(axis=1), 0.0)
-            f = np.where(r_ok, np.subtract(Cs, g[:, None, :], out=buf).min(axis=2), 0.0)
-        else:
-            Y = np.zeros(c_ok.shape)
-            for i, k in enumerate(sel):
-                Y[i, : len(init[k][1])] = init[k][1]
-            buf = Cs - Y[:, None, :]
-            f = np.where(r_ok, buf.min(axis=2), 0.0)
-            g = np.where(c_ok, np.subtract(Cs, f[:, :, None], out=buf).min(axis=1), 0.0)
-        F[sel], G[sel] = f, g
+        whole = len(sel) == len(init)  # the whole chunk: no copy
+        Cs, r_ok, c_ok = (Cm, row_ok, col_ok) if whole else (Cm[sel], row_ok[sel], col_ok[sel])
+        X = np.zeros((len(sel), Cs.shape[axis]))
+        for i, k in enumerate(sel):
+            X[i, : len(init[k][1])] = init[k][1]
+        start = {"F0": X} if side == "rows" else {"G0": X}
+        F[sel], G[sel] = kern.initial_potentials(Cs, r_ok, c_ok, **start)
 
 
 def _solve_chunk(
@@ -385,15 +370,16 @@ def _solve_chunk(
             C[k, : c.shape[0], : c.shape[1]] = c
     # Without zero weights the padding needs no masks (far above any real cost).
     masked = zero_weights or max(float(c.max()) for c in costs) > 1e-3 * _PAD_COST
+    # Off the problems' points the minima must ignore the cost: padding is far above
+    # it already; zero-weight points are masked to inf.
+    Cm = np.where(row_ok[:, :, None] & col_ok[:, None, :], C, np.inf) if masked else C
     warm = [x is not None for x in init]
     if all(warm):
         F, G = np.zeros((B, n)), np.zeros((B, m))
-    elif masked:
-        F, G = kern.batch_initial_potentials(C, row_ok, col_ok)
     else:
-        F, G = kern.initial_potentials(C, row_ok, col_ok)
+        F, G = kern.initial_potentials(Cm, row_ok, col_ok)
     if any(warm):
-        _warm_potentials(C, row_ok, col_ok, F, G, init, masked)
+        _warm_potentials(Cm, row_ok, col_ok, F, G, init)
     schedule = _eps_schedule(costs, reg, eps_scaling, warm=all(warm))
     newton_ok = n <= _NEWTON_MAX_SIDE
     out: list[_Solved | None] = [None] * B
