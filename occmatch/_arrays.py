@@ -1,16 +1,18 @@
-"""Array backends, the sample adapter and the validation gate of the public API.
+"""Array backends and the sample adapter of the public API.
 
-Everything that touches user input passes through here, so that every public
-function rejects bad input with the same clear messages. torch is never imported
+Samples given as numpy arrays, torch tensors, ``(observations, actions)`` pairs,
+episodes or lists of episodes are read here into 2-D arrays, and results are
+converted back to the input's array type. The checks of every other argument
+(scalars, weights, cost matrices, pairs of sample sets) live in
+:mod:`occmatch.validation`, which builds on this module. torch is never imported
 by this module: a tensor is recognised by its type's module, and torch is looked
 up in ``sys.modules`` only once a tensor has been seen.
 """
 
 from __future__ import annotations
 
-import numbers
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -18,8 +20,6 @@ import numpy as np
 __all__ = [
     "as_samples",
     "backend_of",
-    "check_reg",
-    "check_weights",
     "from_float64",
     "is_tensor",
     "to_float64",
@@ -233,72 +233,6 @@ def _check_finite(x: Any, name: str) -> None:
             )
 
 
-def check_reg(reg: Any, name: str = "reg") -> float:
-    """Return ``reg`` as a positive finite float, or raise ValueError/TypeError."""
-    if isinstance(reg, bool) or not isinstance(reg, numbers.Real):
-        raise TypeError(f"{name} must be a positive real number, got {reg!r}")
-    reg = float(reg)
-    if not np.isfinite(reg) or reg <= 0:
-        raise ValueError(f"{name} must be a positive finite number, got {reg}")
-    return reg
-
-
-def check_vector(x: Any, n: int, name: str) -> np.ndarray:
-    """Validate a finite numeric vector of length ``n`` (array, list or tensor).
-
-    Returns
-    -------
-    numpy.ndarray of float64, shape (n,)
-
-    Raises
-    ------
-    TypeError
-        If ``x`` is not numeric.
-    ValueError
-        If its shape is not ``(n,)`` or it holds NaN or inf.
-    """
-    if is_tensor(x):
-        x = x.detach().cpu().numpy()
-    try:
-        arr = np.asarray(x, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise TypeError(f"{name} must be a numeric vector, got {type(x).__name__}") from None
-    if arr.ndim != 1 or arr.shape[0] != n:
-        raise ValueError(f"{name} must have shape ({n},), got shape {arr.shape}")
-    if not np.isfinite(arr).all():
-        raise ValueError(f"{name} contains non-finite values")
-    return arr
-
-
-def check_weights(w: Any, n: int, name: str) -> np.ndarray:
-    """Validate sample weights and return them as a float64 numpy vector.
-
-    Parameters
-    ----------
-    w : None or array_like, shape (n,)
-        Nonnegative weights summing to 1 (to a relative 1e-6); None means uniform.
-    n : int
-        The number of samples the weights belong to.
-    name : str
-        The argument's name, used in error messages.
-
-    Returns
-    -------
-    weights : numpy.ndarray of float64, shape (n,)
-        The weights, renormalised to sum to exactly 1.
-    """
-    if w is None:
-        return np.full(n, 1.0 / n)
-    arr = check_vector(w, n, name)
-    if (arr < 0).any():
-        i = int(np.flatnonzero(arr < 0)[0])
-        raise ValueError(f"{name} must be nonnegative, got {name}[{i}] = {arr[i]}")
-    total = arr.sum()
-    if not abs(total - 1.0) <= 1e-6:
-        raise ValueError(f"{name} must sum to 1, got a sum of {total!r}")
-    return arr / total
-
-
 def to_float64(x: Any) -> np.ndarray:
     """Return a detached float64 numpy copy (or view) of an array or tensor."""
     if is_tensor(x):
@@ -313,14 +247,3 @@ def from_float64(x: np.ndarray, like: Any) -> Any:
         return torch.as_tensor(x, dtype=like.dtype, device=like.device)
     dtype = like.dtype if hasattr(like, "dtype") else np.float64
     return np.asarray(x, dtype=dtype)
-
-
-def check_sequence(xs: Any, name: str) -> Sequence:
-    """Return ``xs`` as a non-empty list (for the batched API)."""
-    if isinstance(xs, (np.ndarray, Mapping, str)) or is_tensor(xs) or not isinstance(xs, Sequence):
-        raise TypeError(
-            f"{name} must be a list with one sample set per pair, got {type(xs).__name__}"
-        )
-    if len(xs) == 0:
-        raise ValueError(f"{name} is empty: give at least one pair")
-    return list(xs)

@@ -22,10 +22,9 @@ from typing import Any
 
 import numpy as np
 
-from occmatch._arrays import check_reg, is_tensor, to_float64
+from occmatch._arrays import is_tensor, to_float64
 from occmatch.costs import cost_matrix
-from occmatch.sinkhorn import _pair
-from occmatch.solver import _check_int
+from occmatch.validation import check_int, check_pair, check_reg
 
 __all__ = ["KERNELS", "median_bandwidth", "mmd"]
 
@@ -119,9 +118,9 @@ def median_bandwidth(
     >>> median_bandwidth(np.array([[0.0], [1.0]]), np.array([[3.0]]))
     2.0
     """
-    max_points = _check_int(max_points, "max_points", 2)
-    seed = _check_int(seed, "seed", 0)
-    x, y = _pair(expert, learner)
+    max_points = check_int(max_points, "max_points", 2)
+    seed = check_int(seed, "seed", 0)
+    x, y = check_pair(expert, learner)
     d = _pooled_distances(to_float64(x), to_float64(y), max_points, seed)
     s = float(np.median(d))
     if s > 0.0:
@@ -249,7 +248,7 @@ def mmd(
         )
     else:
         bandwidth = check_reg(bandwidth, "bandwidth")
-    x, y = _pair(expert, learner)
+    x, y = check_pair(expert, learner)
     n, m = x.shape[0], y.shape[0]
     if unbiased and (n < 2 or m < 2):
         raise ValueError(

@@ -22,9 +22,9 @@ from typing import Any
 
 import numpy as np
 
-from occmatch._arrays import as_samples, backend_of, check_reg, is_tensor, to_float64
+from occmatch._arrays import as_samples, backend_of, is_tensor, to_float64
 from occmatch.sinkhorn import sinkhorn_distances
-from occmatch.solver import _check_int, _check_tol
+from occmatch.validation import check_int, check_reg, check_tol
 
 __all__ = ["Evaluation", "evaluate", "pair_episodes", "subsample"]
 
@@ -86,7 +86,7 @@ def subsample(episode: Any, *, every: int = 20, offset: int | None = None, rng: 
     >>> subsample(steps, every=5, rng=0).shape  # a random offset in [0, 5)
     (2, 2)
     """
-    every = _check_int(every, "every", 1)
+    every = check_int(every, "every", 1)
     samples = as_samples(episode, "episode")
     n = samples.shape[0]
     if offset is None:
@@ -99,7 +99,7 @@ def subsample(episode: Any, *, every: int = 20, offset: int | None = None, rng: 
     else:
         if rng is not None:
             raise ValueError("give offset or rng, not both: rng only draws a missing offset")
-        offset = _check_int(offset, "offset", 0)
+        offset = check_int(offset, "offset", 0)
         if offset >= every:
             raise ValueError(f"offset must lie in [0, every) = [0, {every}), got {offset}")
         if offset >= n:
@@ -132,8 +132,8 @@ def pair_episodes(n_learner: int, n_expert: int, *, rng: Any) -> np.ndarray:
     >>> p.shape, bool(((0 <= p) & (p < 3)).all())
     ((5,), True)
     """
-    n_learner = _check_int(n_learner, "n_learner", 1)
-    n_expert = _check_int(n_expert, "n_expert", 1)
+    n_learner = check_int(n_learner, "n_learner", 1)
+    n_expert = check_int(n_expert, "n_expert", 1)
     return _generator(rng, "rng").integers(0, n_expert, size=n_learner, dtype=np.int64)
 
 
@@ -351,15 +351,15 @@ def evaluate(
     True
     """
     reg = check_reg(reg)
-    seed = _check_int(seed, "seed", 0)
+    seed = check_int(seed, "seed", 0)
     all_trajectories = _check_flag(all_trajectories, "all_trajectories")
     pooled = _check_flag(pooled, "pooled")
-    n_boot = 0 if bootstrap is None else _check_int(bootstrap, "bootstrap", 0)
+    n_boot = 0 if bootstrap is None else check_int(bootstrap, "bootstrap", 0)
     confidence = _check_confidence(confidence)
-    max_iter = _check_int(max_iter, "max_iter", 1)
-    tol = _check_tol(tol)
+    max_iter = check_int(max_iter, "max_iter", 1)
+    tol = check_tol(tol)
     if subsample_every is not None:
-        subsample_every = _check_int(subsample_every, "subsample_every", 1)
+        subsample_every = check_int(subsample_every, "subsample_every", 1)
 
     experts = _sample_sets(expert_trajectories, "expert_trajectories", "expert trajectory")
     learners = _sample_sets(learner_episodes, "learner_episodes", "learner episode")

@@ -12,16 +12,10 @@ from typing import Any
 
 import numpy as np
 
-from occmatch._arrays import (
-    as_samples,
-    backend_of,
-    check_reg,
-    check_sequence,
-    check_weights,
-    is_tensor,
-)
+from occmatch._arrays import backend_of, is_tensor
 from occmatch.costs import cost_matrix
 from occmatch.solver import sinkhorn, sinkhorn_batch
+from occmatch.validation import check_pair, check_reg, check_sequence, check_weights
 
 __all__ = [
     "sinkhorn_distance",
@@ -30,20 +24,6 @@ __all__ = [
     "sinkhorn_rewards",
     "transport_rewards",
 ]
-
-
-def _pair(expert: Any, learner: Any) -> tuple[Any, Any]:
-    x = as_samples(expert, "expert")
-    y = as_samples(learner, "learner")
-    backend_of(x, y)
-    if x.shape[1] != y.shape[1]:
-        raise ValueError(
-            f"expert and learner must have the same feature dimension, got shapes "
-            f"{tuple(x.shape)} and {tuple(y.shape)}"
-        )
-    if is_tensor(x) and x.dtype != y.dtype:
-        y = y.to(x.dtype)
-    return x, y
 
 
 def _check_pair_weights(x: Any, y: Any, expert_weights: Any, learner_weights: Any, k=None) -> None:
@@ -129,7 +109,7 @@ def sinkhorn_distance(
     >>> float(sinkhorn_distance(expert, expert)) < 1e-3
     True
     """
-    x, y = _pair(expert, learner)
+    x, y = check_pair(expert, learner)
     _check_pair_weights(x, y, expert_weights, learner_weights)
     C = cost_matrix(cost, x, y)
     res = sinkhorn(expert_weights, learner_weights, C, reg=reg, max_iter=max_iter, tol=tol)
@@ -192,7 +172,7 @@ def sinkhorn_distances(
     costs = []
     for k, (e, l) in enumerate(zip(experts, learners, strict=True)):
         try:
-            x, y = _pair(e, l)
+            x, y = check_pair(e, l)
         except (ValueError, TypeError) as exc:
             raise type(exc)(f"pair {k}: {exc}") from None
         _check_pair_weights(x, y, expert_weights[k], learner_weights[k], k)
@@ -244,7 +224,7 @@ def sinkhorn_divergence(
     >>> abs(float(sinkhorn_divergence(x, x, cost="sqeuclidean", reg=0.1))) < 1e-8
     True
     """
-    x, y = _pair(expert, learner)
+    x, y = check_pair(expert, learner)
     _check_pair_weights(x, y, expert_weights, learner_weights)
     costs = [cost_matrix(cost, x, y), cost_matrix(cost, x, x), cost_matrix(cost, y, y)]
     res = sinkhorn_batch(
@@ -351,7 +331,7 @@ def sinkhorn_rewards(
     ((40,), True)
     """
     check_reg(reg)
-    x, y = _pair(expert, learner)
+    x, y = check_pair(expert, learner)
     _check_pair_weights(x, y, expert_weights, learner_weights)
     C = cost_matrix(cost, x, y)
     res = sinkhorn(expert_weights, learner_weights, C, reg=reg, max_iter=max_iter, tol=tol)

@@ -37,14 +37,15 @@ from typing import Any
 import numpy as np
 
 from occmatch import _kernels as kern
-from occmatch._arrays import (
-    backend_of,
+from occmatch._arrays import backend_of, from_float64, is_tensor, to_float64
+from occmatch.validation import (
+    check_cost_matrix,
+    check_int,
     check_reg,
+    check_sequence,
+    check_tol,
     check_vector,
     check_weights,
-    from_float64,
-    is_tensor,
-    to_float64,
 )
 
 __all__ = [
@@ -188,35 +189,6 @@ class SinkhornBatchResult:
             converged=bool(self.converged[k]),
             error=float(self.errors[k]),
         )
-
-
-def _check_int(x: Any, name: str, minimum: int) -> int:
-    if isinstance(x, bool) or not isinstance(x, (int, np.integer)):
-        raise TypeError(f"{name} must be an integer, got {x!r}")
-    if x < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {x}")
-    return int(x)
-
-
-def _check_tol(tol: Any) -> float:
-    if isinstance(tol, bool) or not isinstance(tol, (int, float, np.floating)):
-        raise TypeError(f"tol must be a positive number, got {tol!r}")
-    if not (np.isfinite(tol) and tol > 0):
-        raise ValueError(f"tol must be a positive finite number, got {tol}")
-    return float(tol)
-
-
-def _check_cost_matrix(C: Any, name: str) -> Any:
-    if not (is_tensor(C) or isinstance(C, np.ndarray)):
-        C = np.asarray(C, dtype=np.float64)
-    if C.ndim != 2:
-        raise ValueError(f"{name} must be a 2-D matrix (n, m), got shape {tuple(C.shape)}")
-    if C.shape[0] == 0 or C.shape[1] == 0:
-        raise ValueError(f"{name} is empty (shape {tuple(C.shape)})")
-    C64 = to_float64(C)
-    if not np.isfinite(C64).all():
-        raise ValueError(f"{name} contains non-finite entries (NaN or inf)")
-    return C64
 
 
 class _Solved:
@@ -926,9 +898,10 @@ def sinkhorn(
     """
     backend_of(a, b, C)
     reg = check_reg(reg)
-    max_iter = _check_int(max_iter, "max_iter", 1)
-    tol = _check_tol(tol)
-    C64 = _check_cost_matrix(C, "C")
+    max_iter = check_int(max_iter, "max_iter", 1)
+    tol = check_tol(tol)
+    C = check_cost_matrix(C, "C")
+    C64 = to_float64(C)
     n, m = C64.shape
     a64 = check_weights(a, n, "a")
     b64 = check_weights(b, m, "b")
@@ -936,8 +909,7 @@ def sinkhorn(
     (solved,) = _solve([C64], [a64], [b64], reg, max_iter, tol, eps_scaling, overrelax, [f0])
     if not solved.converged:
         _warn_unconverged(1, 1, max_iter, tol, solved.error)
-    like = C if (is_tensor(C) or isinstance(C, np.ndarray)) else C64
-    return _finish(solved, like, C)
+    return _finish(solved, C, C)
 
 
 def sinkhorn_batch(
@@ -997,13 +969,11 @@ def sinkhorn_batch(
     >>> res.values.shape, [p.shape for p in res.plans], bool(res.converged.all())
     ((2,), [(3, 5), (4, 2)], True)
     """
-    from occmatch._arrays import check_sequence
-
     costs = check_sequence(costs, "costs")
     backend_of(*costs)
     reg = check_reg(reg)
-    max_iter = _check_int(max_iter, "max_iter", 1)
-    tol = _check_tol(tol)
+    max_iter = check_int(max_iter, "max_iter", 1)
+    tol = check_tol(tol)
     B = len(costs)
     a_seq = [None] * B if a is None else check_sequence(a, "a")
     b_seq = [None] * B if b is None else check_sequence(b, "b")
@@ -1012,7 +982,8 @@ def sinkhorn_batch(
             f"a and b must hold one weight vector per cost matrix ({B}), "
             f"got {len(a_seq)} and {len(b_seq)}"
         )
-    C64 = [_check_cost_matrix(c, f"costs[{k}]") for k, c in enumerate(costs)]
+    costs = [check_cost_matrix(c, f"costs[{k}]") for k, c in enumerate(costs)]
+    C64 = [to_float64(c) for c in costs]
     a64 = [
         check_weights(w, c.shape[0], f"a[{k}]")
         for k, (w, c) in enumerate(zip(a_seq, C64, strict=True))
@@ -1035,18 +1006,14 @@ def sinkhorn_batch(
     n_bad = sum(not s.converged for s in solved)
     if n_bad:
         _warn_unconverged(n_bad, B, max_iter, tol, max(s.error for s in solved))
-    results = [
-        _finish(s, c if (is_tensor(c) or isinstance(c, np.ndarray)) else c64, c)
-        for s, c, c64 in zip(solved, costs, C64, strict=True)
-    ]
+    results = [_finish(s, c, c) for s, c in zip(solved, costs, strict=True)]
     if is_tensor(costs[0]):
         torch = __import__("torch")
         values = torch.stack([r.value for r in results])
         objectives = torch.stack([r.objective for r in results])
     else:
-        dtype = np.asarray(costs[0]).dtype if isinstance(costs[0], np.ndarray) else np.float64
-        values = np.array([r.value for r in results], dtype=dtype)
-        objectives = np.array([r.objective for r in results], dtype=dtype)
+        values = np.array([r.value for r in results], dtype=costs[0].dtype)
+        objectives = np.array([r.objective for r in results], dtype=costs[0].dtype)
     return SinkhornBatchResult(
         values=values,
         objectives=objectives,

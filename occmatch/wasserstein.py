@@ -14,10 +14,10 @@ from typing import Any
 
 import numpy as np
 
-from occmatch._arrays import check_weights, from_float64, is_tensor, to_float64
+from occmatch._arrays import from_float64, is_tensor, to_float64
 from occmatch.costs import cost_matrix
-from occmatch.sinkhorn import _pair
-from occmatch.solver import ConvergenceWarning, _check_int
+from occmatch.solver import ConvergenceWarning
+from occmatch.validation import check_int, check_pair, check_weights
 
 __all__ = ["wasserstein_distance"]
 
@@ -129,8 +129,8 @@ def wasserstein_distance(
     >>> bool(w <= sinkhorn_distance(expert, learner))
     True
     """
-    max_iter = _check_int(max_iter, "max_iter", 1)
-    x, y = _pair(expert, learner)
+    max_iter = check_int(max_iter, "max_iter", 1)
+    x, y = check_pair(expert, learner)
     C = cost_matrix(cost, x, y)
     n, m = C.shape
     a = check_weights(expert_weights, n, "expert_weights")

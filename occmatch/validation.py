@@ -1,0 +1,249 @@
+"""The validation gate of the public API: every check shared by several modules.
+
+Each public function validates its arguments through these helpers, so that bad
+input is rejected everywhere with the same messages, which name the argument and
+show the offending shape or value (TypeError for a wrong kind of value,
+ValueError for a wrong value). Reading samples into arrays (numpy or torch,
+episodes and ``(observations, actions)`` pairs) is the job of
+:mod:`occmatch._arrays`, the array-adapter module; this module builds on it and
+holds the rules: scalars (``check_int``, ``check_tol``, ``check_reg``), vectors
+and weights (``check_vector``, ``check_weights``), the lists of the batched API
+(``check_sequence``), cost matrices (``check_cost_matrix``) and pairs of sample
+sets (``check_pair``). Checks used by one module only stay in that module.
+"""
+
+from __future__ import annotations
+
+import numbers
+import sys
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from occmatch._arrays import as_samples, backend_of, is_tensor
+
+__all__ = [
+    "check_cost_matrix",
+    "check_int",
+    "check_pair",
+    "check_reg",
+    "check_sequence",
+    "check_tol",
+    "check_vector",
+    "check_weights",
+]
+
+
+def check_int(x: Any, name: str, minimum: int) -> int:
+    """Return ``x`` as an int of at least ``minimum``.
+
+    Parameters
+    ----------
+    x : int or numpy integer
+        The value to check; booleans are refused.
+    name : str
+        The argument's name, used in error messages.
+    minimum : int
+        The smallest accepted value.
+
+    Returns
+    -------
+    int
+
+    Raises
+    ------
+    TypeError
+        If ``x`` is not an integer.
+    ValueError
+        If ``x < minimum``.
+    """
+    if isinstance(x, bool) or not isinstance(x, (int, np.integer)):
+        raise TypeError(f"{name} must be an integer, got {x!r}")
+    if x < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {x}")
+    return int(x)
+
+
+def check_tol(tol: Any, name: str = "tol") -> float:
+    """Return a tolerance as a positive finite float.
+
+    Raises
+    ------
+    TypeError
+        If ``tol`` is not a real number (booleans are refused).
+    ValueError
+        If it is not positive and finite.
+    """
+    if isinstance(tol, bool) or not isinstance(tol, (int, float, np.floating)):
+        raise TypeError(f"{name} must be a positive number, got {tol!r}")
+    if not (np.isfinite(tol) and tol > 0):
+        raise ValueError(f"{name} must be a positive finite number, got {tol}")
+    return float(tol)
+
+
+def check_reg(reg: Any, name: str = "reg") -> float:
+    """Return ``reg`` as a positive finite float, or raise ValueError/TypeError."""
+    if isinstance(reg, bool) or not isinstance(reg, numbers.Real):
+        raise TypeError(f"{name} must be a positive real number, got {reg!r}")
+    reg = float(reg)
+    if not np.isfinite(reg) or reg <= 0:
+        raise ValueError(f"{name} must be a positive finite number, got {reg}")
+    return reg
+
+
+def check_vector(x: Any, n: int, name: str) -> np.ndarray:
+    """Validate a finite numeric vector of length ``n`` (array, list or tensor).
+
+    Returns
+    -------
+    numpy.ndarray of float64, shape (n,)
+
+    Raises
+    ------
+    TypeError
+        If ``x`` is not numeric.
+    ValueError
+        If its shape is not ``(n,)`` or it holds NaN or inf.
+    """
+    if is_tensor(x):
+        x = x.detach().cpu().numpy()
+    try:
+        arr = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be a numeric vector, got {type(x).__name__}") from None
+    if arr.ndim != 1 or arr.shape[0] != n:
+        raise ValueError(f"{name} must have shape ({n},), got shape {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} contains non-finite values")
+    return arr
+
+
+def check_weights(w: Any, n: int, name: str) -> np.ndarray:
+    """Validate sample weights and return them as a float64 numpy vector.
+
+    Parameters
+    ----------
+    w : None or array_like, shape (n,)
+        Nonnegative weights summing to 1 (to a relative 1e-6); None means uniform.
+    n : int
+        The number of samples the weights belong to.
+    name : str
+        The argument's name, used in error messages.
+
+    Returns
+    -------
+    weights : numpy.ndarray of float64, shape (n,)
+        The weights, renormalised to sum to exactly 1.
+    """
+    if w is None:
+        return np.full(n, 1.0 / n)
+    arr = check_vector(w, n, name)
+    if (arr < 0).any():
+        i = int(np.flatnonzero(arr < 0)[0])
+        raise ValueError(f"{name} must be nonnegative, got {name}[{i}] = {arr[i]}")
+    total = arr.sum()
+    if not abs(total - 1.0) <= 1e-6:
+        raise ValueError(f"{name} must sum to 1, got a sum of {total!r}")
+    return arr / total
+
+
+def check_sequence(xs: Any, name: str) -> Sequence:
+    """Return ``xs`` as a non-empty list (for the batched API)."""
+    if isinstance(xs, (np.ndarray, Mapping, str)) or is_tensor(xs) or not isinstance(xs, Sequence):
+        raise TypeError(
+            f"{name} must be a list with one sample set per pair, got {type(xs).__name__}"
+        )
+    if len(xs) == 0:
+        raise ValueError(f"{name} is empty: give at least one pair")
+    return list(xs)
+
+
+def check_cost_matrix(C: Any, name: str) -> Any:
+    """Validate a cost matrix and return it with a floating dtype.
+
+    The dtype rule: floating costs keep their dtype; integer and boolean costs
+    are promoted to float64 (so that results computed from them are real
+    numbers, not truncated to integers); complex, string, object and other
+    non-numeric costs are refused. Whatever the solver computes in, its results
+    take the dtype of the returned matrix.
+
+    Parameters
+    ----------
+    C : numpy.ndarray, torch.Tensor or array_like, shape (n, m)
+        The cost matrix. Anything but an array or tensor is read with
+        ``numpy.asarray``.
+    name : str
+        The argument's name, used in error messages.
+
+    Returns
+    -------
+    numpy.ndarray or torch.Tensor, shape (n, m)
+        ``C`` itself where its dtype is floating (not copied), otherwise a
+        float64 copy of the same array type and device.
+
+    Raises
+    ------
+    TypeError
+        A complex, string, object or other non-numeric dtype, or data that numpy
+        cannot read as an array.
+    ValueError
+        Not 2-D, empty, or holding NaN or inf.
+    """
+    if is_tensor(C):
+        if C.dtype.is_complex:
+            raise TypeError(f"{name} must hold real numbers, got a tensor of dtype {C.dtype}")
+        if not C.dtype.is_floating_point:
+            C = C.to(sys.modules["torch"].float64)
+    else:
+        if not isinstance(C, np.ndarray):
+            try:
+                C = np.asarray(C)
+            except (TypeError, ValueError) as exc:
+                raise TypeError(f"{name} could not be read as an array: {exc}") from None
+        if np.issubdtype(C.dtype, np.complexfloating):
+            raise TypeError(f"{name} must hold real numbers, got dtype {C.dtype}")
+        if C.dtype == np.bool_ or np.issubdtype(C.dtype, np.integer):
+            C = C.astype(np.float64)
+        elif not np.issubdtype(C.dtype, np.floating):
+            raise TypeError(f"{name} must be a numeric matrix, got dtype {C.dtype}")
+    if C.ndim != 2:
+        raise ValueError(f"{name} must be a 2-D matrix (n, m), got shape {tuple(C.shape)}")
+    if C.shape[0] == 0 or C.shape[1] == 0:
+        raise ValueError(f"{name} is empty (shape {tuple(C.shape)})")
+    if is_tensor(C):
+        finite = bool(sys.modules["torch"].isfinite(C.detach()).all())
+    else:
+        finite = bool(np.isfinite(C).all())
+    if not finite:
+        raise ValueError(f"{name} contains non-finite entries (NaN or inf)")
+    return C
+
+
+def check_pair(expert: Any, learner: Any) -> tuple[Any, Any]:
+    """Read the expert and learner sample sets and check that they fit together.
+
+    Returns
+    -------
+    x, y : arrays or tensors, shapes (n, d) and (m, d)
+        As :func:`occmatch.as_samples` gives them; torch learner samples are cast
+        to the expert's dtype.
+
+    Raises
+    ------
+    ValueError
+        Invalid samples, or different feature dimensions.
+    TypeError
+        Non-numeric data, or numpy and torch mixed.
+    """
+    x = as_samples(expert, "expert")
+    y = as_samples(learner, "learner")
+    backend_of(x, y)
+    if x.shape[1] != y.shape[1]:
+        raise ValueError(
+            f"expert and learner must have the same feature dimension, got shapes "
+            f"{tuple(x.shape)} and {tuple(y.shape)}"
+        )
+    if is_tensor(x) and x.dtype != y.dtype:
+        y = y.to(x.dtype)
+    return x, y
