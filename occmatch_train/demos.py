@@ -242,8 +242,11 @@ class Demonstrations:
         return cls.from_episodes(eps, normalizer.mean, normalizer.std, normalizer.clip, metadata)
 
 
+_PREFIX = "invalid demonstrations: "
+
+
 def _fail(msg: str):
-    raise ValueError(f"invalid demonstrations: {msg}")
+    raise ValueError(f"{_PREFIX}{msg}")
 
 
 def _validate(d: Demonstrations) -> None:
@@ -334,52 +337,135 @@ def load_demonstrations(
     FileNotFoundError
         If ``path`` does not exist.
     ValueError
-        If the file is corrupt, lacks a field, has inconsistent shapes, or does not match
-        ``env_id`` / ``obs_dim`` / ``act_dim``.
+        If ``path`` is not a regular file or not an ``.npz`` archive, is corrupt, lacks a
+        field, has a field of the wrong kind (text where numbers belong, a non-scalar
+        ``obs_clip``, fractional episode lengths), has inconsistent shapes, or does not
+        match ``env_id`` / ``obs_dim`` / ``act_dim``. The message starts with
+        ``"invalid demonstrations"`` and names the file and the field.
     """
     path = Path(path)
-    if not path.is_file():
+    where = f"invalid demonstrations in {str(path)!r}"
+    if not path.exists():
         raise FileNotFoundError(f"demonstrations file {str(path)!r} does not exist")
-    try:
-        f = np.load(path, allow_pickle=False)
-        if not isinstance(f, np.lib.npyio.NpzFile):
-            _fail(f"{str(path)!r} is a single array, not an .npz archive")
-        with f:
-            missing = [k for k in _KEYS if k not in f.files]
-            if missing:
-                _fail(f"{str(path)!r} lacks fields {missing}")
-            data = {k: f[k] for k in _KEYS}
-    except (OSError, zipfile.BadZipFile, EOFError, ValueError) as exc:
-        if str(exc).startswith("invalid demonstrations"):
-            raise
-        raise ValueError(f"invalid demonstrations: {str(path)!r} is unreadable: {exc}") from exc
+    if path.is_dir():
+        raise ValueError(f"{where}: it is a directory, not an .npz file")
+    if not path.is_file():
+        raise ValueError(f"{where}: it is not a regular file")
+    data = _read_npz(path, where)
+    for name in ("format", "metadata"):
+        if data[name].dtype.kind != "U" or data[name].ndim != 0:
+            raise ValueError(
+                f"{where}: {name} must be a scalar string, got dtype {data[name].dtype} "
+                f"and shape {data[name].shape}"
+            )
     if str(data["format"]) != DEMOS_FORMAT:
-        _fail(f"{str(path)!r} has format {str(data['format'])!r}, expected {DEMOS_FORMAT!r}")
+        raise ValueError(f"{where}: format is {str(data['format'])!r}, expected {DEMOS_FORMAT!r}")
     try:
         metadata = json.loads(str(data["metadata"]))
     except json.JSONDecodeError as exc:
-        raise ValueError(f"invalid demonstrations: metadata is not JSON: {exc}") from exc
-    demos = Demonstrations(
-        observations=data["observations"],
-        actions=data["actions"],
-        rewards=data["rewards"],
-        terminations=data["terminations"].astype(bool),
-        truncations=data["truncations"].astype(bool),
-        episode_lengths=data["episode_lengths"].astype(np.int64),
-        obs_mean=data["obs_mean"].astype(np.float64),
-        obs_std=data["obs_std"].astype(np.float64),
-        obs_clip=float(data["obs_clip"]),
-        metadata=metadata,
-    )
-    if not np.array_equal(data["episode_starts"], demos.episode_starts):
-        _fail("episode_starts do not match episode_lengths")
+        raise ValueError(f"{where}: metadata is not JSON: {exc}") from exc
+    if not isinstance(metadata, dict):
+        raise ValueError(f"{where}: metadata must be a JSON object")
+    for name in ("observations", "actions", "rewards", "obs_mean", "obs_std"):
+        _require_real(data[name], name, where)
+    for name in ("terminations", "truncations"):
+        _require_flags(data[name], name, where)
+    episode_lengths = _require_whole(data["episode_lengths"], "episode_lengths", where)
+    episode_starts = _require_whole(data["episode_starts"], "episode_starts", where)
+    clip = data["obs_clip"]
+    if clip.ndim != 0:
+        raise ValueError(f"{where}: obs_clip must be a scalar, got shape {clip.shape}")
+    _require_real(clip, "obs_clip", where)
+    try:
+        demos = Demonstrations(
+            observations=data["observations"],
+            actions=data["actions"],
+            rewards=data["rewards"],
+            terminations=data["terminations"].astype(bool),
+            truncations=data["truncations"].astype(bool),
+            episode_lengths=episode_lengths,
+            obs_mean=data["obs_mean"].astype(np.float64),
+            obs_std=data["obs_std"].astype(np.float64),
+            obs_clip=float(clip),
+            metadata=metadata,
+        )
+    except ValueError as exc:
+        raise ValueError(f"{where}: {str(exc).removeprefix(_PREFIX)}") from None
+    if episode_starts.shape != demos.episode_starts.shape or not np.array_equal(
+        episode_starts, demos.episode_starts
+    ):
+        raise ValueError(f"{where}: episode_starts do not match episode_lengths")
     if env_id is not None and demos.env_id != env_id:
-        _fail(f"file was recorded on env_id {demos.env_id!r}, expected {env_id!r}")
+        raise ValueError(
+            f"{where}: file was recorded on env_id {demos.env_id!r}, expected {env_id!r}"
+        )
     if obs_dim is not None and demos.observations.shape[1] != obs_dim:
-        _fail(f"observation dimension is {demos.observations.shape[1]}, expected {obs_dim}")
+        raise ValueError(
+            f"{where}: observation dimension is {demos.observations.shape[1]}, expected {obs_dim}"
+        )
     if act_dim is not None and demos.actions.shape[1] != act_dim:
-        _fail(f"action dimension is {demos.actions.shape[1]}, expected {act_dim}")
+        raise ValueError(
+            f"{where}: action dimension is {demos.actions.shape[1]}, expected {act_dim}"
+        )
     return demos
+
+
+# An .npz file is a zip archive; np.load reads anything else as a pickle and then
+# complains about pickled data, so the leading bytes are checked first.
+_ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")
+_NPY_MAGIC = b"\x93NUMPY"
+
+
+def _read_npz(path: Path, where: str) -> dict:
+    """All fields of an ``.npz`` demonstrations file as arrays, or a clear ValueError."""
+    try:
+        with path.open("rb") as f:
+            head = f.read(6)
+    except OSError as exc:
+        raise ValueError(f"{where}: it is unreadable: {exc}") from exc
+    if head.startswith(_NPY_MAGIC):
+        raise ValueError(f"{where}: it is a single array (.npy), not an .npz archive")
+    if not head.startswith(_ZIP_MAGIC):
+        start = "it is empty" if not head else f"it starts with {head!r}"
+        raise ValueError(f"{where}: it is not an .npz archive ({start})")
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            missing = [k for k in _KEYS if k not in f.files]
+            if missing:
+                raise ValueError(f"{where}: it lacks fields {missing}")
+            data = {}
+            for k in _KEYS:
+                try:
+                    data[k] = f[k]
+                except ValueError as exc:
+                    raise ValueError(
+                        f"{where}: field {k} is unreadable (object arrays are not accepted): {exc}"
+                    ) from exc
+    except (OSError, zipfile.BadZipFile, EOFError) as exc:
+        raise ValueError(f"{where}: it is unreadable: {exc}") from exc
+    return data
+
+
+def _require_real(a: np.ndarray, name: str, where: str) -> None:
+    if a.dtype.kind not in "iuf":
+        raise ValueError(f"{where}: {name} must hold real numbers, got dtype {a.dtype}")
+
+
+def _require_flags(a: np.ndarray, name: str, where: str) -> None:
+    if a.dtype.kind not in "biuf" or not np.all((a == 0) | (a == 1)):
+        raise ValueError(f"{where}: {name} must hold booleans (or 0/1), got dtype {a.dtype}")
+
+
+def _require_whole(a: np.ndarray, name: str, where: str) -> np.ndarray:
+    if a.dtype.kind in "iu":
+        return a.astype(np.int64)
+    if a.dtype.kind != "f":
+        raise ValueError(f"{where}: {name} must hold integers, got dtype {a.dtype}")
+    bad = ~np.isfinite(a) | (a != np.round(a)) if a.size else np.zeros(0, bool)
+    if np.any(bad):
+        first = float(a.ravel()[np.flatnonzero(bad.ravel())[0]])
+        raise ValueError(f"{where}: {name} must hold whole numbers, got {first!r}")
+    return a.astype(np.int64)
 
 
 def to_minari(demos: Demonstrations, dataset_id: str, **kwargs):

@@ -187,3 +187,92 @@ def test_from_episodes_validation():
         Demonstrations.from_episodes([both], np.zeros(2), np.ones(2))
     with pytest.raises(TypeError, match="demos"):
         save_demonstrations("x.npz", {"observations": 1})
+
+
+@pytest.mark.parametrize(
+    ("change", "field", "message"),
+    [
+        (lambda a: a.update(obs_clip=np.array([5.0, 5.0])), "obs_clip", "must be a scalar"),
+        (lambda a: a.update(obs_clip=np.array("5")), "obs_clip", "real numbers"),
+        (lambda a: a.update(observations=a["observations"].astype(str)), "observations", "real"),
+        (lambda a: a.update(actions=a["actions"].astype(str)), "actions", "real numbers"),
+        (lambda a: a.update(rewards=a["rewards"].astype(str)), "rewards", "real numbers"),
+        (lambda a: a.update(obs_std=a["obs_std"].astype(str)), "obs_std", "real numbers"),
+        (lambda a: a.update(terminations=a["terminations"].astype(str)), "terminations", "0/1"),
+        (lambda a: a.update(truncations=a["truncations"] * 2.0), "truncations", "0/1"),
+        (
+            lambda a: a.update(episode_lengths=a["episode_lengths"].astype(str)),
+            "episode_lengths",
+            "integers",
+        ),
+        (lambda a: a.update(format=np.array(["occmatch_train.demos/1"])), "format", "scalar"),
+        (lambda a: a.update(metadata=np.array(3)), "metadata", "scalar string"),
+        (lambda a: a.update(metadata=np.array("[1, 2]")), "metadata", "JSON object"),
+    ],
+)
+def test_fields_of_the_wrong_kind_name_the_file_and_field(tmp_path, change, field, message):
+    # before: obs_clip and the string arrays raised numpy's TypeError/ValueError from inside
+    # float() or np.isfinite, without the file or the field
+    *_, demos = _demos()
+    arrays = _arrays(demos)
+    change(arrays)
+    path = tmp_path / "kind.npz"
+    _write(path, **arrays)
+    with pytest.raises(ValueError, match="invalid demonstrations") as info:
+        load_demonstrations(path)
+    assert str(path) in str(info.value) and field in str(info.value)
+    assert message in str(info.value)
+
+
+def test_fractional_episode_lengths_are_rejected(tmp_path):
+    # before: episode_lengths [2.4, 2.7] were truncated to [2, 2] and the file loaded
+    flags = np.array([False, True])
+    ep = DemoEpisode(np.zeros((3, 2)), np.zeros((2, 1)), np.ones(2), flags & False, flags)
+    demos = Demonstrations.from_episodes([ep, ep], np.zeros(2), np.ones(2))
+    arrays = _arrays(demos)
+    arrays["episode_lengths"] = np.array([2.4, 2.7])
+    arrays["episode_starts"] = np.array([0.0, 2.0])
+    path = tmp_path / "frac.npz"
+    _write(path, **arrays)
+    with pytest.raises(ValueError, match=r"episode_lengths must hold whole numbers, got 2\.4"):
+        load_demonstrations(path)
+    arrays["episode_lengths"] = np.array([2.0, np.nan])
+    _write(path, **arrays)
+    with pytest.raises(ValueError, match="episode_lengths must hold whole numbers"):
+        load_demonstrations(path)
+    arrays["episode_lengths"] = np.array([2.0, 2.0])  # whole numbers stored as floats load
+    _write(path, **arrays)
+    back = load_demonstrations(path)
+    assert back.episode_lengths.dtype == np.int64 and list(back.episode_lengths) == [2, 2]
+
+
+def test_text_files_and_directories_are_not_demonstrations(tmp_path):
+    # before: a text file gave numpy's "contains pickled (object) data ... allow_pickle"
+    # message, a directory "does not exist"
+    text = tmp_path / "demos.npz"
+    text.write_text("observations,actions\n0.1,0.2\n")
+    with pytest.raises(ValueError, match=r"not an \.npz archive") as info:
+        load_demonstrations(text)
+    assert str(text) in str(info.value) and "pickle" not in str(info.value)
+    empty = tmp_path / "empty.npz"
+    empty.write_bytes(b"")
+    with pytest.raises(ValueError, match="it is empty"):
+        load_demonstrations(empty)
+    with pytest.raises(ValueError, match="is a directory") as info:
+        load_demonstrations(tmp_path)
+    assert str(tmp_path) in str(info.value)
+    missing = tmp_path / "none.npz"
+    with pytest.raises(FileNotFoundError, match="does not exist") as info:
+        load_demonstrations(missing)
+    assert str(missing) in str(info.value)
+
+
+def test_shape_errors_of_a_file_name_the_file(tmp_path):
+    *_, demos = _demos()
+    arrays = _arrays(demos)
+    arrays["actions"] = arrays["actions"][:-1]
+    path = tmp_path / "short.npz"
+    _write(path, **arrays)
+    with pytest.raises(ValueError, match="actions has shape") as info:
+        load_demonstrations(path)
+    assert str(info.value).startswith(f"invalid demonstrations in {str(path)!r}: ")
