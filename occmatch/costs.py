@@ -20,21 +20,93 @@ from typing import Any
 
 import numpy as np
 
-from occmatch._arrays import backend_of, is_tensor
+from occmatch._arrays import _as_2d, backend_of, is_tensor
+from occmatch.validation import check_cost_matrix
 
 __all__ = ["COSTS", "LearnedCosineCost", "cosine_cost", "euclidean_cost", "sqeuclidean_cost"]
 
-#: Norms below this are treated as zero by the cosine cost.
+#: Floor of a row norm in the cosine cost. Rows are divided by their largest
+#: absolute entry first, so a nonzero row has norm at least 1 and only rows of
+#: zeros meet the floor.
 _TINY_NORM = 1e-12
 
 
+def _points(x: Any, name: str) -> Any:
+    """Read one argument of a cost function as a 2-D floating array or tensor.
+
+    Arrays and tensors of a floating dtype pass unchanged; integer and boolean
+    data become float64 (torch: the default dtype); lists and other array-likes
+    are read with ``numpy.asarray``. Complex or non-numeric data raise TypeError,
+    anything but 2-D raises ValueError, naming ``name``.
+    """
+    return _as_2d(x, name)
+
+
+def _check_widths(x: Any, y: Any) -> None:
+    if x.shape[1] != y.shape[1]:
+        raise ValueError(
+            f"x and y must have the same feature dimension, got shapes "
+            f"{tuple(x.shape)} and {tuple(y.shape)}"
+        )
+
+
+def _row_scale(x: Any) -> Any:
+    """Largest absolute entry of each row as a column (n, 1); 1 for a row of zeros.
+
+    Held constant under autograd: dividing a row by a positive constant changes
+    neither its direction nor the gradient of anything computed from it.
+    """
+    if is_tensor(x):
+        torch = sys.modules["torch"]
+        s = x.detach().abs().amax(dim=1, keepdim=True)
+        return torch.where(s > 0, s, torch.ones_like(s))
+    s = np.abs(x).max(axis=1, keepdims=True)
+    return np.where(s > 0, s, np.ones_like(s))
+
+
 def _unit_rows(x: Any) -> Any:
+    """Rows scaled to unit norm, rows of zeros kept at zero.
+
+    Each row is divided by its largest absolute entry before its norm is taken,
+    so that the norm neither overflows (entries above about 1e154 in float64,
+    or 256 in float16) nor underflows (subnormal entries) for any finite input.
+    """
+    if x.shape[0] == 0 or x.shape[1] == 0:
+        return x
+    x = x / _row_scale(x)
     if is_tensor(x):
         torch = sys.modules["torch"]
         norm = torch.linalg.vector_norm(x, dim=1, keepdim=True)
         return x / norm.clamp_min(_TINY_NORM)
     norm = np.linalg.norm(x, axis=1, keepdims=True)
     return x / np.maximum(norm, _TINY_NORM)
+
+
+def _max_abs(x: Any) -> float:
+    if is_tensor(x):
+        return float(x.detach().abs().max()) if x.numel() else 0.0
+    return float(np.abs(x).max()) if x.size else 0.0
+
+
+def _common_scale(x: Any, y: Any) -> float:
+    """A power of two near the largest absolute entry of ``x`` and ``y`` (1 if all 0).
+
+    Dividing by a power of two is exact, so distances computed from the scaled
+    data and multiplied back differ from the unscaled ones only where those
+    would have overflowed or underflowed.
+    """
+    m = max(_max_abs(x), _max_abs(y))
+    if m == 0.0 or not np.isfinite(m):
+        return 1.0
+    return float(np.ldexp(1.0, np.frexp(m)[1]))
+
+
+def _inputs(x: Any, y: Any) -> tuple[Any, Any]:
+    """The two arguments of a cost function, read and checked (see :func:`_points`)."""
+    backend_of(x, y)
+    x, y = _points(x, "x"), _points(y, "y")
+    _check_widths(x, y)
+    return x, y
 
 
 def _promote(x: Any, y: Any) -> tuple[Any, Any]:
@@ -59,13 +131,24 @@ def cosine_cost(x: Any, y: Any) -> Any:
 
     Parameters
     ----------
-    x : numpy.ndarray or torch.Tensor, shape (n, d)
-    y : numpy.ndarray or torch.Tensor, shape (m, d)
+    x : numpy.ndarray, torch.Tensor or array_like, shape (n, d)
+    y : numpy.ndarray, torch.Tensor or array_like, shape (m, d)
+        Of the same array type as ``x`` and the same feature dimension. Integer
+        and boolean data are read as float64 (torch: the default dtype).
 
     Returns
     -------
     C : same type as ``x``, shape (n, m)
-        Entries in ``[0, 2]``. Rows or columns of zero vectors are exactly 1.
+        Entries in ``[0, 2]``, in the promoted dtype of ``x`` and ``y``. Rows or
+        columns of zero vectors are exactly 1. Correct for any finite input: each
+        row is divided by its largest absolute entry before its norm is taken.
+
+    Raises
+    ------
+    TypeError
+        Complex or non-numeric data, or numpy and torch mixed.
+    ValueError
+        Data that is not 2-D, or different feature dimensions.
 
     Examples
     --------
@@ -74,7 +157,7 @@ def cosine_cost(x: Any, y: Any) -> Any:
     array([[0., 2.],
            [1., 1.]])
     """
-    backend_of(x, y)
+    x, y = _inputs(x, y)
     x, y = _promote(x, y)
     c = 1.0 - _unit_rows(x) @ _unit_rows(y).T
     return _clip(c, 0.0, 2.0)
@@ -85,8 +168,10 @@ def sqeuclidean_cost(x: Any, y: Any) -> Any:
 
     Parameters
     ----------
-    x : numpy.ndarray or torch.Tensor, shape (n, d)
-    y : numpy.ndarray or torch.Tensor, shape (m, d)
+    x : numpy.ndarray, torch.Tensor or array_like, shape (n, d)
+    y : numpy.ndarray, torch.Tensor or array_like, shape (m, d)
+        Of the same array type as ``x`` and the same feature dimension. Integer
+        and boolean data are read as float64 (torch: the default dtype).
 
     Returns
     -------
@@ -99,7 +184,7 @@ def sqeuclidean_cost(x: Any, y: Any) -> Any:
     >>> sqeuclidean_cost(np.array([[0.0, 0.0]]), np.array([[3.0, 4.0], [0.0, 1.0]]))
     array([[25.,  1.]])
     """
-    backend_of(x, y)
+    x, y = _inputs(x, y)
     if is_tensor(x):
         # Centring first keeps the expansion |x|^2 + |y|^2 - 2 x.y accurate for
         # data far from the origin (the error scales with |x - c|^2, not |x|^2).
@@ -119,8 +204,10 @@ def euclidean_cost(x: Any, y: Any) -> Any:
 
     Parameters
     ----------
-    x : numpy.ndarray or torch.Tensor, shape (n, d)
-    y : numpy.ndarray or torch.Tensor, shape (m, d)
+    x : numpy.ndarray, torch.Tensor or array_like, shape (n, d)
+    y : numpy.ndarray, torch.Tensor or array_like, shape (m, d)
+        Of the same array type as ``x`` and the same feature dimension. Integer
+        and boolean data are read as float64 (torch: the default dtype).
 
     Returns
     -------
@@ -134,17 +221,22 @@ def euclidean_cost(x: Any, y: Any) -> Any:
     >>> euclidean_cost(np.array([[0.0, 0.0]]), np.array([[3.0, 4.0]]))
     array([[5.]])
     """
-    backend_of(x, y)
+    x, y = _inputs(x, y)
+    # Distances of the data divided by a power of two near its largest entry,
+    # multiplied back: exact where nothing overflows, and no square of a
+    # coordinate difference over- or underflows (entries near 1e200 or 1e-200).
+    s = _common_scale(x, y)
     if not is_tensor(x):
         from scipy.spatial.distance import cdist
 
-        return cdist(x, y, "euclidean").astype(np.result_type(x.dtype, y.dtype), copy=False)
+        d = cdist(x / s, y / s, "euclidean") * s
+        return d.astype(np.result_type(x.dtype, y.dtype), copy=False)
     torch = sys.modules["torch"]
     x, y = _promote(x, y)
     # Coordinate differences, not the |x|^2 + |y|^2 - 2 x.y expansion: the square
     # root of the expansion's rounding error (about 1e-8 of the data's scale) would
     # swamp small distances. The gradient at a zero distance is 0.
-    return torch.cdist(x, y, p=2.0, compute_mode="donot_use_mm_for_euclid_dist")
+    return torch.cdist(x / s, y / s, p=2.0, compute_mode="donot_use_mm_for_euclid_dist") * s
 
 
 COSTS: dict[str, Callable[[Any, Any], Any]] = {
@@ -189,29 +281,67 @@ class LearnedCosineCost:
             return p
         return torch.empty(0)
 
-    def features(self, x: Any) -> Any:
+    def in_features(self) -> int | None:
+        """The input width of the embedding's first ``torch.nn.Linear``, if it has one."""
+        torch = sys.modules["torch"]
+        for module in self.embedding.modules():
+            if isinstance(module, torch.nn.Linear):
+                return int(module.in_features)
+        return None
+
+    def features(self, x: Any, name: str = "x") -> Any:
         """Return the embedding of ``x``.
 
         Parameters
         ----------
         x : torch.Tensor, shape (n, d)
+        name : str, default "x"
+            The argument's name, used in error messages.
 
         Returns
         -------
         features : torch.Tensor, shape (n, k)
+
+        Raises
+        ------
+        ValueError
+            ``x`` is not 2-D, its width ``d`` differs from the ``in_features`` of
+            the embedding's first ``Linear`` layer, or the embedding rejects its
+            shape.
         """
+        x = _points(x, name)
+        width = self.in_features()
+        if width is not None and x.shape[1] != width:
+            raise ValueError(
+                f"{name} has shape {tuple(x.shape)}, but the embedding's first Linear "
+                f"layer takes {width} features"
+            )
         p = self._param()
-        return self.embedding(x.to(device=p.device, dtype=p.dtype))
+        x = x.to(device=p.device, dtype=p.dtype)
+        try:
+            return self.embedding(x)
+        except RuntimeError as exc:
+            if "shape" not in str(exc) and "size" not in str(exc):
+                raise
+            raise ValueError(
+                f"the embedding cannot take {name} of shape {tuple(x.shape)}: {exc}"
+            ) from None
 
     def __call__(self, x: Any, y: Any) -> Any:
-        """Return the cost matrix ``(n, m)`` between ``x`` (n, d) and ``y`` (m, d)."""
+        """Return the cost matrix ``(n, m)`` between ``x`` (n, d) and ``y`` (m, d).
+
+        Numpy inputs (or array-likes) give a numpy matrix of their promoted
+        floating dtype, computed without gradient; torch inputs give a tensor of
+        the embedding's dtype and device that keeps autograd.
+        """
         torch = sys.modules["torch"]
         backend = backend_of(x, y)
+        x, y = _points(x, "x"), _points(y, "y")
         if backend == "numpy":
             with torch.no_grad():
                 c = self(torch.as_tensor(x), torch.as_tensor(y))
             return c.detach().cpu().numpy().astype(np.result_type(x.dtype, y.dtype))
-        return cosine_cost(self.features(x), self.features(y))
+        return cosine_cost(self.features(x, "x"), self.features(y, "y"))
 
     def __repr__(self) -> str:
         return f"LearnedCosineCost({self.embedding!r})"
@@ -252,16 +382,25 @@ def resolve_cost(cost: Any, name: str = "cost") -> Callable[[Any, Any], Any]:
 def cost_matrix(cost: Any, x: Any, y: Any, name: str = "cost") -> Any:
     """Evaluate ``cost`` on ``x`` (n, d) and ``y`` (m, d) and check its output.
 
+    The output follows the dtype rule of
+    :func:`occmatch.validation.check_cost_matrix`: a floating matrix keeps its
+    dtype, an integer or boolean one is promoted to float64 (so that a distance
+    computed from it is not truncated to an integer), and a complex, string or
+    object one is refused.
+
     Returns
     -------
     C : same type as ``x``, shape (n, m)
+        Of a floating dtype.
 
     Raises
     ------
     ValueError
-        The callable returned the wrong shape or non-finite entries.
+        The callable returned the wrong shape or non-finite entries (for finite
+        samples: the cost overflows at the samples' magnitude or dtype).
     TypeError
-        The callable returned another array type than its inputs.
+        The callable returned another array type than its inputs, or a complex
+        or non-numeric matrix.
     """
     fn = resolve_cost(cost, name)
     c = fn(x, y)
@@ -274,11 +413,28 @@ def cost_matrix(cost: Any, x: Any, y: Any, name: str = "cost") -> Any:
             f"{name} must return a matrix of shape {expected} for inputs of shapes "
             f"{tuple(x.shape)} and {tuple(y.shape)}, got shape {tuple(c.shape)}"
         )
-    finite = (
-        bool(sys.modules["torch"].isfinite(c.detach()).all())
-        if is_tensor(c)
-        else bool(np.isfinite(c).all())
-    )
-    if not finite:
-        raise ValueError(f"{name} returned non-finite entries (NaN or inf)")
-    return c
+    if _is_floating(c) and not _all_finite(c):
+        raise ValueError(
+            f"{name} returned non-finite entries (NaN or inf) in {c.dtype} for samples "
+            f"whose largest magnitude is {_largest(x, y):.3g}: the cost overflows (or "
+            "the callable is wrong); rescale the samples, use a wider dtype, or a "
+            "bounded cost such as 'cosine'"
+        )
+    return check_cost_matrix(c, name)
+
+
+def _is_floating(c: Any) -> bool:
+    if is_tensor(c):
+        return bool(c.dtype.is_floating_point)
+    return bool(np.issubdtype(c.dtype, np.floating))
+
+
+def _all_finite(c: Any) -> bool:
+    if is_tensor(c):
+        return bool(sys.modules["torch"].isfinite(c.detach()).all())
+    return bool(np.isfinite(c).all())
+
+
+def _largest(x: Any, y: Any) -> float:
+    """The largest absolute entry of ``x`` and ``y`` (0 when both are empty)."""
+    return max(_max_abs(x), _max_abs(y))

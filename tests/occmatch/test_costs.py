@@ -238,3 +238,139 @@ def test_cost_matrix_rejects_unknown_names_and_non_callables():
         cost_matrix("manhattan", np.zeros((1, 1)), np.zeros((1, 1)))
     with pytest.raises(TypeError, match="cost must be a string or a callable"):
         cost_matrix(3, np.zeros((1, 1)), np.zeros((1, 1)))
+
+
+# --------------------------------------------------------------------------- dtypes and magnitudes
+
+
+def _hamming(a, b):
+    return (a[:, None] != b[None]).sum(-1)
+
+
+def test_integer_and_boolean_callable_costs_give_float64_results(backend):
+    rng = np.random.default_rng(0)
+    x = backend(rng.integers(0, 2, size=(6, 5)))
+    y = backend(rng.integers(0, 2, size=(7, 5)))
+    C = cost_matrix(_hamming, x, y)
+    assert backend.is_native(C)
+    assert str(C.dtype).endswith("float64")
+    C_bool = cost_matrix(lambda a, b: _hamming(a, b) > 2, x, y)
+    assert str(C_bool.dtype).endswith("float64")
+    # The Hamming distance is not truncated to the integer 0.
+    exact = sinkhorn_distance(x, y, cost=_hamming, reg=1.0)
+    as_float = sinkhorn_distance(
+        x, y, cost=lambda a, b: backend(backend.numpy(_hamming(a, b))), reg=1.0
+    )
+    assert float(exact) == pytest.approx(float(as_float), rel=1e-12)
+    assert float(exact) > 0.5
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda c: c + 1j,
+        lambda c: c.astype(str),
+        lambda c: c.astype(object),
+    ],
+    ids=["complex", "string", "object"],
+)
+def test_complex_string_and_object_callable_costs_raise_type_error(make):
+    x, y = np.zeros((3, 2)), np.ones((4, 2))
+    with pytest.raises(TypeError, match="cost"):
+        cost_matrix(lambda a, b: make(cdist(a, b)), x, y)
+    with pytest.raises(TypeError, match="cost"):
+        sinkhorn_distance(x, y, cost=lambda a, b: make(cdist(a, b)))
+
+
+def test_complex_torch_cost_raises_type_error():
+    x, y = torch.zeros(3, 2), torch.ones(4, 2)
+    with pytest.raises(TypeError, match="cost must hold real numbers"):
+        cost_matrix(lambda a, b: torch.cdist(a, b).to(torch.complex64), x, y)
+
+
+@pytest.mark.parametrize("scale", [1e-300, 1e-200, 1e155, 1e200, 1e300])
+def test_cosine_cost_is_correct_at_any_finite_magnitude(backend, scale):
+    rng = np.random.default_rng(1)
+    x, y = rng.normal(size=(5, 3)), rng.normal(size=(4, 3))
+    ref = cdist(x, y, "cosine")
+    C = cosine_cost(backend(x * scale), backend(y))
+    np.testing.assert_allclose(backend.numpy(C), ref, rtol=0, atol=1e-12)
+    C = cosine_cost(backend(x * scale), backend(y * scale))
+    np.testing.assert_allclose(backend.numpy(C), ref, rtol=0, atol=1e-12)
+
+
+def test_cosine_cost_in_float16_does_not_overflow(backend):
+    x = np.array([[300.0, 400.0], [-3.0, 0.0]])
+    y = np.array([[1.0, 0.0]])
+    C = cosine_cost(backend(x, np.float16), backend(y, np.float16))
+    np.testing.assert_allclose(backend.numpy(C), [[0.4], [2.0]], atol=2e-3)
+
+
+@pytest.mark.parametrize("scale", [1e-200, 1e200])
+def test_euclidean_cost_is_correct_at_extreme_magnitudes(backend, scale):
+    rng = np.random.default_rng(2)
+    x, y = rng.normal(size=(5, 3)), rng.normal(size=(4, 3))
+    C = euclidean_cost(backend(x * scale), backend(y * scale))
+    np.testing.assert_allclose(backend.numpy(C) / scale, cdist(x, y), rtol=1e-12)
+
+
+def test_wasserstein_with_cosine_cost_at_huge_magnitude():
+    from occmatch import wasserstein_distance
+
+    rng = np.random.default_rng(3)
+    x, y = rng.normal(size=(6, 3)), rng.normal(size=(5, 3))
+    assert float(wasserstein_distance(x * 1e200, y * 1e200)) == pytest.approx(
+        float(wasserstein_distance(x, y)), rel=1e-12
+    )
+
+
+def test_an_overflowing_cost_raises_a_value_error_naming_the_cost():
+    x = np.full((2, 2), 1e200)
+    with pytest.raises(ValueError, match=r"cost returned non-finite.*largest magnitude is 1e\+200"):
+        cost_matrix("sqeuclidean", x, -x)
+
+
+# --------------------------------------------------------------------------- array-likes and widths
+
+
+def test_cost_functions_accept_lists_like_the_distances():
+    x, y = [[1, 0], [0, 2]], [[1.0, 1.0]]
+    for name, fn in COSTS.items():
+        np.testing.assert_allclose(
+            fn(x, y), cdist(np.asarray(x, float), np.asarray(y), SCIPY_METRIC[name]), atol=1e-12
+        )
+
+
+def test_cost_functions_reject_bad_arguments_naming_them():
+    for fn in COSTS.values():
+        with pytest.raises(TypeError, match="x must be a numeric array"):
+            fn([["a", "b"]], [[1.0, 2.0]])
+        with pytest.raises(TypeError, match="y must hold real numbers"):
+            fn(np.ones((1, 2)), np.ones((1, 2)) * 1j)
+        with pytest.raises(ValueError, match="y must be 2-D"):
+            fn(np.ones((1, 2)), np.ones(2))
+        with pytest.raises(ValueError, match=r"x and y must have the same feature dimension"):
+            fn(np.ones((1, 2)), np.ones((1, 3)))
+
+
+def test_learned_cost_checks_the_input_width_against_the_first_linear_layer():
+    cost = LearnedCosineCost(torch.nn.Sequential(torch.nn.Linear(3, 2), torch.nn.Tanh()))
+    with pytest.raises(ValueError, match=r"x has shape \(2, 4\).*takes 3 features"):
+        cost(torch.zeros(2, 4), torch.zeros(2, 3))
+    with pytest.raises(ValueError, match=r"y has shape \(5, 2\).*takes 3 features"):
+        cost(np.zeros((2, 3)), np.zeros((5, 2)))
+    assert cost([[1, 2, 3]], [[0.0, 1.0, 2.0]]).shape == (1, 1)
+
+
+def test_learned_cost_without_a_linear_layer_reraises_shape_errors_as_value_errors():
+    class Project(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.w = torch.nn.Parameter(torch.ones(3, 2))
+
+        def forward(self, x):
+            return x @ self.w
+
+    cost = LearnedCosineCost(Project())
+    with pytest.raises(ValueError, match=r"embedding cannot take x of shape \(2, 4\)"):
+        cost(torch.zeros(2, 4), torch.zeros(2, 3))
