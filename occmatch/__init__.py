@@ -18,6 +18,7 @@ from occmatch.costs import (
     cosine_cost,
     euclidean_cost,
     sqeuclidean_cost,
+    unit_rows,
 )
 from occmatch.mmd import median_bandwidth, mmd
 from occmatch.protocol import Evaluation, evaluate, pair_episodes, subsample
@@ -61,5 +62,6 @@ __all__ = [
     "sqeuclidean_cost",
     "subsample",
     "transport_rewards",
+    "unit_rows",
     "wasserstein_distance",
 ]

@@ -23,7 +23,14 @@ import numpy as np
 from occmatch._arrays import _as_2d, backend_of, is_tensor
 from occmatch.validation import check_cost_matrix
 
-__all__ = ["COSTS", "LearnedCosineCost", "cosine_cost", "euclidean_cost", "sqeuclidean_cost"]
+__all__ = [
+    "COSTS",
+    "LearnedCosineCost",
+    "cosine_cost",
+    "euclidean_cost",
+    "sqeuclidean_cost",
+    "unit_rows",
+]
 
 #: Floor of a row norm in the cosine cost. Rows are divided by their largest
 #: absolute entry first, so a nonzero row has norm at least 1 and only rows of
@@ -82,6 +89,34 @@ def _unit_rows(x: Any) -> Any:
     return x / np.maximum(norm, _TINY_NORM)
 
 
+def unit_rows(x: Any) -> Any:
+    r"""Rows of ``x`` scaled to unit Euclidean norm; rows of zeros stay zero.
+
+    The cosine cost is :math:`C = 1 - U V^\top` for the unit rows ``U`` of ``x`` and
+    ``V`` of ``y``; code that needs the factors (a plan-weighted cosine without the
+    ``(n, m)`` matrix, a learned critic's loss) takes them from here, computed the
+    same way (each row divided by its largest absolute entry first, so no norm over-
+    or underflows). Keeps autograd on torch tensors.
+
+    Parameters
+    ----------
+    x : numpy.ndarray, torch.Tensor or array_like, shape (n, d)
+
+    Returns
+    -------
+    same type as ``x``, shape (n, d)
+        In ``x``'s floating dtype (integer and boolean data: float64).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> unit_rows(np.array([[3.0, 4.0], [0.0, 0.0]]))
+    array([[0.6, 0.8],
+           [0. , 0. ]])
+    """
+    return _unit_rows(_points(x, "x"))
+
+
 def _max_abs(x: Any) -> float:
     if is_tensor(x):
         return float(x.detach().abs().max()) if x.numel() else 0.0
@@ -89,7 +124,7 @@ def _max_abs(x: Any) -> float:
 
 
 def _common_scale(x: Any, y: Any) -> float:
-    """A power of two near the largest absolute entry of ``x`` and ``y`` (1 if all 0).
+    """A power of two within a factor 2 of the largest absolute entry (1 if all 0).
 
     Dividing by a power of two is exact, so distances computed from the scaled
     data and multiplied back differ from the unscaled ones only where those
@@ -98,7 +133,9 @@ def _common_scale(x: Any, y: Any) -> float:
     m = max(_max_abs(x), _max_abs(y))
     if m == 0.0 or not np.isfinite(m):
         return 1.0
-    return float(np.ldexp(1.0, np.frexp(m)[1]))
+    # 2**(e - 1) <= m < 2**e: the scaled entries lie in [-2, 2], and the scale
+    # itself stays finite up to the largest float64.
+    return float(np.ldexp(1.0, int(np.frexp(m)[1]) - 1))
 
 
 def _inputs(x: Any, y: Any) -> tuple[Any, Any]:
@@ -326,6 +363,19 @@ class LearnedCosineCost:
             raise ValueError(
                 f"the embedding cannot take {name} of shape {tuple(x.shape)}: {exc}"
             ) from None
+
+    def unit_features(self, x: Any, name: str = "x") -> Any:
+        """Return the embedding of ``x`` with rows scaled to unit norm (:func:`unit_rows`).
+
+        The learned cost is ``1 - unit_features(x) @ unit_features(y).T``, clipped to
+        ``[0, 2]``.
+
+        Returns
+        -------
+        torch.Tensor, shape (n, k)
+            Keeps autograd.
+        """
+        return _unit_rows(self.features(x, name))
 
     def __call__(self, x: Any, y: Any) -> Any:
         """Return the cost matrix ``(n, m)`` between ``x`` (n, d) and ``y`` (m, d).
