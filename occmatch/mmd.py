@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from occmatch._arrays import is_tensor, to_float64
-from occmatch.costs import cost_matrix
+from occmatch.costs import _common_scale, cost_matrix
 from occmatch.validation import check_int, check_pair, check_reg
 
 __all__ = ["KERNELS", "median_bandwidth", "mmd"]
@@ -32,6 +32,8 @@ __all__ = ["KERNELS", "median_bandwidth", "mmd"]
 _MEDIAN_MAX_POINTS = 2000
 #: Seed of the median heuristic's subsample (it is deterministic).
 _MEDIAN_SEED = 0
+#: The smallest positive float64 (subnormal).
+_SMALLEST = float(np.nextafter(0.0, 1.0))
 
 
 def _distances(x: Any, y: Any) -> Any:
@@ -53,12 +55,14 @@ def _exp(z: Any) -> Any:
 
 
 def _rbf(x: Any, y: Any, s: float) -> Any:
-    d = _distances(x, y)
-    return _exp(-(d * d) / (2.0 * s * s))
+    with np.errstate(over="ignore"):  # a distance / s of inf has kernel value 0
+        z = _distances(x, y) / s
+        return _exp(-0.5 * (z * z))
 
 
 def _laplacian(x: Any, y: Any, s: float) -> Any:
-    return _exp(-_distances(x, y) / s)
+    with np.errstate(over="ignore"):
+        return _exp(-_distances(x, y) / s)
 
 
 #: Built-in kernels: name -> ``k(x, y, bandwidth) -> (n, m)`` kernel matrix.
@@ -74,6 +78,20 @@ def _pooled_distances(x: np.ndarray, y: np.ndarray, max_points: int, seed: int) 
         rng = np.random.default_rng(seed)
         z = z[np.sort(rng.choice(z.shape[0], size=max_points, replace=False))]
     return pdist(z)
+
+
+def _scaled_median(x: np.ndarray, y: np.ndarray, max_points: int, seed: int) -> float | None:
+    """The median heuristic of float64 samples already divided by a common scale.
+
+    Returns the median pairwise distance, or the median of the positive ones
+    when that is 0, or None when every distance is 0.
+    """
+    d = _pooled_distances(x, y, max_points, seed)
+    s = float(np.median(d))
+    if s > 0.0:
+        return s
+    positive = d[d > 0.0]
+    return float(np.median(positive)) if positive.size else None
 
 
 def median_bandwidth(
@@ -110,7 +128,17 @@ def median_bandwidth(
     Returns
     -------
     bandwidth : float
-        A positive Python float (computed in float64, without gradient).
+        A positive finite Python float (computed in float64, without gradient).
+        Distances are computed from the samples divided by a power of two near
+        their largest entry, so they neither overflow nor underflow.
+
+    Raises
+    ------
+    ValueError
+        Invalid samples, ``max_points < 2``, ``seed < 0``, or a median distance
+        above the largest float64 (samples near 1e308 of opposite signs).
+    TypeError
+        Non-numeric data, numpy and torch mixed, or non-integer options.
 
     Examples
     --------
@@ -121,12 +149,21 @@ def median_bandwidth(
     max_points = check_int(max_points, "max_points", 2)
     seed = check_int(seed, "seed", 0)
     x, y = check_pair(expert, learner)
-    d = _pooled_distances(to_float64(x), to_float64(y), max_points, seed)
-    s = float(np.median(d))
-    if s > 0.0:
-        return s
-    positive = d[d > 0.0]
-    return float(np.median(positive)) if positive.size else 1.0
+    x64, y64 = to_float64(x), to_float64(y)
+    # Distances of the samples divided by a power of two near their largest
+    # entry (exact), so that no squared coordinate difference overflows.
+    t = _common_scale(x64, y64)
+    s = _scaled_median(x64 / t, y64 / t, max_points, seed)
+    if s is None:
+        return 1.0
+    bandwidth = s * t
+    if not np.isfinite(bandwidth):
+        raise ValueError(
+            "expert and learner are too far apart for a float64 bandwidth: their "
+            f"median pairwise distance is {s:.6g} * 2**{int(np.log2(t))}, above the "
+            "largest float64; rescale the samples (mmd itself computes in scaled form)"
+        )
+    return bandwidth
 
 
 def _resolve_kernel(kernel: Any) -> Any:
@@ -257,9 +294,21 @@ def mmd(
             "use unbiased=False for the V-statistic"
         )
     if builtin:
-        s = median_bandwidth(x, y) if bandwidth == "median" else bandwidth
-        k = KERNELS[kernel]
+        # The kernels depend on distance / bandwidth only: both are computed for
+        # the samples divided by a power of two near their largest entry, so
+        # that no distance overflows (samples near 1e200) or underflows.
         x64, y64 = _to64(x), _to64(y)
+        t = _common_scale(x64, y64)
+        if bandwidth == "median":
+            s = _scaled_median(
+                to_float64(x) / t, to_float64(y) / t, _MEDIAN_MAX_POINTS, _MEDIAN_SEED
+            )
+            s = 1.0 if s is None else s
+        else:
+            # A positive bandwidth stays positive (the smallest float64 at worst).
+            s = max(bandwidth / t, _SMALLEST)
+        k = KERNELS[kernel]
+        x64, y64 = x64 / t, y64 / t
         Kxx, Kyy, Kxy = k(x64, x64, s), k(y64, y64, s), k(x64, y64, s)
     else:
         Kxx = _to64(cost_matrix(kernel, x, x, name="kernel"))

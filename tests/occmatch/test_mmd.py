@@ -7,13 +7,13 @@ import itertools
 import numpy as np
 import pytest
 import torch
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from occmatch import median_bandwidth, mmd
+from tests.strategies import kernel_names, seeds
 
 KERNEL_NAMES = ("rbf", "laplacian")
-FAST = settings(max_examples=25, deadline=None)
 
 
 @pytest.fixture(params=["numpy", "torch"])
@@ -53,12 +53,11 @@ def _value(v) -> float:
     return float(v.detach()) if isinstance(v, torch.Tensor) else float(v)
 
 
-@FAST
 @given(
     n=st.integers(2, 7),
     m=st.integers(2, 7),
-    seed=st.integers(0, 2**32 - 1),
-    kernel=st.sampled_from(KERNEL_NAMES),
+    seed=seeds(),
+    kernel=kernel_names(),
     unbiased=st.booleans(),
     s=st.floats(0.3, 5.0),
 )
@@ -80,8 +79,7 @@ def test_biased_is_zero_for_identical_sets(array_of):
             assert _value(v) >= 0.0
 
 
-@FAST
-@given(n=st.integers(1, 6), seed=st.integers(0, 2**32 - 1), kernel=st.sampled_from(KERNEL_NAMES))
+@given(n=st.integers(1, 6), seed=seeds(), kernel=kernel_names())
 def test_biased_is_nonnegative(n, seed, kernel):
     rng = np.random.default_rng(seed)
     x, y = rng.normal(size=(n, 2)), rng.normal(size=(n + 1, 2))
@@ -106,10 +104,9 @@ def test_unbiased_estimator_averages_to_zero_for_one_distribution():
     assert (u < 0).any()  # the U-statistic is not clipped
 
 
-@FAST
 @given(
-    seed=st.integers(0, 2**32 - 1),
-    kernel=st.sampled_from(KERNEL_NAMES),
+    seed=seeds(),
+    kernel=kernel_names(),
     s=st.floats(0.1, 10.0),
 )
 def test_closed_form_for_one_and_two_points(seed, kernel, s):
@@ -125,11 +122,10 @@ def test_closed_form_for_one_and_two_points(seed, kernel, s):
     assert np.isclose(got, expected, rtol=1e-10, atol=1e-14)
 
 
-@FAST
 @given(
-    seed=st.integers(0, 2**32 - 1),
+    seed=seeds(),
     c=st.floats(1e-3, 1e3),
-    kernel=st.sampled_from(KERNEL_NAMES),
+    kernel=kernel_names(),
     unbiased=st.booleans(),
 )
 def test_scaling_points_and_bandwidth_together_leaves_it_unchanged(seed, c, kernel, unbiased):
@@ -153,8 +149,7 @@ def test_translation_and_symmetry():
     assert np.isclose(mmd(x + shift, y + shift), v, rtol=1e-9)
 
 
-@FAST
-@given(n=st.integers(1, 25), m=st.integers(1, 25), seed=st.integers(0, 2**32 - 1))
+@given(n=st.integers(1, 25), m=st.integers(1, 25), seed=seeds())
 def test_median_heuristic_matches_brute_force(n, m, seed):
     rng = np.random.default_rng(seed)
     x, y = rng.normal(size=(n, 3)), rng.normal(size=(m, 3))
@@ -269,3 +264,45 @@ def test_bad_inputs_raise_clear_errors():
         mmd(x, rng.normal(size=(5, 2)))
     with pytest.raises(ValueError, match="max_points must be >= 2"):
         median_bandwidth(x, y, max_points=1)
+
+
+# --------------------------------------------------------------------------- magnitudes
+
+
+@pytest.mark.parametrize("scale", [1e-300, 1e-200, 1e200, 1e300])
+@pytest.mark.parametrize("kernel", ["rbf", "laplacian"])
+def test_mmd_and_median_are_scale_invariant_at_extreme_magnitudes(backend, scale, kernel):
+    rng = np.random.default_rng(0)
+    x, y = rng.normal(size=(20, 3)), rng.normal(size=(25, 3)) + 0.5
+    ref_bandwidth = median_bandwidth(x, y)
+    assert median_bandwidth(backend(x * scale), backend(y * scale)) == pytest.approx(
+        ref_bandwidth * scale, rel=1e-12
+    )
+    ref = float(mmd(x, y, kernel=kernel))
+    got = mmd(backend(x * scale), backend(y * scale), kernel=kernel)
+    assert np.isfinite(float(got))
+    assert float(got) == pytest.approx(ref, rel=1e-9)
+    given = mmd(backend(x * scale), backend(y * scale), kernel=kernel, bandwidth=2.0 * scale)
+    assert float(given) == pytest.approx(float(mmd(x, y, kernel=kernel, bandwidth=2.0)), rel=1e-9)
+
+
+def test_mmd_with_extreme_bandwidths_is_finite_and_warns_not():
+    rng = np.random.default_rng(1)
+    x, y = rng.normal(size=(10, 2)) * 1e300, rng.normal(size=(12, 2)) * 1e300
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        # A tiny bandwidth: every kernel value off the diagonal is 0.
+        assert float(mmd(x, y, bandwidth=1e-300)) == 0.0
+        assert float(mmd(x, y, bandwidth=1e-300, unbiased=False)) == pytest.approx(1 / 10 + 1 / 12)
+        # A huge one: every kernel value is 1.
+        assert float(mmd(x / 1e300 * 1e-300, y / 1e300 * 1e-300, bandwidth=1e300)) == 0.0
+
+
+def test_median_bandwidth_beyond_float64_raises_naming_the_samples():
+    x, y = np.array([[1.5e308], [1.4e308]]), np.array([[-1.5e308], [-1.4e308]])
+    with pytest.raises(ValueError, match="expert and learner are too far apart"):
+        median_bandwidth(x, y)
+    # mmd computes in scaled form and needs no float64 bandwidth.
+    assert np.isfinite(mmd(x, y, unbiased=False))
