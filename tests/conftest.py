@@ -1,13 +1,32 @@
-"""Shared fixtures: the array backends every array test runs over."""
+"""Shared test configuration: hypothesis profiles, and the array backends every
+array test runs over.
+
+Hypothesis profiles, chosen with the environment variable ``HYPOTHESIS_PROFILE``:
+
+- ``dev`` (the default): few examples per property, for the edit-and-test loop;
+- ``ci``: more examples, derandomized (each run tries the same examples, so a
+  failure is reproducible and no run fails by chance), and failures print the
+  ``@reproduce_failure`` blob.
+
+Tests that need their own example count or seed state it with ``@settings``;
+everything they leave unset comes from the profile.
+"""
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import pytest
 import torch
+from hypothesis import settings
+
+# No deadlines in either profile: test timings vary too much from run to run to judge.
+settings.register_profile("dev", max_examples=20, deadline=None)
+settings.register_profile("ci", max_examples=100, deadline=None, derandomize=True, print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "dev"))
 
 
 @dataclass(frozen=True)

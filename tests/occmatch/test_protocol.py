@@ -7,12 +7,11 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from occmatch import Evaluation, evaluate, pair_episodes, sinkhorn_distance, subsample
-
-FAST = settings(max_examples=30, deadline=None)
+from tests.strategies import seeds
 
 
 def _data(seed=0, n_expert=4, n_learner=5, d=3):
@@ -25,7 +24,6 @@ def _data(seed=0, n_expert=4, n_learner=5, d=3):
 # subsample ---------------------------------------------------------------------------
 
 
-@FAST
 @given(n=st.integers(1, 60), every=st.integers(1, 25), data=st.data())
 def test_subsample_picks_every_kth_row_from_the_offset(n, every, data):
     offset = data.draw(st.integers(0, min(every, n) - 1))
@@ -106,8 +104,7 @@ def test_subsample_rejects_bad_arguments():
 # pair_episodes -----------------------------------------------------------------------
 
 
-@FAST
-@given(n_learner=st.integers(1, 100), n_expert=st.integers(1, 40), seed=st.integers(0, 2**32))
+@given(n_learner=st.integers(1, 100), n_expert=st.integers(1, 40), seed=seeds())
 def test_pair_episodes_is_seeded_and_in_range(n_learner, n_expert, seed):
     p = pair_episodes(n_learner, n_expert, rng=seed)
     assert p.shape == (n_learner,) and p.dtype == np.int64

@@ -9,7 +9,7 @@ import numpy as np
 import ot
 import pytest
 import torch
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 from scipy.optimize import linear_sum_assignment
 
@@ -21,9 +21,7 @@ from occmatch import (
     wasserstein_distance,
 )
 from occmatch.costs import COSTS
-
-COST_NAMES = sorted(COSTS)
-FAST = settings(max_examples=25, deadline=None)
+from tests.strategies import cost_names, seeds
 
 
 @pytest.fixture(params=["numpy", "torch"])
@@ -38,12 +36,11 @@ def _value(x) -> float:
     return float(x.detach()) if isinstance(x, torch.Tensor) else float(x)
 
 
-@FAST
 @given(
     n=st.integers(1, 9),
     d=st.integers(1, 4),
-    seed=st.integers(0, 2**32 - 1),
-    cost=st.sampled_from(COST_NAMES),
+    seed=seeds(),
+    cost=cost_names(),
     ties=st.booleans(),
 )
 def test_uniform_equal_sizes_equal_the_assignment_cost(n, d, seed, cost, ties):
@@ -60,12 +57,11 @@ def test_uniform_equal_sizes_equal_the_assignment_cost(n, d, seed, cost, ties):
     assert np.isclose(wasserstein_distance(x, y, cost=cost), expected, rtol=1e-12, atol=1e-12)
 
 
-@FAST
 @given(
     n=st.integers(1, 12),
     m=st.integers(1, 12),
-    seed=st.integers(0, 2**32 - 1),
-    cost=st.sampled_from(COST_NAMES),
+    seed=seeds(),
+    cost=cost_names(),
 )
 def test_weighted_matches_pot_emd2(n, m, seed, cost):
     rng = np.random.default_rng(seed)
@@ -79,8 +75,7 @@ def test_weighted_matches_pot_emd2(n, m, seed, cost):
     assert np.isclose(w, expected, rtol=1e-10, atol=1e-12)
 
 
-@settings(max_examples=15, deadline=None)
-@given(n=st.integers(5, 30), m=st.integers(5, 40), seed=st.integers(0, 2**32 - 1))
+@given(n=st.integers(5, 30), m=st.integers(5, 40), seed=seeds())
 def test_bounds_the_sinkhorn_distance_which_approaches_it(n, m, seed):
     rng = np.random.default_rng(seed)
     x, y = rng.normal(size=(n, 6)), rng.normal(size=(m, 6))
@@ -107,8 +102,7 @@ def test_one_point_per_side_is_the_cost(array_of):
         assert np.isclose(_value(wasserstein_distance(x, y, cost=name)), _value(fn(x, y)[0, 0]))
 
 
-@FAST
-@given(n=st.integers(1, 10), m=st.integers(1, 10), seed=st.integers(0, 2**32 - 1))
+@given(n=st.integers(1, 10), m=st.integers(1, 10), seed=seeds())
 def test_symmetric_and_permutation_invariant(n, m, seed):
     rng = np.random.default_rng(seed)
     x, y = rng.normal(size=(n, 3)), rng.normal(size=(m, 3))
