@@ -54,8 +54,10 @@ __all__ = [
     "Demonstrations",
     "from_minari",
     "load_demonstrations",
+    "main",
     "save_demonstrations",
     "to_minari",
+    "write_demonstrations",
 ]
 
 DEMOS_FORMAT = "occmatch_train.demos/1"
@@ -572,3 +574,81 @@ def from_minari(
         obs_mean = allobs.mean(axis=0) if obs_mean is None else obs_mean
         obs_std = np.sqrt(allobs.var(axis=0) + 1e-8) if obs_std is None else obs_std
     return Demonstrations.from_episodes(episodes, obs_mean, obs_std, obs_clip, meta)
+
+
+def write_demonstrations(cfg) -> dict:
+    """Roll out an expert with deterministic actions and save its demonstrations.
+
+    Parameters
+    ----------
+    cfg : DemosConfig
+        The expert (default: the bundled one of ``env_id``), episode count, seed and
+        output path (default ``runs/demos/<env_id>.npz``).
+
+    Returns
+    -------
+    dict
+        ``output`` (str), ``episodes`` (int), ``return_mean``, ``return_std`` (float),
+        ``length_min`` (int).
+
+    Raises
+    ------
+    ValueError
+        If the expert was trained on another environment than ``cfg.env_id``.
+    """
+    import hashlib
+    import time
+
+    import torch
+
+    from .envs import make_env_group
+    from .expert_files import bundled_expert_dir, evaluate_policy, load_expert
+
+    cfg.validate()
+    torch.set_num_threads(cfg.threads)
+    source = Path(cfg.expert) if cfg.expert else bundled_expert_dir(cfg.env_id)
+    expert = load_expert(source)
+    if expert.env_id != cfg.env_id:
+        raise ValueError(f"expert was trained on {expert.env_id!r}, env_id is {cfg.env_id!r}")
+    envs = make_env_group(cfg.env_id, cfg.num_envs)
+    t0 = time.perf_counter()
+    batch = evaluate_policy(
+        envs, expert.policy, expert.normalizer, cfg.episodes, cfg.seed, cfg.deterministic
+    )
+    envs.close()
+    expert_file = source / "policy.pt" if source.is_dir() else source
+    metadata = {
+        "env_id": cfg.env_id,
+        "episodes": cfg.episodes,
+        "seed": cfg.seed,
+        "deterministic": cfg.deterministic,
+        "expert_file": expert_file.name,
+        "expert_sha256": hashlib.sha256(expert_file.read_bytes()).hexdigest(),
+        "return_mean": float(batch.returns.mean()),
+        "return_std": float(batch.returns.std()),
+        "length_mean": float(batch.lengths.mean()),
+        "rollout_s": time.perf_counter() - t0,
+        "observation_dtype": "float32",
+    }
+    demos = Demonstrations.from_batch(batch, expert.normalizer, metadata)
+    output = Path(cfg.output) if cfg.output else Path("runs") / "demos" / f"{cfg.env_id}.npz"
+    save_demonstrations(output, demos)
+    return {
+        "output": str(output),
+        "episodes": demos.n_episodes,
+        "return_mean": metadata["return_mean"],
+        "return_std": metadata["return_std"],
+        "length_min": int(batch.lengths.min()),
+    }
+
+
+def main(cfg) -> int:
+    """The ``demos`` command: write the demonstrations, print a JSON summary.
+
+    Returns
+    -------
+    int
+        0.
+    """
+    print(json.dumps(write_demonstrations(cfg), indent=2))
+    return 0
