@@ -33,7 +33,7 @@ from occmatch import (
     sinkhorn,
     sinkhorn_batch,
 )
-from occmatch import solver as solver_module
+from occmatch import _batching, _iteration
 
 TOL = 1e-9
 MAX_SIDE = 40
@@ -439,18 +439,18 @@ def test_batch_mixes_tall_wide_and_tiny_problems():
 def test_batch_splits_unequal_sizes_into_chunks_and_matches_singles(monkeypatch):
     # Lower the thresholds so that small problems exercise the size split: the long
     # problems share a chunk, the short ones are not padded to their length.
-    monkeypatch.setattr(solver_module, "_CHUNK_MIN_ENTRIES", 200)
+    monkeypatch.setattr(_batching, "_CHUNK_MIN_ENTRIES", 200)
     rng = np.random.default_rng(3)
     shapes = [(10, 60), (10, 57), (10, 55), (10, 20), (10, 18), (10, 8), (10, 7), (60, 10)]
     costs = [rng.random(s) for s in shapes]
     chunks = []
-    real = solver_module._solve_chunk
+    real = _iteration.solve_chunk
 
     def spy(cs, *args):
         chunks.append(sorted(c.shape for c in cs))
         return real(cs, *args)
 
-    monkeypatch.setattr(solver_module, "_solve_chunk", spy)
+    monkeypatch.setattr(_iteration, "solve_chunk", spy)
     batch = sinkhorn_batch(costs, reg=0.05)
     # Largest first, (60, 10) solved transposed: 57 and 55 columns pad to 60 within
     # the ratio, 20 would not (and the chunk holds 2,400 >= 200 entries), and so on.

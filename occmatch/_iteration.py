@@ -1,0 +1,559 @@
+r"""The Sinkhorn iteration of one chunk of padded problems, with its state.
+
+:func:`solve_chunk` solves a chunk, ``B`` problems padded to one shape
+``(n, m)``, iterating all of them together; :class:`State` holds the arrays of
+one epsilon stage, one row per problem still being iterated. The basic update is
+Sinkhorn-Knopp on a stabilised kernel ``K = exp((F + G - C) / eps)``
+(:mod:`occmatch._kernels`), with the plan ``P = diag(u) K diag(v)``::
+
+    v = b / (K^T u)      # columns exact
+    u = a / (K v)        # rows exact
+
+Around it: epsilon-scaling, adaptive over-relaxation, absorption of the scalings
+into the potentials, the Newton polish (:mod:`occmatch._newton`), recording of
+the problems that finished and compaction of the chunk (see :func:`solve_chunk`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+
+from occmatch import _kernels as kern
+from occmatch import _newton as newton
+
+#: Scalings outside [_ABSORB_LO, _ABSORB_HI] are absorbed into the potentials.
+_ABSORB_HI, _ABSORB_LO = float(np.exp(kern.ABSORB_LOG)), float(np.exp(-kern.ABSORB_LOG))
+#: Epsilon-scaling is on by default when the cost's range exceeds this many regs.
+_AUTO_SCALING_RATIO = 1000.0
+#: An epsilon-scaling stage ends at this marginal error (or after _STAGE_ITERS).
+_STAGE_TOL = 1e-5
+_STAGE_ITERS = 300
+#: Cap of the over-relaxation parameter.
+_OMEGA_MAX = 1.9
+#: Cost on a chunk's padding: far above any real cost, finite so that 0 * it is 0.
+PAD_COST = 1e300
+#: Over-relaxation is first adapted at this iteration of the final stage, then every 10.
+_ADAPT_FIRST = 6
+#: A chunk is compacted once 1 / _COMPACT_SHARE of its live problems have finished.
+_COMPACT_SHARE = 4
+
+
+class Solved:
+    """Float64 numpy outcome of one problem (internal)."""
+
+    __slots__ = ("converged", "error", "f", "g", "n_iter", "objective", "plan", "value")
+
+
+def solve_chunk(
+    costs: list[np.ndarray],
+    a_list: list[np.ndarray],
+    b_list: list[np.ndarray],
+    reg: float,
+    max_iter: int,
+    tol: float,
+    eps_scaling: bool | None,
+    overrelax: bool,
+    init: list[tuple[str, np.ndarray] | None],
+) -> list[Solved]:
+    r"""Solve a chunk of entropic OT problems together, padded to one shape.
+
+    Each problem ``k`` is :math:`\min_P \langle P, C_k\rangle + \mathrm{reg}\,
+    \mathrm{KL}(P \| a_k b_k^\top)` over plans with marginals ``a_k``, ``b_k``;
+    its solution is ``P_ij = exp((F_i + G_j - C_ij) / reg) u_i v_j`` with the
+    potentials ``F``, ``G`` and scalings ``u``, ``v`` the iteration finds.
+
+    Parameters
+    ----------
+    costs, a_list, b_list : lists of B float64 arrays, shapes (n_k, m_k), (n_k,), (m_k,)
+        The problems, with ``n_k <= m_k`` (the caller transposes tall ones, so that
+        the Newton polish works on the smaller side).
+    reg, max_iter, tol, eps_scaling, overrelax
+        As in :func:`occmatch.sinkhorn`.
+    init : list of B entries, None or ``(side, X)``
+        Warm starts: ``X`` are the internal row (``side == "rows"``) or column
+        (``"cols"``) potentials ``f + reg log a`` to start from; None starts cold.
+
+    Returns
+    -------
+    list of B :class:`Solved`
+        Plan, value, objective, potentials, iteration count, error and convergence
+        of each problem, in the order given.
+
+    Notes
+    -----
+    The stages of the solve:
+
+    1. *Padding.* The problems are padded to ``(B, n, m)`` with cost ``PAD_COST``
+       and zero weights; the kernel underflows to exactly 0 on the padding, so that
+       plans, values and marginals ignore it. Zero-weight points (and costs too
+       large for that trick) are masked instead.
+    2. *Initial potentials*: hard c-transforms (:func:`_kernels.initial_potentials`),
+       from zero potentials or, for a warm start, from the given ones; either way
+       the kernel has a 1 in every row and column.
+    3. *Epsilon-scaling.* With ``eps_scaling`` (by default, when the cost's range
+       exceeds 1000 ``reg`` and the chunk is not all warm-started), ``reg`` is
+       annealed from the cost's range down by factors of 4; each stage but the
+       last runs to a marginal error of ``_STAGE_TOL`` or ``_STAGE_ITERS``
+       iterations, and its scalings are absorbed into the potentials that start
+       the next stage.
+    4. *Iteration* (:func:`_run_stage`): the Sinkhorn update above, over-relaxed
+       (``x <- x (x_new / x)^omega``) with ``omega`` adapted per problem from its
+       observed convergence rate (:func:`_adapt_omega`) when ``overrelax``.
+    5. *Newton polish* (:mod:`occmatch._newton`): once a problem's error is small
+       and the chunk's smaller side has at most ``NEWTON_MAX_SIDE`` points, its row
+       update becomes a damped Newton step on the semi-dual.
+    6. *Absorption*: scalings whose log leaves ``[-ABSORB_LOG, ABSORB_LOG]`` are
+       carried into the potentials, and the kernel is rescaled (or rebuilt from the
+       cost where entries were truncated), so that ``u`` and ``v`` stay near one.
+    7. *Stopping rule*: a problem finishes in the final stage when the L2 norms of
+       both marginal errors of its plan ``u K v`` are at most ``tol``, or, in Newton
+       mode, when the row error after an exact column update is (its outcome is
+       then recorded from the plan it has: :func:`_record`); every problem left at
+       ``max_iter`` iterations is recorded unconverged.
+    8. *Compaction*: once a quarter of the live problems have finished (or every
+       16 iterations while some have), the finished ones are dropped from every
+       per-problem array of the state and the padding is cropped to the largest
+       live problem (:meth:`State.compact`).
+    """
+    B = len(costs)
+    sizes = np.array([c.shape for c in costs])
+    n, m = sizes.max(axis=0)
+    C, Cm, a, b, masked = _pad(costs, a_list, b_list, n, m)
+    row_ok, col_ok = a > 0, b > 0
+    warm = [x is not None for x in init]
+    if all(warm):
+        F, G = np.zeros((B, n)), np.zeros((B, m))
+    else:
+        F, G = kern.initial_potentials(Cm, row_ok, col_ok)
+    if any(warm):
+        _warm_potentials(Cm, row_ok, col_ok, F, G, init)
+    schedule = _eps_schedule(costs, reg, eps_scaling, warm=all(warm))
+    out: list[Solved | None] = [None] * B
+    n_iter = 0  # iterations so far, all stages (every live problem takes every one)
+    for stage, eps_s in enumerate(schedule):
+        final = stage == len(schedule) - 1
+        st = State.start(C, a, b, row_ok, col_ok, F, G, np.arange(B), eps_s, masked, sizes)
+        budget = max_iter if final else max(1, min(max_iter, _STAGE_ITERS))
+        n_iter = _run_stage(st, final, budget, n_iter, max_iter, tol, overrelax, out, sizes)
+        # The next stage starts from this one's potentials (scalings absorbed).
+        a, b, row_ok, col_ok, F, G = (st.a, st.b, st.row_ok, st.col_ok, st.F, st.G)
+    return out  # type: ignore[return-value]
+
+
+def _pad(
+    costs: list[np.ndarray], a_list: list[np.ndarray], b_list: list[np.ndarray], n: int, m: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
+    """Pad a chunk to ``(B, n, m)``: the costs ``C``, the masked costs ``Cm``, ``a``, ``b``.
+
+    Also returns whether the kernels need masks (``masked``): without zero weights
+    the padding needs none, as its cost is far above any real cost.
+    """
+    B = len(costs)
+    a = np.zeros((B, n))
+    b = np.zeros((B, m))
+    for k, (ak, bk) in enumerate(zip(a_list, b_list, strict=True)):
+        a[k, : ak.shape[0]], b[k, : bk.shape[0]] = ak, bk
+    row_ok, col_ok = a > 0, b > 0
+    # Whether any weight is zero on a problem's own points (not only on padding).
+    zero_weights = any(
+        (ak <= 0).any() or (bk <= 0).any() for ak, bk in zip(a_list, b_list, strict=True)
+    )
+    if B == 1:
+        C = costs[0][None]  # a view: no padding, no copy of a large cost
+    else:
+        # Padding costs PAD_COST: the kernel underflows to exactly 0 there and the
+        # potentials' minima ignore it, with no masks; plans are 0 there, so values too.
+        C = np.full((B, n, m), PAD_COST)
+        for k, c in enumerate(costs):
+            C[k, : c.shape[0], : c.shape[1]] = c
+    masked = zero_weights or max(float(c.max()) for c in costs) > 1e-3 * PAD_COST
+    # Off the problems' points the minima must ignore the cost: padding is far above
+    # it already; zero-weight points are masked to inf.
+    Cm = np.where(row_ok[:, :, None] & col_ok[:, None, :], C, np.inf) if masked else C
+    return C, Cm, a, b, masked
+
+
+def _eps_schedule(
+    costs: list[np.ndarray], reg: float, eps_scaling: bool | None, warm: bool = False
+) -> list[float]:
+    """The regularisations of the epsilon-scaling stages, the target ``reg`` last."""
+    spread = max(float(c.max() - c.min()) for c in costs)
+    if eps_scaling is None:
+        # A warm start replaces the annealing.
+        eps_scaling = not warm and spread > _AUTO_SCALING_RATIO * reg
+    if not eps_scaling:
+        return [reg]
+    schedule = [reg]
+    while schedule[-1] * 4.0 < spread:
+        schedule.append(schedule[-1] * 4.0)
+    return schedule[::-1]
+
+
+def _warm_potentials(Cm, row_ok, col_ok, F, G, init) -> None:
+    """Replace the initial potentials of warm-started problems, in place.
+
+    :func:`_kernels.initial_potentials` from the given row (or, for a transposed
+    problem, column) potentials: hard c-transforms, so that the kernel has a 1 in
+    every row and column however stale the given potentials are.
+    """
+    for side, axis in (("rows", 1), ("cols", 2)):
+        sel = [k for k, x in enumerate(init) if x is not None and x[0] == side]
+        if not sel:
+            continue
+        whole = len(sel) == len(init)  # the whole chunk: no copy
+        Cs, r_ok, c_ok = (Cm, row_ok, col_ok) if whole else (Cm[sel], row_ok[sel], col_ok[sel])
+        X = np.zeros((len(sel), Cs.shape[axis]))
+        for i, k in enumerate(sel):
+            X[i, : len(init[k][1])] = init[k][1]
+        start = {"F0": X} if side == "rows" else {"G0": X}
+        F[sel], G[sel] = kern.initial_potentials(Cs, r_ok, c_ok, **start)
+
+
+def _run_stage(
+    st: State,
+    final: bool,
+    budget: int,
+    n_iter: int,
+    max_iter: int,
+    tol: float,
+    overrelax: bool,
+    out: list,
+    sizes: np.ndarray,
+) -> int:
+    """Iterate one epsilon stage; returns the iteration count of the solve so far.
+
+    The final stage records each problem into ``out`` as it finishes and compacts
+    ``st``; an earlier stage ends, its scalings absorbed into the potentials, once
+    every problem's error is at most ``max(tol, _STAGE_TOL)`` or after ``budget``
+    iterations.
+    """
+    n = st.a.shape[1]  # the chunk's rows: Newton's entry threshold and size limit
+    newton_ok = n <= newton.NEWTON_MAX_SIDE
+    it_stage = 0
+    while True:
+        # Column sums K^T u, floored at _TINY (padding: exactly _TINY, as K is 0 there).
+        st.KTu = np.maximum(kern.kernel_t_times(st.K, st.u), kern._TINY)
+        # Marginal errors of the current plan u K v (Kv is from v, unchanged).
+        cols = st.v * st.KTu
+        err = np.maximum(_norms(st.u * st.Kv - st.a), _norms(cols - st.b))
+        if final:
+            # Converged, or out of iterations (recorded as unconverged).
+            done = err <= tol if n_iter < max_iter else np.ones(len(err), dtype=bool)
+            done &= ~st.recorded
+            if done.any():
+                _record(done, st, out, n_iter, sizes, tol)
+            if st.recorded.any():
+                if st.recorded.all():
+                    return n_iter
+                if st.recorded.sum() * _COMPACT_SHARE >= len(st.alive) or it_stage % 16 == 0:
+                    keep = st.compact(sizes)
+                    err, cols = err[keep], cols[keep, : st.v.shape[1]]
+        elif (err <= max(tol, _STAGE_TOL)).all() or it_stage >= budget or n_iter >= max_iter:
+            # Carry the scalings into the potentials for the next stage.
+            st.absorb(np.ones(len(st.alive), dtype=bool))
+            return n_iter
+        st.history.append(err)
+
+        # Newton mode: entered on a small error, with plain column updates.
+        any_newton = newton_ok and newton.enter(st, err, n)
+        omega = np.where(st.newton, 1.0, st.omega) if any_newton else st.omega
+        plain = bool((omega == 1.0).all())
+        # The Sinkhorn update, columns then rows (over-relaxed where omega > 1).
+        # b_fill is b on the problem's columns and _TINY elsewhere, where the update
+        # is then _TINY / _TINY = 1: padding and zero-weight columns stay at one.
+        if plain:
+            st.v = st.b_fill / st.KTu
+        else:
+            st.v = _relaxed(st.v, st.b_fill / np.maximum(cols, kern._TINY), omega)
+        st.Kv = kern.kernel_times(st.K, st.v)
+        u_new = st.a_fill / np.maximum(st.Kv, kern._TINY)
+        if any_newton:
+            # With the columns exact, the plan's error is the row error g (a is 0,
+            # u is 1 and K v is 0 off the problems' rows).
+            g = _norms(st.a - st.u * st.Kv)
+            finished = st.newton & (g <= tol) & ~st.recorded & final
+            if finished.any():
+                _record(finished, st, out, n_iter, sizes, tol)
+            newton.polish(st, u_new, g)
+        st.u = u_new if plain else _relaxed(st.u, u_new / st.u, omega)
+        n_iter += 1
+        it_stage += 1
+        if overrelax and it_stage == _ADAPT_FIRST:
+            st.omega = _adapt_omega(st.omega, st.history[1], st.history[-1], it_stage - 2)
+        elif overrelax and len(st.history) > 10 and it_stage % 10 == 0:
+            st.omega = _adapt_omega(st.omega, st.history[-11], st.history[-1], 10)
+        st.absorb_if_large()
+
+
+# Metadata of the per-problem fields of State: the axes after the problem axis,
+# which compaction crops to the live problems' shape (n, m).
+_PER_PROBLEM = {"axes": ""}  # one value per problem, (B,)
+_PER_ROW = {"axes": "n"}  # (B, n)
+_PER_COLUMN = {"axes": "m"}  # (B, m)
+_PER_ENTRY = {"axes": "nm"}  # (B, n, m)
+_PER_ROW_PAIR = {"axes": "nn"}  # (B, n, n)
+_HISTORY = {"axes": "history"}  # a list of (B,) arrays, one per past iteration
+
+
+@dataclass(eq=False)
+class State:
+    """The arrays of one epsilon stage of a chunk, compacted as problems finish.
+
+    Every per-problem field (its metadata names its axes, ``_PER_ROW`` and so on)
+    has the live problems on its first axis; :meth:`compact` drops the finished
+    ones from all of them.
+    """
+
+    alive: np.ndarray = field(metadata=_PER_PROBLEM)  # indices of the live problems in the chunk
+    C: np.ndarray = field(metadata=_PER_ENTRY)  # padded costs
+    K: np.ndarray = field(metadata=_PER_ENTRY)  # stabilised kernels exp((F + G - C) / eps)
+    a: np.ndarray = field(metadata=_PER_ROW)  # row weights, 0 on padding
+    b: np.ndarray = field(metadata=_PER_COLUMN)  # column weights, 0 on padding
+    row_ok: np.ndarray = field(metadata=_PER_ROW)  # rows of positive weight
+    col_ok: np.ndarray = field(metadata=_PER_COLUMN)  # columns of positive weight
+    a_fill: np.ndarray = field(metadata=_PER_ROW)  # a, and _TINY off the problem's rows
+    b_fill: np.ndarray = field(metadata=_PER_COLUMN)  # b, and _TINY off the problem's columns
+    b_log_b: np.ndarray = field(metadata=_PER_PROBLEM)  # sum_j b_j log b_j
+    F: np.ndarray = field(metadata=_PER_ROW)  # absorbed row potentials (cost units)
+    G: np.ndarray = field(metadata=_PER_COLUMN)  # absorbed column potentials
+    u: np.ndarray = field(metadata=_PER_ROW)  # row scalings
+    v: np.ndarray = field(metadata=_PER_COLUMN)  # column scalings
+    Kv: np.ndarray = field(metadata=_PER_ROW)  # K v
+    KTu: np.ndarray | None = field(metadata=_PER_COLUMN)  # K^T u, floored (set each iteration)
+    eps: np.ndarray = field(metadata=_PER_PROBLEM)  # regularisation of the stage
+    # Kernels with entries truncated to zero are rebuilt from the cost on
+    # absorption (so that entries can come back as the potentials move); the others
+    # are rescaled.
+    truncated: np.ndarray = field(metadata=_PER_PROBLEM)
+    omega: np.ndarray = field(metadata=_PER_PROBLEM)  # over-relaxation
+    history: list = field(metadata=_HISTORY)  # marginal errors of past iterations
+    recorded: np.ndarray = field(metadata=_PER_PROBLEM)  # finished and stored in the output
+    cooldown: np.ndarray = field(metadata=_PER_PROBLEM)  # iterations before Newton again
+    newton: np.ndarray = field(metadata=_PER_PROBLEM)  # in Newton mode
+    polished: np.ndarray = field(metadata=_PER_PROBLEM)  # took a Newton step last iteration
+    lam: np.ndarray = field(
+        metadata=_PER_PROBLEM
+    )  # Levenberg-Marquardt damping of the Newton steps
+    saved_f: np.ndarray = field(metadata=_PER_ROW)  # row potentials where the last step started
+    saved_g: np.ndarray = field(metadata=_PER_COLUMN)  # column potentials there
+    J: np.ndarray = field(metadata=_PER_PROBLEM)  # semi-dual objective at this iteration
+    saved_J: np.ndarray = field(metadata=_PER_PROBLEM)  # semi-dual objective where the step started
+    polish_err: np.ndarray = field(
+        metadata=_PER_PROBLEM
+    )  # semi-dual gradient norm at the last step
+    fresh: np.ndarray = field(metadata=_PER_PROBLEM)  # that step formed a new Hessian
+    has_hessian: np.ndarray = field(metadata=_PER_PROBLEM)  # hess holds a usable Hessian
+    hess: np.ndarray = field(metadata=_PER_ROW_PAIR)  # semi-dual Hessians (see _newton.hessian)
+    hess_r: np.ndarray = field(metadata=_PER_ROW)  # their damping scale, the row marginals
+    masked: bool = False  # kernels need masks (zero weights), not just padding
+    cooling: bool = False  # whether any cooldown is positive
+
+    @classmethod
+    def start(cls, C, a, b, row_ok, col_ok, F, G, alive, eps_s, masked, sizes) -> State:
+        """The state at the start of a stage: kernels from the potentials, scalings one."""
+        B = len(alive)
+        eps = np.full(B, eps_s)
+        K, low = kern.stabilised_kernels(C, F, G, eps, row_ok, col_ok, masked=masked)
+        # Padding is below the floor by construction.
+        n, m = C.shape[1:]
+        padding = n * m - sizes[alive].prod(axis=1)
+        b_fill = np.where(col_ok, b, kern._TINY)
+        return cls(
+            alive=alive,
+            C=C,
+            K=K,
+            a=a,
+            b=b,
+            row_ok=row_ok,
+            col_ok=col_ok,
+            a_fill=np.where(row_ok, a, kern._TINY),
+            b_fill=b_fill,
+            b_log_b=np.einsum("bj,bj->b", b, np.log(b_fill)),
+            F=F,
+            G=G,
+            u=np.ones_like(F),
+            v=np.ones_like(G),
+            Kv=kern.kernel_times(K, np.ones_like(G)),
+            KTu=None,
+            eps=eps,
+            truncated=masked | (low > padding),
+            omega=np.ones(B),
+            history=[],
+            recorded=np.zeros(B, dtype=bool),
+            cooldown=np.zeros(B, dtype=np.int64),
+            newton=np.zeros(B, dtype=bool),
+            polished=np.zeros(B, dtype=bool),
+            lam=np.zeros(B),
+            saved_f=np.zeros_like(F),
+            saved_g=np.zeros_like(G),
+            J=np.full(B, -np.inf),
+            saved_J=np.full(B, -np.inf),
+            polish_err=np.full(B, np.inf),
+            fresh=np.zeros(B, dtype=bool),
+            has_hessian=np.zeros(B, dtype=bool),
+            hess=np.zeros((B, F.shape[1], F.shape[1])),
+            hess_r=np.ones_like(F),
+            masked=masked,
+        )
+
+    def absorb(self, which: np.ndarray) -> None:
+        """Carry the scalings of the selected problems into their potentials and kernels.
+
+        ``exp((F + eps log u + G + eps log v - C) / eps) = u_i K_ij v_j``: the kernel is
+        rescaled in place rather than rebuilt from the cost (two products instead of an
+        exponential, and no rounding of ``(F + G - C) / eps`` in the exponent).
+        """
+        eps = self.eps[which, None]
+        self.F[which] += eps * np.log(self.u[which])
+        self.G[which] += eps * np.log(self.v[which])
+        for j in np.flatnonzero(which):
+            if self.truncated[j]:
+                k = slice(j, j + 1)
+                self.K[k] = kern.stabilised_kernels(
+                    self.C[k],
+                    self.F[k],
+                    self.G[k],
+                    self.eps[k],
+                    self.row_ok[k],
+                    self.col_ok[k],
+                    masked=self.masked,
+                )[0]
+            elif kern.rescale_kernel(self.K[j], self.u[j], self.v[j]):
+                self.truncated[j] = True
+            self.Kv[j] = self.K[j].sum(axis=1)  # K v with v = 1
+        self.u[which], self.v[which] = 1.0, 1.0
+
+    def absorb_if_large(self) -> None:
+        """Absorb the problems whose scalings left ``[_ABSORB_LO, _ABSORB_HI]``."""
+        # |log x| > ABSORB_LOG, without taking logs of the whole batch.
+        hi, lo = _ABSORB_HI, _ABSORB_LO
+        u, v = self.u, self.v
+        if u.max() <= hi and u.min() >= lo and v.max() <= hi and v.min() >= lo:
+            return
+        big = (self.u.max(axis=1) > hi) | (self.u.min(axis=1) < lo)
+        big |= (self.v.max(axis=1) > hi) | (self.v.min(axis=1) < lo)
+        if big.any():
+            self.absorb(big)
+
+    def compact(self, sizes: np.ndarray) -> np.ndarray:
+        """Drop the recorded problems and crop the padding; returns the kept mask.
+
+        Every per-problem field loses the recorded problems and is cropped to the
+        largest live problem's shape ``(n, m)``; the history keeps its last 11
+        entries (all that the over-relaxation reads).
+        """
+        keep = ~self.recorded
+        n, m = sizes[self.alive[keep]].max(axis=0)
+        crop = {
+            "": (),
+            "n": (slice(n),),
+            "m": (slice(m),),
+            "nm": (slice(n), slice(m)),
+            "nn": (slice(n), slice(n)),
+        }
+        for f in fields(self):
+            axes = f.metadata.get("axes")
+            x = getattr(self, f.name)
+            if axes is None or x is None:
+                continue
+            if axes == "history":
+                setattr(self, f.name, [h[keep] for h in x[-11:]])
+            else:
+                setattr(self, f.name, x[(keep, *crop[axes])])
+        return keep
+
+
+def _relaxed(x: np.ndarray, ratio: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    """Over-relaxed update ``x^(1-w) x_new^w = x (x_new / x)^w`` from ``ratio = x_new / x``.
+
+    Plain Sinkhorn where ``w == 1``; a ratio of one (padding) leaves ``x`` unchanged.
+    """
+    return x * ratio ** omega[:, None]
+
+
+def _norms(x: np.ndarray) -> np.ndarray:
+    """Euclidean norm of every row of ``x`` (B, k) -> (B,)."""
+    return np.sqrt(np.einsum("bk,bk->b", x, x))
+
+
+def _adapt_omega(
+    omega: np.ndarray, err_then: np.ndarray, err_now: np.ndarray, window: int
+) -> np.ndarray:
+    """Adapt the over-relaxation of each problem from its last 10 iterations.
+
+    The observed linear rate ``rho`` of the marginal error under relaxation ``w``
+    gives, through Young's relation for two-block SOR,
+    ``theta = (rho + w - 1)^2 / (rho w^2)``, the rate of plain Sinkhorn; the
+    optimal relaxation for it is ``2 / (1 + sqrt(1 - theta))``. ``w`` only grows
+    this way (capped at 1.9); an error that grew over the window halves ``w - 1``.
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rho = (err_now / err_then) ** (1.0 / window)
+    omega = omega.copy()
+    grew = ~(rho < 1.0)
+    omega[grew] = 1.0 + 0.5 * (omega[grew] - 1.0)
+    ok = ~grew & (rho > 0.0)
+    r, w = rho[ok], omega[ok]
+    theta = np.clip((r + w - 1.0) ** 2 / (r * w * w), 0.0, 1.0 - 1e-9)
+    omega[ok] = np.minimum(np.maximum(w, 2.0 / (1.0 + np.sqrt(1.0 - theta))), _OMEGA_MAX)
+    return omega
+
+
+def _record(finished, st: State, out, n_iter, sizes, tol) -> None:
+    """Store the outcome of the problems that just finished (in place of st).
+
+    Plans, values, marginals and potentials are computed for all of them at once on
+    the padded arrays; the reported error is measured on the stored plan itself.
+    """
+    J = np.flatnonzero(finished)
+    # One problem: a slice, so that the kernel and cost are views, not copies.
+    sel = slice(J[0], J[0] + 1) if len(J) == 1 else J
+    P = kern.plan_from_scalings(st.K[sel], st.u[sel], st.v[sel])
+    values = np.einsum("bij,bij->b", P, st.C[sel])
+    rows, cols = P.sum(axis=2), P.sum(axis=1)
+    eps = st.eps[J, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        f = st.F[J] + eps * np.log(st.u[J]) - eps * np.log(st.a[J])
+        g = st.G[J] + eps * np.log(st.v[J]) - eps * np.log(st.b[J])
+    ok_r, ok_c = st.row_ok[J], st.col_ok[J]
+    with np.errstate(invalid="ignore"):  # 0 * -inf on padding and zero weights
+        dual = np.where(ok_r, rows * f, 0.0).sum(axis=1)
+        dual += np.where(ok_c, cols * g, 0.0).sum(axis=1)
+    objectives = dual + eps[:, 0] * (1.0 - P.sum(axis=(1, 2)))
+    errors = np.maximum(
+        np.linalg.norm(rows - st.a[J], axis=1), np.linalg.norm(cols - st.b[J], axis=1)
+    )
+    for i, j in enumerate(J):
+        k = st.alive[j]
+        n_k, m_k = sizes[k]
+        s = Solved()
+        # A copy unless it is the whole array: a view would keep the batch alive.
+        whole = len(J) == 1 and P.shape[1:] == (n_k, m_k)
+        s.plan = P[i] if whole else P[i, :n_k, :m_k].copy()
+        fi, gi = f[i, :n_k].copy(), g[i, :m_k].copy()
+        # Zero-weight points: report the soft c-transform of the other potential.
+        r_ok, c_ok = ok_r[i, :n_k], ok_c[i, :m_k]
+        if not (r_ok.all() and c_ok.all()):
+            Cj, ej = st.C[j, :n_k, :m_k], float(eps[i, 0])
+            aj, bj = st.a[j, :n_k], st.b[j, :m_k]
+            if not r_ok.all():
+                fi[~r_ok] = _ctransform(Cj[~r_ok], gi, bj, ej)
+            if not c_ok.all():
+                gi[~c_ok] = _ctransform(Cj[:, ~c_ok].T, fi, aj, ej)
+        s.value, s.objective = float(values[i]), float(objectives[i])
+        s.f, s.g = fi, gi
+        s.n_iter = int(n_iter)
+        s.error = float(errors[i])
+        s.converged = s.error <= tol
+        out[k] = s
+    st.recorded[J] = True
+
+
+def _ctransform(C_rows: np.ndarray, g: np.ndarray, b: np.ndarray, eps: float) -> np.ndarray:
+    """Soft c-transform ``-eps log sum_j b_j exp((g_j - C_ij)/eps)`` over ``b > 0``."""
+    ok = b > 0
+    z = (g[ok][None, :] - C_rows[:, ok]) / eps + np.log(b[ok])[None, :]
+    zmax = z.max(axis=1, keepdims=True)
+    return -eps * (zmax[:, 0] + np.log(np.exp(z - zmax).sum(axis=1)))

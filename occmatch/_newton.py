@@ -1,0 +1,243 @@
+r"""Newton polish of the Sinkhorn iteration: damped Newton steps on the row potentials.
+
+Once a problem's marginal error is small (``NEWTON_START / sqrt(n)``), the
+iteration enters Newton mode for it: after each plain column update (which makes
+the column marginals exact), the row potentials take a Newton step on the
+semi-dual objective
+
+.. math::
+
+    J(F) = \sum_i a_i F_i + \sum_j b_j \Big(G_j + \varepsilon
+           \log \frac{b_j}{(K^\top u)_j}\Big),
+
+concave in the row potentials and maximised by the optimal plan, whose gradient
+is ``a - r`` (``r`` the row marginals) and whose Hessian ``M / eps`` is formed by
+:func:`hessian`. Steps are Levenberg-Marquardt damped, kept only if they raise
+``J`` (:func:`judge_steps`), and the Hessian is reused while it keeps paying off
+(a chord method). Newton converges quadratically where Sinkhorn is linear with a
+rate close to one at small ``reg``; one Hessian costs about ``n`` Sinkhorn
+iterations (``n^2 m``), so the polish runs only while the smaller side of a
+chunk has at most ``NEWTON_MAX_SIDE`` points.
+
+The functions here read and update the iteration state
+(:class:`occmatch._iteration.State`) in place; the iteration calls
+:func:`enter` once per iteration and :func:`polish` after the column update.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from occmatch import _kernels as kern
+
+if TYPE_CHECKING:
+    from occmatch._iteration import State
+
+#: Newton polishing starts when the marginal error falls below this (times 1/sqrt(n)).
+NEWTON_START = 3e-2
+#: Newton polishing is used while the smaller side has at most this many points
+#: (its Hessian costs n^2 m, about n Sinkhorn iterations).
+NEWTON_MAX_SIDE = 1024
+#: Relative decrease of the semi-dual within which a Newton step that lowered the
+#: gradient norm still counts as an improvement (J is flat to rounding there).
+_FLAT_J = 1e-10
+#: A reused (chord) Hessian is kept while each step shrinks the error by this factor.
+_CHORD_GAIN = 0.05
+#: Levenberg-Marquardt damping after a first failed Newton step, and the give-up level.
+_LAM_MIN = 1e-4
+_LAM_MAX = 1e4
+#: A Newton step after which a column potential moved by more than this many
+#: reg has starved that column (the truncated kernel then misjudges the step).
+_NEWTON_STARVED = 30.0
+#: Plain iterations after Newton gave up.
+_NEWTON_COOLDOWN = 10
+
+
+def enter(st: State, err: np.ndarray, n: int) -> bool:
+    """Put the problems whose marginal error ``err`` is small into Newton mode.
+
+    ``n`` is the chunk's number of rows. Problems cooling down after Newton gave
+    up on them wait out their cooldown first. Returns whether any problem is in
+    Newton mode; if so, ``st.J`` is set to the semi-dual of this iteration (the
+    step acceptance of :func:`schedule` reads it).
+    """
+    entry = err <= NEWTON_START / np.sqrt(n)
+    if st.cooling:
+        entry &= st.cooldown == 0
+        st.cooldown = np.maximum(st.cooldown - 1, 0)
+        st.cooling = bool(st.cooldown.any())
+    st.newton |= entry
+    any_newton = bool(st.newton.any())
+    if any_newton:
+        st.J = semi_dual(st)
+    return any_newton
+
+
+def polish(st: State, u_new: np.ndarray, g: np.ndarray) -> None:
+    """Replace the plain row update ``u_new`` by a Newton step where one is due.
+
+    ``g`` is the row error (the semi-dual's gradient norm) after the column update.
+    """
+    due = schedule(st, u_new, g)
+    if due.any():
+        sel = slice(None) if due.all() else due
+        u_new[sel] = newton_step(st, sel)
+
+
+def semi_dual(st: State) -> np.ndarray:
+    """Semi-dual objective (B,) at the current row scalings, columns made exact.
+
+    ``J = sum_i a_i (F_i + eps log u_i) + sum_j b_j (G_j + eps log(b_j / (K^T u)_j))``,
+    concave in the row potentials and maximised by the optimal plan. Uses
+    ``st.KTu``, the column sums of the current iteration.
+    """
+    # a, b are 0 off the problems' points, where u, v are 1, F, G are 0 and K^T u is
+    # floored at _TINY: every term there is exactly 0.
+    rows = np.einsum("bi,bi->b", st.a, st.F + st.eps[:, None] * np.log(st.u))
+    cols = np.einsum("bj,bj->b", st.b, st.G)
+    cols += st.eps * (st.b_log_b - np.einsum("bj,bj->b", st.b, np.log(st.KTu)))
+    return rows + cols
+
+
+def schedule(st: State, u_new: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """Decide which problems in Newton mode take a Newton step now.
+
+    Called after a plain column update, when ``g = ||a - u (K v)||`` is the
+    gradient norm of the semi-dual in the row potentials. This is a
+    Levenberg-Marquardt-damped Newton method on a concave objective: a step is
+    kept only if it raised the semi-dual (or, within rounding of the optimum,
+    lowered ``g``); otherwise the potentials go back to where it started and
+    the damping ``lam`` grows tenfold (a fresh Hessian is formed first when the
+    failed step reused an old one). Each kept step divides ``lam`` by ten. The
+    Hessian is reused (a chord method) while each step shrinks ``g`` by
+    ``_CHORD_GAIN``. A problem whose damping exceeds ``_LAM_MAX`` leaves Newton
+    mode for ``_NEWTON_COOLDOWN`` plain iterations. ``u_new`` (the plain row
+    update) is corrected in place for the problems whose potentials were restored.
+    """
+    g = g.copy()
+    stepped = st.newton & st.polished
+    if stepped.any():
+        judge_steps(st, stepped, u_new, g)
+    st.newton &= ~st.recorded
+    live = st.newton
+    if live.any():
+        eps = st.eps[live, None]
+        with np.errstate(divide="ignore"):
+            st.saved_f[live] = st.F[live] + eps * np.log(st.u[live])
+            st.saved_g[live] = st.G[live] + eps * np.log(st.v[live])
+        st.saved_J[live] = st.J[live]
+    st.polish_err = np.where(live, g, np.inf)
+    st.fresh = live & ~st.has_hessian
+    st.polished = live.copy()
+    st.omega[live] = 1.0  # relaxation ends with Newton
+    return live
+
+
+def judge_steps(st: State, stepped: np.ndarray, u_new: np.ndarray, g: np.ndarray) -> None:
+    """Keep or undo the Newton steps of the ``stepped`` problems (see schedule).
+
+    Updates the damping and Hessian flags in place; for undone steps restores the
+    scalings, the plain row update ``u_new`` and the gradient norm ``g``.
+    """
+    # (saved_J is -inf for problems that took no step: no rounding there.)
+    rounding = np.where(np.isfinite(st.saved_J), 1e-13 * (np.abs(st.saved_J) + st.eps), 0.0)
+    # The semi-dual is evaluated on the truncated kernel, which overrates it when
+    # a step starves columns (their scalings then explode): such a step is worse.
+    # Off the problems' columns v = 1 and G = saved_g = 0: nothing moved there.
+    moved = np.log(st.v) + (st.G - st.saved_g) / st.eps[:, None]
+    starved = (np.abs(moved) > _NEWTON_STARVED).any(axis=1)
+    # A lower gradient norm only vouches for a step that did not lower J beyond
+    # what evaluating J can resolve near the optimum (_FLAT_J): accepting steps that
+    # lower J because g fell lets the iteration cycle and, with the truncated
+    # kernel, leave the basin.
+    flat = st.J >= st.saved_J - _FLAT_J * (np.abs(st.saved_J) + st.eps)
+    # A step that left J within rounding must lower g to count: on a singular
+    # Hessian (separated clusters) the undamped step can be empty, and keeping it
+    # would repeat it forever; refusing it raises the damping, which moves on.
+    keep = (st.J > st.saved_J + rounding) | ((g < st.polish_err) & flat)
+    worse = stepped & (~keep | starved)
+    if worse.any():
+        j = np.flatnonzero(worse)
+        eps = st.eps[j, None]
+        st.u[j] = np.where(st.row_ok[j], np.exp((st.saved_f[j] - st.F[j]) / eps), 1.0)
+        st.v[j] = np.where(st.col_ok[j], np.exp((st.saved_g[j] - st.G[j]) / eps), 1.0)
+        st.Kv[j] = kern.kernel_times(st.K[j], st.v[j])
+        u_new[j] = np.where(st.row_ok[j], st.a[j] / np.maximum(st.Kv[j], kern._TINY), 1.0)
+        g[j], st.J[j] = st.polish_err[j], st.saved_J[j]
+        st.lam[j] = np.where(st.fresh[j], np.maximum(10.0 * st.lam[j], _LAM_MIN), st.lam[j])
+        st.has_hessian[j] = False
+        gave_up = worse & (st.lam > _LAM_MAX)
+        st.newton &= ~gave_up
+        st.cooldown[gave_up] = _NEWTON_COOLDOWN
+        st.cooling = st.cooling or bool(gave_up.any())
+        st.lam[gave_up] = 0.0
+    better = stepped & ~worse
+    st.lam[better] = np.where(st.lam[better] > _LAM_MIN, 0.1 * st.lam[better], 0.0)
+    st.has_hessian &= ~(better & (g > _CHORD_GAIN * st.polish_err))
+
+
+def hessian(K, u, v, Kv, b, row_ok, col_ok) -> tuple[np.ndarray, np.ndarray]:
+    """Hessian of the semi-dual in the row potentials and its diagonal scale.
+
+    With the columns exact (``v = b / K^T u``), the row marginals are
+    ``r = u * (K v)`` and the Hessian, in units of ``1/eps``, is
+    ``M = diag(r) - P diag(1/b) P^T`` (symmetric positive semi-definite), whose
+    null vector 1 is removed by adding a rank-one coupling of the rows (the
+    Newton right-hand side sums to zero, so the step is unchanged).
+
+    Returns
+    -------
+    M : (B, n, n)
+    r : (B, n)
+        The row marginals, the scale of the Levenberg-Marquardt damping.
+    """
+    r = u * Kv
+    # Q = P diag(b)^-1/2. The Gram product must be float64: at small reg the
+    # diagonal of M is a small difference of nearly equal numbers.
+    s = np.where(col_ok, v / np.sqrt(np.where(col_ok, b, 1.0)), 0.0)
+    Q = K * s[:, None, :]
+    M = np.matmul(Q, np.swapaxes(Q, 1, 2))
+    M *= -(u[:, :, None] * u[:, None, :])
+    idx = np.arange(M.shape[1])
+    r_ok = np.where(row_ok, r, 1.0)
+    M[:, idx, idx] += r_ok
+    M += (np.where(row_ok, r, 0.0).mean(axis=1))[:, None, None] * (
+        row_ok[:, :, None] & row_ok[:, None, :]
+    )
+    return M, r_ok
+
+
+def newton_step(st: State, sel: Any) -> np.ndarray:
+    """New row scalings ``u exp((M + lam diag(r))^-1 (a - r))`` of the selected problems."""
+    need = st.fresh[sel]
+    if need.any():
+        which = np.flatnonzero(sel)[need] if not isinstance(sel, slice) else np.flatnonzero(need)
+        st.hess[which], st.hess_r[which] = hessian(
+            st.K[which],
+            st.u[which],
+            st.v[which],
+            st.Kv[which],
+            st.b[which],
+            st.row_ok[which],
+            st.col_ok[which],
+        )
+        st.has_hessian[which] = True
+    u, row_ok = st.u[sel], st.row_ok[sel]
+    rhs = np.where(row_ok, st.a[sel] - u * st.Kv[sel], 0.0)
+    A = st.hess[sel].copy()
+    idx = np.arange(A.shape[1])
+    A[:, idx, idx] += st.lam[sel, None] * st.hess_r[sel]
+    try:
+        d = np.linalg.solve(A, rhs[:, :, None])[:, :, 0]
+    except np.linalg.LinAlgError:
+        # Separated clusters make M block-diagonal with one null direction per
+        # block; the least-squares solution takes no step along them.
+        d = np.stack(
+            [np.linalg.lstsq(Ak, rk, rcond=1e-12)[0] for Ak, rk in zip(A, rhs, strict=True)]
+        )
+    # A near-singular system may give non-finite steps: no step (then more damping).
+    d[~np.isfinite(d)] = 0.0
+    np.clip(d, -kern.ABSORB_LOG, kern.ABSORB_LOG, out=d)
+    return np.where(row_ok, u * np.exp(d), 1.0)
