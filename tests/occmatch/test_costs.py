@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 from scipy.spatial.distance import cdist
 
@@ -18,17 +18,9 @@ from occmatch import (
     sqeuclidean_cost,
 )
 from occmatch.costs import COSTS, cost_matrix, resolve_cost
+from tests.strategies import point_sets, seeds
 
 SCIPY_METRIC = {"cosine": "cosine", "sqeuclidean": "sqeuclidean", "euclidean": "euclidean"}
-
-
-@st.composite
-def point_sets(draw, max_n: int = 40):
-    n, m = draw(st.integers(1, max_n)), draw(st.integers(1, max_n))
-    d = draw(st.integers(1, 6))
-    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
-    scale = draw(st.sampled_from([1e-3, 1.0, 1e3]))
-    return rng.normal(size=(n, d)) * scale, rng.normal(size=(m, d)) * scale
 
 
 def test_registry_names_the_three_builtin_costs():
@@ -42,7 +34,6 @@ def test_registry_names_the_three_builtin_costs():
     assert resolve_cost(fn) is fn
 
 
-@settings(max_examples=40, deadline=None)
 @given(xy=point_sets(), name=st.sampled_from(sorted(SCIPY_METRIC)))
 def test_builtin_costs_match_scipy(backend, xy, name):
     x, y = xy
@@ -58,7 +49,6 @@ def test_builtin_costs_match_scipy(backend, xy, name):
     assert (backend.numpy(C) >= 0).all()
 
 
-@settings(max_examples=30, deadline=None)
 @given(xy=point_sets(), name=st.sampled_from(sorted(SCIPY_METRIC)))
 def test_torch_and_numpy_costs_agree(xy, name):
     x, y = xy
@@ -90,8 +80,7 @@ def test_mixed_float_dtypes_promote_like_numpy(backend, name):
     np.testing.assert_allclose(backend.numpy(C), ref, rtol=1e-12, atol=1e-12)
 
 
-@settings(max_examples=40, deadline=None)
-@given(xy=point_sets(), seed=st.integers(0, 2**32 - 1))
+@given(xy=point_sets(), seed=seeds())
 def test_cosine_cost_ignores_positive_rescaling_of_rows(backend, xy, seed):
     x, y = xy
     rng = np.random.default_rng(seed)

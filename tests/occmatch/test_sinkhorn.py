@@ -22,31 +22,9 @@ from occmatch import (
     transport_rewards,
 )
 from occmatch.costs import COSTS, cosine_cost, sqeuclidean_cost
+from tests.strategies import cost_names, sample_pairs
 
 TOL = 1e-9
-
-
-def _weights(rng, n, zero_fraction):
-    w = rng.uniform(0.1, 1.0, n)
-    zero = rng.random(n) < zero_fraction
-    zero[rng.integers(n)] = False
-    w[zero] = 0.0
-    return w / w.sum()
-
-
-@st.composite
-def sample_pairs(draw, max_n: int = 40, weighted: bool = True):
-    """Expert and learner sets (sizes 1..max_n, d 1..6) with optional weights."""
-    n, m = draw(st.integers(1, max_n)), draw(st.integers(1, max_n))
-    d = draw(st.integers(1, 6))
-    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
-    x = rng.normal(size=(n, d))
-    y = rng.normal(size=(m, d)) + draw(st.floats(-1.0, 1.0))
-    a = b = None
-    if weighted and draw(st.booleans()):
-        zf = draw(st.sampled_from([0.0, 0.3]))
-        a, b = _weights(rng, n, zf), _weights(rng, m, zf)
-    return x, y, a, b
 
 
 def _uniform(w, n):
@@ -83,10 +61,9 @@ def _pot_log_reference(a, b, C, reg, f, g):
 # --------------------------------------------------------------------------- distance
 
 
-@settings(max_examples=40, deadline=None)
 @given(
     pair=sample_pairs(),
-    cost=st.sampled_from(sorted(COSTS)),
+    cost=cost_names(),
     rel=st.floats(0.05, 1.0),
 )
 def test_distance_is_the_transport_cost_of_the_entropic_plan(backend, pair, cost, rel):
@@ -107,7 +84,6 @@ def test_distance_is_the_transport_cost_of_the_entropic_plan(backend, pair, cost
         assert float(d) <= 2.0
 
 
-@settings(max_examples=25, deadline=None)
 @given(pair=sample_pairs(weighted=False), rel=st.floats(0.05, 1.0))
 def test_distance_agrees_with_pot(pair, rel):
     x, y, _, _ = pair
@@ -118,7 +94,6 @@ def test_distance_agrees_with_pot(pair, rel):
     assert sinkhorn_distance(x, y, reg=reg) == pytest.approx(float(ref), rel=1e-6, abs=1e-12)
 
 
-@settings(max_examples=20, deadline=None)
 @given(pair=sample_pairs())
 def test_float32_inputs_give_float32_distances_matching_float64(backend, pair):
     x, y, _, _ = pair
@@ -146,8 +121,7 @@ def test_distance_of_a_set_with_itself_is_small_and_of_distant_sets_is_large():
 # --------------------------------------------------------------------------- batched distances
 
 
-@settings(max_examples=20, deadline=None)
-@given(pairs=st.lists(sample_pairs(), min_size=1, max_size=5), cost=st.sampled_from(sorted(COSTS)))
+@given(pairs=st.lists(sample_pairs(), min_size=1, max_size=5), cost=cost_names())
 def test_batched_distances_equal_per_pair_distances(backend, pairs, cost):
     experts = [backend(x) for x, _, _, _ in pairs]
     learners = [backend(y) for _, y, _, _ in pairs]
@@ -218,8 +192,7 @@ def test_learned_cost_distance_trains_the_embedding():
 # --------------------------------------------------------------------------- divergence
 
 
-@settings(max_examples=30, deadline=None)
-@given(pair=sample_pairs(), cost=st.sampled_from(sorted(COSTS)), reg=st.floats(0.05, 1.0))
+@given(pair=sample_pairs(), cost=cost_names(), reg=st.floats(0.05, 1.0))
 def test_divergence_of_a_set_with_itself_is_zero(backend, pair, cost, reg):
     x, _, a, _ = pair
     w = None if a is None else backend(a)
@@ -230,8 +203,7 @@ def test_divergence_of_a_set_with_itself_is_zero(backend, pair, cost, reg):
     assert abs(float(s)) <= 1e-8
 
 
-@settings(max_examples=30, deadline=None)
-@given(pair=sample_pairs(), cost=st.sampled_from(sorted(COSTS)), reg=st.floats(0.05, 1.0))
+@given(pair=sample_pairs(), cost=cost_names(), reg=st.floats(0.05, 1.0))
 def test_divergence_is_the_debiased_combination_of_three_objectives(pair, cost, reg):
     x, y, a, b = pair
     s = sinkhorn_divergence(x, y, cost=cost, reg=reg, expert_weights=a, learner_weights=b)
@@ -317,7 +289,6 @@ def test_transport_rewards_keep_the_type_and_drop_the_gradient():
         transport_rewards(np.ones((2, 3)), torch.ones(2, 3))
 
 
-@settings(max_examples=25, deadline=None)
 @given(pair=sample_pairs(weighted=False), reg=st.floats(0.01, 0.5))
 def test_sinkhorn_rewards_sum_to_the_distance(backend, pair, reg):
     x, y, _, _ = pair
@@ -354,7 +325,6 @@ def test_rewards_have_the_learner_dtype_and_no_gradient():
 # --------------------------------------------------------------------------- stability
 
 
-@settings(max_examples=20, deadline=None)
 @given(pair=sample_pairs(weighted=False))
 def test_cosine_at_reg_0_01_on_float32_inputs_is_stable(pair):
     x, y, _, _ = pair
@@ -372,7 +342,6 @@ def test_cosine_at_reg_0_01_on_float32_inputs_is_stable(pair):
     assert abs(float(d) - _pot_log_reference(a, b, C, 0.01, res64.f, res64.g)) <= 1e-4
 
 
-@settings(max_examples=25, deadline=None)
 @given(pair=sample_pairs(), scale=st.sampled_from([30.0, 100.0]))
 def test_sqeuclidean_costs_of_1e4_at_small_reg_are_finite(pair, scale):
     x, y, a, b = pair
