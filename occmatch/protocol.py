@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from occmatch._arrays import as_samples, backend_of, is_tensor, to_float64
-from occmatch.sinkhorn import sinkhorn_distances
+from occmatch.sinkhorn import _solve_pairs, _warn_unconverged
 from occmatch.validation import check_int, check_reg, check_tol
 
 __all__ = ["Evaluation", "evaluate", "pair_episodes", "subsample"]
@@ -139,7 +139,7 @@ def pair_episodes(n_learner: int, n_expert: int, *, rng: Any) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class Evaluation:
-    """The outcome of :func:`evaluate`: Python floats and read-only numpy arrays.
+    r"""The outcome of :func:`evaluate`: Python floats and read-only numpy arrays.
 
     Attributes
     ----------
@@ -167,6 +167,15 @@ class Evaluation:
     distances : numpy.ndarray of float64, shape (n_learner, n_expert), or None
         Every episode's distance to every expert trajectory, when
         ``all_trajectories`` was computed.
+    converged : bool
+        Whether every Sinkhorn solve behind this evaluation (each episode against
+        its expert trajectories, and the pooled pair) reached ``tol`` within
+        ``max_iter``. When False the distances are those of plans that miss their
+        marginals, and :func:`evaluate` has issued a ``ConvergenceWarning``.
+    max_marginal_error : float
+        The worst marginal error over those solves,
+        :math:`\max_k \max(\|P_k 1 - a_k\|_2, \|P_k^\top 1 - b_k\|_2)`; at most
+        ``tol`` exactly when ``converged``.
     """
 
     per_episode: np.ndarray
@@ -178,6 +187,8 @@ class Evaluation:
     ci: tuple[float, float] | None
     confidence: float
     distances: np.ndarray | None
+    converged: bool
+    max_marginal_error: float
 
 
 def _sample_sets(xs: Any, name: str, what: str) -> list:
@@ -320,9 +331,10 @@ def evaluate(
     -------
     Evaluation
         ``per_episode`` (N,), ``mean``, ``std``, ``pairing`` (N,),
-        ``all_trajectories``, ``pooled``, ``ci``, ``confidence`` and ``distances``
-        (N, K): Python floats and read-only float64 / int64 numpy arrays, whatever
-        the inputs' array type (no gradient).
+        ``all_trajectories``, ``pooled``, ``ci``, ``confidence``, ``distances``
+        (N, K), ``converged`` (bool) and ``max_marginal_error`` (float): Python
+        scalars and read-only float64 / int64 numpy arrays, whatever the inputs'
+        array type (no gradient).
 
     Raises
     ------
@@ -334,7 +346,8 @@ def evaluate(
     Warns
     -----
     ConvergenceWarning
-        When some solve reaches ``max_iter`` before ``tol``.
+        When some solve reaches ``max_iter`` before ``tol``; the result then has
+        ``converged=False`` and ``max_marginal_error > tol``.
 
     Examples
     --------
@@ -349,6 +362,8 @@ def evaluate(
     True
     >>> bool(ev.ci[0] <= ev.mean <= ev.ci[1])
     True
+    >>> ev.converged, ev.max_marginal_error <= 1e-9
+    (True, True)
     """
     reg = check_reg(reg)
     seed = check_int(seed, "seed", 0)
@@ -382,10 +397,24 @@ def evaluate(
         pair_learners.append(_concat_rows(learners))
     no_grad = sys.modules["torch"].no_grad() if is_tensor(experts[0]) else contextlib.nullcontext()
     with no_grad:
-        values = sinkhorn_distances(
-            pair_experts, pair_learners, cost=cost, reg=reg, max_iter=max_iter, tol=tol
+        res = _solve_pairs(
+            pair_experts,
+            pair_learners,
+            cost=cost,
+            reg=reg,
+            expert_weights=None,
+            learner_weights=None,
+            max_iter=max_iter,
+            tol=tol,
         )
-    values = np.array(to_float64(values), dtype=np.float64)
+    _warn_unconverged(
+        res.converged,
+        res.errors,
+        max_iter,
+        tol,
+        "The Evaluation returned records this: see its converged and max_marginal_error.",
+    )
+    values = np.array(to_float64(res.values), dtype=np.float64)
 
     pooled_value = float(values[-1]) if pooled else None
     distances = None
@@ -410,4 +439,6 @@ def evaluate(
         ci=ci,
         confidence=confidence,
         distances=distances,
+        converged=bool(res.converged.all()),
+        max_marginal_error=float(res.errors.max()),
     )

@@ -8,14 +8,23 @@ result keeps the input's array type, dtype and device. Plans are
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
 
 from occmatch._arrays import backend_of, is_tensor
 from occmatch.costs import cost_matrix
-from occmatch.solver import sinkhorn, sinkhorn_batch
-from occmatch.validation import check_pair, check_reg, check_sequence, check_weights
+from occmatch.solver import ConvergenceWarning, sinkhorn, sinkhorn_batch
+from occmatch.validation import (
+    check_bool,
+    check_cost_matrix,
+    check_pair,
+    check_reg,
+    check_reg_scale,
+    check_sample_weights,
+    check_sequence,
+)
 
 __all__ = [
     "sinkhorn_distance",
@@ -29,8 +38,47 @@ __all__ = [
 def _check_pair_weights(x: Any, y: Any, expert_weights: Any, learner_weights: Any, k=None) -> None:
     """Validate the weights under the caller's names (the solver calls them a and b)."""
     suffix = "" if k is None else f"[{k}]"
-    check_weights(expert_weights, x.shape[0], f"expert_weights{suffix}")
-    check_weights(learner_weights, y.shape[0], f"learner_weights{suffix}")
+    check_sample_weights(expert_weights, x, f"expert_weights{suffix}")
+    check_sample_weights(learner_weights, y, f"learner_weights{suffix}")
+
+
+def _quietly(solve: Any, *args: Any, **kwargs: Any) -> Any:
+    """Run a solver call with its own ConvergenceWarning silenced.
+
+    The metric functions warn themselves (:func:`_warn_unconverged`), saying where
+    their caller can find the convergence information.
+    """
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        return solve(*args, **kwargs)
+
+
+#: Where a metric function's caller finds the convergence information.
+_INSPECT = (
+    "{func} returns no convergence flag: to inspect a solve, call "
+    "occmatch.sinkhorn(expert_weights, learner_weights, C, reg=reg) on its cost "
+    "matrix C = occmatch.costs.cost_matrix(cost, expert, learner), whose result "
+    "holds converged and error (occmatch.evaluate reports Evaluation.converged "
+    "and Evaluation.max_marginal_error)."
+)
+
+
+def _warn_unconverged(
+    converged: Any, errors: Any, max_iter: int, tol: float, where: str, stacklevel: int = 3
+) -> None:
+    """Warn (ConvergenceWarning) when some solve stopped at ``max_iter``."""
+    converged = np.atleast_1d(np.asarray(converged, dtype=bool))
+    errors = np.atleast_1d(np.asarray(errors, dtype=np.float64))
+    n_bad = int((~converged).sum())
+    if not n_bad:
+        return
+    warnings.warn(
+        f"Sinkhorn did not converge for {n_bad} of {converged.size} problem(s) within "
+        f"max_iter={max_iter} (worst marginal error {errors.max():.3g} > tol={tol:g}); "
+        f"raise max_iter, loosen tol or increase reg. {where}",
+        ConvergenceWarning,
+        stacklevel=stacklevel,
+    )
 
 
 def _weights_per_pair(weights: Any, n_pairs: int, name: str) -> list:
@@ -96,7 +144,21 @@ def sinkhorn_distance(
     Warns
     -----
     ConvergenceWarning
-        When ``max_iter`` is reached first.
+        When ``max_iter`` is reached first. No flag is returned: the warning says
+        how to inspect the solve (:func:`occmatch.sinkhorn` on the cost matrix,
+        whose result holds ``converged`` and ``error``).
+
+    Raises
+    ------
+    ValueError
+        Invalid samples or weights (see :func:`occmatch.as_samples`), a cost of the
+        wrong shape or with NaN or inf entries (an overflowing cost included), a
+        non-positive ``reg``, or a ``reg`` below 1e-12 times the cost's largest
+        magnitude (float64 cannot resolve the plan there; see
+        :func:`occmatch.validation.check_reg_scale`).
+    TypeError
+        Non-numeric or complex samples or costs, numpy and torch mixed (weights of
+        another array type than the samples included).
 
     Examples
     --------
@@ -109,10 +171,17 @@ def sinkhorn_distance(
     >>> float(sinkhorn_distance(expert, expert)) < 1e-3
     True
     """
+    reg = check_reg(reg)
     x, y = check_pair(expert, learner)
     _check_pair_weights(x, y, expert_weights, learner_weights)
     C = cost_matrix(cost, x, y)
-    res = sinkhorn(expert_weights, learner_weights, C, reg=reg, max_iter=max_iter, tol=tol)
+    check_reg_scale(reg, [C])
+    res = _quietly(
+        sinkhorn, expert_weights, learner_weights, C, reg=reg, max_iter=max_iter, tol=tol
+    )
+    _warn_unconverged(
+        res.converged, res.error, max_iter, tol, _INSPECT.format(func="sinkhorn_distance")
+    )
     return res.value
 
 
@@ -160,6 +229,39 @@ def sinkhorn_distances(
     >>> sinkhorn_distances(experts, learners).shape
     (3,)
     """
+    res = _solve_pairs(
+        experts,
+        learners,
+        cost=cost,
+        reg=reg,
+        expert_weights=expert_weights,
+        learner_weights=learner_weights,
+        max_iter=max_iter,
+        tol=tol,
+    )
+    _warn_unconverged(
+        res.converged, res.errors, max_iter, tol, _INSPECT.format(func="sinkhorn_distances")
+    )
+    return res.values
+
+
+def _solve_pairs(
+    experts: Any,
+    learners: Any,
+    *,
+    cost: Any,
+    reg: float,
+    expert_weights: Any,
+    learner_weights: Any,
+    max_iter: int,
+    tol: float,
+) -> Any:
+    """The batched solve behind :func:`sinkhorn_distances`, without its warning.
+
+    Returns the :class:`occmatch.SinkhornBatchResult` of the B pairs (for callers
+    that report convergence themselves, such as :func:`occmatch.evaluate`).
+    """
+    reg = check_reg(reg)
     experts = check_sequence(experts, "experts")
     learners = check_sequence(learners, "learners")
     if len(experts) != len(learners):
@@ -178,10 +280,16 @@ def sinkhorn_distances(
         _check_pair_weights(x, y, expert_weights[k], learner_weights[k], k)
         costs.append(cost_matrix(cost, x, y))
     backend_of(*costs)
-    res = sinkhorn_batch(
-        costs, reg=reg, a=expert_weights, b=learner_weights, max_iter=max_iter, tol=tol
+    check_reg_scale(reg, costs)
+    return _quietly(
+        sinkhorn_batch,
+        costs,
+        reg=reg,
+        a=expert_weights,
+        b=learner_weights,
+        max_iter=max_iter,
+        tol=tol,
     )
-    return res.values
 
 
 def sinkhorn_divergence(
@@ -217,6 +325,19 @@ def sinkhorn_divergence(
     divergence : numpy scalar or 0-d torch.Tensor
         :math:`S_\varepsilon`, in the input's dtype (with the envelope gradient for torch).
 
+    Raises
+    ------
+    ValueError
+        As :func:`sinkhorn_distance`, and a ``reg`` above 1e6 times the costs'
+        largest magnitude, where the divergence's entropic terms cancel to rounding.
+    TypeError
+        As :func:`sinkhorn_distance`.
+
+    Warns
+    -----
+    ConvergenceWarning
+        As :func:`sinkhorn_distance`.
+
     Examples
     --------
     >>> import numpy as np
@@ -224,16 +345,22 @@ def sinkhorn_divergence(
     >>> abs(float(sinkhorn_divergence(x, x, cost="sqeuclidean", reg=0.1))) < 1e-8
     True
     """
+    reg = check_reg(reg)
     x, y = check_pair(expert, learner)
     _check_pair_weights(x, y, expert_weights, learner_weights)
     costs = [cost_matrix(cost, x, y), cost_matrix(cost, x, x), cost_matrix(cost, y, y)]
-    res = sinkhorn_batch(
+    check_reg_scale(reg, costs, debiased=True)
+    res = _quietly(
+        sinkhorn_batch,
         costs,
         reg=reg,
         a=[expert_weights, expert_weights, learner_weights],
         b=[learner_weights, expert_weights, learner_weights],
         max_iter=max_iter,
         tol=tol,
+    )
+    _warn_unconverged(
+        res.converged, res.errors, max_iter, tol, _INSPECT.format(func="sinkhorn_divergence")
     )
     o = res.objectives
     return o[0] - 0.5 * o[1] - 0.5 * o[2]
@@ -255,14 +382,26 @@ def transport_rewards(plan: Any, C: Any, *, shaped: bool = False) -> Any:
 
     Parameters
     ----------
-    plan : array, shape (n_expert, n_learner)
-    C : array, shape (n_expert, n_learner)
+    plan : numpy.ndarray, torch.Tensor or array_like, shape (n_expert, n_learner)
+    C : same array type as ``plan``, shape (n_expert, n_learner)
+        Both are read as the metric functions read cost matrices (lists
+        accepted; integer and boolean data become float64; complex or
+        non-numeric data, NaN and inf are refused).
     shaped : bool, default False
+        A bool (or numpy bool); anything else raises TypeError.
 
     Returns
     -------
     rewards : array, shape (n_learner,)
-        Of the plan's type; no gradient flows (rewards are data for the policy step).
+        Of the plan's type and floating dtype; no gradient flows (rewards are
+        data for the policy step).
+
+    Raises
+    ------
+    ValueError
+        Matrices that are not 2-D, empty, non-finite, or of different shapes.
+    TypeError
+        Non-numeric or complex data, numpy and torch mixed, or a non-bool ``shaped``.
 
     Examples
     --------
@@ -274,12 +413,15 @@ def transport_rewards(plan: Any, C: Any, *, shaped: bool = False) -> Any:
     >>> transport_rewards(P, C, shaped=True)
     array([1., 0.])
     """
-    if tuple(plan.shape) != tuple(C.shape) or len(plan.shape) != 2:
+    shaped = check_bool(shaped, "shaped")
+    backend_of(plan, C)
+    plan = check_cost_matrix(plan, "plan")
+    C = check_cost_matrix(C, "C")
+    if tuple(plan.shape) != tuple(C.shape):
         raise ValueError(
             f"plan and C must be matrices of the same shape, got {tuple(plan.shape)} "
             f"and {tuple(C.shape)}"
         )
-    backend_of(plan, C)
     if is_tensor(plan):
         plan, C = plan.detach(), C.detach().to(plan.dtype)
         transported = (plan * C).sum(dim=0)
@@ -330,9 +472,16 @@ def sinkhorn_rewards(
     >>> r.shape, bool(np.isclose(-r.sum(), sinkhorn_distance(expert, learner)))
     ((40,), True)
     """
-    check_reg(reg)
+    reg = check_reg(reg)
+    shaped = check_bool(shaped, "shaped")
     x, y = check_pair(expert, learner)
     _check_pair_weights(x, y, expert_weights, learner_weights)
     C = cost_matrix(cost, x, y)
-    res = sinkhorn(expert_weights, learner_weights, C, reg=reg, max_iter=max_iter, tol=tol)
+    check_reg_scale(reg, [C])
+    res = _quietly(
+        sinkhorn, expert_weights, learner_weights, C, reg=reg, max_iter=max_iter, tol=tol
+    )
+    _warn_unconverged(
+        res.converged, res.error, max_iter, tol, _INSPECT.format(func="sinkhorn_rewards")
+    )
     return transport_rewards(res.plan, C, shaped=shaped)

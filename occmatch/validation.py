@@ -24,10 +24,15 @@ import numpy as np
 from occmatch._arrays import as_samples, backend_of, is_tensor
 
 __all__ = [
+    "REG_MAX_RELATIVE_DEBIASED",
+    "REG_MIN_RELATIVE",
+    "check_bool",
     "check_cost_matrix",
     "check_int",
     "check_pair",
     "check_reg",
+    "check_reg_scale",
+    "check_sample_weights",
     "check_sequence",
     "check_tol",
     "check_vector",
@@ -247,3 +252,96 @@ def check_pair(expert: Any, learner: Any) -> tuple[Any, Any]:
     if is_tensor(x) and x.dtype != y.dtype:
         y = y.to(x.dtype)
     return x, y
+
+
+def check_bool(x: Any, name: str) -> bool:
+    """Return ``x`` as a bool; only ``bool`` and ``numpy.bool_`` are accepted.
+
+    Raises
+    ------
+    TypeError
+        For anything else (a string such as ``'yes'``, an int, None).
+    """
+    if not isinstance(x, (bool, np.bool_)):
+        raise TypeError(f"{name} must be a bool (True or False), got {x!r}")
+    return bool(x)
+
+
+def check_sample_weights(w: Any, samples: Any, name: str) -> np.ndarray:
+    """Validate the weights of a sample set, of the samples' array type.
+
+    The rule for every metric function: weights are None, or of the samples'
+    array type (a numpy array or array-like such as a list for numpy samples, a
+    torch tensor for torch samples), of shape ``(n,)``, nonnegative, summing to 1.
+
+    Returns
+    -------
+    weights : numpy.ndarray of float64, shape (n,)
+        As :func:`check_weights` returns them.
+
+    Raises
+    ------
+    TypeError
+        Weights of another array type than the samples, or non-numeric weights.
+    ValueError
+        As :func:`check_weights`.
+    """
+    if w is not None and is_tensor(w) != is_tensor(samples):
+        want = "a torch tensor" if is_tensor(samples) else "a numpy array (or a list)"
+        raise TypeError(
+            f"{name} must be {want}, like the samples it weights, got {type(w).__name__}"
+        )
+    return check_weights(w, samples.shape[0], name)
+
+
+#: ``reg`` below this fraction of a cost's largest magnitude is below float64's
+#: resolution of the cost (about 2.2e-16 of it): the plan is then undetermined
+#: and Sinkhorn may run to ``max_iter`` without converging.
+REG_MIN_RELATIVE = 1e-12
+#: ``reg`` above this multiple of a cost's largest magnitude cancels the
+#: entropic terms of the debiased divergence to rounding.
+REG_MAX_RELATIVE_DEBIASED = 1e6
+
+
+def check_reg_scale(reg: float, costs: Sequence, *, debiased: bool = False) -> None:
+    """Check that ``reg`` fits the magnitude of the cost matrices it regularises.
+
+    Parameters
+    ----------
+    reg : float
+        A regularisation already checked by :func:`check_reg`.
+    costs : sequence of arrays or tensors, shapes (n_k, m_k)
+        Finite cost matrices (checked by :func:`check_cost_matrix`).
+    debiased : bool, default False
+        Also refuse a ``reg`` above ``REG_MAX_RELATIVE_DEBIASED`` times the largest
+        magnitude, where the debiased divergence is lost to rounding.
+
+    Raises
+    ------
+    ValueError
+        ``reg`` below ``REG_MIN_RELATIVE`` times the costs' largest magnitude
+        (or, with ``debiased``, above the upper bound), naming ``reg`` and the
+        magnitude. A cost matrix of zeros accepts any ``reg``.
+    """
+    largest = 0.0
+    for C in costs:
+        if is_tensor(C):
+            largest = max(largest, float(C.detach().abs().max()))
+        else:
+            largest = max(largest, float(np.abs(C).max()))
+    if largest == 0.0:
+        return
+    if reg < REG_MIN_RELATIVE * largest:
+        raise ValueError(
+            f"reg={reg:g} is too small for a cost of largest magnitude {largest:.3g}: "
+            f"float64 resolves such a cost only to about {largest * 2.2e-16:.2g}, so the "
+            f"entropic plan is undetermined below reg={REG_MIN_RELATIVE * largest:.3g}; "
+            "raise reg, or use wasserstein_distance for the reg -> 0 limit"
+        )
+    if debiased and reg > REG_MAX_RELATIVE_DEBIASED * largest:
+        raise ValueError(
+            f"reg={reg:g} is too large for a cost of largest magnitude {largest:.3g}: "
+            "the entropic terms of the debiased divergence cancel to rounding above "
+            f"reg={REG_MAX_RELATIVE_DEBIASED * largest:.3g} (where the divergence is "
+            "close to its reg -> inf limit, an MMD with kernel -C: use mmd); lower reg"
+        )

@@ -17,7 +17,7 @@ import numpy as np
 from occmatch._arrays import from_float64, is_tensor, to_float64
 from occmatch.costs import cost_matrix
 from occmatch.solver import ConvergenceWarning
-from occmatch.validation import check_int, check_pair, check_weights
+from occmatch.validation import check_int, check_pair, check_sample_weights
 
 __all__ = ["wasserstein_distance"]
 
@@ -132,9 +132,8 @@ def wasserstein_distance(
     max_iter = check_int(max_iter, "max_iter", 1)
     x, y = check_pair(expert, learner)
     C = cost_matrix(cost, x, y)
-    n, m = C.shape
-    a = check_weights(expert_weights, n, "expert_weights")
-    b = check_weights(learner_weights, m, "learner_weights")
+    a = check_sample_weights(expert_weights, x, "expert_weights")
+    b = check_sample_weights(learner_weights, y, "learner_weights")
     C64 = to_float64(C)
     plan = _exact_plan(a, b, C64, max_iter)
     if is_tensor(C) and C.requires_grad:

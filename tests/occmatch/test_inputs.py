@@ -9,8 +9,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import torch
-from hypothesis import given, settings
-from hypothesis import strategies as st
+from hypothesis import given
 
 from occmatch import (
     as_samples,
@@ -21,6 +20,7 @@ from occmatch import (
     sinkhorn_divergence,
     sinkhorn_rewards,
 )
+from tests.strategies import episodes
 
 RNG = np.random.default_rng(0)
 X = RNG.normal(size=(5, 3))
@@ -279,19 +279,6 @@ def test_a_zero_vector_under_the_cosine_cost_is_finite(backend):
 # --------------------------------------------------------------------------- the adapter
 
 
-@st.composite
-def episodes(draw):
-    """A few (observations, actions) episodes of random lengths, and their pooled rows."""
-    d_obs, d_act = draw(st.integers(1, 4)), draw(st.integers(1, 3))
-    lengths = draw(st.lists(st.integers(1, 12), min_size=1, max_size=4))
-    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
-    obs = [rng.normal(size=(L + 1, d_obs)) for L in lengths]  # Minari: one extra row
-    act = [rng.normal(size=(L, d_act)) for L in lengths]
-    pooled = np.concatenate([np.hstack([o[:-1], a]) for o, a in zip(obs, act, strict=True)])
-    return obs, act, pooled
-
-
-@settings(max_examples=25, deadline=None)
 @given(ep=episodes(), other=episodes())
 def test_episode_forms_give_the_distance_of_the_pooled_array(ep, other):
     obs, act, pooled = ep
@@ -353,3 +340,105 @@ def test_adapter_rejects_malformed_episodes():
         as_samples((X, X, X), "expert")
     with pytest.raises(ValueError, match="expert: episodes have different feature dimensions"):
         as_samples([X, Y[:, :2]], "expert")
+
+
+# ------------------------------------------------------------------ one rule for all metrics
+
+WEIGHTED = {
+    **METRICS,
+    "wasserstein": lambda x, y, **kw: __import__("occmatch").wasserstein_distance(x, y, **kw),
+}
+
+
+@pytest.mark.parametrize("name", sorted(WEIGHTED))
+def test_weights_of_another_array_type_than_the_samples_are_rejected_everywhere(name):
+    metric = WEIGHTED[name]
+    xt, yt = torch.from_numpy(X), torch.from_numpy(Y)
+    w_np, w_t = np.full(5, 0.2), torch.full((5,), 0.2, dtype=torch.float64)
+    with pytest.raises(TypeError, match=r"expert_weights.* must be a torch tensor"):
+        metric(xt, yt, expert_weights=w_np)
+    with pytest.raises(TypeError, match=r"expert_weights.* must be a numpy array"):
+        metric(X, Y, expert_weights=w_t)
+    with pytest.raises(TypeError, match=r"learner_weights.* must be a torch tensor"):
+        metric(xt, yt, learner_weights=list(np.full(6, 1 / 6)))
+    # Weights of the samples' own type are accepted (lists with numpy samples).
+    metric(xt, yt, expert_weights=w_t)
+    metric(X, Y, expert_weights=list(w_np))
+
+
+@pytest.mark.parametrize("bad", ["yes", 1, None, np.array([True])])
+def test_shaped_must_be_a_bool(bad):
+    from occmatch import transport_rewards
+
+    with pytest.raises(TypeError, match="shaped must be a bool"):
+        sinkhorn_rewards(X, Y, shaped=bad)
+    with pytest.raises(TypeError, match="shaped must be a bool"):
+        transport_rewards(np.full((2, 2), 0.25), np.ones((2, 2)), shaped=bad)
+    assert sinkhorn_rewards(X, Y, shaped=np.bool_(True)).shape == (6,)
+
+
+def test_transport_rewards_accepts_lists_and_rejects_non_numeric_data():
+    from occmatch import transport_rewards
+
+    np.testing.assert_allclose(
+        transport_rewards([[0.25, 0.25], [0.25, 0.25]], [[1, 2], [1, 2]]), [-0.5, -1.0]
+    )
+    with pytest.raises(TypeError, match="C must be a numeric matrix"):
+        transport_rewards([[0.5, 0.5]], [["a", "b"]])
+    with pytest.raises(TypeError, match="plan must hold real numbers"):
+        transport_rewards(np.ones((1, 2)) * 1j, np.ones((1, 2)))
+    with pytest.raises(ValueError, match="plan and C must be matrices of the same shape"):
+        transport_rewards(np.ones((1, 2)), np.ones((2, 1)))
+    with pytest.raises(ValueError, match="C contains non-finite"):
+        transport_rewards(np.ones((1, 2)), np.array([[1.0, np.nan]]))
+    with pytest.raises(TypeError, match="mix numpy arrays and torch tensors"):
+        transport_rewards(torch.ones(1, 2), np.ones((1, 2)))
+
+
+# --------------------------------------------------------------------------- reg against the cost
+
+
+def test_reg_far_below_the_cost_resolution_is_refused_up_front(metric):
+    # A cost of magnitude 1e30 at reg=0.01 used to run all 100000 iterations and
+    # return NaN: float64 resolves such a cost only to about 1e14.
+    with pytest.raises(ValueError, match=r"reg=0.01 is too small for a cost of largest magnitude"):
+        metric(X, Y, cost=lambda a, b: 1e30 * cdist_sq(a, b), reg=0.01)
+    # Scaled together, the same problem is fine.
+    metric(X, Y, cost=lambda a, b: 1e30 * cdist_sq(a, b), reg=1e28)
+
+
+def cdist_sq(a, b):
+    return ((a[:, None, :] - b[None, :, :]) ** 2).sum(-1)
+
+
+def test_divergence_at_a_huge_reg_is_refused_not_garbage():
+    # reg=1e300 used to return -1.2e285.
+    with pytest.raises(ValueError, match=r"reg=1e\+300 is too large"):
+        sinkhorn_divergence(X, Y, cost="sqeuclidean", reg=1e300)
+    # Below the bound the divergence approaches its reg -> inf limit, half the
+    # energy distance with cost C: <a, C b> - <a, C a>/2 - <b, C b>/2.
+    Cxy, Cxx, Cyy = cdist_sq(X, Y), cdist_sq(X, X), cdist_sq(Y, Y)
+    limit = Cxy.mean() - Cxx.mean() / 2 - Cyy.mean() / 2
+    got = float(sinkhorn_divergence(X, Y, cost="sqeuclidean", reg=1e5))
+    assert got == pytest.approx(limit, rel=1e-3)
+    # A cost of zeros accepts any reg.
+    zero = lambda a, b: np.zeros((a.shape[0], b.shape[0]))  # noqa: E731
+    assert float(sinkhorn_divergence(X, Y, cost=zero, reg=1e300)) == 0.0
+
+
+# --------------------------------------------------------------------------- convergence warnings
+
+
+def test_metric_convergence_warning_says_where_to_look(metric):
+    from occmatch import ConvergenceWarning
+
+    with pytest.warns(ConvergenceWarning, match=r"returns no convergence flag.*occmatch.sinkhorn"):
+        metric(X, Y, reg=1e-3, max_iter=2)
+
+
+def test_solver_convergence_warning_points_at_the_result():
+    from occmatch import ConvergenceWarning
+
+    with pytest.warns(ConvergenceWarning, match="converged"):
+        res = sinkhorn(None, None, C, reg=1e-3, max_iter=2)
+    assert not res.converged and res.error > 1e-9

@@ -273,3 +273,24 @@ def test_evaluate_rejects_bad_inputs():
         evaluate(experts, learners, reg=0.0)
     with pytest.raises(TypeError, match="pooled must be a bool"):
         evaluate(experts, learners, pooled="yes")
+
+
+# convergence -------------------------------------------------------------------------
+
+
+def test_evaluation_reports_convergence(small):
+    ev = small[2]
+    assert ev.converged is True
+    assert isinstance(ev.max_marginal_error, float)
+    assert 0.0 <= ev.max_marginal_error <= 1e-9
+
+
+def test_unconverged_evaluation_is_flagged_and_the_warning_points_at_it():
+    from occmatch import ConvergenceWarning
+
+    experts, learners = _data(seed=3)
+    with pytest.warns(ConvergenceWarning, match=r"Evaluation.*converged and max_marginal_error"):
+        ev = evaluate(experts, learners, reg=1e-3, max_iter=2, bootstrap=0)
+    assert ev.converged is False
+    assert ev.max_marginal_error > 1e-9
+    assert np.isfinite(ev.per_episode).all()
