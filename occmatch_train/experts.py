@@ -18,7 +18,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .checkpoint import atomic_write_bytes, load_checkpoint, save_checkpoint
+from .checkpoint import (
+    atomic_write_bytes,
+    load_checkpoint,
+    load_state_dict_checked,
+    require_keys,
+    save_checkpoint,
+)
 from .envs import EnvGroup, RunningNormalizer, make_env_group
 from .policies import GaussianPolicy
 from .rollout import EpisodeBatch, collect_episodes
@@ -30,6 +36,8 @@ __all__ = [
     "evaluate_policy",
     "export_expert",
     "load_expert",
+    "normalizer_from_checkpoint",
+    "policy_from_checkpoint",
 ]
 
 EXPERT_FORMAT = "occmatch_train.expert/1"
@@ -74,25 +82,26 @@ def load_expert(path: str | os.PathLike) -> Expert:
     -------
     Expert
         The policy in eval mode and its normaliser, frozen.
+
+    Raises
+    ------
+    FileNotFoundError
+        If the file does not exist.
+    ValueError
+        If it is not a checkpoint, lacks a key, or its policy or normaliser state does
+        not fit (the message names the file and the key or parameter).
     """
     path = Path(path)
     if path.is_dir():
         path = path / "policy.pt"
     payload = load_checkpoint(path)
-    missing = {"env_id", "hidden_sizes", "policy", "normalizer"} - set(payload)
-    if missing:
-        raise ValueError(f"{str(path)!r} is not an expert file: missing keys {sorted(missing)}")
-    sd = payload["policy"]
-    try:
-        obs_dim = int(sd["mean_net.0.weight"].shape[1])
-        act_dim = int(sd["log_std"].shape[0])
-        policy = GaussianPolicy(obs_dim, act_dim, tuple(payload["hidden_sizes"]))
-        policy.load_state_dict(sd)
-    except (KeyError, RuntimeError) as exc:
-        raise ValueError(f"{str(path)!r} holds an incompatible policy: {exc}") from exc
-    normalizer = RunningNormalizer(obs_dim)
-    normalizer.load_state_dict(payload["normalizer"])
-    normalizer.freeze()
+    require_keys(payload, ["env_id", "hidden_sizes", "policy", "normalizer"], path)
+    if not isinstance(payload["env_id"], str):
+        raise ValueError(
+            f"checkpoint {str(path)!r}: env_id must be a string, got {payload['env_id']!r}"
+        )
+    policy = policy_from_checkpoint(payload, path)
+    normalizer = normalizer_from_checkpoint(payload, policy.obs_dim, path)
     policy.eval()
     info = {k: v for k, v in payload.items() if isinstance(v, (str, int, float, bool))}
     return Expert(str(payload["env_id"]), policy, normalizer, info)
@@ -183,3 +192,90 @@ def export_expert(
 
 def _hidden_sizes(policy: GaussianPolicy) -> list[int]:
     return [m.out_features for m in policy.mean_net if isinstance(m, torch.nn.Linear)][:-1]
+
+
+def policy_from_checkpoint(
+    payload: dict, path: str | os.PathLike, key: str = "policy"
+) -> GaussianPolicy:
+    """Build a :class:`GaussianPolicy` from a checkpoint's ``hidden_sizes`` and state dict.
+
+    The observation and action dimensions are read from the state dict
+    (``mean_net.0.weight`` and ``log_std``); the network is built with
+    ``payload["hidden_sizes"]`` and loaded with
+    :func:`~occmatch_train.checkpoint.load_state_dict_checked`.
+
+    Parameters
+    ----------
+    payload : dict
+        A loaded expert file or training checkpoint.
+    path : path-like
+        The file it was loaded from, for the messages.
+    key : str
+        The key of the policy state dict.
+
+    Returns
+    -------
+    GaussianPolicy
+        In training mode, with the saved parameters.
+
+    Raises
+    ------
+    ValueError
+        If ``hidden_sizes`` or ``key`` is missing, ``hidden_sizes`` is not a list of
+        positive ints, or the state dict does not fit the network (the message names the
+        file and the parameter).
+    """
+    require_keys(payload, ["hidden_sizes", key], path)
+    where = f"checkpoint {str(path)!r}"
+    hidden = payload["hidden_sizes"]
+    if not isinstance(hidden, (list, tuple)) or not all(
+        isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in hidden
+    ):
+        raise ValueError(f"{where}: hidden_sizes must be a list of positive ints, got {hidden!r}")
+    sd = payload[key]
+    require_keys(sd, ["mean_net.0.weight", "log_std"], path, key)
+    first, log_std = sd["mean_net.0.weight"], sd["log_std"]
+    if not (isinstance(first, torch.Tensor) and first.ndim == 2 and first.shape[1] >= 1):
+        raise ValueError(f"{where}, {key}: 'mean_net.0.weight' must be a 2-D tensor")
+    if not (isinstance(log_std, torch.Tensor) and log_std.ndim == 1 and log_std.numel() >= 1):
+        raise ValueError(f"{where}, {key}: 'log_std' must be a non-empty 1-D tensor")
+    policy = GaussianPolicy(int(first.shape[1]), int(log_std.shape[0]), tuple(hidden))
+    try:
+        load_state_dict_checked(policy, sd, key, path)
+    except ValueError as exc:
+        raise ValueError(f"{exc} (network built with hidden_sizes {list(hidden)})") from exc
+    return policy
+
+
+def normalizer_from_checkpoint(
+    payload: dict, obs_dim: int, path: str | os.PathLike, key: str = "normalizer"
+) -> RunningNormalizer:
+    """The frozen observation normaliser stored in a checkpoint.
+
+    Parameters
+    ----------
+    payload : dict
+        A loaded expert file or training checkpoint.
+    obs_dim : int
+        The observation dimension the normaliser must have.
+    path : path-like
+        The file it was loaded from, for the messages.
+    key : str
+        The key of the normaliser state.
+
+    Returns
+    -------
+    RunningNormalizer
+        Frozen.
+
+    Raises
+    ------
+    ValueError
+        If the state is missing, lacks a statistic, has the wrong dimension or holds a
+        value that is not a number (the message names the file and ``key``).
+    """
+    require_keys(payload, [key], path)
+    normalizer = RunningNormalizer(obs_dim)
+    load_state_dict_checked(normalizer, payload[key], key, path)
+    normalizer.freeze()
+    return normalizer
