@@ -213,7 +213,8 @@ def sinkhorn(
         Weights of the columns (the learner samples). None means uniform.
     C : numpy.ndarray or torch.Tensor, shape (n, m)
         Cost matrix. Computation runs in float64 on the CPU whatever its dtype;
-        the result is returned in ``C``'s type, dtype and device.
+        the result is returned in ``C``'s type, dtype and device, except that
+        integer and boolean costs give float64 results.
     reg : float
         Entropic regularisation :math:`\varepsilon > 0` in POT's convention
         (kernel :math:`\exp(-C/\varepsilon)`).
@@ -249,6 +250,14 @@ def sinkhorn(
     -----
     ConvergenceWarning
         When ``max_iter`` is reached before ``tol``; ``converged`` is then False.
+
+    Raises
+    ------
+    TypeError
+        A complex, string or object cost matrix (or other invalid argument types).
+    ValueError
+        A cost that is not a finite non-empty 2-D matrix, invalid weights, ``reg``,
+        ``max_iter``, ``tol`` or ``init_f``.
 
     Examples
     --------
@@ -300,7 +309,8 @@ def sinkhorn_batch(
     Parameters
     ----------
     costs : sequence of B arrays, shapes (n_k, m_k)
-        Cost matrices, all numpy or all torch.
+        Cost matrices, all numpy or all torch; real-valued (integer and boolean
+        costs give float64 results).
     reg : float
         Entropic regularisation :math:`\varepsilon > 0` (POT's convention).
     a : None or sequence of B weight vectors (n_k,), optional

@@ -29,11 +29,13 @@ from occmatch import (
     ConvergenceWarning,
     SinkhornBatchResult,
     SinkhornResult,
+    _batching,
+    _iteration,
+    _newton,
     cosine_cost,
     sinkhorn,
     sinkhorn_batch,
 )
-from occmatch import _batching, _iteration
 
 TOL = 1e-9
 MAX_SIDE = 40
@@ -353,7 +355,9 @@ def test_warm_start_arguments_are_checked():
         sinkhorn_batch([C, C], reg=0.1, init_f=[None, np.zeros(3)])
     res = sinkhorn(None, None, torch.from_numpy(C), reg=0.1)
     warm = sinkhorn(None, None, torch.from_numpy(C), reg=0.1, init_f=res.f)  # a tensor
-    torch.testing.assert_close(warm.plan, res.plan, atol=1e-8, rtol=0)
+    # (numpy's comparison: the first torch.testing.assert_close imports for seconds)
+    assert isinstance(warm.plan, torch.Tensor)
+    np.testing.assert_allclose(warm.plan.numpy(), res.plan.numpy(), rtol=0, atol=1e-8)
 
 
 # --------------------------------------------------------------------------- references
@@ -465,19 +469,28 @@ def test_batch_splits_unequal_sizes_into_chunks_and_matches_singles(monkeypatch)
         assert batch.values[k] == pytest.approx(single.value, rel=1e-7)
 
 
+@pytest.fixture(scope="module")
+def newton_cycle() -> tuple[np.ndarray, float]:
+    """The cost of tests/occmatch/data/newton_cycle.npz and POT's value for it (once)."""
+    data = np.load(Path(__file__).parent / "data" / "newton_cycle.npz")
+    C = cosine_cost(data["expert"].astype(np.float64), data["learner"].astype(np.float64))
+    a, b = np.full(50, 1 / 50), np.full(1000, 1 / 1000)
+    # Costs lie in [0, 2], so the kernel exp(-C / 0.01) stays within float64's range and
+    # POT's plain Sinkhorn matches its log-domain one (to 1e-16 here) ten times faster.
+    ref = ot.sinkhorn(a, b, C, 0.01, method="sinkhorn", stopThr=1e-11, numItermax=200_000)
+    return C, float((ref * C).sum())
+
+
 @pytest.mark.parametrize("overrelax", [True, False])
-def test_newton_steps_that_lower_the_semi_dual_are_not_kept(overrelax):
+def test_newton_steps_that_lower_the_semi_dual_are_not_kept(overrelax, newton_cycle):
     # A 50-point expert trajectory against a 1000-step learner episode (cosine cost
     # on [normalised state, action], reg 0.01) on which accepting Newton steps that
     # lowered the semi-dual, because they lowered the gradient norm, made the
     # iteration cycle and then settle on a plan of mass 446 (marginal error 434).
-    data = np.load(Path(__file__).parent / "data" / "newton_cycle.npz")
-    C = cosine_cost(data["expert"].astype(np.float64), data["learner"].astype(np.float64))
+    C, ref_value = newton_cycle
     res = sinkhorn(None, None, C, reg=0.01, overrelax=overrelax)
     assert res.converged and res.error <= TOL
-    a, b = np.full(50, 1 / 50), np.full(1000, 1 / 1000)
-    ref = ot.sinkhorn(a, b, C, 0.01, method="sinkhorn_log", stopThr=1e-11, numItermax=200_000)
-    assert float(res.value) == pytest.approx(float((ref * C).sum()), rel=1e-7)
+    assert float(res.value) == pytest.approx(ref_value, rel=1e-7)
 
 
 # --------------------------------------------------------------------------- gradients
@@ -559,6 +572,71 @@ def test_numpy_scalars_and_plain_lists():
     np.testing.assert_allclose(listed.plan, res.plan)
 
 
+def _hamming(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Integer cost: the number of differing coordinates."""
+    return (x[:, None] != y[None]).sum(-1)
+
+
+def test_integer_and_boolean_costs_give_float64_results():
+    rng = np.random.default_rng(4)
+    x, y = rng.integers(0, 2, (30, 8)), rng.integers(0, 2, (40, 8))
+    C = _hamming(x, y)
+    assert C.dtype.kind == "i"
+    res = sinkhorn(None, None, C, reg=0.5)
+    ref = sinkhorn(None, None, C.astype(np.float64), reg=0.5)
+    for r in (res.value, res.objective, res.plan, res.f, res.g):
+        assert r.dtype == np.float64
+    assert res.value == ref.value and res.value > 0
+    np.testing.assert_array_equal(res.plan, ref.plan)
+    # Unsigned integers and booleans (a 0/1 mismatch cost) promote the same way.
+    Cu = C.astype(np.uint8)
+    assert sinkhorn(None, None, Cu, reg=0.5).value == ref.value
+    Cb = x[:, None, 0] != y[None, :, 0]
+    resb = sinkhorn(None, None, Cb, reg=0.1)
+    refb = sinkhorn(None, None, Cb.astype(np.float64), reg=0.1)
+    assert resb.plan.dtype == np.float64 and resb.value == refb.value
+    assert resb.value.dtype == np.float64 and not isinstance(resb.value, np.bool_)
+    # A batch of integer costs, and plain lists of integers.
+    batch = sinkhorn_batch([C, C[:5].T], reg=0.5)
+    assert batch.values.dtype == np.float64 and batch.plans[1].dtype == np.float64
+    assert batch.values[0] == ref.value
+    listed = sinkhorn(None, None, C.tolist(), reg=0.5)
+    assert listed.plan.dtype == np.float64 and listed.value == ref.value
+
+
+@pytest.mark.parametrize("dtype", [torch.int64, torch.int32, torch.bool])
+def test_integer_and_boolean_tensor_costs_give_float64_tensors(dtype):
+    rng = np.random.default_rng(5)
+    x, y = rng.integers(0, 2, (12, 5)), rng.integers(0, 2, (9, 5))
+    C = _hamming(x, y) if dtype != torch.bool else x[:, None, 0] != y[None, :, 0]
+    res = sinkhorn(None, None, torch.from_numpy(C).to(dtype), reg=0.3)
+    ref = sinkhorn(None, None, C.astype(np.float64), reg=0.3)
+    for r in (res.value, res.objective, res.plan, res.f, res.g):
+        assert isinstance(r, torch.Tensor) and r.dtype == torch.float64
+    assert float(res.value) == float(ref.value)
+    batch = sinkhorn_batch([torch.from_numpy(C).to(dtype)], reg=0.3)
+    assert batch.values.dtype == torch.float64
+
+
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        (np.ones((3, 4), dtype=complex), "must hold real numbers, got dtype complex128"),
+        (torch.ones((3, 4), dtype=torch.complex64), "must hold real numbers"),
+        (np.array([["a", "b"], ["c", "d"]]), "must be a numeric matrix, got dtype <U1"),
+        (np.ones((3, 4), dtype=object), "must be a numeric matrix, got dtype object"),
+        ([[0.0, 1.0], [1.0]], "could not be read as an array"),
+        (np.array(["2020-01-01"], dtype="datetime64[D]").reshape(1, 1), "must be a numeric matrix"),
+    ],
+)
+def test_non_real_cost_matrices_are_rejected(bad, match):
+    with pytest.raises(TypeError, match=rf"^C {match}"):
+        sinkhorn(None, None, bad, reg=0.1)
+    ok = np.ones((2, 2)) if not isinstance(bad, torch.Tensor) else torch.ones((2, 2))
+    with pytest.raises(TypeError, match=rf"^costs\[1\] {match}"):
+        sinkhorn_batch([ok, bad], reg=0.1)
+
+
 # --------------------------------------------------------------------------- convergence flag
 
 
@@ -609,24 +687,75 @@ def test_small_reg_approaches_the_exact_assignment(n, seed):
     assert exact - slack <= res.value <= exact + 1e-3 * np.log(n) + slack
 
 
-@pytest.mark.parametrize("reg", [0.05, 0.01])
-def test_problems_above_the_newton_size_match_pot(reg):
-    """Both sides above 256 points: the plain (unpolished) iteration, single and batched."""
-    rng = np.random.default_rng(11)
-    x = rng.normal(size=(300, 2)) + rng.integers(0, 3, (300, 1))  # a few clusters
-    y = rng.normal(size=(270, 2)) * 0.7
+def _count_newton_steps(monkeypatch) -> list:
+    """Record the number of problems of every Newton step the solver takes."""
+    steps = []
+    real = _newton.newton_step
+
+    def spy(st, sel):
+        u = real(st, sel)
+        steps.append(len(u))
+        return u
+
+    monkeypatch.setattr(_newton, "newton_step", spy)
+    return steps
+
+
+def _clustered_problem(n: int, m: int, seed: int = 11):
+    """Squared distances between a few clusters and one blob, weights with zeros."""
+    rng = np.random.default_rng(seed)
+    x = rng.normal(size=(n, 2)) + rng.integers(0, 3, (n, 1))  # a few clusters
+    y = rng.normal(size=(m, 2)) * 0.7
     C = ((x[:, None, :] - y[None, :, :]) ** 2).sum(axis=2)
     C /= C.max()
-    a, b = _weights(rng, 300, 0.1), _weights(rng, 270, 0.1)
-    res = sinkhorn(a, b, C, reg=reg)
+    return _weights(rng, n, 0.1), _weights(rng, m, 0.1), C
+
+
+def _check_against_pot(a, b, C, reg, res, method):
     assert res.converged and _marginal_errors(res.plan, a, b) <= 2 * TOL
     rows, cols = a > 0, b > 0
     sub = np.ix_(rows, cols)
     ref = ot.sinkhorn(
-        a[rows], b[cols], C[sub], reg, method="sinkhorn_log", numItermax=100_000, stopThr=1e-10
+        a[rows], b[cols], C[sub], reg, method=method, numItermax=100_000, stopThr=1e-10
     )
     np.testing.assert_allclose(res.plan[sub], ref, rtol=0, atol=1e-8)
     assert res.value == pytest.approx(float((ref * C[sub]).sum()), rel=1e-6)
+
+
+@pytest.mark.parametrize("reg", [0.05, 0.01])
+def test_newton_polished_problems_match_pot(reg, monkeypatch):
+    """Clustered problems with zero weights (300 x 270, below the Newton size limit):
+    the polished iteration, single and batched, agrees with POT."""
+    steps = _count_newton_steps(monkeypatch)
+    a, b, C = _clustered_problem(300, 270)
+    res = sinkhorn(a, b, C, reg=reg)
+    assert steps, "the solve should have taken Newton steps"
+    _check_against_pot(a, b, C, reg, res, method="sinkhorn_log")
     batch = sinkhorn_batch([C, C.T], reg=reg, a=[a, b], b=[b, a])
+    np.testing.assert_allclose(batch.plans[0], res.plan, atol=1e-9)
+    np.testing.assert_allclose(batch.plans[1], res.plan.T, atol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def above_newton_size():
+    """A clustered problem whose smaller side exceeds the Newton size limit."""
+    n = _newton.NEWTON_MAX_SIDE + 16
+    return _clustered_problem(n, n + 40, seed=5)
+
+
+@pytest.mark.parametrize("overrelax", [True, False])
+def test_plain_iteration_above_the_newton_size_matches_pot(
+    overrelax, above_newton_size, monkeypatch
+):
+    """Both sides above the Newton size limit: the plain (unpolished) iteration,
+    over-relaxed or not, single and batched (with a problem solved transposed)."""
+    steps = _count_newton_steps(monkeypatch)
+    a, b, C = above_newton_size
+    reg = 0.05  # the kernel stays above float64's range: POT's plain Sinkhorn is exact
+    res = sinkhorn(a, b, C, reg=reg, overrelax=overrelax)
+    assert steps == []
+    _check_against_pot(a, b, C, reg, res, method="sinkhorn")
+    batch = sinkhorn_batch([C, C.T], reg=reg, a=[a, b], b=[b, a], overrelax=overrelax)
+    assert steps == []
     np.testing.assert_allclose(batch.plans[0], res.plan, atol=1e-9)
     np.testing.assert_allclose(batch.plans[1], res.plan.T, atol=1e-9)
