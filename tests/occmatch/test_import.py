@@ -6,6 +6,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 HEAVY = ("torch", "ot", "occmatch_train")
 
 _PROBE = """
@@ -29,6 +31,7 @@ def test_import_occmatch_loads_neither_torch_nor_pot_nor_the_trainers():
     assert result["loaded"] == []
 
 
+@pytest.mark.slow  # a fresh interpreter importing torch: several seconds
 def test_the_probe_sees_a_heavy_module_once_it_is_imported():
     # The same probe, after importing torch first, must report it (so the test above can fail).
     result = _probe("import torch\n" + _PROBE.format(heavy=HEAVY))
