@@ -168,6 +168,7 @@ class Planted(Problem):
 
 
 def _cost_matrix(draw, rng: np.random.Generator, n: int, m: int, scale: float) -> np.ndarray:
+    """Uniform entries or normalised squared distances (a drawn choice), times ``scale``."""
     if draw(st.booleans()):
         C = rng.random((n, m))
     else:
