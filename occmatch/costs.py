@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from occmatch._arrays import _as_2d, backend_of, is_tensor
+from occmatch._arrays import _as_2d, _check_finite, backend_of, is_tensor
 from occmatch.validation import check_cost_matrix
 
 __all__ = [
@@ -32,21 +32,18 @@ __all__ = [
     "unit_rows",
 ]
 
-#: Floor of a row norm in the cosine cost. Rows are divided by their largest
-#: absolute entry first, so a nonzero row has norm at least 1 and only rows of
-#: zeros meet the floor.
-_TINY_NORM = 1e-12
-
 
 def _points(x: Any, name: str) -> Any:
     """Read one argument of a cost function as a 2-D floating array or tensor.
 
     Arrays and tensors of a floating dtype pass unchanged; integer and boolean
     data become float64 (torch: the default dtype); lists and other array-likes
-    are read with ``numpy.asarray``. Complex or non-numeric data raise TypeError,
-    anything but 2-D raises ValueError, naming ``name``.
+    are read with ``numpy.asarray``. Complex or non-numeric data raise TypeError;
+    anything but 2-D, and NaN or inf entries, raise ValueError, naming ``name``.
     """
-    return _as_2d(x, name)
+    x = _as_2d(x, name)
+    _check_finite(x, name)
+    return x
 
 
 def _check_widths(x: Any, y: Any) -> None:
@@ -81,12 +78,14 @@ def _unit_rows(x: Any) -> Any:
     if x.shape[0] == 0 or x.shape[1] == 0:
         return x
     x = x / _row_scale(x)
+    # A nonzero scaled row has norm at least 1; a row of zeros keeps norm 0 and is
+    # divided by 1 instead (a fixed floor such as 1e-12 would be 0 in float16).
     if is_tensor(x):
         torch = sys.modules["torch"]
         norm = torch.linalg.vector_norm(x, dim=1, keepdim=True)
-        return x / norm.clamp_min(_TINY_NORM)
+        return x / torch.where(norm > 0, norm, torch.ones_like(norm))
     norm = np.linalg.norm(x, axis=1, keepdims=True)
-    return x / np.maximum(norm, _TINY_NORM)
+    return x / np.where(norm > 0, norm, np.ones_like(norm))
 
 
 def unit_rows(x: Any) -> Any:
@@ -185,7 +184,7 @@ def cosine_cost(x: Any, y: Any) -> Any:
     TypeError
         Complex or non-numeric data, or numpy and torch mixed.
     ValueError
-        Data that is not 2-D, or different feature dimensions.
+        Data that is not 2-D or holds NaN or inf, or different feature dimensions.
 
     Examples
     --------
@@ -270,10 +269,15 @@ def euclidean_cost(x: Any, y: Any) -> Any:
         return d.astype(np.result_type(x.dtype, y.dtype), copy=False)
     torch = sys.modules["torch"]
     x, y = _promote(x, y)
+    dtype = x.dtype
+    if dtype in (torch.float16, torch.bfloat16):
+        # torch.cdist has no half-precision kernels on the CPU: float32, cast back.
+        x, y = x.float(), y.float()
     # Coordinate differences, not the |x|^2 + |y|^2 - 2 x.y expansion: the square
     # root of the expansion's rounding error (about 1e-8 of the data's scale) would
     # swamp small distances. The gradient at a zero distance is 0.
-    return torch.cdist(x / s, y / s, p=2.0, compute_mode="donot_use_mm_for_euclid_dist") * s
+    d = torch.cdist(x / s, y / s, p=2.0, compute_mode="donot_use_mm_for_euclid_dist") * s
+    return d.to(dtype)
 
 
 COSTS: dict[str, Callable[[Any, Any], Any]] = {

@@ -363,3 +363,24 @@ def test_learned_cost_without_a_linear_layer_reraises_shape_errors_as_value_erro
     cost = LearnedCosineCost(Project())
     with pytest.raises(ValueError, match=r"embedding cannot take x of shape \(2, 4\)"):
         cost(torch.zeros(2, 4), torch.zeros(2, 3))
+
+
+def test_cosine_cost_of_a_zero_row_in_float16_is_one_not_nan(backend):
+    # A fixed norm floor of 1e-12 is 0 in float16: the zero row used to give 0/0.
+    C = cosine_cost(backend(np.zeros((1, 2)), np.float16), backend(np.ones((2, 2)), np.float16))
+    np.testing.assert_array_equal(backend.numpy(C), [[1.0, 1.0]])
+
+
+def test_euclidean_cost_in_half_precision_torch():
+    x = torch.tensor([[0.0, 0.0]], dtype=torch.float16)
+    y = torch.tensor([[3.0, 4.0]], dtype=torch.float16)
+    for dtype in (torch.float16, torch.bfloat16):
+        C = euclidean_cost(x.to(dtype), y.to(dtype))
+        assert C.dtype == dtype and float(C) == 5.0
+
+
+def test_cost_functions_reject_non_finite_samples(backend):
+    x = np.array([[np.inf, 0.0]])
+    for fn in COSTS.values():
+        with pytest.raises(ValueError, match="x contains 1 non-finite"):
+            fn(backend(x), backend(np.ones((1, 2))))
