@@ -24,7 +24,7 @@ import torch
 from hypothesis import settings
 
 # No deadlines in either profile: test timings vary too much from run to run to judge.
-settings.register_profile("dev", max_examples=20, deadline=None)
+settings.register_profile("dev", max_examples=10, deadline=None)
 settings.register_profile("ci", max_examples=100, deadline=None, derandomize=True, print_blob=True)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "dev"))
 
