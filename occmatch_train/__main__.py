@@ -2,17 +2,19 @@
 
 from __future__ import annotations
 
+import importlib.util
 import sys
 
-from . import algos as _algos  # noqa: F401
-from . import evaluation as _evaluation  # noqa: F401
-from . import plots as _plots  # noqa: F401
-from . import tools as _tools  # noqa: F401
-from .algos import expert as _expert  # noqa: F401
-from .algos import sil as _sil  # noqa: F401
 from .cli import COMMANDS, build_parser, config_from_namespace
 
 __all__ = ["main"]
+
+#: Packages of the ``train`` extra that every command needs.
+_TRAIN_EXTRA = ("torch", "gymnasium", "mujoco")
+
+
+def _missing_extra() -> list[str]:
+    return [name for name in _TRAIN_EXTRA if importlib.util.find_spec(name) is None]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -21,19 +23,33 @@ def main(argv: list[str] | None = None) -> int:
     Returns
     -------
     int
-        The process exit status: 0 on success, 2 when the command rejects its input
-        (the message goes to stderr). Invalid options exit through argparse.
+        The process exit status: 0 on success, 1 when the ``train`` extra is not
+        installed, 2 when the command rejects its input (the message goes to stderr);
+        a command may return another status (``evaluate``: 3 when a solve did not
+        converge). Invalid options exit through argparse with the subcommand's usage.
     """
-    parser = build_parser()
-    ns = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    parser, subparsers = build_parser()
+    ns, extra = parser.parse_known_args(sys.argv[1:] if argv is None else argv)
+    sub = subparsers[ns.command]
+    if extra:
+        sub.error(f"unrecognized arguments: {' '.join(extra)}")
     command = COMMANDS[ns.command]
     try:
         config = config_from_namespace(command.config_cls, ns)
     except ValueError as exc:
-        parser.error(str(exc))
+        sub.error(str(exc))
+    missing = _missing_extra()
+    if missing:
+        print(
+            f"{parser.prog} {ns.command}: needs the training extra ({', '.join(missing)} "
+            "not installed): pip install 'occmatch[train]'",
+            file=sys.stderr,
+        )
+        return 1
+    run = command.load()
     try:
-        return int(command.run(config) or 0)
-    except (ValueError, FileNotFoundError) as exc:
+        return int(run(config) or 0)
+    except (ValueError, FileNotFoundError, FileExistsError, IsADirectoryError) as exc:
         print(f"{parser.prog} {ns.command}: error: {exc}", file=sys.stderr)
         return 2
 

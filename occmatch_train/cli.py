@@ -1,24 +1,28 @@
 """Command-line interface generated from config dataclasses.
 
-Every command is a config dataclass plus a function that runs it. Each dataclass field
-becomes one ``--option`` whose help string is the field's ``metadata["help"]``, so
-``--help`` documents every setting. A class attribute ``PRESETS`` (name -> field
-overrides) provides named budgets selected with ``--preset``; options given on the
-command line override the preset.
+Every command is one row of :data:`COMMANDS`: its name, its config dataclass (from the
+torch-free :mod:`occmatch_train.config`), the ``module:function`` that runs it, and a
+line of help. The runner's module is imported only when the command runs, so
+``python -m occmatch_train --help`` and ``COMMAND --help`` start without torch.
 
-New commands (``sil``, ``evaluate``, ``bc``, ``gail``, ``airl``) register themselves with
-:func:`register_command`.
+Each config field becomes one ``--option`` whose help string is the field's
+``metadata["help"]``. A class attribute ``PRESETS`` (name -> field overrides) provides
+named budgets selected with ``--preset``; options given on the command line override
+the preset.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import importlib
 import json
 import types
 import typing
 from collections.abc import Callable
 from dataclasses import dataclass
+
+from . import config as _cfg
 
 __all__ = [
     "COMMANDS",
@@ -29,40 +33,77 @@ __all__ = [
     "config_from_namespace",
     "config_to_json",
     "make_config",
-    "register_command",
 ]
 
 
 @dataclass(frozen=True)
 class Command:
-    """A registered subcommand: its name, config class, runner and one-line help."""
+    """A subcommand: its name, config class, runner (``"module:function"``) and help."""
 
     name: str
     config_cls: type
-    run: Callable
+    runner: str
     help: str
 
+    def load(self) -> Callable:
+        """Import and return the runner ``fn(config) -> int``.
 
-#: Registered subcommands, by name.
-COMMANDS: dict[str, Command] = {}
+        Returns
+        -------
+        callable
+        """
+        module, _, function = self.runner.partition(":")
+        return getattr(importlib.import_module(module), function)
 
 
-def register_command(name: str, config_cls: type, help: str):
-    """Decorator registering ``fn(config)`` as subcommand ``name``.
-
-    Returns
-    -------
-    callable
-        The decorator; it returns ``fn`` unchanged.
-    """
-    if not dataclasses.is_dataclass(config_cls):
-        raise TypeError(f"config_cls must be a dataclass, got {config_cls!r}")
-
-    def decorator(fn):
-        COMMANDS[name] = Command(name, config_cls, fn, help)
-        return fn
-
-    return decorator
+#: Every subcommand, by name, in the order ``--help`` lists them.
+COMMANDS: dict[str, Command] = {
+    c.name: c
+    for c in (
+        Command(
+            "sil",
+            _cfg.SILConfig,
+            "occmatch_train.algos.sil:main",
+            "Sinkhorn Imitation Learning from demonstrations.",
+        ),
+        Command(
+            "expert",
+            _cfg.ExpertConfig,
+            "occmatch_train.algos.train_expert:main",
+            "Train a TRPO expert on the true reward.",
+        ),
+        Command(
+            "demos",
+            _cfg.DemosConfig,
+            "occmatch_train.demos:main",
+            "Write expert demonstrations (.npz).",
+        ),
+        Command(
+            "export-expert",
+            _cfg.ExportExpertConfig,
+            "occmatch_train.expert_files:main",
+            "Export a checkpoint as an expert directory.",
+        ),
+        Command(
+            "evaluate",
+            _cfg.EvaluateConfig,
+            "occmatch_train.evaluation:main",
+            "Evaluate a run or an expert: return and Sinkhorn metric.",
+        ),
+        Command(
+            "summarize",
+            _cfg.SummarizeConfig,
+            "occmatch_train.reports:summarize_main",
+            "Markdown table of evaluated runs.",
+        ),
+        Command(
+            "plot-progress",
+            _cfg.PlotConfig,
+            "occmatch_train.reports:plot_main",
+            "Plot training curves (return, Sinkhorn distance) of runs.",
+        ),
+    )
+}
 
 
 def _field_kind(tp) -> tuple[type, bool, bool]:
@@ -93,13 +134,19 @@ def _parse_optional(scalar):
     return parse
 
 
+def _shown(default, is_tuple: bool) -> str:
+    return " ".join(map(str, default)) if is_tuple else str(default)
+
+
 def add_config_arguments(parser: argparse.ArgumentParser, config_cls: type) -> None:
     """Add one option per field of ``config_cls`` to ``parser``.
 
     Options default to :data:`argparse.SUPPRESS`, so the namespace only holds the
     options that were given; :func:`config_from_namespace` applies them over a preset.
-    A field whose metadata has ``positional=True`` may also be given as an optional
-    positional argument (``evaluate RUN_DIR``).
+    The help shows the default once: ``(default: ...)`` is appended unless the help
+    text already explains it. A string field with ``choices`` lists its valid values on
+    a wrong one. A field whose metadata has ``positional=True`` may also be given as an
+    optional positional argument (``evaluate RUN_DIR``).
     """
     hints = typing.get_type_hints(config_cls)
     defaults = config_cls()
@@ -111,54 +158,76 @@ def add_config_arguments(parser: argparse.ArgumentParser, config_cls: type) -> N
             raise TypeError(f"{config_cls.__name__}.{f.name} has no help metadata")
         scalar, optional, is_tuple = _field_kind(hints[f.name])
         flags = ["--" + f.name.replace("_", "-"), *f.metadata.get("aliases", ())]
-        default = getattr(defaults, f.name)
-        shown = " ".join(map(str, default)) if is_tuple else default
-        help_text = f"{text} (default: {shown})"
+        if "default" not in text.lower():
+            text = f"{text} (default: {_shown(getattr(defaults, f.name), is_tuple)})"
+        kw: dict = {"dest": f.name, "default": argparse.SUPPRESS, "help": text}
+        parse = _parse_optional(scalar) if optional else scalar
         if scalar is bool and not is_tuple:
-            parser.add_argument(
-                *flags,
-                dest=f.name,
-                action=argparse.BooleanOptionalAction,
-                default=argparse.SUPPRESS,
-                help=help_text,
-            )
+            kw["action"] = argparse.BooleanOptionalAction
         elif is_tuple:
-            parser.add_argument(
-                *flags,
-                dest=f.name,
-                type=scalar,
-                nargs="+",
-                default=argparse.SUPPRESS,
-                metavar=scalar.__name__.upper(),
-                help=help_text,
-            )
+            kw.update(type=scalar, nargs="+", metavar=scalar.__name__.upper())
+        elif f.metadata.get("choices"):
+            kw.update(type=parse, choices=f.metadata["choices"])
         else:
-            parser.add_argument(
-                *flags,
-                dest=f.name,
-                type=_parse_optional(scalar) if optional else scalar,
-                default=argparse.SUPPRESS,
-                metavar=scalar.__name__.upper(),
-                help=help_text,
-            )
+            kw.update(type=parse, metavar=scalar.__name__.upper())
+        parser.add_argument(*flags, **kw)
         if f.metadata.get("positional"):
             parser.add_argument(
                 f"{f.name}_positional",
                 nargs="?",
-                type=_parse_optional(scalar) if optional else scalar,
+                type=parse,
                 default=argparse.SUPPRESS,
                 metavar=f.name.upper(),
                 help=f"Same as --{f.name.replace('_', '-')}.",
             )
 
 
+def _check_type(config_cls: type, name: str, value, tp) -> object:
+    """``value`` as the field's type, or a ValueError naming the field."""
+    scalar, optional, is_tuple = _field_kind(tp)
+    if value is None:
+        if optional:
+            return None
+        raise ValueError(f"{config_cls.__name__}.{name} must not be None")
+
+    def one(v):
+        if scalar is bool:
+            ok = isinstance(v, bool)
+        elif scalar is int:
+            ok = isinstance(v, int) and not isinstance(v, bool)
+        elif scalar is float:
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool)
+        else:
+            ok = isinstance(v, str)
+        if not ok:
+            raise ValueError(
+                f"{config_cls.__name__}.{name} must be {scalar.__name__}"
+                f"{' values' if is_tuple else ''}, got {v!r} ({type(v).__name__})"
+            )
+        return float(v) if scalar is float else v
+
+    if is_tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ValueError(f"{config_cls.__name__}.{name} must be a list, got {value!r}")
+        return tuple(one(v) for v in value)
+    return one(value)
+
+
 def make_config(config_cls: type, preset: str | None = None, **overrides):
     """Build a config from its class defaults, a named preset and explicit overrides.
+
+    Every value is checked against its field's type (an int field refuses ``"3"`` and
+    ``True``; a float field accepts ints).
 
     Returns
     -------
     dataclass instance
         Validated (``validate()`` is called when the class defines it).
+
+    Raises
+    ------
+    ValueError
+        An unknown preset or field, a value of the wrong type, or an invalid value.
     """
     presets = getattr(config_cls, "PRESETS", {})
     values: dict = {}
@@ -174,10 +243,7 @@ def make_config(config_cls: type, preset: str | None = None, **overrides):
         raise ValueError(f"unknown {config_cls.__name__} fields: {sorted(unknown)}")
     values.update(overrides)
     hints = typing.get_type_hints(config_cls)
-    for name, value in values.items():
-        _, _, is_tuple = _field_kind(hints[name])
-        if is_tuple and value is not None:
-            values[name] = tuple(value)
+    values = {n: _check_type(config_cls, n, v, hints[n]) for n, v in values.items()}
     config = config_cls(**values)
     if hasattr(config, "validate"):
         config.validate()
@@ -215,7 +281,7 @@ def config_to_json(config) -> str:
 
 
 def config_from_json(config_cls: type, text: str):
-    """Inverse of :func:`config_to_json`; unknown keys raise ValueError.
+    """Inverse of :func:`config_to_json`; unknown keys and wrong types raise ValueError.
 
     Returns
     -------
@@ -230,20 +296,23 @@ def config_from_json(config_cls: type, text: str):
     return make_config(config_cls, None, **values)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The top-level parser with one subparser per registered command.
+def build_parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser]]:
+    """The top-level parser and one subparser per command of :data:`COMMANDS`.
 
     Returns
     -------
-    argparse.ArgumentParser
+    parser : argparse.ArgumentParser
+    subparsers : dict of str to argparse.ArgumentParser
+        By command name (their ``error`` shows the subcommand's usage).
     """
     parser = argparse.ArgumentParser(
         prog="python -m occmatch_train",
-        description="Train experts, write demonstrations and run imitation learners.",
+        description="Train experts, write demonstrations, run imitation learners and "
+        "evaluate them by return and by the Sinkhorn metric.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name in sorted(COMMANDS):
-        cmd = COMMANDS[name]
+    subparsers = {}
+    for name, cmd in COMMANDS.items():
         doc = (cmd.config_cls.__doc__ or "").strip()
         presets = getattr(cmd.config_cls, "PRESETS", {})
         epilog = "\n".join(
@@ -262,8 +331,9 @@ def build_parser() -> argparse.ArgumentParser:
                 "--preset",
                 choices=sorted(presets),
                 default=None,
-                help="Named budget applied before the other options (default: none, the "
-                "quick laptop settings shown below).",
+                help="Named budget applied before the other options (none: the quick "
+                "laptop settings; each preset's values are listed below).",
             )
         add_config_arguments(p, cmd.config_cls)
-    return parser
+        subparsers[name] = p
+    return parser, subparsers

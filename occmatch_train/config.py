@@ -1,0 +1,546 @@
+"""Every command's settings as a dataclass, importable without torch.
+
+Each field is declared with :func:`option`, whose help text becomes the field's
+``--option`` in the command line (:mod:`occmatch_train.cli`), so ``--help`` is the
+documentation. This module imports neither torch nor gymnasium: ``python -m
+occmatch_train COMMAND --help`` reads it and nothing else.
+
+The trainers share :class:`TRPOConfig` (the policy optimiser) and :class:`TrainConfig`
+(environment, seed, budget, run directory), so an algorithm's config lists only what
+is its own. A class attribute ``PRESETS`` (name -> field overrides) gives named budgets
+(``--preset``); ``RUN_CONTROL`` names the fields that may change when a run is resumed
+because they do not change its training state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar
+
+__all__ = [
+    "DemosConfig",
+    "EvaluateConfig",
+    "ExpertConfig",
+    "ExportExpertConfig",
+    "PlotConfig",
+    "SILConfig",
+    "SummarizeConfig",
+    "TRPOConfig",
+    "TrainConfig",
+    "option",
+]
+
+#: Where the bundled experts and demonstrations live (``data/<env_id lower-case>``).
+DATA_DIR = Path(__file__).resolve().parent / "data"
+
+
+def option(
+    help: str,
+    default: Any = dataclasses.MISSING,
+    *,
+    aliases: tuple[str, ...] = (),
+    choices: tuple[str, ...] | None = None,
+    positional: bool = False,
+) -> Any:
+    """A config field documented for the command line.
+
+    Parameters
+    ----------
+    help : str
+        One sentence; the CLI appends ``(default: ...)`` unless the text already says
+        what the default means.
+    default : object
+        The field's default.
+    aliases : tuple of str
+        Extra option strings (``("--env",)``).
+    choices : tuple of str, optional
+        The valid values of a string field; the CLI lists them on a wrong value.
+    positional : bool
+        Also accept the value as an optional positional argument (``evaluate RUN_DIR``).
+
+    Returns
+    -------
+    dataclasses.Field
+    """
+    meta = {"help": help, "aliases": aliases, "choices": choices, "positional": positional}
+    return field(default=default, metadata=meta)
+
+
+def _fail_if_invalid(kind: str, config: Any, checks: dict[str, bool]) -> None:
+    for name, ok in checks.items():
+        if not ok:
+            raise ValueError(f"invalid {kind} setting {name}={getattr(config, name)!r}")
+
+
+def _choice_checks(config: Any) -> dict[str, bool]:
+    return {
+        f.name: getattr(config, f.name) in f.metadata["choices"]
+        for f in dataclasses.fields(config)
+        if f.metadata.get("choices")
+    }
+
+
+def bundled_data_dir(env_id: str) -> Path:
+    """The directory of the bundled expert of ``env_id``.
+
+    Returns
+    -------
+    pathlib.Path
+        ``occmatch_train/data/<env_id lower-case>`` (it may not exist).
+    """
+    return DATA_DIR / env_id.lower()
+
+
+@dataclass
+class TRPOConfig:
+    """TRPO settings; defaults follow the SIL reference (imitation, max KL 0.1)."""
+
+    gamma: float = option("Discount factor for GAE and value targets.", 0.99)
+    lam: float = option("GAE lambda.", 0.97)
+    max_kl: float = option("Trust-region bound on the mean KL(old || new).", 0.1)
+    damping: float = option("Damping added to the Fisher-vector product.", 0.1)
+    cg_iters: int = option("Conjugate-gradient iterations.", 10)
+    cg_residual_tol: float = option("Stop CG when the squared residual is below.", 1e-10)
+    backtracks: int = option("Maximum line-search halvings of the step.", 10)
+    backtrack_ratio: float = option("Step shrink factor per line-search step.", 0.5)
+    normalize_advantages: bool = option("Normalise advantages per batch.", True)
+    fvp_subsample: int = option(
+        "Use every k-th sample for the Fisher-vector product (1 = all samples).", 1
+    )
+    vf_method: str = option("Value-function fit.", "lbfgs", choices=("lbfgs", "adam"))
+    vf_iters: int = option("L-BFGS iterations of the value fit.", 25)
+    vf_l2: float = option("L2 penalty on value parameters (L-BFGS fit).", 1e-3)
+    vf_lr: float = option("Adam learning rate of the value fit.", 1e-3)
+    vf_epochs: int = option("Adam epochs over the batch per value fit.", 5)
+    vf_minibatch: int = option("Adam minibatch size of the value fit.", 256)
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first invalid field."""
+        checks = {
+            "gamma": 0 <= self.gamma <= 1,
+            "lam": 0 <= self.lam <= 1,
+            "max_kl": self.max_kl > 0,
+            "damping": self.damping >= 0,
+            "cg_iters": self.cg_iters >= 1,
+            "cg_residual_tol": self.cg_residual_tol >= 0,
+            "backtracks": self.backtracks >= 1,
+            "backtrack_ratio": 0 < self.backtrack_ratio < 1,
+            "fvp_subsample": self.fvp_subsample >= 1,
+            "vf_iters": self.vf_iters >= 1,
+            "vf_l2": self.vf_l2 >= 0,
+            "vf_lr": self.vf_lr > 0,
+            "vf_epochs": self.vf_epochs >= 1,
+            "vf_minibatch": self.vf_minibatch >= 1,
+        }
+        _fail_if_invalid("TRPO", self, {**checks, **_choice_checks(self)})
+
+    def trpo(self) -> TRPOConfig:
+        """The TRPO part of this config.
+
+        Returns
+        -------
+        TRPOConfig
+        """
+        names = [f.name for f in dataclasses.fields(TRPOConfig)]
+        return TRPOConfig(**{n: getattr(self, n) for n in names})
+
+
+@dataclass
+class TrainConfig(TRPOConfig):
+    """What every TRPO-trained algorithm has: environment, seed, budget, run directory."""
+
+    env_id: str = option("Gymnasium environment id (alias --env).", "Hopper-v5", aliases=("--env",))
+    seed: int = option("Seed for initialisation, action noise, resets and pairing.", 0)
+    num_envs: int = option("Environments stepped in process per policy call.", 8)
+    iterations: int | None = option("Number of training iterations.", 20)
+    steps_per_iteration: int = option(
+        "Minimum environment steps per iteration (whole episodes are finished).", 5000
+    )
+    max_env_steps: int | None = option(
+        "Total environment-step budget: no iteration starts whose batch (estimated by the "
+        "previous batch's size) would take env_steps past it (None = no budget).",
+        None,
+    )
+    hidden_sizes: tuple[int, ...] = option(
+        "Hidden layer sizes of the policy and value MLPs.", (128, 128)
+    )
+    run_dir: str | None = option(
+        "Run directory (default: runs/<command>/<name>, with -2, -3, ... appended when "
+        "that run exists and --resume is not given).",
+        None,
+    )
+    resume: bool = option("Continue the run in run_dir from its checkpoint.", False)
+    restart: bool = option("Discard run_dir's checkpoint and logs and start the run over.", False)
+    threads: int = option("torch CPU threads (1 is fastest for stepping).", 1)
+    progress: bool = option("Show a progress bar and one line per iteration.", True)
+
+    #: The command, and the ``runs/<COMMAND>`` directory of default run directories.
+    COMMAND: ClassVar[str] = "train"
+    #: Fields that may differ when resuming (they do not change the training state).
+    RUN_CONTROL: ClassVar[tuple[str, ...]] = (
+        "iterations",
+        "max_env_steps",
+        "run_dir",
+        "resume",
+        "restart",
+        "progress",
+        "threads",
+    )
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first invalid field."""
+        super().validate()
+        _fail_if_invalid(
+            self.COMMAND,
+            self,
+            {
+                "seed": self.seed >= 0,
+                "num_envs": self.num_envs >= 1,
+                "iterations": self.iterations is None or self.iterations >= 0,
+                "steps_per_iteration": self.steps_per_iteration >= 1,
+                "max_env_steps": self.max_env_steps is None or self.max_env_steps >= 1,
+                "hidden_sizes": len(self.hidden_sizes) >= 1 and min(self.hidden_sizes) >= 1,
+                "threads": self.threads >= 1,
+                "restart": not (self.restart and self.resume),
+            },
+        )
+
+    def run_name(self) -> str:
+        """The default run directory's name.
+
+        Returns
+        -------
+        str
+            ``<env_id>-seed<seed>``; algorithms add their distinguishing settings.
+        """
+        return f"{self.env_id}-seed{self.seed}"
+
+    def n_iterations(self) -> int:
+        """The number of iterations to run.
+
+        Returns
+        -------
+        int
+            ``iterations``; None means the paper's count (350 for Humanoid, else 250).
+        """
+        if self.iterations is not None:
+            return int(self.iterations)
+        return 350 if self.env_id.lower().startswith("humanoid") else 250
+
+    def default_run_dir(self) -> Path:
+        """The run directory when ``run_dir`` is not given, before any ``-2`` suffix.
+
+        Returns
+        -------
+        pathlib.Path
+            ``runs/<COMMAND>/<run_name()>``.
+        """
+        return Path("runs") / self.COMMAND / self.run_name()
+
+
+@dataclass
+class ExpertConfig(TrainConfig):
+    """Train a TRPO expert on the environment reward (writes a run directory)."""
+
+    gamma: float = option("Discount factor for GAE and value targets.", 0.995)
+    max_kl: float = option("Trust-region bound on the mean KL(old || new).", 0.02)
+    fvp_subsample: int = option(
+        "Use every k-th sample for the Fisher-vector product (1 = all samples).", 5
+    )
+    iterations: int | None = option("Number of TRPO iterations.", 50)
+    steps_per_iteration: int = option(
+        "Minimum environment steps per iteration (whole episodes are finished).", 10000
+    )
+    obs_clip: float = option("Clip normalised observations to +-obs_clip.", 5.0)
+    snapshot_every: int = option("Keep an expert snapshot every k iterations (0 = off).", 10)
+    eval_episodes: int = option("Deterministic evaluation episodes after training (0 = skip).", 10)
+
+    COMMAND: ClassVar[str] = "expert"
+    PRESETS: ClassVar[dict[str, dict]] = {
+        "small": {"iterations": 400, "steps_per_iteration": 20000, "max_kl": 0.03},
+        "paper": {
+            "iterations": 500,
+            "steps_per_iteration": 50000,
+            "gamma": 0.995,
+            "lam": 0.97,
+            "max_kl": 0.1,
+            "fvp_subsample": 1,
+        },
+    }
+    RUN_CONTROL: ClassVar[tuple[str, ...]] = (
+        *TrainConfig.RUN_CONTROL,
+        "eval_episodes",
+        "snapshot_every",
+    )
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first invalid field."""
+        super().validate()
+        _fail_if_invalid(
+            "expert",
+            self,
+            {
+                "obs_clip": self.obs_clip > 0,
+                "snapshot_every": self.snapshot_every >= 0,
+                "eval_episodes": self.eval_episodes >= 0,
+            },
+        )
+
+
+@dataclass
+class SILConfig(TrainConfig):
+    """Sinkhorn Imitation Learning from demonstrations (writes a run directory)."""
+
+    max_kl: float = option("Trust-region bound on the mean KL(old || new).", 0.03)
+    fvp_subsample: int = option(
+        "Use every k-th sample for the Fisher-vector product (1 = all samples).", 5
+    )
+    seed: int = option("Seed for initialisation, action noise, resets, pairing and subsampling.", 0)
+    iterations: int | None = option(
+        "Number of SIL iterations (None: the paper's count, 350 for Humanoid, else 250).", 20
+    )
+    demos: str | None = option("Demonstrations file (default: the bundled demos of env_id).", None)
+    trajectories: int = option("Number of expert demonstrations used (the first N of the file).", 4)
+    subsample_every: int = option(
+        "Keep every k-th expert step, from a seeded random offset per trajectory.", 20
+    )
+    cost: str = option(
+        "Transport cost: 'learned' (adversarial critic, SIL) or 'fixed' (cosine on "
+        "[normalised state, action], the ablation).",
+        "learned",
+        choices=("learned", "fixed"),
+    )
+    critic_hidden: tuple[int, ...] = option("Hidden layer sizes of the critic MLP.", (128, 128))
+    critic_features: int = option("Critic output (feature) dimension k.", 30)
+    critic_lr: float = option("Adam learning rate of the critic.", 5e-4)
+    reg: float = option("Entropic regularisation of the Sinkhorn solves.", 0.01)
+    reward_clip: float = option(
+        "Clip rewards, after division by their running std, to +-reward_clip.", 10.0
+    )
+    plot_every: int = option("Redraw sinkhorn.png every k iterations (0 = only at the end).", 10)
+    final_eval_episodes: int = option(
+        "Deterministic test episodes scored by the paper's protocol when training ends "
+        "(evaluation.json and a summary beside the expert; 0 = skip).",
+        10,
+    )
+
+    COMMAND: ClassVar[str] = "sil"
+    PRESETS: ClassVar[dict[str, dict]] = {
+        "small": {
+            # 3M steps in 300 TRPO steps of 10,000: on Hopper-v5 this learns much
+            # faster than 150 steps of 20,000, and a critic slower than the paper's
+            # 5e-4 keeps the policy on the expert's gait once it has found it
+            # (docs/sil.md).
+            "iterations": 300,
+            "steps_per_iteration": 10000,
+            "max_env_steps": 3_000_000,
+            "max_kl": 0.03,
+            "critic_lr": 2e-4,
+            "final_eval_episodes": 50,
+        },
+        "paper": {
+            "iterations": None,
+            "steps_per_iteration": 50000,
+            "max_kl": 0.1,
+            "fvp_subsample": 1,
+            "final_eval_episodes": 50,
+        },
+    }
+    RUN_CONTROL: ClassVar[tuple[str, ...]] = (
+        *TrainConfig.RUN_CONTROL,
+        "plot_every",
+        "final_eval_episodes",
+    )
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first invalid field."""
+        super().validate()
+        _fail_if_invalid(
+            "SIL",
+            self,
+            {
+                "trajectories": self.trajectories >= 1,
+                "subsample_every": self.subsample_every >= 1,
+                "critic_hidden": len(self.critic_hidden) >= 1 and min(self.critic_hidden) >= 1,
+                "critic_features": self.critic_features >= 1,
+                "critic_lr": self.critic_lr > 0,
+                "reg": self.reg > 0,
+                "reward_clip": self.reward_clip > 0,
+                "plot_every": self.plot_every >= 0,
+                "final_eval_episodes": self.final_eval_episodes >= 0,
+                **_choice_checks(self),
+            },
+        )
+
+    def run_name(self) -> str:
+        """The default run directory's name.
+
+        Returns
+        -------
+        str
+            ``<env_id>-<cost>-traj<trajectories>-seed<seed>``.
+        """
+        return f"{self.env_id}-{self.cost}-traj{self.trajectories}-seed{self.seed}"
+
+    def demos_path(self) -> Path:
+        """The demonstrations file.
+
+        Returns
+        -------
+        pathlib.Path
+            ``demos``, or the bundled ``demos.npz`` of ``env_id``.
+        """
+        if self.demos:
+            return Path(self.demos)
+        return bundled_data_dir(self.env_id) / "demos.npz"
+
+
+@dataclass
+class DemosConfig:
+    """Roll out an expert with deterministic actions and write a demonstrations .npz."""
+
+    env_id: str = option(
+        "Gymnasium environment id (alias --env); must match the expert.",
+        "Hopper-v5",
+        aliases=("--env",),
+    )
+    expert: str | None = option(
+        "Expert file, expert directory or training checkpoint (default: the bundled "
+        "expert for env_id).",
+        None,
+    )
+    episodes: int = option("Number of demonstration episodes.", 32)
+    seed: int = option("Base seed of the episode resets.", 1)
+    num_envs: int = option("Environments stepped in process per policy call.", 8)
+    output: str | None = option("Output .npz path (default: runs/demos/<env_id>.npz).", None)
+    deterministic: bool = option("Act with the policy mean (the reference's choice).", True)
+    threads: int = option("torch CPU threads.", 1)
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first invalid field."""
+        _fail_if_invalid(
+            "demos", self, {n: getattr(self, n) >= 1 for n in ("episodes", "num_envs", "threads")}
+        )
+
+
+@dataclass
+class ExportExpertConfig:
+    """Export a checkpoint's policy and statistics with its measured deterministic return."""
+
+    checkpoint: str | None = option(
+        "Training checkpoint, snapshot or expert file to export (required).", None
+    )
+    output: str | None = option("Output directory (required).", None)
+    episodes: int = option("Deterministic evaluation episodes.", 50)
+    seed: int = option("Base seed of the evaluation resets.", 12345)
+    num_envs: int = option("Environments stepped in process per policy call.", 8)
+    threads: int = option("torch CPU threads.", 1)
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first invalid field."""
+        if not self.checkpoint:
+            raise ValueError("checkpoint is required (--checkpoint PATH)")
+        if not self.output:
+            raise ValueError("output is required (--output DIR)")
+        _fail_if_invalid(
+            "export-expert",
+            self,
+            {n: getattr(self, n) >= 1 for n in ("episodes", "num_envs", "threads")},
+        )
+
+
+@dataclass
+class EvaluateConfig:
+    """Evaluate a run (or an expert) on test episodes: return and Sinkhorn metric."""
+
+    run_dir: str | None = option(
+        "Run directory, expert directory or expert/checkpoint file (required; also "
+        "accepted as the positional RUN_DIR).",
+        None,
+        positional=True,
+    )
+    episodes: int = option("Test episodes (deterministic actions).", 50)
+    seed: int = option(
+        "Seed of the test episodes' resets, the pairing and the learner-pool subset.", 12345
+    )
+    demos: str | None = option(
+        "Demonstrations file (default: the run's, else the bundled demos).", None
+    )
+    trajectories: int | None = option(
+        "Expert trajectories compared against (default: the run's, else all).", None
+    )
+    subsample_every: int | None = option(
+        "Expert subsampling step (default: the run's, else 20).", None
+    )
+    subsample_seed: int | None = option(
+        "Seed of the expert subsampling offsets (default: the run's seed, else 0).", None
+    )
+    reg: float = option("Entropic regularisation of the metric.", 0.01)
+    pool_points: int = option(
+        "Learner samples drawn from the pooled episodes for Wasserstein and MMD.", 2000
+    )
+    bootstrap: int = option("Bootstrap resamples for the metric's interval (0 = off).", 1000)
+    num_envs: int = option("Environments stepped in process per policy call.", 8)
+    output: str | None = option(
+        "JSON file to write (default: evaluation.json in the run directory, or next to "
+        "the file evaluated).",
+        None,
+    )
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first invalid field."""
+        if not self.run_dir:
+            raise ValueError(
+                "run_dir is required: give a run directory (e.g. runs/sil/"
+                "Hopper-v5-learned-traj4-seed0) or occmatch_train/data/hopper-v5"
+            )
+        _fail_if_invalid(
+            "evaluate",
+            self,
+            {
+                "episodes": self.episodes >= 1,
+                "seed": self.seed >= 0,
+                "trajectories": self.trajectories is None or self.trajectories >= 1,
+                "subsample_every": self.subsample_every is None or self.subsample_every >= 1,
+                "subsample_seed": self.subsample_seed is None or self.subsample_seed >= 0,
+                "reg": self.reg > 0,
+                "pool_points": self.pool_points >= 2,
+                "bootstrap": self.bootstrap >= 0,
+                "num_envs": self.num_envs >= 1,
+            },
+        )
+
+
+@dataclass
+class SummarizeConfig:
+    """Print a Markdown table of evaluated runs (return, metric, budget, overhead)."""
+
+    runs: tuple[str, ...] = option(
+        "Evaluated run directories (required), e.g. docs/results/sil-hopper/*-seed*.", ()
+    )
+
+    def validate(self) -> None:
+        """Raise ValueError when no run is given."""
+        if not self.runs:
+            raise ValueError("runs is required: --runs DIR [DIR ...]")
+
+
+@dataclass
+class PlotConfig:
+    """Plot training curves of runs: return (expert line) and, for SIL, Sinkhorn distance."""
+
+    runs: tuple[str, ...] = option(
+        "Run directories holding progress.csv (required), e.g. "
+        "docs/results/sil-hopper/learned-traj4-seed0.",
+        (),
+    )
+    output: str = option("PNG file to write.", "runs/training-curves.png")
+    labels: tuple[str, ...] = option("Legend labels, one per run (default: directory names).", ())
+    title: str | None = option("Figure title (default: the environments plotted).", None)
+
+    def validate(self) -> None:
+        """Raise ValueError when no run is given."""
+        if not self.runs:
+            raise ValueError("runs is required: --runs DIR [DIR ...]")
