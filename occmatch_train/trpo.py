@@ -21,16 +21,17 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 from torch import nn
 
+from .config import TRPOConfig
 from .policies import GaussianPolicy, ValueFunction, gaussian_kl, gaussian_log_prob
 from .rollout import EpisodeBatch
 
 __all__ = [
+    "TRPOAgent",
     "TRPOConfig",
     "compute_advantages",
     "conjugate_gradient",
@@ -45,57 +46,6 @@ __all__ = [
     "set_flat_params",
     "trpo_update",
 ]
-
-
-def _help(text: str, **kw):
-    return field(metadata={"help": text}, **kw)
-
-
-@dataclass
-class TRPOConfig:
-    """TRPO settings; defaults follow the SIL reference (imitation, max KL 0.1)."""
-
-    gamma: float = _help("Discount factor for GAE and value targets.", default=0.99)
-    lam: float = _help("GAE lambda.", default=0.97)
-    max_kl: float = _help("Trust-region bound on the mean KL(old || new).", default=0.1)
-    damping: float = _help("Damping added to the Fisher-vector product.", default=0.1)
-    cg_iters: int = _help("Conjugate-gradient iterations.", default=10)
-    cg_residual_tol: float = _help("Stop CG when the squared residual is below.", default=1e-10)
-    backtracks: int = _help("Maximum line-search halvings of the step.", default=10)
-    backtrack_ratio: float = _help("Step shrink factor per line-search step.", default=0.5)
-    normalize_advantages: bool = _help("Normalise advantages per batch.", default=True)
-    fvp_subsample: int = _help(
-        "Use every k-th sample for the Fisher-vector product (1 = all samples).", default=1
-    )
-    vf_method: str = _help("Value-function fit: 'lbfgs' (reference) or 'adam'.", default="lbfgs")
-    vf_iters: int = _help("L-BFGS iterations of the value fit.", default=25)
-    vf_l2: float = _help("L2 penalty on value parameters (L-BFGS fit).", default=1e-3)
-    vf_lr: float = _help("Adam learning rate of the value fit.", default=1e-3)
-    vf_epochs: int = _help("Adam epochs over the batch per value fit.", default=5)
-    vf_minibatch: int = _help("Adam minibatch size of the value fit.", default=256)
-
-    def validate(self) -> None:
-        """Raise ValueError naming the first invalid field."""
-        checks = {
-            "gamma": 0 <= self.gamma <= 1,
-            "lam": 0 <= self.lam <= 1,
-            "max_kl": self.max_kl > 0,
-            "damping": self.damping >= 0,
-            "cg_iters": self.cg_iters >= 1,
-            "cg_residual_tol": self.cg_residual_tol >= 0,
-            "backtracks": self.backtracks >= 1,
-            "backtrack_ratio": 0 < self.backtrack_ratio < 1,
-            "fvp_subsample": self.fvp_subsample >= 1,
-            "vf_method": self.vf_method in ("lbfgs", "adam"),
-            "vf_iters": self.vf_iters >= 1,
-            "vf_l2": self.vf_l2 >= 0,
-            "vf_lr": self.vf_lr > 0,
-            "vf_epochs": self.vf_epochs >= 1,
-            "vf_minibatch": self.vf_minibatch >= 1,
-        }
-        for name, ok in checks.items():
-            if not ok:
-                raise ValueError(f"invalid TRPO setting {name}={getattr(self, name)!r}")
 
 
 def gae(
@@ -549,3 +499,94 @@ def trpo_update(
         "adv_mean": adv_mean,
         "adv_std": adv_std,
     }
+
+
+class TRPOAgent:
+    """The policy, value function and their optimiser state, trained by TRPO.
+
+    Every TRPO-trained algorithm (the expert trainer, SIL, GAIL, AIRL) holds one: it is
+    built from the run's config (networks initialised from torch's global generator,
+    which the caller seeds), steps on any per-sample rewards and checkpoints its state.
+
+    Parameters
+    ----------
+    obs_dim, act_dim : int
+    config : TrainConfig
+        ``hidden_sizes``, ``seed`` (the action-noise and minibatch generator) and the
+        TRPO fields.
+
+    Attributes
+    ----------
+    policy : GaussianPolicy
+    value_fn : ValueFunction
+    value_optimizer : torch.optim.Adam or None
+    generator : torch.Generator
+        Action noise during collection and the value fit's minibatches.
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, config) -> None:
+        self.policy = GaussianPolicy(obs_dim, act_dim, config.hidden_sizes)
+        self.value_fn = ValueFunction(obs_dim, config.hidden_sizes)
+        self.value_optimizer = make_value_optimizer(self.value_fn, config)
+        self.generator = torch.Generator().manual_seed(config.seed)
+        self.trpo_config = config.trpo()
+
+    def update(self, batch: EpisodeBatch, rewards) -> dict:
+        """One :func:`trpo_update` of the policy and value function on ``rewards``.
+
+        Returns
+        -------
+        dict
+            As :func:`trpo_update`.
+        """
+        return trpo_update(
+            self.policy,
+            self.value_fn,
+            batch,
+            rewards,
+            self.trpo_config,
+            self.value_optimizer,
+            self.generator,
+        )
+
+    def state_dict(self) -> dict:
+        """Checkpoint entries ``policy``, ``value``, ``value_optimizer``, ``torch_rng``.
+
+        Returns
+        -------
+        dict
+        """
+        opt = self.value_optimizer
+        return {
+            "policy": self.policy.state_dict(),
+            "value": self.value_fn.state_dict(),
+            "value_optimizer": None if opt is None else opt.state_dict(),
+            "torch_rng": self.generator.get_state(),
+        }
+
+    def load_state_dict(self, state: dict, path=None) -> None:
+        """Restore the entries written by :meth:`state_dict` from a checkpoint payload.
+
+        Parameters
+        ----------
+        state : dict
+            The checkpoint payload.
+        path : path-like, optional
+            The checkpoint file, named in error messages.
+
+        Raises
+        ------
+        ValueError
+            If an entry is missing or does not fit the networks (nothing is half-loaded
+            into a network whose state does not fit).
+        """
+        from .checkpoint import load_state_dict_checked, require_keys, restore_rng
+
+        path = path or "checkpoint"
+        require_keys(state, ("policy", "value", "value_optimizer", "torch_rng"), path)
+        load_state_dict_checked(self.policy, state["policy"], "policy", path)
+        load_state_dict_checked(self.value_fn, state["value"], "value", path)
+        if self.value_optimizer is not None:
+            opt = self.value_optimizer
+            load_state_dict_checked(opt, state["value_optimizer"], "value_optimizer", path)
+        restore_rng(self.generator, state["torch_rng"], path)

@@ -1,0 +1,652 @@
+"""One run directory: create or resume it, lock it, log, checkpoint and export.
+
+Every training loop goes through a :class:`Run`:
+
+.. code-block:: python
+
+    run = Run.open(cfg, CHECKPOINT_FORMAT, columns=reward.columns)
+    run.restore(agent, reward)                   # no-op for a new run
+    for it in run.iterations():                  # the iteration budget and the step budget
+        with it.phase("collect"):
+            batch = collect_episodes(...)
+        ...
+        run.log(it, batch, stats)                # one row: progress.csv and progress.jsonl
+        run.checkpoint(it, agent, reward)        # atomic checkpoint.pt
+    run.close(export_policy=True)                # policy.pt, lock released
+
+What the directory guarantees:
+
+- **one writer**: an exclusive lock (``.lock``, :func:`fcntl.flock`) is held for the
+  run's lifetime; a second run into the same directory fails at once with an error
+  naming the holder. The operating system releases the lock when the process ends, so
+  a run killed with ``kill -9`` can be resumed at once;
+- **atomic state**: ``checkpoint.pt`` and ``config.json`` are replaced atomically; the
+  row of an iteration is appended to both logs *before* its checkpoint is written;
+- **resume is exact**: ``--resume`` restores the checkpoint and truncates both logs to
+  its iteration, taking the rows from whichever log is intact (JSONL first, as it holds
+  the exact values; CSV otherwise) and refusing logs that contradict the checkpoint;
+  stale temporaries of interrupted writes are removed;
+- **no silent mix-up**: an existing run is never overwritten without ``--restart``, a
+  resumed config must match the checkpoint's (except the run-control fields), and
+  ``--resume`` with logs but no checkpoint is an error.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import functools
+import io
+import json
+import math
+import os
+import shutil
+import socket
+import sys
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+
+from .checkpoint import (
+    atomic_write_bytes,
+    load_checkpoint,
+    load_state_dict_checked,
+    parse_config,
+    remove_stale_temporaries,
+    require_keys,
+    require_number,
+    save_checkpoint,
+)
+from .cli import config_from_json, config_to_json
+from .expert_files import EXPERT_FORMAT
+from .rollout import EpisodeBatch
+
+try:  # POSIX
+    import fcntl
+except ImportError:  # pragma: no cover - Windows
+    fcntl = None
+
+__all__ = ["CORE_COLUMNS", "Iteration", "Run", "RunLockedError", "read_rows"]
+
+#: Columns every run logs, in order; a reward model's columns follow ``length_mean``.
+CORE_COLUMNS = (
+    "iteration",
+    "env_steps",
+    "episodes",
+    "return_mean",
+    "return_std",
+    "return_min",
+    "return_max",
+    "length_mean",
+    "kl",
+    "step_fraction",
+    "entropy",
+    "value_loss",
+    "explained_variance",
+    "time_collect_s",
+    "time_reward_s",
+    "time_update_s",
+    "time_iteration_s",
+    "wall_s",
+)
+
+#: Files a run writes; ``--restart`` removes exactly these.
+RUN_FILES = (
+    "checkpoint.pt",
+    "progress.csv",
+    "progress.jsonl",
+    "config.json",
+    "policy.pt",
+    "expert_set.npz",
+    "evaluation.json",
+    "eval.json",
+    "sinkhorn.png",
+)
+
+
+class RunLockedError(RuntimeError):
+    """Another process holds the run directory's lock."""
+
+
+def columns_of(reward_columns: tuple[str, ...]) -> tuple[str, ...]:
+    """The progress columns of a run whose reward model logs ``reward_columns``.
+
+    Returns
+    -------
+    tuple of str
+    """
+    k = CORE_COLUMNS.index("length_mean") + 1
+    return (*CORE_COLUMNS[:k], *reward_columns, *CORE_COLUMNS[k:])
+
+
+def _fmt(v) -> str:
+    if isinstance(v, (bool, np.bool_)):
+        return str(int(v))
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    return f"{float(v):.6g}"
+
+
+def _parse_jsonl(path: Path) -> tuple[list[dict], str | None]:
+    """Rows of a JSONL log and a problem description (None when intact)."""
+    if not path.is_file():
+        return [], f"{path.name} is missing"
+    lines = path.read_text().splitlines()
+    rows = []
+    for k, line in enumerate(lines):
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            if k == len(lines) - 1:  # a write cut short by a kill
+                break
+            return rows, f"{path.name} line {k + 1} is corrupt"
+        if not isinstance(row, dict):
+            return rows, f"{path.name} line {k + 1} is not an object"
+        rows.append(row)
+    return rows, None
+
+
+def _parse_csv(path: Path) -> tuple[list[dict], str | None]:
+    if not path.is_file():
+        return [], f"{path.name} is missing"
+    text = path.read_text()
+    reader = csv.DictReader(io.StringIO(text))
+    rows = []
+    lines = text.splitlines()
+    for k, raw in enumerate(reader):
+        try:
+            row = {key: float(value) for key, value in raw.items()}
+        except (TypeError, ValueError):
+            if k == len(lines) - 2:  # the last line, cut short
+                break
+            return rows, f"{path.name} row {k + 1} is corrupt"
+        rows.append(row)
+    return rows, None
+
+
+def _as_row(row: dict, columns: tuple[str, ...]) -> dict:
+    out = {c: row[c] for c in columns}
+    for c in ("iteration", "env_steps", "episodes"):
+        out[c] = int(out[c])
+    return out
+
+
+def read_rows(run_dir: str | os.PathLike) -> list[dict]:
+    """The progress rows of a run directory, JSONL if intact, else CSV.
+
+    Parameters
+    ----------
+    run_dir : path-like
+        A directory holding ``progress.jsonl`` and/or ``progress.csv``.
+
+    Returns
+    -------
+    list of dict
+        One dict per finished iteration (column name to number), in order.
+
+    Raises
+    ------
+    FileNotFoundError
+        If the directory holds neither log.
+    ValueError
+        If no log is readable.
+    """
+    run_dir = Path(run_dir)
+    if not (run_dir / "progress.jsonl").is_file() and not (run_dir / "progress.csv").is_file():
+        raise FileNotFoundError(f"{str(run_dir)!r} holds no progress.csv or progress.jsonl")
+    problems = []
+    for parse, name in ((_parse_jsonl, "progress.jsonl"), (_parse_csv, "progress.csv")):
+        rows, problem = parse(run_dir / name)
+        if problem is None:
+            return rows
+        problems.append(problem)
+    raise ValueError(f"{str(run_dir)!r}: no readable log ({'; '.join(problems)})")
+
+
+@dataclasses.dataclass
+class Iteration:
+    """One iteration of a loop: its index and the wall time of its phases.
+
+    Attributes
+    ----------
+    index : int
+    times : dict of str to float
+        Seconds per phase (``collect``, ``reward``, ``update``), filled by :meth:`phase`.
+    """
+
+    index: int
+    times: dict = dataclasses.field(default_factory=dict)
+
+    @contextmanager
+    def phase(self, name: str):
+        """Time the block as phase ``name`` (logged as ``time_<name>_s``)."""
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.times[name] = self.times.get(name, 0.0) + time.perf_counter() - t0
+
+    def __index__(self) -> int:
+        return self.index
+
+
+class Run:
+    """A locked run directory with its config, logs and checkpoint (see the module doc).
+
+    Use :meth:`open`; the attributes are read-only for the loop.
+
+    Attributes
+    ----------
+    dir : pathlib.Path
+    config : dataclass instance
+    rows : list of dict
+        The progress rows so far (restored ones included).
+    start : int
+        The first iteration this process runs.
+    env_steps : int
+    wall_s : float
+        Training time so far, summed over iterations.
+    finished : bool
+        The resumed run had already reached its iteration or step budget.
+    """
+
+    def __init__(self, run_dir: Path, config, fmt: str, columns: tuple[str, ...]):
+        self.dir = run_dir
+        self.config = config
+        self.format = fmt
+        self.columns = columns
+        self.rows: list[dict] = []
+        self.start = 0
+        self.env_steps = 0
+        self.wall_s = 0.0
+        self.finished = False
+        self._state: dict | None = None
+        self._path: Path | None = None
+        self._lock = None
+        self._bar = None
+        self.label = f"{config.COMMAND} {config.env_id}"
+
+    # ------------------------------------------------------------------ opening
+
+    @classmethod
+    def open(cls, config, fmt: str, *, columns: tuple[str, ...] = ()) -> Run:
+        """Create, restart or resume the run directory of ``config``.
+
+        Parameters
+        ----------
+        config : TrainConfig
+            Its ``run_dir``, ``resume`` and ``restart`` fields decide what happens.
+        fmt : str
+            The checkpoint format string; a resumed checkpoint must carry it.
+        columns : tuple of str
+            The reward model's progress columns (see :func:`columns_of`).
+
+        Returns
+        -------
+        Run
+
+        Raises
+        ------
+        ValueError
+            ``run_dir`` is a file; the run exists and neither ``resume`` nor ``restart``
+            was given; ``resume`` finds logs but no checkpoint; the checkpoint is of
+            another format or config; the logs contradict the checkpoint.
+        RunLockedError
+            Another process is running in the directory.
+        """
+        config.validate()
+        explicit = bool(config.run_dir)
+        run_dir = Path(config.run_dir) if explicit else config.default_run_dir()
+        if not explicit and not config.resume and not config.restart:
+            run_dir = _free_name(run_dir)
+        if run_dir.exists() and not run_dir.is_dir():
+            raise ValueError(f"run_dir {str(run_dir)!r} exists and is not a directory")
+        run = cls(run_dir, config, fmt, columns_of(columns))
+        run_dir.mkdir(parents=True, exist_ok=True)
+        run._acquire_lock()
+        try:
+            run._prepare()
+        except BaseException:
+            run._release_lock()
+            raise
+        return run
+
+    def _acquire_lock(self) -> None:
+        if fcntl is None:  # pragma: no cover
+            return
+        f = open(self.dir / ".lock", "a+")  # held for the run's lifetime
+        try:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            f.seek(0)
+            holder = f.read().strip() or "another process"
+            f.close()
+            raise RunLockedError(
+                f"run_dir {str(self.dir)!r} is in use by {holder}; wait for it to finish "
+                "or choose another run_dir"
+            ) from None
+        f.seek(0)
+        f.truncate()
+        f.write(f"pid {os.getpid()} on {socket.gethostname()} since {time.ctime()}\n")
+        f.flush()
+        self._lock = f
+
+    def _release_lock(self) -> None:
+        if self._lock is not None:
+            self._lock.close()
+            self._lock = None
+
+    def _prepare(self) -> None:
+        cfg = self.config
+        remove_stale_temporaries(self.dir)
+        ckpt = self.dir / "checkpoint.pt"
+        has_logs = _has_rows(self.dir)
+        if cfg.restart:
+            for name in RUN_FILES:
+                (self.dir / name).unlink(missing_ok=True)
+            shutil.rmtree(self.dir / "snapshots", ignore_errors=True)
+        elif not cfg.resume and (ckpt.exists() or has_logs):
+            raise ValueError(
+                f"run_dir {str(self.dir)!r} already holds a run; pass --resume to continue "
+                "it, --restart to start it over, or choose another run_dir"
+            )
+        elif cfg.resume and not ckpt.exists() and has_logs:
+            raise ValueError(
+                f"run_dir {str(self.dir)!r} has progress logs but no checkpoint.pt to resume "
+                "from; pass --restart to start the run over"
+            )
+        elif cfg.resume and ckpt.exists():
+            self._load(ckpt)
+        if not self.rows:
+            header = ",".join(self.columns) + "\n"
+            atomic_write_bytes(self.dir / "progress.csv", header.encode())
+            atomic_write_bytes(self.dir / "progress.jsonl", b"")
+        atomic_write_bytes(self.dir / "config.json", (config_to_json(cfg) + "\n").encode())
+        self.finished = self.start > 0 and self._budget_reached()
+        if self.finished:
+            self._say(
+                f"{self.dir} is finished ({self.start} iterations, {self.env_steps:,} "
+                "environment steps); pass a larger --iterations (or --max-env-steps) "
+                "with --resume to extend it"
+            )
+
+    def _load(self, path: Path) -> None:
+        cfg = self.config
+        state = load_checkpoint(path)
+        if state.get("format") != self.format:
+            raise ValueError(
+                f"{str(path)!r} is a {state.get('format')!r} checkpoint, not {self.format!r}"
+            )
+        require_keys(state, ("config", "iteration", "env_steps", "wall_s"), path)
+        saved = parse_config(state, path, functools.partial(config_from_json, type(cfg)))
+        diffs = [
+            f"{f.name}: checkpoint {getattr(saved, f.name)!r} vs given {getattr(cfg, f.name)!r}"
+            for f in dataclasses.fields(cfg)
+            if f.name not in cfg.RUN_CONTROL and getattr(saved, f.name) != getattr(cfg, f.name)
+        ]
+        if diffs:
+            raise ValueError("resume config differs from the checkpoint's: " + "; ".join(diffs))
+        self._state, self._path = state, path
+        self.start = require_number(state, "iteration", path, minimum=0) + 1
+        self.env_steps = require_number(state, "env_steps", path, minimum=0)
+        self.wall_s = float(require_number(state, "wall_s", path, float, minimum=0))
+        self.rows = self._intact_rows(self.start)
+        self._rewrite_logs()
+
+    def _intact_rows(self, n: int) -> list[dict]:
+        """The first ``n`` rows from the first log that holds them all, consistently."""
+        problems = []
+        for parse, name in ((_parse_jsonl, "progress.jsonl"), (_parse_csv, "progress.csv")):
+            rows, problem = parse(self.dir / name)
+            if problem is None:
+                rows = [r for r in rows if r.get("iteration", math.inf) < n]
+                ok = [int(r["iteration"]) for r in rows] == list(range(n)) and all(
+                    set(self.columns) <= set(r) for r in rows
+                )
+                if ok and (n == 0 or int(rows[-1]["env_steps"]) == self.env_steps):
+                    return [_as_row(r, self.columns) for r in rows]
+                problem = f"{name} does not hold iterations 0..{n - 1} ending at the checkpoint"
+            problems.append(problem)
+        raise ValueError(
+            f"run_dir {str(self.dir)!r}: the logs do not match checkpoint.pt (iteration "
+            f"{n - 1}): {'; '.join(problems)}; pass --restart to start the run over"
+        )
+
+    def _rewrite_logs(self) -> None:
+        csv_text = ",".join(self.columns) + "\n"
+        csv_text += "".join(",".join(_fmt(r[k]) for k in self.columns) + "\n" for r in self.rows)
+        atomic_write_bytes(self.dir / "progress.csv", csv_text.encode())
+        jsonl = "".join(json.dumps(r) + "\n" for r in self.rows)
+        atomic_write_bytes(self.dir / "progress.jsonl", jsonl.encode())
+
+    def restore(self, *components, normalizer=None) -> int:
+        """Load the resumed checkpoint's state into ``components`` (no-op for a new run).
+
+        Parameters
+        ----------
+        *components : objects with ``load_state_dict(payload)``
+            Each reads its own keys of the checkpoint payload (an agent, a reward model).
+        normalizer : RunningNormalizer, optional
+            Restored from the payload's ``normalizer`` entry.
+
+        Returns
+        -------
+        int
+            The first iteration to run.
+        """
+        if self._state is not None:
+            for c in components:
+                c.load_state_dict(self._state, self._path)
+            if normalizer is not None:
+                require_keys(self._state, ("normalizer",), self._path)
+                state = self._state["normalizer"]
+                load_state_dict_checked(normalizer, state, "normalizer", self._path)
+            self._state = None
+        return self.start
+
+    # ------------------------------------------------------------------ the loop
+
+    def _budget_reached(self) -> bool:
+        cfg = self.config
+        if self.start >= cfg.n_iterations():
+            return True
+        if cfg.max_env_steps is None:
+            return False
+        last = 0
+        if self.rows:
+            prev = self.rows[-2]["env_steps"] if len(self.rows) > 1 else 0
+            last = self.rows[-1]["env_steps"] - prev
+        return self.env_steps + max(last, cfg.steps_per_iteration) > cfg.max_env_steps
+
+    def iterations(self) -> Iterator[Iteration]:
+        """The iterations still to run, within the iteration and step budgets.
+
+        An iteration is not started when its batch (estimated by the previous batch's
+        size, at least ``steps_per_iteration``) would take ``env_steps`` past
+        ``max_env_steps``.
+
+        Yields
+        ------
+        Iteration
+        """
+        cfg = self.config
+        n = cfg.n_iterations()
+        if cfg.progress and not self.finished:
+            from tqdm import tqdm
+
+            self._say(f"run directory: {self.dir}")
+            self._bar = tqdm(total=n, initial=min(self.start, n), desc=self.label)
+        it = self.start
+        while it < n:
+            self.start = it
+            if self._budget_reached():
+                break
+            yield Iteration(it)
+            it += 1
+        self.start = it
+
+    def log(self, it: Iteration, batch: EpisodeBatch, stats: dict) -> dict:
+        """Append the row of a finished iteration to both logs.
+
+        Parameters
+        ----------
+        it : Iteration
+        batch : EpisodeBatch
+            The iteration's learner batch.
+        stats : dict
+            The reward model's and the agent's statistics (every column of the run that
+            the batch and the timers do not give).
+
+        Returns
+        -------
+        dict
+            The row.
+        """
+        total = sum(it.times.values())
+        self.env_steps += batch.n_steps
+        self.wall_s += total
+        values = {
+            "iteration": it.index,
+            "env_steps": self.env_steps,
+            "episodes": len(batch),
+            "return_mean": float(batch.returns.mean()),
+            "return_std": float(batch.returns.std()),
+            "return_min": float(batch.returns.min()),
+            "return_max": float(batch.returns.max()),
+            "length_mean": float(batch.lengths.mean()),
+            **{f"time_{k}_s": v for k, v in it.times.items()},
+            "time_iteration_s": total,
+            "wall_s": self.wall_s,
+            **stats,
+        }
+        missing = [c for c in self.columns if c not in values]
+        if missing:
+            raise ValueError(f"iteration {it.index} lacks the columns {missing}")
+        row = {c: values[c] for c in self.columns}
+        self.rows.append(row)
+        with (self.dir / "progress.csv").open("a") as f:
+            f.write(",".join(_fmt(row[k]) for k in self.columns) + "\n")
+        with (self.dir / "progress.jsonl").open("a") as f:
+            f.write(json.dumps(row) + "\n")
+        if self._bar is not None:
+            self._bar.write(self._line(row))
+            self._bar.update(1)
+        return row
+
+    def _line(self, row: dict) -> str:
+        extra = [c for c in self.columns if c not in CORE_COLUMNS and not c.startswith("time_")]
+        parts = [
+            f"it {row['iteration']:4d}",
+            f"steps {row['env_steps']:8d}",
+            f"return {row['return_mean']:8.1f}",
+            f"len {row['length_mean']:6.1f}",
+            *(f"{c} {row[c]:.4f}" for c in extra),
+            f"kl {row['kl']:.4f}",
+            f"entropy {row['entropy']:.3f}",
+            f"reward_s {row['time_reward_s']:.2f}/{row['time_iteration_s']:.2f}",
+        ]
+        return " ".join(parts)
+
+    def checkpoint(self, it: Iteration, *components, normalizer=None) -> Path:
+        """Write ``checkpoint.pt`` atomically after iteration ``it``.
+
+        The payload holds the format, the config JSON, ``iteration``, ``env_steps``,
+        ``wall_s``, ``env_id``, ``hidden_sizes``, every component's ``state_dict()``
+        entries and, if given, ``normalizer``.
+
+        Returns
+        -------
+        pathlib.Path
+        """
+        cfg = self.config
+        payload = {
+            "format": self.format,
+            "env_id": cfg.env_id,
+            "hidden_sizes": list(cfg.hidden_sizes),
+            "config": config_to_json(cfg),
+            "iteration": it.index,
+            "env_steps": self.env_steps,
+            "wall_s": self.wall_s,
+        }
+        for c in components:
+            payload.update(c.state_dict())
+        if normalizer is not None:
+            payload["normalizer"] = normalizer.state_dict()
+        return save_checkpoint(self.dir / "checkpoint.pt", payload)
+
+    def export_policy(self, path, policy_state: dict, normalizer_state: dict, iteration: int):
+        """Write a policy in the expert-file format (:mod:`occmatch_train.expert_files`).
+
+        Returns
+        -------
+        pathlib.Path
+        """
+        cfg = self.config
+        return save_checkpoint(
+            path,
+            {
+                "format": EXPERT_FORMAT,
+                "env_id": cfg.env_id,
+                "hidden_sizes": list(cfg.hidden_sizes),
+                "iteration": int(iteration),
+                "policy": policy_state,
+                "normalizer": normalizer_state,
+            },
+        )
+
+    def close(self, *, export_policy: bool = False) -> dict:
+        """Close the progress bar, export ``policy.pt`` from the last checkpoint if asked, unlock.
+
+        Returns
+        -------
+        dict
+            ``run_dir``, ``iteration`` (last finished), ``env_steps``, ``wall_s``,
+            ``final_return_mean`` (training return of the last iteration or None).
+        """
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+        ckpt = self.dir / "checkpoint.pt"
+        if export_policy and ckpt.exists():
+            final = load_checkpoint(ckpt)
+            self.export_policy(
+                self.dir / "policy.pt", final["policy"], final["normalizer"], final["iteration"]
+            )
+        self._release_lock()
+        last = self.rows[-1] if self.rows else None
+        return {
+            "run_dir": str(self.dir),
+            "iteration": int(last["iteration"]) if last else -1,
+            "env_steps": self.env_steps,
+            "wall_s": self.wall_s,
+            "final_return_mean": None if last is None else last["return_mean"],
+        }
+
+    def _say(self, text: str) -> None:
+        if self.config.progress:
+            print(text, file=sys.stderr if self._bar is None else sys.stdout, flush=True)
+
+
+def _has_rows(run_dir: Path) -> bool:
+    """Whether either log holds a row (a header alone is an empty log)."""
+    jsonl, csv_path = run_dir / "progress.jsonl", run_dir / "progress.csv"
+    if jsonl.is_file() and jsonl.stat().st_size > 0:
+        return True
+    return csv_path.is_file() and len(csv_path.read_bytes().splitlines()) > 1
+
+
+def _free_name(path: Path) -> Path:
+    """``path``, or ``path-2``, ``path-3``, ... : the first that holds no run."""
+
+    def taken(p: Path) -> bool:
+        return p.is_dir() and ((p / "checkpoint.pt").exists() or _has_rows(p))
+
+    if not taken(path):
+        return path
+    k = 2
+    while taken(path.with_name(f"{path.name}-{k}")):
+        k += 1
+    return path.with_name(f"{path.name}-{k}")
