@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from occmatch_train.envs import RunningNormalizer, make_env_group
-from occmatch_train.experts import bundled_expert_dir, load_expert
+from occmatch_train.expert_files import bundled_expert_dir, load_expert
 from occmatch_train.policies import GaussianPolicy, ValueFunction
 from occmatch_train.rollout import collect_episodes, episode_seed
 from occmatch_train.trpo import TRPOConfig, make_value_optimizer, trpo_update

@@ -12,39 +12,39 @@ reports, next to the return:
   MMD (:func:`occmatch.mmd`) between the pooled expert points and a seeded random subset
   of the pooled learner samples.
 
-The target is a SIL run directory (its ``policy.pt``, else its ``checkpoint.pt``; the
-expert trajectories are the ones the run trained on, same demonstrations, count,
-subsampling and seed), an expert directory such as the bundled
+The target is a run directory (its ``policy.pt``, else its ``checkpoint.pt``; the
+expert trajectories are the ones the run trained on: its ``expert_set.npz``, or for
+runs without one the same demonstrations, count, subsampling and seed as its
+``config.json``), an expert directory such as the bundled
 ``occmatch_train/data/hopper-v5`` (the sanity check: the expert against its own
 demonstrations), or an expert / checkpoint file.
+
+Every Sinkhorn solve behind the metric is checked: ``converged`` and
+``max_marginal_error`` are part of the result, and the ``evaluate`` command exits
+with status 3 (after writing ``evaluation.json``) when a solve did not converge.
 """
 
 from __future__ import annotations
 
 import json
+import sys
 import time
-from dataclasses import dataclass, field
+import warnings
 from pathlib import Path
 
 import numpy as np
 
 import occmatch
 
-from .checkpoint import atomic_write_bytes
-from .cli import config_from_json, register_command
+from .checkpoint import atomic_write_bytes, load_checkpoint
+from .config import EvaluateConfig, bundled_data_dir
 from .demos import load_demonstrations
 from .envs import make_env_group
-from .experts import bundled_expert_dir, evaluate_policy, load_expert
+from .expert_files import evaluate_policy, load_expert
+from .occupancy import learner_samples, load_expert_set, make_expert_set
 from .rollout import episode_seed
 
-__all__ = [
-    "EVALUATION_FIELDS",
-    "EvaluateConfig",
-    "SummarizeConfig",
-    "evaluate_run",
-    "markdown_table",
-    "summarize_runs",
-]
+__all__ = ["EVALUATION_FIELDS", "evaluate_run", "main"]
 
 #: Keys of the evaluation dict (and of ``evaluation.json``).
 EVALUATION_FIELDS = (
@@ -68,6 +68,8 @@ EVALUATION_FIELDS = (
     "expert",
     "reg",
     "seed",
+    "converged",
+    "max_marginal_error",
     "iteration",
     "env_steps",
     "train_wall_s",
@@ -75,81 +77,55 @@ EVALUATION_FIELDS = (
 )
 
 
-def _help(text: str, **kw):
-    return field(metadata={"help": text}, **kw)
+def _run_config(path: Path) -> dict | None:
+    """The ``config.json`` of a run directory (or of a file's directory) as a dict.
 
+    Returns
+    -------
+    dict or None
+        None where there is no ``config.json`` (an expert directory or file).
 
-@dataclass
-class EvaluateConfig:
-    """Evaluate a SIL run (or an expert) on test episodes: return and Sinkhorn metric."""
-
-    run_dir: str = field(
-        default="runs/sil/Hopper-v5-learned-traj4-seed0",
-        metadata={
-            "help": "SIL run directory, expert directory or expert/checkpoint file "
-            "(also accepted as the positional RUN_DIR).",
-            "positional": True,
-        },
-    )
-    episodes: int = _help("Test episodes (deterministic actions).", default=50)
-    seed: int = _help(
-        "Seed of the test episodes' resets, the pairing and the learner-pool subset.",
-        default=12345,
-    )
-    demos: str | None = _help(
-        "Demonstrations file (default: the run's, else the bundled demos).", default=None
-    )
-    trajectories: int | None = _help(
-        "Expert trajectories compared against (default: the run's, else all).", default=None
-    )
-    subsample_every: int | None = _help(
-        "Expert subsampling step (default: the run's, else 20).", default=None
-    )
-    subsample_seed: int | None = _help(
-        "Seed of the expert subsampling offsets (default: the run's seed, else 0).",
-        default=None,
-    )
-    reg: float = _help("Entropic regularisation of the metric.", default=0.01)
-    pool_points: int = _help(
-        "Learner samples drawn from the pooled episodes for Wasserstein and MMD.", default=2000
-    )
-    bootstrap: int = _help("Bootstrap resamples for the metric's interval (0 = off).", default=1000)
-    num_envs: int = _help("Environments stepped in process per policy call.", default=8)
-    output: str | None = _help(
-        "JSON file to write (default: evaluation.json in the run directory, or next to "
-        "the file evaluated).",
-        default=None,
-    )
-
-    def validate(self) -> None:
-        """Raise ValueError naming the first invalid field."""
-        checks = {
-            "episodes": self.episodes >= 1,
-            "seed": self.seed >= 0,
-            "trajectories": self.trajectories is None or self.trajectories >= 1,
-            "subsample_every": self.subsample_every is None or self.subsample_every >= 1,
-            "subsample_seed": self.subsample_seed is None or self.subsample_seed >= 0,
-            "reg": self.reg > 0,
-            "pool_points": self.pool_points >= 2,
-            "bootstrap": self.bootstrap >= 0,
-            "num_envs": self.num_envs >= 1,
-        }
-        for name, ok in checks.items():
-            if not ok:
-                raise ValueError(f"invalid evaluate setting {name}={getattr(self, name)!r}")
-
-
-def _run_config(path: Path):
-    """The SILConfig of a run directory, or None."""
-    from .algos.sil import SILConfig
-
+    Raises
+    ------
+    ValueError
+        If ``config.json`` exists but is not a readable JSON object: scoring the run
+        with default settings instead would compare it against the wrong expert set.
+    """
     cfg_path = path / "config.json" if path.is_dir() else path.parent / "config.json"
     if not cfg_path.is_file():
         return None
     try:
-        return config_from_json(SILConfig, cfg_path.read_text())
-    except (ValueError, TypeError):
-        return None
+        cfg = json.loads(cfg_path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{str(cfg_path)!r} is unreadable ({exc}); fix or remove it") from exc
+    if not isinstance(cfg, dict):
+        raise ValueError(f"{str(cfg_path)!r} does not hold a config object; fix or remove it")
+    return cfg
+
+
+def _config_field(cfg: dict, name: str, kind: type, path: Path):
+    if name not in cfg or not isinstance(cfg[name], kind) or isinstance(cfg[name], bool):
+        raise ValueError(f"{str(path)!r}: config.json lacks a valid {name!r}")
+    return cfg[name]
+
+
+def _expert_points(base, run_cfg, data, demos_path, explicit, trajectories, every, seed):
+    """The expert trajectories to score against, and their description.
+
+    Explicit options win; otherwise a run's recorded ``expert_set.npz``, else the set
+    its ``config.json`` describes; for an expert, all the demonstrations.
+    """
+    recorded = None if explicit or run_cfg is None else load_expert_set(base)
+    if recorded is not None:
+        return recorded.trajectories, recorded.spec
+    cfg_path = base / "config.json"
+    if run_cfg is not None:
+        trajectories = trajectories or _config_field(run_cfg, "trajectories", int, cfg_path)
+        every = every or _config_field(run_cfg, "subsample_every", int, cfg_path)
+        seed = _config_field(run_cfg, "seed", int, cfg_path) if seed is None else seed
+    n, every, seed = trajectories or data.n_episodes, every or 20, 0 if seed is None else seed
+    made = make_expert_set(data, demos_path, n, every=every, seed=seed)
+    return made.trajectories, made.spec
 
 
 def _policy_file(path: Path) -> Path:
@@ -222,9 +198,6 @@ def evaluate_run(
     FileNotFoundError
         If ``path`` holds no policy.
     """
-    from .algos.sil import expert_trajectories, learner_samples
-    from .checkpoint import load_checkpoint
-
     cfg = EvaluateConfig(
         run_dir=str(path),
         episodes=episodes,
@@ -255,17 +228,17 @@ def evaluate_run(
         ck = load_checkpoint(base / "checkpoint.pt")
         meta.update({k: ck[k] for k in ("iteration", "env_steps", "wall_s") if k in ck})
 
-    if demos is None:
-        demos = run_cfg.demos_path() if run_cfg else bundled_expert_dir(expert.env_id) / "demos.npz"
+    explicit = demos is not None or trajectories or subsample_every or subsample_seed is not None
+    if demos is None and run_cfg is not None and run_cfg.get("demos"):
+        demos = run_cfg["demos"]
+    demos = Path(demos) if demos is not None else bundled_data_dir(expert.env_id) / "demos.npz"
     envs = make_env_group(expert.env_id, num_envs)
     data = load_demonstrations(
         demos, env_id=expert.env_id, obs_dim=envs.obs_dim, act_dim=envs.act_dim
     )
-    n_traj = trajectories or (run_cfg.trajectories if run_cfg else data.n_episodes)
-    every = subsample_every or (run_cfg.subsample_every if run_cfg else 20)
-    if subsample_seed is None:
-        subsample_seed = run_cfg.seed if run_cfg else 0
-    experts = expert_trajectories(data, n_traj, every=every, seed=subsample_seed)
+    experts, spec = _expert_points(
+        base, run_cfg, data, demos, explicit, trajectories, subsample_every, subsample_seed
+    )
 
     batch = evaluate_policy(
         envs, expert.policy, expert.normalizer, episodes, episode_seed(seed, 10**6)
@@ -274,9 +247,14 @@ def evaluate_run(
     cost_norm = data.normalizer()
     learner = learner_samples(batch, cost_norm)
     episodes_xs = [learner[s] for s in batch.slices]
-    ev = occmatch.evaluate(
-        experts, episodes_xs, cost="cosine", reg=reg, seed=seed, pooled=False, bootstrap=bootstrap
-    )
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", occmatch.ConvergenceWarning)
+        ev = occmatch.evaluate(
+            experts, episodes_xs, cost="cosine", reg=reg, seed=seed, pooled=False,
+            bootstrap=bootstrap,
+        )  # fmt: skip
+    unconverged = [w for w in caught if issubclass(w.category, occmatch.ConvergenceWarning)]
+    converged = bool(getattr(ev, "converged", True)) and not unconverged
     rng = np.random.default_rng([seed, 7])
     pool = learner[rng.choice(len(learner), size=min(pool_points, len(learner)), replace=False)]
     expert_pool = np.concatenate(experts)
@@ -302,15 +280,11 @@ def evaluate_run(
         "wasserstein_pooled": float(w),
         "mmd_pooled": float(m),
         "pool_points": len(pool),
-        "expert": {
-            "demos": Path(demos).name,
-            "trajectories": int(n_traj),
-            "subsample_every": int(every),
-            "subsample_seed": int(subsample_seed),
-            "points": len(expert_pool),
-        },
+        "expert": spec,
         "reg": float(reg),
         "seed": int(seed),
+        "converged": converged,
+        "max_marginal_error": getattr(ev, "max_marginal_error", None),
         "iteration": meta.get("iteration"),
         "env_steps": meta.get("env_steps"),
         "train_wall_s": meta.get("wall_s"),
@@ -322,9 +296,15 @@ def evaluate_run(
     return result
 
 
-@register_command("evaluate", EvaluateConfig, "Evaluate a run or an expert: return and metric.")
-def _run(cfg: EvaluateConfig) -> int:
-    cfg.validate()
+def main(cfg: EvaluateConfig) -> int:
+    """The ``evaluate`` command: evaluate, print the headline numbers as JSON.
+
+    Returns
+    -------
+    int
+        0, or 3 when a Sinkhorn solve behind the metric did not converge (the result
+        is written all the same, with ``converged: false``).
+    """
     result = evaluate_run(
         cfg.run_dir,
         episodes=cfg.episodes,
@@ -347,105 +327,16 @@ def _run(cfg: EvaluateConfig) -> int:
         "sinkhorn_all_trajectories",
         "wasserstein_pooled",
         "mmd_pooled",
+        "converged",
         "output",
     )
     print(json.dumps({k: result[k] for k in keys}, indent=2))
-    return 0
-
-
-def summarize_runs(run_dirs) -> list[dict]:
-    """One summary row per evaluated run: test metrics, budget and Sinkhorn overhead.
-
-    Parameters
-    ----------
-    run_dirs : sequence of path-like
-        SIL run directories holding ``evaluation.json`` and ``progress.jsonl``.
-
-    Returns
-    -------
-    list of dict
-        Per run: ``run`` (directory name), ``cost``, ``seed``, ``trajectories``,
-        ``return_mean``, ``return_std``, ``sinkhorn_mean``, ``sinkhorn_std``,
-        ``sinkhorn_all_trajectories``, ``wasserstein_pooled``, ``mmd_pooled``,
-        ``iterations``, ``env_steps``, ``wall_s`` (training time as logged),
-        ``overhead`` (total ``time_sinkhorn_s`` over total ``time_iteration_s``) and
-        ``overhead_last`` (the same over the last 10 iterations).
-
-    Raises
-    ------
-    FileNotFoundError
-        If a directory lacks ``evaluation.json`` or ``progress.jsonl``.
-    """
-    rows = []
-    for d in map(Path, run_dirs):
-        for name in ("evaluation.json", "progress.jsonl", "config.json"):
-            if not (d / name).is_file():
-                raise FileNotFoundError(f"{str(d / name)!r} does not exist")
-        ev = json.loads((d / "evaluation.json").read_text())
-        cfg = json.loads((d / "config.json").read_text())
-        prog = [json.loads(line) for line in (d / "progress.jsonl").read_text().splitlines()]
-        if not prog:
-            raise ValueError(f"{str(d / 'progress.jsonl')!r} has no rows")
-        sink = np.array([r["time_sinkhorn_s"] for r in prog])
-        total = np.array([r["time_iteration_s"] for r in prog])
-        rows.append(
-            {
-                "run": d.name,
-                "cost": cfg["cost"],
-                "seed": cfg["seed"],
-                "trajectories": cfg["trajectories"],
-                "return_mean": ev["return_mean"],
-                "return_std": ev["return_std"],
-                "sinkhorn_mean": ev["sinkhorn_mean"],
-                "sinkhorn_std": ev["sinkhorn_std"],
-                "sinkhorn_all_trajectories": ev["sinkhorn_all_trajectories"],
-                "wasserstein_pooled": ev["wasserstein_pooled"],
-                "mmd_pooled": ev["mmd_pooled"],
-                "iterations": len(prog),
-                "env_steps": prog[-1]["env_steps"],
-                "wall_s": prog[-1]["wall_s"],
-                "overhead": float(sink.sum() / total.sum()),
-                "overhead_last": float(sink[-10:].sum() / total[-10:].sum()),
-            }
+    if not result["converged"]:
+        print(
+            f"WARNING: a Sinkhorn solve of the metric did not converge (worst marginal error "
+            f"{result['max_marginal_error']}); the values in {result['output']} are "
+            "approximate: raise the solver's max_iter or reg.",
+            file=sys.stderr,
         )
-    return rows
-
-
-def markdown_table(rows: list[dict]) -> str:
-    """A markdown table of :func:`summarize_runs` rows.
-
-    Returns
-    -------
-    str
-        Header, separator and one line per row.
-    """
-    head = (
-        "| run | cost | seed | return | Sinkhorn metric | all-traj. | Wasserstein | MMD "
-        "| iterations | env steps | train wall | Sinkhorn share (all / last 10) |\n"
-        "|---|---|---|---|---|---|---|---|---|---|---|---|\n"
-    )
-    lines = [
-        f"| {r['run']} | {r['cost']} | {r['seed']} | {r['return_mean']:.1f} +- "
-        f"{r['return_std']:.1f} | {r['sinkhorn_mean']:.4f} +- {r['sinkhorn_std']:.4f} | "
-        f"{r['sinkhorn_all_trajectories']:.4f} | {r['wasserstein_pooled']:.4f} | "
-        f"{r['mmd_pooled']:.4f} | {r['iterations']} | {r['env_steps']:,} | "
-        f"{r['wall_s'] / 60:.1f} min | {100 * r['overhead']:.1f}% / "
-        f"{100 * r['overhead_last']:.1f}% |\n"
-        for r in rows
-    ]
-    return head + "".join(lines)
-
-
-@dataclass
-class SummarizeConfig:
-    """Print a markdown table of evaluated SIL runs (return, metric, budget, overhead)."""
-
-    runs: tuple[str, ...] = _help(
-        "Evaluated SIL run directories.", default=("runs/sil/Hopper-v5-learned-traj4-seed0",)
-    )
-
-
-@register_command("summarize", SummarizeConfig, "Markdown table of evaluated SIL runs.")
-def _summarize(cfg: SummarizeConfig) -> int:
-    print(markdown_table(summarize_runs(cfg.runs)), end="")
+        return 3
     return 0

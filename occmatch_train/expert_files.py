@@ -1,4 +1,7 @@
-"""Expert policies: loading, evaluation, export and the bundled experts.
+"""Expert files: loading, evaluation, export (``export-expert``) and the bundled experts.
+
+Training an expert is :mod:`occmatch_train.algos.train_expert`; this module reads and
+writes the files it produces.
 
 An *expert file* is a ``torch.save`` dict (loaded with ``weights_only=True``) holding
 ``format`` (``"occmatch_train.expert/1"``), ``env_id``, ``hidden_sizes``,
@@ -25,6 +28,7 @@ from .checkpoint import (
     require_keys,
     save_checkpoint,
 )
+from .config import DATA_DIR
 from .envs import EnvGroup, RunningNormalizer, make_env_group
 from .policies import GaussianPolicy
 from .rollout import EpisodeBatch, collect_episodes
@@ -36,12 +40,13 @@ __all__ = [
     "evaluate_policy",
     "export_expert",
     "load_expert",
+    "main",
     "normalizer_from_checkpoint",
     "policy_from_checkpoint",
 ]
 
 EXPERT_FORMAT = "occmatch_train.expert/1"
-_DATA = Path(__file__).resolve().parent / "data"
+_DATA = DATA_DIR
 
 
 @dataclass
@@ -279,3 +284,36 @@ def normalizer_from_checkpoint(
     load_state_dict_checked(normalizer, payload[key], key, path)
     normalizer.freeze()
     return normalizer
+
+
+def main(cfg) -> int:
+    """The ``export-expert`` command: export a checkpoint with its measured return.
+
+    Parameters
+    ----------
+    cfg : ExportExpertConfig
+
+    Returns
+    -------
+    int
+        0.
+    """
+    import hashlib
+
+    cfg.validate()
+    torch.set_num_threads(cfg.threads)
+    info = load_expert(cfg.checkpoint).info
+    provenance = {k: v for k, v in info.items() if k in ("iteration", "env_steps", "wall_s")}
+    if "config" in info:
+        provenance["config"] = json.loads(info["config"])
+    provenance["source_sha256"] = hashlib.sha256(Path(cfg.checkpoint).read_bytes()).hexdigest()
+    record = export_expert(
+        cfg.checkpoint,
+        cfg.output,
+        episodes=cfg.episodes,
+        seed=cfg.seed,
+        num_envs=cfg.num_envs,
+        provenance=provenance,
+    )
+    print(json.dumps(record["evaluation"], indent=2))
+    return 0

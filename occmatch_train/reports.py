@@ -1,0 +1,417 @@
+"""Reports on run directories: training-curve figures, summary tables, the run summary.
+
+Everything here reads the one progress schema of :mod:`occmatch_train.run`
+(``progress.jsonl`` if intact, else ``progress.csv``) and the ``evaluation.json`` of
+:mod:`occmatch_train.evaluation`:
+
+- :func:`plot_runs` (``plot-progress``): return against environment steps for any runs,
+  with the expert's return as a reference line, and the fixed-cost Sinkhorn distance
+  for runs that log it;
+- :func:`plot_sinkhorn`: one SIL run's distances (learned and fixed cost) and return;
+- :func:`summarize_runs` / :func:`markdown_table` (``summarize``): one row per
+  evaluated run, flagging an ``evaluation.json`` older than the run's last iteration;
+- :func:`print_sil_summary`: the few lines that end a SIL run, beside the expert.
+
+Figures always have a title and labelled axes; a log scale is used only where the
+plotted values span more than a decade.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .config import bundled_data_dir
+from .run import read_rows
+
+__all__ = [
+    "expert_reference",
+    "markdown_table",
+    "paths_and_labels",
+    "plot_runs",
+    "plot_sinkhorn",
+    "pyplot",
+    "save_figure",
+    "sil_summary",
+    "summarize_runs",
+]
+
+
+def pyplot():
+    """``matplotlib.pyplot`` on the headless Agg backend (imported on first use)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def save_figure(fig, output) -> Path:
+    """Write ``fig`` to the PNG ``output`` (parents created), close it, return the path.
+
+    Returns
+    -------
+    pathlib.Path
+    """
+    output = Path(output)
+    if output.suffix.lower() != ".png":
+        raise ValueError(f"output must be a .png file, got {str(output)!r}")
+    output.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(output)
+    pyplot().close(fig)
+    return output
+
+
+def paths_and_labels(paths, labels, name, default_label) -> tuple[list[Path], list[str]]:
+    """``paths`` as Paths and one legend label each (``default_label(path)`` if none).
+
+    Returns
+    -------
+    paths : list of pathlib.Path
+    labels : list of str
+
+    Raises
+    ------
+    ValueError
+        Naming ``name`` when ``paths`` is empty or the counts differ.
+    """
+    paths = [Path(p) for p in paths]
+    if not paths:
+        raise ValueError(f"{name} must name at least one path")
+    labels = list(labels) if labels else [default_label(p) for p in paths]
+    if len(labels) != len(paths):
+        raise ValueError(f"labels has {len(labels)} entries for {len(paths)} {name}")
+    return paths, labels
+
+
+def expert_reference(env_id: str) -> dict | None:
+    """The bundled expert's measured return and metric floor for ``env_id``.
+
+    Returns
+    -------
+    dict or None
+        ``return_mean`` (deterministic return over its evaluation episodes) and, where
+        recorded, ``floor`` (the bundled ``metric-floor.json``: the expert's own
+        evaluation against its first demonstrations); None without a bundled expert.
+    """
+    d = bundled_data_dir(env_id)
+    if not (d / "expert.json").is_file():
+        return None
+    ref = {"return_mean": json.loads((d / "expert.json").read_text())["evaluation"]["return_mean"]}
+    if (d / "metric-floor.json").is_file():
+        ref["floor"] = json.loads((d / "metric-floor.json").read_text())
+    return ref
+
+
+def _config(run_dir: Path) -> dict:
+    path = run_dir / "config.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"{str(path)!r} does not exist")
+    try:
+        cfg = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{str(path)!r} is not valid JSON: {exc}") from exc
+    if not isinstance(cfg, dict):
+        raise ValueError(f"{str(path)!r} does not hold a config object")
+    return cfg
+
+
+def _log_scale_if_wide(ax, values) -> None:
+    v = np.asarray([x for x in values if np.isfinite(x) and x > 0])
+    if v.size and v.max() > 10 * v.min():
+        ax.set_yscale("log")
+
+
+def plot_sinkhorn(rows: list[dict], output, title: str) -> Path:
+    """Plot one SIL run: Sinkhorn distances (learned and fixed cost) and return.
+
+    Parameters
+    ----------
+    rows : list of dict
+        Progress rows with ``env_steps``, ``sinkhorn_learned``, ``sinkhorn_fixed`` and
+        ``return_mean``.
+    output : path-like
+        PNG file to write.
+    title : str
+
+    Returns
+    -------
+    pathlib.Path
+        The written PNG path.
+    """
+    plt = pyplot()
+    if not rows:
+        raise ValueError("rows must hold at least one progress row")
+    steps = np.array([r["env_steps"] for r in rows], dtype=float) / 1e6
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(9.6, 3.6), dpi=110)
+    shown = []
+    for key, label in (("sinkhorn_fixed", "fixed cosine cost"), ("sinkhorn_learned", "learned")):
+        y = np.array([r[key] for r in rows], dtype=float)
+        if np.isfinite(y).any():
+            ax.plot(steps, y, label=label)
+            shown.extend(y)
+    _log_scale_if_wide(ax, shown)
+    ax.set_title("Sinkhorn distance (training pairs)")
+    ax.set_ylabel("Sinkhorn distance")
+    ax.legend(loc="upper right")
+    ax2.plot(steps, [r["return_mean"] for r in rows], color="tab:green", label="learner")
+    env_id = title.split()[-1]
+    ref = expert_reference(env_id)
+    if ref is not None:
+        ax2.axhline(ref["return_mean"], color="k", ls="--", lw=1, label="expert")
+    ax2.set_title("Return (training episodes)")
+    ax2.set_ylabel("environment return")
+    ax2.legend(loc="lower right")
+    for a in (ax, ax2):
+        a.set_xlabel("environment steps (millions)")
+        a.grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    return save_figure(fig, output)
+
+
+def plot_runs(run_dirs, output, labels=None, title: str | None = None) -> Path:
+    """Overlay the training curves of runs (any trainer), with the expert's return.
+
+    The left panel is the mean training return against environment steps, with a
+    dashed line at the bundled expert's deterministic return for each environment
+    shown; when any run logs ``sinkhorn_fixed`` (SIL), a right panel shows that
+    distance.
+
+    Parameters
+    ----------
+    run_dirs : sequence of path-like
+        Run directories holding ``progress.jsonl`` or ``progress.csv`` and
+        ``config.json``.
+    output : path-like
+        PNG file to write.
+    labels : sequence of str, optional
+        Legend labels (default: directory names).
+    title : str, optional
+        Default: the environments plotted.
+
+    Returns
+    -------
+    pathlib.Path
+        The written PNG path.
+    """
+    plt = pyplot()
+    run_dirs, labels = paths_and_labels(run_dirs, labels, "run_dirs", lambda d: d.name)
+    runs = [(d, label, read_rows(d), _config(d)) for d, label in zip(run_dirs, labels, strict=True)]
+    for d, _, rows, _ in runs:
+        if not rows:
+            raise ValueError(f"{str(d)!r} has no progress rows yet")
+    sinkhorn = any("sinkhorn_fixed" in rows[0] for _, _, rows, _ in runs)
+    fig, axes = plt.subplots(1, 2 if sinkhorn else 1, figsize=(10.4 if sinkhorn else 6.4, 3.8))
+    ax = axes[0] if sinkhorn else axes
+    envs = sorted({cfg.get("env_id", "?") for *_, cfg in runs})
+    shown = []
+    for _, label, rows, _ in runs:
+        steps = np.array([r["env_steps"] for r in rows], dtype=float) / 1e6
+        ax.plot(steps, [r["return_mean"] for r in rows], label=label)
+        if sinkhorn and "sinkhorn_fixed" in rows[0]:
+            y = [r["sinkhorn_fixed"] for r in rows]
+            axes[1].plot(steps, y, label=label)
+            shown.extend(y)
+    for env_id in envs:
+        ref = expert_reference(env_id)
+        if ref is not None:
+            ax.axhline(ref["return_mean"], color="k", ls="--", lw=1, label=f"expert ({env_id})")
+    ax.set_title("Return (training episodes)")
+    ax.set_ylabel("environment return")
+    ax.legend(loc="lower right", fontsize=8)
+    if sinkhorn:
+        axes[1].set_title("Sinkhorn distance, fixed cosine cost")
+        axes[1].set_ylabel("Sinkhorn distance (training pairs)")
+        _log_scale_if_wide(axes[1], shown)
+    for a in np.atleast_1d(axes):
+        a.set_xlabel("environment steps (millions)")
+        a.grid(alpha=0.3)
+    fig.suptitle(title or ", ".join(envs))
+    fig.tight_layout()
+    return save_figure(fig, output)
+
+
+def summarize_runs(run_dirs) -> list[dict]:
+    """One summary row per evaluated run: test metrics, budget and reward-step share.
+
+    Parameters
+    ----------
+    run_dirs : sequence of path-like
+        Run directories holding ``evaluation.json``, ``config.json`` and a progress log.
+
+    Returns
+    -------
+    list of dict
+        Per run: ``run`` (directory name), ``command``, ``cost`` (SIL; else ``-``),
+        ``seed``, ``trajectories`` (SIL; else None), ``return_mean``, ``return_std``,
+        ``sinkhorn_mean``, ``sinkhorn_std``, ``sinkhorn_all_trajectories``,
+        ``wasserstein_pooled``, ``mmd_pooled``, ``iterations``, ``env_steps``,
+        ``wall_s`` (training time as logged), ``overhead`` (the reward step's share of
+        the iteration time, excluding the monitoring solve), ``overhead_last`` (the same
+        over the last 10 iterations) and ``stale`` (True when ``evaluation.json`` is of
+        an earlier iteration than the last logged one).
+
+    Raises
+    ------
+    FileNotFoundError
+        If a directory lacks a needed file.
+    """
+    out = []
+    for d in map(Path, run_dirs):
+        ev_path = d / "evaluation.json"
+        if not ev_path.is_file():
+            raise FileNotFoundError(
+                f"{str(ev_path)!r} does not exist: run python -m occmatch_train evaluate {d}"
+            )
+        ev, cfg, rows = json.loads(ev_path.read_text()), _config(d), read_rows(d)
+        if not rows:
+            raise ValueError(f"{str(d)!r} has no progress rows")
+        reward = np.array([r["time_reward_s"] - r.get("time_monitor_s", 0.0) for r in rows])
+        total = np.array([r["time_iteration_s"] for r in rows])
+        out.append(
+            {
+                "run": d.name,
+                "command": "sil" if "cost" in cfg else "expert",
+                "cost": cfg.get("cost", "-"),
+                "seed": cfg.get("seed"),
+                "trajectories": cfg.get("trajectories"),
+                **{
+                    k: ev[k]
+                    for k in (
+                        "return_mean",
+                        "return_std",
+                        "sinkhorn_mean",
+                        "sinkhorn_std",
+                        "sinkhorn_all_trajectories",
+                        "wasserstein_pooled",
+                        "mmd_pooled",
+                    )
+                },
+                "iterations": len(rows),
+                "env_steps": int(rows[-1]["env_steps"]),
+                "wall_s": rows[-1]["wall_s"],
+                "overhead": float(reward.sum() / total.sum()),
+                "overhead_last": float(reward[-10:].sum() / total[-10:].sum()),
+                "stale": ev.get("iteration") is not None
+                and int(ev["iteration"]) < int(rows[-1]["iteration"]),
+            }
+        )
+    return out
+
+
+def markdown_table(rows: list[dict]) -> str:
+    """A Markdown table of :func:`summarize_runs` rows.
+
+    Returns
+    -------
+    str
+        Header, separator, one line per row, and a note under the table for every run
+        whose evaluation is stale.
+    """
+    head = (
+        "| run | cost | seed | return | Sinkhorn metric | all-traj. | Wasserstein | MMD "
+        "| iterations | env steps | train wall | reward-step share (all / last 10) |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+    )
+    lines = [
+        f"| {r['run']}{' (stale)' if r['stale'] else ''} | {r['cost']} | {r['seed']} | "
+        f"{r['return_mean']:.1f} +- {r['return_std']:.1f} | {r['sinkhorn_mean']:.4f} +- "
+        f"{r['sinkhorn_std']:.4f} | {r['sinkhorn_all_trajectories']:.4f} | "
+        f"{r['wasserstein_pooled']:.4f} | {r['mmd_pooled']:.4f} | {r['iterations']} | "
+        f"{r['env_steps']:,} | {r['wall_s'] / 60:.1f} min | {100 * r['overhead']:.1f}% / "
+        f"{100 * r['overhead_last']:.1f}% |\n"
+        for r in rows
+    ]
+    notes = [
+        f"\n(stale) {r['run']}: evaluation.json is older than the run's last iteration; "
+        "re-run evaluate.\n"
+        for r in rows
+        if r["stale"]
+    ]
+    return head + "".join(lines) + "".join(notes)
+
+
+def sil_summary(cfg, evaluation: dict) -> tuple[dict, str]:
+    """Where a finished SIL run stands beside the expert, as numbers and as text.
+
+    Parameters
+    ----------
+    cfg : SILConfig
+    evaluation : dict
+        :func:`~occmatch_train.evaluation.evaluate_run`'s result.
+
+    Returns
+    -------
+    summary : dict
+        ``return_mean``, ``return_pct_of_expert`` (None without a bundled expert),
+        ``sinkhorn_mean``, ``expert_floor`` (the expert's own metric against the same
+        number of its demonstrations, None where not recorded), ``episodes``,
+        ``output``.
+    text : str
+        Those numbers, what the per-iteration columns mean, and the next command.
+    """
+    ref = expert_reference(cfg.env_id) or {}
+    floor = ref.get("floor")
+    same_set = floor is not None and floor["expert"]["trajectories"] == cfg.trajectories
+    summary = {
+        "return_mean": evaluation["return_mean"],
+        "return_pct_of_expert": (
+            100 * evaluation["return_mean"] / ref["return_mean"] if ref else None
+        ),
+        "sinkhorn_mean": evaluation["sinkhorn_mean"],
+        "expert_floor": floor["sinkhorn_mean"] if same_set else None,
+        "episodes": evaluation["episodes"],
+        "output": evaluation["output"],
+    }
+    lines = [f"Evaluated on {summary['episodes']} deterministic test episodes:"]
+    ret = f"  return          {summary['return_mean']:8.1f}"
+    if ref:
+        ret += (
+            f"  = {summary['return_pct_of_expert']:.0f}% of the expert's {ref['return_mean']:.0f}"
+        )
+    lines.append(ret)
+    metric = f"  Sinkhorn metric {summary['sinkhorn_mean']:8.4f}"
+    if same_set:
+        metric += (
+            f"  (the expert against its own demos: {floor['sinkhorn_mean']:.4f}; lower is closer)"
+        )
+    lines.append(metric)
+    lines += [
+        "Per-iteration columns: sinkhorn_learned is <P, C> under the critic's cost, which "
+        "the critic raises each step (it is adversarial), so it tends to rise; "
+        "sinkhorn_fixed is the same pairing under the fixed cosine cost, the paper's "
+        "metric, which falls as the learner imitates; reward_s is the reward step "
+        "(Sinkhorn solves and critic) over the whole iteration in seconds.",
+        f"Details: {summary['output']}. The budget that reaches the expert on Hopper-v5: "
+        "python -m occmatch_train sil --preset small (3M steps, about 10 minutes on one core; "
+        "it reached the expert on 2 of 4 seeds, see docs/sil.md).",
+    ]
+    return summary, "\n".join(lines)
+
+
+def summarize_main(cfg) -> int:
+    """The ``summarize`` command.
+
+    Returns
+    -------
+    int
+        0.
+    """
+    print(markdown_table(summarize_runs(cfg.runs)), end="")
+    return 0
+
+
+def plot_main(cfg) -> int:
+    """The ``plot-progress`` command.
+
+    Returns
+    -------
+    int
+        0.
+    """
+    print(plot_runs(cfg.runs, cfg.output, cfg.labels or None, cfg.title))
+    return 0
