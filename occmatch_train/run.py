@@ -626,8 +626,8 @@ class Run:
         }
 
     def _say(self, text: str) -> None:
-        if self.config.progress:
-            print(text, file=sys.stderr if self._bar is None else sys.stdout, flush=True)
+        """A message for the user on stderr (shown with and without --progress)."""
+        print(text, file=sys.stderr, flush=True)
 
 
 def _has_rows(run_dir: Path) -> bool:

@@ -6,7 +6,7 @@ import torch
 
 from occmatch_train.demos import load_demonstrations
 from occmatch_train.envs import make_env_group
-from occmatch_train.experts import bundled_expert_dir, evaluate_policy, load_expert
+from occmatch_train.expert_files import bundled_expert_dir, evaluate_policy, load_expert
 
 
 def test_bundled_hopper_files_are_consistent():

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import torch
 
-from occmatch_train.algos.expert import ExpertConfig, train_expert
+from occmatch_train.algos.train_expert import train_expert
 from occmatch_train.checkpoint import (
     atomic_write_bytes,
     load_checkpoint,
@@ -27,8 +27,9 @@ from occmatch_train.checkpoint import (
     save_checkpoint,
 )
 from occmatch_train.cli import make_config
+from occmatch_train.config import ExpertConfig
 from occmatch_train.envs import RunningNormalizer
-from occmatch_train.experts import load_expert
+from occmatch_train.expert_files import load_expert
 from occmatch_train.policies import GaussianPolicy
 
 
@@ -132,7 +133,7 @@ def test_resume_refuses_a_different_config(tmp_path):
     train_expert(_cfg(tmp_path, 1))
     with pytest.raises(ValueError, match="max_kl"):
         train_expert(_cfg(tmp_path, 2, resume=True, max_kl=0.5))
-    with pytest.raises(ValueError, match="already holds a checkpoint"):
+    with pytest.raises(ValueError, match="already holds a run"):
         train_expert(_cfg(tmp_path, 2))
 
 
@@ -356,12 +357,6 @@ def test_config_json_field_of_the_wrong_type(tmp_path):
 
     good = make_config(ExpertConfig, env_id="Hopper-v5")
     values = json.loads(config_to_json(good))
-    try:
-        config_from_json(ExpertConfig, json.dumps({**values, "seed": "1"}))
-    except ValueError:
-        pass
-    else:
-        pytest.xfail("make_config does not check the types of config fields")
     path = tmp_path / "checkpoint.pt"
     parse = functools.partial(config_from_json, ExpertConfig)
     assert parse_config({"config": config_to_json(good)}, path, parse) == good

@@ -1,11 +1,12 @@
 import dataclasses
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
 from occmatch_train.__main__ import main
-from occmatch_train.algos.expert import ExpertConfig
 from occmatch_train.cli import (
     COMMANDS,
     build_parser,
@@ -13,8 +14,9 @@ from occmatch_train.cli import (
     config_to_json,
     make_config,
 )
+from occmatch_train.config import ExpertConfig, SILConfig
 from occmatch_train.demos import load_demonstrations
-from occmatch_train.experts import load_expert
+from occmatch_train.expert_files import load_expert
 
 
 @pytest.mark.parametrize("command", sorted(COMMANDS))
@@ -28,17 +30,84 @@ def test_help_lists_every_config_field(command, capsys):
         assert "--" + f.name.replace("_", "-") in text, f.name
         first_words = " ".join(f.metadata["help"].split()[:3])
         assert first_words in " ".join(text.split()), f.name
+    # each default is shown once
+    for line in " ".join(text.split()).split("--"):
+        assert line.lower().count("default") <= 1, line
 
 
-def test_commands_registered():
-    assert {"expert", "demos", "export-expert"} <= set(COMMANDS)
-    top = build_parser().format_help()
-    for name in ("expert", "demos", "export-expert"):
+def test_every_command_is_in_the_table_and_its_runner_exists():
+    names = {"sil", "expert", "demos", "export-expert", "evaluate", "summarize", "plot-progress"}
+    assert set(COMMANDS) == names
+    top = build_parser()[0].format_help()
+    for name, cmd in COMMANDS.items():
         assert name in top
+        assert callable(cmd.load()), name
+
+
+def test_help_starts_without_torch():
+    code = (
+        "import sys\n"
+        "from occmatch_train.__main__ import main\n"
+        "for argv in (['--help'], ['sil', '--help'], ['evaluate', '--help']):\n"
+        "    try:\n"
+        "        main(argv)\n"
+        "    except SystemExit:\n"
+        "        pass\n"
+        "assert 'torch' not in sys.modules, 'torch was imported'\n"
+        "assert 'gymnasium' not in sys.modules\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, timeout=120)
+
+
+def test_without_the_train_extra_one_line_says_what_to_install():
+    # torch, gymnasium and mujoco made unimportable in a child interpreter
+    code = (
+        "import sys\n"
+        "for name in ('torch', 'gymnasium', 'mujoco'):\n"
+        "    sys.modules[name] = None\n"
+        "import importlib.util\n"
+        "real = importlib.util.find_spec\n"
+        "importlib.util.find_spec = lambda n, *a: None if n in ('torch', 'gymnasium', "
+        "'mujoco') else real(n, *a)\n"
+        "from occmatch_train.__main__ import main\n"
+        "sys.exit(main(['sil', '--iterations', '1']))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 1
+    assert out.stderr.strip().count("\n") == 0
+    assert "pip install 'occmatch[train]'" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_invalid_choice_and_unknown_option_show_the_subcommand(capsys):
+    with pytest.raises(SystemExit) as info:
+        main(["sil", "--cost", "euclid"])
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and "'learned'" in err and "'fixed'" in err
+    with pytest.raises(SystemExit):
+        main(["sil", "--bogus", "1"])
+    err = capsys.readouterr().err
+    assert "usage: python -m occmatch_train sil" in err and "--bogus" in err
+    with pytest.raises(SystemExit):
+        main(["evaluate"])
+    assert "run_dir is required" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["plot-progress"])
+    assert "runs is required" in capsys.readouterr().err
+
+
+def test_config_values_must_have_their_field_types():
+    base = json.loads(config_to_json(make_config(SILConfig)))
+    for field, bad in (("max_kl", "0.01"), ("iterations", "10"), ("seed", True),
+                       ("num_envs", 2.5), ("progress", "no"), ("env_id", 5),
+                       ("hidden_sizes", "64")):  # fmt: skip
+        with pytest.raises(ValueError, match=f"SILConfig.{field}"):
+            config_from_json(SILConfig, json.dumps({**base, field: bad}))
+    ok = config_from_json(SILConfig, json.dumps({**base, "max_kl": 1}))
+    assert ok.max_kl == 1.0 and isinstance(ok.max_kl, float)
 
 
 def test_presets_and_overrides():
-    parser = build_parser()
+    parser, _ = build_parser()
     ns = parser.parse_args(["expert", "--preset", "paper", "--seed", "3", "--env", "Ant-v5"])
     cfg = make_config(ExpertConfig, ns.preset, **{
         k: v for k, v in vars(ns).items() if k not in ("preset", "command")
@@ -123,3 +192,4 @@ def test_expert_export_demos_smoke(tmp_path, capsys):
     # a second run into the same directory without --resume is refused
     code = main(["expert", "--run-dir", str(run), "--iterations", "1", "--no-progress"])
     assert code == 2 and "--resume" in capsys.readouterr().err
+    assert load_expert(run / "policy.pt").env_id == "Hopper-v5"

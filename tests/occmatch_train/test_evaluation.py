@@ -7,15 +7,11 @@ import pytest
 
 import occmatch
 from occmatch_train.__main__ import main
-from occmatch_train.algos.sil import expert_trajectories
 from occmatch_train.demos import load_demonstrations
-from occmatch_train.evaluation import (
-    EVALUATION_FIELDS,
-    evaluate_run,
-    markdown_table,
-    summarize_runs,
-)
-from occmatch_train.experts import bundled_expert_dir
+from occmatch_train.evaluation import EVALUATION_FIELDS, evaluate_run
+from occmatch_train.expert_files import bundled_expert_dir
+from occmatch_train.occupancy import EXPERT_SET_FILE, expert_trajectories
+from occmatch_train.reports import markdown_table, summarize_runs
 
 
 @pytest.fixture(scope="module")
@@ -24,6 +20,7 @@ def sil_run(tmp_path_factory):
     code = main([
         "sil", "--iterations", "1", "--steps-per-iteration", "200", "--num-envs", "2",
         "--trajectories", "3", "--seed", "4", "--run-dir", str(run), "--no-progress",
+        "--final-eval-episodes", "0",
     ])  # fmt: skip
     assert code == 0
     return run
@@ -75,12 +72,51 @@ def test_evaluate_run_fields_and_metric(sil_run, capsys):
     assert row["return_mean"] == result["return_mean"] and row["iterations"] == 1
     assert row["cost"] == "learned" and row["seed"] == 4 and row["env_steps"] >= 200
     assert 0 < row["overhead"] < 1 and row["overhead_last"] == row["overhead"]
+    assert row["stale"] is False and result["converged"] is True
     table = markdown_table([row])
     assert table.count("\n") == 3 and f"{result['sinkhorn_mean']:.4f}" in table
     assert main(["summarize", "--runs", str(sil_run)]) == 0
     assert f"{result['return_mean']:.1f}" in capsys.readouterr().out
     with pytest.raises(FileNotFoundError, match="evaluation"):
         summarize_runs([sil_run.parent / "nothing"])
+
+
+@pytest.mark.slow
+def test_evaluation_reads_the_runs_recorded_expert_set_not_the_algorithm(sil_run, tmp_path):
+    # the recorded points are used as they are: a run whose expert_set.npz holds other
+    # points is scored against those, and a run without one falls back to its config
+    import shutil
+
+    from occmatch_train.occupancy import ExpertSet, load_expert_set, save_expert_set
+
+    copy = tmp_path / "copy"
+    shutil.copytree(sil_run, copy)
+    recorded = load_expert_set(copy)
+    first = [t[:10] for t in recorded.trajectories]
+    save_expert_set(copy, ExpertSet(first, {**recorded.spec, "points": 30}))
+    kw = dict(episodes=2, pool_points=50, bootstrap=0, num_envs=2)
+    assert evaluate_run(copy, **kw)["expert"]["points"] == 30
+    (copy / EXPERT_SET_FILE).unlink()
+    assert evaluate_run(copy, **kw)["expert"]["points"] == 150
+    # an unreadable config.json is an error, not a silent default expert set
+    (copy / "config.json").write_text("{not json")
+    with pytest.raises(ValueError, match=r"config\.json.*unreadable"):
+        evaluate_run(copy, **kw)
+
+
+def test_evaluate_command_exits_3_when_a_solve_did_not_converge(monkeypatch, capsys):
+    import occmatch_train.evaluation as evaluation
+    from occmatch_train.config import EvaluateConfig
+
+    def fake(path, **kw):
+        return {k: 0.5 for k in ("return_mean", "return_std", "sinkhorn_mean",
+                                 "sinkhorn_std", "sinkhorn_all_trajectories",
+                                 "wasserstein_pooled", "mmd_pooled")} | {
+            "converged": False, "max_marginal_error": 0.02, "output": "x.json"}  # fmt: skip
+
+    monkeypatch.setattr(evaluation, "evaluate_run", fake)
+    assert evaluation.main(EvaluateConfig(run_dir="somewhere")) == 3
+    assert "did not converge" in capsys.readouterr().err
 
 
 @pytest.mark.slow

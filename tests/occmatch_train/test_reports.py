@@ -1,36 +1,94 @@
+"""Reports: training-curve figures, the summary table, stale evaluations, committed results."""
+
+import json
+from pathlib import Path
+
 import pytest
 
-from occmatch_train.algos.expert import CSV_FIELDS
-from occmatch_train.plots import plot_progress, read_progress
+from occmatch_train.__main__ import main
+from occmatch_train.algos.sil import COLUMNS as SIL_COLUMNS
+from occmatch_train.algos.train_expert import COLUMNS as EXPERT_COLUMNS
+from occmatch_train.reports import (
+    expert_reference,
+    markdown_table,
+    plot_runs,
+    plot_sinkhorn,
+    summarize_runs,
+)
+from occmatch_train.run import read_rows
+
+RESULTS = Path(__file__).resolve().parents[2] / "docs" / "results" / "sil-hopper"
+PNG = b"\x89PNG\r\n\x1a\n"
 
 
-def _csv(path, rows):
-    lines = [",".join(CSV_FIELDS)]
+def _run(path, columns, rows, config):
+    path.mkdir(parents=True)
+    lines = [",".join(columns)]
     for i in range(rows):
-        values = {k: float(i) for k in CSV_FIELDS}
-        values["env_steps"] = 1000.0 * (i + 1)
-        lines.append(",".join(str(values[k]) for k in CSV_FIELDS))
-    path.write_text("\n".join(lines) + "\n")
+        values = {k: 0.1 * (i + 1) for k in columns}
+        values.update(iteration=i, env_steps=1000 * (i + 1), episodes=3)
+        lines.append(",".join(str(values[k]) for k in columns))
+    (path / "progress.csv").write_text("\n".join(lines) + "\n")
+    (path / "config.json").write_text(json.dumps(config))
     return path
 
 
-def test_read_and_plot_progress(tmp_path):
-    a = _csv(tmp_path / "a.csv", 5)
-    b = _csv(tmp_path / "b.csv", 3)
-    cols = read_progress(a)
-    assert set(CSV_FIELDS) == set(cols) and cols["env_steps"].tolist()[-1] == 5000.0
-    out = plot_progress([a, b], tmp_path / "fig" / "curve.png", labels=["a", "b"], title="t")
-    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+def test_plot_runs_of_both_trainers_with_the_expert_line(tmp_path):
+    a = _run(tmp_path / "a", EXPERT_COLUMNS, 5, {"env_id": "Hopper-v5"})
+    b = _run(tmp_path / "b", SIL_COLUMNS, 3, {"env_id": "Hopper-v5", "cost": "learned"})
+    out = plot_runs([a, b], tmp_path / "fig" / "curves.png", labels=["a", "b"], title="t")
+    assert out.read_bytes()[:8] == PNG
+    assert expert_reference("Hopper-v5")["return_mean"] == pytest.approx(3460.2, abs=0.1)
+    assert expert_reference("Nope-v0") is None
+    rows = read_rows(b)
+    assert plot_sinkhorn(rows, tmp_path / "s.png", "sil-learned Hopper-v5").stat().st_size > 1000
 
 
-def test_plot_progress_bad_input(tmp_path):
-    a = _csv(tmp_path / "a.csv", 2)
+def test_plot_runs_bad_input(tmp_path):
+    a = _run(tmp_path / "a", EXPERT_COLUMNS, 2, {"env_id": "Hopper-v5"})
     with pytest.raises(ValueError, match="labels"):
-        plot_progress([a], tmp_path / "x.png", labels=["a", "b"])
+        plot_runs([a], tmp_path / "x.png", labels=["a", "b"])
     with pytest.raises(ValueError, match="at least one"):
-        plot_progress([], tmp_path / "x.png")
-    with pytest.raises(FileNotFoundError):
-        read_progress(tmp_path / "missing.csv")
-    empty = _csv(tmp_path / "e.csv", 0)
-    with pytest.raises(ValueError, match="no rows"):
-        read_progress(empty)
+        plot_runs([], tmp_path / "x.png")
+    with pytest.raises(ValueError, match="png"):
+        plot_runs([a], tmp_path / "x.pdf")
+    with pytest.raises(FileNotFoundError, match="progress"):
+        plot_runs([tmp_path], tmp_path / "x.png")
+    empty = _run(tmp_path / "e", EXPERT_COLUMNS, 0, {"env_id": "Hopper-v5"})
+    with pytest.raises(ValueError, match="no progress rows"):
+        plot_runs([empty], tmp_path / "x.png")
+
+
+def test_summarize_and_plot_read_the_committed_results(tmp_path, capsys):
+    runs = sorted(p for p in RESULTS.glob("*-traj4-seed*") if (p / "evaluation.json").is_file())
+    assert len(runs) >= 6
+    rows = summarize_runs(runs)
+    for r in rows:
+        assert r["iterations"] > 100 and r["env_steps"] > 1_000_000
+        assert 0 < r["overhead"] < 0.2 and r["stale"] is False
+    table = markdown_table(rows)
+    assert table.count("\n") == 2 + len(rows)
+    png = tmp_path / "committed.png"
+    assert main(["plot-progress", "--runs", *map(str, runs[:2]), "--output", str(png)]) == 0
+    assert png.read_bytes()[:8] == PNG and str(png) in capsys.readouterr().out
+
+
+def test_summary_flags_an_evaluation_older_than_the_run(tmp_path):
+    run = _run(tmp_path / "r", SIL_COLUMNS, 4, {"env_id": "Hopper-v5", "cost": "fixed"})
+    ev = {
+        k: 0.1
+        for k in (
+            "return_mean",
+            "return_std",
+            "sinkhorn_mean",
+            "sinkhorn_std",
+            "sinkhorn_all_trajectories",
+            "wasserstein_pooled",
+            "mmd_pooled",
+        )
+    }
+    (run / "evaluation.json").write_text(json.dumps({**ev, "iteration": 1}))
+    (row,) = summarize_runs([run])
+    assert row["stale"] is True and "(stale)" in markdown_table([row])
+    (run / "evaluation.json").write_text(json.dumps({**ev, "iteration": 3}))
+    assert summarize_runs([run])[0]["stale"] is False

@@ -246,7 +246,8 @@ def test_reward_model_interface():
     envs, policy, _, norm = _toy_setup()
     batch = collect_episodes(envs, policy, norm, episodes=3, seed=0, max_episode_steps=16)
     model = EnvironmentReward()
-    assert isinstance(model, RewardModel) and model.update(None, batch) == {}
+    assert isinstance(model, RewardModel) and model.update(batch, iteration=0) == {}
+    assert model.columns == () and model.state_dict() == {}
     np.testing.assert_array_equal(check_rewards(batch, model.rewards(batch)), batch.rewards)
     with pytest.raises(ValueError, match="shape"):
         check_rewards(batch, batch.rewards[:-1])

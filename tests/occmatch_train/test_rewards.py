@@ -1,0 +1,212 @@
+"""Reward models: SIL's Sinkhorn reward (proxy, critic step, warm starts), the scaler."""
+
+import copy
+
+import numpy as np
+import pytest
+import torch
+
+import occmatch
+from occmatch_train.checkpoint import load_checkpoint, save_checkpoint
+from occmatch_train.config import bundled_data_dir
+from occmatch_train.demos import load_demonstrations
+from occmatch_train.occupancy import expert_trajectories
+from occmatch_train.rewards import RewardModel, RewardScaler, ScaledReward, SinkhornReward
+
+
+def _episodes(rng, lengths, d):
+    learner = rng.normal(size=(sum(lengths), d)).astype(np.float32)
+    ends = np.cumsum(lengths)
+    slices = [slice(int(e - n), int(e)) for e, n in zip(ends, lengths, strict=True)]
+    return learner, slices
+
+
+# ---------------------------------------------------------------- reward proxy
+
+
+def test_reward_proxy_on_hand_made_episode():
+    # every expert point points along e1; learner samples at cosine cost 0, 1, 2 and 1
+    expert = [np.tile(np.array([[1.0, 0.0]], dtype=np.float32), (5, 1))]
+    learner = np.array([[2.0, 0.0], [0.0, 3.0], [-1.0, 0.0], [0.0, -1.0]], dtype=np.float32)
+    model = SinkhornReward(expert, None, cost="fixed")
+    rewards, info = model.step(learner, [slice(0, 4)], np.array([0]))
+    length = 4
+    # all expert rows equal, so c_j = C_j / L and r_j = (2 / L) (2 - C_j)
+    np.testing.assert_allclose(rewards, [4 / length, 2 / length, 0.0, 2 / length], atol=1e-5)
+    assert rewards[0] > rewards[1] > rewards[2]
+    np.testing.assert_allclose(info["distance"], (0 + 1 + 2 + 1) / 4, atol=1e-5)
+    np.testing.assert_allclose(rewards.sum(), 4 - 2 * info["distance"], atol=1e-5)
+    assert np.isnan(info["critic_loss"])
+
+
+@pytest.mark.parametrize("cost", ["fixed", "learned"])
+def test_reward_proxy_range_and_sum_per_episode(cost):
+    rng = np.random.default_rng(3)
+    torch.manual_seed(0)
+    expert = [rng.normal(size=(n, 5)).astype(np.float32) for n in (6, 8, 7)]
+    lengths = [3, 11, 1, 25, 9]
+    learner, slices = _episodes(rng, lengths, 5)
+    pairing = np.array([0, 2, 1, 1, 0])
+    model = SinkhornReward(expert, None, cost=cost, critic_features=4)
+    rewards, info = model.step(learner, slices, pairing)
+    assert rewards.shape == (sum(lengths),)
+    for s, n, w in zip(slices, lengths, info["distances"], strict=True):
+        r = rewards[s]
+        assert r.min() >= -1e-6 and r.max() <= 4.0 / n + 1e-6
+        np.testing.assert_allclose(r.sum(), 4.0 - 2.0 * w, atol=1e-4)
+    # the distances are the library's Sinkhorn distances of the pairs under the cost
+    if cost == "fixed":
+        ref = occmatch.sinkhorn_distances(
+            [expert[k] for k in pairing], [learner[s] for s in slices], reg=0.01
+        )
+        np.testing.assert_allclose(info["distances"], ref, rtol=1e-4, atol=1e-5)
+
+
+def test_rewards_come_from_the_critic_before_its_step():
+    rng = np.random.default_rng(0)
+    torch.manual_seed(0)
+    expert = [rng.normal(size=(10, 4)).astype(np.float32)]
+    learner, slices = _episodes(rng, [12, 7], 4)
+    model = SinkhornReward(expert, None, critic_features=3, critic_lr=1e-2)
+    frozen = copy.deepcopy(model)
+    rewards, _ = model.step(learner, slices, np.array([0, 0]))
+    ref, _ = frozen.step(learner, slices, np.array([0, 0]))
+    np.testing.assert_allclose(rewards, ref, atol=1e-6)
+    after, _ = model.step(learner, slices, np.array([0, 0]))
+    assert np.abs(after - rewards).max() > 1e-6  # the critic did move
+
+
+# ---------------------------------------------------------------- critic
+
+
+def test_critic_loss_gradient_equals_minus_mean_of_batched_values():
+    rng = np.random.default_rng(1)
+    torch.manual_seed(1)
+    expert = [rng.normal(size=(9, 6)).astype(np.float32) for _ in range(3)]
+    learner, slices = _episodes(rng, [4, 15, 8, 2], 6)
+    pairing = np.array([2, 0, 2, 1])
+    model = SinkhornReward(expert, None, critic_features=5)
+    critic = copy.deepcopy(model.critic)
+    feats = critic(torch.cat([*map(torch.as_tensor, expert), torch.as_tensor(learner)]))
+    fe = [feats[9 * k : 9 * (k + 1)] for k in range(3)]
+    fl = feats[27:]
+    costs = [occmatch.cosine_cost(fe[k], fl[s]) for s, k in zip(slices, pairing, strict=True)]
+    res = occmatch.sinkhorn_batch(costs, reg=0.01)
+    (-res.values.mean()).backward()
+    model.optimizer = torch.optim.SGD(model.critic.parameters(), lr=0.0)
+    _, info = model.step(learner, slices, pairing)
+    np.testing.assert_allclose(info["critic_loss"], float(-res.values.detach().mean()), rtol=1e-5)
+    for p, q in zip(model.critic.parameters(), critic.parameters(), strict=True):
+        torch.testing.assert_close(p.grad, q.grad, rtol=1e-4, atol=1e-7)
+
+
+def test_critic_step_increases_the_distance_on_a_fixed_batch():
+    rng = np.random.default_rng(2)
+    torch.manual_seed(2)
+    expert = [rng.normal(loc=0.3, size=(20, 6)).astype(np.float32) for _ in range(2)]
+    learner, slices = _episodes(rng, [30, 25, 40], 6)
+    pairing = np.array([0, 1, 0])
+    model = SinkhornReward(expert, None)
+    before = model.distances(learner, slices, pairing, learned=True).mean()
+    _, info = model.step(learner, slices, pairing)
+    np.testing.assert_allclose(info["distance"], before, rtol=1e-5)
+    one = model.distances(learner, slices, pairing, learned=True).mean()
+    assert one > before
+    for _ in range(20):
+        model.step(learner, slices, pairing)
+    after = model.distances(learner, slices, pairing, learned=True).mean()
+    assert after > one + 0.01
+
+
+def test_solves_are_warm_started_per_expert_and_the_starts_are_checkpointed(tmp_path):
+    # The second iteration's pairs start from the first's mean potentials per expert
+    # trajectory: same distances and rewards as a cold solve, fewer iterations; the
+    # starts travel in the state dict, so a restored model solves identically.
+    rng = np.random.default_rng(5)
+    torch.manual_seed(5)
+    expert = [rng.normal(loc=0.2, size=(50, 6)).astype(np.float32) for _ in range(2)]
+    model = SinkhornReward(expert, None)
+    learner, slices = _episodes(rng, [200, 150, 90, 260], 6)
+    model.step(learner, slices, np.array([0, 1, 0, 1]))
+    learner, slices = _episodes(rng, [180, 240, 60], 6)
+    pairing = np.array([1, 0, 0])
+    cold = copy.deepcopy(model)
+    cold.load_state_dict({**model.state_dict(), "warm": None})
+    calls = []
+    real = occmatch.sinkhorn_batch
+
+    def spy(costs, **kw):
+        res = real(costs, **kw)
+        calls.append((kw.get("init_f"), res.n_iter.sum()))
+        return res
+
+    occmatch.sinkhorn_batch = spy
+    try:
+        state = model.state_dict()
+        save_checkpoint(tmp_path / "ck.pt", {"reward_model": state})
+        restored = SinkhornReward(expert, None)
+        restored.load_state_dict(load_checkpoint(tmp_path / "ck.pt")["reward_model"])
+        r_warm, i_warm = model.step(learner, slices, pairing)
+        r_cold, i_cold = cold.step(learner, slices, pairing)
+        r_rest, _ = restored.step(learner, slices, pairing)
+    finally:
+        occmatch.sinkhorn_batch = real
+    (init_w, iters_w), (init_c, iters_c), (_, iters_r) = calls
+    assert all(f is not None and f.shape == (50,) for f in init_w)
+    assert all(f is None for f in init_c)
+    assert iters_w < iters_c and iters_r == iters_w
+    np.testing.assert_allclose(i_warm["distances"], i_cold["distances"], rtol=1e-6)
+    np.testing.assert_allclose(r_warm, r_cold, rtol=1e-5, atol=1e-7)
+    np.testing.assert_array_equal(r_rest, r_warm)
+
+
+def test_reward_model_interface_and_bad_input():
+    rng = np.random.default_rng(0)
+    demos = load_demonstrations(bundled_data_dir("Hopper-v5") / "demos.npz")
+    experts = expert_trajectories(demos, 2)
+    model = SinkhornReward(experts, demos.normalizer(), cost="fixed")
+    assert isinstance(model, RewardModel) and isinstance(ScaledReward(model), RewardModel)
+    with pytest.raises(ValueError, match="cost"):
+        SinkhornReward(experts, None, cost="euclid")
+    with pytest.raises(ValueError, match="reg"):
+        SinkhornReward(experts, None, reg=0.0)
+    with pytest.raises(ValueError, match="at least one"):
+        SinkhornReward([], None)
+    learner, slices = _episodes(rng, [5, 5], 14)
+    with pytest.raises(ValueError, match="pairing"):
+        model.step(learner, slices, np.array([0, 2]))
+    with pytest.raises(ValueError, match="pairing"):
+        model.step(learner, slices, np.array([0]))
+    with pytest.raises(ValueError, match="update"):
+        model.rewards(object())
+
+
+# ---------------------------------------------------------------- reward scaler
+
+
+def test_reward_scaler_divides_by_running_std_without_mean_subtraction(tmp_path):
+    scaler = RewardScaler(clip=10.0)
+    first = np.array([1.0, 2.0, 3.0])
+    out = scaler(first)
+    np.testing.assert_allclose(out, first / np.sqrt(first.var() + 1e-8))
+    assert (out > 0).all()  # no mean subtraction
+    second = np.array([0.5, 4.0, 2.5, 1.0])
+    out2 = scaler(second)
+    pooled = np.concatenate([first, second])
+    np.testing.assert_allclose(scaler.std, np.sqrt(pooled.var() + 1e-8))
+    np.testing.assert_allclose(scaler.mean, pooled.mean())
+    np.testing.assert_allclose(out2, second / np.sqrt(pooled.var() + 1e-8))
+    assert scaler.count == 7
+    clipped = RewardScaler(clip=10.0)
+    clipped(np.random.default_rng(0).normal(size=1000))
+    np.testing.assert_array_equal(clipped(np.array([50.0, -50.0])), [10.0, -10.0])
+    # persists through a checkpoint
+    save_checkpoint(tmp_path / "s.pt", {"scaler": scaler.state_dict()})
+    restored = RewardScaler()
+    restored.load_state_dict(load_checkpoint(tmp_path / "s.pt")["scaler"])
+    probe = np.array([0.1, 0.2])
+    np.testing.assert_array_equal(restored(probe.copy()), scaler(probe.copy()))
+    with pytest.raises(ValueError, match="clip"):
+        RewardScaler(clip=0)
+    with pytest.raises(ValueError, match="missing"):
+        restored.load_state_dict({"count": 1})

@@ -1,0 +1,270 @@
+"""The run directory: creation, naming, locking, resume and its log repair, restart."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+
+from occmatch_train.cli import make_config
+from occmatch_train.config import ExpertConfig
+from occmatch_train.run import CORE_COLUMNS, Run, RunLockedError, columns_of, read_rows
+
+FMT = "test-checkpoint/1"
+
+
+class _Batch:
+    """The parts of an EpisodeBatch that Run.log reads."""
+
+    def __init__(self, lengths):
+        self.lengths = np.asarray(lengths)
+        self.returns = self.lengths * 1.5
+        self.n_steps = int(self.lengths.sum())
+
+    def __len__(self):
+        return len(self.lengths)
+
+
+class _Component:
+    def __init__(self):
+        self.value = 0
+
+    def state_dict(self):
+        return {"component": {"value": self.value}}
+
+    def load_state_dict(self, state, path=None):
+        self.value = state["component"]["value"]
+
+
+def _cfg(run_dir, **kw):
+    return make_config(ExpertConfig, run_dir=str(run_dir), progress=False, **kw)
+
+
+def _stats(k):
+    keys = ("kl", "step_fraction", "entropy", "value_loss", "explained_variance")
+    return {key: 0.1 * (k + 1) for key in keys}
+
+
+def _train(run, n, component=None, checkpoint_upto=None):
+    """Run n iterations of a fake loop; checkpoint all of them or up to an iteration."""
+    component = component or _Component()
+    for it in run.iterations():
+        if it.index >= n:
+            break
+        with it.phase("collect"):
+            batch = _Batch([10, 20 + it.index])
+        it.times["reward"] = it.times["update"] = 0.0
+        component.value = it.index
+        run.log(it, batch, _stats(it.index))
+        if checkpoint_upto is None or it.index <= checkpoint_upto:
+            run.checkpoint(it, component)
+    return run.close(export_policy=False)
+
+
+def test_new_run_writes_config_and_one_schema_to_both_logs(tmp_path):
+    run = Run.open(_cfg(tmp_path / "r", iterations=3), FMT)
+    out = _train(run, 3)
+    assert out["iteration"] == 2 and out["env_steps"] == 30 + 31 + 32
+    assert json.loads((tmp_path / "r" / "config.json").read_text())["iterations"] == 3
+    header = (tmp_path / "r" / "progress.csv").read_text().splitlines()[0]
+    assert header.split(",") == list(CORE_COLUMNS)
+    rows = read_rows(tmp_path / "r")
+    assert [r["iteration"] for r in rows] == [0, 1, 2]
+    jsonl = [json.loads(x) for x in (tmp_path / "r" / "progress.jsonl").read_text().splitlines()]
+    assert jsonl == rows and rows[-1]["return_max"] == 1.5 * 22
+    assert rows[-1]["wall_s"] == pytest.approx(sum(r["time_iteration_s"] for r in rows))
+    assert columns_of(("a", "b")).index("a") == CORE_COLUMNS.index("length_mean") + 1
+
+
+def test_existing_run_needs_resume_or_restart(tmp_path):
+    _train(Run.open(_cfg(tmp_path, iterations=2), FMT), 2)
+    with pytest.raises(ValueError, match="--resume"):
+        Run.open(_cfg(tmp_path, iterations=2), FMT)
+    (tmp_path / "snapshots").mkdir()
+    (tmp_path / "notes.txt").write_text("mine")
+    run = Run.open(_cfg(tmp_path, iterations=2, restart=True), FMT)
+    assert run.start == 0 and not (tmp_path / "checkpoint.pt").exists()
+    assert not (tmp_path / "snapshots").exists()
+    assert (tmp_path / "notes.txt").read_text() == "mine"  # only the run's own files go
+    run.close()
+    with pytest.raises(ValueError, match="restart"):
+        make_config(ExpertConfig, run_dir=str(tmp_path), resume=True, restart=True)
+
+
+def test_default_run_directory_gets_a_fresh_suffix(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    first = Run.open(make_config(ExpertConfig, iterations=1, progress=False), FMT)
+    _train(first, 1)
+    second = Run.open(make_config(ExpertConfig, iterations=1, progress=False), FMT)
+    assert second.dir.name == first.dir.name + "-2"
+    _train(second, 1)
+    third = Run.open(make_config(ExpertConfig, iterations=1, progress=False), FMT)
+    assert third.dir.name == first.dir.name + "-3"
+    third.close()
+    resumed = Run.open(make_config(ExpertConfig, iterations=1, progress=False, resume=True), FMT)
+    assert resumed.dir == first.dir and resumed.finished
+    resumed.close()
+
+
+def test_run_dir_that_is_a_file_is_refused_before_anything(tmp_path):
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(ValueError, match="not a directory"):
+        Run.open(_cfg(tmp_path / "f"), FMT)
+
+
+def test_resume_restores_state_and_truncates_logs_to_the_checkpoint(tmp_path):
+    # the row of iteration 2 was logged but the process died before its checkpoint
+    _train(Run.open(_cfg(tmp_path, iterations=5), FMT), 3, checkpoint_upto=1)
+    assert len(read_rows(tmp_path)) == 3
+    comp = _Component()
+    run = Run.open(_cfg(tmp_path, iterations=5, resume=True), FMT)
+    assert run.restore(comp) == 2 and comp.value == 1
+    assert [r["iteration"] for r in read_rows(tmp_path)] == [0, 1]
+    csv_rows = (tmp_path / "progress.csv").read_text().splitlines()
+    assert len(csv_rows) == 3
+    _train(run, 5, comp)
+    rows = read_rows(tmp_path)
+    assert [r["iteration"] for r in rows] == [0, 1, 2, 3, 4]
+    assert rows[-1]["env_steps"] == sum(30 + k for k in range(5))
+
+
+def test_resume_takes_rows_from_whichever_log_is_intact(tmp_path):
+    _train(Run.open(_cfg(tmp_path, iterations=3), FMT), 3)
+    exact = read_rows(tmp_path)
+    lines = (tmp_path / "progress.jsonl").read_text().splitlines()
+    lines[1] = lines[1][:15]  # a corrupt line in the middle
+    (tmp_path / "progress.jsonl").write_text("\n".join(lines) + "\n")
+    run = Run.open(_cfg(tmp_path, iterations=4, resume=True), FMT)
+    rows = read_rows(tmp_path)  # rebuilt from the CSV (6 significant digits)
+    assert [r["iteration"] for r in rows] == [0, 1, 2]
+    np.testing.assert_allclose(rows[1]["wall_s"], exact[1]["wall_s"], rtol=1e-5)
+    run.close()
+    (tmp_path / "progress.jsonl").unlink()  # a missing JSONL: the CSV again
+    Run.open(_cfg(tmp_path, iterations=4, resume=True), FMT).close()
+    assert len(read_rows(tmp_path)) == 3
+    # a cut-short last line (a kill while appending) is dropped, not an error
+    with (tmp_path / "progress.jsonl").open("a") as f:
+        f.write('{"iteration": 3, "env')
+    Run.open(_cfg(tmp_path, iterations=4, resume=True), FMT).close()
+    assert len(read_rows(tmp_path)) == 3
+
+
+def test_logs_that_contradict_the_checkpoint_are_an_error(tmp_path):
+    _train(Run.open(_cfg(tmp_path, iterations=3), FMT), 3)
+    for name in ("progress.jsonl", "progress.csv"):
+        text = (tmp_path / name).read_text().splitlines()
+        (tmp_path / name).write_text("\n".join(text[:-1]) + "\n")  # iteration 2 lost
+    with pytest.raises(ValueError, match="do not match checkpoint"):
+        Run.open(_cfg(tmp_path, iterations=4, resume=True), FMT)
+
+
+def test_resume_without_checkpoint_but_with_logs_is_an_error(tmp_path):
+    _train(Run.open(_cfg(tmp_path, iterations=2), FMT), 2)
+    (tmp_path / "checkpoint.pt").unlink()
+    with pytest.raises(ValueError, match="no checkpoint"):
+        Run.open(_cfg(tmp_path, iterations=3, resume=True), FMT)
+    run = Run.open(_cfg(tmp_path, iterations=3, restart=True), FMT)
+    assert run.start == 0 and read_rows(tmp_path) == []
+    run.close()
+
+
+def test_resume_checks_format_and_config_but_not_the_path(tmp_path):
+    _train(Run.open(_cfg(tmp_path / "a", iterations=2), FMT), 2)
+    with pytest.raises(ValueError, match="not 'other/1'"):
+        Run.open(_cfg(tmp_path / "a", iterations=3, resume=True), "other/1")
+    with pytest.raises(ValueError, match="max_kl"):
+        Run.open(_cfg(tmp_path / "a", iterations=3, resume=True, max_kl=0.5), FMT)
+    # a moved copy, a trailing slash and a relative path all resume
+    shutil.copytree(tmp_path / "a", tmp_path / "moved")
+    for given in (tmp_path / "moved", f"{tmp_path / 'a'}/"):
+        run = Run.open(_cfg(given, iterations=3, resume=True), FMT)
+        assert run.start == 2
+        run.close()
+    os.chdir(tmp_path)
+    try:
+        run = Run.open(_cfg("a", iterations=3, resume=True), FMT)
+        assert run.start == 2
+        run.close()
+    finally:
+        os.chdir("/")
+
+
+def test_finished_run_says_so_and_how_to_extend_it(tmp_path, capsys):
+    _train(Run.open(_cfg(tmp_path, iterations=2), FMT), 2)
+    run = Run.open(make_config(ExpertConfig, run_dir=str(tmp_path), iterations=2, resume=True), FMT)
+    assert run.finished and list(run.iterations()) == []
+    run.close()
+    err = capsys.readouterr().err
+    assert "is finished" in err and "--iterations" in err
+    extended = Run.open(_cfg(tmp_path, iterations=3, resume=True), FMT)
+    assert not extended.finished and [it.index for it in extended.iterations()] == [2]
+    extended.close()
+
+
+def test_step_budget_stops_before_an_iteration_that_would_exceed_it(tmp_path):
+    run = Run.open(_cfg(tmp_path, iterations=50, steps_per_iteration=30, max_env_steps=100), FMT)
+    out = _train(run, 50)
+    assert out["iteration"] == 2 and out["env_steps"] == 30 + 31 + 32  # a fourth: past 100
+
+
+def test_stale_temporaries_are_removed_at_start(tmp_path):
+    _train(Run.open(_cfg(tmp_path, iterations=1), FMT), 1)
+    for name in (".checkpoint.pt.abc123.tmp", ".progress.jsonl.x9.tmp"):
+        (tmp_path / name).write_bytes(b"partial")
+    (tmp_path / "keep.tmp").write_bytes(b"mine")
+    Run.open(_cfg(tmp_path, iterations=2, resume=True), FMT).close()
+    assert sorted(p.name for p in tmp_path.glob("*.tmp")) == ["keep.tmp"]
+
+
+def test_second_process_is_refused_while_a_run_holds_the_directory(tmp_path):
+    run = Run.open(_cfg(tmp_path, iterations=1), FMT)
+    with pytest.raises(RunLockedError, match=f"pid {os.getpid()}"):
+        Run.open(_cfg(tmp_path, iterations=1, resume=True), FMT)
+    run.close()
+    Run.open(_cfg(tmp_path, iterations=1, resume=True), FMT).close()  # released
+
+
+@pytest.mark.slow
+def test_lock_of_a_killed_run_is_released(tmp_path):
+    holder = textwrap.dedent(
+        f"""
+        import sys, time
+        from occmatch_train.cli import make_config
+        from occmatch_train.config import ExpertConfig
+        from occmatch_train.run import Run
+        run = Run.open(make_config(ExpertConfig, run_dir={str(tmp_path)!r}, progress=False), "f/1")
+        print("locked", flush=True)
+        time.sleep(60)
+        """
+    )
+    proc = subprocess.Popen([sys.executable, "-c", holder], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "locked"
+        with pytest.raises(RunLockedError, match=f"pid {proc.pid}"):
+            Run.open(_cfg(tmp_path, resume=True), "f/1")
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    deadline = time.monotonic() + 10
+    while True:
+        try:
+            Run.open(_cfg(tmp_path, resume=True), "f/1").close()
+            break
+        except RunLockedError:
+            assert time.monotonic() < deadline
+            time.sleep(0.1)
+
+
+def test_read_rows_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match="progress"):
+        read_rows(tmp_path)
+    (tmp_path / "progress.jsonl").write_text('{"a": 1}\nbroken\n{"a": 2}\n')
+    (tmp_path / "progress.csv").write_text("a\n1\nx\n2\n")
+    with pytest.raises(ValueError, match="no readable log"):
+        read_rows(tmp_path)
