@@ -110,6 +110,7 @@ def _assert_same_state(a, b):
             assert x[col] == y[col]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("vf_method", ["lbfgs", "adam"])
 def test_resume_after_simulated_kill_reproduces_uninterrupted_run(tmp_path, vf_method):
     full, cut = tmp_path / "full", tmp_path / "cut"

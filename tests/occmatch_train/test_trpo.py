@@ -211,6 +211,7 @@ def test_trpo_update_bad_rewards():
         trpo_update(policy, value_fn, list(batch), batch.rewards, cfg)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("vf_method", ["lbfgs", "adam"])
 def test_trpo_improves_return_on_toy_task(vf_method):
     envs, policy, value_fn, norm = _toy_setup(seed=1)
