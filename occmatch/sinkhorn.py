@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from occmatch._arrays import backend_of, is_tensor
-from occmatch.costs import cost_matrix
+from occmatch.costs import LearnedCosineCost, cosine_cost, cost_matrix, resolve_cost
 from occmatch.solver import ConvergenceWarning, sinkhorn, sinkhorn_batch
 from occmatch.validation import (
     check_bool,
@@ -79,6 +79,15 @@ def _warn_unconverged(
         ConvergenceWarning,
         stacklevel=stacklevel,
     )
+
+
+def _cost_range(cost: Any) -> float | None:
+    """The width of the range a cost's values lie in, where it is known: 2 for cosine costs."""
+    if isinstance(cost, str):
+        cost = resolve_cost(cost)
+    if cost is cosine_cost or isinstance(cost, LearnedCosineCost):
+        return 2.0
+    return None
 
 
 def _weights_per_pair(weights: Any, n_pairs: int, name: str) -> list:
@@ -329,7 +338,10 @@ def sinkhorn_divergence(
     ------
     ValueError
         As :func:`sinkhorn_distance`, and a ``reg`` above 1e6 times the costs'
-        largest magnitude, where the divergence's entropic terms cancel to rounding.
+        magnitude, where the divergence's entropic terms cancel to rounding (the
+        magnitude of cosine costs is their range, 2, so that the divergence of a
+        set with itself, whose costs are 0 up to rounding, is 0 at any ``reg`` up
+        to 2e6).
     TypeError
         As :func:`sinkhorn_distance`.
 
@@ -349,7 +361,7 @@ def sinkhorn_divergence(
     x, y = check_pair(expert, learner)
     _check_pair_weights(x, y, expert_weights, learner_weights)
     costs = [cost_matrix(cost, x, y), cost_matrix(cost, x, x), cost_matrix(cost, y, y)]
-    check_reg_scale(reg, costs, debiased=True)
+    check_reg_scale(reg, costs, debiased=True, cost_range=_cost_range(cost))
     res = _quietly(
         sinkhorn_batch,
         costs,

@@ -47,9 +47,11 @@ from occmatch import _batching
 from occmatch._arrays import backend_of, from_float64, is_tensor, to_float64
 from occmatch._iteration import Solved
 from occmatch.validation import (
+    check_bool,
     check_cost_matrix,
     check_int,
     check_reg,
+    check_reg_scale,
     check_sequence,
     check_tol,
     check_vector,
@@ -157,11 +159,26 @@ class SinkhornBatchResult:
         )
 
 
-def _warn_unconverged(n_bad: int, n_total: int, max_iter: int, tol: float, worst: float) -> None:
+def _warn_unconverged(
+    n_bad: int, n_total: int, max_iter: int, tol: float, worst: float, *, batch: bool
+) -> None:
+    """Warn that some problem stopped at ``max_iter``, saying where the result says so."""
+    if batch:
+        what = (
+            f"Sinkhorn did not converge for {n_bad} of {n_total} problem(s) within "
+            f"max_iter={max_iter}: their worst marginal error, {worst:.3g}, is above "
+            f"tol={tol:g}. The SinkhornBatchResult holds a flag per problem in "
+            "converged (False for these) and each problem's marginal error in errors "
+            "(result[k] gives problem k with converged and error)"
+        )
+    else:
+        what = (
+            f"Sinkhorn did not converge within max_iter={max_iter}: the marginal error "
+            f"reached, {worst:.3g}, is above tol={tol:g}. The SinkhornResult holds "
+            "converged=False and that marginal error in error"
+        )
     warnings.warn(
-        f"Sinkhorn did not converge for {n_bad} of {n_total} problem(s) within "
-        f"max_iter={max_iter} (marginal error {worst:.3g} > tol={tol:g}); raise max_iter, "
-        "loosen tol or increase reg. The results are flagged converged=False.",
+        f"{what}; raise max_iter, loosen tol or increase reg.",
         ConvergenceWarning,
         stacklevel=3,
     )
@@ -254,10 +271,16 @@ def sinkhorn(
     Raises
     ------
     TypeError
-        A complex, string or object cost matrix (or other invalid argument types).
+        A complex, string or object cost matrix, an ``eps_scaling`` that is not a
+        bool or None or an ``overrelax`` that is not a bool (numpy bools are
+        accepted; truthy stand-ins such as ``'yes'`` or 1 are not), or other
+        invalid argument types.
     ValueError
         A cost that is not a finite non-empty 2-D matrix, invalid weights, ``reg``,
-        ``max_iter``, ``tol`` or ``init_f``.
+        ``max_iter``, ``tol`` or ``init_f``, or a ``reg`` below 1e-12 times the
+        cost's largest magnitude (float64 cannot resolve the plan there, and the
+        iteration would run to ``max_iter``; see
+        :func:`occmatch.validation.check_reg_scale`).
 
     Examples
     --------
@@ -274,8 +297,11 @@ def sinkhorn(
     reg = check_reg(reg)
     max_iter = check_int(max_iter, "max_iter", 1)
     tol = check_tol(tol)
+    eps_scaling = check_bool(eps_scaling, "eps_scaling", allow_none=True)
+    overrelax = check_bool(overrelax, "overrelax")
     C = check_cost_matrix(C, "C")
     C64 = to_float64(C)
+    check_reg_scale(reg, [C64], name="C")
     n, m = C64.shape
     a64 = check_weights(a, n, "a")
     b64 = check_weights(b, m, "b")
@@ -284,7 +310,7 @@ def sinkhorn(
         [C64], [a64], [b64], reg, max_iter, tol, eps_scaling, overrelax, [f0]
     )
     if not solved.converged:
-        _warn_unconverged(1, 1, max_iter, tol, solved.error)
+        _warn_unconverged(1, 1, max_iter, tol, solved.error, batch=False)
     return _finish(solved, C, C)
 
 
@@ -335,7 +361,15 @@ def sinkhorn_batch(
     Warns
     -----
     ConvergenceWarning
-        When some problem reaches ``max_iter`` before ``tol``.
+        When some problem reaches ``max_iter`` before ``tol``; its entries of
+        ``converged`` are then False.
+
+    Raises
+    ------
+    TypeError, ValueError
+        As :func:`sinkhorn`, for any of the problems (the message names the
+        entry, such as ``costs[k]``, where it concerns one); ``reg`` is checked
+        against the largest magnitude over all the costs.
 
     Examples
     --------
@@ -351,6 +385,8 @@ def sinkhorn_batch(
     reg = check_reg(reg)
     max_iter = check_int(max_iter, "max_iter", 1)
     tol = check_tol(tol)
+    eps_scaling = check_bool(eps_scaling, "eps_scaling", allow_none=True)
+    overrelax = check_bool(overrelax, "overrelax")
     B = len(costs)
     a_seq = [None] * B if a is None else check_sequence(a, "a")
     b_seq = [None] * B if b is None else check_sequence(b, "b")
@@ -361,6 +397,7 @@ def sinkhorn_batch(
         )
     costs = [check_cost_matrix(c, f"costs[{k}]") for k, c in enumerate(costs)]
     C64 = [to_float64(c) for c in costs]
+    check_reg_scale(reg, C64, name="costs")
     a64 = [
         check_weights(w, c.shape[0], f"a[{k}]")
         for k, (w, c) in enumerate(zip(a_seq, C64, strict=True))
@@ -382,7 +419,7 @@ def sinkhorn_batch(
     solved = _batching.solve(C64, a64, b64, reg, max_iter, tol, eps_scaling, overrelax, f0)
     n_bad = sum(not s.converged for s in solved)
     if n_bad:
-        _warn_unconverged(n_bad, B, max_iter, tol, max(s.error for s in solved))
+        _warn_unconverged(n_bad, B, max_iter, tol, max(s.error for s in solved), batch=True)
     results = [_finish(s, c, c) for s, c in zip(solved, costs, strict=True)]
     if is_tensor(costs[0]):
         torch = __import__("torch")

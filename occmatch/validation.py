@@ -254,16 +254,35 @@ def check_pair(expert: Any, learner: Any) -> tuple[Any, Any]:
     return x, y
 
 
-def check_bool(x: Any, name: str) -> bool:
+def check_bool(x: Any, name: str, *, allow_none: bool = False) -> bool | None:
     """Return ``x`` as a bool; only ``bool`` and ``numpy.bool_`` are accepted.
+
+    Parameters
+    ----------
+    x : bool or numpy.bool_ (or None where ``allow_none``)
+        The value to check. Truthy stand-ins (a string such as ``'yes'``, an int,
+        a one-element array) are refused, not read as True.
+    name : str
+        The argument's name, used in error messages.
+    allow_none : bool, default False
+        Also accept None (returned as None), for options whose documented
+        default None means "decide automatically".
+
+    Returns
+    -------
+    bool or None
 
     Raises
     ------
     TypeError
-        For anything else (a string such as ``'yes'``, an int, None).
+        For anything else (a string such as ``'yes'``, an int, or None unless
+        ``allow_none``).
     """
+    if x is None and allow_none:
+        return None
     if not isinstance(x, (bool, np.bool_)):
-        raise TypeError(f"{name} must be a bool (True or False), got {x!r}")
+        want = "a bool (True or False) or None" if allow_none else "a bool (True or False)"
+        raise TypeError(f"{name} must be {want}, got {x!r}")
     return bool(x)
 
 
@@ -298,12 +317,28 @@ def check_sample_weights(w: Any, samples: Any, name: str) -> np.ndarray:
 #: resolution of the cost (about 2.2e-16 of it): the plan is then undetermined
 #: and Sinkhorn may run to ``max_iter`` without converging.
 REG_MIN_RELATIVE = 1e-12
-#: ``reg`` above this multiple of a cost's largest magnitude cancels the
-#: entropic terms of the debiased divergence to rounding.
+#: ``reg`` above this multiple of a cost's magnitude cancels the entropic terms of
+#: the debiased divergence to rounding.
 REG_MAX_RELATIVE_DEBIASED = 1e6
+#: The smallest ``reg`` whose reciprocal float64 holds (the smallest normal number):
+#: the kernel of a cost entry of 0 is ``exp(0 * (1 / reg))``.
+_REG_TINY = float(np.finfo(np.float64).tiny)
 
 
-def check_reg_scale(reg: float, costs: Sequence, *, debiased: bool = False) -> None:
+def _largest_magnitude(C: Any) -> float:
+    if is_tensor(C):
+        return float(C.detach().abs().max())
+    return float(max(C.max(), -C.min()))
+
+
+def check_reg_scale(
+    reg: float,
+    costs: Sequence,
+    *,
+    debiased: bool = False,
+    cost_range: float | None = None,
+    name: str | None = None,
+) -> None:
     """Check that ``reg`` fits the magnitude of the cost matrices it regularises.
 
     Parameters
@@ -313,35 +348,63 @@ def check_reg_scale(reg: float, costs: Sequence, *, debiased: bool = False) -> N
     costs : sequence of arrays or tensors, shapes (n_k, m_k)
         Finite cost matrices (checked by :func:`check_cost_matrix`).
     debiased : bool, default False
-        Also refuse a ``reg`` above ``REG_MAX_RELATIVE_DEBIASED`` times the largest
+        Also refuse a ``reg`` above ``REG_MAX_RELATIVE_DEBIASED`` times the costs'
         magnitude, where the debiased divergence is lost to rounding.
+    cost_range : float or None, default None
+        The width of the range that the cost function's values lie in, where it
+        is known (2 for cosine costs). The debiased bound measures ``reg`` against
+        the larger of it and the costs' largest magnitude: a cosine cost is
+        computed as ``1 - cos`` and so rounds relative to 1, not to its entries
+        (a point's cost with itself is 0 or about 2.2e-16), and the divergence's
+        rounding is relative to the same range. None: the costs' largest
+        magnitude alone.
+    name : str or None, default None
+        The costs' argument name for the messages: the matrix's name for one
+        cost, the sequence's name for several (the message then names the entry
+        of the largest magnitude, ``name[k]``). None says "a cost".
 
     Raises
     ------
     ValueError
-        ``reg`` below ``REG_MIN_RELATIVE`` times the costs' largest magnitude
-        (or, with ``debiased``, above the upper bound), naming ``reg`` and the
-        magnitude. A cost matrix of zeros accepts any ``reg``.
+        ``reg`` below the smallest normal float64 (its reciprocal overflows), or
+        below ``REG_MIN_RELATIVE`` times the costs' largest magnitude (or, with
+        ``debiased``, above the upper bound), naming ``reg``, the cost and the
+        magnitude. A cost matrix of zeros accepts any normal ``reg``.
     """
-    largest = 0.0
-    for C in costs:
-        if is_tensor(C):
-            largest = max(largest, float(C.detach().abs().max()))
-        else:
-            largest = max(largest, float(np.abs(C).max()))
+    if reg < _REG_TINY:
+        raise ValueError(
+            f"reg={reg:g} is too small: below the smallest normal float64 "
+            f"({_REG_TINY:.3g}) its reciprocal overflows; raise reg"
+        )
+    magnitudes = [_largest_magnitude(C) for C in costs]
+    k = int(np.argmax(magnitudes))
+    largest = magnitudes[k]
+    if name is None:
+        what = "a cost"
+    elif len(magnitudes) == 1:
+        what = f"{name}, a cost"
+    else:
+        what = f"{name}[{k}], a cost"
     if largest == 0.0:
         return
     if reg < REG_MIN_RELATIVE * largest:
         raise ValueError(
-            f"reg={reg:g} is too small for a cost of largest magnitude {largest:.3g}: "
+            f"reg={reg:g} is too small for {what} of largest magnitude {largest:.3g}: "
             f"float64 resolves such a cost only to about {largest * 2.2e-16:.2g}, so the "
             f"entropic plan is undetermined below reg={REG_MIN_RELATIVE * largest:.3g}; "
-            "raise reg, or use wasserstein_distance for the reg -> 0 limit"
+            "raise reg (or rescale the cost), or use wasserstein_distance for the "
+            "reg -> 0 limit"
         )
-    if debiased and reg > REG_MAX_RELATIVE_DEBIASED * largest:
+    scale = largest if cost_range is None else max(largest, float(cost_range))
+    if debiased and reg > REG_MAX_RELATIVE_DEBIASED * scale:
+        of = (
+            f"largest magnitude {largest:.3g}"
+            if scale == largest
+            else f"range {scale:.3g} (largest magnitude {largest:.3g})"
+        )
         raise ValueError(
-            f"reg={reg:g} is too large for a cost of largest magnitude {largest:.3g}: "
+            f"reg={reg:g} is too large for {what} of {of}: "
             "the entropic terms of the debiased divergence cancel to rounding above "
-            f"reg={REG_MAX_RELATIVE_DEBIASED * largest:.3g} (where the divergence is "
+            f"reg={REG_MAX_RELATIVE_DEBIASED * scale:.3g} (where the divergence is "
             "close to its reg -> inf limit, an MMD with kernel -C: use mmd); lower reg"
         )

@@ -437,8 +437,119 @@ def test_metric_convergence_warning_says_where_to_look(metric):
 
 
 def test_solver_convergence_warning_points_at_the_result():
+    # It used to say only "flagged converged=False": it names the attributes to
+    # read and the max_iter and tol of the solve.
     from occmatch import ConvergenceWarning
 
-    with pytest.warns(ConvergenceWarning, match="converged"):
-        res = sinkhorn(None, None, C, reg=1e-3, max_iter=2)
-    assert not res.converged and res.error > 1e-9
+    with pytest.warns(ConvergenceWarning) as record:
+        res = sinkhorn(None, None, C, reg=1e-3, max_iter=2, tol=1e-7)
+    (message,) = [str(w.message) for w in record]
+    assert "max_iter=2" in message and "tol=1e-07" in message
+    assert "SinkhornResult holds converged=False and that marginal error in error" in message
+    assert f"{res.error:.3g}" in message
+    assert not res.converged and res.error > 1e-7
+
+
+def test_batch_convergence_warning_points_at_the_result_attributes():
+    from occmatch import ConvergenceWarning
+
+    with pytest.warns(ConvergenceWarning) as record:
+        res = sinkhorn_batch([C, C.T, C[:2]], reg=1e-3, max_iter=2, tol=1e-7)
+    (message,) = [str(w.message) for w in record]
+    assert f"{int((~res.converged).sum())} of 3 problem(s)" in message
+    assert "max_iter=2" in message and "tol=1e-07" in message
+    assert "SinkhornBatchResult holds a flag per problem in converged" in message
+    assert "marginal error in errors" in message
+    assert f"{res.errors.max():.3g}" in message
+    # The attributes named exist and say what the message says.
+    assert not res.converged.all() and res.errors[~res.converged].min() > 1e-7
+
+
+# --------------------------------------------------------------------------- solver options
+
+
+SOLVERS = {
+    "sinkhorn": lambda **kw: sinkhorn(None, None, C, reg=0.1, **kw),
+    "sinkhorn_batch": lambda **kw: sinkhorn_batch([C, C[:3]], reg=0.1, **kw),
+}
+
+
+@pytest.mark.parametrize("solver", sorted(SOLVERS))
+@pytest.mark.parametrize("option", ["eps_scaling", "overrelax"])
+@pytest.mark.parametrize("bad", ["yes", "False", 1, 0, 1.0, np.array([True]), [True]])
+def test_solver_boolean_options_must_be_bools(solver, option, bad):
+    # 'yes' used to be read as True.
+    with pytest.raises(TypeError, match=rf"{option} must be a bool \(True or False\)"):
+        SOLVERS[solver](**{option: bad})
+
+
+@pytest.mark.parametrize("solver", sorted(SOLVERS))
+def test_solver_boolean_options_accept_bools_numpy_bools_and_documented_none(solver):
+    solve = SOLVERS[solver]
+    with pytest.raises(TypeError, match=r"overrelax must be a bool \(True or False\), got None"):
+        solve(overrelax=None)  # None is documented for eps_scaling only
+    plain = solve(eps_scaling=False, overrelax=False)
+    for eps_scaling in (None, True, np.bool_(False), np.bool_(True)):
+        for overrelax in (True, np.bool_(False)):
+            res = solve(eps_scaling=eps_scaling, overrelax=overrelax)
+            got = res.plan if solver == "sinkhorn" else res.plans[0]
+            want = plain.plan if solver == "sinkhorn" else plain.plans[0]
+            np.testing.assert_allclose(got, want, atol=1e-8)
+
+
+# --------------------------------------------------------------------------- reg at the solver
+
+
+def test_solver_refuses_a_reg_far_below_the_cost_resolution_up_front():
+    # A cost of range 1e30 at reg=0.01 used to run all max_iter iterations and
+    # return NaN.
+    huge = 1e30 * C
+    with pytest.raises(ValueError, match=r"reg=0.01 is too small for C, a cost of largest magni"):
+        sinkhorn(None, None, huge, reg=0.01)
+    with pytest.raises(ValueError, match=r"reg=0.01 is too small for C, a cost"):
+        sinkhorn(None, None, torch.from_numpy(huge), reg=0.01)
+    # The batch names the entry of the largest magnitude.
+    with pytest.raises(ValueError, match=r"reg=0.01 is too small for costs\[1\], a cost"):
+        sinkhorn_batch([C, huge, C[:2]], reg=0.01)
+    # Scaled together, the same problem is fine and has the plan of the unscaled one.
+    scaled = sinkhorn(None, None, huge, reg=1e28)
+    np.testing.assert_allclose(scaled.plan, sinkhorn(None, None, C, reg=0.01).plan, atol=1e-9)
+    batch = sinkhorn_batch([C, huge], reg=1e28)
+    assert np.isfinite(batch.values).all() and batch.converged.all()
+
+
+@pytest.mark.parametrize("cost", [np.zeros((2, 3)), np.array([[0.0, 1e-300], [1e-300, 0.0]])])
+def test_solver_refuses_a_reg_whose_reciprocal_overflows(cost):
+    # reg=1e-320 (subnormal) on a zero or tiny cost used to give NaN after max_iter.
+    for reg in (1e-320, 1e-309):
+        with pytest.raises(ValueError, match=rf"reg={reg:g} is too small: below the smallest"):
+            sinkhorn(None, None, cost, reg=reg)
+        with pytest.raises(ValueError, match=rf"reg={reg:g} is too small"):
+            sinkhorn_batch([cost], reg=reg)
+    res = sinkhorn(None, None, cost, reg=1e-300)
+    assert np.isfinite(res.value) and np.isfinite(res.plan).all() and res.converged
+
+
+def test_divergence_of_a_point_with_itself_is_zero_at_any_accepted_reg():
+    # The cosine cost of a point with itself rounds to 1.1e-16 here: measured
+    # against that, reg=1 was "above 1e6 of the cost's magnitude" and refused.
+    from occmatch import LearnedCosineCost, cosine_cost
+
+    x = np.array([[0.12573022, -0.13210486]])
+    assert 0 < cosine_cost(x, x)[0, 0] < 1e-15
+    for reg in (1e-3, 0.05, 1.0, 1e3, 2e6):
+        # Zero up to the rounding of the reg * KL terms (relative to reg).
+        assert abs(float(sinkhorn_divergence(x, x, reg=reg))) <= 1e-14 * max(1.0, reg)
+        same = sinkhorn_divergence(np.repeat(x, 3, axis=0), x, reg=reg)
+        assert abs(float(same)) <= 1e-14 * max(1.0, reg)
+    # Cosine costs are measured against their range [0, 2]: reg=1e300 is still refused.
+    with pytest.raises(ValueError, match=r"reg=1e\+300 is too large for a cost of range 2"):
+        sinkhorn_divergence(x, x, reg=1e300)
+    # A learned cosine cost too (computed in float32 here, the dtype of an
+    # embedding without parameters: a point's cost with itself is 6e-8).
+    learned = LearnedCosineCost(torch.nn.Identity())
+    xt = torch.tensor([[0.12573022, -0.13210486, 0.64042265]], dtype=torch.float64)
+    assert 0 < float(learned(xt, xt)) < 1e-6
+    assert abs(float(sinkhorn_divergence(xt, xt, cost=learned, reg=1.0))) <= 1e-6
+    with pytest.raises(ValueError, match=r"reg=1e\+300 is too large for a cost of range 2"):
+        sinkhorn_divergence(xt, xt, cost=learned, reg=1e300)
