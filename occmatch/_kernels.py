@@ -52,7 +52,13 @@ def stabilised_kernels(
     """
     z = F[:, :, None] + G[:, None, :]
     z -= C
-    z *= (1.0 / eps)[:, None, None]
+    # Only the padding cost (1e300) over a tiny eps overflows: F = G = 0 there, so
+    # the product is -inf, below the floor like any entry under -_EXP_FLOOR, and its
+    # kernel entry is exactly 0. Real entries cannot overflow: F + G - C is of the
+    # order of the cost (and at most a few eps above 0), and the public functions
+    # refuse a reg below 1e-12 of the cost's magnitude.
+    with np.errstate(over="ignore"):
+        z *= (1.0 / eps)[:, None, None]
     low = z < -_EXP_FLOOR
     z[low] = -np.inf
     n_low = low.sum(axis=(1, 2))

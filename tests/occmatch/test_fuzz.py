@@ -205,11 +205,6 @@ def _check(case: Case, compute, reference, scale) -> None:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error")  # no RuntimeWarning, no ConvergenceWarning
-            # Known and harmless: the padding cost of a batched chunk (1e300) divided
-            # by a tiny reg overflows to inf, whose kernel entry is exactly 0.
-            warnings.filterwarnings(
-                "ignore", "overflow encountered in multiply", RuntimeWarning, "occmatch._kernels"
-            )
             got = compute()
     except (ValueError, TypeError) as exc:
         assert NAMED.search(str(exc)), f"the message names no argument: {exc}"

@@ -493,6 +493,36 @@ def test_newton_steps_that_lower_the_semi_dual_are_not_kept(overrelax, newton_cy
     assert float(res.value) == pytest.approx(ref_value, rel=1e-7)
 
 
+def test_padding_at_a_tiny_reg_gives_zero_kernel_entries_without_a_warning():
+    # The padding cost (1e300) over a tiny reg overflows float64 to -inf, whose
+    # kernel entry is exactly 0: this used to emit "overflow encountered in
+    # multiply" (a RuntimeWarning) from the kernel computation.
+    from occmatch import _kernels
+
+    C = np.full((2, 3, 4), _iteration.PAD_COST)
+    C[0, :2, :3] = [[0.0, 1.0, 0.5], [1.0, 0.0, 0.25]]
+    C[1] = 0.5
+    row_ok = np.ones((2, 3), dtype=bool)
+    col_ok = np.ones((2, 4), dtype=bool)
+    row_ok[0, 2] = col_ok[0, 3] = False
+    zeros = np.zeros((2, 3)), np.zeros((2, 4))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for masked in (True, False):
+            K, n_low = _kernels.stabilised_kernels(
+                C, *zeros, np.array([1e-10, 1e-10]), row_ok, col_ok, masked=masked
+            )
+            assert np.isfinite(K).all()
+            assert (K[0, 2] == 0).all() and (K[0, :, 3] == 0).all()
+            np.testing.assert_array_equal(K[0, :2, :3], [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+            assert n_low.tolist() == [10, 12]
+        # And through the public batch, whose chunk pads the smaller problem.
+        small = np.array([[0.0, 1.0], [1.0, 0.0]])
+        res = sinkhorn_batch([small, 0.5 * _hard_problem(4, 5)], reg=1e-10)
+    assert res.converged.all() and np.isfinite(res.values).all()
+    np.testing.assert_allclose(res.plans[0], np.eye(2) / 2, atol=1e-12)
+
+
 # --------------------------------------------------------------------------- gradients
 
 
