@@ -200,6 +200,10 @@ def mmd(
     kernel: Any = "rbf",
     bandwidth: Any = "median",
     unbiased: bool = True,
+    horizon: int | None = None,
+    discount: float | None = None,
+    expert_terminated: Any = None,
+    learner_terminated: Any = None,
 ) -> Any:
     r"""Squared maximum mean discrepancy between expert and learner samples.
 
@@ -241,6 +245,19 @@ def mmd(
     unbiased : bool, default True
         The U-statistic (needs at least 2 samples on each side) or, when False,
         the V-statistic.
+    horizon, discount, expert_terminated, learner_terminated : optional
+        The occupancy variants of :func:`occmatch.sinkhorn_distance`. The
+        estimate is then the weighted V-statistic (``unbiased`` must be False) of
+        the two weighted measures, each absorbing point a point at infinite
+        distance (kernel 0 to every sample, 1 to the other absorbing point):
+
+        .. math::
+
+            a^\top K^{xx} a + b^\top K^{yy} b - 2 a^\top K^{xy} b
+            + (m^x_\bot - m^y_\bot)^2,
+
+        with the weights :math:`a, b` and absorbing masses :math:`m_\bot` of
+        :mod:`occmatch.variants` (built-in kernels only).
 
     Returns
     -------
@@ -285,8 +302,36 @@ def mmd(
         )
     else:
         bandwidth = check_reg(bandwidth, "bandwidth")
+    from occmatch.sinkhorn import _variant_sides, _variants_on
+
+    weighted = _variants_on(horizon, discount, expert_terminated, learner_terminated, None)
+    if weighted:
+        if unbiased:
+            raise ValueError(
+                "with horizon or discount, mmd is the weighted V-statistic: pass unbiased=False"
+            )
+        if not builtin:
+            raise ValueError(
+                "horizon and discount work with the built-in kernels only (the absorbing "
+                "point's kernel values are those of a point at infinite distance)"
+            )
+        x, wa, alpha, y, wb, beta = _variant_sides(
+            expert,
+            learner,
+            None,
+            None,
+            horizon,
+            discount,
+            expert_terminated,
+            learner_terminated,
+            ("expert", "learner"),
+        )
+        expert, learner = x, y
     x, y = check_pair(expert, learner)
     n, m = x.shape[0], y.shape[0]
+    if weighted:
+        wa = np.full(n, (1 - alpha) / n) if wa is None else wa
+        wb = np.full(m, (1 - beta) / m) if wb is None else wb
     if unbiased and (n < 2 or m < 2):
         raise ValueError(
             "the unbiased estimator needs at least 2 samples on each side, got expert "
@@ -314,7 +359,13 @@ def mmd(
         Kxx = _to64(cost_matrix(kernel, x, x, name="kernel"))
         Kyy = _to64(cost_matrix(kernel, y, y, name="kernel"))
         Kxy = _to64(cost_matrix(kernel, x, y, name="kernel"))
-    if unbiased:
+    if weighted:
+        if is_tensor(Kxx):
+            torch = sys.modules["torch"]
+            wa, wb = torch.as_tensor(wa), torch.as_tensor(wb)
+        value = wa @ Kxx @ wa + wb @ Kyy @ wb - 2.0 * (wa @ Kxy @ wb) + (alpha - beta) ** 2
+        value = value.clamp(min=0.0) if is_tensor(value) else max(float(value), 0.0)
+    elif unbiased:
         value = (
             (_sum(Kxx) - _trace(Kxx)) / (n * (n - 1))
             + (_sum(Kyy) - _trace(Kyy)) / (m * (m - 1))

@@ -25,6 +25,14 @@ from occmatch.validation import (
     check_sample_weights,
     check_sequence,
 )
+from occmatch.variants import (
+    augment,
+    check_absorbing_cost,
+    check_discount,
+    check_horizon,
+    default_absorbing_cost,
+    side,
+)
 
 __all__ = [
     "sinkhorn_distance",
@@ -90,6 +98,35 @@ def _cost_range(cost: Any) -> float | None:
     return None
 
 
+def _variants_on(horizon, discount, expert_terminated, learner_terminated, absorbing_cost) -> bool:
+    """Whether any variant option is set (None everywhere keeps the paper's weights)."""
+    if horizon is None and (
+        expert_terminated is not None
+        or learner_terminated is not None
+        or absorbing_cost is not None
+    ):
+        raise ValueError(
+            "expert_terminated, learner_terminated and absorbing_cost apply with a "
+            "horizon only: give horizon=T (the episodes' time limit)"
+        )
+    return horizon is not None or discount is not None
+
+
+def _variant_sides(
+    expert, learner, expert_weights, learner_weights, horizon, discount, e_term, l_term, names
+):
+    """Samples, weights and absorbing masses of both sides under the variant options."""
+    if expert_weights is not None or learner_weights is not None:
+        raise ValueError(
+            "horizon and discount set the sample weights themselves: give them or "
+            "expert_weights / learner_weights, not both"
+        )
+    horizon, discount = check_horizon(horizon), check_discount(discount)
+    x, a, alpha = side(expert, horizon=horizon, discount=discount, terminated=e_term, name=names[0])
+    y, b, beta = side(learner, horizon=horizon, discount=discount, terminated=l_term, name=names[1])
+    return x, a, alpha, y, b, beta
+
+
 def _weights_per_pair(weights: Any, n_pairs: int, name: str) -> list:
     if weights is None:
         return [None] * n_pairs
@@ -111,6 +148,11 @@ def sinkhorn_distance(
     learner_weights: Any = None,
     max_iter: int = 100_000,
     tol: float = 1e-9,
+    horizon: int | None = None,
+    discount: float | None = None,
+    expert_terminated: Any = None,
+    learner_terminated: Any = None,
+    absorbing_cost: float | None = None,
 ) -> Any:
     r"""Sinkhorn distance between expert and learner samples (the paper's metric).
 
@@ -142,6 +184,22 @@ def sinkhorn_distance(
     max_iter : int, default 100000
     tol : float, default 1e-9
         Stop when both marginal errors are at most ``tol`` (L2 norm).
+    horizon : int, optional
+        Termination-aware occupancy (see :mod:`occmatch.variants`): an episode
+        that terminated after :math:`L < T` = ``horizon`` steps weighs its samples
+        :math:`1/T` and puts :math:`(T - L)/T` on an absorbing point, which the
+        plan transports at ``absorbing_cost``. None (default): the paper's weights.
+    discount : float in (0, 1], optional
+        Discounted occupancy: sample :math:`t` of an episode weighs
+        :math:`\gamma^t`, normalised. None (default): uniform weights.
+    expert_terminated, learner_terminated : None, bool or list of bools
+        Whether each episode of that side terminated (with ``horizon`` only).
+        None reads Minari's ``terminations`` of episode mappings or objects
+        (arrays and tuples have none: not terminated).
+    absorbing_cost : float, optional
+        With ``horizon``: the cost between an absorbing point and every real
+        sample of the other side (0 between the two absorbing points). None: the
+        cost's maximum, 2 for cosine costs, the largest cost entry otherwise.
 
     Returns
     -------
@@ -181,9 +239,28 @@ def sinkhorn_distance(
     True
     """
     reg = check_reg(reg)
-    x, y = check_pair(expert, learner)
-    _check_pair_weights(x, y, expert_weights, learner_weights)
-    C = cost_matrix(cost, x, y)
+    if _variants_on(horizon, discount, expert_terminated, learner_terminated, absorbing_cost):
+        absorbing_cost = check_absorbing_cost(absorbing_cost)
+        x, a, alpha, y, b, beta = _variant_sides(
+            expert,
+            learner,
+            expert_weights,
+            learner_weights,
+            horizon,
+            discount,
+            expert_terminated,
+            learner_terminated,
+            ("expert", "learner"),
+        )
+        x, y = check_pair(x, y)
+        C = cost_matrix(cost, x, y)
+        if absorbing_cost is None:
+            absorbing_cost = default_absorbing_cost(_cost_range(cost), [C])
+        C, expert_weights, learner_weights = augment(C, a, alpha, b, beta, absorbing_cost)
+    else:
+        x, y = check_pair(expert, learner)
+        _check_pair_weights(x, y, expert_weights, learner_weights)
+        C = cost_matrix(cost, x, y)
     check_reg_scale(reg, [C])
     res = _quietly(
         sinkhorn, expert_weights, learner_weights, C, reg=reg, max_iter=max_iter, tol=tol
@@ -204,6 +281,11 @@ def sinkhorn_distances(
     learner_weights: Any = None,
     max_iter: int = 100_000,
     tol: float = 1e-9,
+    horizon: int | None = None,
+    discount: float | None = None,
+    expert_terminated: Any = None,
+    learner_terminated: Any = None,
+    absorbing_cost: float | None = None,
 ) -> Any:
     r"""Sinkhorn distances of many (expert, learner) pairs in one batched solve.
 
@@ -222,6 +304,11 @@ def sinkhorn_distances(
         As in :func:`sinkhorn_distance`.
     expert_weights, learner_weights : None or list of B weight vectors
         Per-pair weights; None (or None entries) means uniform.
+    horizon, discount, absorbing_cost
+        As in :func:`sinkhorn_distance`, for every pair (the default absorbing
+        cost of a cost of unknown range is the largest entry over all pairs).
+    expert_terminated, learner_terminated : None or list of B entries
+        Per pair, as in :func:`sinkhorn_distance` (each None, a bool or a list of bools).
 
     Returns
     -------
@@ -238,6 +325,38 @@ def sinkhorn_distances(
     >>> sinkhorn_distances(experts, learners).shape
     (3,)
     """
+    absorbing = None
+    if _variants_on(horizon, discount, expert_terminated, learner_terminated, absorbing_cost):
+        absorbing_cost = check_absorbing_cost(absorbing_cost)
+        experts = check_sequence(experts, "experts")
+        learners = check_sequence(learners, "learners")
+        if len(experts) != len(learners):
+            raise ValueError(
+                f"experts and learners must pair up one to one, got {len(experts)} experts "
+                f"and {len(learners)} learners"
+            )
+        e_terms = _weights_per_pair(expert_terminated, len(experts), "expert_terminated")
+        l_terms = _weights_per_pair(learner_terminated, len(learners), "learner_terminated")
+        sides = [
+            _variant_sides(
+                e,
+                l,
+                expert_weights,
+                learner_weights,
+                horizon,
+                discount,
+                et,
+                lt,
+                (f"experts[{k}]", f"learners[{k}]"),
+            )
+            for k, (e, l, et, lt) in enumerate(
+                zip(experts, learners, e_terms, l_terms, strict=True)
+            )
+        ]
+        experts, expert_weights, alphas, learners, learner_weights, betas = (
+            [s[i] for s in sides] for i in range(6)
+        )
+        absorbing = (alphas, betas, absorbing_cost)
     res = _solve_pairs(
         experts,
         learners,
@@ -247,6 +366,7 @@ def sinkhorn_distances(
         learner_weights=learner_weights,
         max_iter=max_iter,
         tol=tol,
+        absorbing=absorbing,
     )
     _warn_unconverged(
         res.converged, res.errors, max_iter, tol, _INSPECT.format(func="sinkhorn_distances")
@@ -264,8 +384,14 @@ def _solve_pairs(
     learner_weights: Any,
     max_iter: int,
     tol: float,
+    absorbing: Any = None,
 ) -> Any:
     """The batched solve behind :func:`sinkhorn_distances`, without its warning.
+
+    ``absorbing``, when given, is ``(alphas, betas, absorbing_cost)``: the
+    absorbing masses of each pair's sides (the weights given are then those of
+    the real samples, summing to ``1 - alpha`` and ``1 - beta``) and the cost of
+    the absorbing points (None for the cost's maximum).
 
     Returns the :class:`occmatch.SinkhornBatchResult` of the B pairs (for callers
     that report convergence themselves, such as :func:`occmatch.evaluate`).
@@ -286,9 +412,18 @@ def _solve_pairs(
             x, y = check_pair(e, l)
         except (ValueError, TypeError) as exc:
             raise type(exc)(f"pair {k}: {exc}") from None
-        _check_pair_weights(x, y, expert_weights[k], learner_weights[k], k)
+        if absorbing is None:
+            _check_pair_weights(x, y, expert_weights[k], learner_weights[k], k)
         costs.append(cost_matrix(cost, x, y))
     backend_of(*costs)
+    if absorbing is not None:
+        alphas, betas, c_abs = absorbing
+        if c_abs is None:
+            c_abs = default_absorbing_cost(_cost_range(cost), costs)
+        for k in range(len(costs)):
+            costs[k], expert_weights[k], learner_weights[k] = augment(
+                costs[k], expert_weights[k], alphas[k], learner_weights[k], betas[k], c_abs
+            )
     check_reg_scale(reg, costs)
     return _quietly(
         sinkhorn_batch,
@@ -311,6 +446,11 @@ def sinkhorn_divergence(
     learner_weights: Any = None,
     max_iter: int = 100_000,
     tol: float = 1e-9,
+    horizon: int | None = None,
+    discount: float | None = None,
+    expert_terminated: Any = None,
+    learner_terminated: Any = None,
+    absorbing_cost: float | None = None,
 ) -> Any:
     r"""Debiased Sinkhorn divergence (Genevay et al. 2018; Feydy et al. 2019).
 
@@ -328,6 +468,9 @@ def sinkhorn_divergence(
     ----------
     expert, learner, cost, reg, expert_weights, learner_weights, max_iter, tol
         As in :func:`sinkhorn_distance`.
+    horizon, discount, expert_terminated, learner_terminated, absorbing_cost
+        As in :func:`sinkhorn_distance`; each of the three problems includes its
+        sides' absorbing points.
 
     Returns
     -------
@@ -358,16 +501,40 @@ def sinkhorn_divergence(
     True
     """
     reg = check_reg(reg)
-    x, y = check_pair(expert, learner)
-    _check_pair_weights(x, y, expert_weights, learner_weights)
-    costs = [cost_matrix(cost, x, y), cost_matrix(cost, x, x), cost_matrix(cost, y, y)]
+    if _variants_on(horizon, discount, expert_terminated, learner_terminated, absorbing_cost):
+        absorbing_cost = check_absorbing_cost(absorbing_cost)
+        x, a, alpha, y, b, beta = _variant_sides(
+            expert,
+            learner,
+            expert_weights,
+            learner_weights,
+            horizon,
+            discount,
+            expert_terminated,
+            learner_terminated,
+            ("expert", "learner"),
+        )
+        x, y = check_pair(x, y)
+        costs = [cost_matrix(cost, x, y), cost_matrix(cost, x, x), cost_matrix(cost, y, y)]
+        if absorbing_cost is None:
+            absorbing_cost = default_absorbing_cost(_cost_range(cost), costs[:1])
+        costs[0], expert_weights, learner_weights = augment(
+            costs[0], a, alpha, b, beta, absorbing_cost
+        )
+        costs[1], a_xx, _ = augment(costs[1], a, alpha, a, alpha, absorbing_cost)
+        costs[2], b_yy, _ = augment(costs[2], b, beta, b, beta, absorbing_cost)
+    else:
+        x, y = check_pair(expert, learner)
+        _check_pair_weights(x, y, expert_weights, learner_weights)
+        costs = [cost_matrix(cost, x, y), cost_matrix(cost, x, x), cost_matrix(cost, y, y)]
+        a_xx, b_yy = expert_weights, learner_weights
     check_reg_scale(reg, costs, debiased=True, cost_range=_cost_range(cost))
     res = _quietly(
         sinkhorn_batch,
         costs,
         reg=reg,
-        a=[expert_weights, expert_weights, learner_weights],
-        b=[learner_weights, expert_weights, learner_weights],
+        a=[expert_weights, a_xx, b_yy],
+        b=[learner_weights, a_xx, b_yy],
         max_iter=max_iter,
         tol=tol,
     )

@@ -18,6 +18,7 @@ from occmatch._arrays import from_float64, is_tensor, to_float64
 from occmatch.costs import cost_matrix
 from occmatch.solver import ConvergenceWarning
 from occmatch.validation import check_int, check_pair, check_sample_weights
+from occmatch.variants import augment, check_absorbing_cost, default_absorbing_cost
 
 __all__ = ["wasserstein_distance"]
 
@@ -60,6 +61,11 @@ def wasserstein_distance(
     expert_weights: Any = None,
     learner_weights: Any = None,
     max_iter: int = 1_000_000,
+    horizon: int | None = None,
+    discount: float | None = None,
+    expert_terminated: Any = None,
+    learner_terminated: Any = None,
+    absorbing_cost: float | None = None,
 ) -> Any:
     r"""Exact optimal transport cost between expert and learner samples.
 
@@ -89,6 +95,10 @@ def wasserstein_distance(
         Sample weights (nonnegative, summing to 1); None means uniform.
     max_iter : int, default 1000000
         Cap on network simplex iterations (POT's ``numItermax``).
+    horizon, discount, expert_terminated, learner_terminated, absorbing_cost
+        The occupancy variants, as in :func:`occmatch.sinkhorn_distance`
+        (termination-aware with absorbing points, discounted); all None is the
+        plain distance.
 
     Returns
     -------
@@ -129,11 +139,35 @@ def wasserstein_distance(
     >>> bool(w <= sinkhorn_distance(expert, learner))
     True
     """
+    from occmatch.sinkhorn import _cost_range, _variant_sides, _variants_on
+
     max_iter = check_int(max_iter, "max_iter", 1)
-    x, y = check_pair(expert, learner)
-    C = cost_matrix(cost, x, y)
-    a = check_sample_weights(expert_weights, x, "expert_weights")
-    b = check_sample_weights(learner_weights, y, "learner_weights")
+    if _variants_on(horizon, discount, expert_terminated, learner_terminated, absorbing_cost):
+        absorbing_cost = check_absorbing_cost(absorbing_cost)
+        x, a, alpha, y, b, beta = _variant_sides(
+            expert,
+            learner,
+            expert_weights,
+            learner_weights,
+            horizon,
+            discount,
+            expert_terminated,
+            learner_terminated,
+            ("expert", "learner"),
+        )
+        x, y = check_pair(x, y)
+        C = cost_matrix(cost, x, y)
+        if absorbing_cost is None:
+            absorbing_cost = default_absorbing_cost(_cost_range(cost), [C])
+        a = np.full(x.shape[0], (1 - alpha) / x.shape[0]) if a is None else a
+        b = np.full(y.shape[0], (1 - beta) / y.shape[0]) if b is None else b
+        C, a, b = augment(C, a, alpha, b, beta, absorbing_cost)
+        a, b = to_float64(a), to_float64(b)
+    else:
+        x, y = check_pair(expert, learner)
+        C = cost_matrix(cost, x, y)
+        a = check_sample_weights(expert_weights, x, "expert_weights")
+        b = check_sample_weights(learner_weights, y, "learner_weights")
     C64 = to_float64(C)
     plan = _exact_plan(a, b, C64, max_iter)
     if is_tensor(C) and C.requires_grad:
