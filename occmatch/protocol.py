@@ -25,6 +25,13 @@ import numpy as np
 from occmatch._arrays import as_samples, backend_of, is_tensor, to_float64
 from occmatch.sinkhorn import _solve_pairs, _warn_unconverged
 from occmatch.validation import check_int, check_reg, check_tol
+from occmatch.variants import (
+    check_absorbing_cost,
+    check_discount,
+    check_horizon,
+    episode_occupancy,
+    occupancy_weights,
+)
 
 __all__ = ["Evaluation", "evaluate", "pair_episodes", "subsample"]
 
@@ -255,6 +262,69 @@ def _read_only(x: np.ndarray) -> np.ndarray:
     return x
 
 
+def _check_pairing(pairing: Any, n_learner: int, n_expert: int) -> np.ndarray:
+    arr = np.asarray(pairing)
+    if arr.shape != (n_learner,) or not np.issubdtype(arr.dtype, np.integer):
+        raise ValueError(
+            f"pairing must hold one integer expert index per learner episode, shape "
+            f"({n_learner},), got shape {arr.shape} of dtype {arr.dtype}"
+        )
+    if ((arr < 0) | (arr >= n_expert)).any():
+        raise ValueError(
+            f"pairing must lie in [0, {n_expert}), got values {arr.min()}..{arr.max()}"
+        )
+    return arr.astype(np.int64)
+
+
+def _uniform_or(w: np.ndarray, alpha: float) -> np.ndarray | None:
+    """None for uniform weights without absorbing mass (the paper's solve, bit for bit)."""
+    if alpha == 0.0 and np.allclose(w, w[0], rtol=1e-13, atol=0.0):
+        return None
+    return w
+
+
+def _occupancies(raw, sets, terminated, name, horizon, discount, every, rng):
+    """Per-set and pooled (samples, weights, absorbing mass) under the variant options.
+
+    Each entry of ``raw`` is one episode; with ``every`` its rows are subsampled
+    from a random offset drawn from ``rng`` (as :func:`subsample` draws it).
+    """
+    if terminated is not None:
+        terminated = np.asarray(terminated)
+        if terminated.shape != (len(sets),) or terminated.dtype != np.bool_:
+            raise ValueError(
+                f"the terminated flags of {name} must be {len(sets)} bools, got shape "
+                f"{terminated.shape} of dtype {terminated.dtype}"
+            )
+    per, lengths, flags, times = [], [], [], []
+    for i, (x, samples) in enumerate(zip(raw, sets, strict=True)):
+        n = samples.shape[0]
+        if terminated is None:
+            flag = (
+                bool(occupancy_weights(x, name=f"{name}[{i}]").terminated.any())
+                if (horizon is not None)
+                else False
+            )
+        else:
+            flag = bool(terminated[i])
+        t = np.arange(n)
+        if every is not None:
+            offset = int(rng.integers(min(every, n)))
+            t, samples = t[offset::every], samples[offset::every]
+        w, alpha = episode_occupancy(
+            [n], [flag], horizon=horizon, discount=discount, times=[t], name=f"{name}[{i}]"
+        )
+        per.append((samples, _uniform_or(w, alpha), alpha))
+        lengths.append(n)
+        flags.append(flag)
+        times.append(t)
+    w, alpha = episode_occupancy(
+        lengths, flags, horizon=horizon, discount=discount, times=times, name=name
+    )
+    pooled = (_concat_rows([p[0] for p in per]), _uniform_or(w, alpha), alpha)
+    return per, pooled
+
+
 def evaluate(
     expert_trajectories: Any,
     learner_episodes: Any,
@@ -269,6 +339,12 @@ def evaluate(
     confidence: float = 0.95,
     max_iter: int = 100_000,
     tol: float = 1e-9,
+    horizon: int | None = None,
+    discount: float | None = None,
+    expert_terminated: Any = None,
+    learner_terminated: Any = None,
+    absorbing_cost: float | None = None,
+    pairing: Any = None,
 ) -> Evaluation:
     r"""Sinkhorn metric of learner episodes against expert trajectories.
 
@@ -326,6 +402,23 @@ def evaluate(
     max_iter : int, default 100000
     tol : float, default 1e-9
         As in :func:`occmatch.sinkhorn_distance`, for every solve.
+    horizon, discount, absorbing_cost : optional
+        The occupancy variants of :func:`occmatch.sinkhorn_distance`
+        (:mod:`occmatch.variants`), applied to every expert trajectory and learner
+        episode, each one episode (an expert trajectory's weights and absorbing
+        mass come from its full length; with ``subsample_every`` the kept rows
+        take the weights of their time steps, rescaled to the trajectory's mass),
+        and to the pooled sets (each episode's share :math:`Z_{T_i} / \sum_k Z_{T_k}`).
+        Give full-length expert episodes with ``subsample_every`` when
+        ``discount`` is set: rows of a pre-subsampled trajectory are read as
+        consecutive steps.
+    expert_terminated, learner_terminated : None or list of bools
+        Whether each expert trajectory / learner episode terminated (with
+        ``horizon``); None reads Minari's ``terminations`` of episode mappings or
+        objects.
+    pairing : None or array_like of int, shape (N,)
+        The expert trajectory index of each learner episode; None draws it from
+        ``seed`` (:func:`pair_episodes`).
 
     Returns
     -------
@@ -376,25 +469,67 @@ def evaluate(
     if subsample_every is not None:
         subsample_every = check_int(subsample_every, "subsample_every", 1)
 
+    variants = horizon is not None or discount is not None
+    if not variants and not (
+        expert_terminated is None and learner_terminated is None and absorbing_cost is None
+    ):
+        raise ValueError(
+            "expert_terminated, learner_terminated and absorbing_cost apply with a "
+            "horizon only: give horizon=T (the episodes' time limit)"
+        )
+    horizon, discount = check_horizon(horizon), check_discount(discount)
+    absorbing_cost = check_absorbing_cost(absorbing_cost)
     experts = _sample_sets(expert_trajectories, "expert_trajectories", "expert trajectory")
     learners = _sample_sets(learner_episodes, "learner_episodes", "learner episode")
     _check_dims(experts, learners)
     sub_seq, pair_seq, boot_seq = np.random.SeedSequence(seed).spawn(3)
-    if subsample_every is not None:
-        sub_rng = np.random.default_rng(sub_seq)
+    sub_rng = np.random.default_rng(sub_seq)
+    if variants:
+        e_occ, e_pool = _occupancies(
+            expert_trajectories,
+            experts,
+            expert_terminated,
+            "expert_trajectories",
+            horizon,
+            discount,
+            subsample_every,
+            sub_rng,
+        )
+        l_occ, l_pool = _occupancies(
+            learner_episodes,
+            learners,
+            learner_terminated,
+            "learner_episodes",
+            horizon,
+            discount,
+            None,
+            sub_rng,
+        )
+        experts, learners = [o[0] for o in e_occ], [o[0] for o in l_occ]
+    elif subsample_every is not None:
         experts = [subsample(e, every=subsample_every, rng=sub_rng) for e in experts]
     n_learner, n_expert = len(learners), len(experts)
-    pairing = pair_episodes(n_learner, n_expert, rng=np.random.default_rng(pair_seq))
+    if pairing is None:
+        pairing = pair_episodes(n_learner, n_expert, rng=np.random.default_rng(pair_seq))
+    else:
+        pairing = _check_pairing(pairing, n_learner, n_expert)
 
     if all_trajectories:
-        pair_experts = [e for _ in learners for e in experts]
-        pair_learners = [y for y in learners for _ in experts]
+        e_index = [k for _ in learners for k in range(n_expert)]
+        l_index = [i for i in range(n_learner) for _ in experts]
     else:
-        pair_experts = [experts[k] for k in pairing]
-        pair_learners = list(learners)
+        e_index, l_index = [int(k) for k in pairing], list(range(n_learner))
+    pair_experts = [experts[k] for k in e_index]
+    pair_learners = [learners[i] for i in l_index]
     if pooled:
         pair_experts.append(_concat_rows(experts))
         pair_learners.append(_concat_rows(learners))
+    absorbing = e_weights = l_weights = None
+    if variants:
+        e_sides = [e_occ[k] for k in e_index] + ([e_pool] if pooled else [])
+        l_sides = [l_occ[i] for i in l_index] + ([l_pool] if pooled else [])
+        e_weights, l_weights = [o[1] for o in e_sides], [o[1] for o in l_sides]
+        absorbing = ([o[2] for o in e_sides], [o[2] for o in l_sides], absorbing_cost)
     no_grad = sys.modules["torch"].no_grad() if is_tensor(experts[0]) else contextlib.nullcontext()
     with no_grad:
         res = _solve_pairs(
@@ -402,10 +537,11 @@ def evaluate(
             pair_learners,
             cost=cost,
             reg=reg,
-            expert_weights=None,
-            learner_weights=None,
+            expert_weights=e_weights,
+            learner_weights=l_weights,
             max_iter=max_iter,
             tol=tol,
+            absorbing=absorbing,
         )
     _warn_unconverged(
         res.converged,
