@@ -7,12 +7,19 @@ reward proxy), :func:`wasserstein_distance` (exact optimal transport, POT's
 network simplex), :func:`mmd` (squared maximum mean discrepancy, with
 :func:`median_bandwidth`). The evaluation protocol of the paper, seeded:
 :func:`subsample`, :func:`pair_episodes` and :func:`evaluate` (returning an
-:class:`Evaluation`). The solver tier: :func:`sinkhorn` and :func:`sinkhorn_batch` on
-cost matrices, returning frozen results with plans, potentials and convergence
-information. ``import occmatch`` imports neither torch nor POT.
+:class:`Evaluation`). Beyond the paper: termination-aware and discounted
+occupancy weights (the ``horizon`` and ``discount`` options of every distance,
+:func:`occupancy_weights`), :func:`compare` (two learners under one pairing, with a
+bootstrap interval and a permutation p-value) and :func:`aggregate` (mean,
+interquartile mean and stratified bootstrap intervals over training runs);
+``python -m occmatch score`` scores data files from the shell. The solver tier:
+:func:`sinkhorn` and :func:`sinkhorn_batch` on cost matrices, returning frozen
+results with plans, potentials and convergence information. ``import occmatch``
+imports neither torch nor POT.
 """
 
 from occmatch._arrays import as_samples
+from occmatch.compare import Aggregate, Comparison, aggregate, compare
 from occmatch.costs import (
     LearnedCosineCost,
     cosine_cost,
@@ -36,22 +43,29 @@ from occmatch.solver import (
     sinkhorn,
     sinkhorn_batch,
 )
+from occmatch.variants import OccupancyWeights, occupancy_weights
 from occmatch.wasserstein import wasserstein_distance
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "Aggregate",
+    "Comparison",
     "ConvergenceWarning",
     "Evaluation",
     "LearnedCosineCost",
+    "OccupancyWeights",
     "SinkhornBatchResult",
     "SinkhornResult",
+    "aggregate",
     "as_samples",
+    "compare",
     "cosine_cost",
     "euclidean_cost",
     "evaluate",
     "median_bandwidth",
     "mmd",
+    "occupancy_weights",
     "pair_episodes",
     "sinkhorn",
     "sinkhorn_batch",
