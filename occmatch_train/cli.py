@@ -67,6 +67,24 @@ COMMANDS: dict[str, Command] = {
             "Sinkhorn Imitation Learning from demonstrations.",
         ),
         Command(
+            "bc",
+            _cfg.BCConfig,
+            "occmatch_train.algos.bc:main",
+            "Behavioural cloning on the demonstrations (held-out early stopping).",
+        ),
+        Command(
+            "gail",
+            _cfg.GAILConfig,
+            "occmatch_train.algos.gail:main",
+            "GAIL: discriminator reward and TRPO.",
+        ),
+        Command(
+            "airl",
+            _cfg.AIRLConfig,
+            "occmatch_train.algos.airl:main",
+            "AIRL: f(s, a, s') - log pi reward and TRPO.",
+        ),
+        Command(
             "expert",
             _cfg.ExpertConfig,
             "occmatch_train.algos.train_expert:main",

@@ -20,11 +20,17 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 __all__ = [
+    "AIRLConfig",
+    "AdversarialConfig",
+    "BCConfig",
     "DemosConfig",
     "EvaluateConfig",
     "ExpertConfig",
     "ExportExpertConfig",
+    "GAILConfig",
+    "ImitationConfig",
     "PlotConfig",
+    "RunConfig",
     "SILConfig",
     "SummarizeConfig",
     "TRPOConfig",
@@ -148,24 +154,13 @@ class TRPOConfig:
 
 
 @dataclass
-class TrainConfig(TRPOConfig):
-    """What every TRPO-trained algorithm has: environment, seed, budget, run directory."""
+class RunConfig:
+    """What every trainer has: environment, seed, iteration count, run directory."""
 
     env_id: str = option("Gymnasium environment id (alias --env).", "Hopper-v5", aliases=("--env",))
     seed: int = option("Seed for initialisation, action noise, resets and pairing.", 0)
     num_envs: int = option("Environments stepped in process per policy call.", 8)
     iterations: int | None = option("Number of training iterations.", 20)
-    steps_per_iteration: int = option(
-        "Minimum environment steps per iteration (whole episodes are finished).", 5000
-    )
-    max_env_steps: int | None = option(
-        "Total environment-step budget: no iteration starts whose batch (estimated by the "
-        "previous batch's size) would take env_steps past it (None = no budget).",
-        None,
-    )
-    hidden_sizes: tuple[int, ...] = option(
-        "Hidden layer sizes of the policy and value MLPs.", (128, 128)
-    )
     run_dir: str | None = option(
         "Run directory (default: runs/<command>/<name>, with -2, -3, ... appended when "
         "that run exists and --resume is not given).",
@@ -191,7 +186,8 @@ class TrainConfig(TRPOConfig):
 
     def validate(self) -> None:
         """Raise ValueError naming the first invalid field."""
-        super().validate()
+        if self.restart and self.resume:
+            raise ValueError("give --resume or --restart, not both")
         _fail_if_invalid(
             self.COMMAND,
             self,
@@ -199,11 +195,7 @@ class TrainConfig(TRPOConfig):
                 "seed": self.seed >= 0,
                 "num_envs": self.num_envs >= 1,
                 "iterations": self.iterations is None or self.iterations >= 0,
-                "steps_per_iteration": self.steps_per_iteration >= 1,
-                "max_env_steps": self.max_env_steps is None or self.max_env_steps >= 1,
-                "hidden_sizes": len(self.hidden_sizes) >= 1 and min(self.hidden_sizes) >= 1,
                 "threads": self.threads >= 1,
-                "restart": not (self.restart and self.resume),
             },
         )
 
@@ -238,6 +230,37 @@ class TrainConfig(TRPOConfig):
             ``runs/<COMMAND>/<run_name()>``.
         """
         return Path("runs") / self.COMMAND / self.run_name()
+
+
+@dataclass
+class TrainConfig(TRPOConfig, RunConfig):
+    """What every TRPO-trained algorithm has: a run, a TRPO policy and a step budget."""
+
+    steps_per_iteration: int = option(
+        "Minimum environment steps per iteration (whole episodes are finished).", 5000
+    )
+    max_env_steps: int | None = option(
+        "Total environment-step budget: no iteration starts whose batch (estimated by the "
+        "previous batch's size) would take env_steps past it (None = no budget).",
+        None,
+    )
+    hidden_sizes: tuple[int, ...] = option(
+        "Hidden layer sizes of the policy and value MLPs.", (128, 128)
+    )
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first invalid field."""
+        TRPOConfig.validate(self)
+        RunConfig.validate(self)
+        _fail_if_invalid(
+            self.COMMAND,
+            self,
+            {
+                "steps_per_iteration": self.steps_per_iteration >= 1,
+                "max_env_steps": self.max_env_steps is None or self.max_env_steps >= 1,
+                "hidden_sizes": len(self.hidden_sizes) >= 1 and min(self.hidden_sizes) >= 1,
+            },
+        )
 
 
 @dataclass
@@ -290,8 +313,8 @@ class ExpertConfig(TrainConfig):
 
 
 @dataclass
-class SILConfig(TrainConfig):
-    """Sinkhorn Imitation Learning from demonstrations (writes a run directory)."""
+class ImitationConfig(TrainConfig):
+    """What every imitation learner trained by TRPO has: demonstrations and a BC start."""
 
     max_kl: float = option("Trust-region bound on the mean KL(old || new).", 0.03)
     fvp_subsample: int = option(
@@ -299,13 +322,69 @@ class SILConfig(TrainConfig):
     )
     seed: int = option("Seed for initialisation, action noise, resets, pairing and subsampling.", 0)
     iterations: int | None = option(
-        "Number of SIL iterations (None: the paper's count, 350 for Humanoid, else 250).", 20
+        "Number of iterations (None: the paper's count, 350 for Humanoid, else 250).", 20
     )
     demos: str | None = option("Demonstrations file (default: the bundled demos of env_id).", None)
     trajectories: int = option("Number of expert demonstrations used (the first N of the file).", 4)
     subsample_every: int = option(
-        "Keep every k-th expert step, from a seeded random offset per trajectory.", 20
+        "Expert subsampling of the Sinkhorn expert set (SIL's training points and every "
+        "method's evaluation): every k-th step from a seeded random offset per trajectory.",
+        20,
     )
+    init_from_bc: bool = option(
+        "Pretrain the policy by behavioural cloning (the bc command's defaults) before "
+        "the first iteration, in the same run directory.",
+        False,
+    )
+    final_eval_episodes: int = option(
+        "Deterministic test episodes scored by the paper's protocol when training ends "
+        "(evaluation.json and a summary beside the expert; 0 = skip).",
+        10,
+    )
+
+    RUN_CONTROL: ClassVar[tuple[str, ...]] = (*TrainConfig.RUN_CONTROL, "final_eval_episodes")
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first invalid field."""
+        super().validate()
+        _fail_if_invalid(
+            self.COMMAND,
+            self,
+            {
+                "trajectories": self.trajectories >= 1,
+                "subsample_every": self.subsample_every >= 1,
+                "final_eval_episodes": self.final_eval_episodes >= 0,
+                **_choice_checks(self),
+            },
+        )
+
+    def demos_path(self) -> Path:
+        """The demonstrations file.
+
+        Returns
+        -------
+        pathlib.Path
+            ``demos``, or the bundled ``demos.npz`` of ``env_id``.
+        """
+        if self.demos:
+            return Path(self.demos)
+        return bundled_data_dir(self.env_id) / "demos.npz"
+
+    def run_name(self) -> str:
+        """The default run directory's name.
+
+        Returns
+        -------
+        str
+            ``<env_id>-traj<trajectories>-seed<seed>``.
+        """
+        return f"{self.env_id}-traj{self.trajectories}-seed{self.seed}"
+
+
+@dataclass
+class SILConfig(ImitationConfig):
+    """Sinkhorn Imitation Learning from demonstrations (writes a run directory)."""
+
     cost: str = option(
         "Transport cost: 'learned' (adversarial critic, SIL) or 'fixed' (cosine on "
         "[normalised state, action], the ablation).",
@@ -320,11 +399,6 @@ class SILConfig(TrainConfig):
         "Clip rewards, after division by their running std, to +-reward_clip.", 10.0
     )
     plot_every: int = option("Redraw sinkhorn.png every k iterations (0 = only at the end).", 10)
-    final_eval_episodes: int = option(
-        "Deterministic test episodes scored by the paper's protocol when training ends "
-        "(evaluation.json and a summary beside the expert; 0 = skip).",
-        10,
-    )
 
     COMMAND: ClassVar[str] = "sil"
     PRESETS: ClassVar[dict[str, dict]] = {
@@ -348,11 +422,7 @@ class SILConfig(TrainConfig):
             "final_eval_episodes": 50,
         },
     }
-    RUN_CONTROL: ClassVar[tuple[str, ...]] = (
-        *TrainConfig.RUN_CONTROL,
-        "plot_every",
-        "final_eval_episodes",
-    )
+    RUN_CONTROL: ClassVar[tuple[str, ...]] = (*ImitationConfig.RUN_CONTROL, "plot_every")
 
     def validate(self) -> None:
         """Raise ValueError naming the first invalid field."""
@@ -361,16 +431,12 @@ class SILConfig(TrainConfig):
             "SIL",
             self,
             {
-                "trajectories": self.trajectories >= 1,
-                "subsample_every": self.subsample_every >= 1,
                 "critic_hidden": len(self.critic_hidden) >= 1 and min(self.critic_hidden) >= 1,
                 "critic_features": self.critic_features >= 1,
                 "critic_lr": self.critic_lr > 0,
                 "reg": self.reg > 0,
                 "reward_clip": self.reward_clip > 0,
                 "plot_every": self.plot_every >= 0,
-                "final_eval_episodes": self.final_eval_episodes >= 0,
-                **_choice_checks(self),
             },
         )
 
@@ -384,17 +450,154 @@ class SILConfig(TrainConfig):
         """
         return f"{self.env_id}-{self.cost}-traj{self.trajectories}-seed{self.seed}"
 
-    def demos_path(self) -> Path:
-        """The demonstrations file.
+
+#: The 3M-step budget shared by the adversarial baselines (the SIL small preset's).
+_SMALL_BUDGET = {
+    "iterations": 300,
+    "steps_per_iteration": 10000,
+    "max_env_steps": 3_000_000,
+    "max_kl": 0.03,
+    "final_eval_episodes": 50,
+}
+_PAPER_BUDGET = {
+    "iterations": None,
+    "steps_per_iteration": 50000,
+    "max_kl": 0.1,
+    "fvp_subsample": 1,
+    "final_eval_episodes": 50,
+}
+
+
+@dataclass
+class AdversarialConfig(ImitationConfig):
+    """What GAIL and AIRL share: a discriminator trained against the expert's pairs."""
+
+    expert_every: int = option(
+        "Discriminator training pairs: every k-th expert step (1 = all, the reference).", 1
+    )
+    disc_hidden: tuple[int, ...] = option(
+        "Hidden layer sizes of the discriminator MLP(s) (tanh).", (128, 128)
+    )
+    disc_lr: float = option("Adam learning rate of the discriminator.", 3e-4)
+    disc_batch: int = option("Discriminator minibatch size (one pass per iteration).", 1024)
+    reward_clip: float = option(
+        "Clip rewards, after division by their running std, to +-reward_clip.", 10.0
+    )
+
+    PRESETS: ClassVar[dict[str, dict]] = {"small": _SMALL_BUDGET, "paper": _PAPER_BUDGET}
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first invalid field."""
+        super().validate()
+        _fail_if_invalid(
+            self.COMMAND,
+            self,
+            {
+                "expert_every": self.expert_every >= 1,
+                "disc_hidden": len(self.disc_hidden) >= 1 and min(self.disc_hidden) >= 1,
+                "disc_lr": self.disc_lr > 0,
+                "disc_batch": self.disc_batch >= 1,
+                "reward_clip": self.reward_clip > 0,
+            },
+        )
+
+
+@dataclass
+class GAILConfig(AdversarialConfig):
+    """Generative Adversarial Imitation Learning (Ho and Ermon 2016) by TRPO."""
+
+    COMMAND: ClassVar[str] = "gail"
+
+
+@dataclass
+class AIRLConfig(AdversarialConfig):
+    """Adversarial Inverse Reinforcement Learning (Fu et al. 2018) by TRPO."""
+
+    variant: str = option(
+        "'airl': Fu et al.'s discriminator exp f / (exp f + pi), f = g(s, a) + gamma h(s') - "
+        "h(s), reward f - log pi; 'reference': the SIL reference code's 'AIRL', a GAIL "
+        "discriminator's logit log D - log(1 - D) clipped to +-10 plus a bonus of 11.",
+        "airl",
+        choices=("airl", "reference"),
+    )
+
+    COMMAND: ClassVar[str] = "airl"
+
+
+@dataclass
+class BCConfig(RunConfig):
+    """Behavioural cloning: Gaussian maximum likelihood on the expert's pairs."""
+
+    iterations: int | None = option("Maximum training epochs (early stopping may end sooner).", 500)
+    demos: str | None = option("Demonstrations file (default: the bundled demos of env_id).", None)
+    trajectories: int = option("Number of expert demonstrations used (the first N of the file).", 4)
+    subsample_every: int = option(
+        "Expert subsampling of the Sinkhorn expert set used by evaluate (as for SIL).", 20
+    )
+    expert_every: int = option("Training pairs: every k-th expert step (1 = all).", 1)
+    hidden_sizes: tuple[int, ...] = option("Hidden layer sizes of the policy MLP.", (128, 128))
+    lr: float = option("Adam learning rate.", 1e-3)
+    batch_size: int = option("Minibatch size.", 256)
+    val_fraction: float = option(
+        "Share of the expert pairs held out for early stopping (a seeded random split).", 0.2
+    )
+    patience: int = option(
+        "Stop after this many epochs without a lower held-out loss (0 = never stop early).", 20
+    )
+    final_eval_episodes: int = option(
+        "Deterministic test episodes scored by the paper's protocol when training ends (0 = skip).",
+        10,
+    )
+
+    COMMAND: ClassVar[str] = "bc"
+    PRESETS: ClassVar[dict[str, dict]] = {
+        # The reference code's BC: subsampled pairs, Adam 1e-4, batch 1024, 100 epochs,
+        # no held-out split (under-trained).
+        "reference": {
+            "iterations": 100,
+            "expert_every": 20,
+            "lr": 1e-4,
+            "batch_size": 1024,
+            "val_fraction": 0.0,
+            "patience": 0,
+        },
+    }
+    RUN_CONTROL: ClassVar[tuple[str, ...]] = (
+        *RunConfig.RUN_CONTROL,
+        "patience",
+        "final_eval_episodes",
+    )
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first invalid field."""
+        super().validate()
+        _fail_if_invalid(
+            "bc",
+            self,
+            {
+                "trajectories": self.trajectories >= 1,
+                "subsample_every": self.subsample_every >= 1,
+                "expert_every": self.expert_every >= 1,
+                "hidden_sizes": len(self.hidden_sizes) >= 1 and min(self.hidden_sizes) >= 1,
+                "lr": self.lr > 0,
+                "batch_size": self.batch_size >= 1,
+                "val_fraction": 0 <= self.val_fraction < 1,
+                "patience": self.patience >= 0 and (self.patience == 0 or self.val_fraction > 0),
+                "final_eval_episodes": self.final_eval_episodes >= 0,
+            },
+        )
+
+    def run_name(self) -> str:
+        """The default run directory's name.
 
         Returns
         -------
-        pathlib.Path
-            ``demos``, or the bundled ``demos.npz`` of ``env_id``.
+        str
+            ``<env_id>-traj<trajectories>-seed<seed>``.
         """
-        if self.demos:
-            return Path(self.demos)
-        return bundled_data_dir(self.env_id) / "demos.npz"
+        return f"{self.env_id}-traj{self.trajectories}-seed{self.seed}"
+
+    demos_path = ImitationConfig.demos_path
 
 
 @dataclass

@@ -10,7 +10,7 @@ Everything here reads the one progress schema of :mod:`occmatch_train.run`
 - :func:`plot_sinkhorn`: one SIL run's distances (learned and fixed cost) and return;
 - :func:`summarize_runs` / :func:`markdown_table` (``summarize``): one row per
   evaluated run, flagging an ``evaluation.json`` older than the run's last iteration;
-- :func:`print_sil_summary`: the few lines that end a SIL run, beside the expert.
+- :func:`run_summary`: the few lines that end an imitation run, beside the expert.
 
 Figures always have a title and labelled axes; a log scale is used only where the
 plotted values span more than a decade.
@@ -18,6 +18,7 @@ plotted values span more than a decade.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -33,8 +34,8 @@ __all__ = [
     "plot_runs",
     "plot_sinkhorn",
     "pyplot",
+    "run_summary",
     "save_figure",
-    "sil_summary",
     "summarize_runs",
 ]
 
@@ -335,12 +336,12 @@ def markdown_table(rows: list[dict]) -> str:
     return head + "".join(lines) + "".join(notes)
 
 
-def sil_summary(cfg, evaluation: dict) -> tuple[dict, str]:
-    """Where a finished SIL run stands beside the expert, as numbers and as text.
+def run_summary(cfg, evaluation: dict) -> tuple[dict, str]:
+    """Where a finished imitation run stands beside the expert, as numbers and as text.
 
     Parameters
     ----------
-    cfg : SILConfig
+    cfg : ImitationConfig or BCConfig
     evaluation : dict
         :func:`~occmatch_train.evaluation.evaluate_run`'s result.
 
@@ -380,16 +381,19 @@ def sil_summary(cfg, evaluation: dict) -> tuple[dict, str]:
             f"  (the expert against its own demos: {floor['sinkhorn_mean']:.4f}; lower is closer)"
         )
     lines.append(metric)
-    lines += [
-        "Per-iteration columns: sinkhorn_learned is <P, C> under the critic's cost, which "
-        "the critic raises each step (it is adversarial), so it tends to rise; "
-        "sinkhorn_fixed is the same pairing under the fixed cosine cost, the paper's "
-        "metric, which falls as the learner imitates; reward_s is the reward step "
-        "(Sinkhorn solves and critic) over the whole iteration in seconds.",
+    if "cost" in dataclasses.asdict(cfg):
+        lines.append(
+            "Per-iteration columns: sinkhorn_learned is <P, C> under the critic's cost, which "
+            "the critic raises each step (it is adversarial), so it tends to rise; "
+            "sinkhorn_fixed is the same pairing under the fixed cosine cost, the paper's "
+            "metric, which falls as the learner imitates; reward_s is the reward step "
+            "(Sinkhorn solves and critic) over the whole iteration in seconds."
+        )
+    lines.append(
         f"Details: {summary['output']}. The budget that reaches the expert on Hopper-v5: "
         "python -m occmatch_train sil --preset small (3M steps, about 10 minutes on one core; "
-        "it reached the expert on 2 of 4 seeds, see docs/sil.md).",
-    ]
+        "it reached the expert on 2 of 4 seeds, see docs/sil.md)."
+    )
     return summary, "\n".join(lines)
 
 

@@ -69,7 +69,15 @@ try:  # POSIX
 except ImportError:  # pragma: no cover - Windows
     fcntl = None
 
-__all__ = ["CORE_COLUMNS", "Iteration", "Run", "RunLockedError", "read_rows"]
+__all__ = [
+    "CORE_COLUMNS",
+    "OFFLINE_COLUMNS",
+    "Iteration",
+    "Run",
+    "RunLockedError",
+    "columns_of",
+    "read_rows",
+]
 
 #: Columns every run logs, in order; a reward model's columns follow ``length_mean``.
 CORE_COLUMNS = (
@@ -111,15 +119,25 @@ class RunLockedError(RuntimeError):
     """Another process holds the run directory's lock."""
 
 
-def columns_of(reward_columns: tuple[str, ...]) -> tuple[str, ...]:
-    """The progress columns of a run whose reward model logs ``reward_columns``.
+#: The core columns of a run without environment interaction (behavioural cloning).
+OFFLINE_COLUMNS = ("iteration", "time_update_s", "time_iteration_s", "wall_s")
+
+
+def columns_of(reward_columns: tuple[str, ...], core: tuple[str, ...] = CORE_COLUMNS):
+    """The progress columns of a run whose model logs ``reward_columns``.
+
+    Parameters
+    ----------
+    reward_columns : tuple of str
+    core : tuple of str, default CORE_COLUMNS
+        The run's own columns; the model's follow ``length_mean`` (or ``iteration``).
 
     Returns
     -------
     tuple of str
     """
-    k = CORE_COLUMNS.index("length_mean") + 1
-    return (*CORE_COLUMNS[:k], *reward_columns, *CORE_COLUMNS[k:])
+    k = core.index("length_mean" if "length_mean" in core else "iteration") + 1
+    return (*core[:k], *reward_columns, *core[k:])
 
 
 def _fmt(v) -> str:
@@ -267,12 +285,13 @@ class Run:
         self._path: Path | None = None
         self._lock = None
         self._bar = None
+        self.core = CORE_COLUMNS
         self.label = f"{config.COMMAND} {config.env_id}"
 
     # ------------------------------------------------------------------ opening
 
     @classmethod
-    def open(cls, config, fmt: str, *, columns: tuple[str, ...] = ()) -> Run:
+    def open(cls, config, fmt: str, *, columns: tuple[str, ...] = (), core=CORE_COLUMNS) -> Run:
         """Create, restart or resume the run directory of ``config``.
 
         Parameters
@@ -283,6 +302,9 @@ class Run:
             The checkpoint format string; a resumed checkpoint must carry it.
         columns : tuple of str
             The reward model's progress columns (see :func:`columns_of`).
+        core : tuple of str, default CORE_COLUMNS
+            The run's own columns (:data:`OFFLINE_COLUMNS` for a run without rollouts,
+            which logs with :meth:`log_values`).
 
         Returns
         -------
@@ -304,7 +326,8 @@ class Run:
             run_dir = _free_name(run_dir)
         if run_dir.exists() and not run_dir.is_dir():
             raise ValueError(f"run_dir {str(run_dir)!r} exists and is not a directory")
-        run = cls(run_dir, config, fmt, columns_of(columns))
+        run = cls(run_dir, config, fmt, columns_of(columns, core))
+        run.core = core
         run_dir.mkdir(parents=True, exist_ok=True)
         run._acquire_lock()
         try:
@@ -406,7 +429,9 @@ class Run:
                 ok = [int(r["iteration"]) for r in rows] == list(range(n)) and all(
                     set(self.columns) <= set(r) for r in rows
                 )
-                if ok and (n == 0 or int(rows[-1]["env_steps"]) == self.env_steps):
+                steps_ok = n == 0 or "env_steps" not in self.columns
+                steps_ok = steps_ok or int(rows[-1]["env_steps"]) == self.env_steps
+                if ok and steps_ok:
                     return [_as_row(r, self.columns) for r in rows]
                 problem = f"{name} does not hold iterations 0..{n - 1} ending at the checkpoint"
             problems.append(problem)
@@ -453,7 +478,7 @@ class Run:
         cfg = self.config
         if self.start >= cfg.n_iterations():
             return True
-        if cfg.max_env_steps is None:
+        if getattr(cfg, "max_env_steps", None) is None:
             return False
         last = 0
         if self.rows:
@@ -505,11 +530,8 @@ class Run:
         dict
             The row.
         """
-        total = sum(it.times.values())
         self.env_steps += batch.n_steps
-        self.wall_s += total
         values = {
-            "iteration": it.index,
             "env_steps": self.env_steps,
             "episodes": len(batch),
             "return_mean": float(batch.returns.mean()),
@@ -517,10 +539,31 @@ class Run:
             "return_min": float(batch.returns.min()),
             "return_max": float(batch.returns.max()),
             "length_mean": float(batch.lengths.mean()),
+        }
+        return self.log_values(it, {**values, **stats})
+
+    def log_values(self, it: Iteration, values: dict) -> dict:
+        """Append a row made of ``values``, the iteration index and its timings.
+
+        Parameters
+        ----------
+        it : Iteration
+        values : dict
+            Every column that the iteration's timers do not give.
+
+        Returns
+        -------
+        dict
+            The row.
+        """
+        total = sum(it.times.values())
+        self.wall_s += total
+        values = {
+            "iteration": it.index,
             **{f"time_{k}_s": v for k, v in it.times.items()},
             "time_iteration_s": total,
             "wall_s": self.wall_s,
-            **stats,
+            **values,
         }
         missing = [c for c in self.columns if c not in values]
         if missing:
@@ -537,17 +580,19 @@ class Run:
         return row
 
     def _line(self, row: dict) -> str:
-        extra = [c for c in self.columns if c not in CORE_COLUMNS and not c.startswith("time_")]
-        parts = [
-            f"it {row['iteration']:4d}",
-            f"steps {row['env_steps']:8d}",
-            f"return {row['return_mean']:8.1f}",
-            f"len {row['length_mean']:6.1f}",
-            *(f"{c} {row[c]:.4f}" for c in extra),
-            f"kl {row['kl']:.4f}",
-            f"entropy {row['entropy']:.3f}",
-            f"reward_s {row['time_reward_s']:.2f}/{row['time_iteration_s']:.2f}",
-        ]
+        extra = [c for c in self.columns if c not in self.core and not c.startswith("time_")]
+        parts = [f"it {row['iteration']:4d}"]
+        if "env_steps" in row:
+            parts += [
+                f"steps {row['env_steps']:8d}",
+                f"return {row['return_mean']:8.1f}",
+                f"len {row['length_mean']:6.1f}",
+            ]
+        parts += [f"{c} {row[c]:.4f}" for c in extra]
+        if "kl" in row:
+            parts += [f"kl {row['kl']:.4f}", f"entropy {row['entropy']:.3f}"]
+        if "time_reward_s" in row:
+            parts.append(f"reward_s {row['time_reward_s']:.2f}/{row['time_iteration_s']:.2f}")
         return " ".join(parts)
 
     def checkpoint(self, it: Iteration, *components, normalizer=None) -> Path:
@@ -622,7 +667,7 @@ class Run:
             "iteration": int(last["iteration"]) if last else -1,
             "env_steps": self.env_steps,
             "wall_s": self.wall_s,
-            "final_return_mean": None if last is None else last["return_mean"],
+            "final_return_mean": None if last is None else last.get("return_mean"),
         }
 
     def _say(self, text: str) -> None:

@@ -29,21 +29,13 @@ Run directory layout::
 
 from __future__ import annotations
 
-import json
-
-import torch
-
 from ..config import SILConfig
-from ..demos import load_demonstrations
-from ..envs import make_env_group
-from ..occupancy import make_expert_set, save_expert_set
-from ..reports import plot_sinkhorn, sil_summary
+from ..reports import plot_sinkhorn
 from ..rewards import ScaledReward, SinkhornReward
-from ..rollout import collect_episodes, episode_seed
-from ..run import Run, columns_of
-from ..trpo import TRPOAgent
+from ..run import columns_of
+from .common import print_result, train_imitation
 
-__all__ = ["CHECKPOINT_FORMAT", "COLUMNS", "SILConfig", "main", "train_sil"]
+__all__ = ["CHECKPOINT_FORMAT", "COLUMNS", "SILConfig", "main", "sinkhorn_reward", "train_sil"]
 
 CHECKPOINT_FORMAT = "occmatch_train.sil-checkpoint/1"
 #: The reward model's progress columns, and all progress columns of a SIL run.
@@ -80,68 +72,32 @@ def train_sil(cfg: SILConfig) -> dict:
     dict
         ``run_dir`` (str), ``iteration`` (last finished, int), ``env_steps`` (int),
         ``wall_s`` (float), ``final_return_mean`` (training return of the last iteration,
-        float or None), ``final_sinkhorn_fixed`` (float or None) and ``evaluation``
-        (the final evaluation's summary, or None).
+        float or None), ``final_sinkhorn_fixed`` (float or None), ``evaluation`` (the
+        final evaluation's summary, or None) and ``summary`` (its text, or None).
     """
-    torch.set_num_threads(cfg.threads)
-    run = Run.open(cfg, CHECKPOINT_FORMAT, columns=REWARD_COLUMNS)
-    envs = make_env_group(cfg.env_id, cfg.num_envs)
-    demos = load_demonstrations(
-        cfg.demos_path(), env_id=cfg.env_id, obs_dim=envs.obs_dim, act_dim=envs.act_dim
-    )
-    expert = make_expert_set(
-        demos, cfg.demos_path(), cfg.trajectories, every=cfg.subsample_every, seed=cfg.seed
-    )
-    save_expert_set(run.dir, expert)
-    normalizer = demos.normalizer()
-    torch.manual_seed(cfg.seed)
-    agent = TRPOAgent(envs.obs_dim, envs.act_dim, cfg)
-    reward = sinkhorn_reward(cfg, expert.trajectories, normalizer)
-    run.restore(agent, reward)
-    for it in run.iterations():
-        with it.phase("collect"):
-            batch = collect_episodes(
-                envs,
-                agent.policy,
-                normalizer,
-                steps=cfg.steps_per_iteration,
-                seed=episode_seed(cfg.seed, it.index),
-                generator=agent.generator,
-                update_normalizer=False,
-            )
-        with it.phase("reward"):
-            stats = reward.update(batch, iteration=it.index)
-        with it.phase("update"):
-            stats |= agent.update(batch, reward.rewards(batch))
-        run.log(it, batch, stats)
-        run.checkpoint(it, agent, reward, normalizer=normalizer)
+
+    def make_reward(demos, expert, normalizer, agent):
+        return sinkhorn_reward(cfg, expert.trajectories, normalizer)
+
+    def plot(run, it):
         if cfg.plot_every and (it.index + 1) % cfg.plot_every == 0:
             plot_sinkhorn(run.rows, run.dir / "sinkhorn.png", title=run.label)
-    envs.close()
-    result = run.close(export_policy=True)
+
+    run, result = train_imitation(
+        cfg, CHECKPOINT_FORMAT, REWARD_COLUMNS, make_reward, after_iteration=plot
+    )
     if run.rows:
         plot_sinkhorn(run.rows, run.dir / "sinkhorn.png", title=run.label)
     result["final_sinkhorn_fixed"] = run.rows[-1]["sinkhorn_fixed"] if run.rows else None
-    result["evaluation"] = None
-    if cfg.final_eval_episodes and run.rows and not run.finished:
-        from ..evaluation import evaluate_run
-
-        ev = evaluate_run(run.dir, episodes=cfg.final_eval_episodes, num_envs=cfg.num_envs)
-        result["evaluation"], result["summary"] = sil_summary(cfg, ev)
     return result
 
 
 def main(cfg: SILConfig) -> int:
-    """The ``sil`` command: train, then print the result as JSON.
+    """The ``sil`` command: train, then print the result as JSON and the summary.
 
     Returns
     -------
     int
         0.
     """
-    result = train_sil(cfg)
-    summary = result.pop("summary", None)
-    print(json.dumps(result, indent=2))
-    if summary and cfg.progress:
-        print(summary)
-    return 0
+    return print_result(cfg, train_sil(cfg))

@@ -29,9 +29,10 @@ from ..config import ExpertConfig
 from ..envs import RunningNormalizer, make_env_group
 from ..expert_files import evaluate_policy
 from ..rewards import EnvironmentReward
-from ..rollout import collect_episodes, episode_seed
+from ..rollout import episode_seed
 from ..run import Run, columns_of
 from ..trpo import TRPOAgent
+from .common import trpo_iteration
 
 __all__ = ["CHECKPOINT_FORMAT", "COLUMNS", "ExpertConfig", "main", "train_expert"]
 
@@ -58,19 +59,9 @@ def train_expert(cfg: ExpertConfig) -> dict:
     normalizer = RunningNormalizer(envs.obs_dim, clip=cfg.obs_clip)
     run.restore(agent, reward, normalizer=normalizer)
     for it in run.iterations():
-        with it.phase("collect"):
-            batch = collect_episodes(
-                envs,
-                agent.policy,
-                normalizer,
-                steps=cfg.steps_per_iteration,
-                seed=episode_seed(cfg.seed, it.index),
-                generator=agent.generator,
-            )
-        with it.phase("reward"):
-            stats = reward.update(batch, iteration=it.index)
-        with it.phase("update"):
-            stats |= agent.update(batch, reward.rewards(batch))
+        batch, stats = trpo_iteration(
+            it, envs, agent, reward, normalizer, cfg, update_normalizer=True
+        )
         run.log(it, batch, stats)
         run.checkpoint(it, agent, reward, normalizer=normalizer)
         if cfg.snapshot_every and (it.index + 1) % cfg.snapshot_every == 0:

@@ -1,49 +1,21 @@
-"""Reward models: one batch-level interface for experts, SIL and the baselines.
-
-A reward model turns a whole :class:`~occmatch_train.rollout.EpisodeBatch` into one
-reward per sample. The interface is batch-level because SIL's reward of a sample depends
-on its whole episode (through the transport plan against an expert trajectory). Every
-training loop calls it the same way::
-
-    stats = reward.update(batch, iteration=it)     # learn (critic or discriminator step)
-    stats |= agent.update(batch, reward.rewards(batch))
-
-Models here:
-
-- :class:`EnvironmentReward`: the environment's reward (experts);
-- :class:`SinkhornReward`: SIL's reward proxy, with a learned (adversarial critic) or
-  a fixed cosine cost;
-- :class:`ScaledReward`: any model's rewards divided by a running standard deviation
-  and clipped (:class:`RewardScaler`).
-
-Each model names the progress columns its ``update`` statistics fill (``columns``) and
-checkpoints its state as top-level entries of the run's checkpoint (``state_dict`` /
-``load_state_dict`` on that payload).
-"""
+"""The reward-model interface, the environment reward and reward scaling."""
 
 from __future__ import annotations
 
 import math
-import time
 from typing import Protocol, runtime_checkable
 
 import numpy as np
-import torch
 
-import occmatch
-
-from .occupancy import iteration_pairing, learner_samples
-from .policies import mlp
-from .rollout import EpisodeBatch
+from ..rollout import EpisodeBatch
 
 __all__ = [
+    "BatchRewardModel",
     "EnvironmentReward",
     "RewardModel",
     "RewardScaler",
     "ScaledReward",
-    "SinkhornReward",
     "check_rewards",
-    "make_critic",
 ]
 
 
@@ -89,6 +61,30 @@ class RewardModel(Protocol):
         ``path`` (the checkpoint file) is named in error messages.
         """
         ...
+
+
+class BatchRewardModel:
+    """Base of the learned reward models: :meth:`rewards` returns what :meth:`update` kept.
+
+    A subclass's ``update(batch, iteration=)`` computes the batch's rewards and calls
+    :meth:`_keep`; ``rewards(batch)`` then returns them, and refuses any other batch.
+    """
+
+    _kept: tuple[int, np.ndarray] | None = None
+
+    def _keep(self, batch: EpisodeBatch, rewards: np.ndarray) -> None:
+        self._kept = (id(batch), check_rewards(batch, rewards))
+
+    def rewards(self, batch: EpisodeBatch) -> np.ndarray:
+        """The rewards the last :meth:`update` computed, which must have been on ``batch``.
+
+        Returns
+        -------
+        numpy.ndarray, shape (batch.n_steps,), float64
+        """
+        if self._kept is None or self._kept[0] != id(batch):
+            raise ValueError("rewards(batch) needs update(batch) on the same batch first")
+        return self._kept[1]
 
 
 class EnvironmentReward:
@@ -224,7 +220,7 @@ class RewardScaler:
             setattr(self, k, float(state[k]))
 
 
-class ScaledReward:
+class ScaledReward(BatchRewardModel):
     """A reward model whose rewards are scaled by a :class:`RewardScaler`.
 
     ``update`` runs the inner model's update, then scales its rewards for that batch
@@ -242,7 +238,6 @@ class ScaledReward:
         self.model = model
         self.scaler = RewardScaler(clip=clip)
         self.columns = (*model.columns, "reward_raw_mean", "reward_std")
-        self._cached: tuple[int, np.ndarray] | None = None
 
     def update(self, batch: EpisodeBatch, *, iteration: int) -> dict:
         """Update the inner model, then scale its rewards for ``batch``.
@@ -255,19 +250,8 @@ class ScaledReward:
         """
         stats = self.model.update(batch, iteration=iteration)
         raw = self.model.rewards(batch)
-        self._cached = (id(batch), self.scaler(raw))
+        self._keep(batch, self.scaler(raw))
         return {**stats, "reward_raw_mean": float(raw.mean()), "reward_std": self.scaler.std}
-
-    def rewards(self, batch: EpisodeBatch) -> np.ndarray:
-        """The scaled rewards of the last :meth:`update`, which must be on ``batch``.
-
-        Returns
-        -------
-        numpy.ndarray, shape (batch.n_steps,), float64
-        """
-        if self._cached is None or self._cached[0] != id(batch):
-            raise ValueError("rewards(batch) needs update(batch) on the same batch first")
-        return self._cached[1]
 
     def state_dict(self) -> dict:
         """Entries ``reward_model`` and ``reward_scaler``.
@@ -286,317 +270,3 @@ class ScaledReward:
         require_keys(state, ("reward_model", "reward_scaler"), path)
         load_state_dict_checked(self.model, state["reward_model"], "reward_model", path)
         load_state_dict_checked(self.scaler, state["reward_scaler"], "reward_scaler", path)
-
-
-def make_critic(in_dim: int, hidden_sizes=(128, 128), features: int = 30) -> torch.nn.Module:
-    """The SIL critic ``f_w``: ReLU MLP ``in_dim -> hidden... -> features``, linear output.
-
-    Returns
-    -------
-    torch.nn.Sequential
-        Maps (n, in_dim) to (n, features).
-    """
-    return mlp(in_dim, tuple(hidden_sizes), features)
-
-
-class SinkhornReward:
-    """SIL's reward proxy (Algorithm 1 of the paper), learned or fixed cosine cost.
-
-    ``update(batch, iteration=it)``:
-
-    1. pairs each learner episode with one expert trajectory
-       (:func:`~occmatch_train.occupancy.iteration_pairing`, seeded by the iteration);
-    2. embeds every point of the iteration in one critic pass
-       (:meth:`occmatch.LearnedCosineCost.unit_features`; the fixed cost uses the
-       points' own unit rows) and solves all pairs with one
-       :func:`occmatch.sinkhorn_batch` call, warm-started per expert trajectory;
-    3. computes the shaped rewards ``2 (2/L - c_i)`` from the plans and the critic
-       *before* its step (:func:`occmatch.transport_rewards`);
-    4. takes one Adam step of the critic on ``-mean <P, C_w>`` with the plans held fixed
-       (learned cost only);
-    5. with ``monitor=True`` and the learned cost, also solves every pair under the fixed
-       cosine cost (no gradient), the paper's training-time metric.
-
-    Parameters
-    ----------
-    expert : list of numpy.ndarray
-        The subsampled expert trajectories ``(n_k, obs_dim + act_dim)``.
-    normalizer : RunningNormalizer
-        The expert's frozen normaliser (learner states are normalised with it).
-    cost : {"learned", "fixed"}
-    seed : int
-        Seeds the pairing.
-    critic_hidden, critic_features, critic_lr
-        The critic MLP and its Adam learning rate.
-    reg : float
-        Entropic regularisation of the solves.
-    monitor : bool, default True
-
-    Attributes
-    ----------
-    columns : tuple of str
-        ``sinkhorn_learned`` (mean ``<P, C_w>`` before the step; nan for the fixed
-        cost), ``sinkhorn_fixed`` (mean distance under the fixed cost), ``critic_loss``,
-        ``converged`` (fraction of converged solves), ``time_monitor_s``.
-    """
-
-    columns = ("sinkhorn_learned", "sinkhorn_fixed", "critic_loss", "converged", "time_monitor_s")
-
-    def __init__(
-        self,
-        expert,
-        normalizer,
-        *,
-        cost: str = "learned",
-        seed: int = 0,
-        critic_hidden=(128, 128),
-        critic_features: int = 30,
-        critic_lr: float = 5e-4,
-        reg: float = 0.01,
-        monitor: bool = True,
-    ):
-        if cost not in ("learned", "fixed"):
-            raise ValueError(f"cost must be 'learned' or 'fixed', got {cost!r}")
-        if not reg > 0:
-            raise ValueError(f"reg must be positive, got {reg!r}")
-        if len(expert) == 0:
-            raise ValueError("expert must hold at least one trajectory")
-        self.expert = [torch.as_tensor(e) for e in expert]
-        self.normalizer = normalizer
-        self.cost, self.seed, self.reg, self.monitor = cost, int(seed), float(reg), monitor
-        self.critic = self.optimizer = self.learned_cost = None
-        if cost == "learned":
-            in_dim = int(self.expert[0].shape[1])
-            self.critic = make_critic(in_dim, critic_hidden, critic_features)
-            self.learned_cost = occmatch.LearnedCosineCost(self.critic)
-            self.optimizer = torch.optim.Adam(self.critic.parameters(), lr=critic_lr)
-        self._cached: tuple[int, np.ndarray] | None = None
-        # Warm starts: per cost ("learned"/"fixed") and expert trajectory, the mean
-        # (centred) row potentials of the last solve against that trajectory.
-        self._warm: dict[str, dict[int, np.ndarray]] = {"learned": {}, "fixed": {}}
-
-    # ----------------------------------------------------------------- solving
-
-    def _solve(self, costs, pairing, learned: bool):
-        """Batched Sinkhorn of the pairs, warm-started per expert trajectory.
-
-        Each pair starts from the mean row potentials of the last solve against the
-        same expert trajectory (the critic and the policy move little per iteration),
-        which cuts the iterations by more than half; the solution is the same to the
-        solver's tolerance. The starts are then refreshed from this solve.
-        """
-        warm = self._warm["learned" if learned else "fixed"]
-        init = [warm.get(int(k)) for k in pairing]
-        res = occmatch.sinkhorn_batch(costs, reg=self.reg, init_f=init)
-        for k in np.unique(pairing):
-            fs = [res.f[i].detach().double().numpy() for i in np.flatnonzero(pairing == k)]
-            warm[int(k)] = np.mean([f - f.mean() for f in fs], axis=0)
-        return res
-
-    def _grouped_costs(self, learner: torch.Tensor, slices, pairing, learned: bool):
-        """Cost blocks per expert trajectory and per-pair cost views, one embedding pass.
-
-        For each expert trajectory ``k`` one cosine cost block ``(n_k, sum of its
-        episodes' lengths)`` is built, without gradient, from the unit rows of the
-        (embedded) points, against the learner episodes paired with it; each pair's cost
-        matrix is a view of its block's columns.
-
-        Returns
-        -------
-        groups : list of (list of int, numpy.ndarray, torch.Tensor, torch.Tensor, torch.Tensor)
-            Per expert trajectory in use: its episode indices in column order, the
-            learner rows of its block (int64), the cost block without gradient, and the
-            unit expert and learner rows (carrying the critic's gradient when learned).
-        costs : list of torch.Tensor
-            Per-episode cost matrices ``(n_k, L_i)`` in episode order.
-        """
-        if learned:
-            sizes = [e.shape[0] for e in self.expert]
-            units = self.learned_cost.unit_features(torch.cat([*self.expert, learner], dim=0))
-            ends = np.cumsum(sizes)
-            ue_all = [units[int(b) - n : int(b)] for b, n in zip(ends, sizes, strict=True)]
-            ul_all = units[int(ends[-1]) :]
-        else:
-            ue_all = [occmatch.unit_rows(e) for e in self.expert]
-            ul_all = occmatch.unit_rows(learner)
-        groups, costs = [], [None] * len(slices)
-        for k in np.unique(pairing):
-            members = [int(i) for i in np.flatnonzero(pairing == k)]
-            cols = np.concatenate([np.arange(slices[i].start, slices[i].stop) for i in members])
-            ue, ul = ue_all[int(k)], ul_all[torch.from_numpy(cols)]
-            with torch.no_grad():
-                block = occmatch.cosine_cost(ue.detach(), ul.detach())
-            groups.append((members, cols, block, ue, ul))
-            offset = 0
-            for i in members:
-                n = slices[i].stop - slices[i].start
-                costs[i] = block[:, offset : offset + n]
-                offset += n
-        return groups, costs
-
-    def _check_pairing(self, slices, pairing) -> np.ndarray:
-        pairing = np.asarray(pairing, dtype=np.int64)
-        if pairing.shape != (len(slices),):
-            raise ValueError(
-                f"pairing must have shape ({len(slices)},) for {len(slices)} episodes, "
-                f"got {pairing.shape}"
-            )
-        if pairing.size and (pairing.min() < 0 or pairing.max() >= len(self.expert)):
-            raise ValueError(f"pairing indices must lie in [0, {len(self.expert)})")
-        return pairing
-
-    def distances(self, learner, slices, pairing, *, learned: bool) -> np.ndarray:
-        """Sinkhorn distance of every pair, without gradient or critic step (monitoring).
-
-        Parameters
-        ----------
-        learner : numpy.ndarray, shape (n_steps, d)
-            Learner sample rows (:func:`~occmatch_train.occupancy.learner_samples`).
-        slices : list of slice
-        pairing : numpy.ndarray of int, shape (n_episodes,)
-        learned : bool
-            Under the critic's cost (True) or the fixed cosine cost.
-
-        Returns
-        -------
-        numpy.ndarray, shape (len(pairing),), float64
-        """
-        if learned and self.critic is None:
-            raise ValueError("learned distances need cost='learned'")
-        pairing = self._check_pairing(slices, pairing)
-        with torch.no_grad():
-            _, costs = self._grouped_costs(torch.as_tensor(learner), slices, pairing, learned)
-            res = self._solve(costs, pairing, learned)
-        return res.values.double().numpy()
-
-    def step(self, learner, slices, pairing) -> tuple[np.ndarray, dict]:
-        """One reward-and-critic step on learner samples already paired with experts.
-
-        The critic loss is ``-(1/B) sum_i <P_i, C_w,i>`` with every plan held fixed,
-        evaluated per expert block as ``sum P - sum_ij P_ij e_i . l_j`` on unit critic
-        features rather than through ``B`` separate cost graphs (the same value and
-        gradient wherever the cost's ``[0, 2]`` clip is inactive).
-
-        Parameters
-        ----------
-        learner : numpy.ndarray, shape (n_steps, d)
-        slices : list of slice
-            ``learner[slices[i]]`` is episode ``i``.
-        pairing : numpy.ndarray of int, shape (n_episodes,)
-
-        Returns
-        -------
-        rewards : numpy.ndarray, shape (n_steps,), float64
-            ``2 (2/L_i - c_j)`` per sample, from the critic before the step.
-        info : dict
-            ``distance`` (mean <P, C> before the step), ``critic_loss`` (nan for the
-            fixed cost), ``converged`` (fraction), ``distances`` (per pair).
-        """
-        pairing = self._check_pairing(slices, pairing)
-        learned = self.cost == "learned"
-        learner = torch.as_tensor(learner)
-        with torch.set_grad_enabled(learned):
-            groups, costs = self._grouped_costs(learner, slices, pairing, learned)
-        res = self._solve(costs, pairing, learned)
-        rewards = torch.empty(len(learner), dtype=torch.float64)
-        objective = 0.0
-        for members, cols, block, ue, ul in groups:
-            plan = torch.cat([res.plans[i] for i in members], dim=1)
-            rewards[torch.from_numpy(cols)] = occmatch.transport_rewards(
-                plan, block, shaped=True
-            ).double()
-            if learned:
-                plan = plan.to(ue.dtype)
-                objective = objective - (plan.sum() - (ue * (plan @ ul)).sum())
-        loss = float("nan")
-        if learned:
-            objective = objective / len(costs)
-            self.optimizer.zero_grad()
-            objective.backward()
-            self.optimizer.step()
-            loss = float(objective.detach())
-        dist = res.values.detach().double().numpy()
-        info = {
-            "distance": float(dist.mean()),
-            "critic_loss": loss,
-            "converged": float(np.mean(res.converged)),
-            "distances": dist,
-        }
-        return rewards.numpy(), info
-
-    # ----------------------------------------------------------------- interface
-
-    def update(self, batch: EpisodeBatch, *, iteration: int) -> dict:
-        """Pair, solve, compute the rewards, step the critic, monitor.
-
-        Returns
-        -------
-        dict
-            One value per name in :attr:`columns`.
-        """
-        learner = learner_samples(batch, self.normalizer)
-        pairing = iteration_pairing(
-            len(batch), len(self.expert), seed=self.seed, iteration=iteration
-        )
-        rewards, info = self.step(learner, batch.slices, pairing)
-        self._cached = (id(batch), rewards)
-        t0 = time.perf_counter()
-        fixed = info["distance"]
-        if self.cost == "learned":
-            fixed = float("nan")
-            if self.monitor:
-                fixed = float(self.distances(learner, batch.slices, pairing, learned=False).mean())
-        return {
-            "sinkhorn_learned": info["distance"] if self.cost == "learned" else float("nan"),
-            "sinkhorn_fixed": fixed,
-            "critic_loss": info["critic_loss"],
-            "converged": info["converged"],
-            "time_monitor_s": time.perf_counter() - t0,
-        }
-
-    def rewards(self, batch: EpisodeBatch) -> np.ndarray:
-        """The unscaled rewards of the last :meth:`update`, which must be on ``batch``.
-
-        Returns
-        -------
-        numpy.ndarray, shape (batch.n_steps,), float64
-        """
-        if self._cached is None or self._cached[0] != id(batch):
-            raise ValueError("rewards(batch) needs update(batch) on the same batch first")
-        return self._cached[1]
-
-    def state_dict(self) -> dict:
-        """Critic, optimiser and warm starts (None entries for the fixed cost).
-
-        Returns
-        -------
-        dict
-            Keys ``cost``, ``critic``, ``optimizer`` and ``warm`` (per cost, expert index
-            to a float64 tensor of row potentials), so a resumed run solves exactly as
-            an uninterrupted one.
-        """
-        return {
-            "cost": self.cost,
-            "critic": None if self.critic is None else self.critic.state_dict(),
-            "optimizer": None if self.optimizer is None else self.optimizer.state_dict(),
-            "warm": {
-                key: {k: torch.from_numpy(f.copy()) for k, f in starts.items()}
-                for key, starts in self._warm.items()
-            },
-        }
-
-    def load_state_dict(self, state: dict, path=None) -> None:
-        """Restore a :meth:`state_dict` (one without ``warm`` starts cold)."""
-        if state.get("cost") != self.cost:
-            raise ValueError(f"state is for cost {state.get('cost')!r}, model has {self.cost!r}")
-        if self.critic is not None:
-            try:
-                self.critic.load_state_dict(state["critic"])
-                self.optimizer.load_state_dict(state["optimizer"])
-            except (RuntimeError, KeyError, TypeError, ValueError) as exc:
-                raise ValueError(f"critic state does not fit this run: {exc}") from exc
-        warm = state.get("warm") or {}
-        self._warm = {
-            key: {int(k): f.double().numpy().copy() for k, f in warm.get(key, {}).items()}
-            for key in ("learned", "fixed")
-        }

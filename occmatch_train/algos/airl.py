@@ -1,0 +1,58 @@
+"""AIRL (Fu et al. 2018) on the shared imitation loop: ``f(s, a, s') - log pi`` and TRPO.
+
+Each iteration collects a batch, takes one pass of the discriminator
+``D = exp f / (exp f + pi(a|s))`` with ``f = g(s, a) + gamma h(s') - h(s)`` (``h(s') = 0``
+after a termination, kept after a truncation) over it against as many expert
+transitions, gives every learner transition the reward ``log D - log(1 - D) = f - log pi``
+under the updated discriminator and the current policy, scales the rewards by their
+running standard deviation (clipped) and takes a TRPO step. ``--variant reference`` is
+the SIL reference code's "AIRL" instead: a GAIL discriminator whose logit
+``log D_E - log(1 - D_E)`` is clipped to +-10 and given a survival bonus of 11.
+"""
+
+from __future__ import annotations
+
+from ..config import AIRLConfig
+from ..rewards import AIRLReward, GAILReward, ScaledReward, expert_transitions
+from ..run import columns_of
+from .common import print_result, train_imitation
+
+__all__ = ["CHECKPOINT_FORMAT", "COLUMNS", "AIRLConfig", "main", "train_airl"]
+
+CHECKPOINT_FORMAT = "occmatch_train.airl-checkpoint/1"
+REWARD_COLUMNS = (*AIRLReward.columns, "reward_raw_mean", "reward_std")
+COLUMNS = columns_of(REWARD_COLUMNS)
+
+
+def train_airl(cfg: AIRLConfig) -> dict:
+    """Train (or resume) AIRL (or the reference variant, ``cfg.variant``).
+
+    Returns
+    -------
+    dict
+        As :func:`~occmatch_train.algos.common.train_imitation`'s result.
+    """
+
+    def make_reward(demos, expert, normalizer, agent):
+        data = expert_transitions(demos, cfg.trajectories, normalizer, every=cfg.expert_every)
+        common = dict(hidden_sizes=cfg.disc_hidden, lr=cfg.disc_lr, batch_size=cfg.disc_batch)
+        if cfg.variant == "reference":
+            model = GAILReward(data, normalizer, seed=cfg.seed, form="logit_bonus", **common)
+        else:
+            model = AIRLReward(
+                data, normalizer, agent.policy, gamma=cfg.gamma, seed=cfg.seed, **common
+            )
+        return ScaledReward(model, clip=cfg.reward_clip)
+
+    return train_imitation(cfg, CHECKPOINT_FORMAT, REWARD_COLUMNS, make_reward)[1]
+
+
+def main(cfg: AIRLConfig) -> int:
+    """The ``airl`` command: train, then print the result as JSON and the summary.
+
+    Returns
+    -------
+    int
+        0.
+    """
+    return print_result(cfg, train_airl(cfg))

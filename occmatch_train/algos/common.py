@@ -1,0 +1,177 @@
+"""The iteration every TRPO-trained algorithm runs, and the loop of the imitation learners.
+
+:func:`trpo_iteration` is one iteration, three timed phases::
+
+    collect  whole episodes with the current policy (a step budget, every episode in
+             flight finished)
+    reward   reward.update(batch, iteration): the reward model learns from the batch
+             and computes its rewards (SIL's critic step, a discriminator pass, nothing
+             for the environment reward)
+    update   agent.update(batch, reward.rewards(batch)): one TRPO step and a value fit
+
+:func:`train_imitation` is the whole run of an imitation learner (SIL, GAIL, AIRL), which
+differ only in their reward model::
+
+    run = Run.open(cfg)                        # or resume; refuses a mismatched config
+    demos, expert set, frozen normaliser       # the expert set is written to the run
+    agent, reward = TRPOAgent(...), make_reward(...)
+    optional behavioural-cloning start         # --init-from-bc, before iteration 0
+    for it in run.iterations():
+        batch, stats = trpo_iteration(it, ...)
+        run.log(it, batch, stats); run.checkpoint(it, agent, reward)
+    policy.pt, evaluation.json and a summary beside the expert
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+
+import torch
+
+from ..checkpoint import atomic_write_bytes
+from ..demos import load_demonstrations
+from ..envs import make_env_group
+from ..occupancy import make_expert_set, save_expert_set
+from ..rollout import collect_episodes, episode_seed
+from ..run import Iteration, Run
+from ..trpo import TRPOAgent
+
+__all__ = ["train_imitation", "trpo_iteration"]
+
+
+def trpo_iteration(it: Iteration, envs, agent, reward, normalizer, cfg, *, update_normalizer):
+    """Collect a batch, update the reward model, take a TRPO step (see the module doc).
+
+    Parameters
+    ----------
+    it : Iteration
+        Its phases ``collect``, ``reward`` and ``update`` are timed.
+    envs : EnvGroup
+    agent : TRPOAgent
+    reward : RewardModel
+    normalizer : RunningNormalizer
+    cfg : TrainConfig
+        ``steps_per_iteration`` and ``seed`` (episode resets ``episode_seed(seed, it)``).
+    update_normalizer : bool
+        Whether collection updates the observation statistics (experts) or keeps them
+        frozen (imitation learners use the expert's).
+
+    Returns
+    -------
+    batch : EpisodeBatch
+    stats : dict
+        The reward model's statistics and :func:`~occmatch_train.trpo.trpo_update`'s.
+    """
+    with it.phase("collect"):
+        batch = collect_episodes(
+            envs,
+            agent.policy,
+            normalizer,
+            steps=cfg.steps_per_iteration,
+            seed=episode_seed(cfg.seed, it.index),
+            generator=agent.generator,
+            update_normalizer=update_normalizer,
+        )
+    with it.phase("reward"):
+        stats = reward.update(batch, iteration=it.index)
+    with it.phase("update"):
+        stats |= agent.update(batch, reward.rewards(batch))
+    return batch, stats
+
+
+def train_imitation(
+    cfg,
+    fmt: str,
+    reward_columns: tuple[str, ...],
+    make_reward: Callable,
+    *,
+    after_iteration: Callable | None = None,
+) -> tuple[Run, dict]:
+    """Train (or resume) an imitation learner whose reward model ``make_reward`` builds.
+
+    Parameters
+    ----------
+    cfg : ImitationConfig
+    fmt : str
+        The checkpoint format.
+    reward_columns : tuple of str
+        The reward model's progress columns.
+    make_reward : callable
+        ``make_reward(demos, expert_set, normalizer, agent) -> RewardModel``, called after
+        the agent is built (so the seeded initialisation order is fixed).
+    after_iteration : callable, optional
+        ``after_iteration(run, it)`` after each checkpoint (SIL redraws its plot).
+
+    Returns
+    -------
+    run : Run
+        Closed.
+    result : dict
+        :meth:`Run.close`'s dict plus ``evaluation`` (the final evaluation's summary or
+        None) and ``summary`` (its text or None).
+    """
+    torch.set_num_threads(cfg.threads)
+    run = Run.open(cfg, fmt, columns=reward_columns)
+    envs = make_env_group(cfg.env_id, cfg.num_envs)
+    demos = load_demonstrations(
+        cfg.demos_path(), env_id=cfg.env_id, obs_dim=envs.obs_dim, act_dim=envs.act_dim
+    )
+    expert = make_expert_set(
+        demos, cfg.demos_path(), cfg.trajectories, every=cfg.subsample_every, seed=cfg.seed
+    )
+    save_expert_set(run.dir, expert)
+    normalizer = demos.normalizer()
+    torch.manual_seed(cfg.seed)
+    agent = TRPOAgent(envs.obs_dim, envs.act_dim, cfg)
+    reward = make_reward(demos, expert, normalizer, agent)
+    if run.restore(agent, reward) == 0 and cfg.init_from_bc:
+        from .bc import pretrain
+
+        record = pretrain(agent.policy, demos, normalizer, cfg)
+        atomic_write_bytes(run.dir / "bc.json", (json.dumps(record, indent=2) + "\n").encode())
+    for it in run.iterations():
+        batch, stats = trpo_iteration(
+            it, envs, agent, reward, normalizer, cfg, update_normalizer=False
+        )
+        run.log(it, batch, stats)
+        run.checkpoint(it, agent, reward, normalizer=normalizer)
+        if after_iteration is not None:
+            after_iteration(run, it)
+    envs.close()
+    result = run.close(export_policy=True)
+    result["evaluation"] = result["summary"] = None
+    if cfg.final_eval_episodes and run.rows and not run.finished:
+        result["evaluation"], result["summary"] = final_evaluation(cfg, run.dir)
+    return run, result
+
+
+def final_evaluation(cfg, run_dir) -> tuple[dict, str]:
+    """Evaluate a finished run by the paper's protocol and summarise it beside the expert.
+
+    Returns
+    -------
+    summary : dict
+    text : str
+        See :func:`~occmatch_train.reports.run_summary`.
+    """
+    from ..evaluation import evaluate_run
+    from ..reports import run_summary
+
+    ev = evaluate_run(run_dir, episodes=cfg.final_eval_episodes, num_envs=cfg.num_envs)
+    return run_summary(cfg, ev)
+
+
+def print_result(cfg, result: dict) -> int:
+    """Print a training result as JSON, then its summary (with ``--progress``).
+
+    Returns
+    -------
+    int
+        0.
+    """
+    summary = result.pop("summary", None)
+    print(json.dumps(result, indent=2))
+    if summary and cfg.progress:
+        print(summary)
+    return 0

@@ -1,0 +1,53 @@
+"""GAIL (Ho and Ermon 2016) on the shared imitation loop: a discriminator reward and TRPO.
+
+Each iteration collects a batch, takes one pass of the discriminator (MLP 128-128 tanh,
+sigmoid output, learner labelled 1) over it against as many expert pairs, gives every
+learner pair the reward ``-log D(s, a)`` from the updated discriminator, divides the
+rewards by their running standard deviation (clipped) and takes a TRPO step
+(:mod:`occmatch_train.rewards.adversarial`, :mod:`occmatch_train.algos.common`). The run
+directory is SIL's, without ``sinkhorn.png``.
+"""
+
+from __future__ import annotations
+
+from ..config import GAILConfig
+from ..rewards import GAILReward, ScaledReward, expert_transitions
+from ..run import columns_of
+from .common import print_result, train_imitation
+
+__all__ = ["CHECKPOINT_FORMAT", "COLUMNS", "GAILConfig", "main", "train_gail"]
+
+CHECKPOINT_FORMAT = "occmatch_train.gail-checkpoint/1"
+REWARD_COLUMNS = (*GAILReward.columns, "reward_raw_mean", "reward_std")
+COLUMNS = columns_of(REWARD_COLUMNS)
+
+
+def train_gail(cfg: GAILConfig) -> dict:
+    """Train (or resume) GAIL.
+
+    Returns
+    -------
+    dict
+        As :func:`~occmatch_train.algos.common.train_imitation`'s result.
+    """
+
+    def make_reward(demos, expert, normalizer, agent):
+        data = expert_transitions(demos, cfg.trajectories, normalizer, every=cfg.expert_every)
+        model = GAILReward(
+            data, normalizer, hidden_sizes=cfg.disc_hidden, lr=cfg.disc_lr,
+            batch_size=cfg.disc_batch, seed=cfg.seed,
+        )  # fmt: skip
+        return ScaledReward(model, clip=cfg.reward_clip)
+
+    return train_imitation(cfg, CHECKPOINT_FORMAT, REWARD_COLUMNS, make_reward)[1]
+
+
+def main(cfg: GAILConfig) -> int:
+    """The ``gail`` command: train, then print the result as JSON and the summary.
+
+    Returns
+    -------
+    int
+        0.
+    """
+    return print_result(cfg, train_gail(cfg))
