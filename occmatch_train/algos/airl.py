@@ -13,14 +13,20 @@ the SIL reference code's "AIRL" instead: a GAIL discriminator whose logit
 from __future__ import annotations
 
 from ..config import AIRLConfig
-from ..rewards import AIRLReward, GAILReward, ScaledReward, expert_transitions
+from ..rewards import AIRLReward, GAILReward, MonitoredReward, ScaledReward, expert_transitions
 from ..run import columns_of
 from .common import print_result, train_imitation
 
 __all__ = ["CHECKPOINT_FORMAT", "COLUMNS", "AIRLConfig", "main", "train_airl"]
 
 CHECKPOINT_FORMAT = "occmatch_train.airl-checkpoint/1"
-REWARD_COLUMNS = (*AIRLReward.columns, "reward_raw_mean", "reward_std")
+REWARD_COLUMNS = (
+    *AIRLReward.columns,
+    "sinkhorn_fixed",
+    "time_monitor_s",
+    "reward_raw_mean",
+    "reward_std",
+)
 COLUMNS = columns_of(REWARD_COLUMNS)
 
 
@@ -42,6 +48,7 @@ def train_airl(cfg: AIRLConfig) -> dict:
             model = AIRLReward(
                 data, normalizer, agent.policy, gamma=cfg.gamma, seed=cfg.seed, **common
             )
+        model = MonitoredReward(model, expert.trajectories, normalizer, seed=cfg.seed)
         return ScaledReward(model, clip=cfg.reward_clip)
 
     return train_imitation(cfg, CHECKPOINT_FORMAT, REWARD_COLUMNS, make_reward)[1]

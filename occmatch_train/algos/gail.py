@@ -11,14 +11,20 @@ directory is SIL's, without ``sinkhorn.png``.
 from __future__ import annotations
 
 from ..config import GAILConfig
-from ..rewards import GAILReward, ScaledReward, expert_transitions
+from ..rewards import GAILReward, MonitoredReward, ScaledReward, expert_transitions
 from ..run import columns_of
 from .common import print_result, train_imitation
 
 __all__ = ["CHECKPOINT_FORMAT", "COLUMNS", "GAILConfig", "main", "train_gail"]
 
 CHECKPOINT_FORMAT = "occmatch_train.gail-checkpoint/1"
-REWARD_COLUMNS = (*GAILReward.columns, "reward_raw_mean", "reward_std")
+REWARD_COLUMNS = (
+    *GAILReward.columns,
+    "sinkhorn_fixed",
+    "time_monitor_s",
+    "reward_raw_mean",
+    "reward_std",
+)
 COLUMNS = columns_of(REWARD_COLUMNS)
 
 
@@ -37,6 +43,7 @@ def train_gail(cfg: GAILConfig) -> dict:
             data, normalizer, hidden_sizes=cfg.disc_hidden, lr=cfg.disc_lr,
             batch_size=cfg.disc_batch, seed=cfg.seed,
         )  # fmt: skip
+        model = MonitoredReward(model, expert.trajectories, normalizer, seed=cfg.seed)
         return ScaledReward(model, clip=cfg.reward_clip)
 
     return train_imitation(cfg, CHECKPOINT_FORMAT, REWARD_COLUMNS, make_reward)[1]

@@ -15,6 +15,8 @@ Models:
   a fixed cosine cost;
 - :class:`GAILReward`: GAIL's discriminator reward (and the reference code's logit form);
 - :class:`AIRLReward`: AIRL's ``f(s, a, s') - log pi(a|s)``;
+- :class:`MonitoredReward`: any model plus the fixed-cost Sinkhorn distance of each batch
+  (the paper's training-time metric, logged by the baselines as by SIL);
 - :class:`ScaledReward`: any model's rewards divided by a running standard deviation
   and clipped (:class:`RewardScaler`).
 
@@ -32,13 +34,14 @@ from .base import (
     ScaledReward,
     check_rewards,
 )
-from .sinkhorn import SinkhornReward, make_critic
+from .sinkhorn import MonitoredReward, SinkhornReward, make_critic
 
 __all__ = [
     "AIRLReward",
     "BatchRewardModel",
     "EnvironmentReward",
     "GAILReward",
+    "MonitoredReward",
     "RewardModel",
     "RewardScaler",
     "ScaledReward",

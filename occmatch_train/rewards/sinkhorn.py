@@ -14,7 +14,7 @@ from ..policies import mlp
 from ..rollout import EpisodeBatch
 from .base import BatchRewardModel
 
-__all__ = ["SinkhornReward", "make_critic"]
+__all__ = ["MonitoredReward", "SinkhornReward", "make_critic"]
 
 
 def make_critic(in_dim: int, hidden_sizes=(128, 128), features: int = 30) -> torch.nn.Module:
@@ -317,3 +317,64 @@ class SinkhornReward(BatchRewardModel):
             key: {int(k): f.double().numpy().copy() for k, f in warm.get(key, {}).items()}
             for key in ("learned", "fixed")
         }
+
+
+class MonitoredReward(BatchRewardModel):
+    """Another reward model plus the paper's training-time metric of each batch.
+
+    After the inner model's update, every learner episode of the batch is solved against
+    its expert trajectory under the fixed cosine cost (the pairing and warm starts of
+    :class:`SinkhornReward`), so that baselines log the same ``sinkhorn_fixed`` curve as
+    SIL (the paper's Figures 1 and 2). The rewards are the inner model's.
+
+    Parameters
+    ----------
+    model : RewardModel
+    expert : list of numpy.ndarray
+        The subsampled expert trajectories.
+    normalizer : RunningNormalizer
+    seed : int
+        Seeds the pairing (as SIL's).
+    reg : float, default 0.01
+    """
+
+    def __init__(self, model, expert, normalizer, *, seed: int, reg: float = 0.01):
+        self.model = model
+        self.monitor = SinkhornReward(expert, normalizer, cost="fixed", seed=seed, reg=reg)
+        self.columns = (*model.columns, "sinkhorn_fixed", "time_monitor_s")
+
+    def update(self, batch: EpisodeBatch, *, iteration: int) -> dict:
+        """The inner model's update, then the fixed-cost distance of the batch.
+
+        Returns
+        -------
+        dict
+            The inner statistics plus ``sinkhorn_fixed`` (mean over the batch's pairs)
+            and ``time_monitor_s``.
+        """
+        stats = self.model.update(batch, iteration=iteration)
+        self._keep(batch, self.model.rewards(batch))
+        t0 = time.perf_counter()
+        mon = self.monitor
+        learner = learner_samples(batch, mon.normalizer)
+        pairing = iteration_pairing(len(batch), len(mon.expert), seed=mon.seed, iteration=iteration)
+        fixed = float(mon.distances(learner, batch.slices, pairing, learned=False).mean())
+        return {**stats, "sinkhorn_fixed": fixed, "time_monitor_s": time.perf_counter() - t0}
+
+    def state_dict(self) -> dict:
+        """Entries ``model`` (the inner state) and ``monitor`` (its warm starts).
+
+        Returns
+        -------
+        dict
+        """
+        return {"model": self.model.state_dict(), "monitor": self.monitor.state_dict()}
+
+    def load_state_dict(self, state: dict, path=None) -> None:
+        """Restore both entries (``path`` names the checkpoint in errors)."""
+        from ..checkpoint import require_keys
+
+        path = path or "checkpoint"
+        require_keys(state, ("model", "monitor"), path, "reward_model")
+        self.model.load_state_dict(state["model"], path)
+        self.monitor.load_state_dict(state["monitor"], path)
