@@ -1,0 +1,442 @@
+"""``python -m occmatch score EXPERT LEARNER [LEARNER ...]``: score data files.
+
+Each learner's episodes are scored against the expert's trajectories (the
+paper's protocol: every expert trajectory subsampled every 20 steps from a
+seeded random offset, one seeded random expert trajectory per learner episode,
+the same pairing for every learner and every metric) by
+
+- ``paper``: the paper's Sinkhorn metric (cosine cost, ``reg`` 0.01);
+- ``termination``: the same with ``horizon`` (default: the longest expert
+  episode), terminated episodes putting their remaining mass on an absorbing point;
+- ``discounted``: the same with ``discount`` (default 0.99);
+- ``wasserstein``: the exact transport cost with the same cost;
+- ``mmd``: the squared MMD (RBF kernel, median bandwidth, V-statistic);
+
+each the mean over episodes with a percentile bootstrap interval, and, with
+several learners, :func:`occmatch.compare` of every pair on the paper's and the
+termination-aware metrics. Features: ``state-action`` rows ``[s_norm, a]`` (the
+paper's), ``state`` or ``action``; states are normalised by the expert's
+statistics (the file's ``obs_mean`` / ``obs_std`` / ``obs_clip`` when it has them,
+else the mean and standard deviation of the expert's observations, clipped at
+5) unless ``--normalize none``. Plain ``(n, d)`` arrays are used as they are.
+See :mod:`occmatch.io` for the file formats.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from occmatch.io import DataError, EpisodeFile, read_episodes
+
+__all__ = ["main", "score_files"]
+
+METRICS = ("paper", "termination", "discounted", "wasserstein", "mmd")
+
+
+def _features(f: EpisodeFile, kind: str, stats: tuple | None) -> list:
+    """Learner/expert episodes as mappings of feature rows with their flags."""
+    out = []
+    for e in f.episodes:
+        if f.plain:
+            x = e["actions"]
+        else:
+            s, a = e["observations"], e["actions"]
+            if stats is not None:
+                mean, std, clip = stats
+                s = np.clip((s - mean) / std, -clip, clip)
+            x = {"state-action": None, "state": s, "action": a}[kind]
+            if x is None:
+                x = np.hstack([s, a])
+        out.append({"samples": x, "terminations": e["terminations"]})
+    return out
+
+
+def _stats(expert: EpisodeFile, normalize: str) -> tuple | None:
+    if normalize == "none" or expert.plain:
+        return None
+    if expert.obs_mean is not None:
+        return expert.obs_mean, expert.obs_std, expert.obs_clip or 5.0
+    obs = np.concatenate([e["observations"] for e in expert.episodes])
+    return obs.mean(axis=0), np.sqrt(obs.var(axis=0) + 1e-8), 5.0
+
+
+def _check_widths(expert: EpisodeFile, learner: EpisodeFile) -> None:
+    e0, l0 = expert.episodes[0], learner.episodes[0]
+    if expert.plain != learner.plain:
+        kind = "a plain (n, d) array" if learner.plain else "episodes with observations and actions"
+        raise DataError(
+            f"{learner.path}: holds {kind}, unlike the expert file {expert.path}; give both "
+            "in the same form"
+        )
+    for field in ("observations", "actions") if not expert.plain else ("actions",):
+        de, dl = e0[field].shape[1], l0[field].shape[1]
+        if de != dl:
+            label = "array" if expert.plain else field
+            raise DataError(
+                f"{learner.path}: field {label!r} has {dl} columns, but the expert file "
+                f"{expert.path} has {de}"
+            )
+
+
+def _mean_ci(values: np.ndarray, idx: np.ndarray, confidence: float) -> dict:
+    q = 1.0 - confidence
+    lo, hi = np.quantile(values[idx].mean(axis=1), [q / 2, 1 - q / 2])
+    return {
+        "mean": float(values.mean()),
+        "std": float(values.std()),
+        "ci": [float(lo), float(hi)],
+    }
+
+
+def score_files(
+    expert_path: Any,
+    learner_paths: list,
+    *,
+    features: str = "state-action",
+    normalize: str = "expert",
+    reg: float = 0.01,
+    seed: int = 0,
+    every: int = 20,
+    horizon: int | None = None,
+    discount: float = 0.99,
+    n_boot: int = 1000,
+    confidence: float = 0.95,
+) -> dict:
+    """Score learner files against an expert file.
+
+    Parameters
+    ----------
+    expert_path : path-like
+    learner_paths : list of path-like
+    features : {"state-action", "state", "action"}
+    normalize : {"expert", "none"}
+    reg : float
+    seed : int
+    every : int
+        Expert subsampling step (1: no subsampling).
+    horizon : int, optional
+        Default: the longest expert episode.
+    discount : float
+    n_boot : int
+    confidence : float
+
+    Returns
+    -------
+    dict
+        JSON-ready: ``options``, ``expert`` (path, episodes), ``learners`` (one entry
+        per file: path, episodes, mean length, terminated count and, per metric
+        of :data:`METRICS`, ``mean``, ``std`` and ``ci``), ``comparisons`` (one per
+        pair of learners and metric: the :class:`occmatch.Comparison` fields
+        ``difference``, ``ci``, ``p_value``, ``significant``), ``seconds``.
+
+    Raises
+    ------
+    DataError
+        A bad file (see :func:`occmatch.io.read_episodes`) or files that do not fit
+        together.
+    """
+    import occmatch
+
+    t0 = time.perf_counter()
+    expert = read_episodes(expert_path)
+    learners = [read_episodes(p) for p in learner_paths]
+    for f in learners:
+        _check_widths(expert, f)
+    stats = _stats(expert, normalize)
+    experts = _features(expert, features, stats)
+    if horizon is None:
+        horizon = int(expert.lengths.max())
+    for f in [expert, *learners]:
+        if f.lengths.max() > horizon:
+            i = int(np.argmax(f.lengths))
+            raise DataError(
+                f"{f.path}: episode {i} has {f.lengths[i]} steps, more than the horizon "
+                f"{horizon}; give --horizon"
+            )
+    n_max = max(len(f.episodes) for f in learners)
+    pair_seq, boot_seq = np.random.SeedSequence(seed).spawn(2)
+    pairing = occmatch.pair_episodes(n_max, len(experts), rng=np.random.default_rng(pair_seq))
+    sub_every = None if every == 1 else every
+    # The expert points of the paper's metric, Wasserstein and MMD (evaluate draws
+    # the same offsets from the same seed for the weighted variants).
+    sub_rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[0])
+    points = [
+        e["samples"]
+        if sub_every is None
+        else occmatch.subsample(e["samples"], every=sub_every, rng=sub_rng)
+        for e in experts
+    ]
+    ex_maps = [
+        {
+            "observations": e["samples"],
+            "actions": e["samples"][:, :0],
+            "terminations": e["terminations"],
+        }
+        for e in experts
+    ]
+    common = dict(
+        reg=reg,
+        seed=seed,
+        subsample_every=sub_every,
+        all_trajectories=False,
+        pooled=False,
+        bootstrap=0,
+    )
+    options = dict(
+        features=features,
+        normalize=normalize,
+        reg=reg,
+        seed=seed,
+        every=every,
+        horizon=horizon,
+        discount=discount,
+        n_boot=n_boot,
+        confidence=confidence,
+    )
+    rows, episode_sets = [], []
+    for f in learners:
+        eps = _features(f, features, stats)
+        samples = [e["samples"] for e in eps]
+        flags = [bool(e["terminations"].any()) for e in eps]
+        episode_sets.append((samples, flags))
+        pair = pairing[: len(eps)]
+        values = {
+            "paper": occmatch.evaluate(ex_maps, samples, pairing=pair, **common).per_episode,
+            "termination": occmatch.evaluate(
+                ex_maps, _maps(samples, flags), pairing=pair, horizon=horizon, **common
+            ).per_episode,
+            "discounted": occmatch.evaluate(
+                ex_maps, samples, pairing=pair, discount=discount, **common
+            ).per_episode,
+            "wasserstein": np.array(
+                [
+                    float(occmatch.wasserstein_distance(points[j], y))
+                    for j, y in zip(pair, samples, strict=True)
+                ]
+            ),
+            "mmd": np.array(
+                [
+                    float(occmatch.mmd(points[j], y, unbiased=False))
+                    for j, y in zip(pair, samples, strict=True)
+                ]
+            ),
+        }
+        # The interval of every metric resamples the same episodes.
+        idx = np.random.default_rng(boot_seq.spawn(1)[0]).integers(
+            0, len(eps), size=(n_boot, len(eps))
+        )
+        row = {
+            "path": f.path,
+            "episodes": len(eps),
+            "mean_length": float(f.lengths.mean()),
+            "terminated": int(sum(flags)),
+        }
+        for name in METRICS:
+            row[name] = _mean_ci(np.asarray(values[name]), idx, confidence)
+            row[name]["per_episode"] = [float(v) for v in values[name]]
+        rows.append(row)
+    comparisons = []
+    for (i, a), (j, b) in itertools.combinations(enumerate(episode_sets), 2):
+        for name, extra in (("paper", {}), ("termination", {"horizon": horizon})):
+            c = occmatch.compare(
+                ex_maps,
+                _maps(*a),
+                _maps(*b),
+                seed=seed,
+                reg=reg,
+                subsample_every=sub_every,
+                n_boot=n_boot,
+                n_perm=n_boot,
+                confidence=confidence,
+                **extra,
+            )
+            comparisons.append(
+                {
+                    "a": learners[i].path,
+                    "b": learners[j].path,
+                    "metric": name,
+                    "difference": c.difference,
+                    "ci": list(c.ci),
+                    "p_value": c.p_value,
+                    "significant": c.significant,
+                    "alpha": c.alpha,
+                    "paired": c.paired,
+                }
+            )
+    return {
+        "options": options,
+        "expert": {"path": expert.path, "episodes": len(experts)},
+        "learners": rows,
+        "comparisons": comparisons,
+        "seconds": time.perf_counter() - t0,
+    }
+
+
+def _maps(samples: list, flags: list) -> list:
+    """Episodes as mappings whose terminations carry each episode's flag."""
+    out = []
+    for x, t in zip(samples, flags, strict=True):
+        term = np.zeros(len(x), bool)
+        term[-1] = t
+        out.append({"observations": x, "actions": x[:, :0], "terminations": term})
+    return out
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m occmatch score",
+        description="Score learner data against expert data (see occmatch.score and occmatch.io).",
+    )
+    p.add_argument(
+        "expert",
+        help="expert data: .npz (Minari field layout), .npy, or a Minari dataset directory",
+    )
+    p.add_argument("learners", nargs="+", metavar="learner", help="learner data files, same forms")
+    p.add_argument(
+        "--features",
+        choices=("state-action", "state", "action"),
+        default="state-action",
+        help="the columns compared (default: state-action, the paper's [s_norm, a])",
+    )
+    p.add_argument(
+        "--normalize",
+        choices=("expert", "none"),
+        default="expert",
+        help="normalise states by the expert's statistics (default) or not",
+    )
+    p.add_argument("--reg", type=float, default=0.01, help="entropic regularisation (default 0.01)")
+    p.add_argument("--seed", type=int, default=0, help="seed of pairing, subsampling, bootstrap")
+    p.add_argument(
+        "--every",
+        type=int,
+        default=20,
+        help="subsample expert trajectories every this many steps from seeded offsets "
+        "(default 20; 1: none)",
+    )
+    p.add_argument(
+        "--horizon",
+        type=int,
+        default=None,
+        help="horizon of the termination-aware metric (default: the longest expert episode)",
+    )
+    p.add_argument(
+        "--discount",
+        type=float,
+        default=0.99,
+        help="discount of the discounted metric (default 0.99)",
+    )
+    p.add_argument(
+        "--bootstrap",
+        type=int,
+        default=1000,
+        help="bootstrap resamples and permutations (default 1000)",
+    )
+    p.add_argument("--confidence", type=float, default=0.95, help="interval level (default 0.95)")
+    p.add_argument(
+        "--output", type=Path, default=None, help="write the results as JSON to this file"
+    )
+    return p
+
+
+def _check_options(args: argparse.Namespace) -> None:
+    if args.reg <= 0 or not np.isfinite(args.reg):
+        raise DataError(f"option --reg must be positive, got {args.reg}")
+    if args.seed < 0:
+        raise DataError(f"option --seed must be nonnegative, got {args.seed}")
+    if args.every < 1:
+        raise DataError(f"option --every must be >= 1, got {args.every}")
+    if args.horizon is not None and args.horizon < 1:
+        raise DataError(f"option --horizon must be >= 1, got {args.horizon}")
+    if not 0.0 < args.discount <= 1.0:
+        raise DataError(f"option --discount must lie in (0, 1], got {args.discount}")
+    if args.bootstrap < 1:
+        raise DataError(f"option --bootstrap must be >= 1, got {args.bootstrap}")
+    if not 0.0 < args.confidence < 1.0:
+        raise DataError(f"option --confidence must lie in (0, 1), got {args.confidence}")
+    if args.output is not None:
+        inputs = {Path(p).resolve() for p in [args.expert, *args.learners]}
+        if args.output.resolve() in inputs:
+            raise DataError(
+                f"option --output {args.output} is an input file; it would be overwritten"
+            )
+
+
+def format_table(result: dict) -> str:
+    """The printed report of :func:`score_files`.
+
+    Returns
+    -------
+    str
+    """
+    conf = round(100 * result["options"]["confidence"])
+    o = result["options"]
+    lines = [
+        f"expert: {result['expert']['path']} ({result['expert']['episodes']} trajectories, "
+        f"every {o['every']} steps); horizon {o['horizon']}, discount {o['discount']}, "
+        f"reg {o['reg']}",
+        f"each cell: mean over episodes [{conf}% bootstrap interval]; "
+        "smaller is closer to the expert",
+    ]
+    head = f"{'learner':<28}{'eps':>4}{'len':>7}{'term':>5}" + "".join(f"{m:>26}" for m in METRICS)
+    lines += [head, "-" * len(head)]
+    for r in result["learners"]:
+        name = Path(r["path"]).name[:27]
+        cells = "".join(
+            f"{r[m]['mean']:>9.4f} [{r[m]['ci'][0]:.4f}, {r[m]['ci'][1]:.4f}]"[:26].rjust(26)
+            for m in METRICS
+        )
+        lines.append(
+            f"{name:<28}{r['episodes']:>4}{r['mean_length']:>7.0f}{r['terminated']:>5}{cells}"
+        )
+    if result["comparisons"]:
+        lines.append("")
+        lines.append(f"pairwise: difference A - B [{conf}% interval], permutation p-value")
+        for c in result["comparisons"]:
+            mark = "significant" if c["significant"] else "not significant"
+            lines.append(
+                f"{Path(c['a']).name} - {Path(c['b']).name} ({c['metric']}): "
+                f"{c['difference']:+.4f} "
+                f"[{c['ci'][0]:+.4f}, {c['ci'][1]:+.4f}], p = {c['p_value']:.4f} "
+                f"({mark} at {c['alpha']})"
+            )
+    lines.append(f"({result['seconds']:.2f} s)")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the ``score`` command; returns the exit status (2 for bad files or options)."""
+    args = _parser().parse_args(argv)
+    try:
+        _check_options(args)
+        result = score_files(
+            args.expert,
+            args.learners,
+            features=args.features,
+            normalize=args.normalize,
+            reg=args.reg,
+            seed=args.seed,
+            every=args.every,
+            horizon=args.horizon,
+            discount=args.discount,
+            n_boot=args.bootstrap,
+            confidence=args.confidence,
+        )
+    except DataError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(format_table(result))
+    if args.output is not None:
+        try:
+            args.output.write_text(json.dumps(result, indent=1) + "\n")
+        except OSError as exc:
+            print(f"error: --output {args.output}: {exc}", file=sys.stderr)
+            return 2
+    return 0
