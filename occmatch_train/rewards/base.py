@@ -264,7 +264,7 @@ class ScaledReward(BatchRewardModel):
 
     def load_state_dict(self, state: dict, path=None) -> None:
         """Restore both entries from a checkpoint payload (``path`` names it in errors)."""
-        from .checkpoint import load_state_dict_checked, require_keys
+        from ..checkpoint import load_state_dict_checked, require_keys
 
         path = path or "checkpoint"
         require_keys(state, ("reward_model", "reward_scaler"), path)
