@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -201,6 +202,7 @@ def score_files(
         n_boot=n_boot,
         confidence=confidence,
     )
+    expert_flags = any(bool(e["terminations"].any()) for e in experts)
     rows, episode_sets = [], []
     for f in learners:
         eps = _features(f, features, stats)
@@ -210,7 +212,11 @@ def score_files(
         pair = pairing[: len(eps)]
         values = {
             "paper": occmatch.evaluate(ex_maps, samples, pairing=pair, **common).per_episode,
-            "termination": occmatch.evaluate(
+            # With no terminations on either side the termination-aware solves are
+            # the paper's, bit for bit: they are not repeated.
+            "termination": None
+            if not (any(flags) or expert_flags)
+            else occmatch.evaluate(
                 ex_maps, _maps(samples, flags), pairing=pair, horizon=horizon, **common
             ).per_episode,
             "discounted": occmatch.evaluate(
@@ -229,6 +235,8 @@ def score_files(
                 ]
             ),
         }
+        if values["termination"] is None:
+            values["termination"] = values["paper"]
         # The interval of every metric resamples the same episodes.
         idx = np.random.default_rng(boot_seq.spawn(1)[0]).integers(
             0, len(eps), size=(n_boot, len(eps))
@@ -414,6 +422,9 @@ def format_table(result: dict) -> str:
 def main(argv: list[str] | None = None) -> int:
     """Run the ``score`` command; returns the exit status (2 for bad files or options)."""
     args = _parser().parse_args(argv)
+    if "torch" not in sys.modules:
+        # The files hold numpy data: POT need not load its torch backend (seconds).
+        os.environ.setdefault("POT_BACKEND_DISABLE_PYTORCH", "1")
     try:
         _check_options(args)
         result = score_files(
