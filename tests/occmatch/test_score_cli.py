@@ -1,0 +1,171 @@
+"""``python -m occmatch score``: the file formats, every bad file and option, Minari."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from occmatch.io import read_episodes
+from occmatch.score import main
+
+
+def _write(path, n_eps=3, length=40, obs_dim=3, act_dim=2, final=True, terminate=(), **over):
+    rng = np.random.default_rng(len(str(path)))
+    lengths = np.full(n_eps, length)
+    obs = rng.normal(size=(n_eps * (length + final), obs_dim))
+    act = rng.normal(size=(n_eps * length, act_dim))
+    term = np.zeros(n_eps * length, bool)
+    for i in terminate:
+        term[(i + 1) * length - 1] = True
+    data = dict(
+        observations=obs,
+        actions=act,
+        terminations=term,
+        truncations=~term,
+        episode_lengths=lengths,
+    )
+    data.update(over)
+    np.savez(path, **{k: v for k, v in data.items() if v is not None})
+    return path
+
+
+def _run(args, capsys):
+    code = main([str(a) for a in args])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+@pytest.mark.slow  # POT's first import and five metrics: about 4 s
+def test_score_prints_the_table_and_writes_json(tmp_path, capsys):
+    expert = _write(tmp_path / "expert.npz", n_eps=4, length=60)
+    good = _write(tmp_path / "good.npz", length=60, final=False)
+    fall = _write(tmp_path / "fall.npz", length=20, terminate=(0, 1, 2))
+    out = tmp_path / "out.json"
+    code, text, err = _run(
+        [expert, good, fall, "--every", "5", "--bootstrap", "50", "--output", out, "--reg", "0.05"],
+        capsys,
+    )
+    assert code == 0, err
+    assert "termination" in text and "pairwise" in text
+    result = json.loads(out.read_text())
+    rows = {r["path"].rsplit("/", 1)[-1]: r for r in result["learners"]}
+    assert rows["fall.npz"]["terminated"] == 3 and result["options"]["horizon"] == 60
+    assert rows["fall.npz"]["termination"]["mean"] > rows["fall.npz"]["paper"]["mean"] + 1.0
+    assert rows["good.npz"]["termination"]["mean"] == rows["good.npz"]["paper"]["mean"]
+    assert len(result["comparisons"]) == 2
+
+
+def test_layouts_with_and_without_final_observations_agree(tmp_path):
+    a = read_episodes(_write(tmp_path / "a.npz", final=True))
+    starts = np.arange(3) * 40
+    b = read_episodes(
+        _write(tmp_path / "b.npz", final=False, episode_lengths=None, episode_starts=starts)
+    )
+    assert [e["observations"].shape for e in a.episodes] == [(40, 3)] * 3
+    assert list(b.lengths) == [40, 40, 40]
+    np.save(tmp_path / "plain.npy", np.ones((5, 4)))
+    p = read_episodes(tmp_path / "plain.npy")
+    assert p.plain and p.lengths.tolist() == [5]
+
+
+BAD = {
+    "missing actions": (dict(actions=None), "'actions'"),
+    "missing observations": (dict(observations=None), "'observations'"),
+    "nan": (dict(actions=np.full((120, 2), np.nan)), "NaN"),
+    "wrong rows": (dict(observations=np.ones((50, 3))), "'observations'"),
+    "zero length": (dict(episode_lengths=np.array([0, 60, 60])), "length 0"),
+    "bad sum": (dict(episode_lengths=np.array([10, 10, 10])), "sums to"),
+    "flags shape": (dict(terminations=np.zeros(7, bool)), "'terminations'"),
+    "3-D actions": (dict(actions=np.ones((120, 2, 1))), "'actions'"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_every_bad_file_gives_one_clear_error_and_is_not_modified(tmp_path, capsys, case):
+    over, needle = BAD[case]
+    expert = _write(tmp_path / "expert.npz")
+    bad = _write(tmp_path / "bad.npz", **over)
+    digest = hashlib.sha256(bad.read_bytes()).hexdigest()
+    code, _, err = _run([expert, bad], capsys)
+    assert code == 2
+    assert str(bad) in err and needle in err and "Traceback" not in err
+    assert err.count("\n") == 1
+    assert hashlib.sha256(bad.read_bytes()).hexdigest() == digest
+
+
+def test_mismatched_dimensions_missing_and_unreadable_files(tmp_path, capsys):
+    expert = _write(tmp_path / "expert.npz")
+    wide = _write(tmp_path / "wide.npz", obs_dim=4)
+    code, _, err = _run([expert, wide], capsys)
+    assert code == 2 and "wide.npz" in err and "'observations'" in err and "4 columns" in err
+    code, _, err = _run([expert, tmp_path / "nope.npz"], capsys)
+    assert code == 2 and "does not exist" in err
+    (tmp_path / "text.npz").write_text("hello")
+    code, _, err = _run([expert, tmp_path / "text.npz"], capsys)
+    assert code == 2 and "text.npz" in err
+    np.save(tmp_path / "plain.npy", np.ones((5, 5)))
+    code, _, err = _run([expert, tmp_path / "plain.npy"], capsys)
+    assert code == 2 and "plain" in err
+    long = _write(tmp_path / "long.npz", length=80)
+    code, _, err = _run([expert, long], capsys)
+    assert code == 2 and "horizon" in err
+
+
+@pytest.mark.parametrize(
+    ("option", "needle"),
+    [
+        (["--reg", "0"], "--reg"),
+        (["--every", "0"], "--every"),
+        (["--discount", "1.5"], "--discount"),
+        (["--horizon", "0"], "--horizon"),
+        (["--bootstrap", "0"], "--bootstrap"),
+        (["--confidence", "1"], "--confidence"),
+        (["--seed", "-1"], "--seed"),
+    ],
+)
+def test_every_bad_option_gives_its_message(tmp_path, capsys, option, needle):
+    expert = _write(tmp_path / "expert.npz")
+    code, _, err = _run([expert, expert, *option], capsys)
+    assert code == 2 and needle in err
+
+
+def test_output_onto_an_input_is_refused(tmp_path, capsys):
+    expert = _write(tmp_path / "expert.npz")
+    code, _, err = _run([expert, expert, "--output", expert], capsys)
+    assert code == 2 and "overwritten" in err
+
+
+@pytest.mark.slow  # a fresh interpreter
+def test_bare_invocation_is_still_the_demo_and_score_is_a_subcommand(tmp_path):
+    out = subprocess.run(
+        [sys.executable, "-m", "occmatch", "score", "--help"], capture_output=True, text=True
+    )
+    assert out.returncode == 0 and "EXPERT" in out.stdout.upper()
+
+
+@pytest.mark.slow  # Minari's DataCollector and an environment: a few seconds
+def test_reads_a_dataset_written_by_minaris_data_collector(tmp_path, monkeypatch, capsys):
+    minari = pytest.importorskip("minari")
+    gym = pytest.importorskip("gymnasium")
+    pytest.importorskip("jax")  # DataCollector's episode buffers need it (minari[create])
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "datasets"))
+    env = minari.DataCollector(gym.make("Pendulum-v1", max_episode_steps=30))
+    env.reset(seed=0)
+    for _ in range(4):
+        done = False
+        while not done:
+            _, _, term, trunc, _ = env.step(env.action_space.sample())
+            done = term or trunc
+        env.reset()
+    env.create_dataset("occmatch/pendulum-test-v0", algorithm_name="random")
+    path = tmp_path / "datasets" / "occmatch" / "pendulum-test-v0"
+    f = read_episodes(path)
+    assert f.lengths.tolist() == [30] * 4
+    assert f.episodes[0]["observations"].shape == (30, 3)
+    code, _, err = _run([path, path, "--every", "3", "--bootstrap", "20"], capsys)
+    assert code == 0, err
