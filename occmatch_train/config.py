@@ -26,6 +26,7 @@ __all__ = [
     "DemosConfig",
     "EvaluateConfig",
     "ExpertConfig",
+    "ExpertDataConfig",
     "ExportExpertConfig",
     "GAILConfig",
     "ImitationConfig",
@@ -80,10 +81,12 @@ def _fail_if_invalid(kind: str, config: Any, checks: dict[str, bool]) -> None:
             raise ValueError(f"invalid {kind} setting {name}={getattr(config, name)!r}")
 
 
-def _choice_checks(config: Any) -> dict[str, bool]:
+def _choice_checks(config: Any, cls: type | None = None) -> dict[str, bool]:
+    """Whether each field with ``choices`` (of ``cls`` only, if given) holds one of them."""
+    fields = dataclasses.fields(cls or config)
     return {
         f.name: getattr(config, f.name) in f.metadata["choices"]
-        for f in dataclasses.fields(config)
+        for f in fields
         if f.metadata.get("choices")
     }
 
@@ -140,7 +143,7 @@ class TRPOConfig:
             "vf_epochs": self.vf_epochs >= 1,
             "vf_minibatch": self.vf_minibatch >= 1,
         }
-        _fail_if_invalid("TRPO", self, {**checks, **_choice_checks(self)})
+        _fail_if_invalid("TRPO", self, {**checks, **_choice_checks(self, TRPOConfig)})
 
     def trpo(self) -> TRPOConfig:
         """The TRPO part of this config.
@@ -313,17 +316,10 @@ class ExpertConfig(TrainConfig):
 
 
 @dataclass
-class ImitationConfig(TrainConfig):
-    """What every imitation learner trained by TRPO has: demonstrations and a BC start."""
+class ExpertDataConfig(RunConfig):
+    """What every imitation learner has: demonstrations, the expert set, a final test."""
 
-    max_kl: float = option("Trust-region bound on the mean KL(old || new).", 0.03)
-    fvp_subsample: int = option(
-        "Use every k-th sample for the Fisher-vector product (1 = all samples).", 5
-    )
     seed: int = option("Seed for initialisation, action noise, resets, pairing and subsampling.", 0)
-    iterations: int | None = option(
-        "Number of iterations (None: the paper's count, 350 for Humanoid, else 250).", 20
-    )
     demos: str | None = option("Demonstrations file (default: the bundled demos of env_id).", None)
     trajectories: int = option("Number of expert demonstrations used (the first N of the file).", 4)
     subsample_every: int = option(
@@ -331,22 +327,17 @@ class ImitationConfig(TrainConfig):
         "method's evaluation): every k-th step from a seeded random offset per trajectory.",
         20,
     )
-    init_from_bc: bool = option(
-        "Pretrain the policy by behavioural cloning (the bc command's defaults) before "
-        "the first iteration, in the same run directory.",
-        False,
-    )
     final_eval_episodes: int = option(
         "Deterministic test episodes scored by the paper's protocol when training ends "
         "(evaluation.json and a summary beside the expert; 0 = skip).",
         10,
     )
 
-    RUN_CONTROL: ClassVar[tuple[str, ...]] = (*TrainConfig.RUN_CONTROL, "final_eval_episodes")
+    RUN_CONTROL: ClassVar[tuple[str, ...]] = (*RunConfig.RUN_CONTROL, "final_eval_episodes")
 
     def validate(self) -> None:
         """Raise ValueError naming the first invalid field."""
-        super().validate()
+        RunConfig.validate(self)
         _fail_if_invalid(
             self.COMMAND,
             self,
@@ -379,6 +370,33 @@ class ImitationConfig(TrainConfig):
             ``<env_id>-traj<trajectories>-seed<seed>``.
         """
         return f"{self.env_id}-traj{self.trajectories}-seed{self.seed}"
+
+
+@dataclass
+class ImitationConfig(TrainConfig, ExpertDataConfig):
+    """What every imitation learner trained by TRPO has: a TRPO run, demos, a BC start."""
+
+    max_kl: float = option("Trust-region bound on the mean KL(old || new).", 0.03)
+    fvp_subsample: int = option(
+        "Use every k-th sample for the Fisher-vector product (1 = all samples).", 5
+    )
+    iterations: int | None = option(
+        "Number of iterations (None: the paper's count, 350 for Humanoid, else 250).", 20
+    )
+    init_from_bc: bool = option(
+        "Pretrain the policy by behavioural cloning (the bc command's defaults) before "
+        "the first iteration, in the same run directory.",
+        False,
+    )
+
+    RUN_CONTROL: ClassVar[tuple[str, ...]] = (*TrainConfig.RUN_CONTROL, "final_eval_episodes")
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first invalid field."""
+        TrainConfig.validate(self)
+        ExpertDataConfig.validate(self)
+
+    run_name = ExpertDataConfig.run_name
 
 
 @dataclass
@@ -525,15 +543,10 @@ class AIRLConfig(AdversarialConfig):
 
 
 @dataclass
-class BCConfig(RunConfig):
+class BCConfig(ExpertDataConfig):
     """Behavioural cloning: Gaussian maximum likelihood on the expert's pairs."""
 
     iterations: int | None = option("Maximum training epochs (early stopping may end sooner).", 500)
-    demos: str | None = option("Demonstrations file (default: the bundled demos of env_id).", None)
-    trajectories: int = option("Number of expert demonstrations used (the first N of the file).", 4)
-    subsample_every: int = option(
-        "Expert subsampling of the Sinkhorn expert set used by evaluate (as for SIL).", 20
-    )
     expert_every: int = option("Training pairs: every k-th expert step (1 = all).", 1)
     hidden_sizes: tuple[int, ...] = option("Hidden layer sizes of the policy MLP.", (128, 128))
     lr: float = option("Adam learning rate.", 1e-3)
@@ -543,10 +556,6 @@ class BCConfig(RunConfig):
     )
     patience: int = option(
         "Stop after this many epochs without a lower held-out loss (0 = never stop early).", 20
-    )
-    final_eval_episodes: int = option(
-        "Deterministic test episodes scored by the paper's protocol when training ends (0 = skip).",
-        10,
     )
 
     COMMAND: ClassVar[str] = "bc"
@@ -562,11 +571,7 @@ class BCConfig(RunConfig):
             "patience": 0,
         },
     }
-    RUN_CONTROL: ClassVar[tuple[str, ...]] = (
-        *RunConfig.RUN_CONTROL,
-        "patience",
-        "final_eval_episodes",
-    )
+    RUN_CONTROL: ClassVar[tuple[str, ...]] = (*ExpertDataConfig.RUN_CONTROL, "patience")
 
     def validate(self) -> None:
         """Raise ValueError naming the first invalid field."""
@@ -575,29 +580,14 @@ class BCConfig(RunConfig):
             "bc",
             self,
             {
-                "trajectories": self.trajectories >= 1,
-                "subsample_every": self.subsample_every >= 1,
                 "expert_every": self.expert_every >= 1,
                 "hidden_sizes": len(self.hidden_sizes) >= 1 and min(self.hidden_sizes) >= 1,
                 "lr": self.lr > 0,
                 "batch_size": self.batch_size >= 1,
                 "val_fraction": 0 <= self.val_fraction < 1,
                 "patience": self.patience >= 0 and (self.patience == 0 or self.val_fraction > 0),
-                "final_eval_episodes": self.final_eval_episodes >= 0,
             },
         )
-
-    def run_name(self) -> str:
-        """The default run directory's name.
-
-        Returns
-        -------
-        str
-            ``<env_id>-traj<trajectories>-seed<seed>``.
-        """
-        return f"{self.env_id}-traj{self.trajectories}-seed{self.seed}"
-
-    demos_path = ImitationConfig.demos_path
 
 
 @dataclass

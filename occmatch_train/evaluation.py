@@ -44,7 +44,18 @@ from .expert_files import evaluate_policy, load_expert
 from .occupancy import learner_samples, load_expert_set, make_expert_set
 from .rollout import episode_seed
 
-__all__ = ["EVALUATION_FIELDS", "evaluate_run", "main"]
+__all__ = ["EVALUATION_FIELDS", "HEADLINE_FIELDS", "evaluate_run", "main"]
+
+#: The headline numbers of an evaluation (printed by ``evaluate``, tabled by ``summarize``).
+HEADLINE_FIELDS = (
+    "return_mean",
+    "return_std",
+    "sinkhorn_mean",
+    "sinkhorn_std",
+    "sinkhorn_all_trajectories",
+    "wasserstein_pooled",
+    "mmd_pooled",
+)
 
 #: Keys of the evaluation dict (and of ``evaluation.json``).
 EVALUATION_FIELDS = (
@@ -319,17 +330,7 @@ def main(cfg: EvaluateConfig) -> int:
         num_envs=cfg.num_envs,
         output=cfg.output,
     )
-    keys = (
-        "return_mean",
-        "return_std",
-        "sinkhorn_mean",
-        "sinkhorn_std",
-        "sinkhorn_all_trajectories",
-        "wasserstein_pooled",
-        "mmd_pooled",
-        "converged",
-        "output",
-    )
+    keys = (*HEADLINE_FIELDS, "converged", "output")
     print(json.dumps({k: result[k] for k in keys}, indent=2))
     if not result["converged"]:
         print(

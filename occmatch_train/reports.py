@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import bundled_data_dir
+from .evaluation import HEADLINE_FIELDS
 from .run import read_rows
 
 __all__ = [
@@ -280,18 +281,7 @@ def summarize_runs(run_dirs) -> list[dict]:
                 "cost": cfg.get("cost", "-"),
                 "seed": cfg.get("seed"),
                 "trajectories": cfg.get("trajectories"),
-                **{
-                    k: ev[k]
-                    for k in (
-                        "return_mean",
-                        "return_std",
-                        "sinkhorn_mean",
-                        "sinkhorn_std",
-                        "sinkhorn_all_trajectories",
-                        "wasserstein_pooled",
-                        "mmd_pooled",
-                    )
-                },
+                **{k: ev[k] for k in HEADLINE_FIELDS},
                 "iterations": len(rows),
                 "env_steps": int(rows[-1]["env_steps"]),
                 "wall_s": rows[-1]["wall_s"],

@@ -13,20 +13,15 @@ the SIL reference code's "AIRL" instead: a GAIL discriminator whose logit
 from __future__ import annotations
 
 from ..config import AIRLConfig
-from ..rewards import AIRLReward, GAILReward, MonitoredReward, ScaledReward, expert_transitions
+from ..rewards import AIRLReward, GAILReward
 from ..run import columns_of
-from .common import print_result, train_imitation
+from .common import discriminator_reward, print_result, train_imitation
 
 __all__ = ["CHECKPOINT_FORMAT", "COLUMNS", "AIRLConfig", "main", "train_airl"]
 
 CHECKPOINT_FORMAT = "occmatch_train.airl-checkpoint/1"
-REWARD_COLUMNS = (
-    *AIRLReward.columns,
-    "sinkhorn_fixed",
-    "time_monitor_s",
-    "reward_raw_mean",
-    "reward_std",
-)
+REWARD_COLUMNS = (*AIRLReward.columns, "sinkhorn_fixed", "time_monitor_s")
+REWARD_COLUMNS += ("reward_raw_mean", "reward_std")
 COLUMNS = columns_of(REWARD_COLUMNS)
 
 
@@ -40,16 +35,12 @@ def train_airl(cfg: AIRLConfig) -> dict:
     """
 
     def make_reward(demos, expert, normalizer, agent):
-        data = expert_transitions(demos, cfg.trajectories, normalizer, every=cfg.expert_every)
-        common = dict(hidden_sizes=cfg.disc_hidden, lr=cfg.disc_lr, batch_size=cfg.disc_batch)
-        if cfg.variant == "reference":
-            model = GAILReward(data, normalizer, seed=cfg.seed, form="logit_bonus", **common)
-        else:
-            model = AIRLReward(
-                data, normalizer, agent.policy, gamma=cfg.gamma, seed=cfg.seed, **common
-            )
-        model = MonitoredReward(model, expert.trajectories, normalizer, seed=cfg.seed)
-        return ScaledReward(model, clip=cfg.reward_clip)
+        def build(data, **kw):
+            if cfg.variant == "reference":
+                return GAILReward(data, normalizer, form="logit_bonus", **kw)
+            return AIRLReward(data, normalizer, agent.policy, gamma=cfg.gamma, **kw)
+
+        return discriminator_reward(cfg, demos, expert, normalizer, build)
 
     return train_imitation(cfg, CHECKPOINT_FORMAT, REWARD_COLUMNS, make_reward)[1]
 

@@ -37,7 +37,13 @@ from ..rollout import collect_episodes, episode_seed
 from ..run import Iteration, Run
 from ..trpo import TRPOAgent
 
-__all__ = ["train_imitation", "trpo_iteration"]
+__all__ = [
+    "discriminator_reward",
+    "final_evaluation",
+    "print_result",
+    "train_imitation",
+    "trpo_iteration",
+]
 
 
 def trpo_iteration(it: Iteration, envs, agent, reward, normalizer, cfg, *, update_normalizer):
@@ -175,3 +181,35 @@ def print_result(cfg, result: dict) -> int:
     if summary and cfg.progress:
         print(summary)
     return 0
+
+
+def discriminator_reward(cfg, demos, expert, normalizer, build: Callable):
+    """A GAIL or AIRL reward model as trained: monitored, then scaled and clipped.
+
+    Parameters
+    ----------
+    cfg : AdversarialConfig
+    demos : Demonstrations
+    expert : ExpertSet
+        The Sinkhorn expert set (for the monitoring distance).
+    normalizer : RunningNormalizer
+    build : callable
+        ``build(transitions, **settings) -> model``, given
+        :func:`~occmatch_train.rewards.expert_transitions` of the first ``trajectories``
+        demonstrations (every ``expert_every``-th step) and ``hidden_sizes``, ``lr``,
+        ``batch_size`` and ``seed`` from ``cfg``.
+
+    Returns
+    -------
+    ScaledReward
+        Around a :class:`~occmatch_train.rewards.MonitoredReward` around the model.
+    """
+    from ..rewards import MonitoredReward, ScaledReward, expert_transitions
+
+    data = expert_transitions(demos, cfg.trajectories, normalizer, every=cfg.expert_every)
+    model = build(
+        data, hidden_sizes=cfg.disc_hidden, lr=cfg.disc_lr, batch_size=cfg.disc_batch,
+        seed=cfg.seed,
+    )  # fmt: skip
+    model = MonitoredReward(model, expert.trajectories, normalizer, seed=cfg.seed)
+    return ScaledReward(model, clip=cfg.reward_clip)

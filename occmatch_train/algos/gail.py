@@ -4,27 +4,23 @@ Each iteration collects a batch, takes one pass of the discriminator (MLP 128-12
 sigmoid output, learner labelled 1) over it against as many expert pairs, gives every
 learner pair the reward ``-log D(s, a)`` from the updated discriminator, divides the
 rewards by their running standard deviation (clipped) and takes a TRPO step
-(:mod:`occmatch_train.rewards.adversarial`, :mod:`occmatch_train.algos.common`). The run
+(:mod:`occmatch_train.rewards.adversarial`, :mod:`occmatch_train.algos.common`). The
+fixed-cost Sinkhorn distance of every batch is logged as ``sinkhorn_fixed``. The run
 directory is SIL's, without ``sinkhorn.png``.
 """
 
 from __future__ import annotations
 
 from ..config import GAILConfig
-from ..rewards import GAILReward, MonitoredReward, ScaledReward, expert_transitions
+from ..rewards import GAILReward
 from ..run import columns_of
-from .common import print_result, train_imitation
+from .common import discriminator_reward, print_result, train_imitation
 
 __all__ = ["CHECKPOINT_FORMAT", "COLUMNS", "GAILConfig", "main", "train_gail"]
 
 CHECKPOINT_FORMAT = "occmatch_train.gail-checkpoint/1"
-REWARD_COLUMNS = (
-    *GAILReward.columns,
-    "sinkhorn_fixed",
-    "time_monitor_s",
-    "reward_raw_mean",
-    "reward_std",
-)
+REWARD_COLUMNS = (*GAILReward.columns, "sinkhorn_fixed", "time_monitor_s")
+REWARD_COLUMNS += ("reward_raw_mean", "reward_std")
 COLUMNS = columns_of(REWARD_COLUMNS)
 
 
@@ -38,13 +34,10 @@ def train_gail(cfg: GAILConfig) -> dict:
     """
 
     def make_reward(demos, expert, normalizer, agent):
-        data = expert_transitions(demos, cfg.trajectories, normalizer, every=cfg.expert_every)
-        model = GAILReward(
-            data, normalizer, hidden_sizes=cfg.disc_hidden, lr=cfg.disc_lr,
-            batch_size=cfg.disc_batch, seed=cfg.seed,
-        )  # fmt: skip
-        model = MonitoredReward(model, expert.trajectories, normalizer, seed=cfg.seed)
-        return ScaledReward(model, clip=cfg.reward_clip)
+        def build(data, **kw):
+            return GAILReward(data, normalizer, **kw)
+
+        return discriminator_reward(cfg, demos, expert, normalizer, build)
 
     return train_imitation(cfg, CHECKPOINT_FORMAT, REWARD_COLUMNS, make_reward)[1]
 

@@ -8,6 +8,7 @@ import pytest
 from occmatch_train.__main__ import main
 from occmatch_train.algos.sil import COLUMNS as SIL_COLUMNS
 from occmatch_train.algos.train_expert import COLUMNS as EXPERT_COLUMNS
+from occmatch_train.evaluation import HEADLINE_FIELDS
 from occmatch_train.reports import (
     expert_reference,
     markdown_table,
@@ -75,18 +76,7 @@ def test_summarize_and_plot_read_the_committed_results(tmp_path, capsys):
 
 def test_summary_flags_an_evaluation_older_than_the_run(tmp_path):
     run = _run(tmp_path / "r", SIL_COLUMNS, 4, {"env_id": "Hopper-v5", "cost": "fixed"})
-    ev = {
-        k: 0.1
-        for k in (
-            "return_mean",
-            "return_std",
-            "sinkhorn_mean",
-            "sinkhorn_std",
-            "sinkhorn_all_trajectories",
-            "wasserstein_pooled",
-            "mmd_pooled",
-        )
-    }
+    ev = dict.fromkeys(HEADLINE_FIELDS, 0.1)
     (run / "evaluation.json").write_text(json.dumps({**ev, "iteration": 1}))
     (row,) = summarize_runs([run])
     assert row["stale"] is True and "(stale)" in markdown_table([row])
