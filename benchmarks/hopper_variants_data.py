@@ -25,7 +25,6 @@ import time
 import zlib
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from occmatch_train.demos import Demonstrations, save_demonstrations
