@@ -538,6 +538,11 @@ class AIRLConfig(AdversarialConfig):
         "airl",
         choices=("airl", "reference"),
     )
+    absorbing: bool = option(
+        "Lead terminations into a learned absorbing state (Kostrikov et al.'s DAC) instead "
+        "of ending with h(s') = 0; without it the learner can profit from falling early.",
+        True,
+    )
 
     COMMAND: ClassVar[str] = "airl"
 

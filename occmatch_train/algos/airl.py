@@ -5,7 +5,9 @@ Each iteration collects a batch, takes one pass of the discriminator
 after a termination, kept after a truncation) over it against as many expert
 transitions, gives every learner transition the reward ``log D - log(1 - D) = f - log pi``
 under the updated discriminator and the current policy, scales the rewards by their
-running standard deviation (clipped) and takes a TRPO step. ``--variant reference`` is
+running standard deviation (clipped) and takes a TRPO step. By default a termination
+leads into a learned absorbing state (``--no-absorbing`` ends the episode with
+``h(s') = 0`` instead; see :mod:`occmatch_train.rewards.adversarial`). ``--variant reference`` is
 the SIL reference code's "AIRL" instead: a GAIL discriminator whose logit
 ``log D_E - log(1 - D_E)`` is clipped to +-10 and given a survival bonus of 11.
 """
@@ -38,9 +40,12 @@ def train_airl(cfg: AIRLConfig) -> dict:
         def build(data, **kw):
             if cfg.variant == "reference":
                 return GAILReward(data, normalizer, form="logit_bonus", **kw)
-            return AIRLReward(data, normalizer, agent.policy, gamma=cfg.gamma, **kw)
+            return AIRLReward(
+                data, normalizer, agent.policy, gamma=cfg.gamma, absorbing=cfg.absorbing, **kw
+            )
 
-        return discriminator_reward(cfg, demos, expert, normalizer, build)
+        absorbing = cfg.absorbing and cfg.variant == "airl"
+        return discriminator_reward(cfg, demos, expert, normalizer, build, absorbing=absorbing)
 
     return train_imitation(cfg, CHECKPOINT_FORMAT, REWARD_COLUMNS, make_reward)[1]
 

@@ -183,7 +183,7 @@ def print_result(cfg, result: dict) -> int:
     return 0
 
 
-def discriminator_reward(cfg, demos, expert, normalizer, build: Callable):
+def discriminator_reward(cfg, demos, expert, normalizer, build: Callable, *, absorbing=False):
     """A GAIL or AIRL reward model as trained: monitored, then scaled and clipped.
 
     Parameters
@@ -198,6 +198,8 @@ def discriminator_reward(cfg, demos, expert, normalizer, build: Callable):
         :func:`~occmatch_train.rewards.expert_transitions` of the first ``trajectories``
         demonstrations (every ``expert_every``-th step) and ``hidden_sizes``, ``lr``,
         ``batch_size`` and ``seed`` from ``cfg``.
+    absorbing : bool, default False
+        Build the expert transitions with absorbing states (AIRL's option).
 
     Returns
     -------
@@ -206,7 +208,9 @@ def discriminator_reward(cfg, demos, expert, normalizer, build: Callable):
     """
     from ..rewards import MonitoredReward, ScaledReward, expert_transitions
 
-    data = expert_transitions(demos, cfg.trajectories, normalizer, every=cfg.expert_every)
+    data = expert_transitions(
+        demos, cfg.trajectories, normalizer, every=cfg.expert_every, absorbing=absorbing
+    )
     model = build(
         data, hidden_sizes=cfg.disc_hidden, lr=cfg.disc_lr, batch_size=cfg.disc_batch,
         seed=cfg.seed,

@@ -19,6 +19,18 @@ next state is real). The discriminator is
 :math:`D = e^{f} / (e^{f} + \pi(a \mid s))`, whose logit is :math:`f - \log\pi(a \mid s)`
 under the current policy; the loss is the cross-entropy with the expert labelled 1, and
 the reward is :math:`\log D - \log(1 - D) = f - \log\pi(a \mid s)`.
+
+**Absorbing states** (``absorbing=True``, after Kostrikov et al. 2019, DAC). A terminated
+episode does not stop: its last transition leads to an absorbing state ``s_a`` that
+repeats forever. The discriminator sees ``s_a`` as a state of its own (an indicator
+feature, states and actions zeroed), learns its reward from one ``s_a -> s_a``
+transition per terminated episode (of the learner, and of the expert if it terminated),
+and the last step of a terminated learner episode is rewarded
+:math:`f(s, a, s_a) - \log\pi(a \mid s) + \frac{\gamma}{1 - \gamma} f(s_a, \cdot, s_a)`
+(the discounted value of staying absorbed; no policy acts there, so no ``log pi``).
+Without it, AIRL's reward is negative wherever the learner is told apart from the
+expert, so ending an episode early is worth more than surviving, and a learner can
+settle on falling at once (measured on Hopper-v5).
 """
 
 from __future__ import annotations
@@ -50,7 +62,31 @@ def tanh_mlp(in_dim: int, hidden_sizes, out_dim: int = 1) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
-def expert_transitions(demos, n: int, normalizer, *, every: int = 1) -> dict:
+def _with_absorbing(rows, nxt, done) -> dict:
+    """Transitions with absorbing-state flags: a termination leads into ``s_a``, and one
+    ``s_a -> s_a`` transition is appended per termination (states and actions zeroed)."""
+    k = int(done.sum())
+    zeros = np.zeros
+    return {
+        "rows": np.concatenate([rows, zeros((k, rows.shape[1]), np.float32)]),
+        "next_obs": np.concatenate([nxt, zeros((k, nxt.shape[1]), np.float32)]),
+        "done": zeros(len(rows) + k, np.float32),
+        "absorbing": np.concatenate([zeros(len(rows), np.float32), np.ones(k, np.float32)]),
+        "next_absorbing": np.concatenate([done, np.ones(k, np.float32)]).astype(np.float32),
+    }
+
+
+def _transitions(rows, nxt, done, absorbing: bool) -> dict:
+    if absorbing:
+        return _with_absorbing(rows, nxt, done)
+    zeros = np.zeros(len(rows), np.float32)
+    return {"rows": rows, "next_obs": nxt, "done": done, "absorbing": zeros,
+            "next_absorbing": zeros}  # fmt: skip
+
+
+def expert_transitions(
+    demos, n: int, normalizer, *, every: int = 1, absorbing: bool = False
+) -> dict:
     """The expert's transitions of the first ``n`` demonstrations, as training data.
 
     Parameters
@@ -62,13 +98,17 @@ def expert_transitions(demos, n: int, normalizer, *, every: int = 1) -> dict:
         The expert's frozen normaliser.
     every : int, default 1
         Keep every ``every``-th step of each demonstration, from its first (1 = all).
+    absorbing : bool, default False
+        Lead terminations into an absorbing state (see the module docstring).
 
     Returns
     -------
     dict
         ``rows`` (float32 ``(N, obs_dim + act_dim)``: normalised state, action),
         ``next_obs`` (float32 ``(N, obs_dim)``: normalised next state), ``done``
-        (float32 ``(N,)``: 1 on a terminal transition).
+        (float32 ``(N,)``: 1 on a terminal transition, always 0 with ``absorbing``),
+        ``absorbing`` and ``next_absorbing`` (float32 ``(N,)``: whether the state, the
+        next state, is the absorbing state; all 0 without ``absorbing``).
     """
     if not 1 <= n <= demos.n_episodes:
         raise ValueError(f"n must lie in [1, {demos.n_episodes}], got {n}")
@@ -80,20 +120,16 @@ def expert_transitions(demos, n: int, normalizer, *, every: int = 1) -> dict:
         rows.append(np.concatenate([obs[:-1], ep.actions.astype(np.float32)], axis=1)[keep])
         nxt.append(obs[1:][keep])
         done.append(ep.terminations.astype(np.float32)[keep])
-    return {
-        "rows": np.concatenate(rows),
-        "next_obs": np.concatenate(nxt),
-        "done": np.concatenate(done),
-    }
+    return _transitions(np.concatenate(rows), np.concatenate(nxt), np.concatenate(done), absorbing)
 
 
-def _learner_transitions(batch: EpisodeBatch, normalizer) -> dict:
+def _learner_transitions(batch: EpisodeBatch, normalizer, absorbing: bool = False) -> dict:
     rows = learner_samples(batch, normalizer)
     nxt = np.concatenate(
         [normalizer.normalize(np.concatenate([e.obs[1:], e.final_obs[None]])) for e in batch]
     ).astype(np.float32)
     term, _ = batch.step_flags()
-    return {"rows": rows, "next_obs": nxt, "done": term.astype(np.float32)}
+    return _transitions(rows, nxt, term.astype(np.float32), absorbing)
 
 
 class _Discriminator(BatchRewardModel):
@@ -261,6 +297,9 @@ class AIRLReward(_Discriminator):
         Of both ``g`` and ``h``.
     lr, batch_size, seed
         As for :class:`GAILReward`.
+    absorbing : bool, default False
+        Lead terminations into a learned absorbing state (see the module docstring);
+        ``expert`` must then come from ``expert_transitions(..., absorbing=True)``.
     """
 
     def __init__(
@@ -274,11 +313,13 @@ class AIRLReward(_Discriminator):
         lr: float = 3e-4,
         batch_size: int = 1024,
         seed: int = 0,
+        absorbing: bool = False,
     ):
         obs_dim = expert["next_obs"].shape[1]
         self.policy, self.gamma, self.obs_dim = policy, float(gamma), obs_dim
-        self.g = tanh_mlp(expert["rows"].shape[1], hidden_sizes)
-        self.h = tanh_mlp(obs_dim, hidden_sizes)
+        self.absorbing = bool(absorbing)
+        self.g = tanh_mlp(expert["rows"].shape[1] + 1, hidden_sizes)
+        self.h = tanh_mlp(obs_dim + 1, hidden_sizes)
         super().__init__(expert, normalizer, lr=lr, batch_size=batch_size, seed=seed)
 
     def parameters(self):
@@ -289,7 +330,11 @@ class AIRLReward(_Discriminator):
         return True
 
     def _learner_data(self, batch: EpisodeBatch) -> dict:
-        return _learner_transitions(batch, self.normalizer)
+        return _learner_transitions(batch, self.normalizer, self.absorbing)
+
+    @staticmethod
+    def _flagged(x: torch.Tensor, flag: torch.Tensor) -> torch.Tensor:
+        return torch.cat([x * (1.0 - flag)[:, None], flag[:, None]], dim=1)
 
     def f(self, data: dict) -> torch.Tensor:
         """``g(s, a) + gamma (1 - done) h(s') - h(s)`` for transitions ``data``.
@@ -297,19 +342,23 @@ class AIRLReward(_Discriminator):
         Parameters
         ----------
         data : dict of torch.Tensor
-            ``rows`` (n, obs_dim + act_dim), ``next_obs`` (n, obs_dim), ``done`` (n,).
+            ``rows`` (n, obs_dim + act_dim), ``next_obs`` (n, obs_dim), ``done``,
+            ``absorbing`` and ``next_absorbing`` (n,) as :func:`expert_transitions`
+            gives them; ``g`` and ``h`` see an absorbing state as its indicator alone.
 
         Returns
         -------
         torch.Tensor, shape (n,)
         """
+        here, there = data["absorbing"], data["next_absorbing"]
         s = data["rows"][:, : self.obs_dim]
-        g = self.g(data["rows"]).squeeze(-1)
-        h_next = self.h(data["next_obs"]).squeeze(-1) * (1.0 - data["done"])
-        return g + self.gamma * h_next - self.h(s).squeeze(-1)
+        g = self.g(self._flagged(data["rows"], here)).squeeze(-1)
+        h_next = self.h(self._flagged(data["next_obs"], there)).squeeze(-1)
+        h_next = h_next * (1.0 - data["done"])
+        return g + self.gamma * h_next - self.h(self._flagged(s, here)).squeeze(-1)
 
     def log_pi(self, data: dict) -> torch.Tensor:
-        """``log pi(a|s)`` under the current policy, without gradient.
+        """``log pi(a|s)`` under the current policy, without gradient (0 in ``s_a``).
 
         Returns
         -------
@@ -317,13 +366,23 @@ class AIRLReward(_Discriminator):
         """
         s, a = data["rows"][:, : self.obs_dim], data["rows"][:, self.obs_dim :]
         with torch.no_grad():
-            return self.policy.log_prob(s, a)
+            return self.policy.log_prob(s, a) * (1.0 - data["absorbing"])
 
     def _logits(self, data: dict) -> torch.Tensor:
         return self.f(data) - self.log_pi(data)
 
     def _reward(self, learner: dict) -> torch.Tensor:
-        return self._logits(learner)
+        """One reward per real learner transition (absorbing ones folded into the last)."""
+        logits = self._logits(learner)
+        real = learner["absorbing"] == 0
+        reward = logits[real]
+        if self.absorbing and (~real).any():
+            # each termination leads into s_a, worth gamma / (1 - gamma) f(s_a, s_a)
+            stay = logits[~real]
+            ends = torch.nonzero(learner["next_absorbing"][real] == 1).squeeze(-1)
+            reward = reward.clone()
+            reward[ends] += self.gamma / (1.0 - self.gamma) * stay
+        return reward
 
     def state_dict(self) -> dict:
         """``g``, ``h``, optimiser and generator state.

@@ -69,15 +69,18 @@ def test_airl_reward_is_f_minus_log_pi_and_h_is_dropped_on_terminations():
         "rows": rng.normal(size=(n, obs_dim + act_dim)).astype(np.float32),
         "next_obs": rng.normal(size=(n, obs_dim)).astype(np.float32),
         "done": np.zeros(n, dtype=np.float32),
+        "absorbing": np.zeros(n, dtype=np.float32),
+        "next_absorbing": np.zeros(n, dtype=np.float32),
     }
     model = AIRLReward(expert, None, policy, gamma=0.9, hidden_sizes=(8,), seed=0)
     data = {k: torch.as_tensor(v) for k, v in expert.items()}
     data["done"] = torch.tensor([0, 1, 0, 1, 0, 0], dtype=torch.float32)
     s, a = data["rows"][:, :obs_dim], data["rows"][:, obs_dim:]
+    zero = torch.zeros(n, 1)
     with torch.no_grad():
-        g = model.g(data["rows"]).squeeze(-1)
-        h_s = model.h(s).squeeze(-1)
-        h_next = model.h(data["next_obs"]).squeeze(-1)
+        g = model.g(torch.cat([data["rows"], zero], 1)).squeeze(-1)
+        h_s = model.h(torch.cat([s, zero], 1)).squeeze(-1)
+        h_next = model.h(torch.cat([data["next_obs"], zero], 1)).squeeze(-1)
         by_hand = g + 0.9 * h_next * (1 - data["done"]) - h_s
         torch.testing.assert_close(model.f(data), by_hand)
         # terminal transitions carry no h(s'), truncated/ongoing ones do
@@ -141,3 +144,58 @@ def test_airl_learner_transitions_mark_only_terminations_and_training_separates(
     np.testing.assert_array_equal(model.rewards(batch), other.rewards(batch))
     with pytest.raises(ValueError, match="reward_model"):
         other.load_state_dict({"g": {}})
+
+
+def test_airl_absorbing_state_takes_the_terminations_and_their_value():
+    rng = np.random.default_rng(4)
+    norm = _identity_normalizer(3)
+    policy = _policy(3, 2)
+    batch = _batch(rng, [5, 4, 6], [True, False, True])
+    plain = AIRLReward(
+        _expert_like(rng, absorbing=False), norm, policy, gamma=0.9, hidden_sizes=(8,)
+    )
+    data = _learner_transitions_of(plain, batch)
+    assert data["done"].tolist() == [float(i in (4, 14)) for i in range(15)]
+    torch.manual_seed(0)
+    model = AIRLReward(
+        _expert_like(rng, absorbing=True), norm, policy, gamma=0.9, hidden_sizes=(8,),
+        absorbing=True,
+    )  # fmt: skip
+    data = {k: torch.as_tensor(v) for k, v in model._learner_data(batch).items()}
+    # 15 real transitions plus one absorbing self-transition per termination
+    assert len(data["rows"]) == 17 and data["done"].sum() == 0
+    assert data["absorbing"].tolist() == [0.0] * 15 + [1.0, 1.0]
+    assert data["next_absorbing"].tolist() == [float(i in (4, 14)) for i in range(15)] + [1, 1]
+    assert float(data["rows"][15:].abs().sum()) == 0
+    with torch.no_grad():
+        logits = model._logits(data)
+        reward = model._reward(data)
+        flag = torch.zeros(1, 6)
+        flag[0, 5] = 1.0
+        g_abs = model.g(flag).squeeze()
+        h_abs = model.h(flag[:, [0, 1, 2, 5]]).squeeze()
+        f_abs = g_abs + 0.9 * h_abs - h_abs
+    torch.testing.assert_close(logits[15], f_abs)  # no log pi in the absorbing state
+    assert reward.shape == (15,)
+    expected = logits[:15].clone()
+    expected[[4, 14]] += 0.9 / 0.1 * f_abs
+    torch.testing.assert_close(reward, expected)
+    # a truncated episode's last step keeps its own reward
+    torch.testing.assert_close(reward[8], logits[8])
+
+
+def _expert_like(rng, absorbing):
+    n = 12
+    data = {
+        "rows": rng.normal(size=(n, 5)).astype(np.float32),
+        "next_obs": rng.normal(size=(n, 3)).astype(np.float32),
+        "done": np.zeros(n, np.float32),
+        "absorbing": np.zeros(n, np.float32),
+        "next_absorbing": np.zeros(n, np.float32),
+    }
+    del absorbing
+    return data
+
+
+def _learner_transitions_of(model, batch):
+    return model._learner_data(batch)
