@@ -150,9 +150,10 @@ def test_bare_invocation_is_still_the_demo_and_score_is_a_subcommand(tmp_path):
 
 @pytest.mark.slow  # Minari's DataCollector and an environment: a few seconds
 def test_reads_a_dataset_written_by_minaris_data_collector(tmp_path, monkeypatch, capsys):
-    minari = pytest.importorskip("minari")
-    gym = pytest.importorskip("gymnasium")
-    pytest.importorskip("jax")  # DataCollector's episode buffers need it (minari[create])
+    # the minari extra (minari[create]: the DataCollector needs jax) is part of the
+    # README's test install; without it this test fails rather than skipping
+    import gymnasium as gym
+    import minari
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "datasets"))
     env = minari.DataCollector(gym.make("Pendulum-v1", max_episode_steps=30))
     env.reset(seed=0)
