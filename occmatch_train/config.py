@@ -416,6 +416,13 @@ class SILConfig(ImitationConfig):
     reward_clip: float = option(
         "Clip rewards, after division by their running std, to +-reward_clip.", 10.0
     )
+    reward_form: str = option(
+        "'paper': r_i = 2 (2/L - c_i), every episode's undiscounted return 4 - 2W whatever "
+        "its length L; 'horizon': the same multiplied by L / horizon, so surviving pays.",
+        "paper",
+        choices=("paper", "horizon"),
+    )
+    horizon: int = option("The T of reward_form='horizon' (Gymnasium MuJoCo: 1000).", 1000)
     plot_every: int = option("Redraw sinkhorn.png every k iterations (0 = only at the end).", 10)
 
     COMMAND: ClassVar[str] = "sil"
@@ -454,6 +461,7 @@ class SILConfig(ImitationConfig):
                 "critic_lr": self.critic_lr > 0,
                 "reg": self.reg > 0,
                 "reward_clip": self.reward_clip > 0,
+                "horizon": self.horizon >= 1,
                 "plot_every": self.plot_every >= 0,
             },
         )

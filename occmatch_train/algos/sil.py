@@ -40,6 +40,7 @@ __all__ = ["CHECKPOINT_FORMAT", "COLUMNS", "SILConfig", "main", "sinkhorn_reward
 CHECKPOINT_FORMAT = "occmatch_train.sil-checkpoint/1"
 #: The reward model's progress columns, and all progress columns of a SIL run.
 REWARD_COLUMNS = (*SinkhornReward.columns, "reward_raw_mean", "reward_std")
+REWARD_COLUMNS += ("reward_raw_std", "reward_scaled_mean", "reward_clip_fraction")
 COLUMNS = columns_of(REWARD_COLUMNS)
 
 
@@ -60,8 +61,9 @@ def sinkhorn_reward(cfg: SILConfig, expert, normalizer) -> ScaledReward:
         critic_features=cfg.critic_features,
         critic_lr=cfg.critic_lr,
         reg=cfg.reg,
+        horizon=cfg.horizon if cfg.reward_form == "horizon" else None,
     )
-    return ScaledReward(model, clip=cfg.reward_clip)
+    return ScaledReward(model, clip=cfg.reward_clip, diagnostics=True)
 
 
 def train_sil(cfg: SILConfig) -> dict:

@@ -232,12 +232,18 @@ class ScaledReward(BatchRewardModel):
     ----------
     model : RewardModel
     clip : float, default 10.0
+    diagnostics : bool, default False
+        Also log ``reward_raw_std``, ``reward_scaled_mean`` and ``reward_clip_fraction``
+        (the share of rewards at the clip).
     """
 
-    def __init__(self, model, clip: float = 10.0):
+    def __init__(self, model, clip: float = 10.0, *, diagnostics: bool = False):
         self.model = model
         self.scaler = RewardScaler(clip=clip)
+        self.diagnostics = diagnostics
         self.columns = (*model.columns, "reward_raw_mean", "reward_std")
+        if diagnostics:
+            self.columns += ("reward_raw_std", "reward_scaled_mean", "reward_clip_fraction")
 
     def update(self, batch: EpisodeBatch, *, iteration: int) -> dict:
         """Update the inner model, then scale its rewards for ``batch``.
@@ -246,12 +252,19 @@ class ScaledReward(BatchRewardModel):
         -------
         dict
             The inner model's statistics plus ``reward_raw_mean`` (mean unscaled reward)
-            and ``reward_std`` (the scale after merging this batch).
+            and ``reward_std`` (the scale after merging this batch), and with
+            ``diagnostics`` the three columns above.
         """
         stats = self.model.update(batch, iteration=iteration)
         raw = self.model.rewards(batch)
-        self._keep(batch, self.scaler(raw))
-        return {**stats, "reward_raw_mean": float(raw.mean()), "reward_std": self.scaler.std}
+        scaled = self.scaler(raw)
+        self._keep(batch, scaled)
+        stats = {**stats, "reward_raw_mean": float(raw.mean()), "reward_std": self.scaler.std}
+        if self.diagnostics:
+            stats["reward_raw_std"] = float(raw.std())
+            stats["reward_scaled_mean"] = float(scaled.mean())
+            stats["reward_clip_fraction"] = float(np.mean(np.abs(scaled) >= self.scaler.clip))
+        return stats
 
     def state_dict(self) -> dict:
         """Entries ``reward_model`` and ``reward_scaler``.

@@ -60,16 +60,35 @@ class SinkhornReward(BatchRewardModel):
     reg : float
         Entropic regularisation of the solves.
     monitor : bool, default True
+    horizon : int, optional
+        With a horizon T, each episode's rewards are multiplied by ``L / T``, so a step
+        earns ``(4 - 2 L c_i) / T`` and surviving longer pays (the paper's form, the
+        default, gives every episode the same undiscounted return ``4 - 2 W``, whatever
+        its length).
 
     Attributes
     ----------
     columns : tuple of str
         ``sinkhorn_learned`` (mean ``<P, C_w>`` before the step; nan for the fixed
         cost), ``sinkhorn_fixed`` (mean distance under the fixed cost), ``critic_loss``,
-        ``converged`` (fraction of converged solves), ``time_monitor_s``.
+        ``converged`` (fraction of converged solves), ``critic_norm_expert`` and
+        ``critic_norm_learner`` (mean Euclidean norm of the critic's features before their
+        unit scaling; nan for the fixed cost), ``length_p10``, ``length_p50`` and
+        ``length_p90`` (percentiles of the batch's episode lengths), ``time_monitor_s``.
     """
 
-    columns = ("sinkhorn_learned", "sinkhorn_fixed", "critic_loss", "converged", "time_monitor_s")
+    columns = (
+        "sinkhorn_learned",
+        "sinkhorn_fixed",
+        "critic_loss",
+        "converged",
+        "critic_norm_expert",
+        "critic_norm_learner",
+        "length_p10",
+        "length_p50",
+        "length_p90",
+        "time_monitor_s",
+    )
 
     def __init__(
         self,
@@ -83,9 +102,12 @@ class SinkhornReward(BatchRewardModel):
         critic_lr: float = 5e-4,
         reg: float = 0.01,
         monitor: bool = True,
+        horizon: int | None = None,
     ):
         if cost not in ("learned", "fixed"):
             raise ValueError(f"cost must be 'learned' or 'fixed', got {cost!r}")
+        if horizon is not None and (isinstance(horizon, bool) or not horizon >= 1):
+            raise ValueError(f"horizon must be a positive int or None, got {horizon!r}")
         if not reg > 0:
             raise ValueError(f"reg must be positive, got {reg!r}")
         if len(expert) == 0:
@@ -93,6 +115,8 @@ class SinkhornReward(BatchRewardModel):
         self.expert = [torch.as_tensor(e) for e in expert]
         self.normalizer = normalizer
         self.cost, self.seed, self.reg, self.monitor = cost, int(seed), float(reg), monitor
+        self.horizon = None if horizon is None else int(horizon)
+        self._norms = (float("nan"), float("nan"))
         self.critic = self.optimizer = self.learned_cost = None
         if cost == "learned":
             in_dim = int(self.expert[0].shape[1])
@@ -140,7 +164,11 @@ class SinkhornReward(BatchRewardModel):
         """
         if learned:
             sizes = [e.shape[0] for e in self.expert]
-            units = self.learned_cost.unit_features(torch.cat([*self.expert, learner], dim=0))
+            feats = self.learned_cost.features(torch.cat([*self.expert, learner], dim=0))
+            units = occmatch.unit_rows(feats)
+            norms = feats.detach().norm(dim=1)
+            n_expert = int(sum(sizes))
+            self._norms = (float(norms[:n_expert].mean()), float(norms[n_expert:].mean()))
             ends = np.cumsum(sizes)
             ue_all = [units[int(b) - n : int(b)] for b, n in zip(ends, sizes, strict=True)]
             ul_all = units[int(ends[-1]) :]
@@ -215,7 +243,8 @@ class SinkhornReward(BatchRewardModel):
         Returns
         -------
         rewards : numpy.ndarray, shape (n_steps,), float64
-            ``2 (2/L_i - c_j)`` per sample, from the critic before the step.
+            ``2 (2/L_i - c_j)`` per sample, from the critic before the step; with a
+            ``horizon`` T, multiplied by ``L_i / T`` (``(4 - 2 L_i c_j) / T``).
         info : dict
             ``distance`` (mean <P, C> before the step), ``critic_loss`` (nan for the
             fixed cost), ``converged`` (fraction), ``distances`` (per pair).
@@ -243,6 +272,9 @@ class SinkhornReward(BatchRewardModel):
             objective.backward()
             self.optimizer.step()
             loss = float(objective.detach())
+        if self.horizon is not None:
+            for s in slices:
+                rewards[s] *= (s.stop - s.start) / self.horizon
         dist = res.values.detach().double().numpy()
         info = {
             "distance": float(dist.mean()),
@@ -274,11 +306,17 @@ class SinkhornReward(BatchRewardModel):
             fixed = float("nan")
             if self.monitor:
                 fixed = float(self.distances(learner, batch.slices, pairing, learned=False).mean())
+        p10, p50, p90 = np.percentile(batch.lengths, [10, 50, 90])
         return {
             "sinkhorn_learned": info["distance"] if self.cost == "learned" else float("nan"),
             "sinkhorn_fixed": fixed,
             "critic_loss": info["critic_loss"],
             "converged": info["converged"],
+            "critic_norm_expert": self._norms[0],
+            "critic_norm_learner": self._norms[1],
+            "length_p10": float(p10),
+            "length_p50": float(p50),
+            "length_p90": float(p90),
             "time_monitor_s": time.perf_counter() - t0,
         }
 

@@ -210,3 +210,51 @@ def test_reward_scaler_divides_by_running_std_without_mean_subtraction(tmp_path)
         RewardScaler(clip=0)
     with pytest.raises(ValueError, match="missing"):
         restored.load_state_dict({"count": 1})
+
+
+def test_horizon_reward_form_by_hand_on_a_short_and_a_long_episode():
+    # one expert point along e1: the plan of episode L puts 1/L on every sample, so
+    # c_j = C_j / L and the paper's reward is r_j = 2 (2/L - C_j/L) = (2/L)(2 - C_j);
+    # with horizon T it is multiplied by L/T: (2/T)(2 - C_j), whatever L
+    expert = [np.array([[1.0, 0.0]], dtype=np.float32)]
+    short = [[1.0, 0.0], [0.0, 1.0]]  # costs 0, 1
+    long = [[2.0, 0.0], [3.0, 0.0], [-1.0, 0.0], [0.0, -2.0]]  # costs 0, 0, 2, 1
+    learner = np.array(short + long, dtype=np.float32)
+    slices = [slice(0, 2), slice(2, 6)]
+    paper, _ = SinkhornReward(expert, None, cost="fixed").step(learner, slices, np.array([0, 0]))
+    horizon, _ = SinkhornReward(expert, None, cost="fixed", horizon=4).step(
+        learner, slices, np.array([0, 0])
+    )
+    np.testing.assert_allclose(paper, [2.0, 1.0, 1.0, 1.0, 0.0, 0.5], atol=1e-6)
+    np.testing.assert_allclose(horizon, [1.0, 0.5, 1.0, 1.0, 0.0, 0.5], atol=1e-6)
+    # the paper's form: both episodes return 4 - 2W; the horizon form pays the longer one
+    assert paper[:2].sum() == pytest.approx(4 - 2 * 0.5, abs=1e-6)
+    assert paper[2:].sum() == pytest.approx(4 - 2 * 0.75, abs=1e-6)
+    assert horizon[2:].sum() > horizon[:2].sum()
+    with pytest.raises(ValueError, match="horizon"):
+        SinkhornReward(expert, None, horizon=0)
+
+
+def test_scaled_reward_diagnostics():
+    class Fixed:
+        columns = ()
+
+        def update(self, batch, *, iteration):
+            return {}
+
+        def rewards(self, batch):
+            return np.array([1.0, 2.0, 300.0, -1.0])
+
+    class Batch:
+        n_steps = 4
+
+    model = ScaledReward(Fixed(), clip=1.0, diagnostics=True)
+    assert model.columns[-3:] == ("reward_raw_std", "reward_scaled_mean", "reward_clip_fraction")
+    batch = Batch()
+    stats = model.update(batch, iteration=0)
+    raw = np.array([1.0, 2.0, 300.0, -1.0])
+    scaled = np.clip(raw / np.sqrt(raw.var() + 1e-8), -1, 1)
+    assert stats["reward_raw_std"] == pytest.approx(raw.std())
+    assert stats["reward_scaled_mean"] == pytest.approx(scaled.mean())
+    assert stats["reward_clip_fraction"] == 0.25
+    np.testing.assert_allclose(model.rewards(batch), scaled)
