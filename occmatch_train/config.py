@@ -721,7 +721,8 @@ class EvaluateConfig:
 
 @dataclass
 class SummarizeConfig:
-    """Print a Markdown table of evaluated runs (return, metric, budget, overhead)."""
+    """Markdown tables of evaluated runs: one row per run (return, metric, budget,
+    overhead), then one per method over its seeds (mean, interquartile mean, interval)."""
 
     runs: tuple[str, ...] = option(
         "Evaluated run directories (required), e.g. docs/results/sil-hopper/*-seed*.", ()

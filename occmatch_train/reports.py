@@ -8,8 +8,10 @@ Everything here reads the one progress schema of :mod:`occmatch_train.run`
   with the expert's return as a reference line, and the fixed-cost Sinkhorn distance
   for runs that log it;
 - :func:`plot_sinkhorn`: one SIL run's distances (learned and fixed cost) and return;
-- :func:`summarize_runs` / :func:`markdown_table` (``summarize``): one row per
-  evaluated run, flagging an ``evaluation.json`` older than the run's last iteration;
+- :func:`summarize_runs` / :func:`markdown_table` / :func:`aggregate_table`
+  (``summarize``): one row per evaluated run, flagging an ``evaluation.json`` older than
+  the run's last iteration, then one row per method over its runs (mean, interquartile
+  mean and a bootstrap interval, :func:`occmatch.aggregate`);
 - :func:`run_summary`: the few lines that end an imitation run, beside the expert.
 
 Figures always have a title and labelled axes; a log scale is used only where the
@@ -29,8 +31,10 @@ from .evaluation import HEADLINE_FIELDS
 from .run import read_rows
 
 __all__ = [
+    "aggregate_table",
     "expert_reference",
     "markdown_table",
+    "method_of",
     "paths_and_labels",
     "plot_runs",
     "plot_sinkhorn",
@@ -248,7 +252,8 @@ def summarize_runs(run_dirs) -> list[dict]:
     Returns
     -------
     list of dict
-        Per run: ``run`` (directory name), ``command``, ``cost`` (SIL; else ``-``),
+        Per run: ``run`` (directory name), ``method`` (:func:`method_of`), ``env_id``,
+        ``cost`` (SIL; else ``-``),
         ``seed``, ``trajectories`` (SIL; else None), ``return_mean``, ``return_std``,
         ``sinkhorn_mean``, ``sinkhorn_std``, ``sinkhorn_all_trajectories``,
         ``wasserstein_pooled``, ``mmd_pooled``, ``iterations``, ``env_steps``,
@@ -277,7 +282,8 @@ def summarize_runs(run_dirs) -> list[dict]:
         out.append(
             {
                 "run": d.name,
-                "command": "sil" if "cost" in cfg else "expert",
+                "method": method_of(cfg),
+                "env_id": cfg.get("env_id", "?"),
                 "cost": cfg.get("cost", "-"),
                 "seed": cfg.get("seed"),
                 "trajectories": cfg.get("trajectories"),
@@ -387,6 +393,71 @@ def run_summary(cfg, evaluation: dict) -> tuple[dict, str]:
     return summary, "\n".join(lines)
 
 
+def method_of(cfg: dict) -> str:
+    """The method a run's ``config.json`` belongs to.
+
+    Returns
+    -------
+    str
+        ``"sil"`` (learned cost), ``"sil-fixed"``, ``"gail"``, ``"airl"``,
+        ``"airl-reference"``, ``"bc"`` or ``"expert"``.
+    """
+    if "cost" in cfg:
+        return "sil" if cfg["cost"] == "learned" else "sil-fixed"
+    if "variant" in cfg:
+        return "airl" if cfg["variant"] == "airl" else "airl-reference"
+    if "disc_lr" in cfg:
+        return "gail"
+    if "val_fraction" in cfg:
+        return "bc"
+    return "expert"
+
+
+def aggregate_table(rows: list[dict], *, seed: int = 0) -> str:
+    """Per method (and environment, trajectory count): the runs' return and metric.
+
+    Each group's runs are aggregated with :func:`occmatch.aggregate`: mean +- standard
+    deviation over runs, and the interquartile mean with a 95% stratified bootstrap
+    interval (Agarwal et al. 2021), for the test return (also as % of the bundled
+    expert's) and for the Sinkhorn metric.
+
+    Parameters
+    ----------
+    rows : list of dict
+        :func:`summarize_runs` rows.
+    seed : int, default 0
+        Seeds the bootstraps.
+
+    Returns
+    -------
+    str
+        A Markdown table, one line per group.
+    """
+    import occmatch
+
+    groups: dict = {}
+    for r in rows:
+        groups.setdefault((r["env_id"], r["trajectories"], r["method"]), []).append(r)
+    head = (
+        "| env | traj. | method | runs | return | return IQM [95% CI] | % of expert | "
+        "Sinkhorn metric | metric IQM [95% CI] |\n|---|---|---|---|---|---|---|---|---|\n"
+    )
+    lines = []
+    for (env_id, traj, method), runs in sorted(groups.items(), key=str):
+        ret = np.array([r["return_mean"] for r in runs])
+        met = np.array([r["sinkhorn_mean"] for r in runs])
+        a_ret, a_met = occmatch.aggregate(ret, seed=seed), occmatch.aggregate(met, seed=seed)
+        ref = expert_reference(env_id)
+        pct = f"{100 * ret.mean() / ref['return_mean']:.0f}%" if ref else "-"
+        lines.append(
+            f"| {env_id} | {traj if traj is not None else '-'} | {method} | {len(runs)} | "
+            f"{ret.mean():.0f} +- {ret.std():.0f} | {a_ret.iqm:.0f} [{a_ret.iqm_ci[0]:.0f}, "
+            f"{a_ret.iqm_ci[1]:.0f}] | {pct} | {met.mean():.4f} +- {met.std():.4f} | "
+            f"{a_met.iqm:.4f} [{a_met.iqm_ci[0]:.4f}, {a_met.iqm_ci[1]:.4f}] |\n"
+        )
+    return head + "".join(lines)
+
+
 def summarize_main(cfg) -> int:
     """The ``summarize`` command.
 
@@ -395,7 +466,9 @@ def summarize_main(cfg) -> int:
     int
         0.
     """
-    print(markdown_table(summarize_runs(cfg.runs)), end="")
+    rows = summarize_runs(cfg.runs)
+    print(markdown_table(rows))
+    print(aggregate_table(rows), end="")
     return 0
 
 

@@ -3,13 +3,16 @@
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from occmatch_train.__main__ import main
 from occmatch_train.algos.sil import COLUMNS as SIL_COLUMNS
 from occmatch_train.algos.train_expert import COLUMNS as EXPERT_COLUMNS
+from occmatch_train.cli import config_to_json
 from occmatch_train.evaluation import HEADLINE_FIELDS
 from occmatch_train.reports import (
+    aggregate_table,
     expert_reference,
     markdown_table,
     plot_runs,
@@ -69,6 +72,11 @@ def test_summarize_and_plot_read_the_committed_results(tmp_path, capsys):
         assert 0 < r["overhead"] < 0.2 and r["stale"] is False
     table = markdown_table(rows)
     assert table.count("\n") == 2 + len(rows)
+    agg = aggregate_table(rows)
+    lines = agg.splitlines()
+    assert len(lines) == 4 and "| sil |" in agg and "| sil-fixed |" in agg
+    learned = [r["return_mean"] for r in rows if r["method"] == "sil"]
+    assert f"{np.mean(learned):.0f} +- {np.std(learned):.0f}" in agg
     png = tmp_path / "committed.png"
     assert main(["plot-progress", "--runs", *map(str, runs[:2]), "--output", str(png)]) == 0
     assert png.read_bytes()[:8] == PNG and str(png) in capsys.readouterr().out
@@ -79,6 +87,23 @@ def test_summary_flags_an_evaluation_older_than_the_run(tmp_path):
     ev = dict.fromkeys(HEADLINE_FIELDS, 0.1)
     (run / "evaluation.json").write_text(json.dumps({**ev, "iteration": 1}))
     (row,) = summarize_runs([run])
+    assert row["method"] == "sil-fixed"
     assert row["stale"] is True and "(stale)" in markdown_table([row])
     (run / "evaluation.json").write_text(json.dumps({**ev, "iteration": 3}))
     assert summarize_runs([run])[0]["stale"] is False
+
+
+def test_method_of_every_trainer_config():
+    from occmatch_train.config import AIRLConfig, BCConfig, ExpertConfig, GAILConfig, SILConfig
+    from occmatch_train.reports import method_of
+
+    def cfg(cls, **kw):
+        return json.loads(config_to_json(cls(**kw)))
+
+    assert method_of(cfg(SILConfig)) == "sil"
+    assert method_of(cfg(SILConfig, cost="fixed")) == "sil-fixed"
+    assert method_of(cfg(GAILConfig)) == "gail"
+    assert method_of(cfg(AIRLConfig)) == "airl"
+    assert method_of(cfg(AIRLConfig, variant="reference")) == "airl-reference"
+    assert method_of(cfg(BCConfig)) == "bc"
+    assert method_of(cfg(ExpertConfig)) == "expert"
