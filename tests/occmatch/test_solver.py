@@ -1,11 +1,14 @@
 """Property tests of the Sinkhorn solver tier: ``sinkhorn`` and ``sinkhorn_batch``.
 
-The generators carry their own answers where one is known in closed form:
+The problems come from the shared strategies of ``tests/strategies.py``; the
+example counts from the hypothesis profile (``tests/conftest.py``). Some tests
+know the answer in closed form:
 
-- a *planted* problem starts from a positive plan ``P`` and potentials ``f, g``
-  and builds ``C_ij = f_i + g_j - reg log(P_ij / (a_i b_j))`` with ``a, b`` the
-  marginals of ``P``; the optimality conditions of entropic OT then hold at
-  ``P``, so ``P`` is the unique solution for ``(a, b, C, reg)``;
+- a *planted* problem (:func:`tests.strategies.planted_problems`) starts from a
+  positive plan ``P`` and potentials ``f, g`` and builds
+  ``C_ij = f_i + g_j - reg log(P_ij / (a_i b_j))`` with ``a, b`` the marginals
+  of ``P``; the optimality conditions of entropic OT then hold at ``P``, so
+  ``P`` is the unique solution for ``(a, b, C, reg)``;
 - a *separable* cost ``C_ij = p_i + q_j`` makes every feasible plan cost the
   same, so the entropic plan is the independent coupling ``a b^T``;
 - one point on a side leaves a single feasible plan.
@@ -14,7 +17,6 @@ The generators carry their own answers where one is known in closed form:
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -36,86 +38,17 @@ from occmatch import (
     sinkhorn,
     sinkhorn_batch,
 )
+from tests.strategies import (
+    MAX_SIDE,
+    Problem,
+    planted_problems,
+    problems,
+    random_weights,
+    seeds,
+    sides,
+)
 
 TOL = 1e-9
-MAX_SIDE = 40
-
-
-@dataclass
-class Problem:
-    a: np.ndarray
-    b: np.ndarray
-    C: np.ndarray
-    reg: float
-
-
-@dataclass
-class Planted(Problem):
-    plan: np.ndarray
-    value: float
-    objective: float
-    fg: np.ndarray  # f_i + g_j of the planted potentials, up to one constant
-
-
-def _weights(rng: np.random.Generator, n: int, zero_fraction: float) -> np.ndarray:
-    w = rng.uniform(0.1, 1.0, n)
-    zero = rng.random(n) < zero_fraction
-    zero[rng.integers(n)] = False  # at least one point carries mass
-    w[zero] = 0.0
-    return w / w.sum()
-
-
-@st.composite
-def sides(draw, max_side: int = MAX_SIDE) -> tuple[int, int]:
-    return draw(st.integers(1, max_side)), draw(st.integers(1, max_side))
-
-
-@st.composite
-def problems(draw, zeros: bool = True, max_side: int = MAX_SIDE) -> Problem:
-    """Nonnegative costs (uniform entries or squared distances of points), reg in
-    [0.05, 1] times the cost's scale, random weights with some zeros."""
-    n, m = draw(sides(max_side))
-    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
-    scale = draw(st.sampled_from([1e-2, 1.0, 30.0]))
-    if draw(st.booleans()):
-        C = rng.random((n, m))
-    else:
-        d = draw(st.integers(1, 6))
-        x, y = rng.normal(size=(n, d)), rng.normal(size=(m, d))
-        C = ((x[:, None, :] - y[None, :, :]) ** 2).sum(axis=2)
-        C /= max(C.max(), 1e-12)
-    C *= scale
-    reg = draw(st.floats(0.05, 1.0)) * scale
-    zero_fraction = draw(st.sampled_from([0.0, 0.0, 0.3])) if zeros else 0.0
-    return Problem(_weights(rng, n, zero_fraction), _weights(rng, m, zero_fraction), C, reg)
-
-
-@st.composite
-def planted_problems(draw, zeros: bool = True) -> Planted:
-    """A problem whose entropic plan, value, objective and potentials are known."""
-    n, m = draw(sides())
-    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
-    reg = draw(st.floats(0.05, 1.0))
-    P = rng.uniform(0.05, 1.0, (n, m))
-    zero_fraction = draw(st.sampled_from([0.0, 0.25])) if zeros else 0.0
-    rows = _weights(rng, n, zero_fraction) > 0
-    cols = _weights(rng, m, zero_fraction) > 0
-    P[~rows] = 0.0
-    P[:, ~cols] = 0.0
-    P /= P.sum()
-    a, b = P.sum(axis=1), P.sum(axis=0)
-    f, g = rng.uniform(-1.0, 1.0, n), rng.uniform(-1.0, 1.0, m)
-    support = np.outer(rows, cols)
-    C = rng.uniform(0.0, 3.0, (n, m))  # entries of zero-weight points are free
-    with np.errstate(divide="ignore", invalid="ignore"):
-        log_ratio = np.log(P / np.outer(a, b))
-    C[support] = (f[:, None] + g[None, :] - reg * log_ratio)[support]
-    shift = C.min()
-    C -= shift  # a constant shift of C only moves the potentials
-    value = float((P * C).sum())
-    kl = float((P[support] * np.log(P[support] / np.outer(a, b)[support])).sum())
-    fg = f[:, None] + g[None, :] - shift
-    return Planted(a, b, C, reg, P, value, value + reg * kl, fg)
 
 
 def _marginal_errors(plan: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
@@ -138,7 +71,7 @@ def _solve(p: Problem, backend=None, **kw) -> SinkhornResult:
 # --------------------------------------------------------------------------- known answers
 
 
-@settings(max_examples=40, deadline=None)
+@settings(deadline=None)
 @given(p=planted_problems())
 def test_planted_problem_returns_its_plan_value_objective_and_potentials(backend, p):
     res = _solve(p, backend)
@@ -156,12 +89,12 @@ def test_planted_problem_returns_its_plan_value_objective_and_potentials(backend
     assert abs(offset.mean()) <= 1e-6
 
 
-@settings(max_examples=40, deadline=None)
-@given(n_m=sides(), seed=st.integers(0, 2**32 - 1), reg=st.floats(1e-3, 10.0))
+@settings(deadline=None)
+@given(n_m=sides(), seed=seeds(), reg=st.floats(1e-3, 10.0))
 def test_separable_cost_gives_the_independent_coupling(n_m, seed, reg):
     n, m = n_m
     rng = np.random.default_rng(seed)
-    a, b = _weights(rng, n, 0.2), _weights(rng, m, 0.2)
+    a, b = random_weights(rng, n, 0.2), random_weights(rng, m, 0.2)
     p, q = rng.uniform(0, 1, n), rng.uniform(0, 1, m)
     C = p[:, None] + q[None, :]
     res = sinkhorn(a, b, C, reg=reg)
@@ -171,11 +104,11 @@ def test_separable_cost_gives_the_independent_coupling(n_m, seed, reg):
     np.testing.assert_allclose(res.objective, a @ p + b @ q, rtol=1e-9)  # KL(ab^T | ab^T) = 0
 
 
-@settings(max_examples=30, deadline=None)
-@given(m=st.integers(1, MAX_SIDE), seed=st.integers(0, 2**32 - 1), reg=st.floats(1e-3, 1.0))
+@settings(deadline=None)
+@given(m=st.integers(1, MAX_SIDE), seed=seeds(), reg=st.floats(1e-3, 1.0))
 def test_one_point_on_a_side_has_a_single_feasible_plan(backend, m, seed, reg):
     rng = np.random.default_rng(seed)
-    b = _weights(rng, m, 0.2)
+    b = random_weights(rng, m, 0.2)
     c = rng.uniform(0, 5, m)
     row = sinkhorn(None, backend(b), backend(c[None, :]), reg=reg)
     col = sinkhorn(backend(b), None, backend(c[:, None]), reg=reg)
@@ -192,7 +125,7 @@ def test_one_point_on_a_side_has_a_single_feasible_plan(backend, m, seed, reg):
 # --------------------------------------------------------------------------- marginals, value
 
 
-@settings(max_examples=60, deadline=None)
+@settings(deadline=None)
 @given(p=problems())
 def test_plan_marginals_equal_the_weights(backend, p):
     res = _solve(p, backend)
@@ -206,7 +139,7 @@ def test_plan_marginals_equal_the_weights(backend, p):
     assert (plan[p.a == 0] == 0).all() and (plan[:, p.b == 0] == 0).all()
 
 
-@settings(max_examples=40, deadline=None)
+@settings(deadline=None)
 @given(p=problems())
 def test_value_and_objective_match_the_plan(p):
     res = _solve(p)
@@ -222,7 +155,7 @@ def test_value_and_objective_match_the_plan(p):
     assert res.objective >= res.value - 1e-7 * p.reg
 
 
-@settings(max_examples=40, deadline=None)
+@settings(deadline=None)
 @given(p=problems())
 def test_potentials_reproduce_the_plan_and_zero_weights_get_the_c_transform(p):
     res = _solve(p)
@@ -239,7 +172,7 @@ def test_potentials_reproduce_the_plan_and_zero_weights_get_the_c_transform(p):
         assert res.g[j] == pytest.approx(-p.reg * np.logaddexp.reduce(z), rel=1e-9, abs=1e-9)
 
 
-@settings(max_examples=30, deadline=None)
+@settings(deadline=None)
 @given(p=problems())
 def test_value_lies_within_the_entropic_bias_of_exact_ot(p):
     """0 <= <P, C> - OT_0 <= reg KL(P | a b^T) <= reg min(H(a), H(b))."""
@@ -255,7 +188,7 @@ def test_value_lies_within_the_entropic_bias_of_exact_ot(p):
 # --------------------------------------------------------------------------- invariances
 
 
-@settings(max_examples=40, deadline=None)
+@settings(deadline=None)
 @given(p=problems())
 def test_swapping_the_sides_transposes_the_plan(backend, p):
     res = _solve(p, backend)
@@ -265,8 +198,8 @@ def test_swapping_the_sides_transposes_the_plan(backend, p):
     assert float(swapped.objective) == pytest.approx(float(res.objective), rel=1e-7, abs=1e-10)
 
 
-@settings(max_examples=40, deadline=None)
-@given(p=problems(), seed=st.integers(0, 2**32 - 1))
+@settings(deadline=None)
+@given(p=problems(), seed=seeds())
 def test_permuting_samples_permutes_the_plan(p, seed):
     rng = np.random.default_rng(seed)
     pi, pj = rng.permutation(len(p.a)), rng.permutation(len(p.b))
@@ -276,7 +209,7 @@ def test_permuting_samples_permutes_the_plan(p, seed):
     assert perm.value == pytest.approx(res.value, rel=1e-7, abs=1e-10)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(deadline=None)
 @given(p=problems(), s=st.sampled_from([1e-3, 0.37, 5.0, 1e3]))
 def test_scaling_cost_and_reg_together_scales_the_value(p, s):
     res = _solve(p)
@@ -286,7 +219,7 @@ def test_scaling_cost_and_reg_together_scales_the_value(p, s):
     assert scaled.objective == pytest.approx(s * res.objective, rel=1e-7, abs=1e-10 * s)
 
 
-@settings(max_examples=30, deadline=None)
+@settings(deadline=None)
 @given(p=problems(), shift=st.floats(-5.0, 5.0))
 def test_adding_a_constant_to_the_cost_keeps_the_plan(p, shift):
     res = _solve(p)
@@ -295,7 +228,7 @@ def test_adding_a_constant_to_the_cost_keeps_the_plan(p, shift):
     assert moved.value == pytest.approx(res.value + shift, rel=1e-7, abs=1e-9)
 
 
-@settings(max_examples=30, deadline=None)
+@settings(deadline=None)
 @given(p=problems(), eps_scaling=st.booleans(), overrelax=st.booleans())
 def test_acceleration_options_change_only_the_iteration_count(p, eps_scaling, overrelax):
     res = _solve(p)
@@ -305,7 +238,7 @@ def test_acceleration_options_change_only_the_iteration_count(p, eps_scaling, ov
     assert other.value == pytest.approx(res.value, rel=1e-7, abs=1e-10)
 
 
-@settings(max_examples=30, deadline=None)
+@settings(deadline=None)
 @given(p=problems(), noise=st.sampled_from([0.0, 0.1, 10.0]), seed=st.integers(0, 2**16))
 def test_a_warm_start_changes_only_the_iteration_count(p, noise, seed):
     # From the solution's own potentials (noise 0), a perturbed copy, or a poor
@@ -363,7 +296,7 @@ def test_warm_start_arguments_are_checked():
 # --------------------------------------------------------------------------- references
 
 
-@settings(max_examples=30, deadline=None)
+@settings(deadline=None)
 @given(p=problems(zeros=False))
 def test_agrees_with_pot_log_domain_sinkhorn(p):
     res = _solve(p)
@@ -374,7 +307,7 @@ def test_agrees_with_pot_log_domain_sinkhorn(p):
     np.testing.assert_allclose(res.plan, ref_plan, rtol=0, atol=1e-7)
 
 
-@settings(max_examples=30, deadline=None)
+@settings(deadline=None)
 @given(p=problems())
 def test_numpy_and_torch_backends_agree(p):
     ref = _solve(p)
@@ -391,7 +324,7 @@ def test_numpy_and_torch_backends_agree(p):
 # --------------------------------------------------------------------------- batches
 
 
-@settings(max_examples=25, deadline=None)
+@settings(deadline=None)
 @given(ps=st.lists(problems(), min_size=1, max_size=5), reg=st.floats(0.05, 1.0))
 def test_batch_equals_single_solves(backend, ps, reg):
     # Rectangular problems both ways round (n > m ones are solved transposed inside).
@@ -526,7 +459,7 @@ def test_padding_at_a_tiny_reg_gives_zero_kernel_entries_without_a_warning():
 # --------------------------------------------------------------------------- gradients
 
 
-@settings(max_examples=25, deadline=None)
+@settings(deadline=None)
 @given(p=problems())
 def test_objective_gradient_is_the_plan(p):
     C = torch.tensor(p.C, requires_grad=True)
@@ -542,8 +475,8 @@ def test_objective_gradient_is_the_plan(p):
     assert res2.value.item() == pytest.approx(float((res2.plan * C2.detach()).sum()), rel=1e-12)
 
 
-@settings(max_examples=25, deadline=None)
-@given(p=problems(zeros=False), seed=st.integers(0, 2**32 - 1))
+@settings(deadline=None)
+@given(p=problems(zeros=False), seed=seeds())
 def test_objective_matches_finite_differences_along_a_random_direction(p, seed):
     """d/dh objective(C + h D) at 0 equals <P, D> (the envelope theorem)."""
     D = np.random.default_rng(seed).normal(size=p.C.shape)
@@ -560,7 +493,7 @@ def test_objective_matches_finite_differences_along_a_random_direction(p, seed):
 # --------------------------------------------------------------------------- dtypes, devices
 
 
-@settings(max_examples=20, deadline=None)
+@settings(deadline=None)
 @given(p=problems())
 def test_float32_numpy_gives_float32_results_matching_float64(p):
     C32 = p.C.astype(np.float32)
@@ -703,8 +636,8 @@ def test_a_converged_solve_emits_no_warning():
     assert res.converged and res.n_iter >= 1
 
 
-@settings(max_examples=40, deadline=None)
-@given(n=st.integers(1, MAX_SIDE), seed=st.integers(0, 2**32 - 1))
+@settings(deadline=None)
+@given(n=st.integers(1, MAX_SIDE), seed=seeds())
 def test_small_reg_approaches_the_exact_assignment(n, seed):
     """Equal-size uniform sets, costs in [0, 1], reg 1e-3: the entropic value lies
     between the optimal assignment and the assignment plus the bias reg log(n)."""
@@ -738,7 +671,7 @@ def _clustered_problem(n: int, m: int, seed: int = 11):
     y = rng.normal(size=(m, 2)) * 0.7
     C = ((x[:, None, :] - y[None, :, :]) ** 2).sum(axis=2)
     C /= C.max()
-    return _weights(rng, n, 0.1), _weights(rng, m, 0.1), C
+    return random_weights(rng, n, 0.1), random_weights(rng, m, 0.1), C
 
 
 def _check_against_pot(a, b, C, reg, res, method):
