@@ -20,6 +20,7 @@ quality. Everything is seeded, so the printed numbers are reproducible.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 
@@ -95,12 +96,17 @@ def demo(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the sample data")
     args = parser.parse_args(argv)
+    for backend in ("PYTORCH", "JAX", "CUPY", "TF"):
+        # numpy data only: POT need not load its other backends (seconds at import)
+        os.environ.setdefault(f"POT_BACKEND_DISABLE_{backend}", "1")
     experts, learners = sample_data(args.seed)
     rng = np.random.default_rng(args.seed)
-    expert_pool = np.concatenate([occmatch.subsample(e, every=20, rng=rng) for e in experts])
+    # the pooled distances (divergence, Wasserstein, MMD) compare 8 of the subsampled
+    # expert trajectories (400 points) with 200 learner samples, to keep the demo quick
+    expert_pool = np.concatenate([occmatch.subsample(e, every=20, rng=rng) for e in experts[:8]])
     header = (
         f"{'learner':<16}{'len':>5}{'sinkhorn':>10}{'95% CI':>18}{'term-aware':>12}"
-        f"{'discounted':>12}{'all-traj':>10}{'divergence':>12}{'wasserstein':>13}{'mmd²':>9}"
+        f"{'discounted':>12}{'divergence':>12}{'wasserstein':>13}{'mmd²':>9}"
     )
     print(
         "occmatch",
@@ -112,18 +118,18 @@ def demo(argv: list[str] | None = None) -> int:
         f"term-aware: horizon {HORIZON}, a fall's remaining mass on an absorbing point at cost 2;"
         " discounted: gamma 0.99"
     )
+    print("divergence (reg 0.05), wasserstein, mmd²: 8 expert trajectories pooled, 200 samples")
     print(header)
     print("-" * len(header))
     for name, episodes in learners.items():
         t0 = time.perf_counter()
-        ev = occmatch.evaluate(experts, episodes, seed=args.seed, pooled=False, subsample_every=20)
-        opts = dict(
-            seed=args.seed, pooled=False, all_trajectories=False, bootstrap=0, subsample_every=20
-        )
+        opts = dict(seed=args.seed, pooled=False, all_trajectories=False, subsample_every=20)
+        ev = occmatch.evaluate(experts, episodes, **opts)
+        opts["bootstrap"] = 0
         term = occmatch.evaluate(experts, episodes, horizon=HORIZON, **opts)
         disc = occmatch.evaluate(experts, episodes, discount=0.99, **opts)
         pool = occmatch.as_samples(episodes, "episodes")
-        sub = pool[:: max(1, len(pool) // 1000)]
+        sub = pool[:: max(1, len(pool) // 200)]
         div = occmatch.sinkhorn_divergence(expert_pool, sub, reg=0.05)
         w = occmatch.wasserstein_distance(expert_pool, sub)
         m = occmatch.mmd(expert_pool, sub)
@@ -132,7 +138,7 @@ def demo(argv: list[str] | None = None) -> int:
         length = np.mean([len(e["actions"]) for e in episodes])
         print(
             f"{name:<16}{length:>5.0f}{ev.mean:>10.4f}{ci:>18}{term.mean:>12.4f}"
-            f"{disc.mean:>12.4f}{ev.all_trajectories:>10.4f}{float(div):>12.4f}"
+            f"{disc.mean:>12.4f}{float(div):>12.4f}"
             f"{float(w):>13.4f}{float(m):>9.4f}   ({dt:.2f} s)"
         )
     close = learners["close imitator"][0]

@@ -154,6 +154,7 @@ def test_reads_a_dataset_written_by_minaris_data_collector(tmp_path, monkeypatch
     # README's test install; without it this test fails rather than skipping
     import gymnasium as gym
     import minari
+
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "datasets"))
     env = minari.DataCollector(gym.make("Pendulum-v1", max_episode_steps=30))
     env.reset(seed=0)
