@@ -8,6 +8,10 @@ reports, next to the return:
   epsilon 0.01; mean and standard deviation over episodes (:func:`occmatch.evaluate`),
   with a bootstrap interval of the mean;
 - the same distance averaged over all expert trajectories (no pairing randomness);
+- the termination-aware distance of the same pairs (:func:`occmatch.evaluate` with the
+  environment's time limit as ``horizon``): an episode that fell at ``L`` spends its
+  remaining ``(T - L) / T`` of occupancy on an absorbing point at cost 2, so falling
+  shows in the number (the paper's metric weighs every episode's samples ``1/L``);
 - the exact Wasserstein distance (:func:`occmatch.wasserstein_distance`) and the squared
   MMD (:func:`occmatch.mmd`) between the pooled expert points and a seeded random subset
   of the pooled learner samples.
@@ -73,6 +77,8 @@ EVALUATION_FIELDS = (
     "sinkhorn_per_episode",
     "pairing",
     "sinkhorn_all_trajectories",
+    "sinkhorn_termination_aware",
+    "horizon",
     "wasserstein_pooled",
     "mmd_pooled",
     "pool_points",
@@ -197,7 +203,8 @@ def evaluate_run(
         over episodes), ``returns`` (list, one per episode), ``sinkhorn_mean``,
         ``sinkhorn_std``, ``sinkhorn_ci`` ([low, high] or None),
         ``sinkhorn_per_episode`` and ``pairing`` (lists, one per episode),
-        ``sinkhorn_all_trajectories``, ``wasserstein_pooled``, ``mmd_pooled`` (floats),
+        ``sinkhorn_all_trajectories``, ``sinkhorn_termination_aware`` (with ``horizon``,
+        the environment's time limit), ``wasserstein_pooled``, ``mmd_pooled`` (floats),
         ``expert`` (dict: demos file, trajectories, subsample_every, subsample_seed,
         points), and provenance (``iteration``, ``env_steps``, ``train_wall_s`` where
         known, ``eval_wall_s``).
@@ -244,6 +251,7 @@ def evaluate_run(
         demos = run_cfg["demos"]
     demos = Path(demos) if demos is not None else bundled_data_dir(expert.env_id) / "demos.npz"
     envs = make_env_group(expert.env_id, num_envs)
+    horizon = envs.max_episode_steps
     data = load_demonstrations(
         demos, env_id=expert.env_id, obs_dim=envs.obs_dim, act_dim=envs.act_dim
     )
@@ -255,6 +263,7 @@ def evaluate_run(
         envs, expert.policy, expert.normalizer, episodes, episode_seed(seed, 10**6)
     )
     envs.close()
+    horizon = int(horizon or batch.lengths.max())
     cost_norm = data.normalizer()
     learner = learner_samples(batch, cost_norm)
     episodes_xs = [learner[s] for s in batch.slices]
@@ -264,8 +273,14 @@ def evaluate_run(
             experts, episodes_xs, cost="cosine", reg=reg, seed=seed, pooled=False,
             bootstrap=bootstrap,
         )  # fmt: skip
+        # the same pairs with each fall's remaining occupancy on an absorbing point
+        term = occmatch.evaluate(
+            experts, episodes_xs, cost="cosine", reg=reg, seed=seed, pooled=False,
+            all_trajectories=False, bootstrap=0, horizon=horizon,
+            learner_terminated=[bool(t) for t in batch.terminated], pairing=ev.pairing,
+        )  # fmt: skip
     unconverged = [w for w in caught if issubclass(w.category, occmatch.ConvergenceWarning)]
-    converged = bool(getattr(ev, "converged", True)) and not unconverged
+    converged = ev.converged and term.converged and not unconverged
     rng = np.random.default_rng([seed, 7])
     pool = learner[rng.choice(len(learner), size=min(pool_points, len(learner)), replace=False)]
     expert_pool = np.concatenate(experts)
@@ -288,6 +303,8 @@ def evaluate_run(
         "sinkhorn_per_episode": [float(v) for v in ev.per_episode],
         "pairing": [int(k) for k in ev.pairing],
         "sinkhorn_all_trajectories": ev.all_trajectories,
+        "sinkhorn_termination_aware": term.mean,
+        "horizon": horizon,
         "wasserstein_pooled": float(w),
         "mmd_pooled": float(m),
         "pool_points": len(pool),
@@ -295,7 +312,7 @@ def evaluate_run(
         "reg": float(reg),
         "seed": int(seed),
         "converged": converged,
-        "max_marginal_error": getattr(ev, "max_marginal_error", None),
+        "max_marginal_error": max(ev.max_marginal_error, term.max_marginal_error),
         "iteration": meta.get("iteration"),
         "env_steps": meta.get("env_steps"),
         "train_wall_s": meta.get("wall_s"),
@@ -330,7 +347,7 @@ def main(cfg: EvaluateConfig) -> int:
         num_envs=cfg.num_envs,
         output=cfg.output,
     )
-    keys = (*HEADLINE_FIELDS, "converged", "output")
+    keys = (*HEADLINE_FIELDS, "sinkhorn_termination_aware", "converged", "output")
     print(json.dumps({k: result[k] for k in keys}, indent=2))
     if not result["converged"]:
         print(

@@ -35,6 +35,9 @@ def test_evaluate_run_fields_and_metric(sil_run, capsys):
     assert set(written) == set(EVALUATION_FIELDS)
     assert written["sinkhorn_mean"] == result["sinkhorn_mean"]
     assert result["episodes"] == 3 and result["deterministic"] is True
+    # a barely trained policy falls: the termination-aware metric sees it
+    assert result["length_mean"] < 1000
+    assert result["sinkhorn_termination_aware"] > result["sinkhorn_mean"]
     assert len(result["returns"]) == 3 and len(result["sinkhorn_per_episode"]) == 3
     assert result["return_mean"] == pytest.approx(np.mean(result["returns"]))
     assert result["return_std"] == pytest.approx(np.std(result["returns"]))
@@ -109,10 +112,8 @@ def test_evaluate_command_exits_3_when_a_solve_did_not_converge(monkeypatch, cap
     from occmatch_train.config import EvaluateConfig
 
     def fake(path, **kw):
-        return {k: 0.5 for k in ("return_mean", "return_std", "sinkhorn_mean",
-                                 "sinkhorn_std", "sinkhorn_all_trajectories",
-                                 "wasserstein_pooled", "mmd_pooled")} | {
-            "converged": False, "max_marginal_error": 0.02, "output": "x.json"}  # fmt: skip
+        values = dict.fromkeys(evaluation.EVALUATION_FIELDS, 0.5)
+        return values | {"converged": False, "max_marginal_error": 0.02, "output": "x.json"}
 
     monkeypatch.setattr(evaluation, "evaluate_run", fake)
     assert evaluation.main(EvaluateConfig(run_dir="somewhere")) == 3
@@ -133,6 +134,9 @@ def test_evaluate_bundled_expert_against_its_demos(tmp_path):
     assert out.is_file() and result["sinkhorn_ci"] is None
     assert result["return_mean"] > 3000 and result["length_mean"] == 1000
     assert result["sinkhorn_mean"] < 0.1  # the expert matches its own demonstrations
+    # it never falls: the termination-aware metric is the paper's
+    assert result["horizon"] == 1000
+    assert result["sinkhorn_termination_aware"] == pytest.approx(result["sinkhorn_mean"])
     # the metric is occmatch.evaluate's paired distance on [normalised state, action]
     demos = load_demonstrations(bundled_expert_dir("Hopper-v5") / "demos.npz")
     experts = expert_trajectories(demos, 4, every=20, seed=0)
