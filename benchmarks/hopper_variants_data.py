@@ -1,4 +1,4 @@
-"""Hopper-v5 rollouts for the metric-variant measurements (docs/results-metric-variants.md).
+"""Hopper-v5 rollouts for the metric-variant measurements (docs/results.md, "Metric variants").
 
 Rolls out the bundled Hopper expert and perturbed versions of it and saves each set
 as a demonstrations ``.npz`` (occmatch_train.demos layout, Minari field names):

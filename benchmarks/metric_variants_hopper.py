@@ -1,4 +1,4 @@
-"""The measurements of docs/results-metric-variants.md on saved Hopper-v5 rollouts.
+"""The measurements of docs/results.md ("Metric variants") on saved Hopper-v5 rollouts.
 
 Reads the rollouts written by ``benchmarks/hopper_variants_data.py`` (``--data``,
 default /tmp/hopper-variants: expert.npz with 300 expert episodes, noisy-0.1,
