@@ -277,7 +277,10 @@ def summarize_runs(run_dirs) -> list[dict]:
         ev, cfg, rows = json.loads(ev_path.read_text()), _config(d), read_rows(d)
         if not rows:
             raise ValueError(f"{str(d)!r} has no progress rows")
-        reward = np.array([r["time_reward_s"] - r.get("time_monitor_s", 0.0) for r in rows])
+        # runs without rollouts (BC) have no reward step: their share is nan
+        reward = np.array(
+            [r.get("time_reward_s", np.nan) - r.get("time_monitor_s", 0.0) for r in rows]
+        )
         total = np.array([r["time_iteration_s"] for r in rows])
         out.append(
             {
@@ -289,7 +292,7 @@ def summarize_runs(run_dirs) -> list[dict]:
                 "trajectories": cfg.get("trajectories"),
                 **{k: ev[k] for k in HEADLINE_FIELDS},
                 "iterations": len(rows),
-                "env_steps": int(rows[-1]["env_steps"]),
+                "env_steps": int(rows[-1].get("env_steps", 0)),
                 "wall_s": rows[-1]["wall_s"],
                 "overhead": float(reward.sum() / total.sum()),
                 "overhead_last": float(reward[-10:].sum() / total[-10:].sum()),

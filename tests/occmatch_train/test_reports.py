@@ -107,3 +107,13 @@ def test_method_of_every_trainer_config():
     assert method_of(cfg(AIRLConfig, variant="reference")) == "airl-reference"
     assert method_of(cfg(BCConfig)) == "bc"
     assert method_of(cfg(ExpertConfig)) == "expert"
+
+
+def test_summary_of_a_run_without_rollouts(tmp_path):
+    from occmatch_train.algos.bc import COLUMNS as BC_COLUMNS
+
+    run = _run(tmp_path / "bc", BC_COLUMNS, 5, {"env_id": "Hopper-v5", "val_fraction": 0.2})
+    (run / "evaluation.json").write_text(json.dumps(dict.fromkeys(HEADLINE_FIELDS, 0.2)))
+    (row,) = summarize_runs([run])
+    assert row["method"] == "bc" and row["env_steps"] == 0 and np.isnan(row["overhead"])
+    assert "| bc |" in aggregate_table([row])
