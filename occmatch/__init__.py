@@ -14,11 +14,15 @@ bootstrap interval and a permutation p-value) and :func:`aggregate` (mean,
 interquartile mean and stratified bootstrap intervals over training runs);
 ``python -m occmatch score`` scores data files from the shell. The solver tier:
 :func:`sinkhorn` and :func:`sinkhorn_batch` on cost matrices, returning frozen
-results with plans, potentials and convergence information. ``import occmatch``
-imports neither torch nor POT.
+results with plans, potentials and convergence information. Whole data sets:
+problems whose dense solve exceeds a memory budget (``memory=``, by default 4 GiB
+or a quarter of the physical memory) are solved in bounded memory, the cost in
+blocks (:mod:`occmatch.bounded`, :class:`SampleCost`, :func:`default_memory`).
+``import occmatch`` imports neither torch nor POT.
 """
 
 from occmatch._arrays import as_samples
+from occmatch.bounded import Progress, SampleCost, default_memory
 from occmatch.compare import Aggregate, Comparison, aggregate, compare
 from occmatch.costs import (
     LearnedCosineCost,
@@ -55,12 +59,15 @@ __all__ = [
     "Evaluation",
     "LearnedCosineCost",
     "OccupancyWeights",
+    "Progress",
+    "SampleCost",
     "SinkhornBatchResult",
     "SinkhornResult",
     "aggregate",
     "as_samples",
     "compare",
     "cosine_cost",
+    "default_memory",
     "euclidean_cost",
     "evaluate",
     "median_bandwidth",

@@ -204,6 +204,7 @@ def mmd(
     discount: float | None = None,
     expert_terminated: Any = None,
     learner_terminated: Any = None,
+    memory: int | str | None = None,
 ) -> Any:
     r"""Squared maximum mean discrepancy between expert and learner samples.
 
@@ -258,6 +259,15 @@ def mmd(
 
         with the weights :math:`a, b` and absorbing masses :math:`m_\bot` of
         :mod:`occmatch.variants` (built-in kernels only).
+    memory : None, int or str, optional
+        Memory budget in bytes or a string such as ``"1GB"``. When the three
+        kernel matrices (16 bytes per entry while they are built,
+        :math:`n^2 + m^2 + nm` entries) fit it, they are built whole, exactly as
+        without this option; otherwise the same sums are accumulated over blocks
+        that fit the budget (the same kernel entries; the self-similarity sums of
+        the built-in kernels over the blocks on and above the diagonal), without
+        gradient (inputs that require one raise ValueError). None: 4 GiB, or a
+        quarter of the physical memory where less.
 
     Returns
     -------
@@ -338,6 +348,26 @@ def mmd(
             f"shape {tuple(x.shape)} and learner shape {tuple(y.shape)}; "
             "use unbiased=False for the V-statistic"
         )
+    from occmatch import bounded
+    from occmatch.validation import check_memory
+
+    memory = check_memory(memory)
+    if _online_mmd(n, m, memory):
+        bounded.refuse_grad(x, y)
+        return _bounded_mmd(
+            x,
+            y,
+            kernel,
+            builtin,
+            bandwidth,
+            unbiased,
+            weighted,
+            wa if weighted else None,
+            wb if weighted else None,
+            alpha if weighted else 0.0,
+            beta if weighted else 0.0,
+            memory,
+        )
     if builtin:
         # The kernels depend on distance / bandwidth only: both are computed for
         # the samples divided by a power of two near their largest entry, so
@@ -378,3 +408,84 @@ def mmd(
     if is_tensor(x):
         return value.to(x.dtype)
     return np.asarray(value, dtype=x.dtype)[()]
+
+
+#: Bytes per kernel entry of the dense MMD (a distance matrix and its kernel).
+_DENSE_MMD_BYTES = 16
+
+
+def _online_mmd(n: int, m: int, memory: int | None) -> bool:
+    """Whether the MMD of n and m samples takes the blocked path under ``memory``."""
+    from occmatch import _online
+
+    return _DENSE_MMD_BYTES * (n * n + m * m + n * m) > _online.budget(memory)
+
+
+def _bounded_mmd(x, y, kernel, builtin, bandwidth, unbiased, weighted, wa, wb, alpha, beta, memory):
+    """The estimate of :func:`mmd` from kernel sums over blocks (no matrix held whole)."""
+    from occmatch import bounded
+
+    n, m = x.shape[0], y.shape[0]
+    if builtin:
+        x64, y64 = _to64(x), _to64(y)
+        t = _common_scale(x64, y64)
+        if bandwidth == "median":
+            s = _scaled_median(
+                to_float64(x) / t, to_float64(y) / t, _MEDIAN_MAX_POINTS, _MEDIAN_SEED
+            )
+            s = 1.0 if s is None else s
+        else:
+            s = max(bandwidth / t, _SMALLEST)
+        kfun = KERNELS[kernel]
+        x64, y64 = x64 / t, y64 / t
+
+        def k(p, q):
+            return kfun(p, q, s)
+
+        symmetric = True
+    else:
+        x64, y64 = x, y
+
+        def k(p, q):
+            return _to64(cost_matrix(kernel, p, q, name="kernel"))
+
+        symmetric = False
+    if weighted:
+        if is_tensor(x64):
+            torch = sys.modules["torch"]
+            wa = torch.as_tensor(wa, dtype=torch.float64, device=x64.device)
+            wb = torch.as_tensor(wb, dtype=torch.float64, device=x64.device)
+        sxx, _ = bounded.mmd_sums(k, x64, x64, wa, wa, memory, symmetric)
+        syy, _ = bounded.mmd_sums(k, y64, y64, wb, wb, memory, symmetric)
+        sxy, _ = bounded.mmd_sums(k, x64, y64, wa, wb, memory, False)
+        value = max(sxx + syy - 2.0 * sxy + (alpha - beta) ** 2, 0.0)
+    else:
+        sxx, txx = bounded.mmd_sums(k, x64, x64, None, None, memory, symmetric)
+        syy, tyy = bounded.mmd_sums(k, y64, y64, None, None, memory, symmetric)
+        sxy, _ = bounded.mmd_sums(k, x64, y64, None, None, memory, False)
+        if not symmetric:
+            txx = _blocked_trace(k, x64, memory)
+            tyy = _blocked_trace(k, y64, memory)
+        if unbiased:
+            value = (sxx - txx) / (n * (n - 1)) + (syy - tyy) / (m * (m - 1)) - 2.0 * sxy / (n * m)
+        else:
+            value = sxx / (n * n) + syy / (m * m) - 2.0 * sxy / (n * m)
+            if builtin:
+                value = max(value, 0.0)
+    if is_tensor(x):
+        return sys.modules["torch"].as_tensor(value, dtype=x.dtype, device=x.device)
+    return np.asarray(value, dtype=x.dtype)[()]
+
+
+def _blocked_trace(k: Any, x: Any, memory: int | None) -> float:
+    """The trace of ``k(x, x)`` from its diagonal blocks."""
+    from occmatch import _online
+
+    budget = _online.budget(memory)
+    side = max(1, int(np.sqrt(max(1, budget // (8 * _online._BLOCK_BUFFERS)))))
+    side = min(side, int(np.sqrt(_online.MAX_BLOCK_ENTRIES)))
+    total = 0.0
+    for i0 in range(0, x.shape[0], side):
+        K = k(x[i0 : i0 + side], x[i0 : i0 + side])
+        total += float(K.diagonal().sum())
+    return total

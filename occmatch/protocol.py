@@ -22,9 +22,10 @@ from typing import Any
 
 import numpy as np
 
+from occmatch import bounded
 from occmatch._arrays import as_samples, backend_of, is_tensor, to_float64
-from occmatch.sinkhorn import _solve_pairs, _warn_unconverged
-from occmatch.validation import check_int, check_reg, check_tol
+from occmatch.sinkhorn import _bounded_solve, _solve_pairs, _warn_unconverged
+from occmatch.validation import check_int, check_memory, check_progress, check_reg, check_tol
 from occmatch.variants import (
     check_absorbing_cost,
     check_discount,
@@ -345,6 +346,8 @@ def evaluate(
     learner_terminated: Any = None,
     absorbing_cost: float | None = None,
     pairing: Any = None,
+    memory: int | str | None = None,
+    progress: Any = False,
 ) -> Evaluation:
     r"""Sinkhorn metric of learner episodes against expert trajectories.
 
@@ -363,9 +366,12 @@ def evaluate(
       randomness;
     - ``pooled``: :math:`W_\varepsilon(\bigcup_k x^{(k)}, \bigcup_i y^{(i)})`, one
       distance between the whole data sets (every sample weighted equally, so a
-      longer episode counts more). Its plan has
-      :math:`\sum_k |x^{(k)}| \times \sum_i |y^{(i)}|` entries: 1600 x 50000 for
-      32 trajectories and 50 full episodes, a few gigabytes while it is solved;
+      longer episode counts more), on the full data (every expert and learner
+      sample). Its plan has :math:`\sum_k |x^{(k)}| \times \sum_i |y^{(i)}|`
+      entries (32,000 x 50,000 for 32 full trajectories and 50 full episodes):
+      when its dense solve does not fit ``memory`` it is solved on the
+      memory-bounded path (:mod:`occmatch.bounded`), in blocks, apart from the
+      other pairs;
     - ``ci``: a percentile bootstrap interval of the mean over episodes.
 
     All distances are computed in one batched call of
@@ -419,6 +425,16 @@ def evaluate(
     pairing : None or array_like of int, shape (N,)
         The expert trajectory index of each learner episode; None draws it from
         ``seed`` (:func:`pair_episodes`).
+    memory : None, int or str, optional
+        Memory budget of the pooled solve, in bytes or a string such as ``"1GB"``
+        (see :func:`occmatch.sinkhorn_distance`): a pooled pair whose dense solve
+        fits it is solved with the other pairs, exactly as without this option; a
+        larger one on the bounded path (not with ``horizon`` or ``discount``,
+        which raise ValueError there). None: 4 GiB, or a quarter of the physical
+        memory where less.
+    progress : bool or callable, default False
+        Progress reports of a bounded pooled solve (see
+        :func:`occmatch.sinkhorn_distance`).
 
     Returns
     -------
@@ -521,9 +537,24 @@ def evaluate(
         e_index, l_index = [int(k) for k in pairing], list(range(n_learner))
     pair_experts = [experts[k] for k in e_index]
     pair_learners = [learners[i] for i in l_index]
+    memory = check_memory(memory)
+    progress = check_progress(progress)
+    bounded_pool = None
     if pooled:
-        pair_experts.append(_concat_rows(experts))
-        pair_learners.append(_concat_rows(learners))
+        pool_x, pool_y = _concat_rows(experts), _concat_rows(learners)
+        shape = (pool_x.shape[0] + variants, pool_y.shape[0] + variants)
+        if bounded.uses_bounded([shape], memory):
+            if variants:
+                raise ValueError(
+                    "the pooled distance's dense solve does not fit memory, and the "
+                    "memory-bounded path does not take horizon or discount: give "
+                    f"memory of at least {bounded._online.dense_bytes([shape])} bytes, "
+                    "or pooled=False"
+                )
+            bounded_pool = tuple(p.detach() if is_tensor(p) else p for p in (pool_x, pool_y))
+        else:
+            pair_experts.append(pool_x)
+            pair_learners.append(pool_y)
     absorbing = e_weights = l_weights = None
     if variants:
         e_sides = [e_occ[k] for k in e_index] + ([e_pool] if pooled else [])
@@ -543,14 +574,20 @@ def evaluate(
             tol=tol,
             absorbing=absorbing,
         )
+    values = np.array(to_float64(res.values), dtype=np.float64)
+    converged, errors = np.asarray(res.converged), np.asarray(res.errors)
+    if bounded_pool is not None:
+        pool = _bounded_solve(*bounded_pool, None, None, cost, reg, max_iter, tol, memory, progress)
+        values = np.append(values, pool.value)
+        converged = np.append(converged, pool.converged)
+        errors = np.append(errors, pool.error)
     _warn_unconverged(
-        res.converged,
-        res.errors,
+        converged,
+        errors,
         max_iter,
         tol,
         "The Evaluation returned records this: see its converged and max_marginal_error.",
     )
-    values = np.array(to_float64(res.values), dtype=np.float64)
 
     pooled_value = float(values[-1]) if pooled else None
     distances = None
@@ -575,6 +612,6 @@ def evaluate(
         ci=ci,
         confidence=confidence,
         distances=distances,
-        converged=bool(res.converged.all()),
-        max_marginal_error=float(res.errors.max()),
+        converged=bool(converged.all()),
+        max_marginal_error=float(errors.max()),
     )

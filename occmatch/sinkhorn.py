@@ -8,22 +8,27 @@ result keeps the input's array type, dtype and device. Plans are
 
 from __future__ import annotations
 
+import sys
 import warnings
 from typing import Any
 
 import numpy as np
 
+from occmatch import bounded
 from occmatch._arrays import backend_of, is_tensor
 from occmatch.costs import LearnedCosineCost, cosine_cost, cost_matrix, resolve_cost
 from occmatch.solver import ConvergenceWarning, sinkhorn, sinkhorn_batch
 from occmatch.validation import (
     check_bool,
     check_cost_matrix,
+    check_memory,
     check_pair,
+    check_progress,
     check_reg,
     check_reg_scale,
     check_sample_weights,
     check_sequence,
+    check_weights,
 )
 from occmatch.variants import (
     augment,
@@ -68,6 +73,14 @@ _INSPECT = (
     "matrix C = occmatch.costs.cost_matrix(cost, expert, learner), whose result "
     "holds converged and error (occmatch.evaluate reports Evaluation.converged "
     "and Evaluation.max_marginal_error)."
+)
+
+
+#: Where a caller of the bounded path finds the convergence information.
+_INSPECT_BOUNDED = (
+    "To inspect a bounded solve, call occmatch.sinkhorn(expert_weights, "
+    "learner_weights, occmatch.SampleCost(expert, learner, cost), reg=reg, "
+    "memory=memory), whose result holds converged and error."
 )
 
 
@@ -138,6 +151,37 @@ def _weights_per_pair(weights: Any, n_pairs: int, name: str) -> list:
     return weights
 
 
+def _bounded_solve(x, y, a, b, cost, reg, max_iter, tol, memory, progress):
+    """One problem on the bounded path: returns the solve (values, potentials, errors)."""
+    bounded.refuse_grad(x, y, a, b)
+    a64 = check_weights(a, x.shape[0], "expert_weights")
+    b64 = check_weights(b, y.shape[0], "learner_weights")
+    bounded.check_budget(x.shape[0], y.shape[0], x, cost, memory, False)
+
+    def make(ops):
+        src = bounded.source(x, y, cost, ops)
+        check_reg_scale(reg, [np.array([[bounded.magnitude(src, memory)]])])
+        return src
+
+    return bounded.solve_source(
+        make, x, a64, b64, reg, max_iter=max_iter, tol=tol, memory=memory, progress=progress
+    )
+
+
+def _scalar_like(value: float, x: Any) -> Any:
+    """A float as a numpy scalar or 0-d tensor of ``x``'s dtype and device."""
+    if is_tensor(x):
+        return sys.modules["torch"].as_tensor(value, dtype=x.dtype, device=x.device)
+    return np.asarray(value, dtype=x.dtype)[()]
+
+
+_NO_BOUNDED_VARIANTS = (
+    "the memory-bounded path does not take the horizon and discount options (their "
+    "absorbing points extend the cost matrix): give a memory budget that the dense "
+    "solve fits, at least {need} bytes"
+)
+
+
 def sinkhorn_distance(
     expert: Any,
     learner: Any,
@@ -153,6 +197,8 @@ def sinkhorn_distance(
     expert_terminated: Any = None,
     learner_terminated: Any = None,
     absorbing_cost: float | None = None,
+    memory: int | str | None = None,
+    progress: Any = False,
 ) -> Any:
     r"""Sinkhorn distance between expert and learner samples (the paper's metric).
 
@@ -200,13 +246,31 @@ def sinkhorn_distance(
         With ``horizon``: the cost between an absorbing point and every real
         sample of the other side (0 between the two absorbing points). None: the
         cost's maximum, 2 for cosine costs, the largest cost entry otherwise.
+    memory : None, int or str, optional
+        Memory budget in bytes, or a string such as ``"1GB"`` or ``"512MiB"``
+        (:func:`occmatch.validation.check_memory`). A problem whose dense solve
+        needs at most the budget (32 bytes per entry of the ``(n, m)`` cost) is
+        solved densely, exactly as without this option; a larger one on the
+        memory-bounded path (:mod:`occmatch.bounded`): the cost in blocks that
+        fit the budget, never the whole matrix, the same stopping rule, the same
+        value to the tolerance. None: :func:`occmatch.bounded.default_memory`
+        (4 GiB, or a quarter of the physical memory where less). The bounded path
+        takes no ``horizon`` or ``discount`` and computes no gradient; on CUDA it
+        runs on the GPU, in float32 blocks for float32 samples (float64 samples:
+        float64), where the marginal tolerance is at least 1e-5 times the
+        weights' L2 norm.
+    progress : bool or callable, default False
+        On the bounded path, report progress after 2 s and every 2 s: True
+        prints a line to ``sys.stderr``, a callable receives an
+        :class:`occmatch.bounded.Progress`. The dense path reports nothing.
 
     Returns
     -------
     distance : numpy scalar or 0-d torch.Tensor
         :math:`\langle P, C\rangle`, in the input's dtype (and device). With torch
-        inputs the gradient flows through the cost (inputs and any learned
-        embedding) with the plan held fixed.
+        inputs on the dense path the gradient flows through the cost (inputs and
+        any learned embedding) with the plan held fixed; the bounded path refuses
+        inputs that require a gradient.
 
     Warns
     -----
@@ -239,6 +303,8 @@ def sinkhorn_distance(
     True
     """
     reg = check_reg(reg)
+    memory = check_memory(memory)
+    progress = check_progress(progress)
     if _variants_on(horizon, discount, expert_terminated, learner_terminated, absorbing_cost):
         absorbing_cost = check_absorbing_cost(absorbing_cost)
         x, a, alpha, y, b, beta = _variant_sides(
@@ -253,6 +319,10 @@ def sinkhorn_distance(
             ("expert", "learner"),
         )
         x, y = check_pair(x, y)
+        shape = (x.shape[0] + 1, y.shape[0] + 1)
+        if memory is not None and bounded.uses_bounded([shape], memory):
+            need = bounded._online.dense_bytes([shape])
+            raise ValueError(_NO_BOUNDED_VARIANTS.format(need=need))
         C = cost_matrix(cost, x, y)
         if absorbing_cost is None:
             absorbing_cost = default_absorbing_cost(_cost_range(cost), [C])
@@ -260,6 +330,12 @@ def sinkhorn_distance(
     else:
         x, y = check_pair(expert, learner)
         _check_pair_weights(x, y, expert_weights, learner_weights)
+        if bounded.uses_bounded([(x.shape[0], y.shape[0])], memory):
+            res = _bounded_solve(
+                x, y, expert_weights, learner_weights, cost, reg, max_iter, tol, memory, progress
+            )
+            _warn_unconverged(res.converged, res.error, max_iter, res.tol, _INSPECT_BOUNDED)
+            return _scalar_like(res.value, x)
         C = cost_matrix(cost, x, y)
     check_reg_scale(reg, [C])
     res = _quietly(
@@ -451,6 +527,8 @@ def sinkhorn_divergence(
     expert_terminated: Any = None,
     learner_terminated: Any = None,
     absorbing_cost: float | None = None,
+    memory: int | str | None = None,
+    progress: Any = False,
 ) -> Any:
     r"""Debiased Sinkhorn divergence (Genevay et al. 2018; Feydy et al. 2019).
 
@@ -471,11 +549,16 @@ def sinkhorn_divergence(
     horizon, discount, expert_terminated, learner_terminated, absorbing_cost
         As in :func:`sinkhorn_distance`; each of the three problems includes its
         sides' absorbing points.
+    memory, progress
+        As in :func:`sinkhorn_distance`. The dense solve of the three problems
+        needs 32 bytes per entry of their costs, :math:`nm + n^2 + m^2` entries;
+        above the budget each of the three is solved on the bounded path in turn.
 
     Returns
     -------
     divergence : numpy scalar or 0-d torch.Tensor
-        :math:`S_\varepsilon`, in the input's dtype (with the envelope gradient for torch).
+        :math:`S_\varepsilon`, in the input's dtype (with the envelope gradient for
+        torch on the dense path; the bounded path refuses inputs that require one).
 
     Raises
     ------
@@ -501,6 +584,8 @@ def sinkhorn_divergence(
     True
     """
     reg = check_reg(reg)
+    memory = check_memory(memory)
+    progress = check_progress(progress)
     if _variants_on(horizon, discount, expert_terminated, learner_terminated, absorbing_cost):
         absorbing_cost = check_absorbing_cost(absorbing_cost)
         x, a, alpha, y, b, beta = _variant_sides(
@@ -515,6 +600,10 @@ def sinkhorn_divergence(
             ("expert", "learner"),
         )
         x, y = check_pair(x, y)
+        shapes = [(x.shape[0] + 1, y.shape[0] + 1), (x.shape[0] + 1,) * 2, (y.shape[0] + 1,) * 2]
+        if memory is not None and bounded.uses_bounded(shapes, memory):
+            need = bounded._online.dense_bytes(shapes)
+            raise ValueError(_NO_BOUNDED_VARIANTS.format(need=need))
         costs = [cost_matrix(cost, x, y), cost_matrix(cost, x, x), cost_matrix(cost, y, y)]
         if absorbing_cost is None:
             absorbing_cost = default_absorbing_cost(_cost_range(cost), costs[:1])
@@ -526,6 +615,11 @@ def sinkhorn_divergence(
     else:
         x, y = check_pair(expert, learner)
         _check_pair_weights(x, y, expert_weights, learner_weights)
+        n, m = x.shape[0], y.shape[0]
+        if bounded.uses_bounded([(n, m), (n, n), (m, m)], memory):
+            return _bounded_divergence(
+                x, y, expert_weights, learner_weights, cost, reg, max_iter, tol, memory, progress
+            )
         costs = [cost_matrix(cost, x, y), cost_matrix(cost, x, x), cost_matrix(cost, y, y)]
         a_xx, b_yy = expert_weights, learner_weights
     check_reg_scale(reg, costs, debiased=True, cost_range=_cost_range(cost))
@@ -543,6 +637,47 @@ def sinkhorn_divergence(
     )
     o = res.objectives
     return o[0] - 0.5 * o[1] - 0.5 * o[2]
+
+
+def _bounded_divergence(x, y, a, b, cost, reg, max_iter, tol, memory, progress):
+    """The debiased divergence from three bounded solves (x-y, x-x, y-y)."""
+    bounded.refuse_grad(x, y, a, b)
+    n, m = x.shape[0], y.shape[0]
+    for p, q in ((n, m), (n, n), (m, m)):
+        bounded.check_budget(p, q, x, cost, memory, False)
+    a64 = check_weights(a, n, "expert_weights")
+    b64 = check_weights(b, m, "learner_weights")
+    scale_checked = []
+    results = []
+    pairs = ((x, y), (x, x), (y, y))
+    weights = ((a64, b64), (a64, a64), (b64, b64))
+    for (p, q), (wp, wq) in zip(pairs, weights, strict=True):
+
+        def make(ops, p=p, q=q):
+            src = bounded.source(p, q, cost, ops)
+            scale_checked.append(bounded.magnitude(src, memory))
+            check_reg_scale(
+                reg,
+                [np.array([[max(scale_checked)]])],
+                debiased=True,
+                cost_range=_cost_range(cost),
+            )
+            return src
+
+        results.append(
+            bounded.solve_source(
+                make, x, wp, wq, reg, max_iter=max_iter, tol=tol, memory=memory, progress=progress
+            )
+        )
+    _warn_unconverged(
+        [r.converged for r in results],
+        [r.error for r in results],
+        max_iter,
+        max(r.tol for r in results),
+        _INSPECT_BOUNDED,
+    )
+    o = [r.objective for r in results]
+    return _scalar_like(o[0] - 0.5 * o[1] - 0.5 * o[2], x)
 
 
 def transport_rewards(plan: Any, C: Any, *, shaped: bool = False) -> Any:

@@ -37,6 +37,7 @@ holds the kernel operations.
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from dataclasses import dataclass
 from typing import Any
@@ -50,6 +51,8 @@ from occmatch.validation import (
     check_bool,
     check_cost_matrix,
     check_int,
+    check_memory,
+    check_progress,
     check_reg,
     check_reg_scale,
     check_sequence,
@@ -218,6 +221,9 @@ def sinkhorn(
     eps_scaling: bool | None = None,
     overrelax: bool = True,
     init_f: Any = None,
+    memory: int | str | None = None,
+    plan: bool | None = None,
+    progress: Any = False,
 ) -> SinkhornResult:
     r"""Solve one entropic optimal transport problem on a cost matrix.
 
@@ -228,9 +234,11 @@ def sinkhorn(
         None means uniform.
     b : None or array_like, shape (m,)
         Weights of the columns (the learner samples). None means uniform.
-    C : numpy.ndarray or torch.Tensor, shape (n, m)
-        Cost matrix. Computation runs in float64 on the CPU whatever its dtype;
-        the result is returned in ``C``'s type, dtype and device, except that
+    C : numpy.ndarray, torch.Tensor or occmatch.SampleCost, shape (n, m)
+        Cost matrix, or a :class:`occmatch.SampleCost` (samples and a cost
+        function, the matrix never formed unless the dense path is taken). The
+        dense path computes in float64 on the CPU whatever the dtype; the result
+        is returned in ``C``'s (the samples') type, dtype and device, except that
         integer and boolean costs give float64 results.
     reg : float
         Entropic regularisation :math:`\varepsilon > 0` in POT's convention
@@ -254,14 +262,34 @@ def sinkhorn(
         at the c-transform of those (hard minima, so that a poor guess cannot
         underflow the kernel). Changes only the iteration count; with ``eps_scaling``
         None it also turns the annealing off.
+    memory : None, int or str, optional
+        Memory budget in bytes or a string such as ``"1GB"``. A problem whose
+        dense solve needs at most the budget (32 bytes per entry of ``C``; for a
+        :class:`occmatch.SampleCost` the matrix is built first) takes the dense
+        path, exactly as without this option; a larger one the memory-bounded
+        path (:mod:`occmatch.bounded`): blocks of the cost recomputed (or sliced
+        from ``C``) on the fly, log-domain updates, epsilon-scaling, warm starts
+        and over-relaxation, the same stopping rule. None: 4 GiB, or a quarter of
+        the physical memory where less. The bounded path computes no gradient
+        (inputs that require one raise ValueError), and its potentials are
+        those of the dense path up to one constant (``f + c``, ``g - c``).
+    plan : bool or None, default None
+        Whether the result holds the dense plan. None: on the dense path only;
+        True: on either path (on the bounded path its ``8 n m`` bytes count
+        against the budget, and a plan that does not fit raises ValueError
+        before any work); False: never (``plan`` is None).
+    progress : bool or callable, default False
+        On the bounded path, report progress after 2 s and every 2 s (True: a
+        line on ``sys.stderr``; a callable receives an
+        :class:`occmatch.bounded.Progress`).
 
     Returns
     -------
     SinkhornResult
-        ``value`` (:math:`\langle P, C\rangle`), ``objective``, ``plan`` (n, m),
-        potentials ``f`` (n,) and ``g`` (m,), ``n_iter``, ``converged``, ``error``.
-        With a torch ``C`` that requires grad, ``value`` and ``objective`` carry the
-        envelope gradient (``P`` held fixed).
+        ``value`` (:math:`\langle P, C\rangle`), ``objective``, ``plan`` (n, m) or
+        None (see ``plan``), potentials ``f`` (n,) and ``g`` (m,), ``n_iter``,
+        ``converged``, ``error``. With a torch ``C`` that requires grad, ``value``
+        and ``objective`` carry the envelope gradient (``P`` held fixed).
 
     Warns
     -----
@@ -293,13 +321,26 @@ def sinkhorn(
     >>> float(res.value) < 1e-12, res.converged
     (True, True)
     """
-    backend_of(a, b, C)
+    from occmatch import bounded
+
+    sample_cost = isinstance(C, bounded.SampleCost)
+    backend_of(a, b, C.x if sample_cost else C)
     reg = check_reg(reg)
     max_iter = check_int(max_iter, "max_iter", 1)
     tol = check_tol(tol)
     eps_scaling = check_bool(eps_scaling, "eps_scaling", allow_none=True)
     overrelax = check_bool(overrelax, "overrelax")
-    C = check_cost_matrix(C, "C")
+    memory = check_memory(memory)
+    plan = check_bool(plan, "plan", allow_none=True)
+    progress = check_progress(progress)
+    if not sample_cost:
+        C = check_cost_matrix(C, "C")
+    if bounded.uses_bounded([tuple(C.shape)], memory):
+        return _bounded(
+            a, b, C, reg, max_iter, tol, eps_scaling, overrelax, init_f, memory, plan, progress
+        )
+    if sample_cost:
+        C = check_cost_matrix(C.matrix(), "C")
     C64 = to_float64(C)
     check_reg_scale(reg, [C64], name="C")
     n, m = C64.shape
@@ -311,7 +352,82 @@ def sinkhorn(
     )
     if not solved.converged:
         _warn_unconverged(1, 1, max_iter, tol, solved.error, batch=False)
-    return _finish(solved, C, C)
+    res = _finish(solved, C, C)
+    if plan is False:
+        res = dataclasses.replace(res, plan=None)
+    return res
+
+
+def _bounded(a, b, C, reg, max_iter, tol, eps_scaling, overrelax, init_f, memory, plan, progress):
+    """:func:`sinkhorn` on the memory-bounded path (arguments checked but C, a, b)."""
+    from occmatch import _online, bounded
+
+    sample_cost = isinstance(C, bounded.SampleCost)
+    like = C.x if sample_cost else C
+    bounded.refuse_grad(like, a, b)
+    n, m = C.shape
+    want_plan = plan is True
+    # Before any work: the blocks, vectors and any requested plan must fit.
+    bounded.check_budget(n, m, like, C.cost if sample_cost else None, memory, want_plan)
+    a64 = check_weights(a, n, "a")
+    b64 = check_weights(b, m, "b")
+    f0 = None if init_f is None else check_vector(init_f, n, "init_f")
+
+    def make(ops):
+        if sample_cost:
+            src = bounded.source(C.x, C.y, C.cost, ops)
+        else:
+            src = _online.MatrixCost(C, ops)
+        check_reg_scale(reg, [np.array([[bounded.magnitude(src, memory)]])], name="C")
+        return src
+
+    solved = bounded.solve_source(
+        make,
+        like,
+        a64,
+        b64,
+        reg,
+        max_iter=max_iter,
+        tol=tol,
+        memory=memory,
+        eps_scaling=eps_scaling,
+        overrelax=overrelax,
+        init_f=f0,
+        want_plan=want_plan,
+        progress=progress,
+    )
+    if not solved.converged:
+        _warn_unconverged(1, 1, max_iter, solved.tol, solved.error, batch=False)
+    dtype = like.dtype if hasattr(like, "dtype") and _is_floating(like) else np.float64
+
+    def out(x):
+        if x is None:
+            return None
+        if is_tensor(like):
+            return x.to(dtype=dtype, device=like.device)
+        return np.asarray(x, dtype=dtype)
+
+    def scalar(v):
+        if is_tensor(like):
+            return __import__("torch").as_tensor(v, dtype=dtype, device=like.device)
+        return np.asarray(v, dtype=dtype)[()]
+
+    return SinkhornResult(
+        value=scalar(solved.value),
+        objective=scalar(solved.objective),
+        plan=out(solved.plan),
+        f=out(solved.f),
+        g=out(solved.g),
+        n_iter=solved.n_iter,
+        converged=solved.converged,
+        error=solved.error,
+    )
+
+
+def _is_floating(x: Any) -> bool:
+    if is_tensor(x):
+        return x.dtype.is_floating_point
+    return np.issubdtype(x.dtype, np.floating)
 
 
 def sinkhorn_batch(

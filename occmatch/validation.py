@@ -29,7 +29,9 @@ __all__ = [
     "check_bool",
     "check_cost_matrix",
     "check_int",
+    "check_memory",
     "check_pair",
+    "check_progress",
     "check_reg",
     "check_reg_scale",
     "check_sample_weights",
@@ -408,3 +410,84 @@ def check_reg_scale(
             f"reg={REG_MAX_RELATIVE_DEBIASED * scale:.3g} (where the divergence is "
             "close to its reg -> inf limit, an MMD with kernel -C: use mmd); lower reg"
         )
+
+
+#: Units of a memory size given as a string (decimal and binary prefixes).
+_MEMORY_UNITS = {
+    "": 1,
+    "b": 1,
+    "kb": 10**3,
+    "mb": 10**6,
+    "gb": 10**9,
+    "tb": 10**12,
+    "kib": 2**10,
+    "mib": 2**20,
+    "gib": 2**30,
+    "tib": 2**40,
+}
+
+
+def check_memory(memory: Any, name: str = "memory") -> int | None:
+    """Read a memory budget: None, a positive number of bytes, or a string such as "1GB".
+
+    Strings are a number followed by an optional unit, case-insensitive: B, kB, MB,
+    GB, TB (powers of 1000) or KiB, MiB, GiB, TiB (powers of 1024), as in ``"512MB"``,
+    ``"1.5 GiB"`` or ``"2e9"``.
+
+    Returns
+    -------
+    int or None
+        The budget in bytes (rounded down), or None for None.
+
+    Raises
+    ------
+    TypeError
+        A value that is neither None, a real number nor a string (bools included).
+    ValueError
+        A string that does not parse, an unknown unit, or a budget that is not a
+        finite number of at least one byte.
+    """
+    if memory is None:
+        return None
+    if isinstance(memory, (bool, np.bool_)) or not isinstance(memory, (numbers.Real, str)):
+        raise TypeError(
+            f"{name} must be None, a number of bytes or a string such as '1GB', got {memory!r}"
+        )
+    if isinstance(memory, str):
+        text = memory.strip().lower().replace(" ", "")
+        i = len(text)
+        while i > 0 and text[i - 1].isalpha():
+            i -= 1
+        number, unit = text[:i], text[i:]
+        if unit not in _MEMORY_UNITS:
+            raise ValueError(
+                f"{name}={memory!r}: unknown unit {unit!r}; use B, kB, MB, GB, TB, KiB, "
+                "MiB, GiB or TiB"
+            )
+        try:
+            value = float(number) * _MEMORY_UNITS[unit]
+        except ValueError:
+            raise ValueError(
+                f"{name}={memory!r} is not a memory size; give bytes or a string such as "
+                "'1GB' or '512MiB'"
+            ) from None
+    else:
+        value = float(memory)
+    if not np.isfinite(value) or value < 1:
+        raise ValueError(f"{name} must be a finite size of at least 1 byte, got {memory!r}")
+    return int(value)
+
+
+def check_progress(progress: Any, name: str = "progress") -> Any:
+    """Read a progress option: a bool, or a callable receiving progress reports.
+
+    Raises
+    ------
+    TypeError
+        Anything else (truthy stand-ins such as ``'yes'`` or 1 included).
+    """
+    if isinstance(progress, (bool, np.bool_)):
+        return bool(progress)
+    if callable(progress):
+        return progress
+    raise TypeError(f"{name} must be a bool or a callable taking a report, got {progress!r}")

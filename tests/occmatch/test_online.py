@@ -1,0 +1,373 @@
+"""Tests of the memory-bounded path (``occmatch.bounded``, ``occmatch._online``).
+
+The bounded path must solve the dense path's problem to the same stopping rule:
+its values, marginals and potentials (up to the potentials' one free constant)
+equal the dense ones to the solver's tolerance, on the shared random problems,
+with blocks that do not divide the sides (``MAX_BLOCK_ENTRIES`` lowered to a
+prime: both the one-pass iteration over full rows and the two-pass iteration
+with log-sum-exps carried across column blocks) and with zero-weight points.
+Memory is measured with tracemalloc on the numpy path.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+import tracemalloc
+import warnings
+from unittest import mock
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given
+from hypothesis import strategies as st
+
+import occmatch
+from occmatch import SampleCost, _online, bounded, sinkhorn
+from occmatch.costs import cosine_cost, cost_matrix
+from occmatch.validation import check_memory, check_progress
+from tests.strategies import planted_problems, problems, sample_pairs, seeds
+
+#: Far below any test problem's dense size: forces the bounded path.
+SMALL = "100kB"
+
+
+@contextlib.contextmanager
+def small_blocks():
+    """Blocks of at most 37 entries: 37 is prime, so no block size divides a side."""
+    with (
+        mock.patch.object(_online, "MAX_BLOCK_ENTRIES", 37),
+        mock.patch.object(_online, "MIN_BLOCK_ENTRIES", 1),
+    ):
+        yield
+
+
+def _same_potentials(f_d, g_d, f_b, g_b, a, b, atol):
+    """The two solutions' potentials agree up to one constant: (f + c, g - c)."""
+    pos_a = a > 0
+    c = float(np.mean(f_b[pos_a] - f_d[pos_a]))
+    np.testing.assert_allclose(f_b - c, f_d, atol=atol)
+    np.testing.assert_allclose(g_b + c, g_d, atol=atol)
+
+
+def _quiet_solve(*args, **kwargs):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", occmatch.ConvergenceWarning)
+        return sinkhorn(*args, **kwargs)
+
+
+# --------------------------------------------------------------------------- agreement
+
+
+@given(problem=planted_problems())
+def test_blocked_solves_planted_problems(problem):
+    """The bounded path finds the known plan of a planted problem, with odd blocks."""
+    with small_blocks():
+        res = sinkhorn(
+            problem.a, problem.b, problem.C, reg=problem.reg, memory=SMALL, plan=True, tol=1e-10
+        )
+        assert res.converged and res.error <= 1e-10
+        np.testing.assert_allclose(res.plan, problem.plan, atol=1e-8)
+        assert abs(float(res.value) - problem.value) <= 1e-7 * max(1.0, float(problem.C.max()))
+        assert abs(float(res.objective) - problem.objective) <= 1e-7 * max(1.0, problem.C.max())
+        np.testing.assert_allclose(res.plan.sum(axis=1), problem.a, atol=2e-10)
+        np.testing.assert_allclose(res.plan.sum(axis=0), problem.b, atol=2e-10)
+
+
+@given(problem=problems())
+def test_blocked_equals_dense(problem):
+    """Values, objectives, marginals and potentials of both paths agree."""
+    with small_blocks():
+        kw = dict(reg=problem.reg, max_iter=20_000, tol=1e-9)
+        dense = _quiet_solve(problem.a, problem.b, problem.C, **kw)
+        blocked = _quiet_solve(problem.a, problem.b, problem.C, memory=SMALL, plan=True, **kw)
+        if not (dense.converged and blocked.converged):
+            return  # a slowly converging draw: nothing to compare at the tolerance
+        scale = max(1.0, float(problem.C.max()))
+        assert abs(float(blocked.value) - float(dense.value)) <= 1e-6 * scale
+        assert abs(float(blocked.objective) - float(dense.objective)) <= 1e-6 * scale
+        np.testing.assert_allclose(blocked.plan, dense.plan, atol=1e-6)
+        assert np.linalg.norm(blocked.plan.sum(axis=1) - problem.a) <= 1e-9
+        assert np.linalg.norm(blocked.plan.sum(axis=0) - problem.b) <= 1e-9
+        # Potentials only where the plan pins them (positive weights; zero-weight
+        # points hold soft c-transforms on both paths).
+        pos = (problem.a > 0)[:, None] & (problem.b > 0)[None, :]
+        fg_d = (dense.f[:, None] + dense.g[None, :])[pos]
+        fg_b = (blocked.f[:, None] + blocked.g[None, :])[pos]
+        np.testing.assert_allclose(fg_b, fg_d, atol=1e-5 * scale)
+
+
+@given(pair=sample_pairs(), cost=st.sampled_from(["cosine", "sqeuclidean", "euclidean"]))
+def test_samples_blocked_equals_dense(pair, cost):
+    """sinkhorn_distance and the SampleCost solve, blocked and dense, on samples."""
+    with small_blocks():
+        x, y, a, b = pair
+        scale = float(cost_matrix(cost, x, y).max()) or 1.0
+        reg = 0.1 * scale
+        kw = dict(cost=cost, reg=reg, expert_weights=a, learner_weights=b)
+        dense = occmatch.sinkhorn_distance(x, y, **kw)
+        blocked = occmatch.sinkhorn_distance(x, y, memory=SMALL, **kw)
+        assert abs(float(blocked) - float(dense)) <= 1e-7 * scale
+        res_d = sinkhorn(a, b, cost_matrix(cost, x, y), reg=reg)
+        res_b = sinkhorn(a, b, SampleCost(x, y, cost), reg=reg, memory=SMALL)
+        on_bounded = bounded.uses_bounded([(len(x), len(y))], check_memory(SMALL))
+        assert res_b.converged and (res_b.plan is None) == on_bounded
+        assert abs(float(res_b.value) - float(res_d.value)) <= 1e-7 * scale
+        wa = np.full(len(x), 1 / len(x)) if a is None else a
+        wb = np.full(len(y), 1 / len(y)) if b is None else b
+        _same_potentials(res_d.f, res_d.g, res_b.f, res_b.g, wa, wb, atol=1e-5 * scale)
+
+
+def test_zero_weight_potentials_are_c_transforms():
+    """Zero-weight points get the soft c-transform of the other side, as on the dense path."""
+    with small_blocks():
+        rng = np.random.default_rng(3)
+        x, y = rng.normal(size=(23, 4)), rng.normal(size=(31, 4))
+        a = rng.random(23)
+        a[[0, 5, 22]] = 0
+        a /= a.sum()
+        b = rng.random(31)
+        b[[3, 30]] = 0
+        b /= b.sum()
+        C = cosine_cost(x, y)
+        dense = sinkhorn(a, b, C, reg=0.05)
+        blocked = sinkhorn(a, b, C, reg=0.05, memory=SMALL)
+        _same_potentials(dense.f, dense.g, blocked.f, blocked.g, a, b, atol=1e-6)
+        assert abs(float(dense.value) - float(blocked.value)) <= 1e-8
+
+
+def test_divergence_blocked():
+    """The debiased divergence from three bounded solves equals the dense one."""
+    rng = np.random.default_rng(1)
+    x, y = rng.normal(size=(40, 5)), rng.normal(size=(33, 5)) + 0.5
+    d = occmatch.sinkhorn_divergence(x, y, reg=0.2)
+    db = occmatch.sinkhorn_divergence(x, y, reg=0.2, memory="60kB")
+    assert abs(float(d) - float(db)) <= 1e-7
+    assert abs(float(occmatch.sinkhorn_divergence(x, x, reg=0.1, memory="60kB"))) <= 1e-8
+
+
+def test_dense_when_it_fits():
+    """The default budget keeps small problems on the dense path, bit for bit."""
+    rng = np.random.default_rng(0)
+    x, y = rng.normal(size=(50, 4)), rng.normal(size=(70, 4))
+    C = cosine_cost(x, y)
+    assert not bounded.uses_bounded([(50, 70)], None)
+    assert bounded.uses_bounded([(50, 70)], 50 * 70 * 32 - 1)
+    ref = sinkhorn(None, None, C, reg=0.01)
+    for memory in (None, "1GB", 50 * 70 * 32):
+        res = sinkhorn(None, None, C, reg=0.01, memory=memory)
+        assert res.value == ref.value and np.array_equal(res.plan, ref.plan)
+        assert np.array_equal(res.f, ref.f)
+    assert sinkhorn(None, None, C, reg=0.01, plan=False).plan is None
+    d = occmatch.sinkhorn_distance(x, y)
+    assert occmatch.sinkhorn_distance(x, y, memory="1GB") == d
+    assert 2**20 <= occmatch.default_memory() <= _online.DEFAULT_MEMORY_CAP
+
+
+def test_warm_start_and_eps_scaling():
+    """Warm starts from the potentials of a similar problem cut the iterations."""
+    rng = np.random.default_rng(2)
+    x, y = rng.normal(size=(300, 6)), rng.normal(size=(280, 6)) + 0.2
+    cold = sinkhorn(None, None, SampleCost(x, y), reg=0.02, memory="2MB")
+    y2 = y + 0.01 * rng.normal(size=y.shape)
+    warm = sinkhorn(None, None, SampleCost(x, y2), reg=0.02, memory="2MB", init_f=cold.f)
+    ref = sinkhorn(None, None, cosine_cost(x, y2), reg=0.02)
+    assert warm.converged and warm.n_iter < cold.n_iter
+    assert abs(float(warm.value) - float(ref.value)) <= 1e-8
+    scaled = sinkhorn(None, None, SampleCost(x, y), reg=0.02, memory="2MB", eps_scaling=True)
+    assert scaled.converged and abs(float(scaled.value) - float(cold.value)) <= 1e-8
+
+
+# --------------------------------------------------------------------------- memory
+
+
+@pytest.mark.slow
+def test_memory_stays_under_budget():
+    """A problem whose dense solve needs 128 MB runs within a 15 MB budget."""
+    rng = np.random.default_rng(0)
+    n = 2000
+    x, y = rng.normal(size=(n, 14)), rng.normal(size=(n, 14)) + 0.3
+    budget = 15 * 10**6
+    assert _online.dense_bytes([(n, n)]) > 8 * budget
+    tracemalloc.start()
+    try:
+        tracemalloc.reset_peak()
+        d = occmatch.sinkhorn_distance(x, y, reg=0.1, memory=budget)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak <= budget
+    ref = occmatch.sinkhorn_distance(x, y, reg=0.1)
+    assert abs(float(d) - float(ref)) <= 1e-8
+
+
+def test_dense_plan_over_budget_raises_before_work():
+    """A requested plan that cannot fit is refused at once, allocating nothing large."""
+    rng = np.random.default_rng(0)
+    x, y = rng.normal(size=(5000, 8)), rng.normal(size=(6000, 8))
+    tracemalloc.start()
+    try:
+        start = time.perf_counter()
+        with pytest.raises(ValueError, match="requested dense plan"):
+            sinkhorn(None, None, SampleCost(x, y), reg=0.01, memory="50MB", plan=True)
+        elapsed = time.perf_counter() - start
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 10**6 and elapsed < 1.0
+    with pytest.raises(ValueError, match="too small"):
+        occmatch.sinkhorn_distance(x, y, memory="100kB")
+
+
+def test_check_memory_and_progress_options():
+    assert check_memory(None) is None
+    assert check_memory(123) == 123
+    assert check_memory("1GB") == 10**9
+    assert check_memory("1.5 GiB") == int(1.5 * 2**30)
+    assert check_memory("512mb") == 512 * 10**6
+    assert check_memory("2e3") == 2000
+    for bad in ("lots", "1 XB", 0, -5, float("inf"), "0GB"):
+        with pytest.raises(ValueError, match="memory"):
+            check_memory(bad)
+    for bad in (True, [1], b"1GB"):
+        with pytest.raises(TypeError, match="memory"):
+            check_memory(bad)
+    with pytest.raises(TypeError, match="memory"):
+        occmatch.sinkhorn_distance(np.ones((2, 2)), np.ones((2, 2)), memory=True)
+    assert check_progress(False) is False and check_progress(print) is print
+    with pytest.raises(TypeError, match="progress"):
+        check_progress("yes")
+
+
+def test_progress_reports(monkeypatch):
+    monkeypatch.setattr(_online, "_PROGRESS_AFTER", 0.0)
+    rng = np.random.default_rng(0)
+    x, y = rng.normal(size=(60, 4)), rng.normal(size=(50, 4))
+    reports = []
+    occmatch.sinkhorn_distance(x, y, reg=0.05, memory="80kB", progress=reports.append)
+    assert reports and reports[-1].done and not reports[0].done
+    assert all(isinstance(r, occmatch.Progress) and r.n == 60 and r.m == 50 for r in reports)
+    assert [r.n_iter for r in reports] == sorted(r.n_iter for r in reports)
+
+
+def test_variants_and_grad_refused_on_bounded_path():
+    rng = np.random.default_rng(0)
+    x, y = rng.normal(size=(60, 4)), rng.normal(size=(50, 4))
+    with pytest.raises(ValueError, match="horizon and discount"):
+        occmatch.sinkhorn_distance(x, y, horizon=100, memory="80kB")
+    xt = torch.tensor(x, requires_grad=True)
+    with pytest.raises(ValueError, match="gradient"):
+        occmatch.sinkhorn_distance(xt, torch.tensor(y), memory="80kB")
+
+
+# --------------------------------------------------------------------------- evaluate, MMD
+
+
+def test_evaluate_pooled_bounded():
+    rng = np.random.default_rng(0)
+    experts = [rng.normal(size=(50, 4)) for _ in range(3)]
+    episodes = [rng.normal(size=(n, 4)) + 0.2 for n in (80, 100, 120)]
+    dense = occmatch.evaluate(experts, episodes, seed=0, bootstrap=0)
+    blocked = occmatch.evaluate(experts, episodes, seed=0, bootstrap=0, memory="300kB")
+    assert abs(blocked.pooled - dense.pooled) <= 1e-8
+    np.testing.assert_allclose(blocked.per_episode, dense.per_episode, atol=1e-9)
+    assert blocked.converged and blocked.max_marginal_error <= 1e-9
+
+
+@pytest.mark.parametrize("kernel", ["rbf", "laplacian", "callable"])
+@pytest.mark.parametrize("unbiased", [True, False])
+def test_mmd_blocked_equals_dense(kernel, unbiased):
+    rng = np.random.default_rng(0)
+    x, y = rng.normal(size=(300, 5)), rng.normal(size=(250, 5)) + 0.3
+    if kernel == "callable":
+
+        def kernel(p, q):
+            return np.exp(-occmatch.sqeuclidean_cost(p, q))
+
+    dense = occmatch.mmd(x, y, kernel=kernel, unbiased=unbiased)
+    blocked = occmatch.mmd(x, y, kernel=kernel, unbiased=unbiased, memory="200kB")
+    assert abs(float(blocked) - float(dense)) <= 1e-14
+    assert isinstance(blocked, np.float64)
+
+
+def test_mmd_blocked_weighted_and_torch():
+    rng = np.random.default_rng(0)
+    x, y = rng.normal(size=(300, 5)), rng.normal(size=(250, 5)) + 0.3
+    ex, ey = [x[:100], x[100:]], [y[:120], y[120:]]
+    dense = occmatch.mmd(ex, ey, unbiased=False, horizon=200)
+    blocked = occmatch.mmd(ex, ey, unbiased=False, horizon=200, memory="200kB")
+    assert abs(float(blocked) - float(dense)) <= 1e-14
+    t = occmatch.mmd(torch.from_numpy(x), torch.from_numpy(y), memory="200kB")
+    assert isinstance(t, torch.Tensor) and t.dtype == torch.float64
+    assert abs(float(t) - float(occmatch.mmd(x, y))) <= 1e-14
+
+
+# --------------------------------------------------------------------------- torch
+
+
+@given(seed=seeds(), cost=st.sampled_from(["cosine", "sqeuclidean", "euclidean"]))
+def test_torch_cpu_equals_numpy(seed, cost):
+    with small_blocks():
+        rng = np.random.default_rng(seed)
+        x, y = rng.normal(size=(29, 3)), rng.normal(size=(34, 3)) + 0.3
+        reg = 0.1 * float(cost_matrix(cost, x, y).max())
+        res_n = sinkhorn(None, None, SampleCost(x, y, cost), reg=reg, memory=SMALL)
+        xt, yt = torch.from_numpy(x), torch.from_numpy(y)
+        res_t = sinkhorn(None, None, SampleCost(xt, yt, cost), reg=reg, memory=SMALL)
+        assert isinstance(res_t.value, torch.Tensor) and res_t.f.dtype == torch.float64
+        assert abs(float(res_t.value) - float(res_n.value)) <= 1e-12
+        np.testing.assert_allclose(res_t.f.numpy(), res_n.f, atol=1e-10)
+        np.testing.assert_allclose(res_t.g.numpy(), res_n.g, atol=1e-10)
+        d_t = occmatch.sinkhorn_distance(xt.float(), yt.float(), cost=cost, reg=reg, memory=SMALL)
+        assert d_t.dtype == torch.float32
+
+
+def test_float32_blocks_keep_reg_001_correct():
+    """float32 blocks (the CUDA default), run on the CPU: stable at reg 0.01, accurate."""
+    rng = np.random.default_rng(0)
+    x, y = rng.normal(size=(400, 14)), rng.normal(size=(350, 14)) + 0.5
+    ref = sinkhorn(None, None, cosine_cost(x, y), reg=0.01)
+    xt, yt = torch.from_numpy(x).float(), torch.from_numpy(y).float()
+    ops = _online._Ops(xt, "float32")
+    src = _online.SamplesCost(xt, yt, cosine_cost, "cosine", ops)
+    a, b = np.full(400, 1 / 400), np.full(350, 1 / 350)
+    res = _online.solve(src, a, b, 0.01, max_iter=20_000, tol=1e-9, eps_scaling=None, memory=10**8)
+    assert res.converged and np.isfinite(res.value)
+    assert res.tol == pytest.approx(_online._FLOAT32_TOL * np.linalg.norm(b))
+    assert abs(res.value - float(ref.value)) <= 1e-4
+
+
+cuda = pytest.mark.skipif(
+    not torch.cuda.is_available(), reason="needs a CUDA device (torch.cuda.is_available() is False)"
+)
+
+
+@cuda
+def test_cuda_float32_default_and_float64_on_request():
+    rng = np.random.default_rng(0)
+    x, y = rng.normal(size=(3000, 14)), rng.normal(size=(2500, 14)) + 0.5
+    ref = occmatch.sinkhorn_distance(x, y, reg=0.01)
+    xg, yg = torch.from_numpy(x).cuda(), torch.from_numpy(y).cuda()
+    d64 = occmatch.sinkhorn_distance(xg, yg, reg=0.01, memory="20MB")
+    assert d64.device.type == "cuda" and d64.dtype == torch.float64
+    assert abs(float(d64) - float(ref)) <= 1e-8
+    d32 = occmatch.sinkhorn_distance(xg.float(), yg.float(), reg=0.01, memory="20MB")
+    assert d32.device.type == "cuda" and d32.dtype == torch.float32
+    assert abs(float(d32) - float(ref)) <= 1e-4
+
+
+@cuda
+def test_cuda_sample_cost_potentials():
+    rng = np.random.default_rng(1)
+    x, y = rng.normal(size=(1000, 6)), rng.normal(size=(900, 6))
+    res = sinkhorn(
+        None,
+        None,
+        SampleCost(torch.from_numpy(x).cuda(), torch.from_numpy(y).cuda()),
+        reg=0.05,
+        memory="2MB",
+    )
+    ref = sinkhorn(None, None, cosine_cost(x, y), reg=0.05)
+    assert res.f.device.type == "cuda" and res.converged
+    assert abs(float(res.value) - float(ref.value)) <= 1e-8
