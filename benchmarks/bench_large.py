@@ -1,0 +1,296 @@
+"""Whole-dataset distances in bounded memory: time, peak memory and accuracy.
+
+    python benchmarks/bench_large.py                # n = m = 32,000, d = 14, cosine
+    python benchmarks/bench_large.py --n 8000 --mmd-n 20000
+
+Everything runs on one thread (BLAS and torch). Each timed case runs in its own
+subprocess, so that its peak resident memory (``resource.getrusage``) is its own;
+tracemalloc reports the peak of numpy's allocations inside it.
+
+Cases, for each ``reg``:
+
+- occmatch's bounded path (``sinkhorn_distance(..., memory=budget)``): time,
+  iterations, peak memory. ``--max-iter`` caps the iterations of the large run (the
+  output then says the solve did not converge, and the time per iteration);
+- the floor: the same matrix products and exponentials, done once per iteration
+  (one pass over the blocks: the product of the factors and the exponential of
+  every entry, and the row sums), timed for one pass and multiplied by occmatch's
+  iterations;
+- POT's lazy solver (``ot.bregman.empirical_sinkhorn2(..., isLazy=True)``): a few
+  iterations timed at the full size and *projected* to occmatch's iteration count
+  (POT's lazy solver is plain log-domain Sinkhorn: it needs at least as many);
+- accuracy at ``--accuracy-n`` points: occmatch's bounded path and POT's lazy
+  solver against a dense float64 reference (occmatch's dense solver at tol 1e-11).
+
+Then the MMD at ``--mmd-n`` points per side in bounded memory (time, peak memory).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import numpy as np  # noqa: E402
+
+
+def data(n: int, m: int, d: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Expert ~ N(0, I) and learner ~ N(0.5, I) samples, (n, d) and (m, d)."""
+    rng = np.random.default_rng(seed)
+    return rng.normal(size=(n, d)), rng.normal(size=(m, d)) + 0.5
+
+
+def _peak_rss_mb() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def case_occmatch(args) -> dict:
+    import tracemalloc
+    import warnings
+
+    import occmatch
+    from occmatch import SampleCost
+
+    x, y = data(args.n, args.n, args.d)
+    tracemalloc.start()
+    t = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", occmatch.ConvergenceWarning)
+        res = occmatch.sinkhorn(
+            None,
+            None,
+            SampleCost(x, y, "cosine"),
+            reg=args.reg,
+            memory=args.memory,
+            max_iter=args.max_iter,
+            progress=True,
+        )
+    seconds = time.perf_counter() - t
+    _, peak = tracemalloc.get_traced_memory()
+    from occmatch import bounded
+    from occmatch.validation import check_memory
+
+    return {
+        "path": "bounded"
+        if bounded.uses_bounded([(args.n, args.n)], check_memory(args.memory))
+        else "dense",
+        "value": float(res.value),
+        "n_iter": res.n_iter,
+        "converged": res.converged,
+        "error": res.error,
+        "seconds": seconds,
+        "tracemalloc_peak_mb": peak / 1e6,
+        "peak_rss_mb": _peak_rss_mb(),
+    }
+
+
+def case_floor(args) -> dict:
+    """One pass of the bounded path's arithmetic: factor products, exponentials, sums."""
+    from occmatch import _online
+    from occmatch.costs import unit_rows
+
+    x, y = data(args.n, args.n, args.d)
+    U, V = unit_rows(x), unit_rows(y)
+    A = np.concatenate([U, np.ones((args.n, 2))], axis=1)
+    B = np.concatenate([V / args.reg, np.full((args.n, 2), -1.0 / args.reg)], axis=1)
+    rows = max(1, _online.MAX_BLOCK_ENTRIES // args.n)
+    t = time.perf_counter()
+    total = 0.0
+    for i0 in range(0, args.n, rows):
+        Z = A[i0 : i0 + rows] @ B.T
+        np.exp(Z, out=Z)
+        total += float(Z.sum())
+    return {"seconds_per_pass": time.perf_counter() - t, "peak_rss_mb": _peak_rss_mb()}
+
+
+def case_pot(args) -> dict:
+    import warnings
+
+    import ot
+
+    x, y = data(args.n, args.n, args.d)
+    t = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ot.bregman.empirical_sinkhorn2(
+            x,
+            y,
+            args.reg,
+            metric="cosine",
+            numIterMax=args.pot_iters,
+            stopThr=0.0,
+            isLazy=True,
+            batchSize=max(1, min(args.n, 2**22 // args.n)),
+        )
+    seconds = time.perf_counter() - t
+    return {
+        "iterations": args.pot_iters,
+        "seconds_per_iteration": seconds / args.pot_iters,
+        "peak_rss_mb": _peak_rss_mb(),
+        "pot": ot.__version__,
+    }
+
+
+def case_accuracy(args) -> dict:
+    import warnings
+
+    import ot
+
+    import occmatch
+    from occmatch.costs import cosine_cost
+
+    n = args.accuracy_n
+    x, y = data(n, n, args.d, seed=1)
+    C = cosine_cost(x, y)
+    t = time.perf_counter()
+    ref = occmatch.sinkhorn(None, None, C, reg=args.reg, tol=1e-11)
+    t_ref = time.perf_counter() - t
+    out = {"n": n, "reference": float(ref.value), "reference_seconds": t_ref}
+    t = time.perf_counter()
+    d = occmatch.sinkhorn_distance(x, y, reg=args.reg, memory="4MB")
+    out["occmatch_bounded"] = {
+        "abs_error": abs(float(d) - float(ref.value)),
+        "seconds": time.perf_counter() - t,
+    }
+    t = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        # POT's lazy solver returns <P, M> (its "loss"), the quantity compared here.
+        v, log = ot.bregman.empirical_sinkhorn2(
+            x,
+            y,
+            args.reg,
+            metric="cosine",
+            numIterMax=args.pot_max_iter,
+            stopThr=1e-9,
+            isLazy=True,
+            batchSize=max(1, min(n, 2**22 // n)),
+            log=True,
+        )
+    out["pot_lazy"] = {
+        "abs_error": abs(float(v) - float(ref.value)),
+        "seconds": time.perf_counter() - t,
+        "last_l1_marginal_error": float(log["err"][-1]) if log["err"] else None,
+        "iterations_cap": args.pot_max_iter,
+    }
+    return out
+
+
+def case_mmd(args) -> dict:
+    import occmatch
+
+    x, y = data(args.mmd_n, args.mmd_n, args.d, seed=2)
+    t = time.perf_counter()
+    v = occmatch.mmd(x, y, memory=args.memory)
+    return {
+        "n": args.mmd_n,
+        "mmd2": float(v),
+        "seconds": time.perf_counter() - t,
+        "peak_rss_mb": _peak_rss_mb(),
+    }
+
+
+CASES = {
+    "occmatch": case_occmatch,
+    "floor": case_floor,
+    "pot": case_pot,
+    "accuracy": case_accuracy,
+    "mmd": case_mmd,
+}
+
+
+def run_case(name: str, args, **over) -> dict:
+    """Run one case in a fresh subprocess (its own peak memory); returns its JSON."""
+    argv = [sys.executable, __file__, "--case", name]
+    for key, value in {**vars(args), **over}.items():
+        if key in ("case", "regs", "skip"):
+            continue
+        if value is not None:
+            argv += [f"--{key.replace('_', '-')}", str(value)]
+    out = subprocess.run(argv, capture_output=True, text=True, check=True)
+    sys.stderr.write(out.stderr)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--n", type=int, default=32_000, help="points per side")
+    p.add_argument("--d", type=int, default=14, help="feature dimension")
+    p.add_argument("--regs", type=float, nargs="+", default=[0.05, 0.01])
+    p.add_argument("--reg", type=float, default=0.05, help=argparse.SUPPRESS)
+    p.add_argument("--memory", default="256MB", help="occmatch's memory budget")
+    p.add_argument("--max-iter", type=int, default=100_000, help="cap of the large solve")
+    p.add_argument("--pot-iters", type=int, default=2, help="POT iterations timed at n")
+    p.add_argument("--pot-max-iter", type=int, default=2000, help="POT's cap at accuracy-n")
+    p.add_argument("--accuracy-n", type=int, default=1000)
+    p.add_argument("--mmd-n", type=int, default=100_000)
+    p.add_argument("--skip", nargs="*", default=[], choices=sorted(CASES))
+    p.add_argument("--case", choices=sorted(CASES), help=argparse.SUPPRESS)
+    args = p.parse_args()
+    if args.case:
+        print(json.dumps(CASES[args.case](args)))
+        return
+    print(f"load average at start: {os.getloadavg()}; one thread; n = m = {args.n}, d = {args.d}")
+    for reg in args.regs:
+        print(f"\n== cosine, reg {reg}")
+        res = {}
+        if "occmatch" not in args.skip:
+            o = res["occmatch"] = run_case("occmatch", args, reg=reg)
+            state = "converged" if o["converged"] else "NOT converged (--max-iter)"
+            print(
+                f"occmatch {o['path']} path (memory {args.memory}): {o['seconds']:.1f} s, "
+                f"{o['n_iter']} iterations ({state}, marginal error {o['error']:.2e}), "
+                f"{o['seconds'] / o['n_iter']:.2f} s per iteration, peak RSS "
+                f"{o['peak_rss_mb']:.0f} MB, tracemalloc peak {o['tracemalloc_peak_mb']:.0f} MB"
+            )
+        if "floor" not in args.skip:
+            fl = run_case("floor", args, reg=reg)
+            line = "floor (products and exponentials once): "
+            line += f"{fl['seconds_per_pass']:.2f} s per pass"
+            if "occmatch" in res:
+                line += f", x {res['occmatch']['n_iter']} iterations = "
+                line += f"{fl['seconds_per_pass'] * res['occmatch']['n_iter']:.1f} s"
+            print(line)
+        if "pot" not in args.skip:
+            pt = run_case("pot", args, reg=reg)
+            line = (
+                f"POT {pt['pot']} lazy (empirical_sinkhorn2, isLazy=True): "
+                f"{pt['seconds_per_iteration']:.2f} s per iteration (timed over "
+                f"{pt['iterations']}), peak RSS {pt['peak_rss_mb']:.0f} MB"
+            )
+            if "occmatch" in res:
+                line += (
+                    f"; PROJECTED to occmatch's {res['occmatch']['n_iter']} iterations: "
+                    f"{pt['seconds_per_iteration'] * res['occmatch']['n_iter']:.0f} s"
+                )
+            print(line)
+        if "accuracy" not in args.skip:
+            acc = run_case("accuracy", args, reg=reg)
+            print(
+                f"accuracy at n = m = {acc['n']} against the dense float64 reference "
+                f"{acc['reference']:.12f} ({acc['reference_seconds']:.1f} s): occmatch "
+                f"bounded {acc['occmatch_bounded']['abs_error']:.1e} "
+                f"({acc['occmatch_bounded']['seconds']:.1f} s), POT lazy "
+                f"{acc['pot_lazy']['abs_error']:.1e} ({acc['pot_lazy']['seconds']:.1f} s, "
+                f"L1 marginal error {acc['pot_lazy']['last_l1_marginal_error']}, cap "
+                f"{acc['pot_lazy']['iterations_cap']} iterations)"
+            )
+    if "mmd" not in args.skip:
+        mm = run_case("mmd", args)
+        print(
+            f"\nMMD (rbf, median bandwidth) at n = m = {mm['n']}: {mm['seconds']:.1f} s, "
+            f"peak RSS {mm['peak_rss_mb']:.0f} MB (memory {args.memory})"
+        )
+    print(f"load average at end: {os.getloadavg()}")
+
+
+if __name__ == "__main__":
+    main()
