@@ -88,9 +88,11 @@ class SinkhornResult:
         The regularised objective
         :math:`\\langle P, C \\rangle + \\varepsilon \\mathrm{KL}(P \\| a b^\\top)`,
         whose gradient with respect to ``C`` is exactly ``P`` (envelope theorem).
-    plan : array, shape (n, m)
+    plan : array, shape (n, m), or None
         The entropic transport plan :math:`P`; rows follow ``a`` (first argument,
-        the expert), columns follow ``b`` (the learner).
+        the expert), columns follow ``b`` (the learner). None where
+        :func:`sinkhorn` was asked for no plan (``plan=False``, or the bounded path
+        with ``plan=None``).
     f : array, shape (n,)
         Dual potential of the rows: :math:`P_{ij} = a_i b_j e^{(f_i+g_j-C_{ij})/\\varepsilon}`.
         Zero-weight rows get the c-transform value.
