@@ -9,7 +9,7 @@ as a demonstrations ``.npz`` (occmatch_train.demos layout, Minari field names):
 
 Usage::
 
-    OPENBLAS_NUM_THREADS=1 python benchmarks/hopper_variants_data.py --out /tmp/hopper-variants \
+    OPENBLAS_NUM_THREADS=1 python benchmarks/hopper_variants_data.py --out runs/hopper-variants \
         --set expert:250 --set noisy-0.1:50 --set noisy-0.6:50
 
 Each ``--set NAME:EPISODES`` writes ``OUT/NAME.npz``. Seeds: episode seeds come from
@@ -56,7 +56,7 @@ def rollout(name: str, episodes: int, seed: int, num_envs: int = 4) -> Demonstra
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default="/tmp/hopper-variants")
+    parser.add_argument("--out", default="runs/hopper-variants")
     parser.add_argument("--set", action="append", required=True, help="NAME:EPISODES")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()

@@ -1,7 +1,7 @@
 """The measurements of docs/results.md ("Metric variants") on saved Hopper-v5 rollouts.
 
 Reads the rollouts written by ``benchmarks/hopper_variants_data.py`` (``--data``,
-default /tmp/hopper-variants: expert.npz with 300 expert episodes, noisy-0.1,
+default runs/hopper-variants: expert.npz with 300 expert episodes, noisy-0.1,
 noisy-0.33, noisy-0.34 and noisy-1.5 with 50 episodes each) and the bundled
 demonstrations (32 expert trajectories, subsampled every 20 steps), and prints
 
@@ -46,7 +46,7 @@ def features(path, stats):
 
 def main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("--data", type=Path, default=Path("/tmp/hopper-variants"))
+    parser.add_argument("--data", type=Path, default=Path("runs/hopper-variants"))
     parser.add_argument("--trials", type=int, default=100)
     args = parser.parse_args()
     demos = read_episodes(DEMOS)

@@ -42,6 +42,7 @@ the stopping rule then uses that floor when it exceeds ``tol``.
 
 from __future__ import annotations
 
+import abc
 import os
 import sys
 import time
@@ -228,7 +229,7 @@ class _Ops:
 # --------------------------------------------------------------------------- costs in blocks
 
 
-class BlockCost:
+class BlockCost(abc.ABC):
     """A cost given in blocks: the exponent blocks of the updates and cost blocks.
 
     Subclasses set ``n``, ``m`` and ``factor_bytes`` and provide :meth:`block`
@@ -244,8 +245,9 @@ class BlockCost:
     def __init__(self, ops: _Ops) -> None:
         self.ops = ops
 
-    def block(self, i0: int, i1: int, j0: int, j1: int) -> Any:  # pragma: no cover
-        raise NotImplementedError
+    @abc.abstractmethod
+    def block(self, i0: int, i1: int, j0: int, j1: int) -> Any:
+        """The cost block ``C[i0:i1, j0:j1]``."""
 
     def factors(self, side: int) -> tuple[Any, Any, Any, Any] | None:
         """``(A, B, ra, rb)`` with ``-C = A B^T + ra 1^T + 1 rb^T`` (side 1: ``C^T``), or None."""

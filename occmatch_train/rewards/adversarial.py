@@ -35,6 +35,8 @@ settle on falling at once (measured on Hopper-v5).
 
 from __future__ import annotations
 
+import abc
+
 import numpy as np
 import torch
 from torch import nn
@@ -132,7 +134,7 @@ def _learner_transitions(batch: EpisodeBatch, normalizer, absorbing: bool = Fals
     return _transitions(rows, nxt, term.astype(np.float32), absorbing)
 
 
-class _Discriminator(BatchRewardModel):
+class _Discriminator(BatchRewardModel, abc.ABC):
     """One pass of minibatch Adam over the learner batch against expert minibatches."""
 
     columns = ("disc_loss", "disc_acc_learner", "disc_acc_expert", "time_disc_s")
@@ -144,14 +146,21 @@ class _Discriminator(BatchRewardModel):
         self.generator = torch.Generator().manual_seed(int(seed) + 17)
         self.optimizer = torch.optim.Adam(self.parameters(), lr=lr, betas=(0.0, 0.999))
 
-    def parameters(self):  # pragma: no cover - overridden
-        raise NotImplementedError
+    #: +1 where the discriminator's logit is positive on expert pairs (AIRL), -1 where
+    #: it is positive on learner pairs (GAIL's D is the probability of "learner").
+    expert_sign: float = 1.0
 
-    def _logits(self, data: dict) -> torch.Tensor:  # pragma: no cover - overridden
-        raise NotImplementedError
+    @abc.abstractmethod
+    def parameters(self):
+        """The discriminator's trainable parameters."""
 
-    def _expert_is_positive(self) -> bool:  # pragma: no cover - overridden
-        raise NotImplementedError
+    @abc.abstractmethod
+    def _logits(self, data: dict) -> torch.Tensor:
+        """The discriminator's logit of each pair of ``data``, shape (n,)."""
+
+    @abc.abstractmethod
+    def _reward(self, learner: dict) -> torch.Tensor:
+        """The reward of each real learner transition, shape (n_steps,)."""
 
     def _train(self, learner: dict) -> dict:
         """One pass over ``learner`` in minibatches, each against as many expert pairs."""
@@ -160,7 +169,7 @@ class _Discriminator(BatchRewardModel):
         t0 = time.perf_counter()
         n, m = len(learner["rows"]), len(self.expert["rows"])
         order = torch.randperm(n, generator=self.generator)
-        sign = 1.0 if self._expert_is_positive() else -1.0
+        sign = self.expert_sign
         losses, acc_l, acc_e = [], [], []
         for start in range(0, n, self.batch_size):
             idx = order[start : start + self.batch_size]
@@ -221,6 +230,8 @@ class GAILReward(_Discriminator):
         ``-log D`` or the reference code's ``clip(-z, -10, 10) + 11``.
     """
 
+    expert_sign = -1.0  # D is the probability of "learner"
+
     def __init__(
         self,
         expert: dict,
@@ -243,9 +254,6 @@ class GAILReward(_Discriminator):
     def parameters(self):
         """The discriminator's parameters."""
         return self.net.parameters()
-
-    def _expert_is_positive(self) -> bool:
-        return False  # D is the probability of "learner"
 
     def _logits(self, data: dict) -> torch.Tensor:
         return self.net(data["rows"]).squeeze(-1)
@@ -325,9 +333,6 @@ class AIRLReward(_Discriminator):
     def parameters(self):
         """The parameters of ``g`` and ``h``."""
         return [*self.g.parameters(), *self.h.parameters()]
-
-    def _expert_is_positive(self) -> bool:
-        return True
 
     def _learner_data(self, batch: EpisodeBatch) -> dict:
         return _learner_transitions(batch, self.normalizer, self.absorbing)
