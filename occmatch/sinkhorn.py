@@ -140,6 +140,28 @@ def _variant_sides(
     return x, a, alpha, y, b, beta
 
 
+def _variant_problem(
+    expert, learner, expert_weights, learner_weights, horizon, discount,
+    expert_terminated, learner_terminated, absorbing_cost,
+):  # fmt: skip
+    """The checked sides of a termination-aware or discounted distance of one pair.
+
+    Returns
+    -------
+    tuple
+        ``(x, a, alpha, y, b, beta, absorbing_cost)``: :func:`_variant_sides` with the
+        pair checked by :func:`~occmatch.validation.check_pair` and the absorbing cost
+        by :func:`~occmatch.variants.check_absorbing_cost`.
+    """
+    absorbing_cost = check_absorbing_cost(absorbing_cost)
+    x, a, alpha, y, b, beta = _variant_sides(
+        expert, learner, expert_weights, learner_weights, horizon, discount,
+        expert_terminated, learner_terminated, ("expert", "learner"),
+    )  # fmt: skip
+    x, y = check_pair(x, y)
+    return x, a, alpha, y, b, beta, absorbing_cost
+
+
 def _weights_per_pair(weights: Any, n_pairs: int, name: str) -> list:
     if weights is None:
         return [None] * n_pairs
@@ -306,19 +328,10 @@ def sinkhorn_distance(
     memory = check_memory(memory)
     progress = check_progress(progress)
     if _variants_on(horizon, discount, expert_terminated, learner_terminated, absorbing_cost):
-        absorbing_cost = check_absorbing_cost(absorbing_cost)
-        x, a, alpha, y, b, beta = _variant_sides(
-            expert,
-            learner,
-            expert_weights,
-            learner_weights,
-            horizon,
-            discount,
-            expert_terminated,
-            learner_terminated,
-            ("expert", "learner"),
-        )
-        x, y = check_pair(x, y)
+        x, a, alpha, y, b, beta, absorbing_cost = _variant_problem(
+            expert, learner, expert_weights, learner_weights, horizon, discount,
+            expert_terminated, learner_terminated, absorbing_cost,
+        )  # fmt: skip
         shape = (x.shape[0] + 1, y.shape[0] + 1)
         if memory is not None and bounded.uses_bounded([shape], memory):
             need = bounded._online.dense_bytes([shape])
@@ -587,19 +600,10 @@ def sinkhorn_divergence(
     memory = check_memory(memory)
     progress = check_progress(progress)
     if _variants_on(horizon, discount, expert_terminated, learner_terminated, absorbing_cost):
-        absorbing_cost = check_absorbing_cost(absorbing_cost)
-        x, a, alpha, y, b, beta = _variant_sides(
-            expert,
-            learner,
-            expert_weights,
-            learner_weights,
-            horizon,
-            discount,
-            expert_terminated,
-            learner_terminated,
-            ("expert", "learner"),
-        )
-        x, y = check_pair(x, y)
+        x, a, alpha, y, b, beta, absorbing_cost = _variant_problem(
+            expert, learner, expert_weights, learner_weights, horizon, discount,
+            expert_terminated, learner_terminated, absorbing_cost,
+        )  # fmt: skip
         shapes = [(x.shape[0] + 1, y.shape[0] + 1), (x.shape[0] + 1,) * 2, (y.shape[0] + 1,) * 2]
         if memory is not None and bounded.uses_bounded(shapes, memory):
             need = bounded._online.dense_bytes(shapes)

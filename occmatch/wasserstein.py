@@ -18,7 +18,7 @@ from occmatch._arrays import from_float64, is_tensor, to_float64
 from occmatch.costs import cost_matrix
 from occmatch.solver import ConvergenceWarning
 from occmatch.validation import check_int, check_pair, check_sample_weights
-from occmatch.variants import augment, check_absorbing_cost, default_absorbing_cost
+from occmatch.variants import augment, default_absorbing_cost
 
 __all__ = ["wasserstein_distance"]
 
@@ -139,23 +139,14 @@ def wasserstein_distance(
     >>> bool(w <= sinkhorn_distance(expert, learner))
     True
     """
-    from occmatch.sinkhorn import _cost_range, _variant_sides, _variants_on
+    from occmatch.sinkhorn import _cost_range, _variant_problem, _variants_on
 
     max_iter = check_int(max_iter, "max_iter", 1)
     if _variants_on(horizon, discount, expert_terminated, learner_terminated, absorbing_cost):
-        absorbing_cost = check_absorbing_cost(absorbing_cost)
-        x, a, alpha, y, b, beta = _variant_sides(
-            expert,
-            learner,
-            expert_weights,
-            learner_weights,
-            horizon,
-            discount,
-            expert_terminated,
-            learner_terminated,
-            ("expert", "learner"),
-        )
-        x, y = check_pair(x, y)
+        x, a, alpha, y, b, beta, absorbing_cost = _variant_problem(
+            expert, learner, expert_weights, learner_weights, horizon, discount,
+            expert_terminated, learner_terminated, absorbing_cost,
+        )  # fmt: skip
         C = cost_matrix(cost, x, y)
         if absorbing_cost is None:
             absorbing_cost = default_absorbing_cost(_cost_range(cost), [C])
