@@ -45,7 +45,8 @@ def test_absorbing_mass_is_the_remaining_fraction_and_the_plan_carries_it(seed, 
     assert np.allclose(w.weights, 1.0 / horizon)
     assert w.weights.sum() + w.absorbing == pytest.approx(1.0)
     # The plan of the augmented problem has the absorbing mass as its last column's marginal.
-    x = rng.normal(size=(7, 4))
+    n_x = min(7, horizon)  # the expert side is a whole episode too: at most the horizon
+    x = rng.normal(size=(n_x, 4))
     y = occmatch.as_samples(ep, "ep")
     C = cost_matrix("cosine", x, y)
     from occmatch.variants import augment
@@ -56,7 +57,7 @@ def test_absorbing_mass_is_the_remaining_fraction_and_the_plan_carries_it(seed, 
         return
     res = occmatch.sinkhorn(a, b, Ca, reg=0.05)
     assert res.plan.sum(axis=0)[-1] == pytest.approx(w.absorbing, abs=1e-8)
-    assert np.allclose(res.plan.sum(axis=1), 1 / 7, atol=1e-8)
+    assert np.allclose(res.plan.sum(axis=1), 1 / n_x, atol=1e-8)
     d = occmatch.sinkhorn_distance(x, ep, horizon=horizon, reg=0.05)
     assert float(d) == pytest.approx(float(res.value), rel=1e-9)
     # At least the absorbing mass times its cost (real samples cost >= 0).
