@@ -20,13 +20,13 @@ quality. Everything is seeded, so the printed numbers are reproducible.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 
 import numpy as np
 
 import occmatch
+from occmatch.wasserstein import numpy_only_pot
 
 #: The horizon of the sample data's episodes.
 HORIZON = 1000
@@ -96,9 +96,7 @@ def demo(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the sample data")
     args = parser.parse_args(argv)
-    for backend in ("PYTORCH", "JAX", "CUPY", "TF"):
-        # numpy data only: POT need not load its other backends (seconds at import)
-        os.environ.setdefault(f"POT_BACKEND_DISABLE_{backend}", "1")
+    numpy_only_pot()
     experts, learners = sample_data(args.seed)
     rng = np.random.default_rng(args.seed)
     # the pooled distances (divergence, Wasserstein, MMD) compare 8 of the subsampled

@@ -86,12 +86,7 @@ def _scaled_median(x: np.ndarray, y: np.ndarray, max_points: int, seed: int) -> 
     Returns the median pairwise distance, or the median of the positive ones
     when that is 0, or None when every distance is 0.
     """
-    d = _pooled_distances(x, y, max_points, seed)
-    s = float(np.median(d))
-    if s > 0.0:
-        return s
-    positive = d[d > 0.0]
-    return float(np.median(positive)) if positive.size else None
+    return _median_of(_pooled_distances(x, y, max_points, seed))
 
 
 def median_bandwidth(
@@ -368,6 +363,14 @@ def mmd(
             beta if weighted else 0.0,
             memory,
         )
+    if builtin and not weighted and not is_tensor(x) and n + m <= _MEDIAN_MAX_POINTS:
+        # Small numpy sets: one condensed distance vector of the pooled samples
+        # gives the median and all three kernel sums (a third of the distances
+        # that three kernel matrices need).
+        x64, y64 = _to64(x), _to64(y)
+        t = _common_scale(x64, y64)
+        value = _pooled_value(x64 / t, y64 / t, kernel, bandwidth, t, unbiased)
+        return np.asarray(value, dtype=x.dtype)[()]
     if builtin:
         # The kernels depend on distance / bandwidth only: both are computed for
         # the samples divided by a power of two near their largest entry, so
@@ -408,6 +411,54 @@ def mmd(
     if is_tensor(x):
         return value.to(x.dtype)
     return np.asarray(value, dtype=x.dtype)[()]
+
+
+def _median_of(d: np.ndarray) -> float | None:
+    """The median of condensed distances, of the positive ones when that is 0, or None."""
+    s = float(np.median(d))
+    if s > 0.0:
+        return s
+    positive = d[d > 0.0]
+    return float(np.median(positive)) if positive.size else None
+
+
+def _pooled_value(
+    x: np.ndarray, y: np.ndarray, kernel: str, bandwidth: Any, t: float, unbiased: bool
+) -> float:
+    """MMD^2 of scaled float64 samples from the condensed distances of ``[x; y]``.
+
+    The condensed vector lists the pairs ``(i, j)``, ``i < j``, row by row; row
+    ``i < n`` holds ``n - 1 - i`` expert-expert pairs, then the ``m`` expert-learner
+    pairs; the rows ``i >= n`` are the learner-learner pairs. A built-in kernel is 1
+    on the diagonal.
+    """
+    from scipy.spatial.distance import pdist
+
+    n, m = x.shape[0], y.shape[0]
+    d = pdist(np.concatenate([x, y], axis=0))
+    if bandwidth == "median":
+        s = _median_of(d)
+        s = 1.0 if s is None else s
+    else:
+        s = max(bandwidth / t, _SMALLEST)
+    with np.errstate(over="ignore"):
+        z = d / s
+        K = np.exp(-0.5 * (z * z)) if kernel == "rbf" else np.exp(-z)
+    rows = np.arange(n + 1)
+    start = rows * (n + m) - rows * (rows + 1) // 2  # where each row i <= n starts
+    cross_start = start[:n] + (n - 1 - rows[:n])
+    head = K[: start[n]]
+    bounds = np.empty(2 * n - 1, dtype=np.int64)
+    bounds[0::2], bounds[1::2] = cross_start, start[1:n]
+    s_xy = float(np.add.reduceat(head, bounds)[0::2].sum()) if head.size else 0.0
+    s_xx = float(head.sum()) - s_xy  # each off-diagonal pair once
+    s_yy = float(K[start[n] :].sum())
+    if unbiased:
+        value = 2.0 * s_xx / (n * (n - 1)) + 2.0 * s_yy / (m * (m - 1)) - 2.0 * s_xy / (n * m)
+    else:
+        value = (2.0 * s_xx + n) / (n * n) + (2.0 * s_yy + m) / (m * m) - 2.0 * s_xy / (n * m)
+        value = max(value, 0.0)
+    return value
 
 
 #: Bytes per kernel entry of the dense MMD (a distance matrix and its kernel).

@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -36,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from occmatch.io import DataError, EpisodeFile, read_episodes
+from occmatch.wasserstein import numpy_only_pot
 
 __all__ = ["main", "score_files"]
 
@@ -422,9 +422,7 @@ def format_table(result: dict) -> str:
 def main(argv: list[str] | None = None) -> int:
     """Run the ``score`` command; returns the exit status (2 for bad files or options)."""
     args = _parser().parse_args(argv)
-    if "torch" not in sys.modules:
-        # The files hold numpy data: POT need not load its torch backend (seconds).
-        os.environ.setdefault("POT_BACKEND_DISABLE_PYTORCH", "1")
+    numpy_only_pot()  # the files hold numpy data
     try:
         _check_options(args)
         result = score_files(

@@ -9,6 +9,8 @@ POT is imported when a distance is computed, not when occmatch is imported.
 
 from __future__ import annotations
 
+import os
+import sys
 import warnings
 from typing import Any
 
@@ -24,6 +26,33 @@ __all__ = ["wasserstein_distance"]
 
 #: Network simplex status codes of POT's ``emd_c``.
 _INFEASIBLE, _OPTIMAL, _UNBOUNDED, _MAX_ITER_REACHED = 0, 1, 2, 3
+
+
+def numpy_only_pot() -> None:
+    """Keep POT from loading array backends that a numpy-only process never uses.
+
+    POT imports torch, JAX, CuPy and TensorFlow at its own import when they are
+    installed (seconds each; JAX alone about 3.5 s). The command-line entry points
+    pass numpy arrays only, so they call this before POT is first imported: each
+    backend whose module the process has not already imported is switched off
+    through POT's ``POT_BACKEND_DISABLE_*`` environment variables (an explicit
+    setting of one is kept). Library calls never do this: a user's own POT may
+    need those backends.
+
+    Returns
+    -------
+    None
+    """
+    if "ot" in sys.modules:
+        return
+    for module, key in (
+        ("torch", "PYTORCH"),
+        ("jax", "JAX"),
+        ("cupy", "CUPY"),
+        ("tensorflow", "TENSORFLOW"),
+    ):
+        if module not in sys.modules:
+            os.environ.setdefault(f"POT_BACKEND_DISABLE_{key}", "1")
 
 
 def _exact_plan(a: np.ndarray, b: np.ndarray, C: np.ndarray, max_iter: int) -> np.ndarray:

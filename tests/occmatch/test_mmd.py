@@ -69,6 +69,48 @@ def test_matches_the_explicit_double_sums(n, m, seed, kernel, unbiased, s):
     assert np.isclose(got, expected, rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.parametrize("kernel", KERNEL_NAMES)
+@pytest.mark.parametrize(
+    ("sizes", "unbiased"),
+    [
+        ((1, 1999), False),
+        ((1999, 1), False),
+        ((40, 1100), True),
+        ((1200, 900), True),
+        ((1200, 900), False),
+    ],
+)
+def test_pooled_and_three_matrix_paths_agree_with_the_block_sums(kernel, sizes, unbiased):
+    # Up to 2000 pooled numpy points one condensed distance vector gives all three
+    # sums; above, three kernel matrices do. Both against the block sums by hand.
+    from scipy.spatial.distance import cdist
+
+    n, m = sizes
+    rng = np.random.default_rng(n)
+    x, y = rng.normal(size=(n, 4)), rng.normal(size=(m, 4)) + 0.2
+    s = 1.7
+    d = {k: cdist(a, b) for k, (a, b) in {"xx": (x, x), "yy": (y, y), "xy": (x, y)}.items()}
+    K = {
+        k: np.exp(-(v**2) / (2 * s**2)) if kernel == "rbf" else np.exp(-v / s) for k, v in d.items()
+    }
+    if unbiased:
+        expected = (
+            (K["xx"].sum() - n) / (n * (n - 1))
+            + (K["yy"].sum() - m) / (m * (m - 1))
+            - 2 * K["xy"].mean()
+        )
+    else:
+        expected = K["xx"].mean() + K["yy"].mean() - 2 * K["xy"].mean()
+    got = mmd(x, y, kernel=kernel, bandwidth=s, unbiased=unbiased)
+    assert np.isclose(got, expected, rtol=1e-10, atol=1e-14)
+    # the pooled path's median is the median heuristic's
+    if n + m <= 2000:
+        b = median_bandwidth(x, y)
+        assert mmd(x, y, kernel=kernel, unbiased=unbiased) == pytest.approx(
+            float(mmd(x, y, kernel=kernel, bandwidth=b, unbiased=unbiased)), rel=1e-12, abs=1e-15
+        )
+
+
 def test_biased_is_zero_for_identical_sets(array_of):
     rng = np.random.default_rng(0)
     x = rng.normal(size=(30, 4))
