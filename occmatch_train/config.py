@@ -418,11 +418,16 @@ class SILConfig(ImitationConfig):
     )
     reward_form: str = option(
         "'paper': r_i = 2 (2/L - c_i), every episode's undiscounted return 4 - 2W whatever "
-        "its length L; 'horizon': the same multiplied by L / horizon, so surviving pays.",
+        "its length L; 'horizon': the same multiplied by L / horizon, so surviving pays; "
+        "'absorbing': a terminated episode is solved as a horizon-T occupancy, its "
+        "remaining (T - L)/T at an absorbing point of cost 2, r_i = 2 (2/T - c_i), so its "
+        "return is 4 - 2 W_T (the termination-aware distance).",
         "paper",
-        choices=("paper", "horizon"),
+        choices=("paper", "horizon", "absorbing"),
     )
-    horizon: int = option("The T of reward_form='horizon' (Gymnasium MuJoCo: 1000).", 1000)
+    horizon: int = option(
+        "The T of reward_form 'horizon' and 'absorbing' (Gymnasium MuJoCo: 1000).", 1000
+    )
     plot_every: int = option("Redraw sinkhorn.png every k iterations (0 = only at the end).", 10)
 
     COMMAND: ClassVar[str] = "sil"

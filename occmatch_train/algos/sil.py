@@ -61,7 +61,8 @@ def sinkhorn_reward(cfg: SILConfig, expert, normalizer) -> ScaledReward:
         critic_features=cfg.critic_features,
         critic_lr=cfg.critic_lr,
         reg=cfg.reg,
-        horizon=cfg.horizon if cfg.reward_form == "horizon" else None,
+        reward_form=cfg.reward_form,
+        horizon=cfg.horizon,
     )
     return ScaledReward(model, clip=cfg.reward_clip, diagnostics=True)
 

@@ -14,7 +14,13 @@ from ..policies import mlp
 from ..rollout import EpisodeBatch
 from .base import BatchRewardModel
 
-__all__ = ["MonitoredReward", "SinkhornReward", "make_critic"]
+__all__ = ["REWARD_FORMS", "MonitoredReward", "SinkhornReward", "make_critic"]
+
+#: The reward forms of :class:`SinkhornReward`.
+REWARD_FORMS = ("paper", "horizon", "absorbing")
+#: Cost from every expert sample to a terminated episode's absorbing point: the
+#: maximum of the (learned or fixed) cosine cost.
+ABSORBING_COST = 2.0
 
 
 def make_critic(in_dim: int, hidden_sizes=(128, 128), features: int = 30) -> torch.nn.Module:
@@ -60,11 +66,20 @@ class SinkhornReward(BatchRewardModel):
     reg : float
         Entropic regularisation of the solves.
     monitor : bool, default True
-    horizon : int, optional
-        With a horizon T, each episode's rewards are multiplied by ``L / T``, so a step
-        earns ``(4 - 2 L c_i) / T`` and surviving longer pays (the paper's form, the
-        default, gives every episode the same undiscounted return ``4 - 2 W``, whatever
-        its length).
+    reward_form : {"paper", "horizon", "absorbing"}, default "paper"
+        ``"paper"``: ``2 (2/L - c_i)``, which gives every episode the same undiscounted
+        return ``4 - 2 W`` whatever its length ``L``. ``"horizon"``: the same multiplied
+        by ``L / T``, so a step earns ``(4 - 2 L c_i) / T`` and surviving longer pays.
+        ``"absorbing"``: each episode that *terminated* at ``L < T`` is solved as a
+        horizon-``T`` occupancy, its ``L`` samples weighing ``1/T`` each and an
+        absorbing point the remaining ``(T - L)/T``, at cost 2 (the cosine cost's
+        maximum) from every expert sample; a step earns ``2 (2/T - c_i)`` from that
+        plan, so the episode's undiscounted return is ``4 - 2 W_T``, ``W_T`` its
+        termination-aware distance (:func:`occmatch.sinkhorn_distance` with
+        ``horizon``). Episodes cut short by truncation keep the paper's form. The expert
+        trajectories are taken as never terminated.
+    horizon : int, default 1000
+        The ``T`` of the horizon and absorbing forms.
 
     Attributes
     ----------
@@ -102,12 +117,15 @@ class SinkhornReward(BatchRewardModel):
         critic_lr: float = 5e-4,
         reg: float = 0.01,
         monitor: bool = True,
-        horizon: int | None = None,
+        reward_form: str = "paper",
+        horizon: int = 1000,
     ):
         if cost not in ("learned", "fixed"):
             raise ValueError(f"cost must be 'learned' or 'fixed', got {cost!r}")
-        if horizon is not None and (isinstance(horizon, bool) or not horizon >= 1):
-            raise ValueError(f"horizon must be a positive int or None, got {horizon!r}")
+        if reward_form not in REWARD_FORMS:
+            raise ValueError(f"reward_form must be one of {REWARD_FORMS}, got {reward_form!r}")
+        if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 1:
+            raise ValueError(f"horizon must be a positive int, got {horizon!r}")
         if not reg > 0:
             raise ValueError(f"reg must be positive, got {reg!r}")
         if len(expert) == 0:
@@ -115,7 +133,7 @@ class SinkhornReward(BatchRewardModel):
         self.expert = [torch.as_tensor(e) for e in expert]
         self.normalizer = normalizer
         self.cost, self.seed, self.reg, self.monitor = cost, int(seed), float(reg), monitor
-        self.horizon = None if horizon is None else int(horizon)
+        self.reward_form, self.horizon = reward_form, int(horizon)
         self._norms = (float("nan"), float("nan"))
         self.critic = self.optimizer = self.learned_cost = None
         if cost == "learned":
@@ -129,7 +147,7 @@ class SinkhornReward(BatchRewardModel):
 
     # ----------------------------------------------------------------- solving
 
-    def _solve(self, costs, pairing, learned: bool):
+    def _solve(self, costs, pairing, learned: bool, weights=None):
         """Batched Sinkhorn of the pairs, warm-started per expert trajectory.
 
         Each pair starts from the mean row potentials of the last solve against the
@@ -139,7 +157,7 @@ class SinkhornReward(BatchRewardModel):
         """
         warm = self._warm["learned" if learned else "fixed"]
         init = [warm.get(int(k)) for k in pairing]
-        res = occmatch.sinkhorn_batch(costs, reg=self.reg, init_f=init)
+        res = occmatch.sinkhorn_batch(costs, reg=self.reg, b=weights, init_f=init)
         for k in np.unique(pairing):
             fs = [res.f[i].detach().double().numpy() for i in np.flatnonzero(pairing == k)]
             warm[int(k)] = np.mean([f - f.mean() for f in fs], axis=0)
@@ -225,7 +243,35 @@ class SinkhornReward(BatchRewardModel):
             res = self._solve(costs, pairing, learned)
         return res.values.double().numpy()
 
-    def step(self, learner, slices, pairing) -> tuple[np.ndarray, dict]:
+    def _absorbing(self, costs, slices, terminated):
+        """Per-pair costs and learner weights of the absorbing form.
+
+        An episode that terminated at ``L < T`` gets one more column, its absorbing
+        point, at :data:`ABSORBING_COST` from every expert sample, and the weights
+        ``1/T`` on its samples and ``(T - L)/T`` on that point; the other episodes keep
+        their costs and uniform weights (None).
+        """
+        T = self.horizon
+        if terminated is None:
+            raise ValueError("reward_form='absorbing' needs each episode's terminated flag")
+        terminated = np.asarray(terminated, dtype=bool)
+        if terminated.shape != (len(slices),):
+            raise ValueError(
+                f"terminated must have shape ({len(slices)},) for {len(slices)} episodes, "
+                f"got {terminated.shape}"
+            )
+        costs, weights = list(costs), [None] * len(costs)
+        for i, s in enumerate(slices):
+            L = s.stop - s.start
+            if terminated[i] and L < T:
+                col = torch.full((costs[i].shape[0], 1), ABSORBING_COST, dtype=costs[i].dtype)
+                costs[i] = torch.cat([costs[i], col], dim=1)
+                w = torch.full((L + 1,), 1.0 / T, dtype=torch.float64)
+                w[L] = (T - L) / T
+                weights[i] = w
+        return costs, weights
+
+    def step(self, learner, slices, pairing, terminated=None) -> tuple[np.ndarray, dict]:
         """One reward-and-critic step on learner samples already paired with experts.
 
         The critic loss is ``-(1/B) sum_i <P_i, C_w,i>`` with every plan held fixed,
@@ -239,26 +285,38 @@ class SinkhornReward(BatchRewardModel):
         slices : list of slice
             ``learner[slices[i]]`` is episode ``i``.
         pairing : numpy.ndarray of int, shape (n_episodes,)
+        terminated : numpy.ndarray of bool, shape (n_episodes,), optional
+            Whether each episode ended by termination; needed by the absorbing form.
 
         Returns
         -------
         rewards : numpy.ndarray, shape (n_steps,), float64
-            ``2 (2/L_i - c_j)`` per sample, from the critic before the step; with a
-            ``horizon`` T, multiplied by ``L_i / T`` (``(4 - 2 L_i c_j) / T``).
+            ``2 (2/L_i - c_j)`` per sample, from the critic before the step; in the
+            horizon form multiplied by ``L_i / T`` (``(4 - 2 L_i c_j) / T``); in the
+            absorbing form ``2 (2/T - c_j)`` for the samples of a terminated episode
+            shorter than ``T``, ``c_j`` from its plan with the absorbing point.
         info : dict
-            ``distance`` (mean <P, C> before the step), ``critic_loss`` (nan for the
-            fixed cost), ``converged`` (fraction), ``distances`` (per pair).
+            ``distance`` (mean <P, C> before the step: in the absorbing form the
+            termination-aware distance, the absorbing point's cost included),
+            ``critic_loss`` (nan for the fixed cost), ``converged`` (fraction),
+            ``distances`` (per pair).
         """
         pairing = self._check_pairing(slices, pairing)
         learned = self.cost == "learned"
         learner = torch.as_tensor(learner)
         with torch.set_grad_enabled(learned):
             groups, costs = self._grouped_costs(learner, slices, pairing, learned)
-        res = self._solve(costs, pairing, learned)
+        weights = None
+        if self.reward_form == "absorbing":
+            costs, weights = self._absorbing(costs, slices, terminated)
+        res = self._solve(costs, pairing, learned, weights)
         rewards = torch.empty(len(learner), dtype=torch.float64)
         objective = 0.0
         for members, cols, block, ue, ul in groups:
-            plan = torch.cat([res.plans[i] for i in members], dim=1)
+            # (an absorbing point's column, last in its plan, earns no reward)
+            plan = torch.cat(
+                [res.plans[i][:, : slices[i].stop - slices[i].start] for i in members], dim=1
+            )
             rewards[torch.from_numpy(cols)] = occmatch.transport_rewards(
                 plan, block, shaped=True
             ).double()
@@ -272,7 +330,7 @@ class SinkhornReward(BatchRewardModel):
             objective.backward()
             self.optimizer.step()
             loss = float(objective.detach())
-        if self.horizon is not None:
+        if self.reward_form == "horizon":
             for s in slices:
                 rewards[s] *= (s.stop - s.start) / self.horizon
         dist = res.values.detach().double().numpy()
@@ -298,7 +356,7 @@ class SinkhornReward(BatchRewardModel):
         pairing = iteration_pairing(
             len(batch), len(self.expert), seed=self.seed, iteration=iteration
         )
-        rewards, info = self.step(learner, batch.slices, pairing)
+        rewards, info = self.step(learner, batch.slices, pairing, batch.terminated)
         self._keep(batch, rewards)
         t0 = time.perf_counter()
         fixed = info["distance"]

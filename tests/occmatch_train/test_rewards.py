@@ -222,7 +222,7 @@ def test_horizon_reward_form_by_hand_on_a_short_and_a_long_episode():
     learner = np.array(short + long, dtype=np.float32)
     slices = [slice(0, 2), slice(2, 6)]
     paper, _ = SinkhornReward(expert, None, cost="fixed").step(learner, slices, np.array([0, 0]))
-    horizon, _ = SinkhornReward(expert, None, cost="fixed", horizon=4).step(
+    horizon, _ = SinkhornReward(expert, None, cost="fixed", reward_form="horizon", horizon=4).step(
         learner, slices, np.array([0, 0])
     )
     np.testing.assert_allclose(paper, [2.0, 1.0, 1.0, 1.0, 0.0, 0.5], atol=1e-6)
@@ -233,6 +233,40 @@ def test_horizon_reward_form_by_hand_on_a_short_and_a_long_episode():
     assert horizon[2:].sum() > horizon[:2].sum()
     with pytest.raises(ValueError, match="horizon"):
         SinkhornReward(expert, None, horizon=0)
+
+
+def test_absorbing_reward_form_by_hand():
+    # Expert points e1, e2 (weights 1/2), T = 2. Episode A: one sample at e1, terminated
+    # at L = 1: with the absorbing point (weight 1/2, cost 2 to both) the optimal plan
+    # sends the sample to e1 (cost 0) and the absorbing mass to e2, so c = 0 and
+    # r = 2 (2/T - 0) = 2; its return 2 is 4 - 2 W_T with W_T = 1. Episode B: the same
+    # sample, truncated: the paper's form, the sample split over e1 and e2 (cost 0 and
+    # 1), c = 1/2, r = 2 (2/1 - 1/2) = 3. Episode C: e1 and e2 themselves, L = T: no
+    # absorbing point, r = 2 (2/2 - 0) = 2 each, return 4.
+    expert = [np.array([[1.0, 0.0], [0.0, 1.0]])]
+    learner = np.array([[1.0, 0.0], [1.0, 0.0], [2.0, 0.0], [0.0, 3.0]])
+    slices = [slice(0, 1), slice(1, 2), slice(2, 4)]
+    terminated = np.array([True, False, True])
+    model = SinkhornReward(expert, None, cost="fixed", reward_form="absorbing", horizon=2)
+    rewards, info = model.step(learner, slices, np.zeros(3, dtype=np.int64), terminated)
+    np.testing.assert_allclose(rewards, [2.0, 3.0, 2.0, 2.0], atol=1e-6)
+    # the first pair's distance is the library's termination-aware distance
+    w_t = occmatch.sinkhorn_distance(
+        expert[0], learner[:1], horizon=2, expert_terminated=False, learner_terminated=True
+    )
+    assert info["distances"][0] == pytest.approx(float(w_t), abs=1e-6)
+    assert rewards[0] == pytest.approx(4 - 2 * float(w_t), abs=1e-6)
+    # the paper's form on the same data: the terminated episode A is paid 3, as B
+    paper, _ = SinkhornReward(expert, None, cost="fixed").step(
+        learner, slices, np.zeros(3, dtype=np.int64), terminated
+    )
+    np.testing.assert_allclose(paper, [3.0, 3.0, 2.0, 2.0], atol=1e-6)
+    with pytest.raises(ValueError, match="terminated"):
+        model.step(learner, slices, np.zeros(3, dtype=np.int64))
+    with pytest.raises(ValueError, match="terminated must have shape"):
+        model.step(learner, slices, np.zeros(3, dtype=np.int64), terminated[:2])
+    with pytest.raises(ValueError, match="reward_form"):
+        SinkhornReward(expert, None, reward_form="dac")
 
 
 def test_scaled_reward_diagnostics():

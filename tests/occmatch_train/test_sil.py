@@ -136,6 +136,27 @@ def test_sil_fixed_cost_ablation_smoke(tmp_path, capsys):
 
 
 @pytest.mark.slow
+def test_sil_absorbing_reward_form_smoke(tmp_path, capsys):
+    # An untrained Hopper policy falls within tens of steps: every episode of the
+    # iteration terminated, so every pair has its absorbing point.
+    run = tmp_path / "absorbing"
+    code = main([
+        "sil", "--reward-form", "absorbing", "--iterations", "1",
+        "--steps-per-iteration", "200", "--num-envs", "2", "--run-dir", str(run),
+        "--no-progress",
+    ])  # fmt: skip
+    assert code == 0
+    capsys.readouterr()
+    (row,) = _rows(run / "progress.jsonl")
+    assert json.loads((run / "config.json").read_text())["reward_form"] == "absorbing"
+    # the termination-aware distance of episodes of under 100 of 1000 steps is mostly
+    # the absorbing mass at cost 2
+    assert row["length_p90"] < 100
+    assert 1.8 < row["sinkhorn_learned"] <= 2.0
+    assert np.isfinite(row["critic_loss"]) and row["converged"] == 1.0
+
+
+@pytest.mark.slow
 def test_main_job_ends_with_a_summary_beside_the_expert(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     args = ["sil", "--iterations", "1", "--steps-per-iteration", "200", "--num-envs", "2",
