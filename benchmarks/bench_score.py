@@ -4,9 +4,10 @@ The expert file is the bundled Hopper-v5 demonstrations (32 episodes of 1000
 steps, subsampled every 20 steps by the command); the learner file holds 50
 episodes made from them (episode ``i`` is demonstration ``i mod 32`` with
 Gaussian noise of scale 0.05 on observations and actions), written to a
-temporary directory. Prints the wall time of the command in this process (one
-learner: the five metrics, no comparison) and of a two-learner run (with the
-pairwise comparisons). Usage::
+temporary directory. Prints the wall and CPU time of the command in this process
+(one learner: the five metrics, no comparison) and of a two-learner run (with
+the pairwise comparisons); on a machine shared with other jobs the CPU time is
+the one-core time, the wall time is inflated. Usage::
 
     OPENBLAS_NUM_THREADS=1 python benchmarks/bench_score.py
 """
@@ -51,11 +52,11 @@ def run() -> None:
         _learner(a, 0)
         _learner(b, 1)
         for files in ([a], [a, b]):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             main([str(DEMOS), *map(str, files), "--output", str(Path(tmp) / "out.json")])
             print(
                 f"score, {len(files)} learner file(s) x 50 episodes, 32 expert trajectories: "
-                f"{time.perf_counter() - t0:.2f} s"
+                f"{time.perf_counter() - t0:.2f} s wall, {time.process_time() - c0:.2f} s CPU"
             )
 
 

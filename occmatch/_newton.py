@@ -167,7 +167,8 @@ def judge_steps(st: State, stepped: np.ndarray, u_new: np.ndarray, g: np.ndarray
         u_new[j] = np.where(st.row_ok[j], st.a[j] / np.maximum(st.Kv[j], kern._TINY), 1.0)
         g[j], st.J[j] = st.polish_err[j], st.saved_J[j]
         st.lam[j] = np.where(st.fresh[j], np.maximum(10.0 * st.lam[j], _LAM_MIN), st.lam[j])
-        st.has_hessian[j] = False
+        # a fresh Hessian is kept (only the damping grows); a reused one is dropped
+        st.has_hessian[j] = st.fresh[j]
         gave_up = worse & (st.lam > _LAM_MAX)
         st.newton &= ~gave_up
         st.cooldown[gave_up] = _NEWTON_COOLDOWN
