@@ -1,0 +1,129 @@
+"""Per-iteration diagnostics of imitation runs: one panel per logged quantity.
+
+:func:`plot_diagnostics` (the ``plot-diagnostics`` command) overlays any runs on a
+grid of panels, one per entry of :data:`PANELS` that at least one of the runs logs,
+against environment steps. It is meant for questions such as why some seeds of a
+method settle on a gait that falls: the episode-length percentiles, the learned and
+fixed distances, the critic's loss and feature norms, the reward before and after
+scaling and how much of it is clipped, the value function's fit, the TRPO step (KL and
+the line search's step fraction) and the policy's entropy, side by side.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .reports import _config, expert_reference, paths_and_labels, pyplot, save_figure
+from .run import read_rows
+
+__all__ = ["PANELS", "plot_diagnostics"]
+
+#: The panels, in order: (title, progress columns drawn in it, y-axis label). A panel
+#: with several columns draws them in one colour per run with different line styles
+#: (solid, dashed, dotted, in the order given).
+PANELS: tuple[tuple[str, tuple[str, ...], str], ...] = (
+    ("Return (training episodes)", ("return_mean",), "return"),
+    ("Episode length p10 / p50 / p90", ("length_p10", "length_p50", "length_p90"), "steps"),
+    ("Sinkhorn distance, learned cost", ("sinkhorn_learned",), "distance"),
+    ("Sinkhorn distance, fixed cost", ("sinkhorn_fixed",), "distance"),
+    ("Critic loss", ("critic_loss",), "loss"),
+    (
+        "Critic feature norm: expert / learner",
+        ("critic_norm_expert", "critic_norm_learner"),
+        "mean norm",
+    ),
+    ("Raw reward: mean / std", ("reward_raw_mean", "reward_raw_std"), "reward"),
+    ("Scaled reward mean", ("reward_scaled_mean",), "reward / running std"),
+    ("Rewards at the clip", ("reward_clip_fraction",), "fraction"),
+    ("Discriminator accuracy: learner / expert", ("disc_acc_learner", "disc_acc_expert"), ""),
+    ("Value loss", ("value_loss",), "loss"),
+    ("Explained variance", ("explained_variance",), ""),
+    ("KL of the TRPO step", ("kl",), "KL"),
+    ("Line-search step fraction", ("step_fraction",), "fraction"),
+    ("Policy entropy", ("entropy",), "nats"),
+)
+_STYLES = ("-", "--", ":")
+
+
+def plot_diagnostics(run_dirs, output, labels=None, title: str | None = None) -> tuple:
+    """Draw the diagnostic panels of runs (any trainer) into one PNG.
+
+    Each panel of :data:`PANELS` that some run logs is drawn, one line (colour) per
+    run, against environment steps in millions; the return panel carries the bundled
+    expert's deterministic return as a dashed line where one is known. Columns a run
+    does not log, or logs as NaN (e.g. the learned distance of a fixed-cost run), are
+    left out of its lines.
+
+    Parameters
+    ----------
+    run_dirs : sequence of path-like
+        Run directories holding ``progress.jsonl`` or ``progress.csv`` and
+        ``config.json``.
+    output : path-like
+        PNG file to write.
+    labels : sequence of str, optional
+        Legend labels (default: directory names).
+    title : str, optional
+        Figure title (default: the environments of the runs).
+
+    Returns
+    -------
+    path : pathlib.Path
+        The written PNG.
+    panels : list of str
+        The titles of the panels drawn, in order.
+
+    Raises
+    ------
+    ValueError
+        No run directory, a run without progress rows, or runs that log none of the
+        panels' columns.
+    """
+    plt = pyplot()
+    run_dirs, labels = paths_and_labels(run_dirs, labels, "run_dirs", lambda d: d.name)
+    runs = []
+    for d, label in zip(run_dirs, labels, strict=True):
+        rows = read_rows(d)
+        if not rows:
+            raise ValueError(f"{str(d)!r} has no progress rows yet")
+        runs.append((label, rows, _config(d)))
+    logged = set().union(*(rows[0].keys() for _, rows, _ in runs))
+    panels = [p for p in PANELS if any(c in logged for c in p[1])]
+    if not panels:
+        raise ValueError("the runs log none of the diagnostic columns")
+    ncols = 3 if len(panels) > 4 else len(panels)
+    nrows = math.ceil(len(panels) / ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(4.6 * ncols, 3.0 * nrows), squeeze=False)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    envs = sorted({cfg.get("env_id", "?") for *_, cfg in runs})
+    for ax, (panel_title, columns, ylabel) in zip(axes.flat, panels, strict=False):
+        for k, (label, rows, _) in enumerate(runs):
+            steps = np.array([r["env_steps"] for r in rows], dtype=float) / 1e6
+            for column, style in zip(columns, _STYLES, strict=False):
+                if column not in rows[0]:
+                    continue
+                y = np.array([r.get(column, np.nan) for r in rows], dtype=float)
+                if np.isnan(y).all():
+                    continue
+                name = label if len(columns) == 1 else f"{label}: {column}"
+                ax.plot(steps, y, style, color=colours[k % len(colours)], lw=1.0, label=name)
+        if columns == ("return_mean",):
+            for env_id in envs:
+                ref = expert_reference(env_id)
+                if ref is not None:
+                    ax.axhline(ref["return_mean"], color="k", ls="--", lw=1, label="expert")
+        ax.set_title(panel_title, fontsize=10)
+        ax.set_xlabel("environment steps (millions)")
+        if ylabel:
+            ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(panels) :]:
+        ax.set_visible(False)
+    handles, names = axes.flat[0].get_legend_handles_labels()
+    fig.suptitle(title or ", ".join(envs))
+    band = 0.12 / nrows  # the legend's strip at the bottom
+    fig.tight_layout(rect=(0, band, 1, 1))
+    fig.legend(handles, names, loc="lower center", ncol=min(len(names), 6), fontsize=8)
+    return save_figure(fig, output), [p[0] for p in panels]
