@@ -26,6 +26,7 @@ __all__ = ["PANELS", "plot_diagnostics"]
 PANELS: tuple[tuple[str, tuple[str, ...], str], ...] = (
     ("Return (training episodes)", ("return_mean",), "return"),
     ("Episode length p10 / p50 / p90", ("length_p10", "length_p50", "length_p90"), "steps"),
+    ("Mean episode length", ("length_mean",), "steps"),
     ("Sinkhorn distance, learned cost", ("sinkhorn_learned",), "distance"),
     ("Sinkhorn distance, fixed cost", ("sinkhorn_fixed",), "distance"),
     ("Critic loss", ("critic_loss",), "loss"),
@@ -35,6 +36,7 @@ PANELS: tuple[tuple[str, tuple[str, ...], str], ...] = (
         "mean norm",
     ),
     ("Raw reward: mean / std", ("reward_raw_mean", "reward_raw_std"), "reward"),
+    ("Reward scale (running std)", ("reward_std",), "std"),
     ("Scaled reward mean", ("reward_scaled_mean",), "reward / running std"),
     ("Rewards at the clip", ("reward_clip_fraction",), "fraction"),
     ("Discriminator accuracy: learner / expert", ("disc_acc_learner", "disc_acc_expert"), ""),
