@@ -388,11 +388,15 @@ def run_summary(cfg, evaluation: dict) -> tuple[dict, str]:
             "metric, which falls as the learner imitates; reward_s is the reward step "
             "(Sinkhorn solves and critic) over the whole iteration in seconds."
         )
-    lines.append(
-        f"Details: {summary['output']}. The budget that reaches the expert on Hopper-v5: "
-        "python -m occmatch_train sil --preset small (3M steps, about 10 minutes on one core; "
-        "it reached the expert on 2 of 4 seeds, see docs/sil.md)."
-    )
+    details = f"Details: {summary['output']}."
+    pct = summary["return_pct_of_expert"]
+    if pct is None or pct < 90:
+        details += (
+            " Below 90% of the expert: the budget that reaches it on Hopper-v5 is --preset "
+            "small (3M steps; docs/sil.md and docs/baselines.md give every method's results "
+            "seed by seed)."
+        )
+    lines.append(details)
     return summary, "\n".join(lines)
 
 
