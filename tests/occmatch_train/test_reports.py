@@ -117,3 +117,19 @@ def test_summary_of_a_run_without_rollouts(tmp_path):
     (row,) = summarize_runs([run])
     assert row["method"] == "bc" and row["env_steps"] == 0 and np.isnan(row["overhead"])
     assert "| bc |" in aggregate_table([row])
+
+
+@pytest.mark.parametrize(("ret", "hint"), [(3440.0, False), (1200.0, True)])
+def test_run_summary_hints_at_the_budget_only_below_90_percent(ret, hint):
+    from occmatch_train.cli import make_config
+    from occmatch_train.config import GAILConfig
+    from occmatch_train.reports import run_summary
+
+    cfg = make_config(GAILConfig, "small", trajectories=4)
+    evaluation = {"return_mean": ret, "sinkhorn_mean": 0.05, "episodes": 50, "output": "e.json"}
+    summary, text = run_summary(cfg, evaluation)
+    assert summary["return_pct_of_expert"] == pytest.approx(100 * ret / 3460.2, rel=1e-3)
+    assert ("--preset small" in text) is hint
+    assert "Details: e.json." in text
+    # GAIL has no learned-cost columns to explain
+    assert "sinkhorn_learned" not in text
