@@ -303,6 +303,13 @@ def summarize_runs(run_dirs) -> list[dict]:
     return out
 
 
+def _share(row: dict) -> str:
+    """The reward-step shares of a summary row, or "-" for a run without one (BC)."""
+    if np.isnan(row["overhead"]):
+        return "-"
+    return f"{100 * row['overhead']:.1f}% / {100 * row['overhead_last']:.1f}%"
+
+
 def markdown_table(rows: list[dict]) -> str:
     """A Markdown table of :func:`summarize_runs` rows.
 
@@ -322,8 +329,7 @@ def markdown_table(rows: list[dict]) -> str:
         f"{r['return_mean']:.1f} +- {r['return_std']:.1f} | {r['sinkhorn_mean']:.4f} +- "
         f"{r['sinkhorn_std']:.4f} | {r['sinkhorn_all_trajectories']:.4f} | "
         f"{r['wasserstein_pooled']:.4f} | {r['mmd_pooled']:.4f} | {r['iterations']} | "
-        f"{r['env_steps']:,} | {r['wall_s'] / 60:.1f} min | {100 * r['overhead']:.1f}% / "
-        f"{100 * r['overhead_last']:.1f}% |\n"
+        f"{r['env_steps']:,} | {r['wall_s'] / 60:.1f} min | {_share(r)} |\n"
         for r in rows
     ]
     notes = [

@@ -117,6 +117,9 @@ def test_summary_of_a_run_without_rollouts(tmp_path):
     (row,) = summarize_runs([run])
     assert row["method"] == "bc" and row["env_steps"] == 0 and np.isnan(row["overhead"])
     assert "| bc |" in aggregate_table([row])
+    # no reward step: its share is "-", not "nan%"
+    line = markdown_table([row]).splitlines()[2]
+    assert line.endswith("| - |") and "nan" not in line
 
 
 @pytest.mark.parametrize(("ret", "hint"), [(3440.0, False), (1200.0, True)])
