@@ -188,7 +188,8 @@ def _parse_csv(path: Path) -> tuple[list[dict], str | None]:
 def _as_row(row: dict, columns: tuple[str, ...]) -> dict:
     out = {c: row[c] for c in columns}
     for c in ("iteration", "env_steps", "episodes"):
-        out[c] = int(out[c])
+        if c in out:  # a run without rollouts (BC) logs no steps or episodes
+            out[c] = int(out[c])
     return out
 
 

@@ -268,3 +268,28 @@ def test_read_rows_errors(tmp_path):
     (tmp_path / "progress.csv").write_text("a\n1\nx\n2\n")
     with pytest.raises(ValueError, match="no readable log"):
         read_rows(tmp_path)
+
+
+def test_a_run_without_rollouts_resumes(tmp_path):
+    from occmatch_train.config import BCConfig
+    from occmatch_train.run import OFFLINE_COLUMNS
+
+    def cfg(**kw):
+        return make_config(BCConfig, run_dir=str(tmp_path), progress=False, **kw)
+
+    def train(run, n, upto):
+        for it in run.iterations():
+            if it.index >= n:
+                break
+            it.times["update"] = 0.01
+            run.log_values(it, {"loss": float(it.index)})
+            if it.index <= upto:
+                run.checkpoint(it, _Component())
+        run.close()
+
+    columns = ("loss",)
+    train(Run.open(cfg(iterations=4), FMT, columns=columns, core=OFFLINE_COLUMNS), 3, upto=1)
+    run = Run.open(cfg(iterations=4, resume=True), FMT, columns=columns, core=OFFLINE_COLUMNS)
+    assert run.start == 2 and [r["iteration"] for r in read_rows(tmp_path)] == [0, 1]
+    train(run, 4, upto=3)
+    assert [r["loss"] for r in read_rows(tmp_path)] == [0.0, 1.0, 2.0, 3.0]
