@@ -6,6 +6,7 @@ import importlib.util
 import sys
 
 from .cli import COMMANDS, build_parser, config_from_namespace
+from .config import TENSORBOARD_MISSING
 
 __all__ = ["main"]
 
@@ -23,10 +24,11 @@ def main(argv: list[str] | None = None) -> int:
     Returns
     -------
     int
-        The process exit status: 0 on success, 1 when the ``train`` extra is not
-        installed, 2 when the command rejects its input (the message goes to stderr);
-        a command may return another status (``evaluate``: 3 when a solve did not
-        converge). Invalid options exit through argparse with the subcommand's usage.
+        The process exit status: 0 on success, 1 when the ``train`` extra (or, for
+        ``--tensorboard``, the ``tensorboard`` extra) is not installed, 2 when the
+        command rejects its input (the message goes to stderr); a command may return
+        another status (``evaluate``: 3 when a solve did not converge). Invalid options
+        exit through argparse with the subcommand's usage.
     """
     parser, subparsers = build_parser()
     ns, extra = parser.parse_known_args(sys.argv[1:] if argv is None else argv)
@@ -45,6 +47,9 @@ def main(argv: list[str] | None = None) -> int:
             "not installed): pip install 'occmatch[train]'",
             file=sys.stderr,
         )
+        return 1
+    if getattr(config, "tensorboard", False) and importlib.util.find_spec("tensorboard") is None:
+        print(f"{parser.prog} {ns.command}: {TENSORBOARD_MISSING}", file=sys.stderr)
         return 1
     run = command.load()
     try:

@@ -39,6 +39,12 @@ __all__ = [
     "option",
 ]
 
+#: What a run with ``tensorboard`` says when the tensorboard package is missing.
+TENSORBOARD_MISSING = (
+    "--tensorboard needs the tensorboard package (not installed): "
+    "pip install 'occmatch[tensorboard]'"
+)
+
 #: Where the bundled experts and demonstrations live (``data/<env_id lower-case>``).
 DATA_DIR = Path(__file__).resolve().parent / "data"
 
@@ -173,6 +179,11 @@ class RunConfig:
     restart: bool = option("Discard run_dir's checkpoint and logs and start the run over.", False)
     threads: int = option("torch CPU threads (1 is fastest for stepping).", 1)
     progress: bool = option("Show a progress bar and one line per iteration.", True)
+    tensorboard: bool = option(
+        "Also write every progress column as a TensorBoard scalar per iteration, to "
+        "RUN_DIR/tensorboard/ (needs the tensorboard extra).",
+        False,
+    )
 
     #: The command, and the ``runs/<COMMAND>`` directory of default run directories.
     COMMAND: ClassVar[str] = "train"
@@ -185,6 +196,7 @@ class RunConfig:
         "restart",
         "progress",
         "threads",
+        "tensorboard",
     )
 
     def validate(self) -> None:

@@ -29,6 +29,11 @@ What the directory guarantees:
 - **no silent mix-up**: an existing run is never overwritten without ``--restart``, a
   resumed config must match the checkpoint's (except the run-control fields), and
   ``--resume`` with logs but no checkpoint is an error.
+
+With ``tensorboard`` set in the config, every logged row is also written as TensorBoard
+scalars (one tag per progress column, the iteration as the step) to ``tensorboard/`` in
+the run directory: a resumed run discards the scalars past its checkpoint, and a run that
+turns it on when resumed first writes the rows it already has.
 """
 
 from __future__ import annotations
@@ -61,6 +66,7 @@ from .checkpoint import (
     save_checkpoint,
 )
 from .cli import config_from_json, config_to_json
+from .config import TENSORBOARD_MISSING
 from .expert_files import EXPERT_FORMAT
 from .rollout import EpisodeBatch
 
@@ -77,6 +83,7 @@ __all__ = [
     "RunLockedError",
     "columns_of",
     "read_rows",
+    "tensorboard_writer",
 ]
 
 #: Columns every run logs, in order; a reward model's columns follow ``length_mean``.
@@ -117,6 +124,33 @@ RUN_FILES = (
 
 class RunLockedError(RuntimeError):
     """Another process holds the run directory's lock."""
+
+
+def tensorboard_writer(log_dir, *, purge_step: int | None = None):
+    """A TensorBoard event writer into ``log_dir``.
+
+    Parameters
+    ----------
+    log_dir : path-like
+        Created if missing.
+    purge_step : int, optional
+        TensorBoard discards the scalars of earlier event files in ``log_dir`` from this
+        step on (a resumed run rewrites them).
+
+    Returns
+    -------
+    torch.utils.tensorboard.SummaryWriter
+
+    Raises
+    ------
+    ModuleNotFoundError
+        If the ``tensorboard`` package is not installed (one line saying what to install).
+    """
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError as exc:  # torch's writer needs the tensorboard package
+        raise ModuleNotFoundError(TENSORBOARD_MISSING) from exc
+    return SummaryWriter(log_dir=str(log_dir), purge_step=purge_step)
 
 
 #: The core columns of a run without environment interaction (behavioural cloning).
@@ -286,6 +320,7 @@ class Run:
         self._path: Path | None = None
         self._lock = None
         self._bar = None
+        self._tb = None
         self.core = CORE_COLUMNS
         self.label = f"{config.COMMAND} {config.env_id}"
 
@@ -333,10 +368,28 @@ class Run:
         run._acquire_lock()
         try:
             run._prepare()
+            if getattr(config, "tensorboard", False):
+                run._open_tensorboard()
         except BaseException:
             run._release_lock()
             raise
         return run
+
+    def _open_tensorboard(self) -> None:
+        """Open the TensorBoard writer; write the restored rows if it is new."""
+        tb_dir = self.dir / "tensorboard"
+        fresh = not tb_dir.is_dir()
+        self._tb = tensorboard_writer(tb_dir, purge_step=None if fresh else self.start)
+        if fresh:
+            for row in self.rows:
+                self._write_scalars(row)
+
+    def _write_scalars(self, row: dict) -> None:
+        step = int(row["iteration"])
+        for c in self.columns:
+            if c != "iteration":
+                self._tb.add_scalar(c, float(row[c]), global_step=step)
+        self._tb.flush()
 
     def _acquire_lock(self) -> None:
         if fcntl is None:  # pragma: no cover
@@ -372,6 +425,7 @@ class Run:
             for name in RUN_FILES:
                 (self.dir / name).unlink(missing_ok=True)
             shutil.rmtree(self.dir / "snapshots", ignore_errors=True)
+            shutil.rmtree(self.dir / "tensorboard", ignore_errors=True)
         elif not cfg.resume and (ckpt.exists() or has_logs):
             raise ValueError(
                 f"run_dir {str(self.dir)!r} already holds a run; pass --resume to continue "
@@ -575,6 +629,8 @@ class Run:
             f.write(",".join(_fmt(row[k]) for k in self.columns) + "\n")
         with (self.dir / "progress.jsonl").open("a") as f:
             f.write(json.dumps(row) + "\n")
+        if self._tb is not None:
+            self._write_scalars(row)
         if self._bar is not None:
             self._bar.write(self._line(row))
             self._bar.update(1)
@@ -644,7 +700,7 @@ class Run:
         )
 
     def close(self, *, export_policy: bool = False) -> dict:
-        """Close the progress bar, export ``policy.pt`` from the last checkpoint if asked, unlock.
+        """Close the progress bar and TensorBoard writer, export ``policy.pt`` if asked, unlock.
 
         Returns
         -------
@@ -655,6 +711,9 @@ class Run:
         if self._bar is not None:
             self._bar.close()
             self._bar = None
+        if self._tb is not None:
+            self._tb.close()
+            self._tb = None
         ckpt = self.dir / "checkpoint.pt"
         if export_policy and ckpt.exists():
             final = load_checkpoint(ckpt)

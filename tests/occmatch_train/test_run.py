@@ -270,6 +270,66 @@ def test_read_rows_errors(tmp_path):
         read_rows(tmp_path)
 
 
+def _scalars(run_dir):
+    """Every TensorBoard scalar of a run: tag -> [(step, value), ...]."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(run_dir / "tensorboard"), size_guidance={"scalars": 0})
+    acc.Reload()
+    return {t: [(e.step, e.value) for e in acc.Scalars(t)] for t in acc.Tags()["scalars"]}
+
+
+def test_tensorboard_scalars_are_the_progress_columns(tmp_path):
+    _train(Run.open(_cfg(tmp_path, iterations=3, tensorboard=True), FMT), 3)
+    rows = read_rows(tmp_path)
+    scalars = _scalars(tmp_path)
+    assert set(scalars) == set(CORE_COLUMNS) - {"iteration"}
+    for column, events in scalars.items():
+        assert [s for s, _ in events] == [0, 1, 2], column
+        np.testing.assert_allclose([v for _, v in events], [r[column] for r in rows], rtol=1e-6)
+
+
+def test_tensorboard_of_a_resumed_run_has_each_iteration_once(tmp_path):
+    # iteration 2 was logged (and written to TensorBoard) but not checkpointed
+    _train(Run.open(_cfg(tmp_path, iterations=4, tensorboard=True), FMT), 3, checkpoint_upto=1)
+    assert [s for s, _ in _scalars(tmp_path)["env_steps"]] == [0, 1, 2]
+    _train(Run.open(_cfg(tmp_path, iterations=4, tensorboard=True, resume=True), FMT), 4)
+    rows = read_rows(tmp_path)
+    events = _scalars(tmp_path)["env_steps"]
+    assert [s for s, _ in events] == [0, 1, 2, 3]
+    assert [v for _, v in events] == [r["env_steps"] for r in rows]
+
+
+def test_tensorboard_turned_on_when_resuming_writes_the_earlier_rows(tmp_path):
+    _train(Run.open(_cfg(tmp_path, iterations=2), FMT), 2)
+    assert not (tmp_path / "tensorboard").exists()
+    _train(Run.open(_cfg(tmp_path, iterations=3, tensorboard=True, resume=True), FMT), 3)
+    assert [s for s, _ in _scalars(tmp_path)["return_mean"]] == [0, 1, 2]
+    # --restart removes the old scalars with the old logs
+    _train(Run.open(_cfg(tmp_path, iterations=1, tensorboard=True, restart=True), FMT), 1)
+    assert [s for s, _ in _scalars(tmp_path)["return_mean"]] == [0]
+
+
+def test_tensorboard_missing_is_one_clear_line(tmp_path, monkeypatch, capsys):
+    import importlib.util
+
+    from occmatch_train.__main__ import main
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda n, *a: None if n == "tensorboard" else real(n, *a)
+    )
+    monkeypatch.setitem(sys.modules, "torch.utils.tensorboard", None)
+    assert main(["expert", "--tensorboard", "--run-dir", str(tmp_path / "r")]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "pip install 'occmatch[tensorboard]'" in err
+    assert not (tmp_path / "r").exists()  # refused before anything started
+    # the run object says the same, and leaves the directory unlocked
+    with pytest.raises(ModuleNotFoundError, match=r"occmatch\[tensorboard\]"):
+        Run.open(_cfg(tmp_path / "r", iterations=1, tensorboard=True), FMT)
+    Run.open(_cfg(tmp_path / "r", iterations=1), FMT).close()
+
+
 def test_a_run_without_rollouts_resumes(tmp_path):
     from occmatch_train.config import BCConfig
     from occmatch_train.run import OFFLINE_COLUMNS
