@@ -27,8 +27,9 @@ def main(argv: list[str] | None = None) -> int:
         The process exit status: 0 on success, 1 when the ``train`` extra (or, for
         ``--tensorboard``, the ``tensorboard`` extra) is not installed, 2 when the
         command rejects its input (the message goes to stderr); a command may return
-        another status (``evaluate``: 3 when a solve did not converge). Invalid options
-        exit through argparse with the subcommand's usage.
+        another status (``evaluate``: 3 when a solve did not converge; ``sweep``: 1
+        when a trial failed). Invalid options exit through argparse with the
+        subcommand's usage.
     """
     parser, subparsers = build_parser()
     ns, extra = parser.parse_known_args(sys.argv[1:] if argv is None else argv)

@@ -120,6 +120,18 @@ COMMANDS: dict[str, Command] = {
             "occmatch_train.reports:plot_main",
             "Plot training curves (return, Sinkhorn distance) of runs.",
         ),
+        Command(
+            "sweep",
+            _cfg.SweepConfig,
+            "occmatch_train.sweep:main",
+            "Run a grid of training trials from a sweep file (on Ray, or --local).",
+        ),
+        Command(
+            "report",
+            _cfg.ReportConfig,
+            "occmatch_train.report:main",
+            "The paper's tables and figures from a sweep directory.",
+        ),
     )
 }
 

@@ -31,9 +31,11 @@ __all__ = [
     "GAILConfig",
     "ImitationConfig",
     "PlotConfig",
+    "ReportConfig",
     "RunConfig",
     "SILConfig",
     "SummarizeConfig",
+    "SweepConfig",
     "TRPOConfig",
     "TrainConfig",
     "option",
@@ -768,3 +770,71 @@ class PlotConfig:
         """Raise ValueError when no run is given."""
         if not self.runs:
             raise ValueError("runs is required: --runs DIR [DIR ...]")
+
+
+@dataclass
+class SweepConfig:
+    """Run a grid of training trials from a sweep file, on Ray or one after another."""
+
+    sweep: str | None = option(
+        "Sweep file (TOML, docs/sweeps.md; required; also accepted as the positional SWEEP).",
+        None,
+        positional=True,
+    )
+    storage: str | None = option(
+        "Sweep directory holding the trials' run directories, logs and failure records; on "
+        "a cluster a path that every node sees (alias --output; default: beside the sweep "
+        "file, named after it: sweeps/hopper.toml -> sweeps/hopper/).",
+        None,
+        aliases=("--output",),
+    )
+    address: str | None = option(
+        "Ray cluster to run on: 'auto' (the cluster this machine belongs to) or "
+        "'ray://HOST:PORT' (default: start a local Ray on this machine's cores).",
+        None,
+    )
+    num_cpus: int | None = option(
+        "CPUs of the local Ray, one trial per CPU (default: all of this machine's cores).",
+        None,
+    )
+    local: bool = option("Run the trials one after another in this process, without Ray.", False)
+    dry_run: bool = option("List the trials, their state and their commands; run nothing.", False)
+    progress: bool = option(
+        "Show an overall progress bar (a line per finished trial is always printed).", True
+    )
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first invalid field."""
+        if not self.sweep:
+            raise ValueError("sweep is required: python -m occmatch_train sweep SWEEP.toml")
+        if self.local and self.address:
+            raise ValueError("give --local or --address, not both")
+        if self.num_cpus is not None and self.num_cpus < 1:
+            raise ValueError(f"invalid sweep setting num_cpus={self.num_cpus!r}")
+        if self.num_cpus is not None and (self.local or self.address):
+            raise ValueError("num_cpus sizes the local Ray only: not with --local or --address")
+
+
+@dataclass
+class ReportConfig:
+    """The paper's tables and figures from a sweep directory (evaluating what is not yet)."""
+
+    sweep_dir: str | None = option(
+        "Sweep directory (required; also accepted as the positional SWEEP_DIR).",
+        None,
+        positional=True,
+    )
+    output: str | None = option("Report directory (default: SWEEP_DIR/report).", None)
+    evaluate: bool = option(
+        "First evaluate every trial that finished training but has no current "
+        "evaluation.json (the evaluate command, with the trial's final_eval_episodes).",
+        True,
+    )
+    seed: int = option("Seed of the bootstrap intervals.", 0)
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first invalid field."""
+        if not self.sweep_dir:
+            raise ValueError("sweep_dir is required: python -m occmatch_train report SWEEP_DIR")
+        if self.seed < 0:
+            raise ValueError(f"invalid report setting seed={self.seed!r}")

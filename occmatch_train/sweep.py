@@ -1,0 +1,834 @@
+"""Sweeps: a grid of training trials from a TOML file, run on Ray or one after another.
+
+A sweep file (``docs/sweeps.md`` has the full format) names a grid::
+
+    [grid]                       # every combination is one trial
+    method = ["sil", "sil-fixed", "bc", "gail", "airl"]
+    env_id = ["Hopper-v5"]
+    trajectories = [2, 4, 8]
+    seed = [100, 101, 102]
+
+    [base]                       # options of every trial
+    preset = "small"
+
+    [methods.bc]                 # options of one method's trials (over [base])
+    preset = ""                  # "" = no preset: the command's defaults
+
+Each trial is a normal run directory, ``runs/<name>`` in the sweep directory, trained
+in-process by the command's own runner from a config built by
+:func:`occmatch_train.cli.make_config` (the same validation as the command line). Its
+name comes from its settings: ``<method>-<env_id>-traj<N>-seed<S>``, then
+``-<field>=<value>`` for every other grid axis.
+
+What a (re-)run does with each trial, from its run directory (:func:`trial_state`):
+
+- ``finished`` (its ``evaluation.json`` is current: of the last iteration, with the
+  trial's ``final_eval_episodes``, and ``config.json`` is the trial's): skipped;
+- ``resume`` (a ``checkpoint.pt``): continued from the checkpoint with ``resume``, then
+  evaluated if the trainer did not (a run killed during its final evaluation);
+- ``restart`` (logs without a checkpoint: killed in its first iteration): started over;
+- ``new``: started.
+
+A trial that raises is recorded in ``failures/<name>.json`` (its error and traceback)
+and a line is printed; the others go on. Each trial's output goes to
+``logs/<name>.log``. Trials run as Ray tasks (:func:`run_sweep`), one CPU each (``threads``
+of them where a trial sets more), or sequentially in this process (``local``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import importlib.util
+import itertools
+import json
+import logging
+import os
+import re
+import shlex
+import sys
+import time
+import traceback
+import typing
+from collections.abc import Callable
+from contextlib import redirect_stderr, redirect_stdout
+from dataclasses import dataclass
+from pathlib import Path
+
+from .cli import COMMANDS, _check_type, _field_kind, config_to_json, make_config
+from .config import TENSORBOARD_MISSING
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+__all__ = [
+    "METHODS",
+    "RAY_MISSING",
+    "Sweep",
+    "Trial",
+    "evaluation_is_current",
+    "expand_sweep",
+    "load_sweep",
+    "main",
+    "record_failure",
+    "run_sweep",
+    "run_trial",
+    "trial_name",
+    "trial_state",
+]
+
+#: Method name -> (command, the config values that define it).
+METHODS: dict[str, tuple[str, dict]] = {
+    "sil": ("sil", {"cost": "learned"}),
+    "sil-fixed": ("sil", {"cost": "fixed"}),
+    "bc": ("bc", {}),
+    "gail": ("gail", {}),
+    "airl": ("airl", {}),
+}
+
+#: Fields the sweep sets itself: a sweep file may not.
+SWEEP_FIELDS = ("run_dir", "resume", "restart", "progress")
+
+#: Fields that do not make a finished trial another trial (they change no result).
+_NOT_COMPARED = (*SWEEP_FIELDS, "threads", "tensorboard")
+
+#: What ``sweep`` says without Ray.
+RAY_MISSING = (
+    'needs Ray (not installed): pip install "occmatch[sweep]", or run the trials one '
+    "after another in this process with --local"
+)
+
+_TOP_KEYS = ("grid", "base", "methods")
+_NAME_FIELDS = ("env_id", "trajectories", "seed")
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One trial of a sweep: a command, its preset and options, and its run directory.
+
+    Attributes
+    ----------
+    name : str
+        Unique in the sweep; the run directory's and the log's name.
+    method : str
+        A key of :data:`METHODS`.
+    command : str
+        The command of :data:`occmatch_train.cli.COMMANDS` that trains it.
+    preset : str or None
+    options : dict
+        Config field -> value (the method's defining values, ``[base]``, the method's
+        table, the grid values), JSON types.
+    run_dir, log : str
+        Absolute paths.
+    """
+
+    name: str
+    method: str
+    command: str
+    preset: str | None
+    options: dict
+    run_dir: str
+    log: str
+
+    def config(self, **control):
+        """The trial's config, with ``run_dir`` and ``progress=False`` set.
+
+        Parameters
+        ----------
+        **control
+            ``resume=True`` or ``restart=True``.
+
+        Returns
+        -------
+        dataclass instance
+            Of the command's config class, validated.
+        """
+        cls = COMMANDS[self.command].config_cls
+        return make_config(
+            cls, self.preset, **self.options, run_dir=self.run_dir, progress=False, **control
+        )
+
+    def command_line(self) -> str:
+        """The shell command that trains this trial by hand.
+
+        Returns
+        -------
+        str
+            ``python -m occmatch_train COMMAND [--preset P] --option value ... --run-dir DIR``.
+        """
+        parts = ["python", "-m", "occmatch_train", self.command]
+        if self.preset is not None:
+            parts += ["--preset", self.preset]
+        for key, value in {**self.options, "run_dir": self.run_dir}.items():
+            flag = "--" + key.replace("_", "-")
+            if isinstance(value, bool):
+                parts.append(flag if value else "--no-" + key.replace("_", "-"))
+            elif isinstance(value, (list, tuple)):
+                parts += [flag, *map(str, value)]
+            else:
+                parts += [flag, "none" if value is None else str(value)]
+        return " ".join(shlex.quote(p) for p in parts)
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A sweep file expanded into trials.
+
+    Attributes
+    ----------
+    path : pathlib.Path
+        The sweep file.
+    directory : pathlib.Path
+        The sweep directory (absolute): ``runs/``, ``logs/``, ``failures/``.
+    trials : tuple of Trial
+        In grid order (the axes as written, the last varying fastest).
+    """
+
+    path: Path
+    directory: Path
+    trials: tuple[Trial, ...]
+
+
+# ---------------------------------------------------------------------- the file
+
+
+def load_sweep(path, storage=None) -> Sweep:
+    """Read and expand a sweep file; every trial's config is validated.
+
+    Parameters
+    ----------
+    path : path-like
+        The TOML sweep file.
+    storage : path-like, optional
+        The sweep directory (default: beside the file, named after it without its
+        suffix).
+
+    Returns
+    -------
+    Sweep
+
+    Raises
+    ------
+    FileNotFoundError
+        If ``path`` is not a file.
+    ValueError
+        Malformed TOML, or any invalid entry (the message names the file and the entry).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"sweep file {str(path)!r} does not exist")
+    try:
+        spec = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+    directory = Path(storage) if storage else path.with_suffix("")
+    if directory.resolve() == path.resolve():
+        raise ValueError(f"{path}: give the sweep directory with --storage (it has no suffix)")
+    try:
+        trials = expand_sweep(spec, base_dir=path.parent, directory=directory)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
+    return Sweep(path, directory.resolve(), tuple(trials))
+
+
+def _table(spec: dict, key: str, where: str) -> dict:
+    value = spec.get(key, {})
+    if not isinstance(value, dict):
+        raise ValueError(f"{where}{key} must be a table, got {value!r}")
+    return value
+
+
+def _axes(grid: dict, where: str) -> dict:
+    for key, values in grid.items():
+        if not isinstance(values, list) or not values:
+            raise ValueError(f"{where}.{key} must be a non-empty list of values, got {values!r}")
+    return grid
+
+
+def _coerce(cls: type, name: str, value, where: str):
+    """``value`` checked against the field ``cls.name`` ("none" is None where optional)."""
+    hints = typing.get_type_hints(cls)
+    _, optional, _ = _field_kind(hints[name])
+    if optional and isinstance(value, str) and value.lower() == "none":
+        value = None
+    try:
+        return _check_type(cls, name, value, hints[name])
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc}") from None
+
+
+def _check_fields(method: str, entries: dict, where: str) -> None:
+    """Every key of ``entries`` is a field ``method``'s config may set from a sweep."""
+    command, fixed = METHODS[method]
+    cls = COMMANDS[command].config_cls
+    names = {f.name for f in dataclasses.fields(cls)}
+    for key in entries:
+        if key in SWEEP_FIELDS:
+            raise ValueError(f"{where}.{key} is set by the sweep itself; remove it")
+        if key in fixed:
+            raise ValueError(
+                f"{where}.{key} is set by the method ({method}: {key} = {fixed[key]!r}); "
+                "choose the method instead"
+            )
+        if key not in names:
+            raise ValueError(
+                f"{where}.{key}: {key!r} is not a field of {method} ({cls.__name__}); "
+                f"see python -m occmatch_train {command} --help"
+            )
+
+
+def _value_text(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, (list, tuple)):
+        return "x".join(map(_value_text, value))
+    return re.sub(r"[^A-Za-z0-9._-]", "_", str(value))
+
+
+def trial_name(method: str, config, axes: dict) -> str:
+    """The deterministic name of a trial.
+
+    Parameters
+    ----------
+    method : str
+    config : dataclass instance
+        The trial's config (its ``env_id``, ``trajectories``, ``seed``).
+    axes : dict
+        The trial's grid values (field -> value); those other than ``method``,
+        ``env_id``, ``trajectories`` and ``seed`` are appended in field order.
+
+    Returns
+    -------
+    str
+        ``<method>-<env_id>-traj<trajectories>-seed<seed>[-<field>=<value>...]``.
+    """
+    name = f"{method}-{_value_text(config.env_id)}-traj{config.trajectories}-seed{config.seed}"
+    for key in sorted(set(axes) - {"method", *_NAME_FIELDS}):
+        name += f"-{key}={_value_text(axes[key])}"
+    return name
+
+
+def expand_sweep(spec: dict, *, base_dir, directory) -> list[Trial]:
+    """The trials of a parsed sweep file.
+
+    Parameters
+    ----------
+    spec : dict
+        The TOML document: ``grid`` (with ``method``), optional ``base`` and
+        ``methods.<method>`` tables (each may hold ``preset`` and, for a method, its own
+        ``grid``).
+    base_dir : path-like
+        Relative ``demos`` paths are taken from here (the sweep file's directory).
+    directory : path-like
+        The sweep directory.
+
+    Returns
+    -------
+    list of Trial
+        Validated: each trial's config was built.
+
+    Raises
+    ------
+    ValueError
+        Naming the entry: an unknown top-level key, method or field, a field the sweep
+        sets itself, a grid axis that is not a list, a value of the wrong type, an
+        invalid preset or value, two trials of the same name.
+    """
+    directory = Path(directory).resolve()
+    unknown = sorted(set(spec) - set(_TOP_KEYS))
+    if unknown:
+        raise ValueError(f"unknown top-level keys {unknown} (a sweep file has {list(_TOP_KEYS)})")
+    grid = _axes(_table(spec, "grid", ""), "grid")
+    base = dict(_table(spec, "base", ""))
+    method_tables = _table(spec, "methods", "")
+    if "method" not in grid:
+        raise ValueError(f"grid.method is required: a list of methods among {list(METHODS)}")
+    methods = grid["method"]
+    for m in methods:
+        if not isinstance(m, str) or m not in METHODS:
+            raise ValueError(f"grid.method: unknown method {m!r} (methods: {list(METHODS)})")
+    if len(set(methods)) != len(methods):
+        raise ValueError(f"grid.method lists a method twice: {methods}")
+    for m, table in method_tables.items():
+        if m not in METHODS:
+            raise ValueError(f"methods.{m}: unknown method {m!r} (methods: {list(METHODS)})")
+        if m not in methods:
+            raise ValueError(f"methods.{m}: {m} is not in grid.method {methods}")
+        if not isinstance(table, dict):
+            raise ValueError(f"methods.{m} must be a table, got {table!r}")
+    base_preset = base.pop("preset", None)
+    axes = {k: v for k, v in grid.items() if k != "method"}
+    trials: list[Trial] = []
+    for m in methods:
+        own = dict(method_tables.get(m, {}))
+        preset = own.pop("preset", base_preset)
+        where_preset = (
+            f"methods.{m}.preset" if "preset" in method_tables.get(m, {}) else "base.preset"
+        )
+        own_axes = _axes(_table(own, "grid", f"methods.{m}."), f"methods.{m}.grid")
+        own.pop("grid", None)
+        command, fixed = METHODS[m]
+        cls = COMMANDS[command].config_cls
+        for where, entries in (("base", base), ("grid", axes), (f"methods.{m}", own)):
+            _check_fields(m, entries, where)
+        _check_fields(m, own_axes, f"methods.{m}.grid")
+        sources = {}
+        for where, entries in (("base", base), ("grid", axes), (f"methods.{m}", own),
+                               (f"methods.{m}.grid", own_axes)):  # fmt: skip
+            for key in entries:
+                if key in sources:
+                    raise ValueError(f"{where}.{key} is also set in {sources[key]}.{key}")
+                sources[key] = where
+        if preset is not None and not isinstance(preset, str):
+            raise ValueError(f"{where_preset} must be a string, got {preset!r}")
+        preset = preset or None
+        presets = getattr(cls, "PRESETS", {})
+        if preset is not None and preset not in presets:
+            raise ValueError(
+                f"{where_preset}: {preset!r} is not a preset of {m} (its presets: "
+                f'{sorted(presets)}); set methods.{m}.preset = "" for its defaults'
+            )
+        fixed_values = {**base, **own}
+        options = dict(fixed)
+        for key, value in fixed_values.items():
+            options[key] = _coerce(cls, key, value, f"{sources[key]}.{key}")
+        all_axes = {**axes, **own_axes}
+        coerced = {
+            key: [_coerce(cls, key, v, f"{sources[key]}.{key}[{i}]") for i, v in enumerate(values)]
+            for key, values in all_axes.items()
+        }
+        for combo in itertools.product(*coerced.values()):
+            values = dict(zip(coerced, combo, strict=True))
+            opts = {**options, **values}
+            if opts.get("demos") is not None and not Path(opts["demos"]).is_absolute():
+                opts["demos"] = str((Path(base_dir) / opts["demos"]).resolve())
+            described = " ".join(
+                [f"method={m}", *(f"{k}={_value_text(v)}" for k, v in values.items())]
+            )
+            try:
+                cfg = make_config(cls, preset, **opts)
+            except ValueError as exc:
+                raise ValueError(f"trial {described}: {exc}") from None
+            if cfg.final_eval_episodes < 1:
+                raise ValueError(
+                    f"trial {described}: final_eval_episodes must be at least 1 "
+                    "in a sweep (a trial is finished when its final evaluation exists)"
+                )
+            name = trial_name(m, cfg, {"method": m, **values})
+            opts = {k: list(v) if isinstance(v, tuple) else v for k, v in opts.items()}
+            trials.append(
+                Trial(
+                    name=name,
+                    method=m,
+                    command=command,
+                    preset=preset,
+                    options=opts,
+                    run_dir=str(directory / "runs" / name),
+                    log=str(directory / "logs" / f"{name}.log"),
+                )
+            )
+    seen: dict[str, Trial] = {}
+    for t in trials:
+        if t.name in seen:
+            raise ValueError(
+                f"two trials are both named {t.name!r}: {seen[t.name].options} and {t.options}"
+            )
+        seen[t.name] = t
+    return trials
+
+
+# ---------------------------------------------------------------------- trial state
+
+
+def _read_json(path: Path):
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+
+
+def _last_iteration(run_dir: Path) -> int | None:
+    """The iteration of the last intact row of ``progress.jsonl`` (None without one)."""
+    try:
+        lines = (run_dir / "progress.jsonl").read_text().splitlines()
+    except OSError:
+        return None
+    for line in reversed(lines):
+        try:
+            return int(json.loads(line)["iteration"])
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError):
+            continue
+    return None
+
+
+def _has_rows(run_dir: Path) -> bool:
+    jsonl, csv_path = run_dir / "progress.jsonl", run_dir / "progress.csv"
+    if jsonl.is_file() and jsonl.stat().st_size > 0:
+        return True
+    return csv_path.is_file() and len(csv_path.read_bytes().splitlines()) > 1
+
+
+def evaluation_is_current(run_dir, config) -> bool:
+    """Whether ``run_dir`` holds the final evaluation of the run that ``config`` describes.
+
+    Parameters
+    ----------
+    run_dir : path-like
+    config : dataclass instance
+        The trial's config.
+
+    Returns
+    -------
+    bool
+        True when ``policy.pt`` exists, ``evaluation.json`` is readable, has
+        ``final_eval_episodes`` episodes and is not of an earlier iteration than the
+        last logged row, and ``config.json`` equals ``config`` in every field but
+        ``run_dir``, ``resume``, ``restart``, ``progress``, ``threads`` and
+        ``tensorboard``.
+    """
+    run_dir = Path(run_dir)
+    if not (run_dir / "policy.pt").is_file():
+        return False
+    ev = _read_json(run_dir / "evaluation.json")
+    saved = _read_json(run_dir / "config.json")
+    if not isinstance(ev, dict) or not isinstance(saved, dict):
+        return False
+    if ev.get("episodes") != config.final_eval_episodes:
+        return False
+    last = _last_iteration(run_dir)
+    if last is None or not isinstance(ev.get("iteration"), int) or ev["iteration"] < last:
+        return False
+    wanted = json.loads(config_to_json(config))
+    return all(saved.get(k) == v for k, v in wanted.items() if k not in _NOT_COMPARED)
+
+
+def trial_state(trial: Trial) -> str:
+    """What running ``trial`` now would do, from its run directory.
+
+    Returns
+    -------
+    str
+        ``"finished"`` (:func:`evaluation_is_current`), ``"resume"`` (a checkpoint to
+        continue from), ``"restart"`` (logs but no checkpoint) or ``"new"``.
+    """
+    run_dir = Path(trial.run_dir)
+    if evaluation_is_current(run_dir, trial.config()):
+        return "finished"
+    if (run_dir / "checkpoint.pt").is_file():
+        return "resume"
+    if run_dir.is_dir() and _has_rows(run_dir):
+        return "restart"
+    return "new"
+
+
+# ---------------------------------------------------------------------- one trial
+
+
+def run_trial(trial: Trial) -> dict:
+    """Train (or resume) and evaluate one trial in this process; skip it if finished.
+
+    The command's runner is called with the trial's config (``progress=False``), its
+    output appended to ``trial.log``; torch uses the config's ``threads`` (1 unless the
+    sweep file sets it). A run whose final evaluation is missing afterwards (it was
+    killed while evaluating) is evaluated with its ``final_eval_episodes``.
+
+    Returns
+    -------
+    dict
+        ``name``, ``status`` (``"finished"`` or ``"skipped"``), ``state`` (the
+        :func:`trial_state` it started from), ``return_mean``, ``sinkhorn_mean`` (of
+        its ``evaluation.json``), ``seconds`` (this call's wall time).
+
+    Raises
+    ------
+    Exception
+        Whatever the trainer or the evaluation raises.
+    """
+    t0 = time.perf_counter()
+    state = trial_state(trial)
+    if state != "finished":
+        import torch
+
+        control = {"resume": True} if state == "resume" else {}
+        control = {"restart": True} if state == "restart" else control
+        cfg = trial.config(**control)
+        torch.set_num_threads(cfg.threads)
+        log = Path(trial.log)
+        log.parent.mkdir(parents=True, exist_ok=True)
+        with log.open("a") as f, redirect_stdout(f), redirect_stderr(f):
+            print(f"=== {datetime.datetime.now().isoformat(timespec='seconds')} {state}: "
+                  f"{trial.command_line()}", flush=True)  # fmt: skip
+            try:
+                status = COMMANDS[trial.command].load()(cfg)
+                if status:
+                    raise RuntimeError(f"{trial.command} exited with status {status}")
+                if not evaluation_is_current(trial.run_dir, cfg):
+                    from .algos.common import final_evaluation
+
+                    final_evaluation(cfg, trial.run_dir)
+            except BaseException:
+                traceback.print_exc()  # into the trial's log
+                raise
+    ev = _read_json(Path(trial.run_dir) / "evaluation.json") or {}
+    return {
+        "name": trial.name,
+        "status": "skipped" if state == "finished" else "finished",
+        "state": state,
+        "return_mean": ev.get("return_mean"),
+        "sinkhorn_mean": ev.get("sinkhorn_mean"),
+        "seconds": time.perf_counter() - t0,
+    }
+
+
+def _attempt(trial: Trial) -> dict:
+    """:func:`run_trial`, with an exception returned as a ``"failed"`` outcome."""
+    try:
+        return run_trial(trial)
+    except Exception as exc:
+        return {
+            "name": trial.name,
+            "status": "failed",
+            "error": f"{type(exc).__name__}: {exc}",
+            "traceback": traceback.format_exc(),
+        }
+
+
+def record_failure(directory, trial: Trial, outcome: dict) -> Path:
+    """Write ``failures/<name>.json`` for a failed trial.
+
+    Parameters
+    ----------
+    directory : path-like
+        The sweep directory.
+    trial : Trial
+    outcome : dict
+        With ``error`` (one line) and ``traceback``.
+
+    Returns
+    -------
+    pathlib.Path
+        The JSON file: ``trial``, ``method``, ``command_line``, ``run_dir``, ``log``,
+        ``error``, ``traceback``, ``time`` (ISO 8601).
+    """
+    path = Path(directory) / "failures" / f"{trial.name}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    record = {
+        "trial": trial.name,
+        "method": trial.method,
+        "command_line": trial.command_line(),
+        "run_dir": trial.run_dir,
+        "log": trial.log,
+        "error": outcome.get("error", "unknown error"),
+        "traceback": outcome.get("traceback", ""),
+        "time": datetime.datetime.now().isoformat(timespec="seconds"),
+    }
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(record, indent=2) + "\n")
+    os.replace(tmp, path)
+    return path
+
+
+# ---------------------------------------------------------------------- the sweep
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def _outcome_line(trial: Trial, outcome: dict, failure: Path | None) -> str:
+    if outcome["status"] == "failed":
+        return f"FAILED {trial.name}: {_one_line(outcome['error'])} (record: {failure})"
+    ret, met = outcome.get("return_mean"), outcome.get("sinkhorn_mean")
+    numbers = ", ".join(
+        text
+        for text in (
+            None if ret is None else f"return {ret:.1f}",
+            None if met is None else f"Sinkhorn metric {met:.4f}",
+        )
+        if text
+    )
+    how = {"resume": "resumed and finished", "restart": "restarted and finished"}
+    verb = how.get(outcome.get("state"), "finished")
+    seconds = outcome["seconds"]
+    took = f"{seconds:.0f} s" if seconds < 120 else f"{seconds / 60:.1f} min"
+    return f"{verb} {trial.name}: {numbers} ({took})"
+
+
+def _run_on_ray(trials, *, address, num_cpus, on_outcome: Callable) -> None:
+    import ray
+
+    quiet = {"log_to_driver": False, "logging_level": logging.WARNING}
+    if address:
+        ray.init(address=address, **quiet)
+    else:  # a new local instance, whatever RAY_ADDRESS says
+        ray.init(
+            address="local", num_cpus=num_cpus or os.cpu_count() or 1,
+            include_dashboard=False, **quiet,
+        )  # fmt: skip
+    try:
+        task = ray.remote(_attempt)
+        refs = {}
+        for t in trials:
+            threads = t.config().threads
+            env = {k: str(threads) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
+                                             "MKL_NUM_THREADS")}  # fmt: skip
+            ref = task.options(num_cpus=threads, name=t.name, runtime_env={"env_vars": env}).remote(
+                t
+            )
+            refs[ref] = t
+        while refs:
+            ready, _ = ray.wait(list(refs), num_returns=1)
+            for ref in ready:
+                t = refs.pop(ref)
+                try:
+                    outcome = ray.get(ref)
+                except Exception as exc:  # the worker died, the node was lost, ...
+                    outcome = {
+                        "name": t.name,
+                        "status": "failed",
+                        "error": f"{type(exc).__name__}: {_one_line(exc)[:2000]}",
+                        "traceback": str(exc),
+                    }
+                on_outcome(t, outcome)
+    finally:
+        ray.shutdown()
+
+
+def run_sweep(
+    sweep: Sweep,
+    *,
+    local: bool = False,
+    address: str | None = None,
+    num_cpus: int | None = None,
+    progress: bool = True,
+) -> dict:
+    """Run every trial of ``sweep`` that is not finished; record the failures.
+
+    Writes ``sweep.toml`` (a copy of the file) and ``trials.json`` (every trial's name,
+    method, command, preset, options and run directory) into the sweep directory,
+    prints a line per finished or failed trial (stdout) under an overall progress bar
+    (stderr), and a closing line.
+
+    Parameters
+    ----------
+    sweep : Sweep
+    local : bool, default False
+        Run the trials one after another in this process instead of on Ray.
+    address : str, optional
+        The Ray cluster (``"auto"``, ``"ray://HOST:PORT"``); default a local Ray.
+    num_cpus : int, optional
+        CPUs of the local Ray (default ``os.cpu_count()``).
+    progress : bool, default True
+
+    Returns
+    -------
+    dict
+        ``directory`` (str), ``trials`` (count), ``skipped`` (names already finished),
+        ``finished`` (names finished now), ``failed`` (name -> error line).
+    """
+    from tqdm import tqdm
+
+    directory = sweep.directory
+    directory.mkdir(parents=True, exist_ok=True)
+    (directory / "sweep.toml").write_bytes(sweep.path.read_bytes())
+    listing = [dataclasses.asdict(t) for t in sweep.trials]
+    (directory / "trials.json").write_text(json.dumps(listing, indent=2) + "\n")
+    states = {t.name: trial_state(t) for t in sweep.trials}
+    pending = [t for t in sweep.trials if states[t.name] != "finished"]
+    skipped = [t.name for t in sweep.trials if states[t.name] == "finished"]
+    resumed = sum(states[t.name] == "resume" for t in pending)
+    where = "in this process" if local else f"on Ray ({address or 'local'})"
+    print(
+        f"sweep {sweep.path}: {len(sweep.trials)} trials in {directory}: {len(skipped)} "
+        f"already finished, {len(pending)} to run ({resumed} resumed) {where}",
+        flush=True,
+    )
+    summary = {"directory": str(directory), "trials": len(sweep.trials), "skipped": skipped,
+               "finished": [], "failed": {}}  # fmt: skip
+    bar = tqdm(
+        total=len(sweep.trials), initial=len(skipped), desc="trials", disable=not progress,
+        file=sys.stderr, dynamic_ncols=True,
+    )  # fmt: skip
+
+    def on_outcome(trial: Trial, outcome: dict) -> None:
+        failure = None
+        record = directory / "failures" / f"{trial.name}.json"
+        if outcome["status"] == "failed":
+            failure = record_failure(directory, trial, outcome)
+            summary["failed"][trial.name] = _one_line(outcome["error"])
+        else:
+            record.unlink(missing_ok=True)
+            summary["finished"].append(trial.name)
+        tqdm.write(_outcome_line(trial, outcome, failure), file=sys.stdout)
+        sys.stdout.flush()
+        bar.update(1)
+
+    try:
+        if local:
+            for t in pending:
+                on_outcome(t, _attempt(t))
+        elif pending:
+            _run_on_ray(pending, address=address, num_cpus=num_cpus, on_outcome=on_outcome)
+    except KeyboardInterrupt:
+        bar.close()
+        print("interrupted: run the same command again to resume", file=sys.stderr)
+        raise
+    bar.close()
+    print(
+        f"sweep {sweep.path}: {len(skipped) + len(summary['finished'])} of "
+        f"{len(sweep.trials)} trials finished, {len(summary['failed'])} failed"
+        + (f" (records in {directory / 'failures'})" if summary["failed"] else ""),
+        flush=True,
+    )
+    return summary
+
+
+def _print_plan(sweep: Sweep) -> None:
+    states = [trial_state(t) for t in sweep.trials]
+    counts = {s: states.count(s) for s in ("finished", "resume", "restart", "new")}
+    print(
+        f"sweep {sweep.path}: {len(sweep.trials)} trials in {sweep.directory} ("
+        + ", ".join(f"{n} {s}" for s, n in counts.items() if n)
+        + ")"
+    )
+    width = max(map(len, counts))
+    for t, state in zip(sweep.trials, states, strict=True):
+        failed = (sweep.directory / "failures" / f"{t.name}.json").is_file()
+        print(f"{state:<{width}}  {t.name}{'  (failed before)' if failed else ''}")
+        print(f"{'':<{width}}  {t.command_line()}")
+
+
+def main(cfg) -> int:
+    """The ``sweep`` command.
+
+    Returns
+    -------
+    int
+        0 when every trial is finished (or with ``dry_run``), 1 when a trial failed or
+        Ray (without ``local``) or tensorboard (for a trial with ``tensorboard``) is not
+        installed.
+    """
+    sweep = load_sweep(cfg.sweep, cfg.storage)
+    if cfg.dry_run:
+        _print_plan(sweep)
+        return 0
+    prog = "python -m occmatch_train sweep"
+    tensorboard = any(t.options.get("tensorboard") for t in sweep.trials)
+    if tensorboard and importlib.util.find_spec("tensorboard") is None:
+        print(f"{prog}: {TENSORBOARD_MISSING}", file=sys.stderr)
+        return 1
+    if not cfg.local and importlib.util.find_spec("ray") is None:
+        print(f"{prog}: {RAY_MISSING}", file=sys.stderr)
+        return 1
+    summary = run_sweep(
+        sweep,
+        local=cfg.local,
+        address=cfg.address,
+        num_cpus=cfg.num_cpus,
+        progress=cfg.progress,
+    )
+    return 1 if summary["failed"] else 0

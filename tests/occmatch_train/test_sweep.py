@@ -1,0 +1,352 @@
+"""Sweeps: the file's grid, trial names, validation, trial states, failures, resume, Ray."""
+
+import dataclasses
+import importlib.util
+import json
+import shlex
+import sys
+import textwrap
+
+import pytest
+
+from occmatch_train.__main__ import main
+from occmatch_train.cli import COMMANDS, build_parser, config_from_namespace, config_to_json
+from occmatch_train.sweep import (
+    RAY_MISSING,
+    expand_sweep,
+    load_sweep,
+    run_sweep,
+    trial_state,
+)
+
+GRID = {
+    "grid": {"method": ["sil", "sil-fixed", "bc"], "trajectories": [2, 4], "seed": [1]},
+    "base": {"preset": "small", "num_envs": 2},
+    "methods": {
+        "bc": {"preset": "", "final_eval_episodes": 5},
+        "sil": {"grid": {"critic_lr": [4e-4, 5e-4]}},
+    },
+}
+
+#: A sweep of BC trials small enough to train in a test (a few epochs, one test episode).
+TINY = """
+[grid]
+method = ["bc"]
+trajectories = [2]
+seed = [1, 2]
+
+[base]
+iterations = 3
+patience = 0
+num_envs = 1
+final_eval_episodes = 1
+"""
+
+
+def _write(path, text):
+    path.write_text(textwrap.dedent(text))
+    return path
+
+
+def test_grid_expands_in_order_with_deterministic_names_and_options(tmp_path):
+    trials = expand_sweep(GRID, base_dir=tmp_path, directory=tmp_path / "s")
+    assert [t.name for t in trials] == [
+        "sil-Hopper-v5-traj2-seed1-critic_lr=0.0004",
+        "sil-Hopper-v5-traj2-seed1-critic_lr=0.0005",
+        "sil-Hopper-v5-traj4-seed1-critic_lr=0.0004",
+        "sil-Hopper-v5-traj4-seed1-critic_lr=0.0005",
+        "sil-fixed-Hopper-v5-traj2-seed1",
+        "sil-fixed-Hopper-v5-traj4-seed1",
+        "bc-Hopper-v5-traj2-seed1",
+        "bc-Hopper-v5-traj4-seed1",
+    ]
+    sil, fixed, bc = trials[1], trials[5], trials[7]
+    assert (sil.command, sil.preset, fixed.command, bc.command, bc.preset) == (
+        "sil", "small", "sil", "bc", None,
+    )  # fmt: skip
+    cfg = sil.config()
+    assert cfg.cost == "learned" and cfg.critic_lr == 5e-4 and cfg.trajectories == 2
+    assert cfg.iterations == 300 and cfg.max_env_steps == 3_000_000  # the small preset
+    assert cfg.num_envs == 2 and cfg.progress is False
+    assert cfg.run_dir == str((tmp_path / "s" / "runs" / sil.name).resolve())
+    assert fixed.config().cost == "fixed"
+    bc_cfg = bc.config()
+    assert bc_cfg.trajectories == 4 and bc_cfg.final_eval_episodes == 5
+    assert bc_cfg.iterations == 500  # BC's default, no preset
+    assert bc.log.endswith(f"logs/{bc.name}.log")
+    # the same file gives the same trials
+    again = expand_sweep(GRID, base_dir=tmp_path, directory=tmp_path / "s")
+    assert [t.name for t in again] == [t.name for t in trials]
+
+
+def test_names_of_tuple_bool_and_string_axes(tmp_path):
+    spec = {
+        "grid": {"method": ["gail"], "disc_hidden": [[64, 64], [32]], "env_id": ["Walker2d-v5"]},
+        "methods": {"gail": {"grid": {"init_from_bc": [True]}}},
+    }
+    names = [t.name for t in expand_sweep(spec, base_dir=tmp_path, directory=tmp_path)]
+    assert names == [
+        "gail-Walker2d-v5-traj4-seed0-disc_hidden=64x64-init_from_bc=true",
+        "gail-Walker2d-v5-traj4-seed0-disc_hidden=32-init_from_bc=true",
+    ]
+
+
+def test_relative_demos_are_taken_from_the_sweep_file_and_none_is_none(tmp_path):
+    spec = {"grid": {"method": ["bc"], "demos": ["mine.npz", "none"]}}
+    a, b = expand_sweep(spec, base_dir=tmp_path, directory=tmp_path / "s")
+    assert a.config().demos == str(tmp_path.resolve() / "mine.npz")
+    assert b.config().demos is None
+
+
+def test_command_lines_rebuild_the_trial_configs(tmp_path):
+    parser, _ = build_parser()
+    for trial in expand_sweep(GRID, base_dir=tmp_path, directory=tmp_path / "s"):
+        argv = shlex.split(trial.command_line())
+        assert argv[:4] == ["python", "-m", "occmatch_train", trial.command]
+        ns = parser.parse_args(argv[3:])
+        cfg = config_from_namespace(COMMANDS[trial.command].config_cls, ns)
+        assert dataclasses.replace(cfg, progress=False) == trial.config()
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"grid": {"method": ["sil", "sill"]}}, r"grid\.method: unknown method 'sill'"),
+        ({"grid": {"trajectories": [2]}}, r"grid\.method is required"),
+        ({"grid": {"method": ["bc"], "trajectories": [2, "4"]}},
+         r"grid\.trajectories\[1\]: BCConfig\.trajectories must be int, got '4'"),
+        ({"grid": {"method": ["bc"], "seed": 3}}, r"grid\.seed must be a non-empty list"),
+        ({"grid": {"method": ["bc"], "critic_features": [5]}},
+         r"grid\.critic_features: 'critic_features' is not a field of bc \(BCConfig\)"),
+        ({"grid": {"method": ["sil", "bc"]}, "base": {"critic_lr": 1e-4}},
+         r"base\.critic_lr: 'critic_lr' is not a field of bc"),
+        ({"grid": {"method": ["sil"]}, "methods": {"sil": {"bogus": 1}}},
+         r"methods\.sil\.bogus: 'bogus' is not a field of sil"),
+        ({"grid": {"method": ["sil"]}, "base": {"max_kl": "0.1"}},
+         r"base\.max_kl: SILConfig\.max_kl must be float"),
+        ({"grid": {"method": ["sil"]}, "base": {"run_dir": "x"}},
+         r"base\.run_dir is set by the sweep itself"),
+        ({"grid": {"method": ["sil"], "cost": ["fixed"]}},
+         r"grid\.cost is set by the method \(sil: cost = 'learned'\)"),
+        ({"grid": {"method": ["bc"]}, "base": {"preset": "small"}},
+         r"base\.preset: 'small' is not a preset of bc"),
+        ({"grid": {"method": ["gail"]}, "methods": {"gail": {"preset": "huge"}}},
+         r"methods\.gail\.preset: 'huge' is not a preset of gail"),
+        ({"grid": {"method": ["bc"]}, "methods": {"gail": {}}},
+         r"methods\.gail: gail is not in grid\.method"),
+        ({"grid": {"method": ["bc"]}, "extra": {}}, r"unknown top-level keys \['extra'\]"),
+        ({"grid": {"method": ["bc"], "seed": [1]}, "base": {"seed": 2}},
+         r"grid\.seed is also set in base\.seed"),
+        ({"grid": {"method": ["bc"], "trajectories": [0]}},
+         r"trial method=bc trajectories=0: invalid bc setting trajectories=0"),
+        ({"grid": {"method": ["bc"]}, "base": {"final_eval_episodes": 0}},
+         r"final_eval_episodes must be at least 1 in a sweep"),
+    ],
+)  # fmt: skip
+def test_bad_sweep_files_name_the_entry(tmp_path, change, message):
+    with pytest.raises(ValueError, match=message):
+        expand_sweep(change, base_dir=tmp_path, directory=tmp_path / "s")
+
+
+def test_bad_files_are_one_line_and_exit_2_before_anything_starts(tmp_path, capsys):
+    bad = _write(tmp_path / "bad.toml", '[grid]\nmethod = ["bc"]\ntrajectories = [2, "4"]\n')
+    assert main(["sweep", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "bad.toml: grid.trajectories[1]" in err
+    assert not (tmp_path / "bad").exists()
+    assert main(["sweep", str(tmp_path / "missing.toml")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    broken = _write(tmp_path / "broken.toml", "[grid\n")
+    assert main(["sweep", str(broken)]) == 2
+    assert "not valid TOML" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["sweep"])
+    assert "sweep is required" in capsys.readouterr().err
+
+
+def test_dry_run_lists_trials_states_and_commands_and_runs_nothing(tmp_path, capsys):
+    path = _write(tmp_path / "grid.toml", TINY)
+    assert main(["sweep", str(path), "--dry-run"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith(f"sweep {path}: 2 trials in {(tmp_path / 'grid').resolve()}")
+    assert out[1].split() == ["new", "bc-Hopper-v5-traj2-seed1"]
+    assert out[2].split()[:4] == ["python", "-m", "occmatch_train", "bc"]
+    assert "--seed 2" in out[4] and len(out) == 5
+    assert not (tmp_path / "grid").exists()
+    other = tmp_path / "elsewhere"
+    assert main(["sweep", str(path), "--dry-run", "--storage", str(other)]) == 0
+    assert str(other.resolve() / "runs" / "bc-Hopper-v5-traj2-seed1") in capsys.readouterr().out
+
+
+def _fake_finished(trial, *, episodes=None, iteration=4, last_row=4):
+    """Files of a run that trained to ``last_row`` and was evaluated at ``iteration``."""
+    from pathlib import Path
+
+    d = Path(trial.run_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    cfg = trial.config()
+    (d / "config.json").write_text(config_to_json(cfg))
+    rows = [{"iteration": k} for k in range(last_row + 1)]
+    (d / "progress.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    (d / "checkpoint.pt").write_bytes(b"x")
+    (d / "policy.pt").write_bytes(b"x")
+    ev = {"episodes": episodes or cfg.final_eval_episodes, "iteration": iteration}
+    (d / "evaluation.json").write_text(json.dumps(ev))
+    return d
+
+
+def test_trial_state_from_the_run_directory(tmp_path):
+    (trial,) = expand_sweep({"grid": {"method": ["bc"]}}, base_dir=tmp_path, directory=tmp_path)
+    assert trial_state(trial) == "new"
+    d = tmp_path / "runs" / trial.name
+    d.mkdir(parents=True)
+    (d / "config.json").write_text("{}")
+    assert trial_state(trial) == "new"  # started, killed before its first row
+    (d / "progress.jsonl").write_text('{"iteration": 0}\n')
+    assert trial_state(trial) == "restart"  # rows but no checkpoint: start over
+    (d / "checkpoint.pt").write_bytes(b"x")
+    assert trial_state(trial) == "resume"
+    _fake_finished(trial)
+    assert trial_state(trial) == "finished"
+    _fake_finished(trial, iteration=3)  # evaluated before the last iteration
+    assert trial_state(trial) == "resume"
+    _fake_finished(trial, episodes=7)  # another number of test episodes
+    assert trial_state(trial) == "resume"
+    _fake_finished(trial)
+    saved = json.loads((d / "config.json").read_text())
+    (d / "config.json").write_text(json.dumps({**saved, "threads": 4, "tensorboard": True}))
+    assert trial_state(trial) == "finished"  # settings that change no result
+    (d / "config.json").write_text(json.dumps({**saved, "lr": 0.5}))
+    assert trial_state(trial) == "resume"  # another trial: resuming it will say so
+    _fake_finished(trial)
+    (d / "policy.pt").unlink()
+    assert trial_state(trial) == "resume"
+
+
+def test_local_sweep_records_a_failure_resumes_it_and_skips_the_finished(
+    tmp_path, monkeypatch, capsys
+):
+    from occmatch_train.algos import bc
+
+    path = _write(tmp_path / "tiny.toml", TINY)
+    sweep = load_sweep(path)
+    crashed, good = sweep.trials  # seed 1 crashes in its third epoch; seed 2 finishes
+    stale = sweep.directory / "failures" / f"{good.name}.json"
+    stale.parent.mkdir(parents=True)
+    stale.write_text("{}")  # a failure of an earlier attempt
+    real_epoch = bc.BCTrainer.epoch
+    calls = {"n": 0}
+
+    def epoch(self, train, val):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise RuntimeError("simulated crash in epoch 2")
+        return real_epoch(self, train, val)
+
+    monkeypatch.setattr(bc.BCTrainer, "epoch", epoch)
+    assert main(["sweep", str(path), "--local", "--no-progress"]) == 1
+    out = capsys.readouterr().out
+    record = json.loads((sweep.directory / "failures" / f"{crashed.name}.json").read_text())
+    assert record["error"] == "RuntimeError: simulated crash in epoch 2"
+    assert "Traceback" in record["traceback"] and record["run_dir"] == crashed.run_dir
+    assert f"FAILED {crashed.name}: RuntimeError: simulated crash in epoch 2" in out
+    assert f"finished {good.name}: return" in out
+    assert "1 of 2 trials finished, 1 failed" in out
+    assert not stale.exists()  # the good trial's old failure record is gone
+    assert trial_state(crashed) == "resume" and trial_state(good) == "finished"
+    listing = json.loads((sweep.directory / "trials.json").read_text())
+    assert [t["name"] for t in listing] == [crashed.name, good.name]
+
+    monkeypatch.setattr(bc.BCTrainer, "epoch", real_epoch)
+    good_eval = (sweep.directory / "runs" / good.name / "evaluation.json").read_bytes()
+    assert main(["sweep", str(path), "--local", "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "1 already finished, 1 to run (1 resumed)" in out
+    assert f"resumed and finished {crashed.name}" in out and good.name not in out.split("\n", 1)[1]
+    from occmatch_train.run import read_rows
+
+    rows = read_rows(crashed.run_dir)
+    assert [r["iteration"] for r in rows] == [0, 1, 2]  # 0 and 1 kept, 2 run once
+    assert trial_state(crashed) == "finished"
+    assert not (sweep.directory / "failures" / f"{crashed.name}.json").exists()
+    assert (sweep.directory / "runs" / good.name / "evaluation.json").read_bytes() == good_eval
+    log = (sweep.directory / "logs" / f"{crashed.name}.log").read_text()
+    assert "new: python -m occmatch_train bc" in log and "resume: python -m" in log
+    assert "RuntimeError: simulated crash in epoch 2" in log  # the traceback, in the log
+
+
+def test_a_run_killed_while_evaluating_is_evaluated_by_the_next_sweep(tmp_path, capsys):
+    path = _write(tmp_path / "tiny.toml", TINY.replace("seed = [1, 2]", "seed = [3]"))
+    (trial,) = load_sweep(path).trials
+    assert main(["sweep", str(path), "--local", "--no-progress"]) == 0
+    ev_path = tmp_path / "tiny" / "runs" / trial.name / "evaluation.json"
+    first = json.loads(ev_path.read_text())
+    ev_path.unlink()  # trained, exported, then killed before the evaluation was written
+    assert trial_state(trial) == "resume"
+    summary = run_sweep(load_sweep(path), local=True, progress=False)
+    assert summary["finished"] == [trial.name] and summary["failed"] == {}
+    again = json.loads(ev_path.read_text())
+    assert again["returns"] == first["returns"] and again["episodes"] == 1
+    capsys.readouterr()
+
+
+def test_without_ray_one_line_says_how_to_install_it_and_local_needs_nothing(
+    tmp_path, monkeypatch, capsys
+):
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda n, *a: None if n == "ray" else real(n, *a)
+    )
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray raises ImportError
+    path = _write(tmp_path / "tiny.toml", TINY.replace("seed = [1, 2]", "seed = [4]"))
+    assert main(["sweep", str(path)]) == 1
+    captured = capsys.readouterr()
+    assert captured.err.count("\n") == 1 and 'pip install "occmatch[sweep]"' in captured.err
+    assert RAY_MISSING in captured.err and "--local" in captured.err
+    assert not (tmp_path / "tiny" / "runs").exists()
+    assert main(["sweep", str(path), "--dry-run"]) == 0
+    assert main(["sweep", str(path), "--local", "--no-progress"]) == 0
+    assert "1 of 1 trials finished, 0 failed" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_a_local_ray_runs_two_trials_and_a_rerun_skips_them(tmp_path, capsys):
+    path = _write(tmp_path / "ray.toml", TINY.replace("seed = [1, 2]", "seed = [5, 6]"))
+    sweep = load_sweep(path)
+    assert main(["sweep", str(path), "--num-cpus", "2", "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "on Ray (local)" in out and "2 of 2 trials finished, 0 failed" in out
+    for t in sweep.trials:
+        assert trial_state(t) == "finished"
+        ev = json.loads((sweep.directory / "runs" / t.name / "evaluation.json").read_text())
+        assert ev["episodes"] == 1 and ev["env_id"] == "Hopper-v5"
+        assert "new: python -m occmatch_train bc" in open(t.log).read()
+    assert main(["sweep", str(path), "--num-cpus", "2", "--no-progress"]) == 0
+    assert "2 already finished, 0 to run" in capsys.readouterr().out
+
+
+def test_the_documented_sweep_files_expand(tmp_path):
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    repro = load_sweep(root / "docs" / "reproduction" / "sweep.toml", tmp_path / "repro")
+    assert len(repro.trials) == 45
+    by_method = {}
+    for t in repro.trials:
+        by_method.setdefault(t.method, []).append(t)
+    assert sorted(by_method) == ["airl", "bc", "gail", "sil", "sil-fixed"]
+    for method, trials in by_method.items():
+        cfgs = [t.config() for t in trials]
+        assert sorted({(c.trajectories, c.seed) for c in cfgs}) == [
+            (n, s) for n in (2, 4, 8) for s in (100, 101, 102)
+        ]
+        assert {c.env_id for c in cfgs} == {"Hopper-v5"}
+        assert {c.final_eval_episodes for c in cfgs} == {50}
+        assert {t.preset for t in trials} == ({None} if method == "bc" else {"small"})
+    assert {t.config().cost for t in by_method["sil-fixed"]} == {"fixed"}
+    text = (root / "docs" / "sweeps.md").read_text()
+    example = re.search(r"```toml\n(# sweeps/hopper.toml.*?)```", text, re.S).group(1)
+    path = tmp_path / "hopper.toml"
+    path.write_text(example)
+    assert len(load_sweep(path).trials) == 120
