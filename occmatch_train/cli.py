@@ -121,6 +121,12 @@ COMMANDS: dict[str, Command] = {
             "Plot training curves (return, Sinkhorn distance) of runs.",
         ),
         Command(
+            "plot-diagnostics",
+            _cfg.DiagnosticsConfig,
+            "occmatch_train.diagnostics:main",
+            "Plot every logged diagnostic of runs (lengths, distances, critic, reward, TRPO).",
+        ),
+        Command(
             "sweep",
             _cfg.SweepConfig,
             "occmatch_train.sweep:main",

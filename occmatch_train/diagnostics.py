@@ -18,7 +18,7 @@ import numpy as np
 from .reports import _config, expert_reference, paths_and_labels, pyplot, save_figure
 from .run import read_rows
 
-__all__ = ["PANELS", "plot_diagnostics"]
+__all__ = ["PANELS", "main", "plot_diagnostics"]
 
 #: The panels, in order: (title, progress columns drawn in it, y-axis label). A panel
 #: with several columns draws them in one colour per run with different line styles
@@ -129,3 +129,16 @@ def plot_diagnostics(run_dirs, output, labels=None, title: str | None = None) ->
     fig.tight_layout(rect=(0, band, 1, 1))
     fig.legend(handles, names, loc="lower center", ncol=min(len(names), 6), fontsize=8)
     return save_figure(fig, output), [p[0] for p in panels]
+
+
+def main(cfg) -> int:
+    """The ``plot-diagnostics`` command: draw the panels, print the PNG's path.
+
+    Returns
+    -------
+    int
+        0.
+    """
+    path, _ = plot_diagnostics(cfg.runs, cfg.output, cfg.labels or None, cfg.title)
+    print(path)
+    return 0

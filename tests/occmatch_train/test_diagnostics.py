@@ -55,3 +55,15 @@ def test_errors_name_the_problem(tmp_path):
     other = _run(tmp_path, "other", ["something_else"])
     with pytest.raises(ValueError, match="none of the diagnostic columns"):
         plot_diagnostics([other], tmp_path / "d.png")
+
+
+def test_plot_diagnostics_command(tmp_path, capsys):
+    from occmatch_train.__main__ import main
+
+    run = _run(tmp_path, "sil", ["return_mean", "kl"])
+    png = tmp_path / "d.png"
+    assert main(["plot-diagnostics", "--runs", str(run), "--output", str(png)]) == 0
+    assert capsys.readouterr().out.strip() == str(png) and png.is_file()
+    with pytest.raises(SystemExit) as info:
+        main(["plot-diagnostics"])
+    assert info.value.code == 2 and "runs is required" in capsys.readouterr().err
