@@ -259,8 +259,11 @@ def summarize_runs(run_dirs) -> list[dict]:
         ``wasserstein_pooled``, ``mmd_pooled``, ``iterations``, ``env_steps``,
         ``wall_s`` (training time as logged), ``overhead`` (the reward step's share of
         the iteration time, excluding the monitoring solve), ``overhead_last`` (the same
-        over the last 10 iterations) and ``stale`` (True when ``evaluation.json`` is of
-        an earlier iteration than the last logged one).
+        over the last 10 iterations), ``steps_to_90`` (the environment steps at which the
+        mean training return first reached 90% of the bundled expert's deterministic
+        return; None if it never did, for runs without rollouts and without a bundled
+        expert) and ``stale`` (True when ``evaluation.json`` is of an earlier iteration
+        than the last logged one).
 
     Raises
     ------
@@ -282,6 +285,11 @@ def summarize_runs(run_dirs) -> list[dict]:
             [r.get("time_reward_s", np.nan) - r.get("time_monitor_s", 0.0) for r in rows]
         )
         total = np.array([r["time_iteration_s"] for r in rows])
+        ref = expert_reference(cfg.get("env_id", "?"))
+        steps_to_90 = None
+        if ref is not None and "return_mean" in rows[0]:
+            reached = [r for r in rows if r["return_mean"] >= 0.9 * ref["return_mean"]]
+            steps_to_90 = int(reached[0]["env_steps"]) if reached else None
         out.append(
             {
                 "run": d.name,
@@ -296,11 +304,17 @@ def summarize_runs(run_dirs) -> list[dict]:
                 "wall_s": rows[-1]["wall_s"],
                 "overhead": float(reward.sum() / total.sum()),
                 "overhead_last": float(reward[-10:].sum() / total[-10:].sum()),
+                "steps_to_90": steps_to_90,
                 "stale": ev.get("iteration") is not None
                 and int(ev["iteration"]) < int(rows[-1]["iteration"]),
             }
         )
     return out
+
+
+def _steps(steps: int | None) -> str:
+    """Environment steps as ``1.83M``, or "-" for None."""
+    return "-" if steps is None else f"{steps / 1e6:.2f}M"
 
 
 def _share(row: dict) -> str:
@@ -321,15 +335,17 @@ def markdown_table(rows: list[dict]) -> str:
     """
     head = (
         "| run | cost | seed | return | Sinkhorn metric | all-traj. | Wasserstein | MMD "
-        "| iterations | env steps | train wall | reward-step share (all / last 10) |\n"
-        "|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+        "| iterations | env steps | train return first at 90% of expert | train wall "
+        "| reward-step share (all / last 10) |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
     )
     lines = [
         f"| {r['run']}{' (stale)' if r['stale'] else ''} | {r['cost']} | {r['seed']} | "
         f"{r['return_mean']:.1f} +- {r['return_std']:.1f} | {r['sinkhorn_mean']:.4f} +- "
         f"{r['sinkhorn_std']:.4f} | {r['sinkhorn_all_trajectories']:.4f} | "
         f"{r['wasserstein_pooled']:.4f} | {r['mmd_pooled']:.4f} | {r['iterations']} | "
-        f"{r['env_steps']:,} | {r['wall_s'] / 60:.1f} min | {_share(r)} |\n"
+        f"{r['env_steps']:,} | {_steps(r['steps_to_90'])} | {r['wall_s'] / 60:.1f} min | "
+        f"{_share(r)} |\n"
         for r in rows
     ]
     notes = [

@@ -77,6 +77,14 @@ def test_summarize_and_plot_read_the_committed_results(tmp_path, capsys):
     assert len(lines) == 4 and "| sil |" in agg and "| sil-fixed |" in agg
     learned = [r["return_mean"] for r in rows if r["method"] == "sil"]
     assert f"{np.mean(learned):.0f} +- {np.std(learned):.0f}" in agg
+    # the training return first at 90% of the expert's 3460 (docs/sil.md: 1.83M, 2.77M)
+    first = {r["run"]: r["steps_to_90"] for r in rows}
+    assert first["learned-traj4-seed1"] is None and "| - |" in table
+    for name, steps in (("learned-traj4-seed0", 1.83e6), ("learned-traj4-seed3", 2.77e6)):
+        assert abs(first[name] - steps) < 0.01e6
+        run = RESULTS / name
+        by_hand = next(r["env_steps"] for r in read_rows(run) if r["return_mean"] >= 0.9 * 3460.2)
+        assert first[name] == by_hand
     png = tmp_path / "committed.png"
     assert main(["plot-progress", "--runs", *map(str, runs[:2]), "--output", str(png)]) == 0
     assert png.read_bytes()[:8] == PNG and str(png) in capsys.readouterr().out
