@@ -215,12 +215,15 @@ def plot_runs(run_dirs, output, labels=None, title: str | None = None) -> Path:
     ax = axes[0] if sinkhorn else axes
     envs = sorted({cfg.get("env_id", "?") for *_, cfg in runs})
     shown = []
-    for _, label, rows, _ in runs:
+    # more runs than the default cycle's 10 colours: 20 distinct ones
+    cycle = plt.get_cmap("tab20").colors if len(runs) > 10 else [None]
+    colours = [cycle[k % len(cycle)] for k in range(len(runs))]
+    for (_, label, rows, _), colour in zip(runs, colours, strict=True):
         steps = np.array([r["env_steps"] for r in rows], dtype=float) / 1e6
-        ax.plot(steps, [r["return_mean"] for r in rows], label=label)
+        ax.plot(steps, [r["return_mean"] for r in rows], label=label, color=colour)
         if sinkhorn and "sinkhorn_fixed" in rows[0]:
             y = [r["sinkhorn_fixed"] for r in rows]
-            axes[1].plot(steps, y, label=label)
+            axes[1].plot(steps, y, label=label, color=colour)
             shown.extend(y)
     for env_id in envs:
         ref = expert_reference(env_id)
@@ -228,7 +231,12 @@ def plot_runs(run_dirs, output, labels=None, title: str | None = None) -> Path:
             ax.axhline(ref["return_mean"], color="k", ls="--", lw=1, label=f"expert ({env_id})")
     ax.set_title("Return (training episodes)")
     ax.set_ylabel("environment return")
-    ax.legend(loc="lower right", fontsize=8)
+    outside = len(runs) > 6  # many runs: the legend beside the panels, not over the curves
+    if outside:
+        fig.set_figwidth(fig.get_figwidth() + 2.2)
+        fig.legend(*ax.get_legend_handles_labels(), loc="center right", fontsize=8)
+    else:
+        ax.legend(loc="lower right", fontsize=8)
     if sinkhorn:
         axes[1].set_title("Sinkhorn distance, fixed cosine cost")
         axes[1].set_ylabel("Sinkhorn distance (training pairs)")
@@ -237,7 +245,7 @@ def plot_runs(run_dirs, output, labels=None, title: str | None = None) -> Path:
         a.set_xlabel("environment steps (millions)")
         a.grid(alpha=0.3)
     fig.suptitle(title or ", ".join(envs))
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1 - 2.2 / fig.get_figwidth(), 1) if outside else None)
     return save_figure(fig, output)
 
 
