@@ -144,3 +144,20 @@ def test_run_summary_hints_at_the_budget_only_below_90_percent(ret, hint):
     assert "Details: e.json." in text
     # GAIL has no learned-cost columns to explain
     assert "sinkhorn_learned" not in text
+
+
+def test_plot_runs_of_many_runs_keeps_colours_distinct(tmp_path, monkeypatch):
+    runs = [_run(tmp_path / f"r{k}", EXPERT_COLUMNS, 3, {"env_id": "Hopper-v5"}) for k in range(12)]
+    import matplotlib.axes
+
+    colours = []
+    plot = matplotlib.axes.Axes.plot
+
+    def spy(self, *args, **kwargs):
+        colours.append(kwargs.get("color"))
+        return plot(self, *args, **kwargs)
+
+    monkeypatch.setattr(matplotlib.axes.Axes, "plot", spy)
+    out = plot_runs(runs, tmp_path / "many.png")
+    assert out.read_bytes()[:8] == PNG
+    assert len(colours) == 12 and len(set(colours)) == 12
