@@ -32,6 +32,38 @@ solver), and the dense solver's stopping rule: both marginals of the returned
 plan within ``tol`` in L2 norm, measured on that plan in a final pass that also
 gives the value, the objective and, on request, the plan itself.
 
+The final stage ends with a Newton-CG polish (:func:`_polish`) once its marginal
+error is at most ``_POLISH_START`` (3e-2) times the weights' L2 norm, unless
+Sinkhorn's rate over its last three iterations says it would be done within
+``_POLISH_UNLESS`` (20) more. The polish is an inexact Newton method on the
+semi-dual of the smaller side (say the rows, ``f``; the other side's potentials
+are its exact soft c-transform ``g(f)``),
+
+.. math::
+
+    J(f) = \langle a, f \rangle + \langle b, g(f) \rangle, \qquad
+    \nabla J = a - r, \qquad
+    -\nabla^2 J = \tfrac{1}{\varepsilon}\big(\mathrm{diag}(r) - P\,
+        \mathrm{diag}(1/b)\, P^\top\big),
+
+with ``r`` the row marginal of the plan of ``(f, g(f))``. Its Hessian is never
+formed: the passes of the polish run over blocks of whole rows of the larger side
+(whole columns of ``P``), in which ``E_ji = P_ij / b_j`` sums to one over ``i``, so
+that one pass gives ``g(f)`` (a running maximum per row), ``r``, the Hessian's
+diagonal and ``J``, and one pass gives a Hessian-vector product
+``sum_j P_:j (P_:j . v) / b_j``. Conjugate gradients, preconditioned by the
+Hessian's diagonal and residual-smoothed, solve each Newton system to the
+Eisenstat-Walker forcing term; a backtracking line search on ``J`` (Armijo, or,
+within ``J``'s rounding, a smaller gradient) keeps each step an ascent, and a
+step that fails sends the solve back to Sinkhorn for ``_POLISH_COOLDOWN``
+iterations. The stopping rule is unchanged: the final pass measures both
+marginals of the returned plan.
+
+Work is counted in passes over the blocks (``n_iter``): a one-pass Sinkhorn
+iteration is one, the two-pass iteration two, each polish evaluation, line-search
+trial and Hessian-vector product one, and so are the first c-transform, the final
+pass and the c-transforms of zero-weight points.
+
 Arrays: numpy float64, or torch on the inputs' device. The potentials and every
 reduction are float64; the blocks are float64 too except on CUDA, where float32
 samples give float32 blocks (float64 samples: float64 blocks). A float32 block
@@ -68,8 +100,9 @@ MIN_BLOCK_ENTRIES = 2**10
 #: and the plan block of the final pass).
 _BLOCK_BUFFERS = 4
 #: Vectors of length n + m the bounded path holds (potentials, weights, logs,
-#: offsets, sums, over-relaxation state), beside the samples' factors.
-_VECTORS = 24
+#: offsets, sums, over-relaxation state; the Newton-CG polish's gradient, step,
+#: trial point and conjugate-gradient vectors), beside the samples' factors.
+_VECTORS = 32
 #: An epsilon-scaling stage before the last ends at this marginal error ...
 _STAGE_TOL = 1e-5
 #: ... or after this many iterations.
@@ -84,6 +117,32 @@ _LOG_ZERO = -1e30
 _ADAPT_FIRST = 6
 #: Seconds before the first progress report, and between reports.
 _PROGRESS_AFTER = 2.0
+#: The Newton-CG polish of the final stage is on (a switch for comparisons).
+_POLISH = True
+#: It starts once the marginal error is at most this times the weights' L2 norm ...
+_POLISH_START = 3e-2
+#: ... unless Sinkhorn, at its rate of the last three iterations, would need at most
+#: this many more iterations (passes) to reach the tolerance.
+_POLISH_UNLESS = 20
+#: Its conjugate gradients' preconditioner, the Hessian's diagonal, is at least this
+#: times the marginal (the diagonal is a difference of nearly equal numbers).
+_PRECOND_FLOOR = 1e-3
+#: Conjugate-gradient products (passes) per Newton step at most.
+_CG_MAX = 300
+#: Conjugate gradients need not go below this times the tolerance.
+_CG_TARGET = 0.1
+#: After a failed polish step, Sinkhorn iterations before the next try (times the
+#: failures so far), and the tries at most.
+_POLISH_COOLDOWN = 20
+_POLISH_TRIES = 3
+#: The forcing term (Eisenstat-Walker's first choice) is at most this, and this at
+#: the first step.
+_ETA_MAX = 0.5
+#: Line search: Armijo's constant, trials at most, the semi-dual's relative rounding
+#: (by the blocks' item size: float32 blocks resolve the exponent to about 1e-7).
+_ARMIJO = 1e-4
+_LINE_SEARCH = 6
+_J_ROUNDING = {8: 1e-13, 4: 1e-6}
 
 
 def default_memory() -> int:
@@ -208,6 +267,22 @@ class _Ops:
         if self.torch:
             return (w.to(E.dtype) @ E).to(self.vec) if E.dtype != self.vec else w @ E
         return w.astype(E.dtype, copy=False) @ E
+
+    def matvec(self, E: Any, p: Any) -> Any:
+        """``E @ p`` in float64 (``p`` float64, ``E`` a block)."""
+        if self.torch:
+            return (E @ p.to(E.dtype)).to(self.vec) if E.dtype != self.vec else E @ p
+        return E @ p.astype(E.dtype, copy=False)
+
+    def square_(self, E: Any) -> Any:
+        """``E * E``, overwriting ``E``."""
+        if self.torch:
+            return E.mul_(E)
+        return np.multiply(E, E, out=E)
+
+    def dot(self, x: Any, y: Any) -> float:
+        """``sum_i x_i y_i`` of two float64 vectors, as a float."""
+        return float((x * y).sum())
 
     def maximum(self, x: Any, y: Any) -> Any:
         return self.tm.maximum(x, y) if self.torch else np.maximum(x, y)
@@ -493,7 +568,11 @@ def _fused_iteration(src, f, g, la, lb, pos_b, eps, omega, bi):
 
 @dataclass
 class OnlineSolved:
-    """Outcome of a bounded solve: float64 vectors in the inputs' array type (internal)."""
+    """Outcome of a bounded solve: float64 vectors in the inputs' array type (internal).
+
+    ``n_iter`` counts passes over the blocks (see the module notes), the final
+    pass included.
+    """
 
     value: float
     objective: float
@@ -550,6 +629,16 @@ def _final_pass(src, la, lb, f, g, eps, tiles, want_plan):
     return value, objective, plan, error
 
 
+def _sinkhorn_left(history: list, tol: float) -> float:
+    """Iterations Sinkhorn would still need to reach ``tol`` at its rate of the last three."""
+    if len(history) < 4:
+        return 0.0
+    err, then = float(history[-1][0]), float(history[-4][0])
+    if not (0.0 < err < then):
+        return np.inf
+    return float(np.log(tol / err) / np.log(err / then) * 3.0)
+
+
 def _relax(omega: np.ndarray, history: list, it_stage: int, overrelax: bool) -> np.ndarray:
     """The over-relaxation of the final stage, adapted as on the dense path."""
     if overrelax and it_stage == _ADAPT_FIRST:
@@ -557,6 +646,236 @@ def _relax(omega: np.ndarray, history: list, it_stage: int, overrelax: bool) -> 
     if overrelax and len(history) > 10 and it_stage % 10 == 0:
         return _adapt_omega(omega, history[-11], history[-1], 10)
     return omega
+
+
+# --------------------------------------------------------------------------- Newton-CG polish
+
+
+class _SemiDual:
+    r"""The semi-dual of one side, in passes over blocks of full rows of the other side.
+
+    The Newton side ``s`` (0: the rows, potentials ``f``; 1: the columns, ``g``)
+    has ``N`` points, potentials ``h``, log weights ``la``; the other side has ``O``
+    points, log weights ``lb`` and potentials ``k(h)``, the exact soft c-transform
+    of ``h``. A pass runs over blocks of whole rows of the other side, i.e. blocks
+    ``E[J, :]`` of
+
+    .. math::
+
+        E_{ji} = \exp\big(\log a_i + (h_i + k_j - C_{ij})/\varepsilon\big)
+               = P_{ij} / b_j, \qquad \textstyle\sum_i E_{ji} = 1,
+
+    so that every column sum, row sum and product below is a sum of exact plan
+    entries (no entry exceeds 1, none under- or overflows at any ``reg``).
+    """
+
+    def __init__(self, src: BlockCost, s: int, la: Any, lb: Any, eps: float, tiles) -> None:
+        ops = src.ops
+        self.src, self.s, self.eps, self.ops = src, s, eps, ops
+        self.N, self.O = (src.n, src.m) if s == 0 else (src.m, src.n)
+        self.la, self.lb = la, lb
+        self.pos_a, self.pos_b = la > -np.inf, lb > -np.inf
+        self.a, self.b = ops.exp(la), ops.exp(lb)
+        self.bi = tiles[1 - s][0]
+
+    def evaluate(self, h: Any) -> tuple[Any, Any, Any, float]:
+        """One pass at ``h`` (N,): ``(k, r, d, J)``.
+
+        ``k`` (O,) is the exact c-transform of ``h`` (a running maximum per row of
+        ``E``), ``r`` (N,) the Newton side's marginal of the plan ``(h, k)`` (the
+        other side's marginal is exact), ``d`` (N,) the sums ``sum_j P_ij^2 / b_j``
+        and ``J = <a, h> + <b, k>`` the semi-dual.
+        """
+        ops, eps = self.ops, self.eps
+        exponent, row_const, shift = self.src.prepare(1 - self.s, h / eps + self.la, 1.0 / eps)
+        k = ops.full(self.O, 0.0)
+        r = ops.full(self.N, 0.0)
+        d = ops.full(self.N, 0.0)
+        for i0 in range(0, self.O, self.bi):
+            i1 = min(i0 + self.bi, self.O)
+            Z = exponent(i0, i1, 0, self.N)
+            mz = ops.rowmax(Z)
+            S = ops.shifted_exp_rowsum(Z, mz)
+            lse = mz + ops.log(S) + shift
+            if row_const is not None:
+                lse = lse + row_const[i0:i1]
+            k[i0:i1] = -eps * lse
+            w = self.b[i0:i1] / S
+            r += ops.weighted_colsum(w, Z)
+            d += ops.weighted_colsum(w / S, ops.square_(Z))
+        J = self.value(h, k)
+        return k, r, d, J
+
+    def value(self, h: Any, k: Any) -> float:
+        ops = self.ops
+        return ops.dot(self.a, ops.where(self.pos_a, h, 0.0)) + ops.dot(
+            self.b, ops.where(self.pos_b, k, 0.0)
+        )
+
+    def hessian_times(self, h: Any, k: Any) -> Callable[[Any], Any]:
+        """``p -> sum_j P_ij (sum_l P_lj p_l) / b_j`` at ``(h, k)``: one pass per product.
+
+        With the Newton side's marginal ``r``, ``r * p`` minus this is ``eps`` times
+        the semi-dual's Hessian (negated) applied to ``p``.
+        """
+        ops, eps = self.ops, self.eps
+        exponent, row_const, shift = self.src.prepare(1 - self.s, h / eps + self.la, 1.0 / eps)
+        # exp(Z_ji - t_j) = E_ji: the row constants and the c-transform folded in.
+        t = -(k / eps + shift)
+        if row_const is not None:
+            t = t - row_const
+
+        def product(p: Any) -> Any:
+            q = ops.full(self.N, 0.0)
+            for i0 in range(0, self.O, self.bi):
+                i1 = min(i0 + self.bi, self.O)
+                Z = exponent(i0, i1, 0, self.N)
+                ops.shifted_exp_rowsum(Z, t[i0:i1])
+                q += ops.weighted_colsum(self.b[i0:i1] * ops.matvec(Z, p), Z)
+            return q
+
+        return product
+
+
+@dataclass
+class _Polished:
+    """Outcome of :func:`_polish` (internal): the potentials, passes, and the final
+    pass's result when the stopping rule was met (None: back to Sinkhorn)."""
+
+    f: Any
+    g: Any
+    passes: int
+    result: tuple | None
+    steps: int
+
+
+def _cg(product, r, grad, precond, target, max_passes):
+    """Preconditioned conjugate gradients for ``(diag(r) - M) x = grad``, residual smoothed.
+
+    ``product(p)`` gives ``M p`` (one pass), ``precond`` the positive diagonal of the
+    preconditioner. The iterates are smoothed so that the residual's L2 norm never
+    grows (minimal residual smoothing: each smoothed iterate is the point of least
+    residual on the segment from the last one to the new CG iterate); CG's own
+    residual can grow for a while on an ill-conditioned Hessian. Stops when the
+    smoothed residual's L2 norm is at most ``target``, after ``max_passes``
+    products, or at a direction of no curvature (the null vector of the
+    semi-dual's Hessian, or rounding). Returns ``(y, residual norm, passes)``.
+    """
+    x = grad * 0.0
+    res = grad
+    y, s = x, res
+    s_norm = float((s * s).sum()) ** 0.5
+    z = res / precond
+    p = z
+    rz = float((res * z).sum())
+    passes = 0
+    while passes < max_passes and s_norm > target:
+        Ap = r * p - product(p)
+        passes += 1
+        pAp = float((p * Ap).sum())
+        if not (pAp > 0.0 and np.isfinite(pAp)):
+            break
+        alpha = rz / pAp
+        x = x + alpha * p
+        res = res - alpha * Ap
+        u = res - s
+        uu = float((u * u).sum())
+        if uu > 0.0:
+            theta = -float((s * u).sum()) / uu
+            y = y + theta * (x - y)
+            s = s + theta * u
+            s_norm = float((s * s).sum()) ** 0.5
+        z = res / precond
+        rz_new = float((res * z).sum())
+        p = z + (rz_new / rz) * p
+        rz = rz_new
+    return y, s_norm, passes
+
+
+def _polish(src, la, lb, f, g, eps, tiles, stop_tol, max_passes, want_plan, tick) -> _Polished:
+    """Newton-CG on the semi-dual of the smaller side from ``(f, g)``, to the stopping rule.
+
+    Each Newton step: the gradient ``a - r`` and the semi-dual from one pass at the
+    current potentials, a step from :func:`_cg` to the forcing term's accuracy, and
+    a backtracking line search on the semi-dual (one pass per trial; the accepted
+    trial's pass is the next step's first). Returns when the final pass meets the
+    stopping rule, when ``max_passes`` passes are spent (both with the final pass's
+    result), or when a step fails (with None: the caller goes back to Sinkhorn from
+    the returned potentials, whose other side is the exact c-transform).
+    ``tick(passes, error)`` is called after each step.
+    """
+    ops = src.ops
+    s = 0 if src.n <= src.m else 1
+    laN, lbO = (la, lb) if s == 0 else (lb, la)
+    sd = _SemiDual(src, s, laN, lbO, eps, tiles)
+    h = f if s == 0 else g
+    pos = sd.pos_a
+
+    def state(h):
+        k, r, dsq, J = sd.evaluate(h)
+        grad = ops.where(pos, sd.a - r, 0.0)
+        return k, r, dsq, J, grad, ops.norm(grad)
+
+    def potentials(h, k):
+        return (h, k) if s == 0 else (k, h)
+
+    k, r, dsq, J, grad, err = state(h)
+    passes = 1
+    eta = _ETA_MAX
+    tol_local = stop_tol
+    steps = 0
+    while True:
+        if err <= tol_local or passes >= max_passes:
+            f_, g_ = potentials(h, k)
+            result = _final_pass(src, la, lb, f_, g_, eps, tiles[0], want_plan)
+            passes += 1
+            if result[3] <= stop_tol or passes >= max_passes:
+                return _Polished(f_, g_, passes, result, steps)
+            # The final pass measured more than the semi-dual's pass (rounding of
+            # its other side): aim lower.
+            tol_local = 0.5 * min(tol_local, err)
+        # The Hessian's diagonal r_i - sum_j P_ij^2 / b_j (times 1 / eps).
+        precond = ops.where(pos, ops.maximum(r - dsq, _PRECOND_FLOOR * r), 1.0)
+        target = max(eta * err, _CG_TARGET * stop_tol)
+        budget = min(_CG_MAX, max(1, max_passes - passes - 1))
+        x, lin_res, cg_passes = _cg(sd.hessian_times(h, k), r, grad, precond, target, budget)
+        passes += cg_passes
+        d = eps * x
+        slope = ops.dot(grad, d)
+        accepted = None
+        if slope > 0.0 and np.isfinite(slope):
+            rounding = _J_ROUNDING[ops.itemsize] * (
+                ops.dot(sd.a, ops.where(pos, abs(h), 0.0))
+                + ops.dot(sd.b, ops.where(sd.pos_b, abs(k), 0.0))
+                + eps
+            )
+            t = 1.0
+            for _ in range(_LINE_SEARCH):
+                trial = state(h + t * d)
+                passes += 1
+                J_t, err_t = trial[3], trial[5]
+                if J_t >= J + _ARMIJO * t * slope or (J_t >= J - rounding and err_t < err):
+                    accepted = trial
+                    break
+                # the maximum of the quadratic through J, its slope and J_t
+                curv = t * slope - (J_t - J)
+                t_new = 0.5 * slope * t * t / curv if curv > 0 else 0.5 * t
+                t = min(max(t_new, 0.1 * t), 0.5 * t)
+        if accepted is None:
+            f_, g_ = potentials(h, k)
+            return _Polished(f_, g_, passes, None, steps)
+        steps += 1
+        err_prev = err
+        h = h + t * d
+        k, r, dsq, J, grad, err = accepted
+        # Eisenstat-Walker's first choice: how far the linear model missed the new
+        # gradient (solve no better than the model predicts), safeguarded, capped.
+        eta_new = abs(err - lin_res) / err_prev
+        floor = eta ** ((1.0 + 5.0**0.5) / 2.0)
+        if floor > 0.1:
+            eta_new = max(eta_new, floor)
+        eta = min(eta_new, _ETA_MAX)
+        tick(passes, err)
 
 
 def solve(
@@ -573,11 +892,15 @@ def solve(
     memory: int,
     want_plan: bool = False,
     progress: Any = False,
+    polish: bool | None = None,
 ) -> OnlineSolved:
     """Solve one entropic OT problem on the blocks of ``src``; see the module notes.
 
     ``a`` (n,) and ``b`` (m,) are float64 weight vectors (numpy, checked), ``init_f``
-    None or row potentials (n,) in the result's convention.
+    None or row potentials (n,) in the result's convention. ``polish`` turns the
+    Newton-CG polish of the final stage on or off (None: ``_POLISH``, on).
+    ``max_iter`` caps the passes: the solve stops at the first check after
+    ``max_iter`` passes (the iteration in progress and the final pass may add a few).
     """
     ops = src.ops
     n, m = src.n, src.m
@@ -592,6 +915,7 @@ def solve(
     report = _Progress(progress, n, m)
 
     warm = init_f is not None
+    spread_pass = src.spread is None
     spread = spread_of(src, tiles[0])
     if eps_scaling is None:
         eps_scaling = not warm and spread > _AUTO_SCALING_RATIO * reg
@@ -602,8 +926,15 @@ def solve(
     schedule = schedule[::-1]
 
     f = ops.asvec(init_f) if warm else ops.full(n, 0.0)
-    n_iter = 0
+    # n_iter counts passes over the blocks (each computes every block's exponent).
+    n_iter = 1 + spread_pass
     g = _lse_pass(src, 1, f / schedule[0] + la, schedule[0], tiles[1])
+    if polish is None:
+        polish = _POLISH
+    # The polish needs blocks of whole rows of the larger side.
+    polish = polish and tiles[0 if n > m else 1][1] == min(n, m)
+    polish_start = _POLISH_START * max(float(np.linalg.norm(a)), float(np.linalg.norm(b)))
+    polish_fails = cooldown = 0
     result = None
     for stage, eps in enumerate(schedule):
         final = stage == len(schedule) - 1
@@ -615,66 +946,91 @@ def solve(
             fused = None
             if it_stage > 0 and tiles[0][1] == m:
                 fused = _fused_iteration(src, f, g, la, lb, pos_b, eps, w, tiles[0][0])
+                n_iter += 1
             if fused is not None:
                 f, rows, cols = fused
                 err_r = ops.norm(rows - ops.exp(la))
                 err_c = ops.norm(cols - ops.exp(lb))
-                with np.errstate(divide="ignore"):
+                with np.errstate(divide="ignore", invalid="ignore"):
                     g_new = g - eps * (ops.log(cols) - lb)
                 g_new = ops.where(pos_b, g_new, g)
                 g = g_new if w == 1.0 else g + w * (g_new - g)
-                n_iter += 1
-                it_stage += 1
-                err = max(err_r, err_c)
-                history.append(np.array([err]))
-                report(stage, len(schedule), eps, n_iter, err)
-                if final:
-                    if err <= stop_tol or n_iter >= max_iter:
-                        result = _final_pass(src, la, lb, f, g, eps, tiles[0], want_plan)
-                        if result[3] <= stop_tol or n_iter >= max_iter:
-                            break
-                        result = None
-                    omega = _relax(omega, history, it_stage, overrelax)
-                elif (
+            else:
+                f_new = _lse_pass(src, 0, g / eps + lb, eps, tiles[0])
+                # Row sums of the current plan: a_i exp((f_i - f_new_i) / eps).
+                rows = ops.where(pos_a, ops.exp(la + (f - f_new) / eps), 0.0)
+                err_r = ops.norm(rows - ops.exp(la))
+                f = f_new if w == 1.0 else f + w * (f_new - f)
+                g_new = _lse_pass(src, 1, f / eps + la, eps, tiles[1])
+                cols = ops.where(pos_b, ops.exp(lb + (g - g_new) / eps), 0.0)
+                err_c = ops.norm(cols - ops.exp(lb))
+                g = g_new if w == 1.0 else g + w * (g_new - g)
+                n_iter += 2
+            it_stage += 1
+            err = max(err_r, err_c)
+            history.append(np.array([err]))
+            report(stage, len(schedule), eps, n_iter, err)
+            if not final:
+                if (
                     err <= max(stop_tol, _STAGE_TOL)
                     or it_stage >= _STAGE_ITERS
                     or n_iter >= max_iter
                 ):
                     break
                 continue
-            f_new = _lse_pass(src, 0, g / eps + lb, eps, tiles[0])
-            # Row sums of the current plan: a_i exp((f_i - f_new_i) / eps).
-            rows = ops.where(pos_a, ops.exp(la + (f - f_new) / eps), 0.0)
-            err_r = ops.norm(rows - ops.exp(la))
-            f = f_new if w == 1.0 else f + w * (f_new - f)
-            g_new = _lse_pass(src, 1, f / eps + la, eps, tiles[1])
-            cols = ops.where(pos_b, ops.exp(lb + (g - g_new) / eps), 0.0)
-            err_c = ops.norm(cols - ops.exp(lb))
-            g = g_new if w == 1.0 else g + w * (g_new - g)
-            n_iter += 1
-            it_stage += 1
-            err = max(err_r, err_c)
-            history.append(np.array([err]))
-            report(stage, len(schedule), eps, n_iter, err)
-            if final:
-                if err <= stop_tol or n_iter >= max_iter:
-                    # The stopping rule, on the plan returned: both marginals measured.
-                    result = _final_pass(src, la, lb, f, g, eps, tiles[0], want_plan)
-                    if result[3] <= stop_tol or n_iter >= max_iter:
-                        break
-                    result = None
-                omega = _relax(omega, history, it_stage, overrelax)
-            elif err <= max(stop_tol, _STAGE_TOL) or it_stage >= _STAGE_ITERS or n_iter >= max_iter:
-                break
+            cooldown = max(cooldown - 1, 0)
+            if (
+                polish
+                and not cooldown
+                and stop_tol < err <= polish_start
+                and n_iter < max_iter
+                and _sinkhorn_left(history, stop_tol) > _POLISH_UNLESS
+            ):
+                out = _polish(
+                    src,
+                    la,
+                    lb,
+                    f,
+                    g,
+                    eps,
+                    tiles,
+                    stop_tol,
+                    max_iter - n_iter,
+                    want_plan,
+                    lambda p, e, n0=n_iter, st=stage, ep=eps: report(
+                        st, len(schedule), ep, n0 + p, e
+                    ),
+                )
+                f, g, n_iter = out.f, out.g, n_iter + out.passes
+                if out.result is not None:
+                    result = out.result
+                    break
+                # A failed step: Sinkhorn from the polish's potentials, its columns
+                # exact; the polish again after _POLISH_COOLDOWN more iterations.
+                polish_fails += 1
+                cooldown = _POLISH_COOLDOWN * polish_fails
+                polish = polish_fails < _POLISH_TRIES
+                omega, history, it_stage = np.ones(1), [], 1
+                continue
+            if err <= stop_tol or n_iter >= max_iter:
+                # The stopping rule, on the plan returned: both marginals measured.
+                result = _final_pass(src, la, lb, f, g, eps, tiles[0], want_plan)
+                n_iter += 1
+                if result[3] <= stop_tol or n_iter >= max_iter:
+                    break
+                result = None
+            omega = _relax(omega, history, it_stage, overrelax)
     value, objective, plan, error = result
     # Zero-weight points (no mass in the plan, so nothing above changes): their
     # potentials are the soft c-transforms of the other side's, as on the dense path.
     if not bool(pos_a.all()):
         f_ct = _lse_pass(src, 0, g / eps + lb, eps, tiles[0])
         f = ops.where(pos_a, f, 0.0) + ops.where(pos_a, 0.0, f_ct)
+        n_iter += 1
     if not bool(pos_b.all()):
         g_ct = _lse_pass(src, 1, f / eps + la, eps, tiles[1])
         g = ops.where(pos_b, g, 0.0) + ops.where(pos_b, 0.0, g_ct)
+        n_iter += 1
     report.done(n_iter, error)
     return OnlineSolved(
         value=value,
@@ -705,7 +1061,7 @@ class Progress:
     reg : float
         The stage's regularisation (the target ``reg`` in the last stage).
     n_iter : int
-        Iterations so far (all stages).
+        Passes over the blocks so far (all stages; see :mod:`occmatch.bounded`).
     error : float
         The last iteration's marginal error (L2 norm).
     elapsed : float

@@ -17,6 +17,12 @@ Both paths solve the same problem to the same stopping rule (both marginals with
 ``tol``), so their values agree to the solver's tolerance. :class:`SampleCost`
 hands a cost given by samples to :func:`occmatch.sinkhorn`, which then needs no
 cost matrix.
+
+The bounded path ends its final stage with a Newton-CG polish (an inexact Newton
+method on the semi-dual of the smaller side, its Hessian applied blockwise, never
+formed), and counts its work in passes over the blocks: there, a result's
+``n_iter`` (and a :class:`Progress` report's) is the number of passes, and
+``max_iter`` caps them (:mod:`occmatch._online` has the details).
 """
 
 from __future__ import annotations

@@ -27,18 +27,37 @@ import occmatch
 from occmatch import SampleCost, _online, bounded, sinkhorn
 from occmatch.costs import cosine_cost, cost_matrix
 from occmatch.validation import check_memory, check_progress
-from tests.strategies import planted_problems, problems, sample_pairs, seeds
+from tests.strategies import planted_problems, problems, random_weights, sample_pairs, seeds
 
 #: Far below any test problem's dense size: forces the bounded path.
 SMALL = "100kB"
 
 
 @contextlib.contextmanager
-def small_blocks():
-    """Blocks of at most 37 entries: 37 is prime, so no block size divides a side."""
+def small_blocks(entries: int = 37):
+    """Blocks of at most 37 (or ``entries``, a prime) entries: no block size divides a side.
+
+    Calls given a ``memory`` also take the bounded path whatever their size: a
+    small problem's dense solve fits any budget its bounded solve fits (the bounded
+    path's vectors outweigh a 40 x 40 cost matrix), so no budget alone would send
+    the small random problems there. Calls without ``memory`` stay dense.
+    """
     with (
-        mock.patch.object(_online, "MAX_BLOCK_ENTRIES", 37),
+        mock.patch.object(_online, "MAX_BLOCK_ENTRIES", entries),
         mock.patch.object(_online, "MIN_BLOCK_ENTRIES", 1),
+        bounded_path(),
+    ):
+        yield
+
+
+@contextlib.contextmanager
+def bounded_path():
+    """Calls given a ``memory`` take the bounded path whatever their size."""
+    uses_bounded = bounded.uses_bounded
+    with mock.patch.object(
+        bounded,
+        "uses_bounded",
+        lambda shapes, memory: memory is not None or uses_bounded(shapes, memory),
     ):
         yield
 
@@ -142,9 +161,9 @@ def test_divergence_blocked():
     rng = np.random.default_rng(1)
     x, y = rng.normal(size=(40, 5)), rng.normal(size=(33, 5)) + 0.5
     d = occmatch.sinkhorn_divergence(x, y, reg=0.2)
-    db = occmatch.sinkhorn_divergence(x, y, reg=0.2, memory="60kB")
+    db = occmatch.sinkhorn_divergence(x, y, reg=0.2, memory="80kB")
     assert abs(float(d) - float(db)) <= 1e-7
-    assert abs(float(occmatch.sinkhorn_divergence(x, x, reg=0.1, memory="60kB"))) <= 1e-8
+    assert abs(float(occmatch.sinkhorn_divergence(x, x, reg=0.1, memory="80kB"))) <= 1e-8
 
 
 def test_dense_when_it_fits():
@@ -177,6 +196,119 @@ def test_warm_start_and_eps_scaling():
     assert abs(float(warm.value) - float(ref.value)) <= 1e-8
     scaled = sinkhorn(None, None, SampleCost(x, y), reg=0.02, memory="2MB", eps_scaling=True)
     assert scaled.converged and abs(float(scaled.value) - float(cold.value)) <= 1e-8
+
+
+# --------------------------------------------------------------------------- Newton-CG polish
+
+
+@contextlib.contextmanager
+def polish_spy():
+    """Record each polish of a solve: True where it met the stopping rule, False where
+    it went back to Sinkhorn."""
+    outcomes = []
+    polish = _online._polish
+
+    def spy(*args, **kwargs):
+        out = polish(*args, **kwargs)
+        outcomes.append(out.result is not None)
+        return out
+
+    with mock.patch.object(_online, "_polish", spy):
+        yield outcomes
+
+
+def _gaussian_problem(n, m, weighted, seed=7, d=14):
+    """Expert N(0, I) against learner N(0.5, I) in d dimensions, uniform or random weights."""
+    rng = np.random.default_rng(seed)
+    x, y = rng.normal(size=(n, d)), rng.normal(size=(m, d)) + 0.5
+    a = random_weights(rng, n) if weighted else np.full(n, 1 / n)
+    b = random_weights(rng, m) if weighted else np.full(m, 1 / m)
+    return x, y, a, b
+
+
+@pytest.mark.parametrize(
+    ("reg", "n", "m"),
+    [(0.01, 300, 500), (0.01, 500, 300), (0.001, 100, 160), (0.001, 160, 100)],
+)
+@pytest.mark.parametrize("weighted", [False, True], ids=["uniform", "weighted"])
+def test_polish_equals_dense(backend, reg, n, m, weighted):
+    """The polished bounded solve has the dense solver's value and potentials.
+
+    Both sides as the Newton side (n < m: the rows, n > m: the columns), uniform and
+    unequal weights, numpy and torch; the polish must have met the stopping rule.
+    """
+    x, y, a, b = _gaussian_problem(n, m, weighted)
+    ref = sinkhorn(a, b, cosine_cost(x, y), reg=reg, tol=1e-12)
+    assert ref.converged
+    # One block per pass (these sizes would fit the dense path of any budget that
+    # holds one block).
+    with bounded_path(), polish_spy() as outcomes:
+        res = sinkhorn(
+            backend(a), backend(b), SampleCost(backend(x), backend(y)), reg=reg, memory="8MB"
+        )
+    assert outcomes and outcomes[-1], "the polish did not finish the solve"
+    assert backend.is_native(res.f) and res.converged and res.error <= 1e-9
+    assert abs(float(res.value) - float(ref.value)) <= 1e-9 * float(ref.value)
+    assert abs(float(res.objective) - float(ref.objective)) <= 1e-9 * float(ref.objective)
+    f, g = backend.numpy(res.f), backend.numpy(res.g)
+    # A marginal error e moves the potentials by about eps H^-1 e, which grows as reg
+    # falls (measured: 1e-9 at reg 0.01, 1e-7 at 0.001).
+    _same_potentials(ref.f, ref.g, f, g, a, b, atol={0.01: 1e-8, 0.001: 5e-7}[reg])
+
+
+def test_polish_cuts_passes():
+    """On a square problem at reg 0.01, Sinkhorn alone needs over three times the passes."""
+    x, y, a, b = _gaussian_problem(150, 150, False, seed=0)
+    runs = {}
+    for polish in (False, True):
+        ops = _online._Ops(x)
+        src = _online.SamplesCost(x, y, cosine_cost, "cosine", ops)
+        runs[polish] = _online.solve(
+            src,
+            a,
+            b,
+            0.01,
+            max_iter=20_000,
+            tol=1e-9,
+            eps_scaling=None,
+            memory=10**7,
+            polish=polish,
+        )
+    plain, polished = runs[False], runs[True]
+    assert plain.converged and polished.converged
+    assert polished.n_iter < plain.n_iter / 3
+    assert abs(polished.value - plain.value) <= 1e-9 * plain.value
+
+
+@given(problem=problems(), scale=st.sampled_from([0.02, 0.1]))
+def test_polish_plan_meets_tolerance(problem, scale):
+    """Whatever the polish does (finish, or give back to Sinkhorn), the returned plan's
+    marginals are within tol. The polish is forced in early (after four iterations
+    of the final stage), at a small reg, with blocks that do not divide the sides."""
+    reg = scale * max(float(problem.C.max()), 1e-12)
+    with (
+        small_blocks(),
+        mock.patch.object(_online, "_POLISH_START", np.inf),
+        mock.patch.object(_online, "_POLISH_UNLESS", -1.0),
+        polish_spy() as outcomes,
+    ):
+        res = _quiet_solve(
+            problem.a, problem.b, problem.C, reg=reg, memory=SMALL, plan=True, tol=1e-9
+        )
+    if not res.converged:
+        assert res.n_iter >= 100_000
+        return
+    assert np.linalg.norm(res.plan.sum(axis=1) - problem.a) <= 1e-9
+    assert np.linalg.norm(res.plan.sum(axis=0) - problem.b) <= 1e-9
+    assert res.error <= 1e-9
+    if outcomes and outcomes[-1]:
+        # the polish finished: its potentials give the plan (c-transforms off the support)
+        P = (
+            problem.a[:, None]
+            * problem.b[None, :]
+            * np.exp((res.f[:, None] + res.g[None, :] - problem.C) / reg)
+        )
+        np.testing.assert_allclose(P, res.plan, atol=1e-12)
 
 
 # --------------------------------------------------------------------------- memory
@@ -308,7 +440,7 @@ def test_mmd_blocked_weighted_and_torch():
 
 @given(seed=seeds(), cost=st.sampled_from(["cosine", "sqeuclidean", "euclidean"]))
 def test_torch_cpu_equals_numpy(seed, cost):
-    with small_blocks():
+    with small_blocks(97):
         rng = np.random.default_rng(seed)
         x, y = rng.normal(size=(29, 3)), rng.normal(size=(34, 3)) + 0.3
         reg = 0.1 * float(cost_matrix(cost, x, y).max())
@@ -319,8 +451,13 @@ def test_torch_cpu_equals_numpy(seed, cost):
         assert abs(float(res_t.value) - float(res_n.value)) <= 1e-12
         np.testing.assert_allclose(res_t.f.numpy(), res_n.f, atol=1e-10)
         np.testing.assert_allclose(res_t.g.numpy(), res_n.g, atol=1e-10)
-        d_t = occmatch.sinkhorn_distance(xt.float(), yt.float(), cost=cost, reg=reg, memory=SMALL)
-        assert d_t.dtype == torch.float32
+    # float32 samples keep their dtype. (This problem fits SMALL, so this call is
+    # dense; forced onto the bounded path, float32 samples with the squared
+    # Euclidean cost stall near a marginal error of 1e-8: its iteration takes the
+    # exponent from float64 factors, its final pass the cost blocks of the float32
+    # cost function.)
+    d_t = occmatch.sinkhorn_distance(xt.float(), yt.float(), cost=cost, reg=reg, memory=SMALL)
+    assert d_t.dtype == torch.float32
 
 
 def test_float32_blocks_keep_reg_001_correct():
