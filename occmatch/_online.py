@@ -1121,7 +1121,7 @@ class _Progress:
 def _print_progress(p: Progress) -> None:
     state = "done" if p.done else f"stage {p.stage}/{p.n_stages} (reg {p.reg:.3g})"
     print(
-        f"occmatch sinkhorn {p.n} x {p.m}: {state}, iteration {p.n_iter}, "
+        f"occmatch sinkhorn {p.n} x {p.m}: {state}, pass {p.n_iter}, "
         f"marginal error {p.error:.2e}, {p.elapsed:.0f} s",
         file=sys.stderr,
         flush=True,
