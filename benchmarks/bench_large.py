@@ -2,6 +2,8 @@
 
     python benchmarks/bench_large.py                # n = m = 32,000, d = 14, cosine
     python benchmarks/bench_large.py --n 8000 --mmd-n 20000
+    python benchmarks/bench_large.py --skip occmatch floor pot mmd \
+        --polish-sizes 2000 4000 --memory 64MB   # the Newton-CG polish, off and on
 
 Everything runs on one thread (BLAS and torch). Each timed case runs in its own
 subprocess, so that its peak resident memory (``resource.getrusage``) is its own;
@@ -19,8 +21,14 @@ Cases, for each ``reg``:
 - POT's lazy solver (``ot.bregman.empirical_sinkhorn2(..., isLazy=True)``): a few
   iterations timed at the full size and *projected* to occmatch's iteration count
   (POT's lazy solver is plain log-domain Sinkhorn: it needs at least as many);
-- accuracy at ``--accuracy-n`` points: occmatch's bounded path and POT's lazy
-  solver against a dense float64 reference (occmatch's dense solver at tol 1e-11).
+- accuracy at ``--accuracy-n`` points: occmatch's bounded path (with its Newton-CG
+  polish, and Sinkhorn alone) and POT's lazy solver (unless ``--skip pot``) against
+  a dense float64 reference (occmatch's dense solver at tol 1e-11).
+
+With ``--polish-sizes``, for each of these sizes and each ``reg``: occmatch's bounded
+path with the final stage's Newton-CG polish switched off (Sinkhorn alone, as before
+the polish) and on, side by side: passes over the blocks, wall and CPU time, the
+ratios and the relative difference of the two values.
 
 Then the MMD at ``--mmd-n`` points per side in bounded memory (time, peak memory).
 """
@@ -59,9 +67,14 @@ def case_occmatch(args) -> dict:
     import occmatch
     from occmatch import SampleCost
 
+    if args.no_polish:
+        from occmatch import _online
+
+        _online._POLISH = False
     x, y = data(args.n, args.n, args.d)
     tracemalloc.start()
     t = time.perf_counter()
+    cpu = time.process_time()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", occmatch.ConvergenceWarning)
         res = occmatch.sinkhorn(
@@ -74,6 +87,7 @@ def case_occmatch(args) -> dict:
             progress=True,
         )
     seconds = time.perf_counter() - t
+    cpu = time.process_time() - cpu
     _, peak = tracemalloc.get_traced_memory()
     from occmatch import bounded
     from occmatch.validation import check_memory
@@ -87,6 +101,7 @@ def case_occmatch(args) -> dict:
         "converged": res.converged,
         "error": res.error,
         "seconds": seconds,
+        "cpu_seconds": cpu,
         "tracemalloc_peak_mb": peak / 1e6,
         "peak_rss_mb": _peak_rss_mb(),
     }
@@ -142,9 +157,8 @@ def case_pot(args) -> dict:
 def case_accuracy(args) -> dict:
     import warnings
 
-    import ot
-
     import occmatch
+    from occmatch import SampleCost, _online
     from occmatch.costs import cosine_cost
 
     n = args.accuracy_n
@@ -154,12 +168,21 @@ def case_accuracy(args) -> dict:
     ref = occmatch.sinkhorn(None, None, C, reg=args.reg, tol=1e-11)
     t_ref = time.perf_counter() - t
     out = {"n": n, "reference": float(ref.value), "reference_seconds": t_ref}
-    t = time.perf_counter()
-    d = occmatch.sinkhorn_distance(x, y, reg=args.reg, memory="4MB")
-    out["occmatch_bounded"] = {
-        "abs_error": abs(float(d) - float(ref.value)),
-        "seconds": time.perf_counter() - t,
-    }
+    for key, polish in (("occmatch_bounded", True), ("occmatch_sinkhorn_only", False)):
+        _online._POLISH = polish
+        t = time.perf_counter()
+        res = occmatch.sinkhorn(None, None, SampleCost(x, y), reg=args.reg, memory="4MB")
+        out[key] = {
+            "abs_error": abs(float(res.value) - float(ref.value)),
+            "rel_error": abs(float(res.value) / float(ref.value) - 1.0),
+            "passes": res.n_iter,
+            "seconds": time.perf_counter() - t,
+        }
+    _online._POLISH = True
+    if not args.with_pot:
+        return out
+    import ot
+
     t = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -211,9 +234,11 @@ def run_case(name: str, args, **over) -> dict:
     """Run one case in a fresh subprocess (its own peak memory); returns its JSON."""
     argv = [sys.executable, __file__, "--case", name]
     for key, value in {**vars(args), **over}.items():
-        if key in ("case", "regs", "skip"):
+        if key in ("case", "regs", "skip", "polish_sizes"):
             continue
-        if value is not None:
+        if isinstance(value, bool):
+            argv += [f"--{key.replace('_', '-')}"] if value else []
+        elif value is not None:
             argv += [f"--{key.replace('_', '-')}", str(value)]
     out = subprocess.run(argv, capture_output=True, text=True, check=True)
     sys.stderr.write(out.stderr)
@@ -233,12 +258,24 @@ def main() -> None:
     p.add_argument("--accuracy-n", type=int, default=1000)
     p.add_argument("--mmd-n", type=int, default=100_000)
     p.add_argument("--skip", nargs="*", default=[], choices=sorted(CASES))
+    p.add_argument(
+        "--polish-sizes",
+        type=int,
+        nargs="*",
+        default=[],
+        help="sizes n = m at which to time the bounded path with its polish off and on",
+    )
     p.add_argument("--case", choices=sorted(CASES), help=argparse.SUPPRESS)
+    p.add_argument("--no-polish", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--with-pot", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.case:
         print(json.dumps(CASES[args.case](args)))
         return
-    print(f"load average at start: {os.getloadavg()}; one thread; n = m = {args.n}, d = {args.d}")
+    sizes = f"n = m = {args.n}" if not {"occmatch", "floor", "pot"} <= set(args.skip) else ""
+    if args.polish_sizes:
+        sizes += f" polish off/on at n = m = {args.polish_sizes}"
+    print(f"load average at start: {os.getloadavg()}; one thread; {sizes.strip()}, d = {args.d}")
     for reg in args.regs:
         print(f"\n== cosine, reg {reg}")
         res = {}
@@ -272,17 +309,47 @@ def main() -> None:
                     f"{pt['seconds_per_iteration'] * res['occmatch']['n_iter']:.0f} s"
                 )
             print(line)
-        if "accuracy" not in args.skip:
-            acc = run_case("accuracy", args, reg=reg)
+        for size in args.polish_sizes:
+            runs = {
+                on: run_case("occmatch", args, reg=reg, n=size, no_polish=not on)
+                for on in (False, True)
+            }
+            for on, o in runs.items():
+                state = "converged" if o["converged"] else "NOT converged (--max-iter)"
+                print(
+                    f"n = m = {size}, polish {'on ' if on else 'off'}: {o['n_iter']:5d} passes, "
+                    f"{o['seconds']:7.1f} s ({o['cpu_seconds']:.1f} s CPU), {state}, "
+                    f"marginal error {o['error']:.1e}, value {o['value']:.12f}"
+                )
+            off, on = runs[False], runs[True]
             print(
-                f"accuracy at n = m = {acc['n']} against the dense float64 reference "
-                f"{acc['reference']:.12f} ({acc['reference_seconds']:.1f} s): occmatch "
-                f"bounded {acc['occmatch_bounded']['abs_error']:.1e} "
-                f"({acc['occmatch_bounded']['seconds']:.1f} s), POT lazy "
-                f"{acc['pot_lazy']['abs_error']:.1e} ({acc['pot_lazy']['seconds']:.1f} s, "
-                f"L1 marginal error {acc['pot_lazy']['last_l1_marginal_error']}, cap "
-                f"{acc['pot_lazy']['iterations_cap']} iterations)"
+                f"n = m = {size}, polish on against off: {off['n_iter'] / on['n_iter']:.1f}x "
+                f"fewer passes, {off['seconds'] / on['seconds']:.1f}x less time, values "
+                f"within {abs(on['value'] / off['value'] - 1.0):.1e} (relative)"
             )
+        if "accuracy" not in args.skip:
+            acc = run_case("accuracy", args, reg=reg, with_pot="pot" not in args.skip)
+            line = (
+                f"accuracy at n = m = {acc['n']} against the dense float64 reference "
+                f"{acc['reference']:.12f} ({acc['reference_seconds']:.1f} s): occmatch"
+            )
+            for key, what in (
+                ("occmatch_bounded", "bounded"),
+                ("occmatch_sinkhorn_only", "bounded without the polish"),
+            ):
+                o = acc[key]
+                line += (
+                    f" {what} {o['abs_error']:.1e} ({o['rel_error']:.1e} relative; "
+                    f"{o['passes']} passes, {o['seconds']:.1f} s),"
+                )
+            if "pot_lazy" in acc:
+                line += (
+                    f" POT lazy {acc['pot_lazy']['abs_error']:.1e} "
+                    f"({acc['pot_lazy']['seconds']:.1f} s, L1 marginal error "
+                    f"{acc['pot_lazy']['last_l1_marginal_error']}, cap "
+                    f"{acc['pot_lazy']['iterations_cap']} iterations)"
+                )
+            print(line.rstrip(","))
     if "mmd" not in args.skip:
         mm = run_case("mmd", args)
         print(
