@@ -99,7 +99,10 @@ class SinkhornResult:
     g : array, shape (m,)
         Dual potential of the columns.
     n_iter : int
-        Sinkhorn iterations run (all epsilon-scaling stages included).
+        Iterations run, all epsilon-scaling stages included: on the dense path
+        Sinkhorn iterations (a Newton-polish step counts as one); on the
+        memory-bounded path passes over the cost's blocks (a Sinkhorn iteration, a
+        Newton-CG Hessian-vector product or evaluation, each one pass).
     converged : bool
         Whether ``error <= tol`` was reached within ``max_iter``.
     error : float
