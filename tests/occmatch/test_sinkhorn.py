@@ -81,7 +81,8 @@ def test_distance_is_the_transport_cost_of_the_entropic_plan(backend, pair, cost
     assert float(d) == pytest.approx(float((res.plan * C).sum()), rel=1e-9, abs=1e-12)
     assert float(d) >= 0.0
     if cost == "cosine":
-        assert float(d) <= 2.0
+        # the plan's mass is 1 to the solver's tolerance (and rounding)
+        assert float(d) <= 2.0 * (1.0 + 1e-9)
 
 
 @given(pair=sample_pairs(weighted=False), rel=st.floats(0.05, 1.0))
@@ -213,7 +214,9 @@ def test_divergence_is_the_debiased_combination_of_three_objectives(pair, cost, 
     o_yy = sinkhorn(b, b, fn(y, y), reg=reg).objective
     assert s == pytest.approx(o_xy - 0.5 * o_xx - 0.5 * o_yy, rel=1e-7, abs=1e-9)
     swapped = sinkhorn_divergence(y, x, cost=cost, reg=reg, expert_weights=b, learner_weights=a)
-    assert swapped == pytest.approx(s, rel=1e-7, abs=1e-9)
+    # Each side's solve stops at a marginal error of 1e-9 (L2): its objective is exact
+    # to about max(C) times that, so the swapped solve may differ by a few 1e-9.
+    assert swapped == pytest.approx(s, rel=1e-7, abs=1e-8)
     if cost != "cosine":  # positive definite Gibbs kernels: the divergence is nonnegative
         assert s >= -1e-9
 
