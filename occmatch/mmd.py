@@ -174,6 +174,19 @@ def _resolve_kernel(kernel: Any) -> Any:
     raise TypeError(f"kernel must be a string or a callable (x, y) -> (n, m), got {kernel!r}")
 
 
+def _scaled_bandwidth(x: Any, y: Any, bandwidth: Any, t: float) -> float:
+    """The bandwidth of samples divided by the common scale ``t``.
+
+    The median heuristic of the scaled samples (1 when every distance is 0), or a
+    given positive bandwidth divided by ``t`` (the smallest float64 at worst, so that
+    it stays positive).
+    """
+    if bandwidth == "median":
+        s = _scaled_median(to_float64(x) / t, to_float64(y) / t, _MEDIAN_MAX_POINTS, _MEDIAN_SEED)
+        return 1.0 if s is None else s
+    return max(bandwidth / t, _SMALLEST)
+
+
 def _to64(x: Any) -> Any:
     if is_tensor(x):
         return x.to(sys.modules["torch"].float64)
@@ -377,14 +390,7 @@ def mmd(
         # that no distance overflows (samples near 1e200) or underflows.
         x64, y64 = _to64(x), _to64(y)
         t = _common_scale(x64, y64)
-        if bandwidth == "median":
-            s = _scaled_median(
-                to_float64(x) / t, to_float64(y) / t, _MEDIAN_MAX_POINTS, _MEDIAN_SEED
-            )
-            s = 1.0 if s is None else s
-        else:
-            # A positive bandwidth stays positive (the smallest float64 at worst).
-            s = max(bandwidth / t, _SMALLEST)
+        s = _scaled_bandwidth(x, y, bandwidth, t)
         k = KERNELS[kernel]
         x64, y64 = x64 / t, y64 / t
         Kxx, Kyy, Kxy = k(x64, x64, s), k(y64, y64, s), k(x64, y64, s)
@@ -499,13 +505,7 @@ def _bounded_mmd(x, y, kernel, builtin, bandwidth, unbiased, weighted, wa, wb, a
     if builtin:
         x64, y64 = _to64(x), _to64(y)
         t = _common_scale(x64, y64)
-        if bandwidth == "median":
-            s = _scaled_median(
-                to_float64(x) / t, to_float64(y) / t, _MEDIAN_MAX_POINTS, _MEDIAN_SEED
-            )
-            s = 1.0 if s is None else s
-        else:
-            s = max(bandwidth / t, _SMALLEST)
+        s = _scaled_bandwidth(x, y, bandwidth, t)
         kfun = KERNELS[kernel]
         x64, y64 = x64 / t, y64 / t
 

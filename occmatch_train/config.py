@@ -773,22 +773,10 @@ class PlotConfig:
 
 
 @dataclass
-class DiagnosticsConfig:
+class DiagnosticsConfig(PlotConfig):
     """Plot every logged diagnostic of runs, one panel per quantity (see diagnostics.py)."""
 
-    runs: tuple[str, ...] = option(
-        "Run directories holding progress.csv (required), e.g. "
-        "docs/results/sil-hopper/learned-traj4-seed1.",
-        (),
-    )
     output: str = option("PNG file to write.", "runs/diagnostics.png")
-    labels: tuple[str, ...] = option("Legend labels, one per run (default: directory names).", ())
-    title: str | None = option("Figure title (default: the environments plotted).", None)
-
-    def validate(self) -> None:
-        """Raise ValueError when no run is given."""
-        if not self.runs:
-            raise ValueError("runs is required: --runs DIR [DIR ...]")
 
 
 @dataclass

@@ -15,8 +15,7 @@ import math
 
 import numpy as np
 
-from .reports import _config, expert_reference, paths_and_labels, pyplot, save_figure
-from .run import read_rows
+from .reports import expert_reference, load_runs, pyplot, save_figure
 
 __all__ = ["PANELS", "main", "plot_diagnostics"]
 
@@ -84,13 +83,7 @@ def plot_diagnostics(run_dirs, output, labels=None, title: str | None = None) ->
         panels' columns.
     """
     plt = pyplot()
-    run_dirs, labels = paths_and_labels(run_dirs, labels, "run_dirs", lambda d: d.name)
-    runs = []
-    for d, label in zip(run_dirs, labels, strict=True):
-        rows = read_rows(d)
-        if not rows:
-            raise ValueError(f"{str(d)!r} has no progress rows yet")
-        runs.append((label, rows, _config(d)))
+    runs = [(label, rows, cfg) for _, label, rows, cfg in load_runs(run_dirs, labels)]
     logged = set().union(*(rows[0].keys() for _, rows, _ in runs))
     panels = [p for p in PANELS if any(c in logged for c in p[1])]
     if not panels:

@@ -33,6 +33,7 @@ from .run import read_rows
 __all__ = [
     "aggregate_table",
     "expert_reference",
+    "load_runs",
     "markdown_table",
     "method_of",
     "paths_and_labels",
@@ -125,6 +126,28 @@ def _config(run_dir: Path) -> dict:
     return cfg
 
 
+def load_runs(run_dirs, labels=None) -> list[tuple[Path, str, list[dict], dict]]:
+    """The runs to plot: directory, legend label, progress rows and config of each.
+
+    Labels default to the directory names (:func:`paths_and_labels`).
+
+    Returns
+    -------
+    list of (pathlib.Path, str, list of dict, dict)
+
+    Raises
+    ------
+    ValueError
+        Labels that do not match the runs, or a run without progress rows.
+    """
+    run_dirs, labels = paths_and_labels(run_dirs, labels, "run_dirs", lambda d: d.name)
+    runs = [(d, label, read_rows(d), _config(d)) for d, label in zip(run_dirs, labels, strict=True)]
+    for d, _, rows, _ in runs:
+        if not rows:
+            raise ValueError(f"{str(d)!r} has no progress rows yet")
+    return runs
+
+
 def _log_scale_if_wide(ax, values) -> None:
     v = np.asarray([x for x in values if np.isfinite(x) and x > 0])
     if v.size and v.max() > 10 * v.min():
@@ -205,11 +228,7 @@ def plot_runs(run_dirs, output, labels=None, title: str | None = None) -> Path:
         The written PNG path.
     """
     plt = pyplot()
-    run_dirs, labels = paths_and_labels(run_dirs, labels, "run_dirs", lambda d: d.name)
-    runs = [(d, label, read_rows(d), _config(d)) for d, label in zip(run_dirs, labels, strict=True)]
-    for d, _, rows, _ in runs:
-        if not rows:
-            raise ValueError(f"{str(d)!r} has no progress rows yet")
+    runs = load_runs(run_dirs, labels)
     sinkhorn = any("sinkhorn_fixed" in rows[0] for _, _, rows, _ in runs)
     fig, axes = plt.subplots(1, 2 if sinkhorn else 1, figsize=(10.4 if sinkhorn else 6.4, 3.8))
     ax = axes[0] if sinkhorn else axes
