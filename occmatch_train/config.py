@@ -430,6 +430,13 @@ class SILConfig(ImitationConfig):
     reward_clip: float = option(
         "Clip rewards, after division by their running std, to +-reward_clip.", 10.0
     )
+    reward_scale: str = option(
+        "'running': divide the rewards by their running std and clip them (the paper's); "
+        "'fixed': multiply them by horizon/2, unclipped, so that a step of the horizon and "
+        "absorbing forms earns 2 - T c_i in [0, 2] (c_i its transported cost).",
+        "running",
+        choices=("running", "fixed"),
+    )
     reward_form: str = option(
         "'paper': r_i = 2 (2/L - c_i), every episode's undiscounted return 4 - 2W whatever "
         "its length L; 'horizon': the same multiplied by L / horizon, so surviving pays; "
@@ -440,7 +447,9 @@ class SILConfig(ImitationConfig):
         choices=("paper", "horizon", "absorbing"),
     )
     horizon: int = option(
-        "The T of reward_form 'horizon' and 'absorbing' (Gymnasium MuJoCo: 1000).", 1000
+        "The T of reward_form 'horizon' and 'absorbing' and of reward_scale 'fixed' "
+        "(Gymnasium MuJoCo: 1000).",
+        1000,
     )
     plot_every: int = option("Redraw sinkhorn.png every k iterations (0 = only at the end).", 10)
 

@@ -45,7 +45,7 @@ COLUMNS = columns_of(REWARD_COLUMNS)
 
 
 def sinkhorn_reward(cfg: SILConfig, expert, normalizer) -> ScaledReward:
-    """SIL's reward model for ``cfg``: the Sinkhorn reward, scaled and clipped.
+    """SIL's reward model for ``cfg``: the Sinkhorn reward, scaled (``cfg.reward_scale``).
 
     Returns
     -------
@@ -64,7 +64,8 @@ def sinkhorn_reward(cfg: SILConfig, expert, normalizer) -> ScaledReward:
         reward_form=cfg.reward_form,
         horizon=cfg.horizon,
     )
-    return ScaledReward(model, clip=cfg.reward_clip, diagnostics=True)
+    factor = cfg.horizon / 2 if cfg.reward_scale == "fixed" else None
+    return ScaledReward(model, clip=cfg.reward_clip, factor=factor, diagnostics=True)
 
 
 def train_sil(cfg: SILConfig) -> dict:

@@ -232,14 +232,22 @@ class ScaledReward(BatchRewardModel):
     ----------
     model : RewardModel
     clip : float, default 10.0
+    factor : float, optional
+        Multiply the rewards by this constant instead, unclipped (for rewards of a known
+        range); the running statistics are still merged and logged.
     diagnostics : bool, default False
         Also log ``reward_raw_std``, ``reward_scaled_mean`` and ``reward_clip_fraction``
-        (the share of rewards at the clip).
+        (the share of rewards at the clip; 0 with a fixed ``factor``).
     """
 
-    def __init__(self, model, clip: float = 10.0, *, diagnostics: bool = False):
+    def __init__(
+        self, model, clip: float = 10.0, *, factor: float | None = None, diagnostics: bool = False
+    ):
+        if factor is not None and not (isinstance(factor, int | float) and 0 < factor < math.inf):
+            raise ValueError(f"factor must be a positive finite number or None, got {factor!r}")
         self.model = model
         self.scaler = RewardScaler(clip=clip)
+        self.factor = None if factor is None else float(factor)
         self.diagnostics = diagnostics
         self.columns = (*model.columns, "reward_raw_mean", "reward_std")
         if diagnostics:
@@ -252,18 +260,26 @@ class ScaledReward(BatchRewardModel):
         -------
         dict
             The inner model's statistics plus ``reward_raw_mean`` (mean unscaled reward)
-            and ``reward_std`` (the scale after merging this batch), and with
+            and ``reward_std`` (the running std after merging this batch, the scale unless
+            a fixed ``factor`` is set), and with
             ``diagnostics`` the three columns above.
         """
         stats = self.model.update(batch, iteration=iteration)
         raw = self.model.rewards(batch)
-        scaled = self.scaler(raw)
+        if self.factor is None:
+            scaled = self.scaler(raw)
+        else:
+            self.scaler.update(raw)
+            scaled = np.asarray(raw, dtype=np.float64) * self.factor
         self._keep(batch, scaled)
         stats = {**stats, "reward_raw_mean": float(raw.mean()), "reward_std": self.scaler.std}
         if self.diagnostics:
             stats["reward_raw_std"] = float(raw.std())
             stats["reward_scaled_mean"] = float(scaled.mean())
-            stats["reward_clip_fraction"] = float(np.mean(np.abs(scaled) >= self.scaler.clip))
+            at_clip = (
+                0.0 if self.factor is not None else np.mean(np.abs(scaled) >= self.scaler.clip)
+            )
+            stats["reward_clip_fraction"] = float(at_clip)
         return stats
 
     def state_dict(self) -> dict:

@@ -292,3 +292,31 @@ def test_scaled_reward_diagnostics():
     assert stats["reward_scaled_mean"] == pytest.approx(scaled.mean())
     assert stats["reward_clip_fraction"] == 0.25
     np.testing.assert_allclose(model.rewards(batch), scaled)
+
+
+def test_scaled_reward_fixed_factor_is_unclipped_and_keeps_statistics():
+    raw = np.array([0.0, 0.001, 0.004, 0.002])
+
+    class Fixed:
+        columns = ()
+
+        def update(self, batch, *, iteration):
+            return {}
+
+        def rewards(self, batch):
+            return raw
+
+    class Batch:
+        n_steps = 4
+
+    model = ScaledReward(Fixed(), clip=1.0, factor=500.0, diagnostics=True)
+    stats = model.update(Batch(), iteration=0)
+    # 0.004 * 500 = 2 is above the clip of 1: a fixed factor does not clip
+    np.testing.assert_allclose(model.rewards(Batch()), [0.0, 0.5, 2.0, 1.0])
+    assert stats["reward_clip_fraction"] == 0.0
+    assert stats["reward_scaled_mean"] == pytest.approx(0.875)
+    assert stats["reward_std"] == pytest.approx(np.sqrt(raw.var() + 1e-8))
+    assert model.scaler.count == 4
+    for bad in (0.0, -1.0, float("inf"), float("nan"), "2"):
+        with pytest.raises(ValueError, match="factor"):
+            ScaledReward(Fixed(), factor=bad)

@@ -139,16 +139,20 @@ def test_sil_fixed_cost_ablation_smoke(tmp_path, capsys):
 def test_sil_absorbing_reward_form_smoke(tmp_path, capsys):
     # An untrained Hopper policy falls within tens of steps: every episode of the
     # iteration terminated, so every pair has its absorbing point.
+    # With the fixed reward scale each step earns (T/2) 2 (2/T - c_i) = 2 - T c_i.
     run = tmp_path / "absorbing"
     code = main([
-        "sil", "--reward-form", "absorbing", "--iterations", "1",
+        "sil", "--reward-form", "absorbing", "--reward-scale", "fixed", "--iterations", "1",
         "--steps-per-iteration", "200", "--num-envs", "2", "--run-dir", str(run),
         "--no-progress",
     ])  # fmt: skip
     assert code == 0
     capsys.readouterr()
     (row,) = _rows(run / "progress.jsonl")
-    assert json.loads((run / "config.json").read_text())["reward_form"] == "absorbing"
+    config = json.loads((run / "config.json").read_text())
+    assert config["reward_form"] == "absorbing" and config["reward_scale"] == "fixed"
+    assert row["reward_scaled_mean"] == pytest.approx(500 * row["reward_raw_mean"])
+    assert 0 < row["reward_scaled_mean"] <= 2 and row["reward_clip_fraction"] == 0.0
     # the termination-aware distance of episodes of under 100 of 1000 steps is mostly
     # the absorbing mass at cost 2
     assert row["length_p90"] < 100
