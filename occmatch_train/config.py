@@ -713,7 +713,9 @@ class EvaluateConfig:
     )
     reg: float = option("Entropic regularisation of the metric.", 0.01)
     pool_points: int = option(
-        "Learner samples drawn from the pooled episodes for Wasserstein and MMD.", 2000
+        "Learner samples drawn from the pooled episodes for the exact Wasserstein "
+        "distance (the pooled Sinkhorn distance and the MMD take them all).",
+        2000,
     )
     bootstrap: int = option("Bootstrap resamples for the metric's interval (0 = off).", 1000)
     num_envs: int = option("Environments stepped in process per policy call.", 8)

@@ -12,9 +12,11 @@ reports, next to the return:
   environment's time limit as ``horizon``): an episode that fell at ``L`` spends its
   remaining ``(T - L) / T`` of occupancy on an absorbing point at cost 2, so falling
   shows in the number (the paper's metric weighs every episode's samples ``1/L``);
-- the exact Wasserstein distance (:func:`occmatch.wasserstein_distance`) and the squared
-  MMD (:func:`occmatch.mmd`) between the pooled expert points and a seeded random subset
-  of the pooled learner samples.
+- the Sinkhorn distance and the squared MMD (:func:`occmatch.mmd`) between all expert
+  points pooled and all learner samples pooled (both on the memory-bounded path where
+  their dense forms would not fit), and the exact Wasserstein distance
+  (:func:`occmatch.wasserstein_distance`, a linear program) between the pooled expert
+  points and a seeded random subset of the pooled learner samples.
 
 The target is a run directory (its ``policy.pt``, else its ``checkpoint.pt``; the
 expert trajectories are the ones the run trained on: its ``expert_set.npz``, or for
@@ -79,9 +81,11 @@ EVALUATION_FIELDS = (
     "sinkhorn_all_trajectories",
     "sinkhorn_termination_aware",
     "horizon",
+    "sinkhorn_pooled",
     "wasserstein_pooled",
     "mmd_pooled",
     "pool_points",
+    "learner_points",
     "expert",
     "reg",
     "seed",
@@ -190,7 +194,8 @@ def evaluate_run(
         the run's settings; for an expert all demonstrations, 20 and 0).
     reg : float, default 0.01
     pool_points : int, default 2000
-        Size of the learner-pool subset for Wasserstein and MMD.
+        Size of the learner-pool subset for the exact Wasserstein distance (the pooled
+        Sinkhorn distance and the MMD take every learner sample).
     bootstrap : int, default 1000
     num_envs : int, default 8
     output : path-like, optional
@@ -204,7 +209,9 @@ def evaluate_run(
         ``sinkhorn_std``, ``sinkhorn_ci`` ([low, high] or None),
         ``sinkhorn_per_episode`` and ``pairing`` (lists, one per episode),
         ``sinkhorn_all_trajectories``, ``sinkhorn_termination_aware`` (with ``horizon``,
-        the environment's time limit), ``wasserstein_pooled``, ``mmd_pooled`` (floats),
+        the environment's time limit), ``sinkhorn_pooled`` and ``mmd_pooled`` (all
+        expert points against all ``learner_points`` learner samples),
+        ``wasserstein_pooled`` (against ``pool_points`` of them) (floats),
         ``expert`` (dict: demos file, trajectories, subsample_every, subsample_seed,
         points), and provenance (``iteration``, ``env_steps``, ``train_wall_s`` where
         known, ``eval_wall_s``).
@@ -270,7 +277,7 @@ def evaluate_run(
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", occmatch.ConvergenceWarning)
         ev = occmatch.evaluate(
-            experts, episodes_xs, cost="cosine", reg=reg, seed=seed, pooled=False,
+            experts, episodes_xs, cost="cosine", reg=reg, seed=seed, pooled=True,
             bootstrap=bootstrap,
         )  # fmt: skip
         # the same pairs with each fall's remaining occupancy on an absorbing point
@@ -287,7 +294,7 @@ def evaluate_run(
     w = occmatch.wasserstein_distance(
         expert_pool.astype(np.float64), pool.astype(np.float64), cost="cosine"
     )
-    m = occmatch.mmd(expert_pool.astype(np.float64), pool.astype(np.float64))
+    m = occmatch.mmd(expert_pool.astype(np.float64), learner.astype(np.float64))
     result = {
         "target": str(policy_path),
         "env_id": expert.env_id,
@@ -305,9 +312,11 @@ def evaluate_run(
         "sinkhorn_all_trajectories": ev.all_trajectories,
         "sinkhorn_termination_aware": term.mean,
         "horizon": horizon,
+        "sinkhorn_pooled": ev.pooled,
         "wasserstein_pooled": float(w),
         "mmd_pooled": float(m),
         "pool_points": len(pool),
+        "learner_points": len(learner),
         "expert": spec,
         "reg": float(reg),
         "seed": int(seed),

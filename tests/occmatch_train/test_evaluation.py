@@ -50,6 +50,11 @@ def test_evaluate_run_fields_and_metric(sil_run, capsys):
     # the exact distance never exceeds an entropic plan's cost on the same points
     assert 0 <= result["wasserstein_pooled"] <= 2
     assert np.isfinite(result["mmd_pooled"])
+    # the pooled Sinkhorn distance and the MMD take every learner sample, the exact
+    # distance a subset of them
+    assert result["learner_points"] == round(3 * result["length_mean"])
+    assert result["pool_points"] == min(100, result["learner_points"])
+    assert 0 < result["sinkhorn_pooled"] <= 2
     # the run's expert set: its demos, trajectory count, subsampling and seed
     assert result["expert"] == {
         "demos": "demos.npz",
