@@ -124,6 +124,9 @@ class SinkhornResult:
 class SinkhornBatchResult:
     """The outcome of a batched Sinkhorn solve over ``B`` problems.
 
+    Indexing a batch result, ``result[k]``, gives problem ``k`` as a
+    :class:`SinkhornResult`.
+
     Attributes
     ----------
     values : array, shape (B,)
@@ -137,9 +140,6 @@ class SinkhornBatchResult:
     converged : numpy.ndarray of bool, shape (B,)
     errors : numpy.ndarray of float, shape (B,)
         Marginal errors as in :class:`SinkhornResult`.
-
-    Indexing a batch result, ``result[k]``, gives problem ``k`` as a
-    :class:`SinkhornResult`.
     """
 
     values: Any
