@@ -1,0 +1,98 @@
+# The documentation site: `pip install -e ".[docs]"`, then `mkdocs serve` (live preview)
+# or `mkdocs build --strict` (the site in site/, every warning an error, as CI runs it).
+site_name: occmatch
+site_description: >-
+  Distances between occupancy measures (Sinkhorn, Wasserstein, MMD) and Sinkhorn
+  Imitation Learning trainers.
+docs_dir: docs
+site_dir: site
+
+theme:
+  name: material
+  font: false  # the system fonts: the site loads nothing from elsewhere
+  features:
+    - navigation.sections
+    - navigation.top
+    - content.code.copy
+    - toc.follow
+
+nav:
+  - Home and quick start: index.md
+  - The metric and its protocol: metrics.md
+  - Algorithms:
+      - Sinkhorn Imitation Learning: sil.md
+      - "Baselines: BC, GAIL and AIRL": baselines.md
+      - Trainer, TRPO and experts: training.md
+  - Sweeps and reproduction: sweeps.md
+  - Benchmarks: benchmarks.md
+  - Results appendix: results.md
+  - API reference:
+      - api/index.md
+      - occmatch:
+          - Distances: api/distances.md
+          - Solver: api/solver.md
+          - Costs: api/costs.md
+          - Evaluation protocol: api/protocol.md
+          - Comparing learners: api/compare.md
+          - Inputs and weights: api/inputs.md
+          - Bounded memory: api/bounded.md
+      - occmatch_train:
+          - config: api/train/config.md
+          - rewards: api/train/rewards.md
+          - algos.sil: api/train/sil.md
+          - evaluation: api/train/evaluation.md
+          - rollout: api/train/rollout.md
+          - trpo: api/train/trpo.md
+          - sweep: api/train/sweep.md
+          - report: api/train/report.md
+          - reports: api/train/reports.md
+          - diagnostics: api/train/diagnostics.md
+
+# The committed run directories under results/ keep their small files (configurations,
+# evaluations, logs as CSV, figures) on the site; policies, checkpoints, expert sets,
+# JSON Lines logs, locks and TensorBoard logs stay in the repository only.
+exclude_docs: |
+  /griffe_rst.py
+  __pycache__/
+  *.pt
+  *.npz
+  *.jsonl
+  *.lock
+  tensorboard/
+
+validation:
+  omitted_files: warn
+  absolute_links: warn
+  unrecognized_links: warn
+  anchors: warn
+
+markdown_extensions:
+  - admonition
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.highlight
+  - pymdownx.superfences
+
+plugins:
+  - search
+  - mkdocstrings:
+      default_handler: python
+      handlers:
+        python:
+          paths: [.]
+          options:
+            extensions:
+              - docs/griffe_rst.py:RestToMarkdown  # the docstrings' reST markup as Markdown
+            docstring_style: numpy
+            docstring_section_style: table
+            heading_level: 2
+            show_root_heading: true
+            show_root_full_path: false
+            show_source: false
+            show_signature_annotations: true
+            separate_signature: true
+            merge_init_into_class: true
+            members_order: source
+            filters: ["!^_"]
+            show_if_no_docstring: false
