@@ -8,6 +8,9 @@ process and prints medians over repetitions and the ratios:
    trajectories (d = 14, cosine cost, reg 0.01, marginal error 1e-9):
    ``occmatch.sinkhorn_distances`` (one batched call) against a loop of
    ``ot.sinkhorn2`` (the reference implementation's solver).
+   1b. Gaussian pairs (``--only gaussian``): 20 random pairs of 50 against
+   700-1000 standard normal points (d = 14, the same cost and tolerance), the
+   peers alternating within each repetition.
 2. Stability: reg 0.01 on float32 data and reg 1e-3 on float64 data, against a
    float64 log-domain reference (POT ``sinkhorn_log``, tight tolerance).
 3. Dense n = m = 5000, d = 14: time per iteration against two matrix-vector
@@ -130,6 +133,90 @@ def sil_workload(repeat: int, seed: int = 0) -> dict:
         "pot_iters_median": float(np.median(pot_iters)),
         "pot_iters_total": int(np.sum(pot_iters)),
     }
+
+
+def gaussian_pairs(n_pairs: int = 20, seed: int = 0) -> tuple[list, list]:
+    """Random pairs: 50 standard normal points against 700 to 1000 of them, d = 14."""
+    rng = np.random.default_rng(seed)
+    xs = [rng.normal(size=(50, 14)) for _ in range(n_pairs)]
+    ys = [rng.normal(size=(int(rng.integers(700, 1001)), 14)) for _ in range(n_pairs)]
+    return xs, ys
+
+
+def gaussian_workload(repeat: int, seed: int = 0) -> dict:
+    """Benchmark 1b: random Gaussian pairs, batched occmatch against a POT loop.
+
+    Each repetition times both peers back to back (wall and CPU time), so that a
+    change in the machine's load hits both; the ratios are of the medians.
+    """
+    import ot
+
+    xs, ys = gaussian_pairs(seed=seed)
+    reg, tol = 0.01, 1e-9
+
+    def occ():
+        return occmatch.sinkhorn_distances(xs, ys, reg=reg, tol=tol)
+
+    def pot():
+        out, iters = [], []
+        for x, y in zip(xs, ys, strict=True):
+            C = occmatch.cosine_cost(x, y)
+            a, b = np.full(len(x), 1 / len(x)), np.full(len(y), 1 / len(y))
+            v, log = ot.sinkhorn2(a, b, C, reg, numItermax=1_000_000, stopThr=tol, log=True)
+            out.append(float(v))
+            iters.append(log["niter"])
+        return np.array(out), iters
+
+    occ()  # first call: imports and allocations
+    wall: dict[str, list[float]] = {"occ": [], "pot": []}
+    cpu: dict[str, list[float]] = {"occ": [], "pot": []}
+    d_occ = d_pot = pot_iters = None
+    for _ in range(repeat):
+        for name, fn in (("occ", occ), ("pot", pot)):
+            t0, c0 = time.perf_counter(), time.process_time()
+            out = fn()
+            wall[name].append(time.perf_counter() - t0)
+            cpu[name].append(time.process_time() - c0)
+            if name == "occ":
+                d_occ = out
+            else:
+                d_pot, pot_iters = out
+    costs = [occmatch.cosine_cost(x, y) for x, y in zip(xs, ys, strict=True)]
+    res = occmatch.sinkhorn_batch(costs, reg=reg, tol=tol)
+    med = {k: statistics.median(v) for k, v in wall.items()}
+    med_cpu = {k: statistics.median(v) for k, v in cpu.items()}
+    return {
+        "occmatch_s": med["occ"],
+        "pot_s": med["pot"],
+        "speedup": med["pot"] / med["occ"],
+        "occmatch_cpu_s": med_cpu["occ"],
+        "pot_cpu_s": med_cpu["pot"],
+        "cpu_speedup": med_cpu["pot"] / med_cpu["occ"],
+        "speedups": [p / o for o, p in zip(wall["occ"], wall["pot"], strict=True)],
+        "max_rel_diff": float(np.max(np.abs(d_occ - d_pot) / d_pot)),
+        "occ_iters_median": float(np.median(res.n_iter)),
+        "occ_iters_total": int(res.n_iter.sum()),
+        "pot_iters_median": float(np.median(pot_iters)),
+        "pot_iters_total": int(np.sum(pot_iters)),
+    }
+
+
+def _print_gaussian(r: dict) -> None:
+    print("\n1b. Gaussian pairs (20 x [50 vs 700-1000], d=14, cosine, reg 0.01, tol 1e-9)")
+    print(
+        f"   occmatch batched : {r['occmatch_s'] * 1e3:8.1f} ms, CPU "
+        f"{r['occmatch_cpu_s'] * 1e3:7.1f} ms  (iterations median "
+        f"{r['occ_iters_median']:.0f}, total {r['occ_iters_total']})"
+    )
+    print(
+        f"   POT sinkhorn2 loop: {r['pot_s'] * 1e3:8.1f} ms, CPU {r['pot_cpu_s'] * 1e3:7.1f} ms"
+        f"  (iterations median {r['pot_iters_median']:.0f}, total {r['pot_iters_total']})"
+    )
+    each = ", ".join(f"{s:.1f}" for s in r["speedups"])
+    print(
+        f"   speed-up {r['speedup']:.1f}x (CPU time {r['cpu_speedup']:.1f}x; per repetition "
+        f"{each}), max relative difference {r['max_rel_diff']:.1e}"
+    )
 
 
 def stability(seed: int = 0) -> list[dict]:
@@ -259,15 +346,43 @@ def geomloss_values(n: int = 300, reg: float = 0.01) -> dict | None:
     return out
 
 
+_BENCHMARKS = ("sil", "gaussian", "stability", "dense", "geomloss")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer repetitions")
     parser.add_argument("--skip-dense", action="store_true", help="skip benchmark 3")
     parser.add_argument("--dense-n", type=int, default=5000, help="points a side in benchmark 3")
+    parser.add_argument(
+        "--only",
+        nargs="+",
+        choices=_BENCHMARKS,
+        default=None,
+        help="run only these benchmarks (default: all)",
+    )
+    parser.add_argument(
+        "--repeat", type=int, default=None, help="repetitions (default 7, 3 with --quick)"
+    )
     args = parser.parse_args()
-    repeat = 3 if args.quick else 7
+    repeat = args.repeat or (3 if args.quick else 7)
+    run = set(args.only or _BENCHMARKS)
+    if args.skip_dense:
+        run.discard("dense")
     print("machine:", _machine())
-    r = sil_workload(repeat)
+    if "sil" in run:
+        _print_sil(sil_workload(repeat))
+    if "gaussian" in run:
+        _print_gaussian(gaussian_workload(repeat))
+    if "stability" in run:
+        _print_stability()
+    if "dense" in run:
+        _print_dense(dense(1, n=args.dense_n))
+    if "geomloss" in run:
+        _print_geomloss(geomloss_values())
+
+
+def _print_sil(r: dict) -> None:
     print("\n1. SIL workload (50 x [50 vs 1000], d=14, cosine, reg 0.01, tol 1e-9)")
     print(
         f"   occmatch batched : {r['occmatch_s'] * 1e3:8.1f} ms  "
@@ -292,6 +407,9 @@ def main() -> None:
         f"   speed-up {r['warm_speedup']:.1f}x, max relative difference "
         f"{r['warm_max_rel_diff']:.1e}"
     )
+
+
+def _print_stability() -> None:
     print("\n2. Stability (log-domain float64 reference)")
     for row in stability():
         print(
@@ -300,33 +418,37 @@ def main() -> None:
             f"{row['occmatch']:.6f} ({row['occmatch_dtype']}, |err| "
             f"{row['occmatch_abs_err']:.1e})  POT default: {row['pot_default']}"
         )
-    if not args.skip_dense:
-        d = dense(1, n=args.dense_n)
-        print(f"\n3. Dense n = m = {d['n']}, d = 14, cosine, reg 0.01, tol 1e-9")
-        print(f"   two kernel matvecs (floor): {d['two_matvecs_s'] * 1e3:.1f} ms")
+
+
+def _print_dense(d: dict) -> None:
+    print(f"\n3. Dense n = m = {d['n']}, d = 14, cosine, reg 0.01, tol 1e-9")
+    print(f"   two kernel matvecs (floor): {d['two_matvecs_s'] * 1e3:.1f} ms")
+    print(
+        f"   occmatch: {d['occmatch_s']:.2f} s, {d['occmatch_iters']} iterations, "
+        f"{d['occmatch_per_iter_s'] * 1e3:.1f} ms/iter = "
+        f"{d['per_iter_over_floor']:.2f}x the floor"
+    )
+    print(
+        f"   POT     : {d['pot_s']:.2f} s, {d['pot_iters']} iterations, "
+        f"{d['pot_per_iter_s'] * 1e3:.1f} ms/iter; occmatch {d['speedup_vs_pot']:.1f}x "
+        f"faster, relative difference {d['rel_diff_vs_pot']:.1e}"
+    )
+    if d.get("geomloss_s") is not None:
         print(
-            f"   occmatch: {d['occmatch_s']:.2f} s, {d['occmatch_iters']} iterations, "
-            f"{d['occmatch_per_iter_s'] * 1e3:.1f} ms/iter = "
-            f"{d['per_iter_over_floor']:.2f}x the floor"
+            f"   GeomLoss (sqeuclidean/2, eps-scaling, tensorized): {d['geomloss_s']:.2f} s;"
+            f" occmatch on the same cost to tol 1e-6: "
+            f"{d['occmatch_sqeuclid_tol1e-6_s']:.2f} s"
         )
-        print(
-            f"   POT     : {d['pot_s']:.2f} s, {d['pot_iters']} iterations, "
-            f"{d['pot_per_iter_s'] * 1e3:.1f} ms/iter; occmatch {d['speedup_vs_pot']:.1f}x "
-            f"faster, relative difference {d['rel_diff_vs_pot']:.1e}"
-        )
-        if d.get("geomloss_s") is not None:
-            print(
-                f"   GeomLoss (sqeuclidean/2, eps-scaling, tensorized): {d['geomloss_s']:.2f} s;"
-                f" occmatch on the same cost to tol 1e-6: "
-                f"{d['occmatch_sqeuclid_tol1e-6_s']:.2f} s"
-            )
-    g = geomloss_values()
-    if g is not None:
-        print("\n4. GeomLoss value (n = 300, d = 5, |x - y|^2 / 2, reg 0.01, debias=False)")
-        print(f"   occmatch objective (converged, tol 1e-9): {g['occmatch_objective']:.6f}")
-        for scaling, v in g["geomloss"].items():
-            rel = v / g["occmatch_objective"] - 1
-            print(f"   GeomLoss scaling {scaling:<4}: {v:.6f} ({rel:+.2%})")
+
+
+def _print_geomloss(g: dict | None) -> None:
+    if g is None:
+        return
+    print("\n4. GeomLoss value (n = 300, d = 5, |x - y|^2 / 2, reg 0.01, debias=False)")
+    print(f"   occmatch objective (converged, tol 1e-9): {g['occmatch_objective']:.6f}")
+    for scaling, v in g["geomloss"].items():
+        rel = v / g["occmatch_objective"] - 1
+        print(f"   GeomLoss scaling {scaling:<4}: {v:.6f} ({rel:+.2%})")
 
 
 if __name__ == "__main__":
