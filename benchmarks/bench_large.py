@@ -119,11 +119,16 @@ def case_floor(args) -> dict:
     rows = max(1, _online.MAX_BLOCK_ENTRIES // args.n)
     t = time.perf_counter()
     total = 0.0
+    cpu = time.process_time()
     for i0 in range(0, args.n, rows):
         Z = A[i0 : i0 + rows] @ B.T
         np.exp(Z, out=Z)
         total += float(Z.sum())
-    return {"seconds_per_pass": time.perf_counter() - t, "peak_rss_mb": _peak_rss_mb()}
+    return {
+        "seconds_per_pass": time.perf_counter() - t,
+        "cpu_seconds_per_pass": time.process_time() - cpu,
+        "peak_rss_mb": _peak_rss_mb(),
+    }
 
 
 def case_pot(args) -> dict:
@@ -133,6 +138,7 @@ def case_pot(args) -> dict:
 
     x, y = data(args.n, args.n, args.d)
     t = time.perf_counter()
+    cpu = time.process_time()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         ot.bregman.empirical_sinkhorn2(
@@ -149,6 +155,7 @@ def case_pot(args) -> dict:
     return {
         "iterations": args.pot_iters,
         "seconds_per_iteration": seconds / args.pot_iters,
+        "cpu_seconds_per_iteration": (time.process_time() - cpu) / args.pot_iters,
         "peak_rss_mb": _peak_rss_mb(),
         "pot": ot.__version__,
     }
@@ -202,8 +209,81 @@ def case_accuracy(args) -> dict:
         "abs_error": abs(float(v) - float(ref.value)),
         "seconds": time.perf_counter() - t,
         "last_l1_marginal_error": float(log["err"][-1]) if log["err"] else None,
+        "iterations": int(log["niter"]) + 1,
         "iterations_cap": args.pot_max_iter,
     }
+    return out
+
+
+def case_ott(args) -> dict:
+    """OTT-JAX's online Sinkhorn (a point cloud with ``batch_size``), float64, one core.
+
+    Per-iteration time at ``--ott-n`` points (a fixed number of iterations, timed on
+    the second call of the jitted solve, so compilation is left out) and, at
+    ``--accuracy-n`` points, a solve to ``threshold=1e-9`` (OTT's L1 marginal error)
+    against the dense float64 reference: its iterations, time and error.
+    """
+    os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    os.environ["XLA_FLAGS"] = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+    import ott
+    from ott.geometry import costs, pointcloud
+    from ott.problems.linear import linear_problem
+    from ott.solvers.linear import sinkhorn
+
+    import occmatch
+    from occmatch.costs import cosine_cost
+
+    def solver(n, iters, threshold):
+        def solve(x, y):
+            geom = pointcloud.PointCloud(
+                x, y, cost_fn=costs.Cosine(ridge=0.0), epsilon=args.reg,
+                batch_size=max(1, min(n, 2**22 // n)),
+            )  # fmt: skip
+            out = sinkhorn.Sinkhorn(
+                threshold=threshold, max_iterations=iters,
+                min_iterations=iters if threshold == 0 else 0, inner_iterations=10,
+            )(linear_problem.LinearProblem(geom))  # fmt: skip
+            return out.primal_cost, out.n_iters, out.errors
+
+        return jax.jit(solve)
+
+    n = args.ott_n
+    x, y = (jnp.asarray(a) for a in data(n, n, args.d))
+    solve = solver(n, args.ott_iters, 0.0)
+    jax.block_until_ready(solve(x, y))  # compile
+    t = time.perf_counter()
+    cpu = time.process_time()
+    jax.block_until_ready(solve(x, y))
+    per_iter = (time.perf_counter() - t) / args.ott_iters
+    out = {
+        "n": n,
+        "seconds_per_iteration": per_iter,
+        "cpu_seconds_per_iteration": (time.process_time() - cpu) / args.ott_iters,
+        "ott": ott.__version__,
+    }
+    na = args.accuracy_n
+    xa, ya = data(na, na, args.d, seed=1)
+    ref = occmatch.sinkhorn(None, None, cosine_cost(xa, ya), reg=args.reg, tol=1e-11)
+    solve = solver(na, args.pot_max_iter, 1e-9)
+    jax.block_until_ready(solve(jnp.asarray(xa), jnp.asarray(ya)))  # compile
+    t = time.perf_counter()
+    value, n_iters, errors = jax.block_until_ready(solve(jnp.asarray(xa), jnp.asarray(ya)))
+    errors = np.asarray(errors)
+    errors = errors[errors >= 0]
+    out["accuracy"] = {
+        "n": na,
+        "abs_error": abs(float(value) - float(ref.value)),
+        "rel_error": abs(float(value) / float(ref.value) - 1.0),
+        "iterations": int(n_iters),
+        "last_l1_marginal_error": float(errors[-1]) if errors.size else None,
+        "iterations_cap": args.pot_max_iter,
+        "seconds": time.perf_counter() - t,
+    }
+    out["peak_rss_mb"] = _peak_rss_mb()
     return out
 
 
@@ -227,6 +307,7 @@ CASES = {
     "pot": case_pot,
     "accuracy": case_accuracy,
     "mmd": case_mmd,
+    "ott": case_ott,
 }
 
 
@@ -257,6 +338,8 @@ def main() -> None:
     p.add_argument("--pot-max-iter", type=int, default=2000, help="POT's cap at accuracy-n")
     p.add_argument("--accuracy-n", type=int, default=1000)
     p.add_argument("--mmd-n", type=int, default=100_000)
+    p.add_argument("--ott-n", type=int, default=8000, help="points a side of OTT's timing")
+    p.add_argument("--ott-iters", type=int, default=20, help="OTT iterations timed at ott-n")
     p.add_argument("--skip", nargs="*", default=[], choices=sorted(CASES))
     p.add_argument(
         "--polish-sizes",
@@ -285,13 +368,16 @@ def main() -> None:
             print(
                 f"occmatch {o['path']} path (memory {args.memory}): {o['seconds']:.1f} s, "
                 f"{o['n_iter']} iterations ({state}, marginal error {o['error']:.2e}), "
-                f"{o['seconds'] / o['n_iter']:.2f} s per iteration, peak RSS "
+                f"{o['seconds'] / o['n_iter']:.2f} s per iteration ({o['cpu_seconds']:.1f} s "
+                f"CPU in all), peak RSS "
                 f"{o['peak_rss_mb']:.0f} MB, tracemalloc peak {o['tracemalloc_peak_mb']:.0f} MB"
             )
         if "floor" not in args.skip:
             fl = run_case("floor", args, reg=reg)
             line = "floor (products and exponentials once): "
-            line += f"{fl['seconds_per_pass']:.2f} s per pass"
+            line += (
+                f"{fl['seconds_per_pass']:.2f} s per pass ({fl['cpu_seconds_per_pass']:.2f} s CPU)"
+            )
             if "occmatch" in res:
                 line += f", x {res['occmatch']['n_iter']} iterations = "
                 line += f"{fl['seconds_per_pass'] * res['occmatch']['n_iter']:.1f} s"
@@ -300,7 +386,8 @@ def main() -> None:
             pt = run_case("pot", args, reg=reg)
             line = (
                 f"POT {pt['pot']} lazy (empirical_sinkhorn2, isLazy=True): "
-                f"{pt['seconds_per_iteration']:.2f} s per iteration (timed over "
+                f"{pt['seconds_per_iteration']:.2f} s per iteration "
+                f"({pt['cpu_seconds_per_iteration']:.2f} s CPU; timed over "
                 f"{pt['iterations']}), peak RSS {pt['peak_rss_mb']:.0f} MB"
             )
             if "occmatch" in res:
@@ -343,13 +430,38 @@ def main() -> None:
                     f"{o['passes']} passes, {o['seconds']:.1f} s),"
                 )
             if "pot_lazy" in acc:
+                pl = acc["pot_lazy"]
                 line += (
-                    f" POT lazy {acc['pot_lazy']['abs_error']:.1e} "
-                    f"({acc['pot_lazy']['seconds']:.1f} s, L1 marginal error "
-                    f"{acc['pot_lazy']['last_l1_marginal_error']}, cap "
-                    f"{acc['pot_lazy']['iterations_cap']} iterations)"
+                    f" POT lazy {pl['abs_error']:.1e} ({pl['seconds']:.1f} s, "
+                    f"{pl['iterations']} iterations, L1 marginal error "
+                    f"{pl['last_l1_marginal_error']}, cap {pl['iterations_cap']} iterations)"
                 )
             print(line.rstrip(","))
+            if "pot" in res and "pot_lazy" in acc:
+                it = acc["pot_lazy"]["iterations"]
+                print(
+                    f"POT lazy PROJECTED at n = m = {args.n} with the {it} iterations it "
+                    f"took at n = m = {acc['n']}: {res['pot']['seconds_per_iteration'] * it:.0f} s"
+                )
+        if "ott" not in args.skip:
+            ot_ = run_case("ott", args, reg=reg)
+            a = ot_["accuracy"]
+            scale = (args.n / ot_["n"]) ** 2
+            line = (
+                f"OTT-JAX {ot_['ott']} online (PointCloud batch_size, Cosine, float64, one "
+                f"core): {ot_['seconds_per_iteration']:.3f} s per iteration "
+                f"({ot_['cpu_seconds_per_iteration']:.3f} s CPU) at n = m = "
+                f"{ot_['n']}; at n = m = {a['n']}: {a['iterations']} iterations to "
+                f"threshold 1e-9 (L1 marginal error {a['last_l1_marginal_error']}, cap "
+                f"{a['iterations_cap']}), {a['seconds']:.1f} s, error {a['abs_error']:.1e} "
+                f"({a['rel_error']:.1e} relative) against the dense reference"
+            )
+            print(line)
+            print(
+                f"OTT-JAX PROJECTED at n = m = {args.n} (per iteration x {scale:.1f} for the "
+                f"entries, x {a['iterations']} iterations): "
+                f"{ot_['seconds_per_iteration'] * scale * a['iterations']:.0f} s"
+            )
     if "mmd" not in args.skip:
         mm = run_case("mmd", args)
         print(
