@@ -62,7 +62,8 @@ def test_every_api_page_is_in_the_nav():
 
 @pytest.fixture(scope="module")
 def griffe_rst():
-    griffe = pytest.importorskip("griffe")  # the docs extra
+    import griffe  # the docs extra, installed by the test command
+
     spec = importlib.util.spec_from_file_location("griffe_rst", ROOT / "docs" / "griffe_rst.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
