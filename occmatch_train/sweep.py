@@ -29,10 +29,11 @@ What a (re-)run does with each trial, from its run directory (:func:`trial_state
 - ``restart`` (logs without a checkpoint: killed in its first iteration): started over;
 - ``new``: started.
 
-A trial that raises is recorded in ``failures/<name>.json`` (its error and traceback)
-and a line is printed; the others go on. Each trial's output goes to
-``logs/<name>.log``. Trials run as Ray tasks (:func:`run_sweep`), one CPU each (``threads``
-of them where a trial sets more), or sequentially in this process (``local``).
+A trial that raises, or whose Ray worker dies (not retried by Ray: the next run resumes
+it), is recorded in ``failures/<name>.json`` (its error and traceback) and a line is
+printed; the others go on. Each trial's output goes to ``logs/<name>.log``. Trials run
+as Ray tasks (:func:`run_sweep`), one CPU each (``threads`` of them where a trial sets
+more), or sequentially in this process (``local``).
 """
 
 from __future__ import annotations
@@ -676,9 +677,13 @@ def _run_on_ray(trials, *, address, num_cpus, on_outcome: Callable) -> None:
             threads = t.config().threads
             env = {k: str(threads) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
                                              "MKL_NUM_THREADS")}  # fmt: skip
-            ref = task.options(num_cpus=threads, name=t.name, runtime_env={"env_vars": env}).remote(
-                t
-            )
+            # max_retries=0: a trial whose worker died (killed, out of memory, its node
+            # lost) is recorded as failed like one that raised, and the next run of the
+            # sweep resumes it; by default Ray would rerun it at once in a new worker (up
+            # to 3 times: again and again where it ran out of memory), unrecorded.
+            ref = task.options(
+                num_cpus=threads, name=t.name, max_retries=0, runtime_env={"env_vars": env}
+            ).remote(t)
             refs[ref] = t
         while refs:
             ready, _ = ray.wait(list(refs), num_returns=1)
