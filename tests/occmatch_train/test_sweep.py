@@ -3,9 +3,14 @@
 import dataclasses
 import importlib.util
 import json
+import os
 import shlex
+import signal
 import sys
 import textwrap
+import threading
+import time
+from pathlib import Path
 
 import pytest
 
@@ -323,6 +328,179 @@ def test_a_local_ray_runs_two_trials_and_a_rerun_skips_them(tmp_path, capsys):
         assert "new: python -m occmatch_train bc" in open(t.log).read()
     assert main(["sweep", str(path), "--num-cpus", "2", "--no-progress"]) == 0
     assert "2 already finished, 0 to run" in capsys.readouterr().out
+
+
+def _processes():
+    """pid -> (parent pid, start time, state) of every process, from Linux's ``/proc``."""
+    table = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    fields = f.read().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            table[int(entry)] = (int(fields[1]), fields[19], fields[0])
+    return table
+
+
+def _descendants(pid):
+    """(pid, start time) of every live descendant of ``pid``."""
+    children = {}
+    for child, (ppid, start, state) in _processes().items():
+        if state != "Z":
+            children.setdefault(ppid, []).append((child, start))
+    found, parents = set(), [pid]
+    while parents:
+        for child in children.get(parents.pop(), []):
+            found.add(child)
+            parents.append(child[0])
+    return found
+
+
+def _alive(processes):
+    """Those of ``processes`` (pid, start time) still running (not exited, not zombies)."""
+    table = _processes()
+    return {(p, s) for p, s in processes if p in table and table[p][1:] != (s, "Z")
+            and table[p][1] == s}  # fmt: skip
+
+
+def _holds_open(pid, path):
+    try:
+        fds = os.listdir(f"/proc/{pid}/fd")
+    except OSError:
+        return False
+    for fd in fds:
+        try:
+            if os.readlink(f"/proc/{pid}/fd/{fd}") == os.path.realpath(path):
+                return True
+        except OSError:
+            continue
+    return False
+
+
+def _stop(pid):
+    """SIGSTOP ``pid`` and wait until it is stopped (or gone)."""
+    os.kill(pid, signal.SIGSTOP)
+    while True:
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                if f.read().rsplit(")", 1)[1].split()[0] in "tTZX":
+                    return
+        except OSError:
+            return
+        time.sleep(0.001)
+
+
+class _Watch(threading.Thread):
+    """While a sweep runs in this process: every process it starts (its local Ray's).
+
+    With ``victim``, the worker that trains that trial (the process holding its log open)
+    is stepped, stopped between slices of 10 ms, until its first ``checkpoint.pt``
+    exists, and then killed (SIGKILL) while stopped: in the middle of its training
+    whatever the machine's speed. ``killed`` is then its pid.
+    """
+
+    def __init__(self, victim=None):
+        super().__init__(daemon=True)
+        self.victim, self.seen, self.killed = victim, set(), None
+        self.done = threading.Event()
+
+    def run(self):
+        while not self.done.is_set():
+            procs = _descendants(os.getpid())
+            self.seen |= procs
+            v = self.victim
+            if v is not None and self.killed is None:
+                for pid in (p for p, _ in procs if _holds_open(p, v.log)):
+                    _stop(pid)
+                    while not (Path(v.run_dir) / "checkpoint.pt").is_file():
+                        os.kill(pid, signal.SIGCONT)
+                        time.sleep(0.01)
+                        _stop(pid)
+                    os.kill(pid, signal.SIGKILL)
+                    self.killed = pid
+            self.done.wait(0.2)
+
+    def __enter__(self):
+        self.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.done.set()
+        self.join()
+        deadline = time.monotonic() + 30  # the shut-down Ray's processes exit
+        while _alive(self.seen) and time.monotonic() < deadline:
+            time.sleep(0.1)
+
+
+#: Three BC trials: traj1 finishes, traj2 is killed mid-run, traj1000 raises when it
+#: loads the demonstrations (which hold fewer).
+RAY_TRIALS = """
+[grid]
+method = ["bc"]
+trajectories = [1, 2, 1000]
+seed = [7]
+
+[base]
+iterations = 10
+patience = 0
+num_envs = 1
+final_eval_episodes = 1
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="finds processes in /proc")
+@pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="needs the sweep extra")
+def test_ray_sweep_survives_a_killed_worker_and_a_raising_trial_and_the_rerun_resumes(
+    tmp_path, capsys
+):
+    from occmatch_train.checkpoint import load_checkpoint
+    from occmatch_train.run import read_rows
+
+    path = _write(tmp_path / "ray.toml", RAY_TRIALS)
+    sweep = load_sweep(path)
+    good, killed, raising = sweep.trials
+    argv = ["sweep", str(path), "--num-cpus", "2", "--no-progress"]
+    with _Watch(victim=killed) as watch:
+        assert main(argv) == 1
+    out = capsys.readouterr().out
+    assert watch.killed is not None and watch.seen and not _alive(watch.seen)  # Ray is gone
+    assert "on Ray (local)" in out and "1 of 3 trials finished, 2 failed" in out
+    assert f"finished {good.name}: return" in out
+    failures = sweep.directory / "failures"
+    died = json.loads((failures / f"{killed.name}.json").read_text())
+    assert died["error"].startswith("WorkerCrashedError: The worker died unexpectedly")
+    assert f"FAILED {killed.name}: WorkerCrashedError" in out and died["run_dir"] == killed.run_dir
+    raised = json.loads((failures / f"{raising.name}.json").read_text())
+    assert raised["error"].startswith("ValueError: trajectories=1000 but")
+    assert "holds only" in raised["error"] and "Traceback" in raised["traceback"]
+    assert f"FAILED {raising.name}: ValueError: trajectories=1000" in out
+    assert trial_state(good) == "finished" and trial_state(killed) == "resume"
+    ckpt = load_checkpoint(Path(killed.run_dir) / "checkpoint.pt")["iteration"]
+    before = read_rows(killed.run_dir)[: ckpt + 1]
+    assert ckpt < 9 and [r["iteration"] for r in before] == list(range(ckpt + 1))
+    good_files = [*sorted(Path(good.run_dir).rglob("*")), Path(good.log)]
+    stamps = {p: p.stat().st_mtime_ns for p in good_files}
+
+    with _Watch() as watch:
+        assert main(argv) == 1  # the raising trial fails again
+    out = capsys.readouterr().out
+    assert watch.seen and not _alive(watch.seen)
+    assert "1 already finished, 2 to run (1 resumed)" in out
+    assert f"resumed and finished {killed.name}" in out and good.name not in out
+    assert f"FAILED {raising.name}: ValueError: trajectories=1000" in out
+    assert "2 of 3 trials finished, 1 failed" in out
+    assert trial_state(killed) == "finished" and not (failures / f"{killed.name}.json").exists()
+    rows = read_rows(killed.run_dir)
+    assert [r["iteration"] for r in rows] == list(range(10))
+    assert rows[: ckpt + 1] == before  # continued after the checkpoint, not started over
+    log = Path(killed.log).read_text()
+    headers = [line.split()[2] for line in log.splitlines() if line.startswith("=== ")]
+    assert headers == ["new:", "resume:"]  # one attempt killed, one resumed
+    assert [*sorted(Path(good.run_dir).rglob("*")), Path(good.log)] == good_files
+    assert {p: p.stat().st_mtime_ns for p in good_files} == stamps  # skipped, not rerun
 
 
 def test_the_documented_sweep_files_expand(tmp_path):
