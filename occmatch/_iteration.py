@@ -32,7 +32,9 @@ _STAGE_TOL = 1e-5
 _STAGE_ITERS = 300
 #: Cap of the over-relaxation parameter.
 _OMEGA_MAX = 1.9
-#: Cost on a chunk's padding: far above any real cost, finite so that 0 * it is 0.
+#: A padding cost for costs stacked into one array (:func:`_kernels.stabilised_kernels`
+#: with ``masked=False``): far above any real cost, finite so that 0 * it is 0. The
+#: solver itself pads kernels with zeros and keeps the costs unpadded.
 PAD_COST = 1e300
 #: Over-relaxation is first adapted at this iteration of the final stage, then every 10.
 _ADAPT_FIRST = 6
@@ -85,13 +87,16 @@ def solve_chunk(
     -----
     The stages of the solve:
 
-    1. *Padding.* The problems are padded to ``(B, n, m)`` with cost ``PAD_COST``
-       and zero weights; the kernel underflows to exactly 0 on the padding, so that
-       plans, values and marginals ignore it. Zero-weight points (and costs too
-       large for that trick) are masked instead.
+    1. *Padding.* The kernels are padded to ``(B, n, m)`` with zeros and the
+       weights with zeros, so that the batched products, marginals and errors
+       ignore the padding; the costs stay unpadded (each problem's kernel is built,
+       and its plan and value computed, from its own cost, one problem at a time,
+       in cache). The rows and columns of zero-weight points are masked to 0.
     2. *Initial potentials*: hard c-transforms (:func:`_kernels.initial_potentials`),
        from zero potentials or, for a warm start, from the given ones; either way
-       the kernel has a 1 in every row and column.
+       the kernel has a 1 in every row and column. They leave the gap
+       ``C - F - G`` in the problem's block of the kernel array, which becomes its
+       kernel in place (:func:`_kernels.gap_kernel`).
     3. *Epsilon-scaling.* With ``eps_scaling`` (by default, when the cost's range
        exceeds 1000 ``reg`` and the chunk is not all warm-started), ``reg`` is
        annealed from the cost's range down by factors of 4; each stage but the
@@ -120,59 +125,63 @@ def solve_chunk(
     B = len(costs)
     sizes = np.array([c.shape for c in costs])
     n, m = sizes.max(axis=0)
-    C, Cm, a, b, masked = _pad(costs, a_list, b_list, n, m)
+    a, b = _pad_weights(a_list, b_list, n, m)
     row_ok, col_ok = a > 0, b > 0
     warm = [x is not None for x in init]
-    if all(warm):
-        F, G = np.zeros((B, n)), np.zeros((B, m))
-    else:
-        F, G = kern.initial_potentials(Cm, row_ok, col_ok)
-    if any(warm):
-        _warm_potentials(Cm, row_ok, col_ok, F, G, init)
     schedule = _eps_schedule(costs, reg, eps_scaling, warm=all(warm))
+    # The kernels of the first stage, one problem at a time (its cost, gap and
+    # kernel stay in cache): hard c-transforms leave the gap C - F - G in the
+    # problem's block of K, which becomes its kernel in place. Padding is 0.
+    K = np.empty((B, n, m))
+    F, G = np.zeros((B, n)), np.zeros((B, m))
+    low = np.zeros(B, dtype=np.int64)
+    for k, c in enumerate(costs):
+        n_k, m_k = c.shape
+        K_k = K[k, :n_k, :m_k]
+        x = init[k]
+        start = {} if x is None else {"F0" if x[0] == "rows" else "G0": x[1]}
+        F[k, :n_k], G[k, :m_k] = kern.initial_potentials(
+            c, row_ok[k, :n_k], col_ok[k, :m_k], K_k, **start
+        )
+        low[k] = kern.gap_kernel(K_k, schedule[0])
+        K[k, n_k:] = 0.0
+        K[k, :n_k, m_k:] = 0.0
     out: list[Solved | None] = [None] * B
     n_iter = 0  # iterations so far, all stages (every live problem takes every one)
     for stage, eps_s in enumerate(schedule):
         final = stage == len(schedule) - 1
-        st = State.start(C, a, b, row_ok, col_ok, F, G, np.arange(B), eps_s, masked, sizes)
+        if stage:
+            # Kernels of this stage's epsilon from the last stage's potentials.
+            low = _stage_kernels(K, costs, F, G, eps_s, row_ok, col_ok)
+        st = State.start(costs, sizes, K, low, a, b, row_ok, col_ok, F, G, eps_s)
         budget = max_iter if final else max(1, min(max_iter, _STAGE_ITERS))
         n_iter = _run_stage(st, final, budget, n_iter, max_iter, tol, overrelax, out, sizes)
         # The next stage starts from this one's potentials (scalings absorbed).
-        a, b, row_ok, col_ok, F, G = (st.a, st.b, st.row_ok, st.col_ok, st.F, st.G)
+        a, b, row_ok, col_ok, F, G, K = (st.a, st.b, st.row_ok, st.col_ok, st.F, st.G, st.K)
     return out  # type: ignore[return-value]
 
 
-def _pad(
-    costs: list[np.ndarray], a_list: list[np.ndarray], b_list: list[np.ndarray], n: int, m: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
-    """Pad a chunk to ``(B, n, m)``: the costs ``C``, the masked costs ``Cm``, ``a``, ``b``.
-
-    Also returns whether the kernels need masks (``masked``): without zero weights
-    the padding needs none, as its cost is far above any real cost.
-    """
-    B = len(costs)
+def _pad_weights(
+    a_list: list[np.ndarray], b_list: list[np.ndarray], n: int, m: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The weights of a chunk padded to ``(B, n)`` and ``(B, m)`` with zeros."""
+    B = len(a_list)
     a = np.zeros((B, n))
     b = np.zeros((B, m))
     for k, (ak, bk) in enumerate(zip(a_list, b_list, strict=True)):
         a[k, : ak.shape[0]], b[k, : bk.shape[0]] = ak, bk
-    row_ok, col_ok = a > 0, b > 0
-    # Whether any weight is zero on a problem's own points (not only on padding).
-    zero_weights = any(
-        (ak <= 0).any() or (bk <= 0).any() for ak, bk in zip(a_list, b_list, strict=True)
-    )
-    if B == 1:
-        C = costs[0][None]  # a view: no padding, no copy of a large cost
-    else:
-        # Padding costs PAD_COST: the kernel underflows to exactly 0 there and the
-        # potentials' minima ignore it, with no masks; plans are 0 there, so values too.
-        C = np.full((B, n, m), PAD_COST)
-        for k, c in enumerate(costs):
-            C[k, : c.shape[0], : c.shape[1]] = c
-    masked = zero_weights or max(float(c.max()) for c in costs) > 1e-3 * PAD_COST
-    # Off the problems' points the minima must ignore the cost: padding is far above
-    # it already; zero-weight points are masked to inf.
-    Cm = np.where(row_ok[:, :, None] & col_ok[:, None, :], C, np.inf) if masked else C
-    return C, Cm, a, b, masked
+    return a, b
+
+
+def _stage_kernels(K, costs, F, G, eps, row_ok, col_ok) -> np.ndarray:
+    """Rebuild every problem's kernel from its cost at ``eps``, in place; returns n_low."""
+    low = np.zeros(len(costs), dtype=np.int64)
+    for k, c in enumerate(costs):
+        n_k, m_k = c.shape
+        low[k] = kern.stabilised_kernel(
+            K[k, :n_k, :m_k], c, F[k, :n_k], G[k, :m_k], eps, row_ok[k, :n_k], col_ok[k, :m_k]
+        )
+    return low
 
 
 def _eps_schedule(
@@ -189,26 +198,6 @@ def _eps_schedule(
     while schedule[-1] * 4.0 < spread:
         schedule.append(schedule[-1] * 4.0)
     return schedule[::-1]
-
-
-def _warm_potentials(Cm, row_ok, col_ok, F, G, init) -> None:
-    """Replace the initial potentials of warm-started problems, in place.
-
-    :func:`_kernels.initial_potentials` from the given row (or, for a transposed
-    problem, column) potentials: hard c-transforms, so that the kernel has a 1 in
-    every row and column however stale the given potentials are.
-    """
-    for side, axis in (("rows", 1), ("cols", 2)):
-        sel = [k for k, x in enumerate(init) if x is not None and x[0] == side]
-        if not sel:
-            continue
-        whole = len(sel) == len(init)  # the whole chunk: no copy
-        Cs, r_ok, c_ok = (Cm, row_ok, col_ok) if whole else (Cm[sel], row_ok[sel], col_ok[sel])
-        X = np.zeros((len(sel), Cs.shape[axis]))
-        for i, k in enumerate(sel):
-            X[i, : len(init[k][1])] = init[k][1]
-        start = {"F0": X} if side == "rows" else {"G0": X}
-        F[sel], G[sel] = kern.initial_potentials(Cs, r_ok, c_ok, **start)
 
 
 def _run_stage(
@@ -306,8 +295,9 @@ class State:
     ones from all of them.
     """
 
+    costs: list  # the chunk's costs, (n_k, m_k) each (not padded, indexed by alive)
+    sizes: np.ndarray  # their shapes (B, 2)
     alive: np.ndarray = field(metadata=_PER_PROBLEM)  # indices of the live problems in the chunk
-    C: np.ndarray = field(metadata=_PER_ENTRY)  # padded costs
     K: np.ndarray = field(metadata=_PER_ENTRY)  # stabilised kernels exp((F + G - C) / eps)
     a: np.ndarray = field(metadata=_PER_ROW)  # row weights, 0 on padding
     b: np.ndarray = field(metadata=_PER_COLUMN)  # column weights, 0 on padding
@@ -347,22 +337,25 @@ class State:
     has_hessian: np.ndarray = field(metadata=_PER_PROBLEM)  # hess holds a usable Hessian
     hess: np.ndarray = field(metadata=_PER_ROW_PAIR)  # semi-dual Hessians (see _newton.hessian)
     hess_r: np.ndarray = field(metadata=_PER_ROW)  # their damping scale, the row marginals
-    masked: bool = False  # kernels need masks (zero weights), not just padding
     cooling: bool = False  # whether any cooldown is positive
 
     @classmethod
-    def start(cls, C, a, b, row_ok, col_ok, F, G, alive, eps_s, masked, sizes) -> State:
-        """The state at the start of a stage: kernels from the potentials, scalings one."""
-        B = len(alive)
+    def start(cls, costs, sizes, K, low, a, b, row_ok, col_ok, F, G, eps_s) -> State:
+        """The state at the start of a stage: the stage's kernels ``K``, scalings one.
+
+        ``low`` (B,) counts each problem's kernel entries below the floor (on its
+        own entries, masked ones included).
+        """
+        B = len(costs)
+        alive = np.arange(B)
         eps = np.full(B, eps_s)
-        K, low = kern.stabilised_kernels(C, F, G, eps, row_ok, col_ok, masked=masked)
-        # Padding is below the floor by construction.
-        n, m = C.shape[1:]
-        padding = n * m - sizes[alive].prod(axis=1)
         b_fill = np.where(col_ok, b, kern._TINY)
+        # Entries of zero-weight rows and columns are masked to 0 and never come back.
+        masked = sizes.prod(axis=1) - row_ok.sum(axis=1) * col_ok.sum(axis=1)
         return cls(
+            costs=costs,
+            sizes=sizes,
             alive=alive,
-            C=C,
             K=K,
             a=a,
             b=b,
@@ -378,7 +371,7 @@ class State:
             Kv=kern.kernel_times(K, np.ones_like(G)),
             KTu=None,
             eps=eps,
-            truncated=masked | (low > padding),
+            truncated=low > masked,
             omega=np.ones(B),
             history=[],
             recorded=np.zeros(B, dtype=bool),
@@ -395,7 +388,6 @@ class State:
             has_hessian=np.zeros(B, dtype=bool),
             hess=np.zeros((B, F.shape[1], F.shape[1])),
             hess_r=np.ones_like(F),
-            masked=masked,
         )
 
     def absorb(self, which: np.ndarray) -> None:
@@ -410,16 +402,17 @@ class State:
         self.G[which] += eps * np.log(self.v[which])
         for j in np.flatnonzero(which):
             if self.truncated[j]:
-                k = slice(j, j + 1)
-                self.K[k] = kern.stabilised_kernels(
-                    self.C[k],
-                    self.F[k],
-                    self.G[k],
-                    self.eps[k],
-                    self.row_ok[k],
-                    self.col_ok[k],
-                    masked=self.masked,
-                )[0]
+                k = self.alive[j]
+                n_k, m_k = self.sizes[k]
+                kern.stabilised_kernel(
+                    self.K[j, :n_k, :m_k],
+                    self.costs[k],
+                    self.F[j, :n_k],
+                    self.G[j, :m_k],
+                    self.eps[j],
+                    self.row_ok[j, :n_k],
+                    self.col_ok[j, :m_k],
+                )
             elif kern.rescale_kernel(self.K[j], self.u[j], self.v[j]):
                 self.truncated[j] = True
             self.Kv[j] = self.K[j].sum(axis=1)  # K v with v = 1
@@ -504,48 +497,39 @@ def _adapt_omega(
 def _record(finished, st: State, out, n_iter, sizes, tol) -> None:
     """Store the outcome of the problems that just finished (in place of st).
 
-    Plans, values, marginals and potentials are computed for all of them at once on
-    the padded arrays; the reported error is measured on the stored plan itself.
+    Each problem's plan is formed from its block of the kernel, which stays in
+    cache while its value, marginals and potentials are computed from it; the
+    reported error is measured on the stored plan itself.
     """
     J = np.flatnonzero(finished)
-    # One problem: a slice, so that the kernel and cost are views, not copies.
-    sel = slice(J[0], J[0] + 1) if len(J) == 1 else J
-    P = kern.plan_from_scalings(st.K[sel], st.u[sel], st.v[sel])
-    values = np.einsum("bij,bij->b", P, st.C[sel])
-    rows, cols = P.sum(axis=2), P.sum(axis=1)
-    eps = st.eps[J, None]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        f = st.F[J] + eps * np.log(st.u[J]) - eps * np.log(st.a[J])
-        g = st.G[J] + eps * np.log(st.v[J]) - eps * np.log(st.b[J])
-    ok_r, ok_c = st.row_ok[J], st.col_ok[J]
-    with np.errstate(invalid="ignore"):  # 0 * -inf on padding and zero weights
-        dual = np.where(ok_r, rows * f, 0.0).sum(axis=1)
-        dual += np.where(ok_c, cols * g, 0.0).sum(axis=1)
-    objectives = dual + eps[:, 0] * (1.0 - P.sum(axis=(1, 2)))
-    errors = np.maximum(
-        np.linalg.norm(rows - st.a[J], axis=1), np.linalg.norm(cols - st.b[J], axis=1)
-    )
-    for i, j in enumerate(J):
+    for j in J:
         k = st.alive[j]
         n_k, m_k = sizes[k]
+        C = st.costs[k]
+        u, v = st.u[j, :n_k], st.v[j, :m_k]
+        a, b = st.a[j, :n_k], st.b[j, :m_k]
+        r_ok, c_ok = st.row_ok[j, :n_k], st.col_ok[j, :m_k]
+        eps = float(st.eps[j])
+        P = kern.plan_from_scalings(st.K[j, :n_k, :m_k], u, v)
+        rows, cols = P.sum(axis=1), P.sum(axis=0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            f = st.F[j, :n_k] + eps * np.log(u) - eps * np.log(a)
+            g = st.G[j, :m_k] + eps * np.log(v) - eps * np.log(b)
+        with np.errstate(invalid="ignore"):  # 0 * -inf on zero weights
+            dual = np.where(r_ok, rows * f, 0.0).sum() + np.where(c_ok, cols * g, 0.0).sum()
         s = Solved()
-        # A copy unless it is the whole array: a view would keep the batch alive.
-        whole = len(J) == 1 and P.shape[1:] == (n_k, m_k)
-        s.plan = P[i] if whole else P[i, :n_k, :m_k].copy()
-        fi, gi = f[i, :n_k].copy(), g[i, :m_k].copy()
+        s.plan = P
         # Zero-weight points: report the soft c-transform of the other potential.
-        r_ok, c_ok = ok_r[i, :n_k], ok_c[i, :m_k]
         if not (r_ok.all() and c_ok.all()):
-            Cj, ej = st.C[j, :n_k, :m_k], float(eps[i, 0])
-            aj, bj = st.a[j, :n_k], st.b[j, :m_k]
             if not r_ok.all():
-                fi[~r_ok] = _ctransform(Cj[~r_ok], gi, bj, ej)
+                f[~r_ok] = _ctransform(C[~r_ok], g, b, eps)
             if not c_ok.all():
-                gi[~c_ok] = _ctransform(Cj[:, ~c_ok].T, fi, aj, ej)
-        s.value, s.objective = float(values[i]), float(objectives[i])
-        s.f, s.g = fi, gi
+                g[~c_ok] = _ctransform(C[:, ~c_ok].T, f, a, eps)
+        s.value = float(np.einsum("ij,ij->", P, C))
+        s.objective = float(dual + eps * (1.0 - P.sum()))
+        s.f, s.g = f, g
         s.n_iter = int(n_iter)
-        s.error = float(errors[i])
+        s.error = float(max(np.linalg.norm(rows - a), np.linalg.norm(cols - b)))
         s.converged = s.error <= tol
         out[k] = s
     st.recorded[J] = True

@@ -30,6 +30,56 @@ _TINY = 1e-300
 ABSORB_LOG = 50.0
 
 
+def gap_kernel(T: np.ndarray, eps: float, *, exact: bool = False) -> int:
+    """Turn ``T = C - F - G`` (n, m) into the kernel ``exp(-T / eps)``, in place.
+
+    Entries whose exponent is below ``-_EXP_FLOOR`` (``inf`` included: masked or
+    padded entries) become exactly 0; returns how many did. ``exact`` says that
+    no entry can be below the floor (the caller knows a bound), which skips the
+    check.
+    """
+    # Only an infinite or padding-sized gap over a tiny eps overflows: its product
+    # is -inf, below the floor like any entry under -_EXP_FLOOR, and its kernel
+    # entry is exactly 0. Real entries cannot overflow: F + G - C is of the order
+    # of the cost (and at most a few eps above 0), and the public functions refuse
+    # a reg below 1e-12 of the cost's magnitude.
+    n_low = 0
+    if not exact and T.size and not T.max() <= _EXP_FLOOR * eps:
+        with np.errstate(over="ignore"):
+            np.multiply(T, -1.0 / eps, out=T)
+        low = T < -_EXP_FLOOR
+        n_low = int(np.count_nonzero(low))
+        T[low] = -np.inf
+    else:
+        np.multiply(T, -1.0 / eps, out=T)
+    np.exp(T, out=T)
+    return n_low
+
+
+def stabilised_kernel(
+    out: np.ndarray,
+    C: np.ndarray,
+    F: np.ndarray,
+    G: np.ndarray,
+    eps: float,
+    row_ok: np.ndarray,
+    col_ok: np.ndarray,
+) -> int:
+    """Write one problem's kernel ``exp((F_i + G_j - C_ij) / eps)`` into ``out`` (n, m).
+
+    ``C`` (n, m) is the problem's cost, ``F`` (n,) and ``G`` (m,) its potentials;
+    the rows and columns of zero-weight points (``row_ok``/``col_ok`` False) are
+    exactly 0. Returns how many entries fell below the floor, masked ones included.
+    """
+    np.subtract(C, F[:, None], out=out)
+    out -= G[None, :]
+    if not row_ok.all():
+        out[~row_ok] = np.inf
+    if not col_ok.all():
+        out[:, ~col_ok] = np.inf
+    return gap_kernel(out, eps)
+
+
 def stabilised_kernels(
     C: np.ndarray,
     F: np.ndarray,
@@ -42,32 +92,25 @@ def stabilised_kernels(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Return padded problems' kernels ``exp((F_i + G_j - C_ij) / eps)`` (B, n, m).
 
-    ``C`` (B, n, m) holds each problem's cost, ``F`` (B, n) and ``G`` (B, m) its
-    potentials, ``eps`` (B,) its regularisation. Padding and the rows and columns of
-    zero-weight points (``row_ok``/``col_ok`` False) are exactly 0: by masking, or,
-    with ``masked=False``, because the cost there is so large (the solver pads with
-    ``1e300``, and ``F``, ``G`` are 0 there) that the exponent is below the floor.
-    Also returns how many entries of each problem fell below the floor (B,), padding
-    included.
+    The batched form of :func:`stabilised_kernel`: ``C`` (B, n, m) holds each
+    problem's cost, ``F`` (B, n) and ``G`` (B, m) its potentials, ``eps`` (B,) its
+    regularisation. Padding and the rows and columns of zero-weight points
+    (``row_ok``/``col_ok`` False) are exactly 0: by masking, or, with
+    ``masked=False``, because the cost there is so large (a padding cost such as
+    ``1e300``, with ``F``, ``G`` 0 there) that the exponent is below the floor.
+    Also returns how many entries of each problem fell below the floor (B,),
+    padding included.
     """
-    z = F[:, :, None] + G[:, None, :]
-    z -= C
-    # Only the padding cost (1e300) over a tiny eps overflows: F = G = 0 there, so
-    # the product is -inf, below the floor like any entry under -_EXP_FLOOR, and its
-    # kernel entry is exactly 0. Real entries cannot overflow: F + G - C is of the
-    # order of the cost (and at most a few eps above 0), and the public functions
-    # refuse a reg below 1e-12 of the cost's magnitude.
-    with np.errstate(over="ignore"):
-        z *= (1.0 / eps)[:, None, None]
-    low = z < -_EXP_FLOOR
-    z[low] = -np.inf
-    n_low = low.sum(axis=(1, 2))
-    if masked and not row_ok.all():
-        z[~row_ok] = -np.inf
-    if masked and not col_ok.all():
-        z[np.broadcast_to(~col_ok[:, None, :], z.shape)] = -np.inf
-    np.exp(z, out=z)
-    return z, n_low
+    K = np.empty(C.shape)
+    n_low = np.zeros(len(C), dtype=np.int64)
+    for k in range(len(C)):
+        if masked:
+            n_low[k] = stabilised_kernel(K[k], C[k], F[k], G[k], eps[k], row_ok[k], col_ok[k])
+        else:
+            np.subtract(C[k], F[k][:, None], out=K[k])
+            K[k] -= G[k][None, :]
+            n_low[k] = gap_kernel(K[k], eps[k])
+    return K, n_low
 
 
 def rescale_kernel(K: np.ndarray, u: np.ndarray, v: np.ndarray) -> bool:
@@ -100,36 +143,51 @@ def kernel_t_times(K: np.ndarray, u: np.ndarray) -> np.ndarray:
 
 
 def plan_from_scalings(K: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Return the plans ``u_i K_ij v_j`` (B, n, m), with no temporary beyond the result."""
-    P = K * u[:, :, None]
-    P *= v[:, None, :]
+    """Return one problem's plan ``u_i K_ij v_j`` (n, m), with no temporary beyond the result."""
+    P = K * u[:, None]
+    P *= v[None, :]
     return P
 
 
 def initial_potentials(
-    Cm: np.ndarray,
+    C: np.ndarray,
     row_ok: np.ndarray,
     col_ok: np.ndarray,
+    out: np.ndarray,
     *,
     F0: np.ndarray | None = None,
     G0: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Potentials with ``F_i + G_j <= C_ij`` and equality in every row and column.
+    """One problem's potentials with ``F_i + G_j <= C_ij``, equality in every row and column.
 
-    ``Cm`` (B, n, m) holds the problems' costs, with every entry off their
-    positive-weight points (``row_ok`` (B, n), ``col_ok`` (B, m)) far above the real
-    ones (``inf``, or the solver's padding cost), so that minima ignore it. From
-    column potentials ``G0`` (B, m; default 0): ``F_i = min_j (C_ij - G0_j)``, then
-    ``G_j = min_i (C_ij - F_i)``; from row potentials ``F0`` (B, n) the same the
-    other way round. Both are 0 off the problems' points. The kernel built from them
-    has entries in (0, 1] with a 1 in every row and column, so no row or column
+    ``C`` (n, m) is the problem's cost, ``row_ok`` (n,) and ``col_ok`` (m,) its
+    positive-weight points (the minima ignore the others). From column potentials
+    ``G0`` (m,; default 0): ``F_i = min_j (C_ij - G0_j)``, then
+    ``G_j = min_i (C_ij - F_i)``; from row potentials ``F0`` (n,) the same the other
+    way round. Both are 0 off the problem's points. The kernel built from them has
+    entries in (0, 1] with a 1 in every row and column, so no row or column
     underflows to zero however large the costs are or however poor the start.
+
+    ``out`` (n, m) is the workspace: it is left holding the gap ``C - F - G``
+    (``inf`` off the problem's points), from which :func:`gap_kernel` makes the
+    kernel.
     """
+    mask = not (row_ok.all() and col_ok.all())
+    if mask:
+        Cm = np.where(row_ok[:, None] & col_ok[None, :], C, np.inf)
+    else:
+        Cm = C
     if F0 is not None:
-        buf = Cm - F0[:, :, None]
-        G = np.where(col_ok, buf.min(axis=1), 0.0)
-        F = np.where(row_ok, np.subtract(Cm, G[:, None, :], out=buf).min(axis=2), 0.0)
-        return F, G
-    F = np.where(row_ok, (Cm if G0 is None else Cm - G0[:, None, :]).min(axis=2), 0.0)
-    G = np.where(col_ok, (Cm - F[:, :, None]).min(axis=1), 0.0)
+        np.subtract(Cm, F0[:, None], out=out)
+        G = np.where(col_ok, out.min(axis=0), 0.0)
+        np.subtract(Cm, G[None, :], out=out)
+        F = np.where(row_ok, out.min(axis=1), 0.0)
+        out -= F[:, None]
+    else:
+        if G0 is not None:
+            np.subtract(Cm, G0[None, :], out=out)
+        F = np.where(row_ok, (Cm if G0 is None else out).min(axis=1), 0.0)
+        np.subtract(Cm, F[:, None], out=out)
+        G = np.where(col_ok, out.min(axis=0), 0.0)
+        out -= G[None, :]
     return F, G

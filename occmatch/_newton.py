@@ -179,35 +179,54 @@ def judge_steps(st: State, stepped: np.ndarray, u_new: np.ndarray, g: np.ndarray
     st.has_hessian &= ~(better & (g > _CHORD_GAIN * st.polish_err))
 
 
-def hessian(K, u, v, Kv, b, row_ok, col_ok) -> tuple[np.ndarray, np.ndarray]:
-    """Hessian of the semi-dual in the row potentials and its diagonal scale.
+def hessian(st: State, which: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Hessians of the semi-dual in the row potentials of problems ``which``, and their scale.
 
     With the columns exact (``v = b / K^T u``), the row marginals are
     ``r = u * (K v)`` and the Hessian, in units of ``1/eps``, is
-    ``M = diag(r) - P diag(1/b) P^T`` (symmetric positive semi-definite), whose
-    null vector 1 is removed by adding a rank-one coupling of the rows (the
-    Newton right-hand side sums to zero, so the step is unchanged).
+    ``M = diag(r) - P diag(1/b) P^T`` (symmetric positive semi-definite). Its
+    rows sum to zero, so ``M`` is the Laplacian of the weights
+    ``W = P diag(1/b) P^T``: the diagonal is formed as the sum of the row's
+    off-diagonal weights, positive terms only (``r_i - W_ii`` would be a
+    difference of nearly equal numbers at small reg, for a row that holds most
+    of its columns' mass). The null vector 1 is removed by adding a rank-one
+    coupling of the rows (the Newton right-hand side sums to zero, so the step
+    is unchanged).
+
+    Each problem's Gram product is formed on its own (a scaled copy of its kernel
+    that stays in cache, and a symmetric rank-k product), so that neither the
+    selected kernels nor their scaled copies are materialised for the batch.
 
     Returns
     -------
-    M : (B, n, n)
-    r : (B, n)
-        The row marginals, the scale of the Levenberg-Marquardt damping.
+    M : (k, n, n)
+    r : (k, n)
+        The row marginals (1 off the problems' rows), the scale of the
+        Levenberg-Marquardt damping.
     """
-    r = u * Kv
-    # Q = P diag(b)^-1/2. The Gram product must be float64: at small reg the
-    # diagonal of M is a small difference of nearly equal numbers.
-    s = np.where(col_ok, v / np.sqrt(np.where(col_ok, b, 1.0)), 0.0)
-    Q = K * s[:, None, :]
-    M = np.matmul(Q, np.swapaxes(Q, 1, 2))
-    M *= -(u[:, :, None] * u[:, None, :])
-    idx = np.arange(M.shape[1])
-    r_ok = np.where(row_ok, r, 1.0)
-    M[:, idx, idx] += r_ok
+    u, row_ok, col_ok = st.u[which], st.row_ok[which], st.col_ok[which]
+    # Q = K diag(v / sqrt(b)), so that W = diag(u) Q Q^T diag(u).
+    s = np.where(col_ok, st.v[which] / np.sqrt(np.where(col_ok, st.b[which], 1.0)), 0.0)
+    n = u.shape[1]
+    W = np.empty((len(which), n, n))
+    Q = np.empty(st.K.shape[1:])
+    for i, j in enumerate(which):
+        np.multiply(st.K[j], s[i], out=Q)
+        np.matmul(Q, Q.T, out=W[i])
+    W *= u[:, :, None]
+    W *= u[:, None, :]
+    idx = np.arange(n)
+    W[:, idx, idx] = 0.0
+    M = np.negative(W, out=W)
+    # The diagonal: minus the row sums of the off-diagonal part (1 on rows off the
+    # problem, where M is otherwise 0).
+    diag = -M.sum(axis=2)
+    M[:, idx, idx] = np.where(row_ok, diag, 1.0)
+    r = u * st.Kv[which]
     M += (np.where(row_ok, r, 0.0).mean(axis=1))[:, None, None] * (
         row_ok[:, :, None] & row_ok[:, None, :]
     )
-    return M, r_ok
+    return M, np.where(row_ok, r, 1.0)
 
 
 def newton_step(st: State, sel: Any) -> np.ndarray:
@@ -215,15 +234,7 @@ def newton_step(st: State, sel: Any) -> np.ndarray:
     need = st.fresh[sel]
     if need.any():
         which = np.flatnonzero(sel)[need] if not isinstance(sel, slice) else np.flatnonzero(need)
-        st.hess[which], st.hess_r[which] = hessian(
-            st.K[which],
-            st.u[which],
-            st.v[which],
-            st.Kv[which],
-            st.b[which],
-            st.row_ok[which],
-            st.col_ok[which],
-        )
+        st.hess[which], st.hess_r[which] = hessian(st, which)
         st.has_hessian[which] = True
     u, row_ok = st.u[sel], st.row_ok[sel]
     rhs = np.where(row_ok, st.a[sel] - u * st.Kv[sel], 0.0)
