@@ -64,6 +64,7 @@ def solve(
     eps_scaling: bool | None,
     overrelax: bool,
     init_f: list[np.ndarray | None] | None = None,
+    plans: bool = True,
 ) -> list[Solved]:
     """Solve float64 problems, chunked by padded size; returns one Solved each.
 
@@ -74,6 +75,9 @@ def solve(
     convention of the returned ``f``), converted here to the solver's internal
     potentials ``f + reg log a`` on the problem's own side: ("rows", F0) or, for a
     transposed problem, ("cols", G0).
+
+    Without ``plans`` the returned plans are None (values, objectives, potentials
+    and errors as with them; see :func:`occmatch._iteration.solve_chunk`).
     """
     init: list[tuple[str, np.ndarray] | None] = [None] * len(costs)
     if init_f is not None:
@@ -102,9 +106,10 @@ def solve(
             eps_scaling,
             overrelax,
             [init[k] for k in idx],
+            plans,
         )
         for k, s in zip(idx, solved, strict=True):
             if flip[k]:
-                s.plan, s.f, s.g = s.plan.T, s.g, s.f
+                s.plan, s.f, s.g = None if s.plan is None else s.plan.T, s.g, s.f
             out[k] = s
     return out  # type: ignore[return-value]

@@ -58,6 +58,7 @@ def solve_chunk(
     eps_scaling: bool | None,
     overrelax: bool,
     init: list[tuple[str, np.ndarray] | None],
+    plans: bool = True,
 ) -> list[Solved]:
     r"""Solve a chunk of entropic OT problems together, padded to one shape.
 
@@ -76,6 +77,10 @@ def solve_chunk(
     init : list of B entries, None or ``(side, X)``
         Warm starts: ``X`` are the internal row (``side == "rows"``) or column
         (``"cols"``) potentials ``f + reg log a`` to start from; None starts cold.
+    plans : bool
+        Whether to form the plans; without them (``plan`` None) the values and
+        marginals come from the kernel products, with no ``(n, m)`` array per
+        problem.
 
     Returns
     -------
@@ -153,7 +158,7 @@ def solve_chunk(
         if stage:
             # Kernels of this stage's epsilon from the last stage's potentials.
             low = _stage_kernels(K, costs, F, G, eps_s, row_ok, col_ok)
-        st = State.start(costs, sizes, K, low, a, b, row_ok, col_ok, F, G, eps_s)
+        st = State.start(costs, sizes, K, low, a, b, row_ok, col_ok, F, G, eps_s, plans)
         budget = max_iter if final else max(1, min(max_iter, _STAGE_ITERS))
         n_iter = _run_stage(st, final, budget, n_iter, max_iter, tol, overrelax, out, sizes)
         # The next stage starts from this one's potentials (scalings absorbed).
@@ -222,11 +227,12 @@ def _run_stage(
     newton_ok = n <= newton.NEWTON_MAX_SIDE
     it_stage = 0
     while True:
-        # Column sums K^T u, floored at _TINY (padding: exactly _TINY, as K is 0 there).
-        st.KTu = np.maximum(kern.kernel_t_times(st.K, st.u), kern._TINY)
+        # Column sums K^T u, floored by adding _TINY (padding: exactly _TINY, as K is 0
+        # there; any column sum above 1e-284 is unchanged, and none is 0).
+        st.KTu = kern.kernel_t_times(st.K, st.u)
+        st.KTu += kern._TINY
         # Marginal errors of the current plan u K v (Kv is from v, unchanged).
-        cols = st.v * st.KTu
-        err = np.maximum(_norms(st.u * st.Kv - st.a), _norms(cols - st.b))
+        err = np.maximum(_norms(st.u * st.Kv - st.a), _norms(st.v * st.KTu - st.b))
         if final:
             # Converged, or out of iterations (recorded as unconverged).
             done = err <= tol if n_iter < max_iter else np.ones(len(err), dtype=bool)
@@ -237,8 +243,7 @@ def _run_stage(
                 if st.recorded.all():
                     return n_iter
                 if st.recorded.sum() * _COMPACT_SHARE >= len(st.alive) or it_stage % 16 == 0:
-                    keep = st.compact(sizes)
-                    err, cols = err[keep], cols[keep, : st.v.shape[1]]
+                    err = err[st.compact(sizes)]
         elif (err <= max(tol, _STAGE_TOL)).all() or it_stage >= budget or n_iter >= max_iter:
             # Carry the scalings into the potentials for the next stage.
             st.absorb(np.ones(len(st.alive), dtype=bool))
@@ -255,7 +260,10 @@ def _run_stage(
         if plain:
             st.v = st.b_fill / st.KTu
         else:
-            st.v = _relaxed(st.v, st.b_fill / np.maximum(cols, kern._TINY), omega)
+            # v_new / v, 1 on padding (where b_fill = K^T u = _TINY and v = 1)
+            ratio = np.divide(st.b_fill, st.KTu)
+            ratio /= st.v
+            st.v = _relaxed(st.v, ratio, omega)
         st.Kv = kern.kernel_times(st.K, st.v)
         u_new = st.a_fill / np.maximum(st.Kv, kern._TINY)
         if any_newton:
@@ -305,6 +313,7 @@ class State:
     col_ok: np.ndarray = field(metadata=_PER_COLUMN)  # columns of positive weight
     a_fill: np.ndarray = field(metadata=_PER_ROW)  # a, and _TINY off the problem's rows
     b_fill: np.ndarray = field(metadata=_PER_COLUMN)  # b, and _TINY off the problem's columns
+    inv_sqrt_b: np.ndarray = field(metadata=_PER_COLUMN)  # 1 / sqrt(b), 0 off the columns
     b_log_b: np.ndarray = field(metadata=_PER_PROBLEM)  # sum_j b_j log b_j
     F: np.ndarray = field(metadata=_PER_ROW)  # absorbed row potentials (cost units)
     G: np.ndarray = field(metadata=_PER_COLUMN)  # absorbed column potentials
@@ -338,9 +347,10 @@ class State:
     hess: np.ndarray = field(metadata=_PER_ROW_PAIR)  # semi-dual Hessians (see _newton.hessian)
     hess_r: np.ndarray = field(metadata=_PER_ROW)  # their damping scale, the row marginals
     cooling: bool = False  # whether any cooldown is positive
+    plans: bool = True  # record the plans (else values and marginals from K v, K^T u)
 
     @classmethod
-    def start(cls, costs, sizes, K, low, a, b, row_ok, col_ok, F, G, eps_s) -> State:
+    def start(cls, costs, sizes, K, low, a, b, row_ok, col_ok, F, G, eps_s, plans) -> State:
         """The state at the start of a stage: the stage's kernels ``K``, scalings one.
 
         ``low`` (B,) counts each problem's kernel entries below the floor (on its
@@ -363,6 +373,7 @@ class State:
             col_ok=col_ok,
             a_fill=np.where(row_ok, a, kern._TINY),
             b_fill=b_fill,
+            inv_sqrt_b=np.where(col_ok, 1.0 / np.sqrt(b_fill), 0.0),
             b_log_b=np.einsum("bj,bj->b", b, np.log(b_fill)),
             F=F,
             G=G,
@@ -388,6 +399,7 @@ class State:
             has_hessian=np.zeros(B, dtype=bool),
             hess=np.zeros((B, F.shape[1], F.shape[1])),
             hess_r=np.ones_like(F),
+            plans=plans,
         )
 
     def absorb(self, which: np.ndarray) -> None:
@@ -431,39 +443,53 @@ class State:
             self.absorb(big)
 
     def compact(self, sizes: np.ndarray) -> np.ndarray:
-        """Drop the recorded problems and crop the padding; returns the kept mask.
+        """Drop the recorded problems and crop the padding; returns the kept order.
 
-        Every per-problem field loses the recorded problems and is cropped to the
-        largest live problem's shape ``(n, m)``; the history keeps its last 11
-        entries (all that the over-relaxation reads).
+        The live problems move to the front of the batch: those beyond its new
+        length fill the slots of recorded ones, so that only their kernels are
+        copied, within the kernel array itself (the kernel becomes a view of its
+        front, cropped to the largest live problem's shape ``(n, m)``). Every other
+        per-problem field is indexed by the returned order (the live problems'
+        positions before compaction) and cropped to ``(n, m)``; the history keeps
+        its last 11 entries (all that the over-relaxation reads).
         """
         keep = ~self.recorded
-        n, m = sizes[self.alive[keep]].max(axis=0)
+        k = int(keep.sum())
+        order = np.arange(k)
+        holes = np.flatnonzero(~keep[:k])
+        fillers = np.flatnonzero(keep[k:]) + k
+        order[holes] = fillers
+        n, m = sizes[self.alive[order]].max(axis=0)
+        for h, f in zip(holes, fillers, strict=True):
+            self.K[h, :n, :m] = self.K[f, :n, :m]
+        self.K = self.K[:k, :n, :m]
         crop = {
             "": (),
             "n": (slice(n),),
             "m": (slice(m),),
-            "nm": (slice(n), slice(m)),
             "nn": (slice(n), slice(n)),
         }
         for f in fields(self):
             axes = f.metadata.get("axes")
             x = getattr(self, f.name)
-            if axes is None or x is None:
+            if axes is None or x is None or axes == "nm":
                 continue
             if axes == "history":
-                setattr(self, f.name, [h[keep] for h in x[-11:]])
+                setattr(self, f.name, [h[order] for h in x[-11:]])
             else:
-                setattr(self, f.name, x[(keep, *crop[axes])])
-        return keep
+                setattr(self, f.name, x[(order, *crop[axes])])
+        return order
 
 
 def _relaxed(x: np.ndarray, ratio: np.ndarray, omega: np.ndarray) -> np.ndarray:
     """Over-relaxed update ``x^(1-w) x_new^w = x (x_new / x)^w`` from ``ratio = x_new / x``.
 
     Plain Sinkhorn where ``w == 1``; a ratio of one (padding) leaves ``x`` unchanged.
+    ``ratio`` is overwritten.
     """
-    return x * ratio ** omega[:, None]
+    np.power(ratio, omega[:, None], out=ratio)
+    ratio *= x
+    return ratio
 
 
 def _norms(x: np.ndarray) -> np.ndarray:
@@ -499,7 +525,11 @@ def _record(finished, st: State, out, n_iter, sizes, tol) -> None:
 
     Each problem's plan is formed from its block of the kernel, which stays in
     cache while its value, marginals and potentials are computed from it; the
-    reported error is measured on the stored plan itself.
+    reported error is measured on the stored plan itself. Without plans
+    (``st.plans`` False) the marginals are ``u * (K v)`` and ``v * (K^T u)``, from
+    the products of this iteration (``st.Kv`` and ``st.KTu`` are those of the
+    current scalings whenever a problem finishes), and the value
+    ``u^T (K * C) v``: one pass over the kernel, no plan.
     """
     J = np.flatnonzero(finished)
     for j in J:
@@ -510,8 +540,15 @@ def _record(finished, st: State, out, n_iter, sizes, tol) -> None:
         a, b = st.a[j, :n_k], st.b[j, :m_k]
         r_ok, c_ok = st.row_ok[j, :n_k], st.col_ok[j, :m_k]
         eps = float(st.eps[j])
-        P = kern.plan_from_scalings(st.K[j, :n_k, :m_k], u, v)
-        rows, cols = P.sum(axis=1), P.sum(axis=0)
+        if st.plans:
+            P = kern.plan_from_scalings(st.K[j, :n_k, :m_k], u, v)
+            rows, cols = P.sum(axis=1), P.sum(axis=0)
+            value, mass = np.einsum("ij,ij->", P, C), P.sum()
+        else:
+            P = None
+            rows, cols = u * st.Kv[j, :n_k], v * st.KTu[j, :m_k]
+            KC = np.multiply(st.K[j, :n_k, :m_k], C)
+            value, mass = (KC @ v) @ u, rows.sum()
         with np.errstate(divide="ignore", invalid="ignore"):
             f = st.F[j, :n_k] + eps * np.log(u) - eps * np.log(a)
             g = st.G[j, :m_k] + eps * np.log(v) - eps * np.log(b)
@@ -525,8 +562,8 @@ def _record(finished, st: State, out, n_iter, sizes, tol) -> None:
                 f[~r_ok] = _ctransform(C[~r_ok], g, b, eps)
             if not c_ok.all():
                 g[~c_ok] = _ctransform(C[:, ~c_ok].T, f, a, eps)
-        s.value = float(np.einsum("ij,ij->", P, C))
-        s.objective = float(dual + eps * (1.0 - P.sum()))
+        s.value = float(value)
+        s.objective = float(dual + eps * (1.0 - mass))
         s.f, s.g = f, g
         s.n_iter = int(n_iter)
         s.error = float(max(np.linalg.norm(rows - a), np.linalg.norm(cols - b)))

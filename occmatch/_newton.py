@@ -71,7 +71,13 @@ def enter(st: State, err: np.ndarray, n: int) -> bool:
     st.newton |= entry
     any_newton = bool(st.newton.any())
     if any_newton:
-        st.J = semi_dual(st)
+        # (only problems in Newton mode read their J)
+        if st.newton.all():
+            st.J = semi_dual(st)
+        else:
+            idx = np.flatnonzero(st.newton)
+            st.J = np.full(len(err), -np.inf)
+            st.J[idx] = semi_dual(st, idx)
     return any_newton
 
 
@@ -86,8 +92,8 @@ def polish(st: State, u_new: np.ndarray, g: np.ndarray) -> None:
         u_new[sel] = newton_step(st, sel)
 
 
-def semi_dual(st: State) -> np.ndarray:
-    """Semi-dual objective (B,) at the current row scalings, columns made exact.
+def semi_dual(st: State, sel: Any = slice(None)) -> np.ndarray:
+    """Semi-dual objective of the problems ``sel`` at the current row scalings, columns exact.
 
     ``J = sum_i a_i (F_i + eps log u_i) + sum_j b_j (G_j + eps log(b_j / (K^T u)_j))``,
     concave in the row potentials and maximised by the optimal plan. Uses
@@ -95,9 +101,10 @@ def semi_dual(st: State) -> np.ndarray:
     """
     # a, b are 0 off the problems' points, where u, v are 1, F, G are 0 and K^T u is
     # floored at _TINY: every term there is exactly 0.
-    rows = np.einsum("bi,bi->b", st.a, st.F + st.eps[:, None] * np.log(st.u))
-    cols = np.einsum("bj,bj->b", st.b, st.G)
-    cols += st.eps * (st.b_log_b - np.einsum("bj,bj->b", st.b, np.log(st.KTu)))
+    a, b, eps = st.a[sel], st.b[sel], st.eps[sel]
+    rows = np.einsum("bi,bi->b", a, st.F[sel] + eps[:, None] * np.log(st.u[sel]))
+    cols = np.einsum("bj,bj->b", b, st.G[sel])
+    cols += eps * (st.b_log_b[sel] - np.einsum("bj,bj->b", b, np.log(st.KTu[sel])))
     return rows + cols
 
 
@@ -146,8 +153,10 @@ def judge_steps(st: State, stepped: np.ndarray, u_new: np.ndarray, g: np.ndarray
     # The semi-dual is evaluated on the truncated kernel, which overrates it when
     # a step starves columns (their scalings then explode): such a step is worse.
     # Off the problems' columns v = 1 and G = saved_g = 0: nothing moved there.
-    moved = np.log(st.v) + (st.G - st.saved_g) / st.eps[:, None]
-    starved = (np.abs(moved) > _NEWTON_STARVED).any(axis=1)
+    js = slice(None) if stepped.all() else np.flatnonzero(stepped)
+    moved = np.log(st.v[js]) + (st.G[js] - st.saved_g[js]) / st.eps[js, None]
+    starved = np.zeros(len(stepped), dtype=bool)
+    starved[js] = (np.abs(moved) > _NEWTON_STARVED).any(axis=1)
     # A lower gradient norm only vouches for a step that did not lower J beyond
     # what evaluating J can resolve near the optimum (_FLAT_J): accepting steps that
     # lower J because g fell lets the iteration cycle and, with the truncated
@@ -204,15 +213,18 @@ def hessian(st: State, which: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         The row marginals (1 off the problems' rows), the scale of the
         Levenberg-Marquardt damping.
     """
-    u, row_ok, col_ok = st.u[which], st.row_ok[which], st.col_ok[which]
-    # Q = K diag(v / sqrt(b)), so that W = diag(u) Q Q^T diag(u).
-    s = np.where(col_ok, st.v[which] / np.sqrt(np.where(col_ok, st.b[which], 1.0)), 0.0)
+    u, row_ok = st.u[which], st.row_ok[which]
+    # Q = K diag(v / sqrt(b)), so that W = diag(u) Q Q^T diag(u); each problem on its
+    # own rows and columns (the padding of its kernel is 0).
+    s = st.v[which] * st.inv_sqrt_b[which]
     n = u.shape[1]
-    W = np.empty((len(which), n, n))
+    W = np.zeros((len(which), n, n))
     Q = np.empty(st.K.shape[1:])
     for i, j in enumerate(which):
-        np.multiply(st.K[j], s[i], out=Q)
-        np.matmul(Q, Q.T, out=W[i])
+        n_j, m_j = st.sizes[st.alive[j]]
+        Q_j = Q[:n_j, :m_j]
+        np.multiply(st.K[j, :n_j, :m_j], s[i, :m_j], out=Q_j)
+        np.matmul(Q_j, Q_j.T, out=W[i, :n_j, :n_j])
     W *= u[:, :, None]
     W *= u[:, None, :]
     idx = np.arange(n)

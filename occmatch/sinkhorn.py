@@ -17,7 +17,7 @@ import numpy as np
 from occmatch import bounded
 from occmatch._arrays import backend_of, is_tensor
 from occmatch.costs import LearnedCosineCost, cosine_cost, cost_matrix, resolve_cost
-from occmatch.solver import ConvergenceWarning, sinkhorn, sinkhorn_batch
+from occmatch.solver import ConvergenceWarning, _sinkhorn_batch, sinkhorn, sinkhorn_batch
 from occmatch.validation import (
     check_bool,
     check_cost_matrix,
@@ -352,7 +352,14 @@ def sinkhorn_distance(
         C = cost_matrix(cost, x, y)
     check_reg_scale(reg, [C])
     res = _quietly(
-        sinkhorn, expert_weights, learner_weights, C, reg=reg, max_iter=max_iter, tol=tol
+        sinkhorn,
+        expert_weights,
+        learner_weights,
+        C,
+        reg=reg,
+        max_iter=max_iter,
+        tol=tol,
+        plan=False,
     )
     _warn_unconverged(
         res.converged, res.error, max_iter, tol, _INSPECT.format(func="sinkhorn_distance")
@@ -514,14 +521,19 @@ def _solve_pairs(
                 costs[k], expert_weights[k], alphas[k], learner_weights[k], betas[k], c_abs
             )
     check_reg_scale(reg, costs)
+    # Values only: no plan is formed (a cost carrying autograd still gets one).
     return _quietly(
-        sinkhorn_batch,
+        _sinkhorn_batch,
         costs,
         reg=reg,
         a=expert_weights,
         b=learner_weights,
         max_iter=max_iter,
         tol=tol,
+        eps_scaling=None,
+        overrelax=True,
+        init_f=None,
+        plans=False,
     )
 
 

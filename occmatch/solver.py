@@ -168,7 +168,14 @@ class SinkhornBatchResult:
 
 
 def _warn_unconverged(
-    n_bad: int, n_total: int, max_iter: int, tol: float, worst: float, *, batch: bool
+    n_bad: int,
+    n_total: int,
+    max_iter: int,
+    tol: float,
+    worst: float,
+    *,
+    batch: bool,
+    stacklevel: int = 3,
 ) -> None:
     """Warn that some problem stopped at ``max_iter``, saying where the result says so."""
     if batch:
@@ -188,12 +195,12 @@ def _warn_unconverged(
     warnings.warn(
         f"{what}; raise max_iter, loosen tol or increase reg.",
         ConvergenceWarning,
-        stacklevel=3,
+        stacklevel=stacklevel,
     )
 
 
 def _finish(solved: Solved, like: Any, C_orig: Any) -> SinkhornResult:
-    plan = from_float64(solved.plan, like)
+    plan = None if solved.plan is None else from_float64(solved.plan, like)
     if is_tensor(C_orig) and C_orig.requires_grad:
         # Envelope theorem: d objective / dC = P; value = <P, C> with P fixed.
         value = (plan.detach() * C_orig).sum()
@@ -353,8 +360,9 @@ def sinkhorn(
     b64 = check_weights(b, m, "b")
     f0 = None if init_f is None else check_vector(init_f, n, "init_f")
     (solved,) = _batching.solve(
-        [C64], [a64], [b64], reg, max_iter, tol, eps_scaling, overrelax, [f0]
-    )
+        [C64], [a64], [b64], reg, max_iter, tol, eps_scaling, overrelax, [f0],
+        plans=plan is not False or _needs_plan(C),
+    )  # fmt: skip
     if not solved.converged:
         _warn_unconverged(1, 1, max_iter, tol, solved.error, batch=False)
     res = _finish(solved, C, C)
@@ -501,6 +509,44 @@ def sinkhorn_batch(
     >>> res.values.shape, [p.shape for p in res.plans], bool(res.converged.all())
     ((2,), [(3, 5), (4, 2)], True)
     """
+    return _sinkhorn_batch(
+        costs,
+        reg=reg,
+        a=a,
+        b=b,
+        max_iter=max_iter,
+        tol=tol,
+        eps_scaling=eps_scaling,
+        overrelax=overrelax,
+        init_f=init_f,
+        plans=True,
+    )
+
+
+def _needs_plan(C: Any) -> bool:
+    """Whether a result's value needs the plan: a cost carrying autograd (see _finish)."""
+    return is_tensor(C) and bool(C.requires_grad)
+
+
+def _sinkhorn_batch(
+    costs: Any,
+    *,
+    reg: float,
+    a: Any,
+    b: Any,
+    max_iter: int,
+    tol: float,
+    eps_scaling: bool | None,
+    overrelax: bool,
+    init_f: Any,
+    plans: bool,
+) -> SinkhornBatchResult:
+    """:func:`sinkhorn_batch`; without ``plans`` its ``plans`` are None.
+
+    The values, objectives, potentials and errors are those of the solve with
+    plans; a cost carrying autograd still gets its plan, from which its value is
+    formed (and dropped then).
+    """
     costs = check_sequence(costs, "costs")
     backend_of(*costs)
     reg = check_reg(reg)
@@ -537,11 +583,18 @@ def sinkhorn_batch(
             None if f is None else check_vector(f, c.shape[0], f"init_f[{k}]")
             for k, (f, c) in enumerate(zip(f_seq, C64, strict=True))
         ]
-    solved = _batching.solve(C64, a64, b64, reg, max_iter, tol, eps_scaling, overrelax, f0)
+    keep_plans = plans or any(_needs_plan(c) for c in costs)
+    solved = _batching.solve(
+        C64, a64, b64, reg, max_iter, tol, eps_scaling, overrelax, f0, plans=keep_plans
+    )
     n_bad = sum(not s.converged for s in solved)
     if n_bad:
-        _warn_unconverged(n_bad, B, max_iter, tol, max(s.error for s in solved), batch=True)
+        worst = max(s.error for s in solved)
+        # (the caller of sinkhorn_batch, one frame further up)
+        _warn_unconverged(n_bad, B, max_iter, tol, worst, batch=True, stacklevel=4)
     results = [_finish(s, c, c) for s, c in zip(solved, costs, strict=True)]
+    if not plans:
+        results = [dataclasses.replace(r, plan=None) for r in results]
     if is_tensor(costs[0]):
         torch = __import__("torch")
         values = torch.stack([r.value for r in results])
