@@ -37,7 +37,7 @@ _OMEGA_MAX = 1.9
 #: solver itself pads kernels with zeros and keeps the costs unpadded.
 PAD_COST = 1e300
 #: Over-relaxation is first adapted at this iteration of the final stage, then every 10.
-_ADAPT_FIRST = 6
+_ADAPT_FIRST = 4
 #: A chunk is compacted once 1 / _COMPACT_SHARE of its live problems have finished.
 _COMPACT_SHARE = 4
 
@@ -348,6 +348,13 @@ class State:
     hess_r: np.ndarray = field(metadata=_PER_ROW)  # their damping scale, the row marginals
     cooling: bool = False  # whether any cooldown is positive
     plans: bool = True  # record the plans (else values and marginals from K v, K^T u)
+    scratch: np.ndarray | None = None  # one problem's (n, m) workspace, made on first use
+
+    def workspace(self, n: int, m: int) -> np.ndarray:
+        """An ``(n, m)`` scratch array for one problem at a time (reused, not zeroed)."""
+        if self.scratch is None:
+            self.scratch = np.empty(self.K.shape[1:])
+        return self.scratch[:n, :m]
 
     @classmethod
     def start(cls, costs, sizes, K, low, a, b, row_ok, col_ok, F, G, eps_s, plans) -> State:
@@ -547,7 +554,7 @@ def _record(finished, st: State, out, n_iter, sizes, tol) -> None:
         else:
             P = None
             rows, cols = u * st.Kv[j, :n_k], v * st.KTu[j, :m_k]
-            KC = np.multiply(st.K[j, :n_k, :m_k], C)
+            KC = np.multiply(st.K[j, :n_k, :m_k], C, out=st.workspace(n_k, m_k))
             value, mass = (KC @ v) @ u, rows.sum()
         with np.errstate(divide="ignore", invalid="ignore"):
             f = st.F[j, :n_k] + eps * np.log(u) - eps * np.log(a)

@@ -219,10 +219,9 @@ def hessian(st: State, which: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     s = st.v[which] * st.inv_sqrt_b[which]
     n = u.shape[1]
     W = np.zeros((len(which), n, n))
-    Q = np.empty(st.K.shape[1:])
     for i, j in enumerate(which):
         n_j, m_j = st.sizes[st.alive[j]]
-        Q_j = Q[:n_j, :m_j]
+        Q_j = st.workspace(n_j, m_j)
         np.multiply(st.K[j, :n_j, :m_j], s[i, :m_j], out=Q_j)
         np.matmul(Q_j, Q_j.T, out=W[i, :n_j, :n_j])
     W *= u[:, :, None]

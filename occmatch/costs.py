@@ -68,6 +68,11 @@ def _row_scale(x: Any) -> Any:
     return np.where(s > 0, s, np.ones_like(s))
 
 
+#: Squared row norms within which scaling rows first is unnecessary (far inside
+#: float64's range, squares of entries included: see _unit_rows).
+_SAFE_SQ_LO, _SAFE_SQ_HI = 1e-280, 1e280
+
+
 def _unit_rows(x: Any) -> Any:
     """Rows scaled to unit norm, rows of zeros kept at zero.
 
@@ -77,6 +82,19 @@ def _unit_rows(x: Any) -> Any:
     """
     if x.shape[0] == 0 or x.shape[1] == 0:
         return x
+    if not is_tensor(x) and x.dtype == np.float64:
+        # Where no squared norm is near float64's limits (nor any entry's square, as
+        # each is within a factor d of its row's), the rows' norms are exact to
+        # rounding without the scaling: one pass for the norms, one for the quotient.
+        # (A squared norm of 0 is a row of zeros only if no entry is nonzero: tiny
+        # entries' squares underflow.)
+        sq = np.einsum("ij,ij->i", x, x)
+        zero = sq == 0.0
+        safe = zero | ((sq > _SAFE_SQ_LO) & (sq < _SAFE_SQ_HI))
+        if safe.all() and not (zero.any() and x[zero].any()):
+            norm = np.sqrt(sq, out=sq)
+            norm[zero] = 1.0
+            return x / norm[:, None]
     x = x / _row_scale(x)
     # A nonzero scaled row has norm at least 1; a row of zeros keeps norm 0 and is
     # divided by 1 instead (a fixed floor such as 1e-12 would be 0 in float16).
@@ -195,8 +213,12 @@ def cosine_cost(x: Any, y: Any) -> Any:
     """
     x, y = _inputs(x, y)
     x, y = _promote(x, y)
-    c = 1.0 - _unit_rows(x) @ _unit_rows(y).T
-    return _clip(c, 0.0, 2.0)
+    s = _unit_rows(x) @ _unit_rows(y).T
+    if is_tensor(s):
+        return _clip(1.0 - s, 0.0, 2.0)
+    # In place: the (n, m) product is the only matrix allocated.
+    np.subtract(1.0, s, out=s)
+    return np.clip(s, 0.0, 2.0, out=s)
 
 
 def sqeuclidean_cost(x: Any, y: Any) -> Any:
@@ -467,14 +489,15 @@ def cost_matrix(cost: Any, x: Any, y: Any, name: str = "cost") -> Any:
             f"{name} must return a matrix of shape {expected} for inputs of shapes "
             f"{tuple(x.shape)} and {tuple(y.shape)}, got shape {tuple(c.shape)}"
         )
-    if _is_floating(c) and not _all_finite(c):
+    checked = _is_floating(c)
+    if checked and not _all_finite(c):
         raise ValueError(
             f"{name} returned non-finite entries (NaN or inf) in {c.dtype} for samples "
             f"whose largest magnitude is {_largest(x, y):.3g}: the cost overflows (or "
             "the callable is wrong); rescale the samples, use a wider dtype, or a "
             "bounded cost such as 'cosine'"
         )
-    return check_cost_matrix(c, name)
+    return check_cost_matrix(c, name, finite=checked)
 
 
 def _is_floating(c: Any) -> bool:

@@ -534,6 +534,7 @@ def _solve_pairs(
         overrelax=True,
         init_f=None,
         plans=False,
+        checked=True,
     )
 
 

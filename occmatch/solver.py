@@ -540,12 +540,15 @@ def _sinkhorn_batch(
     overrelax: bool,
     init_f: Any,
     plans: bool,
+    checked: bool = False,
 ) -> SinkhornBatchResult:
     """:func:`sinkhorn_batch`; without ``plans`` its ``plans`` are None.
 
     The values, objectives, potentials and errors are those of the solve with
     plans; a cost carrying autograd still gets its plan, from which its value is
-    formed (and dropped then).
+    formed (and dropped then). ``checked`` says that the costs have passed
+    :func:`occmatch.costs.cost_matrix` and :func:`check_reg_scale` for this
+    ``reg`` already (their finiteness and magnitude are not checked again).
     """
     costs = check_sequence(costs, "costs")
     backend_of(*costs)
@@ -562,9 +565,10 @@ def _sinkhorn_batch(
             f"a and b must hold one weight vector per cost matrix ({B}), "
             f"got {len(a_seq)} and {len(b_seq)}"
         )
-    costs = [check_cost_matrix(c, f"costs[{k}]") for k, c in enumerate(costs)]
+    costs = [check_cost_matrix(c, f"costs[{k}]", finite=checked) for k, c in enumerate(costs)]
     C64 = [to_float64(c) for c in costs]
-    check_reg_scale(reg, C64, name="costs")
+    if not checked:
+        check_reg_scale(reg, C64, name="costs")
     a64 = [
         check_weights(w, c.shape[0], f"a[{k}]")
         for k, (w, c) in enumerate(zip(a_seq, C64, strict=True))

@@ -166,7 +166,7 @@ def check_sequence(xs: Any, name: str) -> Sequence:
     return list(xs)
 
 
-def check_cost_matrix(C: Any, name: str) -> Any:
+def check_cost_matrix(C: Any, name: str, *, finite: bool = False) -> Any:
     """Validate a cost matrix and return it with a floating dtype.
 
     The dtype rule: floating costs keep their dtype; integer and boolean costs
@@ -182,6 +182,9 @@ def check_cost_matrix(C: Any, name: str) -> Any:
         ``numpy.asarray``.
     name : str
         The argument's name, used in error messages.
+    finite : bool, default False
+        The caller has checked already that every entry is finite (a pass over
+        the matrix it need not repeat).
 
     Returns
     -------
@@ -218,6 +221,8 @@ def check_cost_matrix(C: Any, name: str) -> Any:
         raise ValueError(f"{name} must be a 2-D matrix (n, m), got shape {tuple(C.shape)}")
     if C.shape[0] == 0 or C.shape[1] == 0:
         raise ValueError(f"{name} is empty (shape {tuple(C.shape)})")
+    if finite:
+        return C
     if is_tensor(C):
         finite = bool(sys.modules["torch"].isfinite(C.detach()).all())
     else:
