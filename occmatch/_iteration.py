@@ -140,17 +140,22 @@ def solve_chunk(
     K = np.empty((B, n, m))
     F, G = np.zeros((B, n)), np.zeros((B, m))
     low = np.zeros(B, dtype=np.int64)
+    buffer = np.empty(n * m)
     for k, c in enumerate(costs):
         n_k, m_k = c.shape
-        K_k = K[k, :n_k, :m_k]
+        # A padded problem's block is strided: compute it in a contiguous workspace.
+        padded = (n_k, m_k) != (n, m)
+        K_k = _workspace(buffer, n_k, m_k) if padded else K[k]
         x = init[k]
         start = {} if x is None else {"F0" if x[0] == "rows" else "G0": x[1]}
         F[k, :n_k], G[k, :m_k] = kern.initial_potentials(
             c, row_ok[k, :n_k], col_ok[k, :m_k], K_k, **start
         )
         low[k] = kern.gap_kernel(K_k, schedule[0])
-        K[k, n_k:] = 0.0
-        K[k, :n_k, m_k:] = 0.0
+        if padded:
+            K[k, :n_k, :m_k] = K_k
+            K[k, n_k:] = 0.0
+            K[k, :n_k, m_k:] = 0.0
     out: list[Solved | None] = [None] * B
     n_iter = 0  # iterations so far, all stages (every live problem takes every one)
     for stage, eps_s in enumerate(schedule):
@@ -164,6 +169,15 @@ def solve_chunk(
         # The next stage starts from this one's potentials (scalings absorbed).
         a, b, row_ok, col_ok, F, G, K = (st.a, st.b, st.row_ok, st.col_ok, st.F, st.G, st.K)
     return out  # type: ignore[return-value]
+
+
+def _workspace(buffer: np.ndarray, n: int, m: int) -> np.ndarray:
+    """A contiguous ``(n, m)`` view of the front of a flat buffer.
+
+    Elementwise operations on contiguous arrays run several times faster than on a
+    problem's block of the padded kernel array (rows strided by the padded width).
+    """
+    return buffer[: n * m].reshape(n, m)
 
 
 def _pad_weights(
@@ -351,10 +365,10 @@ class State:
     scratch: np.ndarray | None = None  # one problem's (n, m) workspace, made on first use
 
     def workspace(self, n: int, m: int) -> np.ndarray:
-        """An ``(n, m)`` scratch array for one problem at a time (reused, not zeroed)."""
+        """A contiguous ``(n, m)`` scratch array for one problem at a time (not zeroed)."""
         if self.scratch is None:
-            self.scratch = np.empty(self.K.shape[1:])
-        return self.scratch[:n, :m]
+            self.scratch = np.empty(self.K.shape[1] * self.K.shape[2])
+        return _workspace(self.scratch, n, m)
 
     @classmethod
     def start(cls, costs, sizes, K, low, a, b, row_ok, col_ok, F, G, eps_s, plans) -> State:

@@ -234,9 +234,12 @@ def hessian(st: State, which: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     diag = -M.sum(axis=2)
     M[:, idx, idx] = np.where(row_ok, diag, 1.0)
     r = u * st.Kv[which]
-    M += (np.where(row_ok, r, 0.0).mean(axis=1))[:, None, None] * (
-        row_ok[:, :, None] & row_ok[:, None, :]
-    )
+    # (r is 0 off the problems' rows, where K is)
+    coupling = r.mean(axis=1)[:, None, None]
+    if row_ok.all():
+        M += coupling
+    else:
+        M += coupling * (row_ok[:, :, None] & row_ok[:, None, :])
     return M, np.where(row_ok, r, 1.0)
 
 
@@ -248,10 +251,14 @@ def newton_step(st: State, sel: Any) -> np.ndarray:
         st.hess[which], st.hess_r[which] = hessian(st, which)
         st.has_hessian[which] = True
     u, row_ok = st.u[sel], st.row_ok[sel]
-    rhs = np.where(row_ok, st.a[sel] - u * st.Kv[sel], 0.0)
-    A = st.hess[sel].copy()
-    idx = np.arange(A.shape[1])
-    A[:, idx, idx] += st.lam[sel, None] * st.hess_r[sel]
+    # The gradient a - r, 0 off the problems' rows (a and K v are 0 there, u is 1).
+    rhs = st.a[sel] - u * st.Kv[sel]
+    A = st.hess[sel]
+    lam = st.lam[sel]
+    if lam.any():
+        A = A.copy()
+        idx = np.arange(A.shape[1])
+        A[:, idx, idx] += lam[:, None] * st.hess_r[sel]
     try:
         d = np.linalg.solve(A, rhs[:, :, None])[:, :, 0]
     except np.linalg.LinAlgError:
@@ -262,5 +269,6 @@ def newton_step(st: State, sel: Any) -> np.ndarray:
         )
     # A near-singular system may give non-finite steps: no step (then more damping).
     d[~np.isfinite(d)] = 0.0
-    np.clip(d, -kern.ABSORB_LOG, kern.ABSORB_LOG, out=d)
+    np.maximum(d, -kern.ABSORB_LOG, out=d)
+    np.minimum(d, kern.ABSORB_LOG, out=d)
     return np.where(row_ok, u * np.exp(d), 1.0)
