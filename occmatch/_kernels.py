@@ -30,13 +30,13 @@ _TINY = 1e-300
 ABSORB_LOG = 50.0
 
 
-def gap_kernel(T: np.ndarray, eps: float, *, exact: bool = False) -> int:
+def gap_kernel(T: np.ndarray, eps: float) -> int:
     """Turn ``T = C - F - G`` (n, m) into the kernel ``exp(-T / eps)``, in place.
 
     Entries whose exponent is below ``-_EXP_FLOOR`` (``inf`` included: masked or
-    padded entries) become exactly 0; returns how many did. ``exact`` says that
-    no entry can be below the floor (the caller knows a bound), which skips the
-    check.
+    padded entries) become exactly 0; returns how many did. Where the largest gap
+    is within the floor (every entry, as for a cosine cost at reg 0.01), that one
+    reduction is the whole check.
     """
     # Only an infinite or padding-sized gap over a tiny eps overflows: its product
     # is -inf, below the floor like any entry under -_EXP_FLOOR, and its kernel
@@ -44,7 +44,7 @@ def gap_kernel(T: np.ndarray, eps: float, *, exact: bool = False) -> int:
     # of the cost (and at most a few eps above 0), and the public functions refuse
     # a reg below 1e-12 of the cost's magnitude.
     n_low = 0
-    if not exact and T.size and not T.max() <= _EXP_FLOOR * eps:
+    if T.size and not T.max() <= _EXP_FLOOR * eps:
         with np.errstate(over="ignore"):
             np.multiply(T, -1.0 / eps, out=T)
         low = T < -_EXP_FLOOR
