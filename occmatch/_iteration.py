@@ -36,8 +36,13 @@ _OMEGA_MAX = 1.9
 #: with ``masked=False``): far above any real cost, finite so that 0 * it is 0. The
 #: solver itself pads kernels with zeros and keeps the costs unpadded.
 PAD_COST = 1e300
-#: Over-relaxation is first adapted at this iteration of the final stage, then every 10.
-_ADAPT_FIRST = 4
+#: Over-relaxation is first adapted at this iteration of the final stage, then every 10;
+#: earlier where the Newton polish is on (it ends the relaxed phase within some 15
+#: iterations, so relaxing sooner pays: 5-10% fewer iterations on 50 x 1000 batches at
+#: reg 0.01), later without it (a long relaxed phase wants the longer first window:
+#: square problems of 2000 and 4000 points took 10% more iterations at 4).
+_ADAPT_FIRST = 6
+_ADAPT_FIRST_NEWTON = 4
 #: A chunk is compacted once 1 / _COMPACT_SHARE of its live problems have finished.
 _COMPACT_SHARE = 4
 
@@ -239,6 +244,7 @@ def _run_stage(
     """
     n = st.a.shape[1]  # the chunk's rows: Newton's entry threshold and size limit
     newton_ok = n <= newton.NEWTON_MAX_SIDE
+    adapt_first = _ADAPT_FIRST_NEWTON if newton_ok else _ADAPT_FIRST
     it_stage = 0
     while True:
         # Column sums K^T u, floored by adding _TINY (padding: exactly _TINY, as K is 0
@@ -291,7 +297,7 @@ def _run_stage(
         st.u = u_new if plain else _relaxed(st.u, u_new / st.u, omega)
         n_iter += 1
         it_stage += 1
-        if overrelax and it_stage == _ADAPT_FIRST:
+        if overrelax and it_stage == adapt_first:
             st.omega = _adapt_omega(st.omega, st.history[1], st.history[-1], it_stage - 2)
         elif overrelax and len(st.history) > 10 and it_stage % 10 == 0:
             st.omega = _adapt_omega(st.omega, st.history[-11], st.history[-1], 10)
