@@ -236,7 +236,10 @@ def _check_finite(x: Any, name: str) -> None:
 def to_float64(x: Any) -> np.ndarray:
     """Return a detached float64 numpy copy (or view) of an array or tensor."""
     if is_tensor(x):
-        return x.detach().to("cpu", dtype=sys.modules["torch"].float64).numpy()
+        torch = sys.modules["torch"]
+        if x.dtype == torch.float64 and x.device.type == "cpu":
+            return x.detach().numpy()
+        return x.detach().to("cpu", dtype=torch.float64).numpy()
     return np.asarray(x, dtype=np.float64)
 
 

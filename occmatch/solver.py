@@ -38,6 +38,7 @@ holds the kernel operations.
 from __future__ import annotations
 
 import dataclasses
+import math
 import warnings
 from dataclasses import dataclass
 from typing import Any
@@ -528,6 +529,74 @@ def _needs_plan(C: Any) -> bool:
     return is_tensor(C) and bool(C.requires_grad)
 
 
+def _checked_costs(costs: list, checked: bool) -> tuple[list, list[np.ndarray], list | None]:
+    """The costs of a batch checked by :func:`check_cost_matrix`, their float64 copies
+    and their largest magnitudes.
+
+    The finiteness of each cost is read from the largest and smallest entries of its
+    float64 copy (NaN and inf propagate to them; the same two reductions give its
+    magnitude for :func:`check_reg_scale`), where a torch pass per small matrix costs
+    more than the solve of it; a cost that holds NaN or inf is refused with
+    :func:`check_cost_matrix`'s message, one that overflows float64 with its own.
+    ``checked``: the caller has checked them already (no magnitudes, None).
+    """
+    out, C64, magnitudes = [], [], []
+    for k, c in enumerate(costs):
+        name = f"costs[{k}]"
+        c = check_cost_matrix(c, name, finite=True)
+        c64 = to_float64(c)
+        if not checked:
+            hi, lo = float(c64.max()), float(c64.min())
+            if not (math.isfinite(hi) and math.isfinite(lo)):
+                check_cost_matrix(c, name)
+                raise ValueError(f"{name} overflows float64 (entries beyond its range)")
+            magnitudes.append(max(hi, -lo))
+        out.append(c)
+        C64.append(c64)
+    return out, C64, None if checked else magnitudes
+
+
+def _tensors_alike(costs: list) -> bool:
+    """Whether the costs are tensors of one dtype and device, none carrying autograd."""
+    if not is_tensor(costs[0]):
+        return False
+    dtype, device = costs[0].dtype, costs[0].device
+    return all(c.dtype == dtype and c.device == device and not c.requires_grad for c in costs)
+
+
+def _tensor_batch_result(solved: list[Solved], like: Any, plans: bool) -> SinkhornBatchResult:
+    """The batch result in ``like``'s dtype and device, converted once per field.
+
+    Each field's float64 arrays are concatenated, converted to one tensor and split
+    into views (one tensor per problem, as :func:`_finish` gives, without a
+    conversion per problem and field).
+    """
+    torch = __import__("torch")
+
+    def tensor(x: np.ndarray) -> Any:
+        return torch.as_tensor(x, dtype=like.dtype, device=like.device)
+
+    def split(arrays: list[np.ndarray]) -> tuple:
+        flat = tensor(np.concatenate([x.reshape(-1) for x in arrays]))
+        parts = torch.split(flat, [x.size for x in arrays])
+        return tuple(p.view(x.shape) for p, x in zip(parts, arrays, strict=True))
+
+    return SinkhornBatchResult(
+        values=tensor(np.array([s.value for s in solved])),
+        objectives=tensor(np.array([s.objective for s in solved])),
+        plans=split([s.plan for s in solved]) if plans else (None,) * len(solved),
+        f=tuple(
+            torch.split(tensor(np.concatenate([s.f for s in solved])), [len(s.f) for s in solved])
+        ),
+        g=tuple(
+            torch.split(tensor(np.concatenate([s.g for s in solved])), [len(s.g) for s in solved])
+        ),
+        n_iter=np.array([s.n_iter for s in solved], dtype=np.int64),
+        converged=np.array([s.converged for s in solved], dtype=bool),
+        errors=np.array([s.error for s in solved]),
+    )
+
+
 def _sinkhorn_batch(
     costs: Any,
     *,
@@ -565,10 +634,9 @@ def _sinkhorn_batch(
             f"a and b must hold one weight vector per cost matrix ({B}), "
             f"got {len(a_seq)} and {len(b_seq)}"
         )
-    costs = [check_cost_matrix(c, f"costs[{k}]", finite=checked) for k, c in enumerate(costs)]
-    C64 = [to_float64(c) for c in costs]
+    costs, C64, magnitudes = _checked_costs(costs, checked)
     if not checked:
-        check_reg_scale(reg, C64, name="costs")
+        check_reg_scale(reg, C64, name="costs", magnitudes=magnitudes)
     a64 = [
         check_weights(w, c.shape[0], f"a[{k}]")
         for k, (w, c) in enumerate(zip(a_seq, C64, strict=True))
@@ -596,6 +664,8 @@ def _sinkhorn_batch(
         worst = max(s.error for s in solved)
         # (the caller of sinkhorn_batch, one frame further up)
         _warn_unconverged(n_bad, B, max_iter, tol, worst, batch=True, stacklevel=4)
+    if _tensors_alike(costs):
+        return _tensor_batch_result(solved, costs[0], plans)
     results = [_finish(s, c, c) for s, c in zip(solved, costs, strict=True)]
     if not plans:
         results = [dataclasses.replace(r, plan=None) for r in results]

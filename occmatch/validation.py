@@ -345,6 +345,7 @@ def check_reg_scale(
     debiased: bool = False,
     cost_range: float | None = None,
     name: str | None = None,
+    magnitudes: Sequence[float] | None = None,
 ) -> None:
     """Check that ``reg`` fits the magnitude of the cost matrices it regularises.
 
@@ -369,6 +370,9 @@ def check_reg_scale(
         The costs' argument name for the messages: the matrix's name for one
         cost, the sequence's name for several (the message then names the entry
         of the largest magnitude, ``name[k]``). None says "a cost".
+    magnitudes : sequence of float, optional
+        The costs' largest magnitudes where the caller has them already (one per
+        cost, in order); None computes them.
 
     Raises
     ------
@@ -383,7 +387,8 @@ def check_reg_scale(
             f"reg={reg:g} is too small: below the smallest normal float64 "
             f"({_REG_TINY:.3g}) its reciprocal overflows; raise reg"
         )
-    magnitudes = [_largest_magnitude(C) for C in costs]
+    if magnitudes is None:
+        magnitudes = [_largest_magnitude(C) for C in costs]
     k = int(np.argmax(magnitudes))
     largest = magnitudes[k]
     if name is None:
