@@ -43,6 +43,10 @@ PAD_COST = 1e300
 #: square problems of 2000 and 4000 points took 10% more iterations at 4).
 _ADAPT_FIRST = 6
 _ADAPT_FIRST_NEWTON = 4
+#: Chunks of more than one problem of at most this many padded entries each build
+#: their first kernels together (:func:`_kernels.initial_kernels`): per-problem
+#: Python overhead dominates there.
+_BATCHED_START_ENTRIES = 2**14
 #: A chunk is compacted once 1 / _COMPACT_SHARE of its live problems have finished.
 _COMPACT_SHARE = 4
 
@@ -139,28 +143,14 @@ def solve_chunk(
     row_ok, col_ok = a > 0, b > 0
     warm = [x is not None for x in init]
     schedule = _eps_schedule(costs, reg, eps_scaling, warm=all(warm))
-    # The kernels of the first stage, one problem at a time (its cost, gap and
-    # kernel stay in cache): hard c-transforms leave the gap C - F - G in the
-    # problem's block of K, which becomes its kernel in place. Padding is 0.
+    # The kernels of the first stage from hard c-transforms (the gap C - F - G in
+    # each problem's block of K becomes its kernel in place; padding is 0).
     K = np.empty((B, n, m))
-    F, G = np.zeros((B, n)), np.zeros((B, m))
-    low = np.zeros(B, dtype=np.int64)
-    buffer = np.empty(n * m)
-    for k, c in enumerate(costs):
-        n_k, m_k = c.shape
-        # A padded problem's block is strided: compute it in a contiguous workspace.
-        padded = (n_k, m_k) != (n, m)
-        K_k = _workspace(buffer, n_k, m_k) if padded else K[k]
-        x = init[k]
-        start = {} if x is None else {"F0" if x[0] == "rows" else "G0": x[1]}
-        F[k, :n_k], G[k, :m_k] = kern.initial_potentials(
-            c, row_ok[k, :n_k], col_ok[k, :m_k], K_k, **start
-        )
-        low[k] = kern.gap_kernel(K_k, schedule[0])
-        if padded:
-            K[k, :n_k, :m_k] = K_k
-            K[k, n_k:] = 0.0
-            K[k, :n_k, m_k:] = 0.0
+    if B > 1 and n * m <= _BATCHED_START_ENTRIES:
+        # Small problems: all of them at once, in blocks that stay in cache.
+        F, G, low = kern.initial_kernels(K, costs, row_ok, col_ok, init, schedule[0])
+    else:
+        F, G, low = _initial_kernels(K, costs, row_ok, col_ok, init, schedule[0])
     out: list[Solved | None] = [None] * B
     n_iter = 0  # iterations so far, all stages (every live problem takes every one)
     for stage, eps_s in enumerate(schedule):
@@ -174,6 +164,35 @@ def solve_chunk(
         # The next stage starts from this one's potentials (scalings absorbed).
         a, b, row_ok, col_ok, F, G, K = (st.a, st.b, st.row_ok, st.col_ok, st.F, st.G, st.K)
     return out  # type: ignore[return-value]
+
+
+def _initial_kernels(K, costs, row_ok, col_ok, init, eps):
+    """The first kernels one problem at a time (its cost, gap and kernel stay in cache).
+
+    Hard c-transforms leave the gap ``C - F - G`` in the problem's block of ``K``,
+    which becomes its kernel in place; padding is 0. Returns ``F``, ``G`` and the
+    number of each problem's entries below the floor.
+    """
+    B, n, m = K.shape
+    F, G = np.zeros((B, n)), np.zeros((B, m))
+    low = np.zeros(B, dtype=np.int64)
+    buffer = np.empty(n * m)
+    for k, c in enumerate(costs):
+        n_k, m_k = c.shape
+        # A padded problem's block is strided: compute it in a contiguous workspace.
+        padded = (n_k, m_k) != (n, m)
+        K_k = _workspace(buffer, n_k, m_k) if padded else K[k]
+        x = init[k]
+        start = {} if x is None else {"F0" if x[0] == "rows" else "G0": x[1]}
+        F[k, :n_k], G[k, :m_k] = kern.initial_potentials(
+            c, row_ok[k, :n_k], col_ok[k, :m_k], K_k, **start
+        )
+        low[k] = kern.gap_kernel(K_k, eps)
+        if padded:
+            K[k, :n_k, :m_k] = K_k
+            K[k, n_k:] = 0.0
+            K[k, :n_k, m_k:] = 0.0
+    return F, G, low
 
 
 def _workspace(buffer: np.ndarray, n: int, m: int) -> np.ndarray:
@@ -212,10 +231,12 @@ def _eps_schedule(
     costs: list[np.ndarray], reg: float, eps_scaling: bool | None, warm: bool = False
 ) -> list[float]:
     """The regularisations of the epsilon-scaling stages, the target ``reg`` last."""
+    if eps_scaling is False or (eps_scaling is None and warm):
+        # (a warm start replaces the annealing)
+        return [reg]
     spread = max(float(c.max() - c.min()) for c in costs)
     if eps_scaling is None:
-        # A warm start replaces the annealing.
-        eps_scaling = not warm and spread > _AUTO_SCALING_RATIO * reg
+        eps_scaling = spread > _AUTO_SCALING_RATIO * reg
     if not eps_scaling:
         return [reg]
     schedule = [reg]
@@ -550,50 +571,70 @@ def _adapt_omega(
 def _record(finished, st: State, out, n_iter, sizes, tol) -> None:
     """Store the outcome of the problems that just finished (in place of st).
 
-    Each problem's plan is formed from its block of the kernel, which stays in
-    cache while its value, marginals and potentials are computed from it; the
-    reported error is measured on the stored plan itself. Without plans
-    (``st.plans`` False) the marginals are ``u * (K v)`` and ``v * (K^T u)``, from
-    the products of this iteration (``st.Kv`` and ``st.KTu`` are those of the
-    current scalings whenever a problem finishes), and the value
-    ``u^T (K * C) v``: one pass over the kernel, no plan.
+    Each problem's plan is formed from its block of the kernel, with its marginals,
+    mass and value ``<P, C>``; the potentials, objectives and errors of the finished
+    problems are then computed together, on their padded rows (the weights are 0
+    and the scalings 1 on padding). The reported error is measured on the
+    stored plan itself. Without plans (``st.plans`` False) the marginals are
+    ``u * (K v)`` and ``v * (K^T u)``, from the products of this iteration (``st.Kv``
+    and ``st.KTu`` are those of the current scalings whenever a problem finishes),
+    and the value ``u^T (K * C) v``: one pass over the kernel, no plan.
     """
     J = np.flatnonzero(finished)
-    for j in J:
-        k = st.alive[j]
-        n_k, m_k = sizes[k]
-        C = st.costs[k]
-        u, v = st.u[j, :n_k], st.v[j, :m_k]
-        a, b = st.a[j, :n_k], st.b[j, :m_k]
-        r_ok, c_ok = st.row_ok[j, :n_k], st.col_ok[j, :m_k]
-        eps = float(st.eps[j])
-        if st.plans:
-            P = kern.plan_from_scalings(st.K[j, :n_k, :m_k], u, v)
-            rows, cols = P.sum(axis=1), P.sum(axis=0)
-            value, mass = np.einsum("ij,ij->", P, C), P.sum()
-        else:
-            P = None
-            rows, cols = u * st.Kv[j, :n_k], v * st.KTu[j, :m_k]
-            KC = np.multiply(st.K[j, :n_k, :m_k], C, out=st.workspace(n_k, m_k))
-            value, mass = (KC @ v) @ u, rows.sum()
-        with np.errstate(divide="ignore", invalid="ignore"):
-            f = st.F[j, :n_k] + eps * np.log(u) - eps * np.log(a)
-            g = st.G[j, :m_k] + eps * np.log(v) - eps * np.log(b)
-        with np.errstate(invalid="ignore"):  # 0 * -inf on zero weights
-            dual = np.where(r_ok, rows * f, 0.0).sum() + np.where(c_ok, cols * g, 0.0).sum()
+    ks = st.alive[J]
+    u, v, a, b = st.u[J], st.v[J], st.a[J], st.b[J]
+    r_ok, c_ok = st.row_ok[J], st.col_ok[J]
+    eps = st.eps[J][:, None]
+    own = sizes[ks]
+    values, mass = np.empty(len(J)), np.empty(len(J))
+    plans: list = [None] * len(J)
+    if st.plans:
+        rows, cols = np.zeros_like(u), np.zeros_like(v)
+        for i, (j, k) in enumerate(zip(J, ks, strict=True)):
+            n_k, m_k = own[i]
+            P = kern.plan_from_scalings(st.K[j, :n_k, :m_k], u[i, :n_k], v[i, :m_k])
+            rows[i, :n_k], cols[i, :m_k] = P.sum(axis=1), P.sum(axis=0)
+            values[i], mass[i] = np.einsum("ij,ij->", P, st.costs[k]), P.sum()
+            plans[i] = P
+    else:
+        rows = u * st.Kv[J]
+        # (K^T u is floored at _TINY: 0 off the problems' columns, as b is)
+        cols = np.where(b > 0, v * st.KTu[J], 0.0)
+        for i, (j, k) in enumerate(zip(J, ks, strict=True)):
+            n_k, m_k = own[i]
+            KC = np.multiply(st.K[j, :n_k, :m_k], st.costs[k], out=st.workspace(n_k, m_k))
+            values[i] = (KC @ v[i, :m_k]) @ u[i, :n_k]
+            mass[i] = rows[i, :n_k].sum()
+    with np.errstate(divide="ignore", invalid="ignore"):
+        f = st.F[J] + eps * np.log(u) - eps * np.log(a)
+        g = st.G[J] + eps * np.log(v) - eps * np.log(b)
+    with np.errstate(invalid="ignore"):  # 0 * -inf on zero weights
+        dual = np.where(r_ok, rows * f, 0.0).sum(axis=1) + np.where(c_ok, cols * g, 0.0).sum(axis=1)
+    objectives = dual + eps[:, 0] * (1.0 - mass)
+    errors = np.maximum(_norms(rows - a), _norms(cols - b))
+    # Problems with zero-weight points of their own (not padding).
+    n_ok, m_ok = r_ok.sum(axis=1), c_ok.sum(axis=1)
+    partial = (n_ok < own[:, 0]) | (m_ok < own[:, 1])
+    values, objectives, errors = values.tolist(), objectives.tolist(), errors.tolist()
+    for i, (k, (n_k, m_k), part) in enumerate(
+        zip(ks.tolist(), own.tolist(), partial.tolist(), strict=True)
+    ):
         s = Solved()
-        s.plan = P
+        s.plan = plans[i]
+        f_k, g_k = f[i, :n_k], g[i, :m_k]
         # Zero-weight points: report the soft c-transform of the other potential.
-        if not (r_ok.all() and c_ok.all()):
-            if not r_ok.all():
-                f[~r_ok] = _ctransform(C[~r_ok], g, b, eps)
-            if not c_ok.all():
-                g[~c_ok] = _ctransform(C[:, ~c_ok].T, f, a, eps)
-        s.value = float(value)
-        s.objective = float(dual + eps * (1.0 - mass))
-        s.f, s.g = f, g
+        if part:
+            C = st.costs[k]
+            ro, co = r_ok[i, :n_k], c_ok[i, :m_k]
+            if not ro.all():
+                f_k[~ro] = _ctransform(C[~ro], g_k, b[i, :m_k], float(eps[i, 0]))
+            if not co.all():
+                g_k[~co] = _ctransform(C[:, ~co].T, f_k, a[i, :n_k], float(eps[i, 0]))
+        s.value = values[i]
+        s.objective = objectives[i]
+        s.f, s.g = f_k, g_k
         s.n_iter = int(n_iter)
-        s.error = float(max(np.linalg.norm(rows - a), np.linalg.norm(cols - b)))
+        s.error = errors[i]
         s.converged = s.error <= tol
         out[k] = s
     st.recorded[J] = True

@@ -191,3 +191,76 @@ def initial_potentials(
         G = np.where(col_ok, out.min(axis=0), 0.0)
         out -= G[None, :]
     return F, G
+
+
+def initial_kernels(
+    K: np.ndarray,
+    costs: list[np.ndarray],
+    row_ok: np.ndarray,
+    col_ok: np.ndarray,
+    init: list,
+    eps: float,
+    block_entries: int = 2**18,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The first kernels of a chunk of small problems, all together, in ``K`` (B, n, m).
+
+    The batched form of :func:`initial_potentials` then :func:`gap_kernel` per problem,
+    with the same arithmetic: the costs are copied into ``K`` padded with ``inf``
+    (``inf`` also on the entries of zero-weight points), the hard c-transforms are
+    taken over blocks of problems of about ``block_entries`` entries (which stay in
+    cache), and the gaps become kernels in place, 0 on padding. ``init`` holds per
+    problem None or ``(side, X)`` as :func:`occmatch._iteration.solve_chunk` takes
+    it. Returns the potentials ``F`` (B, n) and ``G`` (B, m), 0 off the problems'
+    points, and the number of each problem's own entries below the floor (B,).
+    """
+    B, n, m = K.shape
+    sizes = np.array([c.shape for c in costs]).reshape(B, 2)
+    K.fill(np.inf)
+    for k, c in enumerate(costs):
+        K[k, : c.shape[0], : c.shape[1]] = c
+    partial = (row_ok.sum(axis=1) < sizes[:, 0]) | (col_ok.sum(axis=1) < sizes[:, 1])
+    for k in np.flatnonzero(partial):
+        K[k][~(row_ok[k][:, None] & col_ok[k][None, :])] = np.inf
+    F, G = np.zeros((B, n)), np.zeros((B, m))
+    from_rows = np.array([x is not None and x[0] == "rows" for x in init], dtype=bool)
+    X_rows, X_cols = np.zeros((B, n)), np.zeros((B, m))
+    for k, x in enumerate(init):
+        if x is not None:
+            (X_rows if x[0] == "rows" else X_cols)[k, : len(x[1])] = x[1]
+    warm_cols = np.array([x is not None and x[0] != "rows" for x in init], dtype=bool)
+    step = max(1, block_entries // max(1, n * m))
+    for lo in range(0, B, step):
+        hi = min(B, lo + step)
+        for rows_mode in (False, True):
+            idx = np.flatnonzero(from_rows[lo:hi] == rows_mode) + lo
+            if not idx.size:
+                continue
+            whole = idx.size == hi - lo
+            T = K[lo:hi] if whole else K[idx]
+            r_ok, c_ok = row_ok[idx], col_ok[idx]
+            if rows_mode:
+                tmp = T - X_rows[idx][:, :, None]
+                g = np.where(c_ok, tmp.min(axis=1), 0.0)
+                T -= g[:, None, :]
+                f = np.where(r_ok, T.min(axis=2), 0.0)
+                T -= f[:, :, None]
+            else:
+                if warm_cols[idx].any():
+                    tmp = T - X_cols[idx][:, None, :]
+                    f = np.where(r_ok, tmp.min(axis=2), 0.0)
+                else:
+                    f = np.where(r_ok, T.min(axis=2), 0.0)
+                T -= f[:, :, None]
+                g = np.where(c_ok, T.min(axis=1), 0.0)
+                T -= g[:, None, :]
+            F[idx], G[idx] = f, g
+            if not whole:
+                K[idx] = T
+    with np.errstate(over="ignore"):
+        np.multiply(K, -1.0 / eps, out=K)
+    low_mask = K < -_EXP_FLOOR
+    K[low_mask] = -np.inf
+    np.exp(K, out=K)
+    # (padding is below the floor: inf in the gap)
+    low = np.count_nonzero(low_mask.reshape(B, -1), axis=1) - (n * m - sizes.prod(axis=1))
+    return F, G, low
