@@ -753,6 +753,11 @@ def transport_rewards(plan: Any, C: Any, *, shaped: bool = False) -> Any:
             f"plan and C must be matrices of the same shape, got {tuple(plan.shape)} "
             f"and {tuple(C.shape)}"
         )
+    return _transport_rewards(plan, C, shaped)
+
+
+def _transport_rewards(plan: Any, C: Any, shaped: bool) -> Any:
+    """:func:`transport_rewards` of a plan and cost already checked (finite, same shape)."""
     if is_tensor(plan):
         plan, C = plan.detach(), C.detach().to(plan.dtype)
         transported = (plan * C).sum(dim=0)

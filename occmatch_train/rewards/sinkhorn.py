@@ -8,6 +8,7 @@ import numpy as np
 import torch
 
 import occmatch
+from occmatch.sinkhorn import _transport_rewards
 
 from ..occupancy import iteration_pairing, learner_samples
 from ..policies import mlp
@@ -159,8 +160,10 @@ class SinkhornReward(BatchRewardModel):
         init = [warm.get(int(k)) for k in pairing]
         res = occmatch.sinkhorn_batch(costs, reg=self.reg, b=weights, init_f=init)
         for k in np.unique(pairing):
-            fs = [res.f[i].detach().double().numpy() for i in np.flatnonzero(pairing == k)]
-            warm[int(k)] = np.mean([f - f.mean() for f in fs], axis=0)
+            # (every pair of trajectory k has its n_k row potentials)
+            fs = torch.stack([res.f[i] for i in np.flatnonzero(pairing == k)]).detach()
+            fs = fs.double().numpy()
+            warm[int(k)] = (fs - fs.mean(axis=1, keepdims=True)).mean(axis=0)
         return res
 
     def _grouped_costs(self, learner: torch.Tensor, slices, pairing, learned: bool):
@@ -243,13 +246,15 @@ class SinkhornReward(BatchRewardModel):
             res = self._solve(costs, pairing, learned)
         return res.values.double().numpy()
 
-    def _absorbing(self, costs, slices, terminated):
+    def _absorbing(self, groups, costs, slices, terminated):
         """Per-pair costs and learner weights of the absorbing form.
 
         An episode that terminated at ``L < T`` gets one more column, its absorbing
         point, at :data:`ABSORBING_COST` from every expert sample, and the weights
         ``1/T`` on its samples and ``(T - L)/T`` on that point; the other episodes keep
-        their costs and uniform weights (None).
+        their costs and uniform weights (None). Per expert block, the absorbing columns
+        are placed after their episodes' columns in one extended block, of which each
+        pair's cost is a view; the weights are views of one vector.
         """
         T = self.horizon
         if terminated is None:
@@ -260,15 +265,35 @@ class SinkhornReward(BatchRewardModel):
                 f"terminated must have shape ({len(slices)},) for {len(slices)} episodes, "
                 f"got {terminated.shape}"
             )
+        lengths = np.array([s.stop - s.start for s in slices], dtype=np.int64)
+        extra = terminated & (lengths < T)
         costs, weights = list(costs), [None] * len(costs)
-        for i, s in enumerate(slices):
-            L = s.stop - s.start
-            if terminated[i] and L < T:
-                col = torch.full((costs[i].shape[0], 1), ABSORBING_COST, dtype=costs[i].dtype)
-                costs[i] = torch.cat([costs[i], col], dim=1)
-                w = torch.full((L + 1,), 1.0 / T, dtype=torch.float64)
-                w[L] = (T - L) / T
-                weights[i] = w
+        if not extra.any():
+            return costs, weights
+        # One weight vector for all extended pairs: 1/T per sample, then (T - L)/T.
+        ext = np.flatnonzero(extra)
+        w = np.full(int((lengths[ext] + 1).sum()), 1.0 / T)
+        w_ends = np.cumsum(lengths[ext] + 1)
+        w[w_ends - 1] = (T - lengths[ext]) / T
+        w_parts = np.split(w, w_ends[:-1])
+        for i, part in zip(ext, w_parts, strict=True):
+            weights[int(i)] = part
+        for members, _, block, _, _ in groups:
+            members = np.asarray(members, dtype=np.int64)
+            if not extra[members].any():
+                continue
+            L, more = lengths[members], extra[members].astype(np.int64)
+            # Column offsets of each episode in the extended block.
+            starts = np.concatenate([[0], np.cumsum(L + more)[:-1]])
+            cols = np.concatenate([np.arange(n) + s for n, s in zip(L, starts, strict=True)])
+            wide = torch.full(
+                (block.shape[0], int((L + more).sum())), ABSORBING_COST, dtype=block.dtype
+            )
+            wide.index_copy_(1, torch.from_numpy(cols), block)
+            for i, a, b in zip(
+                members.tolist(), starts.tolist(), (starts + L + more).tolist(), strict=True
+            ):
+                costs[i] = wide[:, a:b]
         return costs, weights
 
     def step(self, learner, slices, pairing, terminated=None) -> tuple[np.ndarray, dict]:
@@ -308,7 +333,7 @@ class SinkhornReward(BatchRewardModel):
             groups, costs = self._grouped_costs(learner, slices, pairing, learned)
         weights = None
         if self.reward_form == "absorbing":
-            costs, weights = self._absorbing(costs, slices, terminated)
+            costs, weights = self._absorbing(groups, costs, slices, terminated)
         res = self._solve(costs, pairing, learned, weights)
         rewards = torch.empty(len(learner), dtype=torch.float64)
         objective = 0.0
@@ -317,9 +342,8 @@ class SinkhornReward(BatchRewardModel):
             plan = torch.cat(
                 [res.plans[i][:, : slices[i].stop - slices[i].start] for i in members], dim=1
             )
-            rewards[torch.from_numpy(cols)] = occmatch.transport_rewards(
-                plan, block, shaped=True
-            ).double()
+            # (plans and costs finite and of one shape by construction: unchecked)
+            rewards[torch.from_numpy(cols)] = _transport_rewards(plan, block, True).double()
             if learned:
                 plan = plan.to(ue.dtype)
                 objective = objective - (plan.sum() - (ue * (plan @ ul)).sum())
