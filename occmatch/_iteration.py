@@ -110,7 +110,8 @@ def solve_chunk(
        from zero potentials or, for a warm start, from the given ones; either way
        the kernel has a 1 in every row and column. They leave the gap
        ``C - F - G`` in the problem's block of the kernel array, which becomes its
-       kernel in place (:func:`_kernels.gap_kernel`).
+       kernel in place (:func:`_kernels.gap_kernel`); for a chunk of small problems
+       all at once (:func:`_kernels.initial_kernels`, the same arithmetic).
     3. *Epsilon-scaling.* With ``eps_scaling`` (by default, when the cost's range
        exceeds 1000 ``reg`` and the chunk is not all warm-started), ``reg`` is
        annealed from the cost's range down by factors of 4; each stage but the

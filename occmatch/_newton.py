@@ -53,6 +53,9 @@ _LAM_MAX = 1e4
 _NEWTON_STARVED = 30.0
 #: Plain iterations after Newton gave up.
 _NEWTON_COOLDOWN = 10
+#: Problems whose padded kernel has at most this many entries form their Hessians'
+#: Gram products in one batched product (:func:`hessian`).
+_BATCHED_GRAM_ENTRIES = 2**14
 
 
 def enter(st: State, err: np.ndarray, n: int) -> bool:
@@ -204,7 +207,10 @@ def hessian(st: State, which: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
     Each problem's Gram product is formed on its own (a scaled copy of its kernel
     that stays in cache, and a symmetric rank-k product), so that neither the
-    selected kernels nor their scaled copies are materialised for the batch.
+    selected kernels nor their scaled copies are materialised for the batch;
+    except for small problems (padded kernels of at most ``_BATCHED_GRAM_ENTRIES``
+    entries), where the per-problem calls cost more than the products: there the
+    scaled copies are formed together and multiplied in one batched product.
 
     Returns
     -------
@@ -218,12 +224,18 @@ def hessian(st: State, which: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     # own rows and columns (the padding of its kernel is 0).
     s = st.v[which] * st.inv_sqrt_b[which]
     n = u.shape[1]
-    W = np.zeros((len(which), n, n))
-    for i, j in enumerate(which):
-        n_j, m_j = st.sizes[st.alive[j]]
-        Q_j = st.workspace(n_j, m_j)
-        np.multiply(st.K[j, :n_j, :m_j], s[i, :m_j], out=Q_j)
-        np.matmul(Q_j, Q_j.T, out=W[i, :n_j, :n_j])
+    if len(which) > 1 and n * st.K.shape[2] <= _BATCHED_GRAM_ENTRIES:
+        # Small problems: one batched product on the padded kernels (0 on padding).
+        Q = st.K[which]
+        Q *= s[:, None, :]
+        W = np.matmul(Q, Q.transpose(0, 2, 1))
+    else:
+        W = np.zeros((len(which), n, n))
+        for i, j in enumerate(which):
+            n_j, m_j = st.sizes[st.alive[j]]
+            Q_j = st.workspace(n_j, m_j)
+            np.multiply(st.K[j, :n_j, :m_j], s[i, :m_j], out=Q_j)
+            np.matmul(Q_j, Q_j.T, out=W[i, :n_j, :n_j])
     W *= u[:, :, None]
     W *= u[:, None, :]
     idx = np.arange(n)
