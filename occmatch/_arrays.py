@@ -237,8 +237,9 @@ def to_float64(x: Any) -> np.ndarray:
     """Return a detached float64 numpy copy (or view) of an array or tensor."""
     if is_tensor(x):
         torch = sys.modules["torch"]
-        if x.dtype == torch.float64 and x.device.type == "cpu":
-            return x.detach().numpy()
+        if x.device.type == "cpu" and x.dtype in (torch.float64, torch.float32):
+            # (numpy's cast of a CPU view: the same values, without torch's dispatch)
+            return np.asarray(x.detach().numpy(), dtype=np.float64)
         return x.detach().to("cpu", dtype=torch.float64).numpy()
     return np.asarray(x, dtype=np.float64)
 
