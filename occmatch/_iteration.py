@@ -587,25 +587,26 @@ def _record(finished, st: State, out, n_iter, sizes, tol) -> None:
     r_ok, c_ok = st.row_ok[J], st.col_ok[J]
     eps = st.eps[J][:, None]
     own = sizes[ks]
-    values, mass = np.empty(len(J)), np.empty(len(J))
+    # (Python ints and floats in the per-problem loops: numpy scalars index slower)
+    problems = list(zip(J.tolist(), ks.tolist(), own.tolist(), strict=True))
+    values, mass = [0.0] * len(J), [0.0] * len(J)
     plans: list = [None] * len(J)
     if st.plans:
         rows, cols = np.zeros_like(u), np.zeros_like(v)
-        for i, (j, k) in enumerate(zip(J, ks, strict=True)):
-            n_k, m_k = own[i]
+        for i, (j, k, (n_k, m_k)) in enumerate(problems):
             P = kern.plan_from_scalings(st.K[j, :n_k, :m_k], u[i, :n_k], v[i, :m_k])
             rows[i, :n_k], cols[i, :m_k] = P.sum(axis=1), P.sum(axis=0)
-            values[i], mass[i] = np.einsum("ij,ij->", P, st.costs[k]), P.sum()
+            values[i], mass[i] = float(np.einsum("ij,ij->", P, st.costs[k])), float(P.sum())
             plans[i] = P
     else:
         rows = u * st.Kv[J]
         # (K^T u is floored at _TINY: 0 off the problems' columns, as b is)
         cols = np.where(b > 0, v * st.KTu[J], 0.0)
-        for i, (j, k) in enumerate(zip(J, ks, strict=True)):
-            n_k, m_k = own[i]
+        for i, (j, k, (n_k, m_k)) in enumerate(problems):
             KC = np.multiply(st.K[j, :n_k, :m_k], st.costs[k], out=st.workspace(n_k, m_k))
-            values[i] = (KC @ v[i, :m_k]) @ u[i, :n_k]
-            mass[i] = rows[i, :n_k].sum()
+            values[i] = float((KC @ v[i, :m_k]) @ u[i, :n_k])
+            mass[i] = float(rows[i, :n_k].sum())
+    mass = np.array(mass)
     with np.errstate(divide="ignore", invalid="ignore"):
         f = st.F[J] + eps * np.log(u) - eps * np.log(a)
         g = st.G[J] + eps * np.log(v) - eps * np.log(b)
@@ -616,10 +617,8 @@ def _record(finished, st: State, out, n_iter, sizes, tol) -> None:
     # Problems with zero-weight points of their own (not padding).
     n_ok, m_ok = r_ok.sum(axis=1), c_ok.sum(axis=1)
     partial = (n_ok < own[:, 0]) | (m_ok < own[:, 1])
-    values, objectives, errors = values.tolist(), objectives.tolist(), errors.tolist()
-    for i, (k, (n_k, m_k), part) in enumerate(
-        zip(ks.tolist(), own.tolist(), partial.tolist(), strict=True)
-    ):
+    objectives, errors = objectives.tolist(), errors.tolist()
+    for i, ((_, k, (n_k, m_k)), part) in enumerate(zip(problems, partial.tolist(), strict=True)):
         s = Solved()
         s.plan = plans[i]
         f_k, g_k = f[i, :n_k], g[i, :m_k]
