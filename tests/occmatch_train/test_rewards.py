@@ -310,9 +310,10 @@ def test_scaled_reward_fixed_factor_is_unclipped_and_keeps_statistics():
         n_steps = 4
 
     model = ScaledReward(Fixed(), clip=1.0, factor=500.0, diagnostics=True)
-    stats = model.update(Batch(), iteration=0)
+    batch = Batch()
+    stats = model.update(batch, iteration=0)
     # 0.004 * 500 = 2 is above the clip of 1: a fixed factor does not clip
-    np.testing.assert_allclose(model.rewards(Batch()), [0.0, 0.5, 2.0, 1.0])
+    np.testing.assert_allclose(model.rewards(batch), [0.0, 0.5, 2.0, 1.0])
     assert stats["reward_clip_fraction"] == 0.0
     assert stats["reward_scaled_mean"] == pytest.approx(0.875)
     assert stats["reward_std"] == pytest.approx(np.sqrt(raw.var() + 1e-8))
