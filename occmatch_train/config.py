@@ -24,6 +24,7 @@ __all__ = [
     "AdversarialConfig",
     "BCConfig",
     "DemosConfig",
+    "DiagnosticsConfig",
     "EvaluateConfig",
     "ExpertConfig",
     "ExpertDataConfig",
