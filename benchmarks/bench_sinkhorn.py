@@ -56,6 +56,23 @@ def _machine() -> str:
     )
 
 
+def _pot_loop(xs, ys, reg: float, tol: float) -> tuple[np.ndarray, list[int]]:
+    """POT's ``sinkhorn2`` on each cosine-cost pair, uniform weights, no iteration cap.
+
+    Returns the values (float64, one per pair) and POT's iteration counts.
+    """
+    import ot
+
+    out, iters = [], []
+    for x, y in zip(xs, ys, strict=True):
+        C = occmatch.cosine_cost(x, y)
+        a, b = np.full(len(x), 1 / len(x)), np.full(len(y), 1 / len(y))
+        v, log = ot.sinkhorn2(a, b, C, reg, numItermax=1_000_000, stopThr=tol, log=True)
+        out.append(float(v))
+        iters.append(log["niter"])
+    return np.array(out), iters
+
+
 def sil_workload(repeat: int, seed: int = 0) -> dict:
     """Benchmark 1: batched occmatch against a loop of POT ``sinkhorn2``."""
     import ot
@@ -71,14 +88,7 @@ def sil_workload(repeat: int, seed: int = 0) -> dict:
         return occmatch.sinkhorn_distances(paired, learners, reg=reg, tol=tol)
 
     def pot():
-        out, iters = [], []
-        for e, l in zip(paired, learners, strict=True):
-            C = occmatch.cosine_cost(e, l)
-            a, b = np.full(len(e), 1 / len(e)), np.full(len(l), 1 / len(l))
-            v, log = ot.sinkhorn2(a, b, C, reg, numItermax=1_000_000, stopThr=tol, log=True)
-            out.append(float(v))
-            iters.append(log["niter"])
-        return np.array(out), iters
+        return _pot_loop(paired, learners, reg, tol)
 
     t_occ, d_occ = _median_time(occ, repeat)
     t_pot, (d_pot, pot_iters) = _median_time(pot, repeat)
@@ -149,7 +159,6 @@ def gaussian_workload(repeat: int, seed: int = 0) -> dict:
     Each repetition times both peers back to back (wall and CPU time), so that a
     change in the machine's load hits both; the ratios are of the medians.
     """
-    import ot
 
     xs, ys = gaussian_pairs(seed=seed)
     reg, tol = 0.01, 1e-9
@@ -158,16 +167,9 @@ def gaussian_workload(repeat: int, seed: int = 0) -> dict:
         return occmatch.sinkhorn_distances(xs, ys, reg=reg, tol=tol)
 
     def pot():
-        out, iters = [], []
-        for x, y in zip(xs, ys, strict=True):
-            C = occmatch.cosine_cost(x, y)
-            a, b = np.full(len(x), 1 / len(x)), np.full(len(y), 1 / len(y))
-            v, log = ot.sinkhorn2(a, b, C, reg, numItermax=1_000_000, stopThr=tol, log=True)
-            out.append(float(v))
-            iters.append(log["niter"])
-        return np.array(out), iters
+        return _pot_loop(xs, ys, reg, tol)
 
-    occ()  # first call: imports and allocations
+    occ(), pot()  # first calls: imports (POT loads its array backends) and allocations
     wall: dict[str, list[float]] = {"occ": [], "pot": []}
     cpu: dict[str, list[float]] = {"occ": [], "pot": []}
     d_occ = d_pot = pot_iters = None
