@@ -435,7 +435,7 @@ class SILConfig(ImitationConfig):
         "'running': divide the rewards by their running std and clip them (the paper's); "
         "'fixed': multiply them by horizon/2, unclipped, so that a step of the horizon and "
         "absorbing forms earns 2 - T c_i in [0, 2] (c_i its transported cost).",
-        "running",
+        "fixed",
         choices=("running", "fixed"),
     )
     reward_form: str = option(
@@ -444,7 +444,7 @@ class SILConfig(ImitationConfig):
         "'absorbing': a terminated episode is solved as a horizon-T occupancy, its "
         "remaining (T - L)/T at an absorbing point of cost 2, r_i = 2 (2/T - c_i), so its "
         "return is 4 - 2 W_T (the termination-aware distance).",
-        "paper",
+        "absorbing",
         choices=("paper", "horizon", "absorbing"),
     )
     horizon: int = option(
@@ -469,10 +469,15 @@ class SILConfig(ImitationConfig):
             "final_eval_episodes": 50,
         },
         "paper": {
+            # The reference: its budget and TRPO settings, and its reward (the 1/L
+            # form, divided by a running std and clipped).
             "iterations": None,
             "steps_per_iteration": 50000,
             "max_kl": 0.1,
             "fvp_subsample": 1,
+            "reward_form": "paper",
+            "reward_scale": "running",
+            "critic_lr": 5e-4,
             "final_eval_episodes": 50,
         },
     }
