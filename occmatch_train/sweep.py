@@ -58,6 +58,7 @@ from pathlib import Path
 
 from .cli import COMMANDS, _check_type, _field_kind, config_to_json, make_config
 from .config import TENSORBOARD_MISSING
+from .run import read_rows
 
 try:
     import tomllib
@@ -453,17 +454,16 @@ def _read_json(path: Path):
 
 
 def _last_iteration(run_dir: Path) -> int | None:
-    """The iteration of the last intact row of ``progress.jsonl`` (None without one)."""
+    """The iteration of the last logged row (``progress.jsonl`` if intact, else
+    ``progress.csv``, as a committed run keeps only the CSV); None without one."""
     try:
-        lines = (run_dir / "progress.jsonl").read_text().splitlines()
-    except OSError:
+        rows = read_rows(run_dir)
+    except (OSError, ValueError):
         return None
-    for line in reversed(lines):
-        try:
-            return int(json.loads(line)["iteration"])
-        except (json.JSONDecodeError, KeyError, TypeError, ValueError):
-            continue
-    return None
+    try:
+        return int(rows[-1]["iteration"]) if rows else None
+    except (KeyError, TypeError, ValueError):
+        return None
 
 
 def _has_rows(run_dir: Path) -> bool:

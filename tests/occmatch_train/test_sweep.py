@@ -228,6 +228,19 @@ def test_trial_state_from_the_run_directory(tmp_path):
     assert trial_state(trial) == "resume"
 
 
+def test_a_committed_run_with_only_its_csv_log_is_finished(tmp_path):
+    # Committed run directories keep progress.csv and drop progress.jsonl and the
+    # checkpoint: linked into a sweep, such a run counts as its finished trial.
+    (trial,) = expand_sweep({"grid": {"method": ["bc"]}}, base_dir=tmp_path, directory=tmp_path)
+    d = _fake_finished(trial)
+    (d / "progress.jsonl").unlink()
+    (d / "checkpoint.pt").unlink()
+    (d / "progress.csv").write_text("iteration,loss\n" + "".join(f"{k},0.5\n" for k in range(5)))
+    assert trial_state(trial) == "finished"
+    (d / "progress.csv").write_text("iteration,loss\n" + "".join(f"{k},0.5\n" for k in range(6)))
+    assert trial_state(trial) == "restart"  # evaluated at 4, logged to 5, no checkpoint
+
+
 def test_local_sweep_records_a_failure_resumes_it_and_skips_the_finished(
     tmp_path, monkeypatch, capsys
 ):
