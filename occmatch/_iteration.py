@@ -293,7 +293,7 @@ def _run_stage(
         st.history.append(err)
 
         # Newton mode: entered on a small error, with plain column updates.
-        any_newton = newton_ok and newton.enter(st, err, n)
+        any_newton = newton_ok and newton.enter(st, err, n, tol)
         omega = np.where(st.newton, 1.0, st.omega) if any_newton else st.omega
         plain = bool((omega == 1.0).all())
         # The Sinkhorn update, columns then rows (over-relaxed where omega > 1).

@@ -53,20 +53,38 @@ _LAM_MAX = 1e4
 _NEWTON_STARVED = 30.0
 #: Plain iterations after Newton gave up.
 _NEWTON_COOLDOWN = 10
+#: Newton mode is entered only by a problem that plain iterations, at the rate of its
+#: last one, would not finish within this many more (a Hessian costs several of them).
+NEWTON_MIN_REMAINING = 20.0
 #: Problems whose padded kernel has at most this many entries form their Hessians'
 #: Gram products in one batched product (:func:`hessian`).
 _BATCHED_GRAM_ENTRIES = 2**14
 
 
-def enter(st: State, err: np.ndarray, n: int) -> bool:
+def enter(st: State, err: np.ndarray, n: int, tol: float) -> bool:
     """Put the problems whose marginal error ``err`` is small into Newton mode.
 
-    ``n`` is the chunk's number of rows. Problems cooling down after Newton gave
-    up on them wait out their cooldown first. Returns whether any problem is in
-    Newton mode; if so, ``st.J`` is set to the semi-dual of this iteration (the
-    step acceptance of :func:`schedule` reads it).
+    ``n`` is the chunk's number of rows, ``tol`` the solve's tolerance. A problem
+    enters once its error is below ``NEWTON_START / sqrt(n)`` and plain iterations at
+    the rate of its last one (``err`` over the previous error, the last entry of
+    ``st.history`` before ``err``) would need more than ``NEWTON_MIN_REMAINING`` more
+    to reach ``tol``; a problem with no previous error waits an iteration. Problems
+    cooling down after Newton gave up on them wait out their cooldown first.
+    Returns whether any problem is in Newton mode; if so, ``st.J`` is set to the
+    semi-dual of this iteration (the step acceptance of :func:`schedule` reads it).
     """
     entry = err <= NEWTON_START / np.sqrt(n)
+    if entry.any() and not st.newton.all():
+        if len(st.history) < 2:
+            entry[:] = False
+        else:
+            rate = err / np.maximum(st.history[-2], np.finfo(float).tiny)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                # (rate >= 1: no progress, Newton is due; err <= tol: none needed)
+                remaining = np.where(
+                    rate < 1, np.log(tol / np.maximum(err, tol)) / np.log(rate), np.inf
+                )
+            entry &= remaining > NEWTON_MIN_REMAINING
     if st.cooling:
         entry &= st.cooldown == 0
         st.cooldown = np.maximum(st.cooldown - 1, 0)

@@ -531,12 +531,15 @@ def test_solver_refuses_a_reg_whose_reciprocal_overflows(cost):
 
 
 def test_divergence_of_a_point_with_itself_is_zero_at_any_accepted_reg():
-    # The cosine cost of a point with itself rounds to 1.1e-16 here: measured
-    # against that, reg=1 was "above 1e6 of the cost's magnitude" and refused.
+    # The cosine cost of a point with itself can round to about 1e-16: measured
+    # against that, reg=1 was "above 1e6 of the cost's magnitude" and refused. Which
+    # points round above zero depends on numpy's arithmetic: take the first of a
+    # seeded draw that does.
     from occmatch import LearnedCosineCost, cosine_cost
 
-    x = np.array([[0.12573022, -0.13210486]])
-    assert 0 < cosine_cost(x, x)[0, 0] < 1e-15
+    draws = np.random.default_rng(0).normal(size=(200, 1, 2))
+    x = next(p for p in draws if cosine_cost(p, p)[0, 0] > 0)
+    assert cosine_cost(x, x)[0, 0] < 1e-15
     for reg in (1e-3, 0.05, 1.0, 1e3, 2e6):
         # Zero up to the rounding of the reg * KL terms (relative to reg).
         assert abs(float(sinkhorn_divergence(x, x, reg=reg))) <= 1e-14 * max(1.0, reg)

@@ -685,10 +685,30 @@ def _check_against_pot(a, b, C, reg, res, method):
     assert res.value == pytest.approx(float((ref * C[sub]).sum()), rel=1e-6)
 
 
+@pytest.mark.parametrize(("reg", "polished"), [(0.05, False), (0.01, True)])
+def test_newton_waits_for_problems_that_plain_iterations_finish_soon(reg, polished, monkeypatch):
+    """A problem enters Newton mode only if plain iterations, at its last rate, would
+    need more than NEWTON_MIN_REMAINING more: the clustered problem converges in a few
+    plain iterations at reg 0.05 and needs the polish at reg 0.01; both converge to
+    the same plan as with Newton entered on the error alone."""
+    steps = _count_newton_steps(monkeypatch)
+    a, b, C = _clustered_problem(300, 270)
+    res = sinkhorn(a, b, C, reg=reg)
+    assert bool(steps) is polished
+    monkeypatch.setattr(_newton, "NEWTON_MIN_REMAINING", 0.0)
+    eager = sinkhorn(a, b, C, reg=reg)
+    assert res.converged and eager.converged
+    assert _marginal_errors(res.plan, a, b) <= 2 * TOL
+    np.testing.assert_allclose(res.plan, eager.plan, rtol=0, atol=1e-8)
+
+
 @pytest.mark.parametrize("reg", [0.05, 0.01])
 def test_newton_polished_problems_match_pot(reg, monkeypatch):
     """Clustered problems with zero weights (300 x 270, below the Newton size limit):
-    the polished iteration, single and batched, agrees with POT."""
+    the polished iteration, single and batched, agrees with POT. (Entry on the error
+    alone: at reg 0.05 plain iterations would finish this one soon, and no Newton step
+    would be taken.)"""
+    monkeypatch.setattr(_newton, "NEWTON_MIN_REMAINING", 0.0)
     steps = _count_newton_steps(monkeypatch)
     a, b, C = _clustered_problem(300, 270)
     res = sinkhorn(a, b, C, reg=reg)
