@@ -47,6 +47,7 @@ nav:
           - report: api/train/report.md
           - reports: api/train/reports.md
           - diagnostics: api/train/diagnostics.md
+          - provenance: api/train/provenance.md
 
 # The committed run directories under results/ keep their small files (configurations,
 # evaluations, logs as CSV, figures) on the site; policies, checkpoints, expert sets,

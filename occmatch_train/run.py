@@ -28,7 +28,9 @@ What the directory guarantees:
   stale temporaries of interrupted writes are removed;
 - **no silent mix-up**: an existing run is never overwritten without ``--restart``, a
   resumed config must match the checkpoint's (except the run-control fields), and
-  ``--resume`` with logs but no checkpoint is an error.
+  ``--resume`` with logs but no checkpoint is an error;
+- **provenance**: every start appends the code revision, library versions and command
+  line to ``provenance.json`` (:mod:`occmatch_train.provenance`).
 
 With ``tensorboard`` set in the config, every logged row is also written as TensorBoard
 scalars (one tag per progress column, the iteration as the step) to ``tensorboard/`` in
@@ -68,6 +70,7 @@ from .checkpoint import (
 from .cli import config_from_json, config_to_json
 from .config import TENSORBOARD_MISSING
 from .expert_files import EXPERT_FORMAT
+from .provenance import PROVENANCE_FILE, record_session
 from .rollout import EpisodeBatch
 
 try:  # POSIX
@@ -119,6 +122,7 @@ RUN_FILES = (
     "evaluation.json",
     "eval.json",
     "sinkhorn.png",
+    PROVENANCE_FILE,
 )
 
 
@@ -443,6 +447,7 @@ class Run:
             atomic_write_bytes(self.dir / "progress.csv", header.encode())
             atomic_write_bytes(self.dir / "progress.jsonl", b"")
         atomic_write_bytes(self.dir / "config.json", (config_to_json(cfg) + "\n").encode())
+        record_session(self.dir, self.start)
         self.finished = self.start > 0 and self._budget_reached()
         if self.finished:
             self._say(

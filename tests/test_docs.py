@@ -46,6 +46,7 @@ def test_every_public_name_of_occmatch_has_an_api_entry():
         "report",
         "reports",
         "diagnostics",
+        "provenance",
         "rollout",
         "trpo",
     ],
