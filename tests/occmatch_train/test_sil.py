@@ -45,10 +45,13 @@ def _rows(path):
 
 @pytest.mark.slow
 def test_sil_cli_smoke_run_writes_artefacts_and_resumes(tmp_path, capsys):
+    # The paper's reward: the critic's loss is minus the learned distance, and the
+    # running scaler counts every reward.
     run = tmp_path / "run"
     common = [
         "sil", "--steps-per-iteration", "300", "--num-envs", "2", "--trajectories", "2",
         "--no-progress", "--plot-every", "1", "--final-eval-episodes", "0",
+        "--reward-form", "paper", "--reward-scale", "running",
     ]  # fmt: skip
     assert main([*common, "--iterations", "2", "--run-dir", str(run)]) == 0
     out = json.loads(capsys.readouterr().out)
@@ -140,11 +143,11 @@ def test_sil_absorbing_reward_form_smoke(tmp_path, capsys):
     # An untrained Hopper policy falls within tens of steps: every episode of the
     # iteration terminated, so every pair has its absorbing point.
     # With the fixed reward scale each step earns (T/2) 2 (2/T - c_i) = 2 - T c_i.
+    # Both are the defaults.
     run = tmp_path / "absorbing"
     code = main([
-        "sil", "--reward-form", "absorbing", "--reward-scale", "fixed", "--iterations", "1",
-        "--steps-per-iteration", "200", "--num-envs", "2", "--run-dir", str(run),
-        "--no-progress",
+        "sil", "--iterations", "1", "--steps-per-iteration", "200", "--num-envs", "2",
+        "--run-dir", str(run), "--no-progress",
     ])  # fmt: skip
     assert code == 0
     capsys.readouterr()
@@ -158,6 +161,8 @@ def test_sil_absorbing_reward_form_smoke(tmp_path, capsys):
     assert row["length_p90"] < 100
     assert 1.8 < row["sinkhorn_learned"] <= 2.0
     assert np.isfinite(row["critic_loss"]) and row["converged"] == 1.0
+    # the critic's loss leaves out the absorbing point's constant cost
+    assert 0 < -row["critic_loss"] < row["sinkhorn_learned"] - 1.0
 
 
 @pytest.mark.slow
