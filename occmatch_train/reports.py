@@ -286,11 +286,13 @@ def summarize_runs(run_dirs) -> list[dict]:
         ``wasserstein_pooled``, ``mmd_pooled``, ``iterations``, ``env_steps``,
         ``wall_s`` (training time as logged), ``overhead`` (the reward step's share of
         the iteration time, excluding the monitoring solve), ``overhead_last`` (the same
-        over the last 10 iterations), ``steps_to_90`` (the environment steps at which the
-        mean training return first reached 90% of the bundled expert's deterministic
-        return; None if it never did, for runs without rollouts and without a bundled
-        expert) and ``stale`` (True when ``evaluation.json`` is of an earlier iteration
-        than the last logged one).
+        over the last 10 iterations), ``overhead_max`` (its largest share in one
+        iteration), ``return_pct`` (the test return as a percentage of the bundled
+        expert's deterministic return; None without a bundled expert), ``steps_to_90``
+        (the environment steps at which the mean training return first reached 90% of
+        the bundled expert's deterministic return; None if it never did, for runs
+        without rollouts and without a bundled expert) and ``stale`` (True when
+        ``evaluation.json`` is of an earlier iteration than the last logged one).
 
     Raises
     ------
@@ -314,6 +316,7 @@ def summarize_runs(run_dirs) -> list[dict]:
         total = np.array([r["time_iteration_s"] for r in rows])
         ref = expert_reference(cfg.get("env_id", "?"))
         steps_to_90 = None
+        pct = None if ref is None else 100.0 * float(ev["return_mean"]) / ref["return_mean"]
         if ref is not None and "return_mean" in rows[0]:
             reached = [r for r in rows if r["return_mean"] >= 0.9 * ref["return_mean"]]
             steps_to_90 = int(reached[0]["env_steps"]) if reached else None
@@ -331,6 +334,8 @@ def summarize_runs(run_dirs) -> list[dict]:
                 "wall_s": rows[-1]["wall_s"],
                 "overhead": float(reward.sum() / total.sum()),
                 "overhead_last": float(reward[-10:].sum() / total[-10:].sum()),
+                "overhead_max": float(np.max(reward / total)),
+                "return_pct": pct,
                 "steps_to_90": steps_to_90,
                 "stale": ev.get("iteration") is not None
                 and int(ev["iteration"]) < int(rows[-1]["iteration"]),
@@ -344,11 +349,19 @@ def _steps(steps: int | None) -> str:
     return "-" if steps is None else f"{steps / 1e6:.2f}M"
 
 
+def _pct(pct: float | None) -> str:
+    """A percentage as ``99.0%``, or "-" for None."""
+    return "-" if pct is None else f"{pct:.1f}%"
+
+
 def _share(row: dict) -> str:
     """The reward-step shares of a summary row, or "-" for a run without one (BC)."""
     if np.isnan(row["overhead"]):
         return "-"
-    return f"{100 * row['overhead']:.1f}% / {100 * row['overhead_last']:.1f}%"
+    return (
+        f"{100 * row['overhead']:.1f}% / {100 * row['overhead_last']:.1f}% / "
+        f"{100 * row['overhead_max']:.1f}%"
+    )
 
 
 def markdown_table(rows: list[dict]) -> str:
@@ -361,14 +374,15 @@ def markdown_table(rows: list[dict]) -> str:
         whose evaluation is stale.
     """
     head = (
-        "| run | cost | seed | return | Sinkhorn metric | all-traj. | Wasserstein | MMD "
-        "| iterations | env steps | train return first at 90% of expert | train wall "
-        "| reward-step share (all / last 10) |\n"
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+        "| run | cost | seed | return | % of expert | Sinkhorn metric | all-traj. | Wasserstein "
+        "| MMD | iterations | env steps | train return first at 90% of expert | train wall "
+        "| reward-step share (all / last 10 / largest) |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
     )
     lines = [
         f"| {r['run']}{' (stale)' if r['stale'] else ''} | {r['cost']} | {r['seed']} | "
-        f"{r['return_mean']:.1f} +- {r['return_std']:.1f} | {r['sinkhorn_mean']:.4f} +- "
+        f"{r['return_mean']:.1f} +- {r['return_std']:.1f} | {_pct(r['return_pct'])} | "
+        f"{r['sinkhorn_mean']:.4f} +- "
         f"{r['sinkhorn_std']:.4f} | {r['sinkhorn_all_trajectories']:.4f} | "
         f"{r['wasserstein_pooled']:.4f} | {r['mmd_pooled']:.4f} | {r['iterations']} | "
         f"{r['env_steps']:,} | {_steps(r['steps_to_90'])} | {r['wall_s'] / 60:.1f} min | "

@@ -70,7 +70,11 @@ def test_summarize_and_plot_read_the_committed_results(tmp_path, capsys):
     for r in rows:
         assert r["iterations"] > 100 and r["env_steps"] > 1_000_000
         assert 0 < r["overhead"] < 0.2 and r["stale"] is False
+        assert r["overhead_last"] <= r["overhead_max"] < 1 and r["overhead"] <= r["overhead_max"]
+        assert r["return_pct"] == pytest.approx(100 * r["return_mean"] / 3460.2, rel=1e-4)
     table = markdown_table(rows)
+    seed0 = next(r for r in rows if r["run"] == "learned-traj4-seed0")
+    assert f"| {seed0['return_pct']:.1f}% |" in table and f"{seed0['return_pct']:.1f}" == "97.9"
     assert table.count("\n") == 2 + len(rows)
     agg = aggregate_table(rows)
     lines = agg.splitlines()
