@@ -32,6 +32,9 @@ _STAGE_TOL = 1e-5
 _STAGE_ITERS = 300
 #: Cap of the over-relaxation parameter.
 _OMEGA_MAX = 1.9
+#: A relaxed problem whose marginal error grows by this factor in one iteration
+#: returns to plain updates.
+_OMEGA_RESET_GROWTH = 2.0
 #: A padding cost for costs stacked into one array (:func:`_kernels.stabilised_kernels`
 #: with ``masked=False``): far above any real cost, finite so that 0 * it is 0. The
 #: solver itself pads kernels with zeros and keeps the costs unpadded.
@@ -290,6 +293,13 @@ def _run_stage(
             # Carry the scalings into the potentials for the next stage.
             st.absorb(np.ones(len(st.alive), dtype=bool))
             return n_iter
+        if overrelax and st.history:
+            # Over-relaxation adapted before the asymptotic regime (a poor warm start,
+            # say) can diverge: a problem whose error grew by _OMEGA_RESET_GROWTH in one
+            # iteration goes back to plain updates (a later adaptation may raise it).
+            grew = (err > _OMEGA_RESET_GROWTH * st.history[-1]) & (st.omega > 1.0)
+            if grew.any():
+                st.omega = np.where(grew, 1.0, st.omega)
         st.history.append(err)
 
         # Newton mode: entered on a small error, with plain column updates.

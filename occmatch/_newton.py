@@ -54,8 +54,11 @@ _NEWTON_STARVED = 30.0
 #: Plain iterations after Newton gave up.
 _NEWTON_COOLDOWN = 10
 #: Newton mode is entered only by a problem that plain iterations, at the rate of its
-#: last one, would not finish within this many more (a Hessian costs several of them).
+#: last one, would not finish within this many more (a Hessian costs several of them) ...
 NEWTON_MIN_REMAINING = 20.0
+#: ... unless that rate is above this: a slow or stalling iteration (one held just above
+#: the tolerance by rounding, say) always gets the polish.
+NEWTON_FAST_RATE = 0.8
 #: Problems whose padded kernel has at most this many entries form their Hessians'
 #: Gram products in one batched product (:func:`hessian`).
 _BATCHED_GRAM_ENTRIES = 2**14
@@ -68,7 +71,9 @@ def enter(st: State, err: np.ndarray, n: int, tol: float) -> bool:
     enters once its error is below ``NEWTON_START / sqrt(n)`` and plain iterations at
     the rate of its last one (``err`` over the previous error, the last entry of
     ``st.history`` before ``err``) would need more than ``NEWTON_MIN_REMAINING`` more
-    to reach ``tol``; a problem with no previous error waits an iteration. Problems
+    to reach ``tol``, or its rate is above ``NEWTON_FAST_RATE`` (plain iterations
+    that slow may never reach ``tol``); a problem with no previous error waits an
+    iteration. Problems
     cooling down after Newton gave up on them wait out their cooldown first.
     Returns whether any problem is in Newton mode; if so, ``st.J`` is set to the
     semi-dual of this iteration (the step acceptance of :func:`schedule` reads it).
@@ -84,7 +89,7 @@ def enter(st: State, err: np.ndarray, n: int, tol: float) -> bool:
                 remaining = np.where(
                     rate < 1, np.log(tol / np.maximum(err, tol)) / np.log(rate), np.inf
                 )
-            entry &= remaining > NEWTON_MIN_REMAINING
+            entry &= (remaining > NEWTON_MIN_REMAINING) | (rate > NEWTON_FAST_RATE)
     if st.cooling:
         entry &= st.cooldown == 0
         st.cooldown = np.maximum(st.cooldown - 1, 0)

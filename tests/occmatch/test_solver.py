@@ -742,3 +742,18 @@ def test_plain_iteration_above_the_newton_size_matches_pot(
     assert steps == []
     np.testing.assert_allclose(batch.plans[0], res.plan, atol=1e-9)
     np.testing.assert_allclose(batch.plans[1], res.plan.T, atol=1e-9)
+
+
+def test_a_poor_warm_start_does_not_make_over_relaxation_diverge():
+    """A SIL fixed-cost pair of the absorbing form (50 expert points against an episode
+    of 386 steps and its absorbing point, weights 1/1000 and 0.614), warm-started from
+    another episode's potentials: over-relaxation, adapted while the error was still
+    0.6, made the error grow to NaN within max_iter. A problem whose error grows returns
+    to plain updates, and the solve converges as the cold one does."""
+    data = np.load(Path(__file__).parent / "data" / "warm-start-divergence.npz")
+    C, b, f0, reg = data["cost"].astype(np.float64), data["b"], data["init_f"], float(data["reg"])
+    warm = sinkhorn_batch([C], reg=reg, b=[b], init_f=[f0], max_iter=2000)
+    cold = sinkhorn_batch([C], reg=reg, b=[b], max_iter=2000)
+    assert warm.converged.all() and cold.converged.all()
+    assert np.isfinite(warm.plans[0]).all() and warm.n_iter[0] < 200
+    np.testing.assert_allclose(warm.plans[0], cold.plans[0], rtol=0, atol=1e-8)
