@@ -73,9 +73,8 @@ def enter(st: State, err: np.ndarray, n: int, tol: float) -> bool:
     ``st.history`` before ``err``) would need more than ``NEWTON_MIN_REMAINING`` more
     to reach ``tol``, or its rate is above ``NEWTON_FAST_RATE`` (plain iterations
     that slow may never reach ``tol``); a problem with no previous error waits an
-    iteration. Problems
-    cooling down after Newton gave up on them wait out their cooldown first.
-    Returns whether any problem is in Newton mode; if so, ``st.J`` is set to the
+    iteration. Problems cooling down after Newton gave up on them wait out their
+    cooldown first. Returns whether any problem is in Newton mode; if so, ``st.J`` is set to the
     semi-dual of this iteration (the step acceptance of :func:`schedule` reads it).
     """
     entry = err <= NEWTON_START / np.sqrt(n)
