@@ -13,11 +13,14 @@ Cases, for each ``reg``:
 
 - occmatch's bounded path (``sinkhorn_distance(..., memory=budget)``): time,
   iterations, peak memory. ``--max-iter`` caps the iterations of the large run (the
-  output then says the solve did not converge, and the time per iteration);
+  output then says the solve did not converge, and the time per iteration). Where
+  torch is installed the path exponentiates its blocks with torch's kernel; case
+  ``occmatch-numpy-exp`` runs it again with numpy's (``--numpy-exp`` makes that the
+  only occmatch case);
 - the floor: the same matrix products and exponentials, done once per iteration
-  (one pass over the blocks: the product of the factors and the exponential of
-  every entry, and the row sums), timed for one pass and multiplied by occmatch's
-  iterations;
+  (one pass over the solver's blocks: the product of the factors and the
+  exponential of every entry, and the row sums), timed for one pass (with the
+  solver's exponential and with numpy's) and multiplied by occmatch's iterations;
 - POT's lazy solver (``ot.bregman.empirical_sinkhorn2(..., isLazy=True)``): a few
   iterations timed at the full size and *projected* to occmatch's iteration count
   (POT's lazy solver is plain log-domain Sinkhorn: it needs at least as many);
@@ -65,12 +68,14 @@ def case_occmatch(args) -> dict:
     import warnings
 
     import occmatch
-    from occmatch import SampleCost
+    from occmatch import SampleCost, _online
 
     if args.no_polish:
-        from occmatch import _online
-
         _online._POLISH = False
+    if args.numpy_exp:
+        _online._TORCH_EXP = False
+    else:
+        _online._Ops(np.zeros(1))  # torch's import (about 2 s, 60 MB traced) not timed
     x, y = data(args.n, args.n, args.d)
     tracemalloc.start()
     t = time.perf_counter()
@@ -104,11 +109,16 @@ def case_occmatch(args) -> dict:
         "cpu_seconds": cpu,
         "tracemalloc_peak_mb": peak / 1e6,
         "peak_rss_mb": _peak_rss_mb(),
+        "torch_exp": _online._Ops(x)._texp is not None,
     }
 
 
 def case_floor(args) -> dict:
-    """One pass of the bounded path's arithmetic: factor products, exponentials, sums."""
+    """One pass of the bounded path's arithmetic: factor products, exponentials, sums.
+
+    In the solver's CPU blocks, with its exponential (torch's kernel where torch is
+    installed) and with numpy's.
+    """
     from occmatch import _online
     from occmatch.costs import unit_rows
 
@@ -116,19 +126,25 @@ def case_floor(args) -> dict:
     U, V = unit_rows(x), unit_rows(y)
     A = np.concatenate([U, np.ones((args.n, 2))], axis=1)
     B = np.concatenate([V / args.reg, np.full((args.n, 2), -1.0 / args.reg)], axis=1)
-    rows = max(1, _online.MAX_BLOCK_ENTRIES // args.n)
-    t = time.perf_counter()
-    total = 0.0
-    cpu = time.process_time()
-    for i0 in range(0, args.n, rows):
-        Z = A[i0 : i0 + rows] @ B.T
-        np.exp(Z, out=Z)
-        total += float(Z.sum())
-    return {
-        "seconds_per_pass": time.perf_counter() - t,
-        "cpu_seconds_per_pass": time.process_time() - cpu,
-        "peak_rss_mb": _peak_rss_mb(),
-    }
+    entries = min(_online.MAX_BLOCK_ENTRIES, max(_online._CPU_BLOCK_ENTRIES, args.n))
+    rows = max(1, entries // args.n)
+    out = {}
+    for route in (None, False):
+        _online._TORCH_EXP = route
+        ops = _online._Ops(x)
+        t = time.perf_counter()
+        total = 0.0
+        cpu = time.process_time()
+        for i0 in range(0, args.n, rows):
+            Z = A[i0 : i0 + rows] @ B.T
+            ops.exp_(Z)
+            total += float(Z.sum())
+        key = "numpy_exp_" if route is False else ""
+        out[f"{key}seconds_per_pass"] = time.perf_counter() - t
+        out[f"{key}cpu_seconds_per_pass"] = time.process_time() - cpu
+        out["torch_exp"] = out.get("torch_exp", ops._texp is not None)
+    out["peak_rss_mb"] = _peak_rss_mb()
+    return out
 
 
 def case_pot(args) -> dict:
@@ -303,6 +319,7 @@ def case_mmd(args) -> dict:
 
 CASES = {
     "occmatch": case_occmatch,
+    "occmatch-numpy-exp": case_occmatch,
     "floor": case_floor,
     "pot": case_pot,
     "accuracy": case_accuracy,
@@ -350,6 +367,11 @@ def main() -> None:
     )
     p.add_argument("--case", choices=sorted(CASES), help=argparse.SUPPRESS)
     p.add_argument("--no-polish", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument(
+        "--numpy-exp",
+        action="store_true",
+        help="occmatch's exponentials by numpy, not torch's kernel (the default with torch)",
+    )
     p.add_argument("--with-pot", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.case:
@@ -362,11 +384,19 @@ def main() -> None:
     for reg in args.regs:
         print(f"\n== cosine, reg {reg}")
         res = {}
-        if "occmatch" not in args.skip:
-            o = res["occmatch"] = run_case("occmatch", args, reg=reg)
+        for case in ("occmatch", "occmatch-numpy-exp"):
+            if case in args.skip or (case != "occmatch" and args.numpy_exp):
+                continue
+            over = {"numpy_exp": True} if case != "occmatch" else {}
+            o = run_case(case, args, reg=reg, **over)
+            if case == "occmatch":
+                res["occmatch"] = o
+            elif not o["torch_exp"] and not res.get("occmatch", {}).get("torch_exp", True):
+                continue  # no torch: the case above was this one
             state = "converged" if o["converged"] else "NOT converged (--max-iter)"
+            exp = "torch's exp" if o["torch_exp"] else "numpy's exp"
             print(
-                f"occmatch {o['path']} path (memory {args.memory}): {o['seconds']:.1f} s, "
+                f"occmatch {o['path']} path (memory {args.memory}, {exp}): {o['seconds']:.1f} s, "
                 f"{o['n_iter']} iterations ({state}, marginal error {o['error']:.2e}), "
                 f"{o['seconds'] / o['n_iter']:.2f} s per iteration ({o['cpu_seconds']:.1f} s "
                 f"CPU in all), peak RSS "
@@ -374,14 +404,18 @@ def main() -> None:
             )
         if "floor" not in args.skip:
             fl = run_case("floor", args, reg=reg)
-            line = "floor (products and exponentials once): "
-            line += (
-                f"{fl['seconds_per_pass']:.2f} s per pass ({fl['cpu_seconds_per_pass']:.2f} s CPU)"
-            )
-            if "occmatch" in res:
-                line += f", x {res['occmatch']['n_iter']} iterations = "
-                line += f"{fl['seconds_per_pass'] * res['occmatch']['n_iter']:.1f} s"
-            print(line)
+            for key, exp in (("", "the solver's exp"), ("numpy_exp_", "numpy's exp")):
+                if key == "" and not fl["torch_exp"]:
+                    continue
+                line = f"floor (products and exponentials once, {exp}): "
+                line += (
+                    f"{fl[key + 'seconds_per_pass']:.2f} s per pass "
+                    f"({fl[key + 'cpu_seconds_per_pass']:.2f} s CPU)"
+                )
+                if "occmatch" in res:
+                    k = res["occmatch"]["n_iter"]
+                    line += f", x {k} iterations = {fl[key + 'cpu_seconds_per_pass'] * k:.1f} s CPU"
+                print(line)
         if "pot" not in args.skip:
             pt = run_case("pot", args, reg=reg)
             line = (

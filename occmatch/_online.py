@@ -94,6 +94,9 @@ DENSE_BYTES_PER_ENTRY = 32
 DEFAULT_MEMORY_CAP = 4 * 2**30
 #: Largest block of the bounded path, in entries (32 MB of float64).
 MAX_BLOCK_ENTRIES = 2**22
+#: On the CPU a solve's blocks are at most this many entries (2 MB of float64, in
+#: cache: about 10% faster a pass than 32 MB blocks), or one row of the larger side.
+_CPU_BLOCK_ENTRIES = 2**18
 #: Smallest block the bounded path accepts, in entries.
 MIN_BLOCK_ENTRIES = 2**10
 #: Block-sized buffers alive at once in the bounded path (the block, the cost block
@@ -143,6 +146,11 @@ _ETA_MAX = 0.5
 _ARMIJO = 1e-4
 _LINE_SEARCH = 6
 _J_ROUNDING = {8: 1e-13, 4: 1e-6}
+#: Exponentials of numpy blocks through torch's vectorised kernel when torch is
+#: installed (None: whenever it imports; False: numpy's; a switch for comparisons).
+#: On CPUs without AVX-512 numpy's float64 exp is scalar, about 2.5x slower than
+#: torch's; both are accurate to about 1 ulp, so results agree far within ``tol``.
+_TORCH_EXP: bool | None = None
 
 
 def default_memory() -> int:
@@ -194,6 +202,7 @@ class _Ops:
             self.vec = np.float64
             self.blk = np.float32 if block_dtype == "float32" else np.float64
         self.itemsize = 4 if block_dtype == "float32" else 8
+        self._texp = None if self.torch else _torch_exp()
 
     def asvec(self, x: Any) -> Any:
         if self.torch:
@@ -224,6 +233,15 @@ class _Ops:
     def exp(self, x: Any) -> Any:
         return self.tm.exp(x) if self.torch else np.exp(x)
 
+    def exp_(self, Z: Any) -> Any:
+        """``exp(Z)``, overwriting the block ``Z``."""
+        if self.torch:
+            return Z.exp_()
+        if self._texp is not None:
+            self._texp(Z).exp_()
+            return Z
+        return np.exp(Z, out=Z)
+
     def norm(self, x: Any) -> float:
         return float(self.tm.linalg.vector_norm(x)) if self.torch else float(np.linalg.norm(x))
 
@@ -251,7 +269,7 @@ class _Ops:
             Z.exp_()
             return Z.sum(dim=1, dtype=self.vec)
         np.subtract(Z, shift.astype(self.blk, copy=False)[:, None], out=Z)
-        np.exp(Z, out=Z)
+        self.exp_(Z)
         return Z.sum(axis=1, dtype=np.float64)
 
     def exp_rowsum(self, Z: Any) -> Any:
@@ -259,7 +277,7 @@ class _Ops:
         if self.torch:
             Z.exp_()
             return Z.sum(dim=1, dtype=self.vec)
-        np.exp(Z, out=Z)
+        self.exp_(Z)
         return Z.sum(axis=1, dtype=np.float64)
 
     def weighted_colsum(self, w: Any, E: Any) -> Any:
@@ -299,6 +317,17 @@ class _Ops:
         if self.torch:
             return x.detach().to("cpu", dtype=self.tm.float64).numpy()
         return np.asarray(x, dtype=np.float64)
+
+
+def _torch_exp() -> Callable[[np.ndarray], Any] | None:
+    """``torch.from_numpy`` where :data:`_TORCH_EXP` allows it and torch imports, else None."""
+    if _TORCH_EXP is False:
+        return None
+    try:
+        import torch
+    except ImportError:
+        return None
+    return torch.from_numpy
 
 
 # --------------------------------------------------------------------------- costs in blocks
@@ -610,11 +639,10 @@ def _final_pass(src, la, lb, f, g, eps, tiles, want_plan):
             P = C * (-1.0 / eps)
             P += ha[i0:i1, None]
             P += hb[None, j0:j1]
+            ops.exp_(P)
             if torch:
-                P.exp_()
                 value += float(P.reshape(-1) @ C.reshape(-1))
             else:
-                np.exp(P, out=P)
                 value += float(np.einsum("ij,ij->", P, C))
             rows[i0:i1] += P.sum(1)
             cols[j0:j1] += P.sum(0)
@@ -905,6 +933,8 @@ def solve(
     ops = src.ops
     n, m = src.n, src.m
     entries = block_entries_for(n, m, src.factor_bytes, memory, ops.itemsize, want_plan)
+    if ops.device is None or ops.device.type == "cpu":
+        entries = min(entries, max(_CPU_BLOCK_ENTRIES, n, m))
     tiles = {0: tiles_for(n, m, entries), 1: tiles_for(m, n, entries)}
     la, lb = ops.log(ops.asvec(a)), ops.log(ops.asvec(b))
     pos_a, pos_b = la > -np.inf, lb > -np.inf

@@ -25,7 +25,7 @@ from hypothesis import strategies as st
 
 import occmatch
 from occmatch import SampleCost, _online, bounded, sinkhorn
-from occmatch.costs import cosine_cost, cost_matrix
+from occmatch.costs import cosine_cost, cost_matrix, sqeuclidean_cost
 from occmatch.validation import check_memory, check_progress
 from tests.strategies import planted_problems, problems, random_weights, sample_pairs, seeds
 
@@ -278,6 +278,57 @@ def test_polish_cuts_passes():
     assert plain.converged and polished.converged
     assert polished.n_iter < plain.n_iter / 3
     assert abs(polished.value - plain.value) <= 1e-9 * plain.value
+
+
+@pytest.mark.parametrize("cost", ["cosine", "sqeuclidean"])
+def test_numpy_exp_route_equals_torch_route(cost):
+    """numpy blocks exponentiated by torch's kernel (the default where torch imports) or
+    by numpy's give the same solve: the same passes, and values and potentials to 1e-12
+    relative."""
+    x, y, a, b = _gaussian_problem(300, 200, True, seed=3)
+    runs = {}
+    for route in (None, False):
+        with mock.patch.object(_online, "_TORCH_EXP", route):
+            ops = _online._Ops(x)
+            assert (ops._texp is None) == (route is False)
+            fn = {"cosine": cosine_cost, "sqeuclidean": sqeuclidean_cost}[cost]
+            src = _online.SamplesCost(x, y, fn, cost, ops)
+            runs[route] = _online.solve(
+                src, a, b, 0.05, max_iter=20_000, tol=1e-9, eps_scaling=None, memory=10**7
+            )
+    fast, plain = runs[None], runs[False]
+    assert fast.converged and plain.converged
+    assert fast.n_iter == plain.n_iter
+    assert abs(fast.value - plain.value) <= 1e-12 * abs(plain.value)
+    scale = float(np.abs(plain.f).max() + np.abs(plain.g).max())
+    np.testing.assert_allclose(fast.f, plain.f, rtol=0, atol=1e-12 * scale)
+    np.testing.assert_allclose(fast.g, plain.g, rtol=0, atol=1e-12 * scale)
+
+
+def test_cpu_blocks_stay_in_cache_but_hold_whole_rows():
+    """On the CPU a solve's blocks are at most _CPU_BLOCK_ENTRIES entries unless one row
+    of the larger side is longer, so that the one-pass iteration keeps whole rows."""
+    seen = []
+    tiles_for = _online.tiles_for
+
+    def spy(n, m, entries):
+        seen.append(entries)
+        return tiles_for(n, m, entries)
+
+    x, y, a, b = _gaussian_problem(40, 30, False, seed=0)
+    for cap in (64, 16):
+        seen.clear()
+        ops = _online._Ops(x)
+        src = _online.SamplesCost(x, y, cosine_cost, "cosine", ops)
+        with (
+            mock.patch.object(_online, "_CPU_BLOCK_ENTRIES", cap),
+            mock.patch.object(_online, "tiles_for", spy),
+        ):
+            res = _online.solve(
+                src, a, b, 0.1, max_iter=20_000, tol=1e-9, eps_scaling=None, memory=10**7
+            )
+        assert res.converged
+        assert set(seen) == {max(cap, 40)}
 
 
 @given(problem=problems(), scale=st.sampled_from([0.02, 0.1]))
