@@ -57,7 +57,10 @@ Eisenstat-Walker forcing term; a backtracking line search on ``J`` (Armijo, or,
 within ``J``'s rounding, a smaller gradient) keeps each step an ascent, and a
 step that fails sends the solve back to Sinkhorn for ``_POLISH_COOLDOWN``
 iterations. The stopping rule is unchanged: the final pass measures both
-marginals of the returned plan.
+marginals of the returned plan. An epsilon-scaling stage before the last ends with
+the same polish, to the stage's tolerance ``_STAGE_TOL``, under the same two
+conditions (Sinkhorn slows down most in the late stages of costs whose spread is
+thousands of ``reg``).
 
 Work is counted in passes over the blocks (``n_iter``): a one-pass Sinkhorn
 iteration is one, the two-pass iteration two, each polish evaluation, line-search
@@ -122,6 +125,8 @@ _ADAPT_FIRST = 6
 _PROGRESS_AFTER = 2.0
 #: The Newton-CG polish of the final stage is on (a switch for comparisons).
 _POLISH = True
+#: ... and ends an epsilon-scaling stage before the last where Sinkhorn is slow.
+_POLISH_STAGES = True
 #: It starts once the marginal error is at most this times the weights' L2 norm ...
 _POLISH_START = 3e-2
 #: ... unless Sinkhorn, at its rate of the last three iterations, would need at most
@@ -970,7 +975,7 @@ def solve(
         final = stage == len(schedule) - 1
         omega = np.ones(1)
         history: list[np.ndarray] = []
-        it_stage = 0
+        it_stage = stage_cooldown = 0
         while True:
             w = float(omega[0])
             fused = None
@@ -1001,12 +1006,28 @@ def solve(
             history.append(np.array([err]))
             report(stage, len(schedule), eps, n_iter, err)
             if not final:
-                if (
-                    err <= max(stop_tol, _STAGE_TOL)
-                    or it_stage >= _STAGE_ITERS
-                    or n_iter >= max_iter
-                ):
+                stage_tol = max(stop_tol, _STAGE_TOL)
+                if err <= stage_tol or it_stage >= _STAGE_ITERS or n_iter >= max_iter:
                     break
+                if (
+                    polish
+                    and _POLISH_STAGES
+                    and it_stage >= stage_cooldown
+                    and err <= polish_start
+                    and _sinkhorn_left(history, stage_tol) > _POLISH_UNLESS
+                ):
+                    out = _polish(
+                        src, la, lb, f, g, eps, tiles, stage_tol, max_iter - n_iter, False,
+                        lambda p, e, n0=n_iter, st=stage, ep=eps: report(
+                            st, len(schedule), ep, n0 + p, e
+                        ),
+                    )  # fmt: skip
+                    f, g, n_iter = out.f, out.g, n_iter + out.passes
+                    if out.result is not None:
+                        break
+                    stage_cooldown = it_stage + _POLISH_COOLDOWN
+                    omega, history = np.ones(1), []
+                    continue
                 continue
             cooldown = max(cooldown - 1, 0)
             if (

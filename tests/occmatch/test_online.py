@@ -331,6 +331,38 @@ def test_cpu_blocks_stay_in_cache_but_hold_whole_rows():
         assert set(seen) == {max(cap, 40)}
 
 
+def test_polish_ends_slow_scaling_stages():
+    """Squared distances at reg 0.05 (spread / reg about 2500: epsilon-scaling, and
+    stages where Sinkhorn crawls): the polish also ends stages before the last, in
+    fewer passes in all, to the same value within the tolerance."""
+    rng = np.random.default_rng(1)
+    x, y = rng.normal(size=(200, 14)), rng.normal(size=(150, 14)) + 0.5
+    a, b = np.full(200, 1 / 200), np.full(150, 1 / 150)
+    runs, stage_polishes = {}, {}
+    polish = _online._polish
+    for on in (False, True):
+        regs = []
+
+        def spy(src, la, lb, f, g, eps, *args, regs=regs):
+            regs.append(eps)
+            return polish(src, la, lb, f, g, eps, *args)
+
+        ops = _online._Ops(x)
+        src = _online.SamplesCost(x, y, sqeuclidean_cost, "sqeuclidean", ops)
+        with (
+            mock.patch.object(_online, "_POLISH_STAGES", on),
+            mock.patch.object(_online, "_polish", spy),
+        ):
+            runs[on] = _online.solve(
+                src, a, b, 0.05, max_iter=100_000, tol=1e-9, eps_scaling=None, memory=10**7
+            )
+        stage_polishes[on] = sum(eps > 0.05 for eps in regs)
+    assert runs[False].converged and runs[True].converged
+    assert stage_polishes[False] == 0 < stage_polishes[True]
+    assert runs[True].n_iter < 0.8 * runs[False].n_iter
+    assert abs(runs[True].value - runs[False].value) <= 1e-9 * runs[False].value
+
+
 @given(problem=problems(), scale=st.sampled_from([0.02, 0.1]))
 def test_polish_plan_meets_tolerance(problem, scale):
     """Whatever the polish does (finish, or give back to Sinkhorn), the returned plan's
