@@ -14,13 +14,13 @@ Cases, for each ``reg``:
 - occmatch's bounded path (``sinkhorn_distance(..., memory=budget)``): time,
   iterations, peak memory. ``--max-iter`` caps the iterations of the large run (the
   output then says the solve did not converge, and the time per iteration). Where
-  torch is installed the path exponentiates its blocks with torch's kernel; case
-  ``occmatch-numpy-exp`` runs it again with numpy's (``--numpy-exp`` makes that the
-  only occmatch case);
+  torch is installed the path forms and exponentiates its blocks with torch's
+  kernels; case ``occmatch-numpy`` runs it again with numpy's (``--numpy-kernels``
+  makes that the only occmatch case);
 - the floor: the same matrix products and exponentials, done once per iteration
   (one pass over the solver's blocks: the product of the factors and the
   exponential of every entry, and the row sums), timed for one pass (with the
-  solver's exponential and with numpy's) and multiplied by occmatch's iterations;
+  solver's kernels and with numpy's) and multiplied by occmatch's iterations;
 - POT's lazy solver (``ot.bregman.empirical_sinkhorn2(..., isLazy=True)``): a few
   iterations timed at the full size and *projected* to occmatch's iteration count
   (POT's lazy solver is plain log-domain Sinkhorn: it needs at least as many);
@@ -72,8 +72,8 @@ def case_occmatch(args) -> dict:
 
     if args.no_polish:
         _online._POLISH = False
-    if args.numpy_exp:
-        _online._TORCH_EXP = False
+    if args.numpy_kernels:
+        _online._TORCH_KERNELS = False
     else:
         _online._Ops(np.zeros(1))  # torch's import (about 2 s, 60 MB traced) not timed
     x, y = data(args.n, args.n, args.d)
@@ -109,15 +109,15 @@ def case_occmatch(args) -> dict:
         "cpu_seconds": cpu,
         "tracemalloc_peak_mb": peak / 1e6,
         "peak_rss_mb": _peak_rss_mb(),
-        "torch_exp": _online._Ops(x)._texp is not None,
+        "torch_kernels": _online._Ops(x)._tfrom is not None,
     }
 
 
 def case_floor(args) -> dict:
     """One pass of the bounded path's arithmetic: factor products, exponentials, sums.
 
-    In the solver's CPU blocks, with its exponential (torch's kernel where torch is
-    installed) and with numpy's.
+    In the solver's CPU blocks, with its products and exponentials (torch's kernels
+    where torch is installed) and with numpy's.
     """
     from occmatch import _online
     from occmatch.costs import unit_rows
@@ -130,19 +130,19 @@ def case_floor(args) -> dict:
     rows = max(1, entries // args.n)
     out = {}
     for route in (None, False):
-        _online._TORCH_EXP = route
+        _online._TORCH_KERNELS = route
         ops = _online._Ops(x)
         t = time.perf_counter()
         total = 0.0
         cpu = time.process_time()
         for i0 in range(0, args.n, rows):
-            Z = A[i0 : i0 + rows] @ B.T
+            Z = ops.matmul_t(A[i0 : i0 + rows], B)
             ops.exp_(Z)
             total += float(Z.sum())
-        key = "numpy_exp_" if route is False else ""
+        key = "numpy_" if route is False else ""
         out[f"{key}seconds_per_pass"] = time.perf_counter() - t
         out[f"{key}cpu_seconds_per_pass"] = time.process_time() - cpu
-        out["torch_exp"] = out.get("torch_exp", ops._texp is not None)
+        out["torch_kernels"] = out.get("torch_kernels", ops._tfrom is not None)
     out["peak_rss_mb"] = _peak_rss_mb()
     return out
 
@@ -319,7 +319,7 @@ def case_mmd(args) -> dict:
 
 CASES = {
     "occmatch": case_occmatch,
-    "occmatch-numpy-exp": case_occmatch,
+    "occmatch-numpy": case_occmatch,
     "floor": case_floor,
     "pot": case_pot,
     "accuracy": case_accuracy,
@@ -368,9 +368,9 @@ def main() -> None:
     p.add_argument("--case", choices=sorted(CASES), help=argparse.SUPPRESS)
     p.add_argument("--no-polish", action="store_true", help=argparse.SUPPRESS)
     p.add_argument(
-        "--numpy-exp",
+        "--numpy-kernels",
         action="store_true",
-        help="occmatch's exponentials by numpy, not torch's kernel (the default with torch)",
+        help="block products and exponentials by numpy, not torch (the default with torch)",
     )
     p.add_argument("--with-pot", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args()
@@ -384,17 +384,17 @@ def main() -> None:
     for reg in args.regs:
         print(f"\n== cosine, reg {reg}")
         res = {}
-        for case in ("occmatch", "occmatch-numpy-exp"):
-            if case in args.skip or (case != "occmatch" and args.numpy_exp):
+        for case in ("occmatch", "occmatch-numpy"):
+            if case in args.skip or (case != "occmatch" and args.numpy_kernels):
                 continue
-            over = {"numpy_exp": True} if case != "occmatch" else {}
+            over = {"numpy_kernels": True} if case != "occmatch" else {}
             o = run_case(case, args, reg=reg, **over)
             if case == "occmatch":
                 res["occmatch"] = o
-            elif not o["torch_exp"] and not res.get("occmatch", {}).get("torch_exp", True):
+            elif not o["torch_kernels"] and not res.get("occmatch", {}).get("torch_kernels", True):
                 continue  # no torch: the case above was this one
             state = "converged" if o["converged"] else "NOT converged (--max-iter)"
-            exp = "torch's exp" if o["torch_exp"] else "numpy's exp"
+            exp = "torch's kernels" if o["torch_kernels"] else "numpy's kernels"
             print(
                 f"occmatch {o['path']} path (memory {args.memory}, {exp}): {o['seconds']:.1f} s, "
                 f"{o['n_iter']} iterations ({state}, marginal error {o['error']:.2e}), "
@@ -404,8 +404,8 @@ def main() -> None:
             )
         if "floor" not in args.skip:
             fl = run_case("floor", args, reg=reg)
-            for key, exp in (("", "the solver's exp"), ("numpy_exp_", "numpy's exp")):
-                if key == "" and not fl["torch_exp"]:
+            for key, exp in (("", "the solver's kernels"), ("numpy_", "numpy's kernels")):
+                if key == "" and not fl["torch_kernels"]:
                     continue
                 line = f"floor (products and exponentials once, {exp}): "
                 line += (

@@ -151,11 +151,15 @@ _ETA_MAX = 0.5
 _ARMIJO = 1e-4
 _LINE_SEARCH = 6
 _J_ROUNDING = {8: 1e-13, 4: 1e-6}
-#: Exponentials of numpy blocks through torch's vectorised kernel when torch is
-#: installed (None: whenever it imports; False: numpy's; a switch for comparisons).
-#: On CPUs without AVX-512 numpy's float64 exp is scalar, about 2.5x slower than
-#: torch's; both are accurate to about 1 ulp, so results agree far within ``tol``.
-_TORCH_EXP: bool | None = None
+#: Exponentials and matrix products of numpy blocks through torch's kernels when
+#: torch is installed (None: whenever it imports; False: numpy's; a switch for
+#: comparisons). On CPUs without AVX-512 numpy's float64 exp is scalar, about 2.5x
+#: slower than torch's; and the exponent blocks are products with few columns
+#: (the dimension plus two), where torch's BLAS took 1.2-1.6 ns an entry against
+#: 2.1-2.8 ns for numpy's (OpenBLAS, AVX2). Both routes round to about 1 ulp an
+#: entry, so results agree far within ``tol``. The arrays stay numpy's: torch only
+#: views them (``torch.from_numpy``) and writes its products into fresh ones.
+_TORCH_KERNELS: bool | None = None
 
 
 def default_memory() -> int:
@@ -207,7 +211,7 @@ class _Ops:
             self.vec = np.float64
             self.blk = np.float32 if block_dtype == "float32" else np.float64
         self.itemsize = 4 if block_dtype == "float32" else 8
-        self._texp = None if self.torch else _torch_exp()
+        self._tfrom = None if self.torch else _torch_from_numpy()
 
     def asvec(self, x: Any) -> Any:
         if self.torch:
@@ -242,8 +246,8 @@ class _Ops:
         """``exp(Z)``, overwriting the block ``Z``."""
         if self.torch:
             return Z.exp_()
-        if self._texp is not None:
-            self._texp(Z).exp_()
+        if self._tfrom is not None:
+            self._tfrom(Z).exp_()
             return Z
         return np.exp(Z, out=Z)
 
@@ -259,7 +263,12 @@ class _Ops:
         return np.ascontiguousarray(np.concatenate(parts, axis=1), dtype=self.blk)
 
     def matmul_t(self, A: Any, B: Any) -> Any:
-        """``A @ B.T`` (a fresh block)."""
+        """``A @ B.T`` (a fresh block; ``A`` and ``B`` C-contiguous rows of the factors)."""
+        if self._tfrom is not None:
+            out = np.empty((A.shape[0], B.shape[0]), dtype=A.dtype)
+            t = self._tfrom
+            sys.modules["torch"].mm(t(A), t(B).T, out=t(out))
+            return out
         return A @ B.T
 
     def rowmax(self, Z: Any) -> Any:
@@ -324,9 +333,9 @@ class _Ops:
         return np.asarray(x, dtype=np.float64)
 
 
-def _torch_exp() -> Callable[[np.ndarray], Any] | None:
-    """``torch.from_numpy`` where :data:`_TORCH_EXP` allows it and torch imports, else None."""
-    if _TORCH_EXP is False:
+def _torch_from_numpy() -> Callable[[np.ndarray], Any] | None:
+    """``torch.from_numpy`` where :data:`_TORCH_KERNELS` allows it and torch imports, else None."""
+    if _TORCH_KERNELS is False:
         return None
     try:
         import torch

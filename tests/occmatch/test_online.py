@@ -281,16 +281,20 @@ def test_polish_cuts_passes():
 
 
 @pytest.mark.parametrize("cost", ["cosine", "sqeuclidean"])
-def test_numpy_exp_route_equals_torch_route(cost):
-    """numpy blocks exponentiated by torch's kernel (the default where torch imports) or
-    by numpy's give the same solve: the same passes, and values and potentials to 1e-12
-    relative."""
+def test_numpy_kernels_route_equals_torch_route(cost):
+    """numpy blocks multiplied and exponentiated by torch's kernels (the default where
+    torch imports) or by numpy's give the same solve: the same passes, and values and
+    potentials to 1e-12 relative."""
     x, y, a, b = _gaussian_problem(300, 200, True, seed=3)
     runs = {}
     for route in (None, False):
-        with mock.patch.object(_online, "_TORCH_EXP", route):
+        with mock.patch.object(_online, "_TORCH_KERNELS", route):
             ops = _online._Ops(x)
-            assert (ops._texp is None) == (route is False)
+            assert (ops._tfrom is None) == (route is False)
+            A, B = np.random.default_rng(0).normal(size=(2, 37, 16))
+            product = ops.matmul_t(A, B[:29])
+            assert isinstance(product, np.ndarray) and product.shape == (37, 29)
+            np.testing.assert_allclose(product, A @ B[:29].T, rtol=0, atol=1e-13)
             fn = {"cosine": cosine_cost, "sqeuclidean": sqeuclidean_cost}[cost]
             src = _online.SamplesCost(x, y, fn, cost, ops)
             runs[route] = _online.solve(
