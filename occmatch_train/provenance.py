@@ -18,10 +18,12 @@ differed from that commit (None when unknown).
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import json
 import subprocess
 import sys
+from collections.abc import Iterator
 from importlib import metadata
 from pathlib import Path
 
@@ -82,6 +84,30 @@ def _versions() -> dict:
     return out
 
 
+#: The command line to record instead of ``sys.argv`` (set by :func:`recorded_command`).
+_COMMAND: list[str] | None = None
+
+
+@contextlib.contextmanager
+def recorded_command(argv: list[str]) -> Iterator[None]:
+    """Record ``argv`` as the command line of the sessions started inside the block.
+
+    For runs started from another program (a sweep's Ray worker, whose own
+    ``sys.argv`` says nothing of the run): the equivalent ``python -m occmatch_train
+    ...`` command.
+
+    Parameters
+    ----------
+    argv : list of str
+    """
+    global _COMMAND
+    before, _COMMAND = _COMMAND, list(argv)
+    try:
+        yield
+    finally:
+        _COMMAND = before
+
+
 def session_entry(start_iteration: int) -> dict:
     """The provenance of the session starting now.
 
@@ -99,7 +125,7 @@ def session_entry(start_iteration: int) -> dict:
         (Python and the main libraries, None for one not installed).
     """
     commit, dirty = code_revision()
-    argv = list(sys.argv)
+    argv = list(_COMMAND) if _COMMAND is not None else list(sys.argv)
     if argv and argv[0].endswith("__main__.py"):
         argv[0] = "python -m occmatch_train"
     started = datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0)

@@ -58,6 +58,7 @@ from pathlib import Path
 
 from .cli import COMMANDS, _check_type, _field_kind, config_to_json, make_config
 from .config import TENSORBOARD_MISSING
+from .provenance import recorded_command
 from .run import read_rows
 
 try:
@@ -407,7 +408,7 @@ def expand_sweep(spec: dict, *, base_dir, directory) -> list[Trial]:
             values = dict(zip(coerced, combo, strict=True))
             opts = {**options, **values}
             if opts.get("demos") is not None and not Path(opts["demos"]).is_absolute():
-                opts["demos"] = str((Path(base_dir) / opts["demos"]).resolve())
+                opts["demos"] = _portable((Path(base_dir) / opts["demos"]).resolve())
             described = " ".join(
                 [f"method={m}", *(f"{k}={_value_text(v)}" for k, v in values.items())]
             )
@@ -429,8 +430,8 @@ def expand_sweep(spec: dict, *, base_dir, directory) -> list[Trial]:
                     command=command,
                     preset=preset,
                     options=opts,
-                    run_dir=str(directory / "runs" / name),
-                    log=str(directory / "logs" / f"{name}.log"),
+                    run_dir=_portable(directory / "runs" / name),
+                    log=_portable(directory / "logs" / f"{name}.log"),
                 )
             )
     seen: dict[str, Trial] = {}
@@ -564,7 +565,9 @@ def run_trial(trial: Trial) -> dict:
             print(f"=== {datetime.datetime.now().isoformat(timespec='seconds')} {state}: "
                   f"{trial.command_line()}", flush=True)  # fmt: skip
             try:
-                status = COMMANDS[trial.command].load()(cfg)
+                argv = shlex.split(trial.command_line())[3:]  # after python -m occmatch_train
+                with recorded_command(["python -m occmatch_train", *argv]):
+                    status = COMMANDS[trial.command].load()(cfg)
                 if status:
                     raise RuntimeError(f"{trial.command} exited with status {status}")
                 if not evaluation_is_current(trial.run_dir, cfg):
@@ -585,9 +588,35 @@ def run_trial(trial: Trial) -> dict:
     }
 
 
-def _attempt(trial: Trial) -> dict:
-    """:func:`run_trial`, with an exception returned as a ``"failed"`` outcome."""
+def _portable(path: Path) -> str:
+    """``path`` relative to the working directory where it lies inside it, else absolute.
+
+    Run directories inside the working directory (a sweep kept in a repository, such
+    as the committed reduced reproduction) are then recorded without the machine's
+    own directories, in their configs, checkpoints and provenance.
+    """
+    path = Path(path).resolve()
     try:
+        return str(path.relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
+
+
+def _attempt(trial: Trial, cwd: str | None = None) -> dict:
+    """:func:`run_trial`, with an exception returned as a ``"failed"`` outcome.
+
+    A trial with relative paths runs in ``cwd``, the sweep's working directory (a Ray
+    worker may start elsewhere).
+    """
+    try:
+        if cwd is not None and not Path(trial.run_dir).is_absolute():
+            if not Path(cwd).is_dir():
+                raise FileNotFoundError(
+                    f"trial {trial.name} has its run directory relative to the sweep's "
+                    f"working directory {cwd}, which this node lacks; give --storage an "
+                    "absolute path on storage every node sees"
+                )
+            os.chdir(cwd)
         return run_trial(trial)
     except Exception as exc:
         return {
@@ -683,7 +712,7 @@ def _run_on_ray(trials, *, address, num_cpus, on_outcome: Callable) -> None:
             # to 3 times: again and again where it ran out of memory), unrecorded.
             ref = task.options(
                 num_cpus=threads, name=t.name, max_retries=0, runtime_env={"env_vars": env}
-            ).remote(t)
+            ).remote(t, os.getcwd())
             refs[ref] = t
         while refs:
             ready, _ = ray.wait(list(refs), num_returns=1)

@@ -18,6 +18,7 @@ from occmatch_train.__main__ import main
 from occmatch_train.cli import COMMANDS, build_parser, config_from_namespace, config_to_json
 from occmatch_train.sweep import (
     RAY_MISSING,
+    _attempt,
     expand_sweep,
     load_sweep,
     run_sweep,
@@ -541,3 +542,38 @@ def test_the_documented_sweep_files_expand(tmp_path):
     path = tmp_path / "hopper.toml"
     path.write_text(example)
     assert len(load_sweep(path).trials) == 120
+
+
+def test_a_sweep_inside_the_working_directory_records_relative_paths_and_its_command(
+    tmp_path, monkeypatch, capsys
+):
+    """Trials of a sweep kept inside the working directory (a repository) get run
+    directories relative to it, so that their configs and provenance name none of
+    the machine's directories; each session's provenance records the trial's own
+    command, not the program that ran it."""
+    monkeypatch.chdir(tmp_path)
+    _write(tmp_path / "tiny.toml", TINY.replace("seed = [1, 2]", "seed = [4]"))
+    (trial,) = load_sweep(tmp_path / "tiny.toml").trials
+    assert trial.run_dir == str(Path("tiny") / "runs" / trial.name)
+    assert trial.log == str(Path("tiny") / "logs" / f"{trial.name}.log")
+    assert main(["sweep", "tiny.toml", "--local", "--no-progress"]) == 0
+    run_dir = tmp_path / trial.run_dir
+    assert json.loads((run_dir / "config.json").read_text())["run_dir"] == trial.run_dir
+    (session,) = json.loads((run_dir / "provenance.json").read_text())["sessions"]
+    assert session["argv"] == [
+        "python -m occmatch_train",
+        *shlex.split(trial.command_line())[3:],
+    ]
+    for name in ("config.json", "provenance.json"):
+        assert str(tmp_path.resolve()) not in (run_dir / name).read_text()
+    capsys.readouterr()
+
+
+def test_a_relative_trial_on_a_node_without_the_sweeps_directory_fails_clearly(tmp_path):
+    (trial,) = expand_sweep(
+        {"grid": {"method": ["bc"]}}, base_dir=tmp_path, directory=tmp_path / "s"
+    )
+    relative = dataclasses.replace(trial, run_dir="s/runs/x", log="s/logs/x.log")
+    outcome = _attempt(relative, cwd=str(tmp_path / "not-on-this-node"))
+    assert outcome["status"] == "failed"
+    assert "--storage" in outcome["error"] and "not-on-this-node" in outcome["error"]
