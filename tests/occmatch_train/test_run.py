@@ -186,13 +186,11 @@ def test_resume_checks_format_and_config_but_not_the_path(tmp_path):
         run = Run.open(_cfg(given, iterations=3, resume=True), FMT)
         assert run.start == 2
         run.close()
-    os.chdir(tmp_path)
-    try:
+    with pytest.MonkeyPatch.context() as mp:
+        mp.chdir(tmp_path)
         run = Run.open(_cfg("a", iterations=3, resume=True), FMT)
         assert run.start == 2
         run.close()
-    finally:
-        os.chdir("/")
 
 
 def test_finished_run_says_so_and_how_to_extend_it(tmp_path, capsys):

@@ -49,6 +49,14 @@ final_eval_episodes = 1
 """
 
 
+@pytest.fixture(autouse=True)
+def _cwd_outside_tmp_path(tmp_path_factory, monkeypatch):
+    """Run every test from a directory of its own, outside its ``tmp_path``, so that the
+    trials' paths are absolute wherever the suite runs from (a test that wants them
+    relative changes into its ``tmp_path``)."""
+    monkeypatch.chdir(tmp_path_factory.mktemp("cwd"))
+
+
 def _write(path, text):
     path.write_text(textwrap.dedent(text))
     return path
