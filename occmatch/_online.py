@@ -155,8 +155,9 @@ _J_ROUNDING = {8: 1e-13, 4: 1e-6}
 #: torch is installed (None: whenever it imports; False: numpy's; a switch for
 #: comparisons). On CPUs without AVX-512 numpy's float64 exp is scalar, about 2.5x
 #: slower than torch's; and the exponent blocks are products with few columns
-#: (the dimension plus two), where torch's BLAS took 1.2-1.6 ns an entry against
-#: 2.1-2.8 ns for numpy's (OpenBLAS, AVX2). Both routes round to about 1 ulp an
+#: (the dimension plus two), where torch's BLAS (MKL) took 1.2-1.6 ns an entry against
+#: 2.1-2.8 ns for numpy's (OpenBLAS, AVX2) on blocks of 64 rows or more, 1.33 against
+#: 1.57 on 32 x 8000 and the same on 8 x 32,000. Both routes round to about 1 ulp an
 #: entry, so results agree far within ``tol``. The arrays stay numpy's: torch only
 #: views them (``torch.from_numpy``) and writes its products into fresh ones.
 _TORCH_KERNELS: bool | None = None

@@ -161,7 +161,17 @@ class Trial:
         str
             ``python -m occmatch_train COMMAND [--preset P] --option value ... --run-dir DIR``.
         """
-        parts = ["python", "-m", "occmatch_train", self.command]
+        return " ".join(shlex.quote(p) for p in ["python", "-m", "occmatch_train", *self.args()])
+
+    def args(self) -> list[str]:
+        """The arguments of :meth:`command_line` after ``python -m occmatch_train``.
+
+        Returns
+        -------
+        list of str
+            ``[COMMAND, "--preset", P, "--option", "value", ..., "--run-dir", DIR]``.
+        """
+        parts = [self.command]
         if self.preset is not None:
             parts += ["--preset", self.preset]
         for key, value in {**self.options, "run_dir": self.run_dir}.items():
@@ -172,7 +182,7 @@ class Trial:
                 parts += [flag, *map(str, value)]
             else:
                 parts += [flag, "none" if value is None else str(value)]
-        return " ".join(shlex.quote(p) for p in parts)
+        return parts
 
 
 @dataclass(frozen=True)
@@ -408,7 +418,7 @@ def expand_sweep(spec: dict, *, base_dir, directory) -> list[Trial]:
             values = dict(zip(coerced, combo, strict=True))
             opts = {**options, **values}
             if opts.get("demos") is not None and not Path(opts["demos"]).is_absolute():
-                opts["demos"] = _portable((Path(base_dir) / opts["demos"]).resolve())
+                opts["demos"] = _portable(Path(base_dir) / opts["demos"])
             described = " ".join(
                 [f"method={m}", *(f"{k}={_value_text(v)}" for k, v in values.items())]
             )
@@ -565,8 +575,7 @@ def run_trial(trial: Trial) -> dict:
             print(f"=== {datetime.datetime.now().isoformat(timespec='seconds')} {state}: "
                   f"{trial.command_line()}", flush=True)  # fmt: skip
             try:
-                argv = shlex.split(trial.command_line())[3:]  # after python -m occmatch_train
-                with recorded_command(["python -m occmatch_train", *argv]):
+                with recorded_command(["python -m occmatch_train", *trial.args()]):
                     status = COMMANDS[trial.command].load()(cfg)
                 if status:
                     raise RuntimeError(f"{trial.command} exited with status {status}")

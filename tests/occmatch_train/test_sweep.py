@@ -568,10 +568,8 @@ def test_a_sweep_inside_the_working_directory_records_relative_paths_and_its_com
     run_dir = tmp_path / trial.run_dir
     assert json.loads((run_dir / "config.json").read_text())["run_dir"] == trial.run_dir
     (session,) = json.loads((run_dir / "provenance.json").read_text())["sessions"]
-    assert session["argv"] == [
-        "python -m occmatch_train",
-        *shlex.split(trial.command_line())[3:],
-    ]
+    assert session["argv"] == ["python -m occmatch_train", *trial.args()]
+    assert shlex.split(trial.command_line())[3:] == trial.args()
     for name in ("config.json", "provenance.json"):
         assert str(tmp_path.resolve()) not in (run_dir / name).read_text()
     capsys.readouterr()
