@@ -371,10 +371,31 @@ class ExpertDataConfig(RunConfig):
         -------
         pathlib.Path
             ``demos``, or the bundled ``demos.npz`` of ``env_id``.
+
+        Raises
+        ------
+        FileNotFoundError
+            When ``demos`` is not given and ``env_id`` has no bundled demonstrations
+            (the experts of some environments come without them, to keep the package
+            small); the message gives the ``demos`` command that generates them.
         """
         if self.demos:
             return Path(self.demos)
-        return bundled_data_dir(self.env_id) / "demos.npz"
+        path = bundled_data_dir(self.env_id) / "demos.npz"
+        if not path.exists():
+            has_expert = (path.parent / "policy.pt").exists()
+            raise FileNotFoundError(
+                f"no bundled demonstrations for env_id {self.env_id!r}"
+                + (
+                    " (its expert is bundled without them): generate them with "
+                    f"'python -m occmatch_train demos --env {self.env_id} --episodes 32 "
+                    f"--output runs/demos/{self.env_id}.npz' and pass that file as demos"
+                    if has_expert
+                    else ": pass a demonstrations file as demos (the demos command "
+                    "writes one from an expert)"
+                )
+            )
+        return path
 
     def run_name(self) -> str:
         """The default run directory's name.

@@ -57,7 +57,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .cli import COMMANDS, _check_type, _field_kind, config_to_json, make_config
-from .config import TENSORBOARD_MISSING
+from .config import TENSORBOARD_MISSING, bundled_data_dir
 from .provenance import recorded_command
 from .run import read_rows
 
@@ -302,6 +302,23 @@ def _value_text(value) -> str:
     return re.sub(r"[^A-Za-z0-9._-]", "_", str(value))
 
 
+def _fill_fields(config, template: str, where: str) -> str:
+    """``template`` with each ``{field}`` replaced by the trial config's value of it."""
+    values = {f.name: getattr(config, f.name) for f in dataclasses.fields(config)}
+    try:
+        return template.format_map(values)
+    except KeyError as exc:
+        raise ValueError(
+            f"{where}: {template!r} names {{{exc.args[0]}}}, which is not a field of "
+            f"{type(config).__name__}"
+        ) from None
+    except (ValueError, IndexError, AttributeError) as exc:
+        raise ValueError(
+            f"{where}: {template!r} is not a valid template ({exc}); braces name a "
+            "config field, as in 'demos/{env_id}.npz'"
+        ) from None
+
+
 def trial_name(method: str, config, axes: dict) -> str:
     """The deterministic name of a trial.
 
@@ -417,13 +434,17 @@ def expand_sweep(spec: dict, *, base_dir, directory) -> list[Trial]:
         for combo in itertools.product(*coerced.values()):
             values = dict(zip(coerced, combo, strict=True))
             opts = {**options, **values}
-            if opts.get("demos") is not None and not Path(opts["demos"]).is_absolute():
-                opts["demos"] = _portable(Path(base_dir) / opts["demos"])
             described = " ".join(
                 [f"method={m}", *(f"{k}={_value_text(v)}" for k, v in values.items())]
             )
             try:
                 cfg = make_config(cls, preset, **opts)
+                if isinstance(cfg.demos, str) and "{" in cfg.demos:
+                    opts["demos"] = _fill_fields(cfg, cfg.demos, f"{sources['demos']}.demos")
+                if opts.get("demos") is not None and not Path(opts["demos"]).is_absolute():
+                    opts["demos"] = _portable(Path(base_dir) / opts["demos"])
+                if opts.get("demos") != cfg.demos:
+                    cfg = make_config(cls, preset, **opts)
             except ValueError as exc:
                 raise ValueError(f"trial {described}: {exc}") from None
             if cfg.final_eval_episodes < 1:
@@ -830,6 +851,50 @@ def run_sweep(
     return summary
 
 
+def check_demonstrations(sweep: Sweep) -> None:
+    """Check that every unfinished trial's demonstrations file exists.
+
+    A finished trial needs none (its run directory keeps the expert set it used).
+
+    Parameters
+    ----------
+    sweep : Sweep
+
+    Raises
+    ------
+    ValueError
+        Naming the sweep file, the first trial whose file is missing, the file, how many
+        other trials miss one, and (for an environment whose bundled expert comes without
+        demonstrations) the ``demos`` command that writes them.
+    """
+    missing = []
+    for t in sweep.trials:
+        if trial_state(t) == "finished":
+            continue
+        cfg = t.config()
+        try:
+            path = cfg.demos_path()
+        except FileNotFoundError as exc:
+            missing.append((t, str(exc)))
+            continue
+        if not path.is_file():
+            hint = ""
+            if (bundled_data_dir(cfg.env_id) / "policy.pt").exists():
+                hint = (
+                    f" (write it from the bundled expert: python -m occmatch_train demos "
+                    f"--env {cfg.env_id} --episodes 32 --output {shlex.quote(str(path))})"
+                )
+            missing.append((t, f"demos file {str(path)!r} does not exist{hint}"))
+    if missing:
+        first, message = missing[0]
+        others = len(missing) - 1
+        raise ValueError(
+            f"{sweep.path}: trial {first.name}: {message}"
+            + (f"; {others} other trials miss theirs" if others > 1 else "")
+            + ("; 1 other trial misses its file" if others == 1 else "")
+        )
+
+
 def _print_plan(sweep: Sweep) -> None:
     states = [trial_state(t) for t in sweep.trials]
     counts = {s: states.count(s) for s in ("finished", "resume", "restart", "new")}
@@ -858,6 +923,8 @@ def main(cfg) -> int:
     sweep = load_sweep(cfg.sweep, cfg.storage)
     if cfg.dry_run:
         _print_plan(sweep)
+    check_demonstrations(sweep)
+    if cfg.dry_run:
         return 0
     prog = "python -m occmatch_train sweep"
     tensorboard = any(t.options.get("tensorboard") for t in sweep.trials)

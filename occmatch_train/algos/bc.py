@@ -223,11 +223,13 @@ def train_bc(cfg: BCConfig) -> dict:
     from .common import final_evaluation
 
     torch.set_num_threads(cfg.threads)
-    run = Run.open(cfg, CHECKPOINT_FORMAT, columns=MODEL_COLUMNS, core=OFFLINE_COLUMNS)
-    demos = load_demonstrations(cfg.demos_path(), env_id=cfg.env_id)
+    # the inputs first: a missing or bad demonstrations file leaves no run directory behind
+    demos_file = cfg.demos_path()
+    demos = load_demonstrations(demos_file, env_id=cfg.env_id)
     expert = make_expert_set(
-        demos, cfg.demos_path(), cfg.trajectories, every=cfg.subsample_every, seed=cfg.seed
+        demos, demos_file, cfg.trajectories, every=cfg.subsample_every, seed=cfg.seed
     )
+    run = Run.open(cfg, CHECKPOINT_FORMAT, columns=MODEL_COLUMNS, core=OFFLINE_COLUMNS)
     save_expert_set(run.dir, expert)
     train, val = bc_pairs(
         demos, cfg.trajectories, every=cfg.expert_every, val_fraction=cfg.val_fraction,

@@ -118,14 +118,16 @@ def train_imitation(
         None) and ``summary`` (its text or None).
     """
     torch.set_num_threads(cfg.threads)
-    run = Run.open(cfg, fmt, columns=reward_columns)
+    # the inputs first: a missing or bad demonstrations file leaves no run directory behind
     envs = make_env_group(cfg.env_id, cfg.num_envs)
+    demos_file = cfg.demos_path()
     demos = load_demonstrations(
-        cfg.demos_path(), env_id=cfg.env_id, obs_dim=envs.obs_dim, act_dim=envs.act_dim
+        demos_file, env_id=cfg.env_id, obs_dim=envs.obs_dim, act_dim=envs.act_dim
     )
     expert = make_expert_set(
-        demos, cfg.demos_path(), cfg.trajectories, every=cfg.subsample_every, seed=cfg.seed
+        demos, demos_file, cfg.trajectories, every=cfg.subsample_every, seed=cfg.seed
     )
+    run = Run.open(cfg, fmt, columns=reward_columns)
     save_expert_set(run.dir, expert)
     normalizer = demos.normalizer()
     torch.manual_seed(cfg.seed)

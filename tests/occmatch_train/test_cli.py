@@ -194,3 +194,20 @@ def test_expert_export_demos_smoke(tmp_path, capsys):
     code = main(["expert", "--run-dir", str(run), "--iterations", "1", "--no-progress"])
     assert code == 2 and "--resume" in capsys.readouterr().err
     assert load_expert(run / "policy.pt").env_id == "Hopper-v5"
+
+
+@pytest.mark.parametrize("command", ["bc", "sil", "gail", "airl"])
+def test_a_missing_demonstrations_file_is_named_and_leaves_no_run_directory(
+    command, tmp_path, capsys
+):
+    # Ant-v5's expert is bundled without demonstrations (they are large)
+    run_dir = tmp_path / "run"
+    assert main([command, "--env", "Ant-v5", "--run-dir", str(run_dir)]) == 2
+    err = capsys.readouterr().err
+    assert "no bundled demonstrations for env_id 'Ant-v5' (its expert is bundled" in err
+    assert "'python -m occmatch_train demos --env Ant-v5 --episodes 32 --output" in err
+    assert not run_dir.exists()
+    missing = tmp_path / "nowhere.npz"
+    assert main([command, "--demos", str(missing), "--run-dir", str(run_dir)]) == 2
+    assert f"demonstrations file '{missing}' does not exist" in capsys.readouterr().err
+    assert not run_dir.exists()

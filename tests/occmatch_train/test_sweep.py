@@ -112,6 +112,70 @@ def test_relative_demos_are_taken_from_the_sweep_file_and_none_is_none(tmp_path)
     assert b.config().demos is None
 
 
+def test_demos_templates_name_each_trials_fields(tmp_path):
+    spec = {
+        "grid": {"method": ["bc"], "env_id": ["Hopper-v5", "Walker2d-v5"], "seed": [3]},
+        "base": {"demos": "demos/{env_id}-seed{seed}.npz"},
+    }
+    hopper, walker = expand_sweep(spec, base_dir=tmp_path, directory=tmp_path / "s")
+    assert hopper.config().demos == str(tmp_path.resolve() / "demos" / "Hopper-v5-seed3.npz")
+    assert walker.config().demos == str(tmp_path.resolve() / "demos" / "Walker2d-v5-seed3.npz")
+    assert hopper.options["demos"] == hopper.config().demos  # the command line has the file
+
+
+@pytest.mark.parametrize(
+    ("template", "message"),
+    [
+        (
+            "demos/{environment}.npz",
+            r"base\.demos: 'demos/\{environment\}\.npz' names "
+            r"\{environment\}, which is not a field of BCConfig",
+        ),
+        ("demos/{env_id.npz", r"base\.demos: 'demos/\{env_id\.npz' is not a valid template"),
+    ],
+)
+def test_bad_demos_templates_name_the_entry(tmp_path, template, message):
+    spec = {"grid": {"method": ["bc"]}, "base": {"demos": template}}
+    with pytest.raises(ValueError, match=message):
+        expand_sweep(spec, base_dir=tmp_path, directory=tmp_path / "s")
+
+
+def test_missing_demonstrations_stop_the_sweep_before_it_starts(tmp_path, capsys):
+    (tmp_path / "demos").mkdir()
+    (tmp_path / "demos" / "Hopper-v5.npz").write_bytes(b"")  # exists: not checked further
+    sweep_file = _write(
+        tmp_path / "envs.toml",
+        """
+        [grid]
+        method = ["bc"]
+        env_id = ["Hopper-v5", "Walker2d-v5", "Ant-v5"]
+        [base]
+        demos = "demos/{env_id}.npz"
+        """,
+    )
+    status = main(["sweep", str(sweep_file), "--local", "--no-progress"])
+    err = capsys.readouterr().err
+    assert status == 2
+    assert "trial bc-Walker2d-v5-traj4-seed0: demos file" in err
+    assert "Walker2d-v5.npz' does not exist (write it from the bundled expert: python -m " in err
+    assert "demos --env Walker2d-v5 --episodes 32 --output" in err
+    assert "1 other trial misses its file" in err
+    assert not (tmp_path / "envs" / "runs").exists()  # nothing started
+    # the dry run lists the trials, then says the same
+    assert main(["sweep", str(sweep_file), "--dry-run"]) == 2
+    out, err = capsys.readouterr()
+    assert "bc-Ant-v5-traj4-seed0" in out and "trial bc-Walker2d-v5-traj4-seed0" in err
+
+
+def test_an_environment_without_bundled_demonstrations_is_named(tmp_path, capsys):
+    # Ant-v5's expert is bundled without demonstrations (they are large)
+    sweep_file = _write(tmp_path / "ant.toml", '[grid]\nmethod = ["bc"]\nenv_id = ["Ant-v5"]\n')
+    assert main(["sweep", str(sweep_file), "--local", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "trial bc-Ant-v5-traj4-seed0: no bundled demonstrations for env_id 'Ant-v5'" in err
+    assert "python -m occmatch_train demos --env Ant-v5 --episodes 32" in err
+
+
 def test_command_lines_rebuild_the_trial_configs(tmp_path):
     parser, _ = build_parser()
     for trial in expand_sweep(GRID, base_dir=tmp_path, directory=tmp_path / "s"):
@@ -583,3 +647,23 @@ def test_a_relative_trial_on_a_node_without_the_sweeps_directory_fails_clearly(t
     outcome = _attempt(relative, cwd=str(tmp_path / "not-on-this-node"))
     assert outcome["status"] == "failed"
     assert "--storage" in outcome["error"] and "not-on-this-node" in outcome["error"]
+
+
+REPRODUCTION = Path(__file__).resolve().parents[2] / "docs" / "reproduction"
+
+
+def test_the_shipped_sweep_files_expand_to_the_documented_grids(tmp_path):
+    reduced = load_sweep(REPRODUCTION / "sweep.toml", tmp_path / "reduced")
+    assert len(reduced.trials) == 45
+    assert {t.config().env_id for t in reduced.trials} == {"Hopper-v5"}
+    paper = load_sweep(REPRODUCTION / "paper.toml", tmp_path / "paper")
+    assert len(paper.trials) == 276
+    counts = {}
+    for t in paper.trials:
+        cfg = t.config()
+        counts.setdefault(t.method, set()).add(cfg.trajectories)
+        assert cfg.demos == str(REPRODUCTION / "demos" / f"{cfg.env_id}.npz")
+        if t.method != "bc":
+            assert cfg.steps_per_iteration == 50_000 and cfg.iterations is None
+    assert counts["sil-fixed"] == {2, 8, 32}
+    assert counts["sil"] == counts["bc"] == counts["airl"] == {2, 4, 8, 16, 32}
