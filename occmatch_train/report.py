@@ -655,8 +655,10 @@ def write_report(sweep_dir, output=None, *, evaluate: bool = True, seed: int = 0
     -------
     dict
         ``index`` (path of ``index.md``), ``files`` (every file written, index first),
-        and :func:`evaluate_pending`'s ``evaluated``, ``evaluated_now``, ``unfinished``
-        and ``errors``; paths as str.
+        :func:`evaluate_pending`'s ``evaluated``, ``evaluated_now``, ``unfinished`` and
+        ``errors``, and ``not_started`` (names of the trials that the sweep's
+        ``trials.json`` lists without a run directory; empty without the file); paths
+        as str.
 
     Raises
     ------
@@ -676,6 +678,7 @@ def write_report(sweep_dir, output=None, *, evaluate: bool = True, seed: int = 0
         current = [d for d in dirs if _evaluation_is_current(d)]
         state = {"evaluated": [str(d) for d in current], "evaluated_now": [], "errors": {},
                  "unfinished": [str(d) for d in dirs if d not in current]}  # fmt: skip
+    state["not_started"] = _not_started(sweep_dir, dirs)
     evaluated = [Path(p) for p in state["evaluated"]]
     if not evaluated:
         raise ValueError(
@@ -717,6 +720,16 @@ def write_report(sweep_dir, output=None, *, evaluate: bool = True, seed: int = 0
     index = _index(sweep_dir, out_dir, tables, figures, state, rows)
     files.insert(0, _write(out_dir / "index.md", index))
     return {"index": str(out_dir / "index.md"), "files": [str(f) for f in files], **state}
+
+
+def _not_started(sweep_dir: Path, dirs) -> list[str]:
+    """The trials that the sweep's ``trials.json`` lists and that have no run directory."""
+    listing = _read_json(Path(sweep_dir) / "trials.json")
+    if not isinstance(listing, list):
+        return []
+    have = {Path(d).name for d in dirs}
+    names = [t.get("name") for t in listing if isinstance(t, dict)]
+    return [n for n in names if isinstance(n, str) and n not in have]
 
 
 def _index(sweep_dir, out_dir, tables, figures, state, rows) -> str:
@@ -761,6 +774,10 @@ def _index(sweep_dir, out_dir, tables, figures, state, rows) -> str:
     if state["unfinished"]:
         notes.append("Unfinished (no policy.pt yet, or not evaluated): "
                      + ", ".join(Path(p).name for p in state["unfinished"]))  # fmt: skip
+    if state.get("not_started"):
+        notes.append(f"Not started ({len(state['not_started'])} trials of the sweep's "
+                     "trials.json without a run directory): "
+                     + ", ".join(state["not_started"]))  # fmt: skip
     for path, error in state["errors"].items():
         notes.append(f"Could not be evaluated: {Path(path).name}: {error}")
     failures = sorted((Path(sweep_dir) / "failures").glob("*.json"))
@@ -792,9 +809,10 @@ def main(cfg) -> int:
         cfg.sweep_dir, cfg.output, evaluate=cfg.evaluate, seed=cfg.seed,
         echo=lambda line: print(line, flush=True),
     )  # fmt: skip
+    not_started = f", {len(result['not_started'])} not started" if result["not_started"] else ""
     print(
         f"report of {len(result['evaluated'])} evaluated trials ({len(result['unfinished'])} "
-        f"unfinished): {result['index']}",
+        f"unfinished{not_started}): {result['index']}",
         file=sys.stdout,
     )
     return 0

@@ -173,6 +173,23 @@ def test_index_links_every_output_and_names_what_is_missing(sweep):
     assert trials.count("| sil-Hopper-v5-traj4-seed") == 3 and "airl-Hopper" not in trials
 
 
+def test_trials_of_the_sweep_without_a_run_directory_are_named_not_started(sweep, capsys):
+    listing = [{"name": d.name} for d in sorted((sweep / "runs").iterdir())]
+    listing += [{"name": "gail-Hopper-v5-traj8-seed1"}, {"name": "bc-Hopper-v5-traj8-seed2"}]
+    (sweep / "trials.json").write_text(json.dumps(listing))
+    assert main(["report", str(sweep), "--no-evaluate"]) == 0
+    assert "(1 unfinished, 2 not started)" in capsys.readouterr().out
+    index = (sweep / "report" / "index.md").read_text()
+    assert (
+        "- Not started (2 trials of the sweep's trials.json without a run directory): "
+        "gail-Hopper-v5-traj8-seed1, bc-Hopper-v5-traj8-seed2\n"
+    ) in index
+    # without trials.json (a directory of runs gathered by hand) nothing is said
+    (sweep / "trials.json").unlink()
+    assert write_report(sweep, evaluate=False)["not_started"] == []
+    assert "Not started" not in (sweep / "report" / "index.md").read_text()
+
+
 def test_a_sweep_without_the_ablation_or_rollouts(tmp_path):
     s = tmp_path / "s"
     _trial(s, "bc", 2, 1, metric=0.3, ret=1000)
