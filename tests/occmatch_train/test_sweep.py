@@ -609,6 +609,17 @@ def test_the_documented_sweep_files_expand(tmp_path):
         assert {c.final_eval_episodes for c in cfgs} == {50}
         assert {t.preset for t in trials} == ({None} if method == "bc" else {"small"})
     assert {t.config().cost for t in by_method["sil-fixed"]} == {"fixed"}
+    paper = load_sweep(root / "docs" / "reproduction" / "paper.toml", tmp_path / "paper")
+    assert len(paper.trials) == 276
+    counts = {}
+    for t in paper.trials:
+        cfg = t.config()
+        counts.setdefault(t.method, set()).add(cfg.trajectories)
+        assert cfg.demos == str(root / "docs" / "reproduction" / "demos" / f"{cfg.env_id}.npz")
+        if t.method != "bc":
+            assert cfg.steps_per_iteration == 50_000 and cfg.iterations is None
+    assert counts["sil-fixed"] == {2, 8, 32}
+    assert counts["sil"] == counts["bc"] == counts["airl"] == {2, 4, 8, 16, 32}
     text = (root / "docs" / "sweeps.md").read_text()
     example = re.search(r"```toml\n(# sweeps/hopper.toml.*?)```", text, re.S).group(1)
     path = tmp_path / "hopper.toml"
@@ -649,21 +660,57 @@ def test_a_relative_trial_on_a_node_without_the_sweeps_directory_fails_clearly(t
     assert "--storage" in outcome["error"] and "not-on-this-node" in outcome["error"]
 
 
-REPRODUCTION = Path(__file__).resolve().parents[2] / "docs" / "reproduction"
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
 
 
-def test_the_shipped_sweep_files_expand_to_the_documented_grids(tmp_path):
-    reduced = load_sweep(REPRODUCTION / "sweep.toml", tmp_path / "reduced")
-    assert len(reduced.trials) == 45
-    assert {t.config().env_id for t in reduced.trials} == {"Hopper-v5"}
-    paper = load_sweep(REPRODUCTION / "paper.toml", tmp_path / "paper")
-    assert len(paper.trials) == 276
-    counts = {}
-    for t in paper.trials:
-        cfg = t.config()
-        counts.setdefault(t.method, set()).add(cfg.trajectories)
-        assert cfg.demos == str(REPRODUCTION / "demos" / f"{cfg.env_id}.npz")
-        if t.method != "bc":
-            assert cfg.steps_per_iteration == 50_000 and cfg.iterations is None
-    assert counts["sil-fixed"] == {2, 8, 32}
-    assert counts["sil"] == counts["bc"] == counts["airl"] == {2, 4, 8, 16, 32}
+@pytest.mark.slow
+@pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="needs the sweep extra")
+def test_a_sweep_runs_unchanged_on_an_existing_ray_cluster(tmp_path, capsys):
+    """A one-node cluster started as on a head node (``ray start --head``); the sweep
+    joins it with ``--address`` and leaves it running; stopping the head stops it."""
+    import shutil
+    import socket
+    import subprocess
+    import tempfile
+
+    port = _free_port()
+    # Ray's Unix sockets live in its temp dir: keep the path short
+    ray_tmp = tempfile.mkdtemp(prefix="ray", dir="/tmp")
+    head = subprocess.Popen(
+        [sys.executable, "-m", "ray.scripts.scripts", "start", "--head", "--block",
+         "--num-cpus", "2", "--port", str(port), "--temp-dir", ray_tmp,
+         "--include-dashboard", "false", "--disable-usage-stats"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            assert head.poll() is None, "ray start --head exited"
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=1).close()
+                break
+            except OSError:
+                assert time.monotonic() < deadline, "the head node did not come up"
+                time.sleep(0.5)
+        path = _write(tmp_path / "cluster.toml", TINY.replace("seed = [1, 2]", "seed = [8, 9]"))
+        argv = ["sweep", str(path), "--address", f"127.0.0.1:{port}", "--no-progress"]
+        assert main(argv) == 0
+        out = capsys.readouterr().out
+        assert f"on Ray (127.0.0.1:{port})" in out and "2 of 2 trials finished, 0 failed" in out
+        assert all(trial_state(t) == "finished" for t in load_sweep(path).trials)
+        assert head.poll() is None  # the sweep left the cluster running
+        assert main(argv) == 0
+        assert "2 already finished, 0 to run" in capsys.readouterr().out
+    finally:
+        head.terminate()  # ray start --block stops the node's processes on SIGTERM
+        try:
+            head.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            os.killpg(head.pid, signal.SIGKILL)
+            head.wait()
+        shutil.rmtree(ray_tmp, ignore_errors=True)
