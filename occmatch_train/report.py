@@ -15,6 +15,9 @@ evaluates those that finished training (``policy.pt``) but have no current
   against their demonstrations) beside the paper's experts;
 - ``table4-ablation.md`` / ``.tex``: SIL with the fixed cost against learned SIL, return
   and metric, beside the paper's ablation;
+- ``ranking.md`` / ``.tex``: per environment and trajectory count with two methods or
+  more, the methods ordered by metric and by return and Kendall's tau between the two
+  orders, ours and the paper's (:func:`ranking_table`);
 - ``trials.md``: one row per evaluated trial (:func:`occmatch_train.reports.markdown_table`);
 - ``figures/sinkhorn-<env>.png``: the fixed-cost Sinkhorn distance of the training pairs
   during training, one panel per method, one curve per trajectory count (mean +- std over
@@ -30,6 +33,7 @@ training seeds (each seed's value being its own mean over test episodes).
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import sys
 from collections.abc import Callable
@@ -51,6 +55,7 @@ __all__ = [
     "expert_table",
     "main",
     "plot_training",
+    "ranking_table",
     "trial_dirs",
     "write_report",
 ]
@@ -364,6 +369,107 @@ def ablation_tables(rows: list[dict], *, seed: int = 0) -> list[Table]:
             seed=seed,
         )
     return out
+
+
+def _kendall(a: list[float], b: list[float]) -> float | None:
+    """Kendall's tau-b of two sequences (None with fewer than 2 items or no ordering)."""
+    if len(a) < 2:
+        return None
+    from scipy.stats import kendalltau
+
+    tau = kendalltau(a, b).statistic
+    return None if not np.isfinite(tau) else float(tau)
+
+
+def _order(methods: list[str], values: list[float], higher: bool) -> Cell:
+    """The methods best first: ``AIRL > BC = GAIL`` (``=`` for equal values)."""
+    ranked = sorted(zip(values, methods, strict=True), key=lambda p: -p[0] if higher else p[0])
+    first = METHOD_LABELS.get(ranked[0][1], ranked[0][1])
+    md, tex = first, _escape(first)
+    for (prev, _), (v, m) in itertools.pairwise(ranked):
+        sign, label = ("=" if v == prev else ">"), METHOD_LABELS.get(m, m)
+        md += f" {sign} {label}"
+        tex += f" ${sign}$ {_escape(label)}"
+    return Cell(md, tex, f"**{md}**", rf"\textbf{{{tex}}}")
+
+
+def ranking_table(rows: list[dict], methods: list[str]) -> Table | None:
+    """Does the Sinkhorn metric rank the methods as the return does? Ours and the paper's.
+
+    Per environment and trajectory count with at least two of ``methods``: the methods
+    ordered by their mean metric over seeds (smallest first) and by their mean return
+    (largest first), Kendall's tau-b between the two orders (1: the same order, -1: the
+    reverse; of the negated metric against the return), the same tau over the row's
+    trials (every method's every seed), and the paper's orders and tau from its
+    published means of the same methods.
+
+    Parameters
+    ----------
+    rows : list of dict
+        :func:`occmatch_train.reports.summarize_runs` rows.
+    methods : list of str
+        The methods to rank (``sil-fixed`` included where given).
+
+    Returns
+    -------
+    Table or None
+        Columns: environment, trajectories, ours by metric, ours by return, tau of the
+        means, tau of the trials, the paper's by metric, by return, tau; None when no
+        row has two methods.
+    """
+    metric, ret = _groups(rows, "sinkhorn_mean"), _groups(rows, "return_mean")
+    keys = sorted({(e, t) for e, t, m in metric if m in methods},
+                  key=lambda k: (_env_key(k[0]), k[1] is None, k[1]))  # fmt: skip
+    table = Table(
+        title="Ranking: the Sinkhorn metric against the return",
+        caption="Methods best first by their mean test Sinkhorn metric over seeds (smallest "
+        "first) and by their mean test return (largest first); Kendall's tau-b between "
+        "the two orders over the methods' means and over the row's trials (1: the metric "
+        "ranks as the return does); the paper's orders and tau from its published means "
+        "of the same methods.",
+        header=["Environment", "Trajectories", "by metric", "by return", "tau (means)",
+                "tau (trials)", "paper by metric", "paper by return", "paper tau"],
+        label="tab:ranking",
+    )  # fmt: skip
+
+    def tau_cell(tau: float | None) -> Cell:
+        if tau is None:
+            return _missing()
+        t = f"{tau:.2f}"
+        return Cell(t, f"${t}$", f"**{t}**", f"$\\mathbf{{{t}}}$")
+
+    for env, traj in keys:
+        present = [m for m in methods if (env, traj, m) in metric]
+        if len(present) < 2:
+            continue
+        means_m = [float(np.mean(metric[env, traj, m])) for m in present]
+        means_r = [float(np.mean(ret[env, traj, m])) for m in present]
+        trials_m = [v for m in present for v in metric[env, traj, m]]
+        trials_r = [v for m in present for v in ret[env, traj, m]]
+        paper = [
+            (m, pub.published("sinkhorn", env, traj, m), pub.published("return", env, traj, m))
+            for m in present
+        ] if traj is not None else []  # fmt: skip
+        paper = [(m, s[0], r[0]) for m, s, r in paper if s is not None and r is not None]
+        cells = [
+            _text(env),
+            _text("-" if traj is None else str(traj)),
+            _order(present, means_m, higher=False),
+            _order(present, means_r, higher=True),
+            tau_cell(_kendall([-v for v in means_m], means_r)),
+            tau_cell(_kendall([-v for v in trials_m], trials_r)),
+        ]
+        if len(paper) >= 2:
+            names, pm, pr = map(list, zip(*paper, strict=True))
+            cells += [
+                _order(names, pm, higher=False),
+                _order(names, pr, higher=True),
+                tau_cell(_kendall([-v for v in pm], pr)),
+            ]
+        else:
+            cells += [_missing(), _missing(), _missing()]
+        table.rows.append(cells)
+    return table if table.rows else None
 
 
 def expert_table(env_ids) -> Table:
@@ -709,6 +815,10 @@ def write_report(sweep_dir, output=None, *, evaluate: bool = True, seed: int = 0
     ablation = ablation_tables(rows, seed=seed)
     if ablation:
         tables["table4-ablation"] = ablation
+    ranked = methods + (["sil-fixed"] if found & {"sil-fixed"} else [])
+    ranking = ranking_table(rows, ranked)
+    if ranking is not None:
+        tables["ranking"] = [ranking]
     for name, parts in tables.items():
         files.append(_write(out_dir / f"{name}.md", "\n".join(t.markdown() for t in parts)))
         tex = "% needs \\usepackage{booktabs}\n" + "\n".join(t.latex() for t in parts)
@@ -739,6 +849,7 @@ def _index(sweep_dir, out_dir, tables, figures, state, rows) -> str:
         "table2-return": "Table 2: return",
         "table3-experts": "Table 3: expert returns",
         "table4-ablation": "Table 4: ablation, SIL with the fixed cost against learned SIL",
+        "ranking": "Ranking: does the Sinkhorn metric order the methods as the return does?",
     }
     lines = [
         f"# Report: {Path(sweep_dir).resolve().name}",
@@ -759,6 +870,8 @@ def _index(sweep_dir, out_dir, tables, figures, state, rows) -> str:
             lines.append(f"- [{title}]({name}.md) ([LaTeX]({name}.tex))")
         elif name == "table4-ablation":
             lines.append(f"- {title}: no trial of SIL with the fixed cost in this sweep")
+        elif name == "ranking":
+            lines.append(f"- {title}: no environment and trajectory count with two methods")
         else:
             lines.append(f"- {title}: no trial of BC, GAIL, AIRL or SIL in this sweep")
     lines += ["- [Every evaluated trial](trials.md)", "", "## Figures", ""]

@@ -140,7 +140,8 @@ def test_latex_tables_are_well_formed(sweep):
         assert tex.startswith("% needs \\usepackage{booktabs}\n")
         assert tex.count(r"\begin{table}") == tex.count(r"\end{table}") >= 1
         assert tex.count(r"\begin{tabular}") == tex.count(r"\end{tabular}")
-        assert "±" not in tex and not re.search(r"(?<!\\)[_%&#](?![^$]*\$)", tex.replace(" & ", ""))
+        body = tex.split("\n", 1)[1].replace(" & ", "")  # after the leading % comment
+        assert "±" not in tex and not re.search(r"(?<!\\)[_%&#<>](?![^$]*\$)", body)
         for table in tex.split(r"\begin{tabular}{")[1:]:
             ncols = len(table.split("}", 1)[0])
             body = table.split(r"\midrule", 1)[1].split(r"\bottomrule", 1)[0]
@@ -171,6 +172,34 @@ def test_index_links_every_output_and_names_what_is_missing(sweep):
     assert "gail-Hopper-v5-traj8-seed1" in index  # its failure record
     trials = (report / "trials.md").read_text()
     assert trials.count("| sil-Hopper-v5-traj4-seed") == 3 and "airl-Hopper" not in trials
+
+
+RANKING = """\
+### Ranking: the Sinkhorn metric against the return
+
+Methods best first by their mean test Sinkhorn metric over seeds (smallest first) and by \
+their mean test return (largest first); Kendall's tau-b between the two orders over the \
+methods' means and over the row's trials (1: the metric ranks as the return does); the \
+paper's orders and tau from its published means of the same methods.
+
+| Environment | Trajectories | by metric | by return | tau (means) | tau (trials) \
+| paper by metric | paper by return | paper tau |
+|---|---|---|---|---|---|---|---|---|
+| Hopper-v5 | 2 | SIL > SIL (fixed cost) | SIL > SIL (fixed cost) | 1.00 | 0.33 | \
+SIL (fixed cost) > SIL | SIL > SIL (fixed cost) | -1.00 |
+| Hopper-v5 | 4 | BC > SIL > GAIL | BC > GAIL > SIL | 0.33 | -0.33 | SIL > GAIL > BC | \
+SIL > GAIL > BC | 1.00 |
+"""
+
+
+def test_ranking_renders_the_golden_markdown(sweep):
+    # traj 4: by the means BC is first both ways, SIL and GAIL swap (tau 1/3); over the
+    # six trials 5 pairs agree and 10 disagree (tau -1/3)
+    write_report(sweep, evaluate=False)
+    assert (sweep / "report" / "ranking.md").read_text() == RANKING
+    tex = (sweep / "report" / "ranking.tex").read_text()
+    assert r"\label{tab:ranking}" in tex and "SIL (fixed cost) $>$ SIL" in tex
+    assert r"& $-1.00$ \\" in tex
 
 
 def test_trials_of_the_sweep_without_a_run_directory_are_named_not_started(sweep, capsys):
