@@ -628,8 +628,16 @@ def _curve(runs: list[list[dict]], key: str):
     return np.array(x), np.array(mean), np.array(std)
 
 
-def plot_training(curves: dict, key: str, output, *, title: str, ylabel: str,
-                  expert: float | None = None) -> Path:  # fmt: skip
+def plot_training(
+    curves: dict,
+    key: str,
+    output,
+    *,
+    title: str,
+    ylabel: str,
+    expert: float | None = None,
+    panel_titles: dict | None = None,
+) -> Path:
     """One panel per method, one curve per trajectory count: mean ± std over seeds.
 
     Parameters
@@ -643,6 +651,8 @@ def plot_training(curves: dict, key: str, output, *, title: str, ylabel: str,
     title, ylabel : str
     expert : float, optional
         A dashed horizontal line (the expert's return).
+    panel_titles : dict, optional
+        method -> the title of its panel (default: its label).
 
     Returns
     -------
@@ -672,7 +682,7 @@ def plot_training(curves: dict, key: str, output, *, title: str, ylabel: str,
             shown.extend(mean)
         if expert is not None:
             ax.axhline(expert, color="k", ls="--", lw=1, label="expert")
-        ax.set_title(METHOD_LABELS.get(method, method))
+        ax.set_title((panel_titles or {}).get(method, METHOD_LABELS.get(method, method)))
         ax.set_xlabel("environment steps (millions)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
@@ -685,12 +695,14 @@ def plot_training(curves: dict, key: str, output, *, title: str, ylabel: str,
     return save_figure(fig, output)
 
 
-def _figures(evaluated: list[Path], out_dir: Path) -> list[tuple[str, str, Path]]:
-    """The training figures of every environment: (env_id, kind, path)."""
+def _figures(evaluated: list[Path], out_dir: Path) -> tuple[list[tuple[str, str, Path]], set]:
+    """The training figures of every environment, ``(env_id, kind, path)``, and the
+    environments whose Sinkhorn figure has a panel of absorbing-form distances."""
     from .reports import expert_reference, method_of
     from .run import read_rows
 
     by_env: dict = {}
+    trained = set()  # (env, method): its sinkhorn_fixed is the absorbing-form distance
     for d in evaluated:
         cfg = _read_json(d / "config.json") or {}
         rows = read_rows(d)
@@ -698,6 +710,8 @@ def _figures(evaluated: list[Path], out_dir: Path) -> list[tuple[str, str, Path]
             continue  # BC logs epochs, not rollouts
         method = method_of(cfg)
         env = cfg.get("env_id", "?")
+        if cfg.get("cost") == "fixed" and cfg.get("reward_form") == "absorbing":
+            trained.add((env, method))
         by_env.setdefault(env, {}).setdefault(method, {}).setdefault(
             cfg.get("trajectories"), []
         ).append(rows)
@@ -717,6 +731,8 @@ def _figures(evaluated: list[Path], out_dir: Path) -> list[tuple[str, str, Path]
                 sinkhorn, "sinkhorn_fixed", out_dir / "figures" / f"sinkhorn-{slug}.png",
                 title=f"{env}: Sinkhorn distance during training (mean ± std over seeds)",
                 ylabel="Sinkhorn distance (fixed cost, training pairs)",
+                panel_titles={m: f"{METHOD_LABELS.get(m, m)}:\nits absorbing-form distance"
+                              for m in sinkhorn if (env, m) in trained},
             )  # fmt: skip
             figures.append((env, "sinkhorn", path))
         ref = expert_reference(env)
@@ -727,7 +743,7 @@ def _figures(evaluated: list[Path], out_dir: Path) -> list[tuple[str, str, Path]
             expert=None if ref is None else ref["return_mean"],
         )  # fmt: skip
         figures.append((env, "return", path))
-    return figures
+    return figures, {env for env, _ in trained}
 
 
 # ---------------------------------------------------------------------- the report
@@ -825,9 +841,9 @@ def write_report(sweep_dir, output=None, *, evaluate: bool = True, seed: int = 0
         files.append(_write(out_dir / f"{name}.tex", tex))
     trials_md = "## Every evaluated trial\n\n" + markdown_table(rows)
     files.append(_write(out_dir / "trials.md", trials_md))
-    figures = _figures(evaluated, out_dir)
+    figures, absorbing = _figures(evaluated, out_dir)
     files += [p for *_, p in figures]
-    index = _index(sweep_dir, out_dir, tables, figures, state, rows)
+    index = _index(sweep_dir, out_dir, tables, figures, state, rows, absorbing)
     files.insert(0, _write(out_dir / "index.md", index))
     return {"index": str(out_dir / "index.md"), "files": [str(f) for f in files], **state}
 
@@ -842,7 +858,7 @@ def _not_started(sweep_dir: Path, dirs) -> list[str]:
     return [n for n in names if isinstance(n, str) and n not in have]
 
 
-def _index(sweep_dir, out_dir, tables, figures, state, rows) -> str:
+def _index(sweep_dir, out_dir, tables, figures, state, rows, absorbing=frozenset()) -> str:
     titles = {
         "table1-sinkhorn": "Table 1: Sinkhorn metric (the paper's metric: fixed cosine cost, "
         "smaller is closer)",
@@ -882,6 +898,15 @@ def _index(sweep_dir, out_dir, tables, figures, state, rows) -> str:
     for env, kind, path in figures:
         rel = path.relative_to(out_dir).as_posix()
         lines += [f"### {env}: {kinds[kind]}", "", f"![{env} {kind}]({rel})", ""]
+        if kind == "sinkhorn" and env in absorbing:
+            lines += [
+                "The panel of SIL with the fixed cost shows the distance that trained it, "
+                "that of the absorbing reward form: an episode that ended before the time "
+                "limit has its remaining mass on an absorbing point at cost 2, so the curve "
+                "starts near 2 and is not the quantity of the other panels (the plain "
+                "distance, which the trainer monitors only under the learned cost).",
+                "",
+            ]
     unconverged = [r["run"] for r in rows if not _converged(Path(sweep_dir) / "runs" / r["run"])]
     notes = []
     if state["unfinished"]:

@@ -170,8 +170,19 @@ def test_index_links_every_output_and_names_what_is_missing(sweep):
     assert "9 evaluated trials" in index and "1 unfinished" in index
     assert "airl-Hopper-v5-traj4-seed1" in index  # unfinished: no evaluation yet
     assert "gail-Hopper-v5-traj8-seed1" in index  # its failure record
+    # SIL with the fixed cost logs the distance that trained it (absorbing form by default)
+    assert "The panel of SIL with the fixed cost shows the distance that trained it" in index
     trials = (report / "trials.md").read_text()
     assert trials.count("| sil-Hopper-v5-traj4-seed") == 3 and "airl-Hopper" not in trials
+
+
+def test_the_absorbing_note_is_only_for_absorbing_form_runs(tmp_path):
+    s = tmp_path / "s"
+    d = _trial(s, "sil-fixed", 2, 1, metric=0.5, ret=500.0)
+    cfg = json.loads((d / "config.json").read_text())
+    (d / "config.json").write_text(json.dumps({**cfg, "reward_form": "paper"}))
+    write_report(s, evaluate=False)
+    assert "The panel of SIL with the fixed cost" not in (s / "report" / "index.md").read_text()
 
 
 RANKING = """\

@@ -620,6 +620,12 @@ def test_the_documented_sweep_files_expand(tmp_path):
             assert cfg.steps_per_iteration == 50_000 and cfg.iterations is None
     assert counts["sil-fixed"] == {2, 8, 32}
     assert counts["sil"] == counts["bc"] == counts["airl"] == {2, 4, 8, 16, 32}
+    humanoid = load_sweep(root / "docs" / "reproduction" / "paper-humanoid.toml", tmp_path / "h")
+    assert len(humanoid.trials) == 45
+    for t in humanoid.trials:
+        cfg = t.config()
+        assert cfg.env_id == "Humanoid-v5" and cfg.trajectories in (8, 16, 32)
+        assert cfg.demos == str(root / "docs" / "reproduction" / "demos" / "Humanoid-v5.npz")
     text = (root / "docs" / "sweeps.md").read_text()
     example = re.search(r"```toml\n(# sweeps/hopper.toml.*?)```", text, re.S).group(1)
     path = tmp_path / "hopper.toml"
