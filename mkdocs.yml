@@ -23,7 +23,9 @@ nav:
       - Sinkhorn Imitation Learning: sil.md
       - "Baselines: BC, GAIL and AIRL": baselines.md
       - Trainer, TRPO and experts: training.md
-  - Sweeps and reproduction: sweeps.md
+  - Sweeps and reproduction:
+      - "Sweeps, reports and their cost": sweeps.md
+      - The reduced reproduction: reproduction.md
   - Benchmarks: benchmarks.md
   - Results appendix: results.md
   - API reference:
@@ -67,6 +69,11 @@ validation:
   unrecognized_links: warn
   anchors: warn
 
+# The report pages of the committed sweep: linked from reproduction.md (which includes
+# their tables), not listed in the navigation.
+not_in_nav: |
+  /reproduction/sweep/report/*.md
+
 markdown_extensions:
   - admonition
   - tables
@@ -74,6 +81,9 @@ markdown_extensions:
       permalink: true
   - pymdownx.highlight
   - pymdownx.superfences
+  - pymdownx.snippets:  # reproduction.md includes the committed report's tables
+      base_path: ["."]
+      check_paths: true
 
 plugins:
   - search
