@@ -196,7 +196,8 @@ class Sweep:
     directory : pathlib.Path
         The sweep directory (absolute): ``runs/``, ``logs/``, ``failures/``.
     trials : tuple of Trial
-        In grid order (the axes as written, the last varying fastest).
+        In grid order (the axes of ``[grid]`` as written, ``method`` among them, the last
+        varying fastest, then each method's own grid axes).
     """
 
     path: Path
@@ -359,7 +360,9 @@ def expand_sweep(spec: dict, *, base_dir, directory) -> list[Trial]:
     Returns
     -------
     list of Trial
-        Validated: each trial's config was built.
+        Validated: each trial's config was built. In grid order: ``[grid]``'s axes as
+        written (``method`` among them), the last varying fastest, then each method's own
+        grid axes.
 
     Raises
     ------
@@ -392,7 +395,7 @@ def expand_sweep(spec: dict, *, base_dir, directory) -> list[Trial]:
             raise ValueError(f"methods.{m} must be a table, got {table!r}")
     base_preset = base.pop("preset", None)
     axes = {k: v for k, v in grid.items() if k != "method"}
-    trials: list[Trial] = []
+    trials: list = []  # (place in grid order, Trial)
     for m in methods:
         own = dict(method_tables.get(m, {}))
         preset = own.pop("preset", base_preset)
@@ -431,8 +434,13 @@ def expand_sweep(spec: dict, *, base_dir, directory) -> list[Trial]:
             key: [_coerce(cls, key, v, f"{sources[key]}.{key}[{i}]") for i, v in enumerate(values)]
             for key, values in all_axes.items()
         }
-        for combo in itertools.product(*coerced.values()):
-            values = dict(zip(coerced, combo, strict=True))
+        ranges = [range(len(v)) for v in coerced.values()]
+        for own_rank, index in enumerate(itertools.product(*ranges)):
+            values = {k: coerced[k][i] for k, i in zip(coerced, index, strict=True)}
+            # the place in grid order: [grid]'s axes as written (method among them), then
+            # the method's own axes
+            at = dict(zip(coerced, index, strict=True))
+            place = (*(methods.index(m) if k == "method" else at[k] for k in grid), own_rank)
             opts = {**options, **values}
             described = " ".join(
                 [f"method={m}", *(f"{k}={_value_text(v)}" for k, v in values.items())]
@@ -455,16 +463,20 @@ def expand_sweep(spec: dict, *, base_dir, directory) -> list[Trial]:
             name = trial_name(m, cfg, {"method": m, **values})
             opts = {k: list(v) if isinstance(v, tuple) else v for k, v in opts.items()}
             trials.append(
-                Trial(
-                    name=name,
-                    method=m,
-                    command=command,
-                    preset=preset,
-                    options=opts,
-                    run_dir=_portable(directory / "runs" / name),
-                    log=_portable(directory / "logs" / f"{name}.log"),
+                (
+                    place,
+                    Trial(
+                        name=name,
+                        method=m,
+                        command=command,
+                        preset=preset,
+                        options=opts,
+                        run_dir=_portable(directory / "runs" / name),
+                        log=_portable(directory / "logs" / f"{name}.log"),
+                    ),
                 )
             )
+    trials = [t for _, t in sorted(trials, key=lambda item: item[0])]
     seen: dict[str, Trial] = {}
     for t in trials:
         if t.name in seen:

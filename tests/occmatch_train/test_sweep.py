@@ -93,6 +93,28 @@ def test_grid_expands_in_order_with_deterministic_names_and_options(tmp_path):
     assert [t.name for t in again] == [t.name for t in trials]
 
 
+def test_trials_follow_the_axes_as_written_with_method_anywhere(tmp_path):
+    spec = {
+        "grid": {"trajectories": [2, 4], "method": ["bc", "sil"], "seed": [1, 2]},
+        "methods": {"sil": {"grid": {"critic_lr": [4e-4, 5e-4]}}},
+    }
+    names = [t.name for t in expand_sweep(spec, base_dir=tmp_path, directory=tmp_path / "s")]
+    assert names == [
+        "bc-Hopper-v5-traj2-seed1",
+        "bc-Hopper-v5-traj2-seed2",
+        "sil-Hopper-v5-traj2-seed1-critic_lr=0.0004",  # a method's own axes vary fastest
+        "sil-Hopper-v5-traj2-seed1-critic_lr=0.0005",
+        "sil-Hopper-v5-traj2-seed2-critic_lr=0.0004",
+        "sil-Hopper-v5-traj2-seed2-critic_lr=0.0005",
+        "bc-Hopper-v5-traj4-seed1",
+        "bc-Hopper-v5-traj4-seed2",
+        "sil-Hopper-v5-traj4-seed1-critic_lr=0.0004",
+        "sil-Hopper-v5-traj4-seed1-critic_lr=0.0005",
+        "sil-Hopper-v5-traj4-seed2-critic_lr=0.0004",
+        "sil-Hopper-v5-traj4-seed2-critic_lr=0.0005",
+    ]
+
+
 def test_names_of_tuple_bool_and_string_axes(tmp_path):
     spec = {
         "grid": {"method": ["gail"], "disc_hidden": [[64, 64], [32]], "env_id": ["Walker2d-v5"]},
