@@ -286,6 +286,34 @@ def normalizer_from_checkpoint(
     return normalizer
 
 
+def _snapshot_provenance(path: Path, iteration) -> dict:
+    """For a snapshot in ``RUN_DIR/snapshots/``: its run's config, and the environment
+    steps and logged seconds of its iteration (from the run's progress log)."""
+    from .run import read_rows
+
+    run_dir = path.parent.parent
+    if path.parent.name != "snapshots" or not (run_dir / "config.json").is_file():
+        return {}
+    out = {}
+    try:
+        out["config"] = json.loads((run_dir / "config.json").read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return {}
+    try:
+        rows = read_rows(run_dir)
+    except (OSError, ValueError):
+        rows = []
+    for row in rows:
+        if (
+            iteration is not None
+            and row.get("iteration") is not None
+            and int(row["iteration"]) == int(iteration)
+        ):
+            out["env_steps"] = int(row["env_steps"])
+            out["wall_s"] = float(row["wall_s"])
+    return out
+
+
 def main(cfg) -> int:
     """The ``export-expert`` command: export a checkpoint with its measured return.
 
@@ -306,6 +334,8 @@ def main(cfg) -> int:
     provenance = {k: v for k, v in info.items() if k in ("iteration", "env_steps", "wall_s")}
     if "config" in info:
         provenance["config"] = json.loads(info["config"])
+    else:
+        provenance.update(_snapshot_provenance(Path(cfg.checkpoint), info.get("iteration")))
     provenance["source_sha256"] = hashlib.sha256(Path(cfg.checkpoint).read_bytes()).hexdigest()
     record = export_expert(
         cfg.checkpoint,

@@ -1,3 +1,4 @@
+import csv
 import dataclasses
 import json
 import subprocess
@@ -176,6 +177,17 @@ def test_expert_export_demos_smoke(tmp_path, capsys):
     assert expert.env_id == "Hopper-v5" and expert.normalizer.frozen
     with np.load(exported / "normalizer.npz") as f:
         np.testing.assert_allclose(f["std"], expert.normalizer.std)
+    # a snapshot has no config: its run's config and its iteration's log row give them
+    (snapshot,) = [p for p in (run / "snapshots").iterdir() if p.name.startswith("iter_00000")]
+    assert main([
+        "export-expert", "--checkpoint", str(snapshot), "--output", str(tmp_path / "snap"),
+        "--episodes", "1",
+    ]) == 0  # fmt: skip
+    capsys.readouterr()
+    prov = json.loads((tmp_path / "snap" / "expert.json").read_text())["provenance"]
+    first = next(csv.DictReader(open(run / "progress.csv")))
+    assert prov["iteration"] == 0 and prov["config"]["steps_per_iteration"] == 400
+    assert prov["env_steps"] == int(first["env_steps"]) and prov["wall_s"] > 0
 
     demos_path = tmp_path / "demos.npz"
     assert main([
