@@ -54,7 +54,9 @@ def test_bundled_demos_reproduce_expert_actions():
     np.testing.assert_allclose(mean.numpy(), ep.actions, atol=2e-3)
 
 
-@pytest.mark.parametrize("env_id", ["Hopper-v5", "Walker2d-v5", "HalfCheetah-v5", "Ant-v5"])
+@pytest.mark.parametrize(
+    "env_id", ["Hopper-v5", "Walker2d-v5", "HalfCheetah-v5", "Ant-v5", "Humanoid-v5"]
+)
 def test_every_bundled_expert_loads_and_records_its_evaluation(env_id):
     root = bundled_expert_dir(env_id)
     record = json.loads((root / "expert.json").read_text())
