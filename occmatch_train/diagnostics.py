@@ -28,6 +28,7 @@ PANELS: tuple[tuple[str, tuple[str, ...], str], ...] = (
     ("Mean episode length", ("length_mean",), "steps"),
     ("Sinkhorn distance, learned cost", ("sinkhorn_learned",), "distance"),
     ("Sinkhorn distance, fixed cost", ("sinkhorn_fixed",), "distance"),
+    ("Sinkhorn distance of the training solves", ("sinkhorn_trained",), "distance"),
     ("Critic loss", ("critic_loss",), "loss"),
     (
         "Critic feature norm: expert / learner",

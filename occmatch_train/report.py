@@ -702,7 +702,9 @@ def _figures(evaluated: list[Path], out_dir: Path) -> tuple[list[tuple[str, str,
     from .run import read_rows
 
     by_env: dict = {}
-    trained = set()  # (env, method): its sinkhorn_fixed is the absorbing-form distance
+    # (env, method) whose sinkhorn_fixed is the absorbing-form distance: fixed-cost SIL
+    # runs of the absorbing form logged before the plain monitor and sinkhorn_trained
+    trained = set()
     for d in evaluated:
         cfg = _read_json(d / "config.json") or {}
         rows = read_rows(d)
@@ -710,7 +712,11 @@ def _figures(evaluated: list[Path], out_dir: Path) -> tuple[list[tuple[str, str,
             continue  # BC logs epochs, not rollouts
         method = method_of(cfg)
         env = cfg.get("env_id", "?")
-        if cfg.get("cost") == "fixed" and cfg.get("reward_form") == "absorbing":
+        if (
+            cfg.get("cost") == "fixed"
+            and cfg.get("reward_form") == "absorbing"
+            and "sinkhorn_trained" not in rows[0]
+        ):
             trained.add((env, method))
         by_env.setdefault(env, {}).setdefault(method, {}).setdefault(
             cfg.get("trajectories"), []
@@ -904,7 +910,10 @@ def _index(sweep_dir, out_dir, tables, figures, state, rows, absorbing=frozenset
                 "that of the absorbing reward form: an episode that ended before the time "
                 "limit has its remaining mass on an absorbing point at cost 2, so the curve "
                 "starts near 2 and is not the quantity of the other panels (the plain "
-                "distance, which the trainer monitors only under the learned cost).",
+                "distance). Those runs were logged by an earlier trainer, which monitored the "
+                "plain distance only under the learned cost; the current one logs it for "
+                "every cost in sinkhorn_fixed, and the distance that trained in "
+                "sinkhorn_trained.",
                 "",
             ]
     unconverged = [r["run"] for r in rows if not _converged(Path(sweep_dir) / "runs" / r["run"])]

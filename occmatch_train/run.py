@@ -224,7 +224,7 @@ def _parse_csv(path: Path) -> tuple[list[dict], str | None]:
 
 
 def _as_row(row: dict, columns: tuple[str, ...]) -> dict:
-    out = {c: row[c] for c in columns}
+    out = {c: row.get(c, math.nan) for c in columns}
     for c in ("iteration", "env_steps", "episodes"):
         if c in out:  # a run without rollouts (BC) logs no steps or episodes
             out[c] = int(out[c])
@@ -480,14 +480,19 @@ class Run:
         self._rewrite_logs()
 
     def _intact_rows(self, n: int) -> list[dict]:
-        """The first ``n`` rows from the first log that holds them all, consistently."""
+        """The first ``n`` rows from the first log that holds them all, consistently.
+
+        A column that no row holds (one added to the schema since the run started) reads
+        nan in those rows; a column that some rows hold and others lack is a mismatch.
+        """
         problems = []
         for parse, name in ((_parse_jsonl, "progress.jsonl"), (_parse_csv, "progress.csv")):
             rows, problem = parse(self.dir / name)
             if problem is None:
                 rows = [r for r in rows if r.get("iteration", math.inf) < n]
+                added = set(self.columns).difference(*rows) if rows else set()
                 ok = [int(r["iteration"]) for r in rows] == list(range(n)) and all(
-                    set(self.columns) <= set(r) for r in rows
+                    set(self.columns) - added <= set(r) for r in rows
                 )
                 steps_ok = n == 0 or "env_steps" not in self.columns
                 steps_ok = steps_ok or int(rows[-1]["env_steps"]) == self.env_steps

@@ -22,6 +22,8 @@ REWARD_FORMS = ("paper", "horizon", "absorbing")
 #: Cost from every expert sample to a terminated episode's absorbing point: the
 #: maximum of the (learned or fixed) cosine cost.
 ABSORBING_COST = 2.0
+#: The kinds of solve that keep their own warm starts (see ``SinkhornReward._warm``).
+WARM_KINDS = ("learned", "fixed", "monitor")
 
 
 def make_critic(in_dim: int, hidden_sizes=(128, 128), features: int = 30) -> torch.nn.Module:
@@ -50,8 +52,9 @@ class SinkhornReward(BatchRewardModel):
        *before* its step (:func:`occmatch.transport_rewards`);
     4. takes one Adam step of the critic on ``-mean <P, C_w>`` with the plans held fixed
        (learned cost only);
-    5. with ``monitor=True`` and the learned cost, also solves every pair under the fixed
-       cosine cost (no gradient), the paper's training-time metric.
+    5. with ``monitor=True``, also solves every pair under the fixed cosine cost with
+       uniform weights (no gradient), the paper's training-time metric, unless the
+       training solves were that already (the fixed cost in the paper or horizon form).
 
     Parameters
     ----------
@@ -67,6 +70,7 @@ class SinkhornReward(BatchRewardModel):
     reg : float
         Entropic regularisation of the solves.
     monitor : bool, default True
+        Whether step 5 runs (otherwise ``sinkhorn_fixed`` is nan where it would).
     reward_form : {"paper", "horizon", "absorbing"}, default "paper"
         ``"paper"``: ``2 (2/L - c_i)``, which gives every episode the same undiscounted
         return ``4 - 2 W`` whatever its length ``L``. ``"horizon"``: the same multiplied
@@ -86,7 +90,11 @@ class SinkhornReward(BatchRewardModel):
     ----------
     columns : tuple of str
         ``sinkhorn_learned`` (mean ``<P, C_w>`` before the step; nan for the fixed
-        cost), ``sinkhorn_fixed`` (mean distance under the fixed cost), ``critic_loss``,
+        cost), ``sinkhorn_fixed`` (mean distance of the pairs under the fixed cosine cost
+        with uniform weights, the paper's training-time metric, whatever the training
+        cost and reward form), ``sinkhorn_trained`` (mean distance of the training
+        solves, the one the rewards came from: under the training cost, and in the
+        absorbing form termination-aware, the absorbing points included), ``critic_loss``,
         ``converged`` (fraction of converged solves), ``critic_norm_expert`` and
         ``critic_norm_learner`` (mean Euclidean norm of the critic's features before their
         unit scaling; nan for the fixed cost), ``length_p10``, ``length_p50`` and
@@ -96,6 +104,7 @@ class SinkhornReward(BatchRewardModel):
     columns = (
         "sinkhorn_learned",
         "sinkhorn_fixed",
+        "sinkhorn_trained",
         "critic_loss",
         "converged",
         "critic_norm_expert",
@@ -142,13 +151,16 @@ class SinkhornReward(BatchRewardModel):
             self.critic = make_critic(in_dim, critic_hidden, critic_features)
             self.learned_cost = occmatch.LearnedCosineCost(self.critic)
             self.optimizer = torch.optim.Adam(self.critic.parameters(), lr=critic_lr)
-        # Warm starts: per cost ("learned"/"fixed") and expert trajectory, the mean
-        # (centred) row potentials of the last solve against that trajectory.
-        self._warm: dict[str, dict[int, np.ndarray]] = {"learned": {}, "fixed": {}}
+        # Warm starts: per kind of solve and expert trajectory, the mean (centred) row
+        # potentials of the last solve against that trajectory. The kinds: "learned" and
+        # "fixed" (the training cost's solves, and the monitor's under the other cost),
+        # and "monitor" (the monitor's plain solves where the training solves under the
+        # fixed cost are of the absorbing form, another problem).
+        self._warm: dict[str, dict[int, np.ndarray]] = {k: {} for k in WARM_KINDS}
 
     # ----------------------------------------------------------------- solving
 
-    def _solve(self, costs, pairing, learned: bool, weights=None):
+    def _solve(self, costs, pairing, kind: str, weights=None):
         """Batched Sinkhorn of the pairs, warm-started per expert trajectory.
 
         Each pair starts from the mean row potentials of the last solve against the
@@ -156,7 +168,7 @@ class SinkhornReward(BatchRewardModel):
         which cuts the iterations by more than half; the solution is the same to the
         solver's tolerance. The starts are then refreshed from this solve.
         """
-        warm = self._warm["learned" if learned else "fixed"]
+        warm = self._warm[kind]
         init = [warm.get(int(k)) for k in pairing]
         res = occmatch.sinkhorn_batch(costs, reg=self.reg, b=weights, init_f=init)
         for k in np.unique(pairing):
@@ -241,9 +253,12 @@ class SinkhornReward(BatchRewardModel):
         if learned and self.critic is None:
             raise ValueError("learned distances need cost='learned'")
         pairing = self._check_pairing(slices, pairing)
+        kind = "learned" if learned else "fixed"
+        if not learned and self.cost == "fixed" and self.reward_form == "absorbing":
+            kind = "monitor"  # (the "fixed" starts are the absorbing solves')
         with torch.no_grad():
             _, costs = self._grouped_costs(torch.as_tensor(learner), slices, pairing, learned)
-            res = self._solve(costs, pairing, learned)
+            res = self._solve(costs, pairing, kind)
         return res.values.double().numpy()
 
     def _absorbing(self, groups, costs, slices, terminated):
@@ -334,7 +349,7 @@ class SinkhornReward(BatchRewardModel):
         weights = None
         if self.reward_form == "absorbing":
             costs, weights = self._absorbing(groups, costs, slices, terminated)
-        res = self._solve(costs, pairing, learned, weights)
+        res = self._solve(costs, pairing, "learned" if learned else "fixed", weights)
         rewards = torch.empty(len(learner), dtype=torch.float64)
         objective = 0.0
         for members, cols, block, ue, ul in groups:
@@ -384,7 +399,7 @@ class SinkhornReward(BatchRewardModel):
         self._keep(batch, rewards)
         t0 = time.perf_counter()
         fixed = info["distance"]
-        if self.cost == "learned":
+        if self.cost == "learned" or self.reward_form == "absorbing":
             fixed = float("nan")
             if self.monitor:
                 fixed = float(self.distances(learner, batch.slices, pairing, learned=False).mean())
@@ -392,6 +407,7 @@ class SinkhornReward(BatchRewardModel):
         return {
             "sinkhorn_learned": info["distance"] if self.cost == "learned" else float("nan"),
             "sinkhorn_fixed": fixed,
+            "sinkhorn_trained": info["distance"],
             "critic_loss": info["critic_loss"],
             "converged": info["converged"],
             "critic_norm_expert": self._norms[0],
@@ -408,9 +424,10 @@ class SinkhornReward(BatchRewardModel):
         Returns
         -------
         dict
-            Keys ``cost``, ``critic``, ``optimizer`` and ``warm`` (per cost, expert index
-            to a float64 tensor of row potentials), so a resumed run solves exactly as
-            an uninterrupted one.
+            Keys ``cost``, ``critic``, ``optimizer`` and ``warm`` (per kind of solve,
+            ``"learned"``, ``"fixed"`` and ``"monitor"``, expert index to a float64
+            tensor of row potentials), so a resumed run solves exactly as an
+            uninterrupted one.
         """
         return {
             "cost": self.cost,
@@ -435,7 +452,7 @@ class SinkhornReward(BatchRewardModel):
         warm = state.get("warm") or {}
         self._warm = {
             key: {int(k): f.double().numpy().copy() for k, f in warm.get(key, {}).items()}
-            for key in ("learned", "fixed")
+            for key in WARM_KINDS
         }
 
 

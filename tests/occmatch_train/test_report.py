@@ -170,19 +170,34 @@ def test_index_links_every_output_and_names_what_is_missing(sweep):
     assert "9 evaluated trials" in index and "1 unfinished" in index
     assert "airl-Hopper-v5-traj4-seed1" in index  # unfinished: no evaluation yet
     assert "gail-Hopper-v5-traj8-seed1" in index  # its failure record
-    # SIL with the fixed cost logs the distance that trained it (absorbing form by default)
-    assert "The panel of SIL with the fixed cost shows the distance that trained it" in index
+    # SIL with the fixed cost logs the plain distance in sinkhorn_fixed: no note
+    assert "The panel of SIL with the fixed cost" not in index
     trials = (report / "trials.md").read_text()
     assert trials.count("| sil-Hopper-v5-traj4-seed") == 3 and "airl-Hopper" not in trials
 
 
-def test_the_absorbing_note_is_only_for_absorbing_form_runs(tmp_path):
+def _as_logged_before_sinkhorn_trained(run_dir: Path) -> None:
+    """Drop the column from a trial's log: a fixed-cost SIL run of an earlier trainer,
+    whose sinkhorn_fixed is the distance that trained it."""
+    log = run_dir / "progress.jsonl"
+    rows = [json.loads(line) for line in log.read_text().splitlines()]
+    for r in rows:
+        del r["sinkhorn_trained"]
+    log.write_text("".join(json.dumps(r) + "\n" for r in rows))
+
+
+@pytest.mark.parametrize("form", ["absorbing", "paper"])
+def test_the_absorbing_note_is_for_absorbing_runs_of_the_earlier_trainer(tmp_path, form):
     s = tmp_path / "s"
     d = _trial(s, "sil-fixed", 2, 1, metric=0.5, ret=500.0)
     cfg = json.loads((d / "config.json").read_text())
-    (d / "config.json").write_text(json.dumps({**cfg, "reward_form": "paper"}))
+    (d / "config.json").write_text(json.dumps({**cfg, "reward_form": form}))
     write_report(s, evaluate=False)
-    assert "The panel of SIL with the fixed cost" not in (s / "report" / "index.md").read_text()
+    note = "The panel of SIL with the fixed cost shows the distance that trained it"
+    assert note not in (s / "report" / "index.md").read_text()  # the current columns
+    _as_logged_before_sinkhorn_trained(d)
+    write_report(s, evaluate=False)
+    assert (note in (s / "report" / "index.md").read_text()) == (form == "absorbing")
 
 
 RANKING = """\

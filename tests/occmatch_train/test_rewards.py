@@ -10,8 +10,10 @@ import occmatch
 from occmatch_train.checkpoint import load_checkpoint, save_checkpoint
 from occmatch_train.config import bundled_data_dir
 from occmatch_train.demos import load_demonstrations
-from occmatch_train.occupancy import expert_trajectories
+from occmatch_train.occupancy import expert_trajectories, iteration_pairing, learner_samples
 from occmatch_train.rewards import RewardModel, RewardScaler, ScaledReward, SinkhornReward
+
+from .test_adversarial import _batch, _identity_normalizer
 
 
 def _episodes(rng, lengths, d):
@@ -267,6 +269,53 @@ def test_absorbing_reward_form_by_hand():
         model.step(learner, slices, np.zeros(3, dtype=np.int64), terminated[:2])
     with pytest.raises(ValueError, match="reward_form"):
         SinkhornReward(expert, None, reward_form="dac")
+
+
+@pytest.mark.parametrize(
+    ("cost", "form"),
+    [("fixed", "absorbing"), ("fixed", "paper"), ("learned", "absorbing"), ("learned", "paper")],
+)
+def test_sinkhorn_fixed_is_the_plain_metric_whatever_the_training_solves(cost, form):
+    # sinkhorn_fixed: the pairs under the fixed cosine cost with uniform weights, as a
+    # baseline's monitor logs it; sinkhorn_trained: the training solves' distance (for
+    # the fixed cost's absorbing form with the absorbing mass at cost 2: above the plain)
+    rng = np.random.default_rng(7)
+    torch.manual_seed(7)
+    norm = _identity_normalizer(3)
+    expert = [rng.normal(size=(40, 5)).astype(np.float32) for _ in range(2)]
+    batch = _batch(rng, [30, 20, 40], [True, False, True])  # rows of 3 + 2 columns
+    learner = learner_samples(batch, norm)
+    pairing = iteration_pairing(3, 2, seed=0, iteration=0)
+    plain = SinkhornReward(expert, norm, cost="fixed").distances(
+        learner, batch.slices, pairing, learned=False
+    )
+    model = SinkhornReward(expert, norm, cost=cost, reward_form=form, horizon=50, seed=0)
+    training_only = copy.deepcopy(model)
+    row = model.update(batch, iteration=0)
+    _, info = training_only.step(learner, batch.slices, pairing, batch.terminated)
+    assert set(row) == set(SinkhornReward.columns)
+    assert row["sinkhorn_fixed"] == pytest.approx(float(plain.mean()), rel=1e-5)
+    assert row["sinkhorn_trained"] == pytest.approx(info["distance"], rel=1e-6)
+    if cost == "learned":
+        assert row["sinkhorn_learned"] == row["sinkhorn_trained"]
+    else:
+        assert np.isnan(row["sinkhorn_learned"])
+    if cost == "fixed" and form == "absorbing":
+        assert row["sinkhorn_trained"] > row["sinkhorn_fixed"] + 0.2
+    elif cost == "fixed":
+        assert row["sinkhorn_trained"] == row["sinkhorn_fixed"]
+    # the monitor's solves keep their own warm starts: the training solves' are those
+    # of a model that never monitored
+    warm, alone = model.state_dict()["warm"], training_only.state_dict()["warm"]
+    trained = "learned" if cost == "learned" else "fixed"
+    assert warm[trained].keys() == alone[trained].keys() and warm[trained]
+    for k in warm[trained]:
+        torch.testing.assert_close(warm[trained][k], alone[trained][k])
+    assert bool(warm["monitor"]) == (cost == "fixed" and form == "absorbing")
+    # no monitor: nan where it would have solved
+    quiet = SinkhornReward(expert, norm, cost=cost, reward_form=form, horizon=50, monitor=False)
+    monitored = cost == "learned" or form == "absorbing"
+    assert np.isnan(quiet.update(batch, iteration=0)["sinkhorn_fixed"]) == monitored
 
 
 def test_scaled_reward_diagnostics():

@@ -51,7 +51,7 @@ def _stats(k):
     return {key: 0.1 * (k + 1) for key in keys}
 
 
-def _train(run, n, component=None, checkpoint_upto=None):
+def _train(run, n, component=None, checkpoint_upto=None, stats=_stats):
     """Run n iterations of a fake loop; checkpoint all of them or up to an iteration."""
     component = component or _Component()
     for it in run.iterations():
@@ -61,7 +61,7 @@ def _train(run, n, component=None, checkpoint_upto=None):
             batch = _Batch([10, 20 + it.index])
         it.times["reward"] = it.times["update"] = 0.0
         component.value = it.index
-        run.log(it, batch, _stats(it.index))
+        run.log(it, batch, stats(it.index))
         if checkpoint_upto is None or it.index <= checkpoint_upto:
             run.checkpoint(it, component)
     return run.close(export_policy=False)
@@ -162,6 +162,27 @@ def test_logs_that_contradict_the_checkpoint_are_an_error(tmp_path):
         (tmp_path / name).write_text("\n".join(text[:-1]) + "\n")  # iteration 2 lost
     with pytest.raises(ValueError, match="do not match checkpoint"):
         Run.open(_cfg(tmp_path, iterations=4, resume=True), FMT)
+
+
+def test_resume_reads_a_column_added_since_the_run_started_as_nan(tmp_path):
+    # a run checkpointed before its model logged "added": resumed by the newer code, the
+    # earlier rows read nan in it; a column that only some rows lack is still an error
+    _train(Run.open(_cfg(tmp_path, iterations=2), FMT), 2)
+    newer = {"columns": ("added",)}
+    run = Run.open(_cfg(tmp_path, iterations=3, resume=True), FMT, **newer)
+    _train(run, 3, stats=lambda k: {**_stats(k), "added": 7.0})
+    rows = read_rows(tmp_path)
+    assert [r["iteration"] for r in rows] == [0, 1, 2]
+    assert np.isnan(rows[0]["added"]) and np.isnan(rows[1]["added"]) and rows[2]["added"] == 7
+    header = (tmp_path / "progress.csv").read_text().splitlines()[0].split(",")
+    assert header == list(columns_of(("added",)))
+    lines = (tmp_path / "progress.jsonl").read_text().splitlines()
+    row = json.loads(lines[-1])
+    del row["added"]  # iteration 2 loses the column (and no CSV to fall back on)
+    (tmp_path / "progress.jsonl").write_text("\n".join([*lines[:-1], json.dumps(row)]) + "\n")
+    (tmp_path / "progress.csv").unlink()
+    with pytest.raises(ValueError, match=r"progress\.jsonl does not hold iterations 0\.\.2"):
+        Run.open(_cfg(tmp_path, iterations=4, resume=True), FMT, **newer)
 
 
 def test_resume_without_checkpoint_but_with_logs_is_an_error(tmp_path):

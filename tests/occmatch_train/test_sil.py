@@ -132,7 +132,9 @@ def test_sil_fixed_cost_ablation_smoke(tmp_path, capsys):
     capsys.readouterr()
     (row,) = _rows(run / "progress.jsonl")
     assert np.isnan(row["sinkhorn_learned"]) and np.isnan(row["critic_loss"])
-    assert 0 < row["sinkhorn_fixed"] <= 2
+    # the default absorbing form: the plain metric, and the distance that trained, which
+    # counts the falls of the untrained policy at cost 2
+    assert 0 < row["sinkhorn_fixed"] < 1.5 and 1.8 < row["sinkhorn_trained"] <= 2
     state = load_checkpoint(run / "checkpoint.pt")
     assert state["reward_model"]["critic"] is None
     assert (run / "sinkhorn.png").is_file()
@@ -159,7 +161,8 @@ def test_sil_absorbing_reward_form_smoke(tmp_path, capsys):
     # the termination-aware distance of episodes of under 100 of 1000 steps is mostly
     # the absorbing mass at cost 2
     assert row["length_p90"] < 100
-    assert 1.8 < row["sinkhorn_learned"] <= 2.0
+    assert 1.8 < row["sinkhorn_learned"] == row["sinkhorn_trained"] <= 2.0
+    assert 0 < row["sinkhorn_fixed"] < 1.5  # the plain metric, without absorbing points
     assert np.isfinite(row["critic_loss"]) and row["converged"] == 1.0
     # the critic's loss leaves out the absorbing point's constant cost
     assert 0 < -row["critic_loss"] < row["sinkhorn_learned"] - 1.0
