@@ -617,7 +617,7 @@ def run_trial(trial: Trial) -> dict:
 
                     final_evaluation(cfg, trial.run_dir)
             except BaseException:
-                traceback.print_exc()  # into the trial's log
+                print(_portable_traceback(), end="", flush=True)  # into the trial's log
                 raise
     ev = _read_json(Path(trial.run_dir) / "evaluation.json") or {}
     return {
@@ -644,6 +644,23 @@ def _portable(path: Path) -> str:
         return str(path)
 
 
+def _portable_traceback() -> str:
+    """The traceback of the exception being handled, chained causes included, with the
+    files inside the working directory named relative to it (as :func:`_portable`), so
+    that a sweep kept in a repository records no directory of the machine it ran on."""
+    first = te = traceback.TracebackException(*sys.exc_info())
+    cwd, seen = Path.cwd().resolve(), set()
+    while te is not None and id(te) not in seen:
+        seen.add(id(te))
+        for frame in te.stack:
+            try:
+                frame.filename = str(Path(frame.filename).resolve().relative_to(cwd))
+            except (ValueError, OSError):
+                pass  # outside the working directory (the interpreter's, the packages')
+        te = te.__cause__ or (None if te.__suppress_context__ else te.__context__)
+    return "".join(first.format())
+
+
 def _attempt(trial: Trial, cwd: str | None = None) -> dict:
     """:func:`run_trial`, with an exception returned as a ``"failed"`` outcome.
 
@@ -665,7 +682,7 @@ def _attempt(trial: Trial, cwd: str | None = None) -> dict:
             "name": trial.name,
             "status": "failed",
             "error": f"{type(exc).__name__}: {exc}",
-            "traceback": traceback.format_exc(),
+            "traceback": _portable_traceback(),
         }
 
 

@@ -341,6 +341,10 @@ def test_local_sweep_records_a_failure_resumes_it_and_skips_the_finished(
 ):
     from occmatch_train.algos import bc
 
+    # run from the directory that holds the package (the repository, for an editable
+    # install): the tracebacks name its files relative to it
+    root = Path(bc.__file__).resolve().parents[2]
+    monkeypatch.chdir(root)
     path = _write(tmp_path / "tiny.toml", TINY)
     sweep = load_sweep(path)
     crashed, good = sweep.trials  # seed 1 crashes in its third epoch; seed 2 finishes
@@ -362,6 +366,8 @@ def test_local_sweep_records_a_failure_resumes_it_and_skips_the_finished(
     record = json.loads((sweep.directory / "failures" / f"{crashed.name}.json").read_text())
     assert record["error"] == "RuntimeError: simulated crash in epoch 2"
     assert "Traceback" in record["traceback"] and record["run_dir"] == crashed.run_dir
+    assert 'File "occmatch_train/algos/bc.py"' in record["traceback"]
+    assert str(root) not in record["traceback"]
     assert f"FAILED {crashed.name}: RuntimeError: simulated crash in epoch 2" in out
     assert f"finished {good.name}: return" in out
     assert "1 of 2 trials finished, 1 failed" in out
@@ -386,6 +392,7 @@ def test_local_sweep_records_a_failure_resumes_it_and_skips_the_finished(
     log = (sweep.directory / "logs" / f"{crashed.name}.log").read_text()
     assert "new: python -m occmatch_train bc" in log and "resume: python -m" in log
     assert "RuntimeError: simulated crash in epoch 2" in log  # the traceback, in the log
+    assert 'File "occmatch_train/algos/bc.py"' in log and str(root) not in log
 
 
 def test_a_run_killed_while_evaluating_is_evaluated_by_the_next_sweep(tmp_path, capsys):
