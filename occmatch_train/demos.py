@@ -100,6 +100,20 @@ class DemoEpisode:
         return int(self.actions.shape[0])
 
 
+#: The fields that :meth:`Demonstrations.content_sha256` hashes, in its order.
+_CONTENT_FIELDS = (
+    "observations",
+    "actions",
+    "rewards",
+    "terminations",
+    "truncations",
+    "episode_lengths",
+    "obs_mean",
+    "obs_std",
+    "obs_clip",
+)
+
+
 @dataclass(frozen=True, eq=False)
 class Demonstrations:
     """Validated demonstrations: flat arrays, episode boundaries, expert statistics.
@@ -160,6 +174,32 @@ class Demonstrations:
             terminations=self.terminations[a : a + t],
             truncations=self.truncations[a : a + t],
         )
+
+    def content_sha256(self) -> str:
+        """SHA-256 of the data, independent of the file that holds it.
+
+        Hashes, in a fixed order, the name, dtype, shape and bytes of ``observations``,
+        ``actions``, ``rewards``, ``terminations``, ``truncations``, ``episode_lengths``,
+        ``obs_mean``, ``obs_std`` and ``obs_clip`` (as float64), leaving out the
+        metadata (it records the rollout's wall time) and the ``.npz`` file's own bytes
+        (its zip entries carry the time of writing). Two sets of demonstrations with
+        the same digest hold the same samples bit for bit, so a regenerated set can be
+        checked against a published digest.
+
+        Returns
+        -------
+        str
+            64 hexadecimal digits.
+        """
+        import hashlib
+
+        digest = hashlib.sha256()
+        for name in _CONTENT_FIELDS:
+            value = getattr(self, name)
+            a = np.ascontiguousarray(np.float64(value) if name == "obs_clip" else value)
+            digest.update(f"{name}:{a.dtype.str}:{a.shape};".encode())
+            digest.update(a.tobytes())
+        return digest.hexdigest()
 
     def normalizer(self) -> RunningNormalizer:
         """The expert's frozen observation normaliser.
@@ -589,7 +629,8 @@ def write_demonstrations(cfg) -> dict:
     -------
     dict
         ``output`` (str), ``episodes`` (int), ``return_mean``, ``return_std`` (float),
-        ``length_min`` (int).
+        ``length_min`` (int), ``content_sha256`` (str, see
+        :meth:`Demonstrations.content_sha256`).
 
     Raises
     ------
@@ -639,6 +680,7 @@ def write_demonstrations(cfg) -> dict:
         "return_mean": metadata["return_mean"],
         "return_std": metadata["return_std"],
         "length_min": int(batch.lengths.min()),
+        "content_sha256": demos.content_sha256(),
     }
 
 

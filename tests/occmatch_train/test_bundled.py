@@ -1,4 +1,6 @@
 import json
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -72,3 +74,22 @@ def test_every_bundled_expert_loads_and_records_its_evaluation(env_id):
     assert abs(batch.returns[0] - ev["return_mean"]) < max(
         5 * ev["return_std"], 0.1 * ev["return_mean"]
     )
+
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.mark.parametrize(
+    ("env_id", "path"),
+    [
+        ("Hopper-v5", "occmatch_train/data/hopper-v5/demos.npz"),
+        ("Humanoid-v5", "docs/reproduction/demos/Humanoid-v5.npz"),
+    ],
+)
+def test_committed_demonstrations_hold_the_samples_their_provenance_publishes(env_id, path):
+    # each expert's PROVENANCE.md publishes the content digest of its demonstrations (the
+    # Humanoid ones are kept beside the sweep files that use them, not in the package)
+    text = (bundled_expert_dir(env_id) / "PROVENANCE.md").read_text()
+    (published,) = re.findall(r"`([0-9a-f]{64})`", text)  # the one digest it quotes
+    demos = load_demonstrations(REPO / path, env_id=env_id)
+    assert demos.n_episodes == 32 and demos.content_sha256() == published

@@ -1,6 +1,8 @@
 import io
 import json
+import re
 import zipfile
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -59,6 +61,28 @@ def test_from_batch_layout_and_round_trip(tmp_path):
     np.testing.assert_allclose(back.normalizer().std, norm.std, rtol=1e-12)
     with np.load(path, allow_pickle=False) as f:  # plain arrays, Minari's names
         assert {"observations", "actions", "rewards", "terminations", "truncations"} <= set(f.files)
+
+
+def test_content_digest_is_of_the_samples_not_of_the_file_or_metadata(tmp_path):
+    _, _, demos = _demos()
+    digest = demos.content_sha256()
+    assert re.fullmatch("[0-9a-f]{64}", digest)
+    back = load_demonstrations(save_demonstrations(tmp_path / "d.npz", demos))
+    assert back.content_sha256() == digest
+    assert replace(demos, metadata={"rollout_s": 1.5}).content_sha256() == digest
+    changes = {
+        "observations": demos.observations + np.float32(1e-3),
+        "actions": -demos.actions,
+        "rewards": demos.rewards + 1.0,
+        "obs_mean": demos.obs_mean + 1.0,
+        "obs_std": 2 * demos.obs_std,
+        "obs_clip": demos.obs_clip + 1.0,
+    }
+    for name, value in changes.items():
+        assert replace(demos, **{name: value}).content_sha256() != digest, name
+    # the same values in another dtype are other data
+    wide = replace(demos, observations=demos.observations.astype(np.float64))
+    assert wide.content_sha256() != digest
 
 
 def _write(path, **arrays):
