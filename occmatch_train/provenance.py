@@ -12,8 +12,11 @@ that produced each of its stretches of iterations:
                    "versions": {"python": "3.11.9", "occmatch": "0.1.0", ...}}]}
 
 ``git_commit`` is that of the source checkout the package was imported from (None for
-an installed wheel or without git); ``git_dirty`` says whether its tracked files
-differed from that commit (None when unknown).
+an installed wheel or without git); ``git_dirty`` says whether the code's tracked files
+(the ``occmatch`` and ``occmatch_train`` packages, bundled data included, and
+``pyproject.toml``) differed from that commit (None when unknown). Other files of the
+checkout do not count: a run directory kept in it (a committed sweep's trial) changes
+while it runs, and that is not a change of the code that ran.
 """
 
 from __future__ import annotations
@@ -47,13 +50,17 @@ def _git(args: list[str], cwd: Path) -> str | None:
     return out.stdout.strip()
 
 
-def code_revision(source: str | Path | None = None) -> tuple[str | None, bool | None]:
+def code_revision(
+    source: str | Path | None = None, *, paths=None
+) -> tuple[str | None, bool | None]:
     """The git commit of the checkout holding ``source`` and whether it is dirty.
 
     Parameters
     ----------
     source : path-like, optional
         A file or directory inside the checkout (default: this package's directory).
+    paths : sequence of path-like, optional
+        Only changes to tracked files under these count (default: the whole checkout).
 
     Returns
     -------
@@ -61,8 +68,8 @@ def code_revision(source: str | Path | None = None) -> tuple[str | None, bool | 
         The full hash of ``HEAD``; None when ``source`` is not in a git checkout or git
         is not available.
     dirty : bool or None
-        Whether tracked files differ from ``HEAD`` (untracked files do not count); None
-        when ``commit`` is None.
+        Whether tracked files (under ``paths``) differ from ``HEAD``; untracked files
+        do not count. None when ``commit`` is None.
     """
     where = Path(source) if source is not None else Path(__file__).resolve().parent
     if where.is_file():
@@ -70,8 +77,18 @@ def code_revision(source: str | Path | None = None) -> tuple[str | None, bool | 
     commit = _git(["rev-parse", "HEAD"], where)
     if not commit:
         return None, None
-    status = _git(["status", "--porcelain", "--untracked-files=no"], where)
+    spec = [] if paths is None else ["--", *(str(Path(p).resolve()) for p in paths)]
+    status = _git(["status", "--porcelain", "--untracked-files=no", *spec], where)
     return commit, None if status is None else bool(status)
+
+
+def _code_paths() -> list[Path]:
+    """The files whose changes make a session's code dirty: both packages' directories
+    and the ``pyproject.toml`` beside them."""
+    import occmatch
+
+    here = Path(__file__).resolve().parent
+    return [Path(occmatch.__file__).resolve().parent, here, here.parent / "pyproject.toml"]
 
 
 def _versions() -> dict:
@@ -121,10 +138,11 @@ def session_entry(start_iteration: int) -> dict:
     dict
         ``started`` (UTC, ISO 8601), ``start_iteration``, ``argv`` (the command line,
         the program as ``python -m occmatch_train`` when run as a module),
-        ``git_commit``, ``git_dirty`` (:func:`code_revision`) and ``versions``
-        (Python and the main libraries, None for one not installed).
+        ``git_commit``, ``git_dirty`` (:func:`code_revision` of the packages and
+        ``pyproject.toml``) and ``versions`` (Python and the main libraries, None for
+        one not installed).
     """
-    commit, dirty = code_revision()
+    commit, dirty = code_revision(paths=_code_paths())
     argv = list(_COMMAND) if _COMMAND is not None else list(sys.argv)
     if argv and argv[0].endswith("__main__.py"):
         argv[0] = "python -m occmatch_train"

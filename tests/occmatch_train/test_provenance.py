@@ -4,6 +4,7 @@ import json
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -71,3 +72,30 @@ def test_code_revision_of_a_checkout_clean_and_dirty(tmp_path):
     outside.mkdir()
     assert code_revision(outside)[0] == head  # a subdirectory of the checkout
     assert code_revision(tmp_path.parent / "no-such-dir") == (None, None)
+    # only the given paths count: a changed file elsewhere (a run's log) does not
+    (tmp_path / "a.py").write_text("x = 1\n")
+    (tmp_path / "runs").mkdir()
+    (tmp_path / "runs" / "log.csv").write_text("1\n")
+    git("add", "runs/log.csv")
+    git("commit", "-qm", "two")
+    head = subprocess.run(
+        ["git", "rev-parse", "HEAD"], cwd=tmp_path, capture_output=True, text=True, check=True
+    ).stdout.strip()
+    (tmp_path / "runs" / "log.csv").write_text("1\n2\n")
+    assert code_revision(tmp_path) == (head, True)
+    assert code_revision(tmp_path, paths=[tmp_path / "a.py", tmp_path / "gone.toml"]) == (
+        head,
+        False,
+    )
+    (tmp_path / "a.py").write_text("x = 3\n")
+    assert code_revision(tmp_path, paths=[tmp_path / "a.py"]) == (head, True)
+
+
+def test_a_session_counts_changes_to_the_code_only():
+    import occmatch
+    from occmatch_train import provenance
+
+    paths = provenance._code_paths()
+    assert Path(occmatch.__file__).resolve().parent in paths
+    assert Path(provenance.__file__).resolve().parent in paths  # occmatch_train
+    assert paths[-1].name == "pyproject.toml"
