@@ -436,10 +436,10 @@ def expand_sweep(spec: dict, *, base_dir, directory) -> list[Trial]:
         }
         ranges = [range(len(v)) for v in coerced.values()]
         for own_rank, index in enumerate(itertools.product(*ranges)):
-            values = {k: coerced[k][i] for k, i in zip(coerced, index, strict=True)}
+            at = dict(zip(coerced, index, strict=True))
+            values = {k: coerced[k][i] for k, i in at.items()}
             # the place in grid order: [grid]'s axes as written (method among them), then
             # the method's own axes
-            at = dict(zip(coerced, index, strict=True))
             place = (*(methods.index(m) if k == "method" else at[k] for k in grid), own_rank)
             opts = {**options, **values}
             described = " ".join(
