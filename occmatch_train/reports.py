@@ -448,7 +448,9 @@ def run_summary(cfg, evaluation: dict) -> tuple[dict, str]:
             "Per-iteration columns: sinkhorn_learned is <P, C> under the critic's cost, which "
             "the critic raises each step (it is adversarial), so it tends to rise; "
             "sinkhorn_fixed is the same pairing under the fixed cosine cost, the paper's "
-            "metric, which falls as the learner imitates; reward_s is the reward step "
+            "metric, which falls as the learner imitates; sinkhorn_trained is the distance "
+            "the rewards came from (under the absorbing reward form an episode that ended "
+            "early has its remaining mass at cost 2); reward_s is the reward step "
             "(Sinkhorn solves and critic) over the whole iteration in seconds."
         )
     details = f"Details: {summary['output']}."
