@@ -157,11 +157,14 @@ def _log_scale_if_wide(ax, values) -> None:
 def plot_sinkhorn(rows: list[dict], output, title: str) -> Path:
     """Plot one SIL run: Sinkhorn distances (learned and fixed cost) and return.
 
+    The left panel draws ``sinkhorn_fixed`` and ``sinkhorn_learned`` and, dashed,
+    ``sinkhorn_trained`` where it differs from both (the fixed cost's absorbing form).
+
     Parameters
     ----------
     rows : list of dict
-        Progress rows with ``env_steps``, ``sinkhorn_learned``, ``sinkhorn_fixed`` and
-        ``return_mean``.
+        Progress rows with ``env_steps``, ``sinkhorn_learned``, ``sinkhorn_fixed``,
+        ``return_mean`` and, optionally, ``sinkhorn_trained``.
     output : path-like
         PNG file to write.
     title : str
@@ -176,12 +179,20 @@ def plot_sinkhorn(rows: list[dict], output, title: str) -> Path:
         raise ValueError("rows must hold at least one progress row")
     steps = np.array([r["env_steps"] for r in rows], dtype=float) / 1e6
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(9.6, 3.6), dpi=110)
-    shown = []
-    for key, label in (("sinkhorn_fixed", "fixed cosine cost"), ("sinkhorn_learned", "learned")):
-        y = np.array([r[key] for r in rows], dtype=float)
-        if np.isfinite(y).any():
-            ax.plot(steps, y, label=label)
+    shown, drawn = [], []
+    curves = (
+        ("sinkhorn_fixed", "fixed cosine cost", "-"),
+        ("sinkhorn_learned", "learned", "-"),
+        ("sinkhorn_trained", "the training solves", "--"),
+    )
+    for key, label, style in curves:
+        y = np.array([r.get(key, np.nan) for r in rows], dtype=float)
+        # (the training solves' distance is drawn only where it is a curve of its own:
+        # the fixed cost's absorbing form; otherwise it equals one drawn already)
+        if np.isfinite(y).any() and not any(np.array_equal(y, d, equal_nan=True) for d in drawn):
+            ax.plot(steps, y, style, label=label)
             shown.extend(y)
+            drawn.append(y)
     _log_scale_if_wide(ax, shown)
     ax.set_title("Sinkhorn distance (training pairs)")
     ax.set_ylabel("Sinkhorn distance")

@@ -165,3 +165,38 @@ def test_plot_runs_of_many_runs_keeps_colours_distinct(tmp_path, monkeypatch):
     out = plot_runs(runs, tmp_path / "many.png")
     assert out.read_bytes()[:8] == PNG
     assert len(colours) == 12 and len(set(colours)) == 12
+
+
+@pytest.mark.parametrize(
+    ("cost", "form", "expected"),
+    [
+        ("fixed", "absorbing", ["fixed cosine cost", "the training solves"]),
+        ("fixed", "paper", ["fixed cosine cost"]),
+        ("learned", "absorbing", ["fixed cosine cost", "learned"]),
+    ],
+)
+def test_plot_sinkhorn_draws_the_training_solves_where_they_are_a_curve_of_their_own(
+    tmp_path, monkeypatch, cost, form, expected
+):
+    nan = float("nan")
+    rows = []
+    for i in range(4):
+        plain, learned = 0.5 - 0.1 * i, 1.2 - 0.1 * i
+        trained = {"learned": learned, "fixed": plain if form == "paper" else 1.9 - 0.2 * i}
+        rows.append({"env_steps": 1000 * (i + 1), "return_mean": 100.0 * i,
+                     "sinkhorn_fixed": plain,
+                     "sinkhorn_learned": learned if cost == "learned" else nan,
+                     "sinkhorn_trained": trained[cost]})  # fmt: skip
+    import matplotlib.axes
+
+    labels = []
+    plot = matplotlib.axes.Axes.plot
+
+    def spy(self, *args, **kwargs):
+        labels.append(kwargs.get("label"))
+        return plot(self, *args, **kwargs)
+
+    monkeypatch.setattr(matplotlib.axes.Axes, "plot", spy)
+    out = plot_sinkhorn(rows, tmp_path / "s.png", f"sil-{cost} Hopper-v5")
+    assert out.read_bytes()[:8] == PNG
+    assert labels[: len(expected)] == expected and labels[len(expected)] == "learner"
