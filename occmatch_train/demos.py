@@ -100,18 +100,9 @@ class DemoEpisode:
         return int(self.actions.shape[0])
 
 
-#: The fields that :meth:`Demonstrations.content_sha256` hashes, in its order.
-_CONTENT_FIELDS = (
-    "observations",
-    "actions",
-    "rewards",
-    "terminations",
-    "truncations",
-    "episode_lengths",
-    "obs_mean",
-    "obs_std",
-    "obs_clip",
-)
+#: The fields that :meth:`Demonstrations.content_sha256` hashes, in its order: the
+#: file's, less its format tag, the derived episode starts and the metadata.
+_CONTENT_FIELDS = tuple(k for k in _KEYS if k not in ("format", "episode_starts", "metadata"))
 
 
 @dataclass(frozen=True, eq=False)

@@ -38,6 +38,7 @@ more), or sequentially in this process (``local``).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime
 import importlib.util
@@ -653,10 +654,10 @@ def _portable_traceback() -> str:
     while te is not None and id(te) not in seen:
         seen.add(id(te))
         for frame in te.stack:
-            try:
+            # (a file outside the working directory, the interpreter's or the installed
+            # packages', keeps its name)
+            with contextlib.suppress(ValueError, OSError):
                 frame.filename = str(Path(frame.filename).resolve().relative_to(cwd))
-            except (ValueError, OSError):
-                pass  # outside the working directory (the interpreter's, the packages')
         te = te.__cause__ or (None if te.__suppress_context__ else te.__context__)
     return "".join(first.format())
 

@@ -150,18 +150,24 @@ def test_run_summary_hints_at_the_budget_only_below_90_percent(ret, hint):
     assert "sinkhorn_learned" not in text
 
 
-def test_plot_runs_of_many_runs_keeps_colours_distinct(tmp_path, monkeypatch):
-    runs = [_run(tmp_path / f"r{k}", EXPERT_COLUMNS, 3, {"env_id": "Hopper-v5"}) for k in range(12)]
+def _plot_calls(monkeypatch, keyword):
+    """The ``keyword`` argument of every ``Axes.plot`` call from now on, in order."""
     import matplotlib.axes
 
-    colours = []
+    seen = []
     plot = matplotlib.axes.Axes.plot
 
     def spy(self, *args, **kwargs):
-        colours.append(kwargs.get("color"))
+        seen.append(kwargs.get(keyword))
         return plot(self, *args, **kwargs)
 
     monkeypatch.setattr(matplotlib.axes.Axes, "plot", spy)
+    return seen
+
+
+def test_plot_runs_of_many_runs_keeps_colours_distinct(tmp_path, monkeypatch):
+    runs = [_run(tmp_path / f"r{k}", EXPERT_COLUMNS, 3, {"env_id": "Hopper-v5"}) for k in range(12)]
+    colours = _plot_calls(monkeypatch, "color")
     out = plot_runs(runs, tmp_path / "many.png")
     assert out.read_bytes()[:8] == PNG
     assert len(colours) == 12 and len(set(colours)) == 12
@@ -187,16 +193,7 @@ def test_plot_sinkhorn_draws_the_training_solves_where_they_are_a_curve_of_their
                      "sinkhorn_fixed": plain,
                      "sinkhorn_learned": learned if cost == "learned" else nan,
                      "sinkhorn_trained": trained[cost]})  # fmt: skip
-    import matplotlib.axes
-
-    labels = []
-    plot = matplotlib.axes.Axes.plot
-
-    def spy(self, *args, **kwargs):
-        labels.append(kwargs.get("label"))
-        return plot(self, *args, **kwargs)
-
-    monkeypatch.setattr(matplotlib.axes.Axes, "plot", spy)
+    labels = _plot_calls(monkeypatch, "label")
     out = plot_sinkhorn(rows, tmp_path / "s.png", f"sil-{cost} Hopper-v5")
     assert out.read_bytes()[:8] == PNG
     assert labels[: len(expected)] == expected and labels[len(expected)] == "learner"
