@@ -336,10 +336,15 @@ class ExpertDataConfig(RunConfig):
 
     seed: int = option("Seed for initialisation, action noise, resets, pairing and subsampling.", 0)
     demos: str | None = option("Demonstrations file (default: the bundled demos of env_id).", None)
-    trajectories: int = option("Number of expert demonstrations used (the first N of the file).", 4)
+    trajectories: int = option(
+        "Number of expert demonstrations trained on, a seeded draw from the file's training "
+        "pool (its first half; the rest is held out for evaluation).",
+        4,
+    )
     subsample_every: int = option(
-        "Expert subsampling of the Sinkhorn expert set (SIL's training points and every "
-        "method's evaluation): every k-th step from a seeded random offset per trajectory.",
+        "Expert data of every method (SIL's points, BC's pairs, the discriminators' "
+        "transitions): every k-th step of each demonstration from a seeded random offset "
+        "(the paper's 20; 1 = the full trajectories).",
         20,
     )
     final_eval_episodes: int = option(
@@ -553,9 +558,6 @@ _PAPER_BUDGET = {
 class AdversarialConfig(ImitationConfig):
     """What GAIL and AIRL share: a discriminator trained against the expert's pairs."""
 
-    expert_every: int = option(
-        "Discriminator training pairs: every k-th expert step (1 = all, the reference).", 1
-    )
     disc_hidden: tuple[int, ...] = option(
         "Hidden layer sizes of the discriminator MLP(s) (tanh).", (128, 128)
     )
@@ -574,7 +576,6 @@ class AdversarialConfig(ImitationConfig):
             self.COMMAND,
             self,
             {
-                "expert_every": self.expert_every >= 1,
                 "disc_hidden": len(self.disc_hidden) >= 1 and min(self.disc_hidden) >= 1,
                 "disc_lr": self.disc_lr > 0,
                 "disc_batch": self.disc_batch >= 1,
@@ -615,7 +616,6 @@ class BCConfig(ExpertDataConfig):
     """Behavioural cloning: Gaussian maximum likelihood on the expert's pairs."""
 
     iterations: int | None = option("Maximum training epochs (early stopping may end sooner).", 500)
-    expert_every: int = option("Training pairs: every k-th expert step (1 = all).", 1)
     hidden_sizes: tuple[int, ...] = option("Hidden layer sizes of the policy MLP.", (128, 128))
     lr: float = option("Adam learning rate.", 1e-3)
     batch_size: int = option("Minibatch size.", 256)
@@ -628,11 +628,10 @@ class BCConfig(ExpertDataConfig):
 
     COMMAND: ClassVar[str] = "bc"
     PRESETS: ClassVar[dict[str, dict]] = {
-        # The reference code's BC: subsampled pairs, Adam 1e-4, batch 1024, 100 epochs,
-        # no held-out split (under-trained).
+        # The reference code's BC: Adam 1e-4, batch 1024, 100 epochs, no held-out split
+        # (under-trained), on the subsampled pairs that every method trains on.
         "reference": {
             "iterations": 100,
-            "expert_every": 20,
             "lr": 1e-4,
             "batch_size": 1024,
             "val_fraction": 0.0,
@@ -648,7 +647,6 @@ class BCConfig(ExpertDataConfig):
             "bc",
             self,
             {
-                "expert_every": self.expert_every >= 1,
                 "hidden_sizes": len(self.hidden_sizes) >= 1 and min(self.hidden_sizes) >= 1,
                 "lr": self.lr > 0,
                 "batch_size": self.batch_size >= 1,
@@ -730,13 +728,27 @@ class EvaluateConfig:
         "Demonstrations file (default: the run's, else the bundled demos).", None
     )
     trajectories: int | None = option(
-        "Expert trajectories compared against (default: the run's, else all).", None
+        "Score against the first N trajectories of the held-out pool (default: all of it).",
+        None,
     )
     subsample_every: int | None = option(
-        "Expert subsampling step (default: the run's, else 20).", None
+        "Subsampling step of the expert trajectories scored against (default: 20, the "
+        "paper's; in sample, the run's).",
+        None,
     )
     subsample_seed: int | None = option(
-        "Seed of the expert subsampling offsets (default: the run's seed, else 0).", None
+        "Seed of the expert subsampling offsets (default: 0; in sample, the run's).", None
+    )
+    in_sample: bool = option(
+        "Score against the trajectories the run trained on (its expert_set.npz), labelled "
+        "in-sample, instead of the held-out pool that no run trains on.",
+        False,
+    )
+    perturbed: bool = option(
+        "Also score perturbed test episodes from the same initial states: actions sampled "
+        "from the policy, and Gaussian action noise of 0.1 and 0.2 of the action "
+        "half-range.",
+        True,
     )
     reg: float = option("Entropic regularisation of the metric.", 0.01)
     pool_points: int = option(
@@ -768,6 +780,7 @@ class EvaluateConfig:
                 "trajectories": self.trajectories is None or self.trajectories >= 1,
                 "subsample_every": self.subsample_every is None or self.subsample_every >= 1,
                 "subsample_seed": self.subsample_seed is None or self.subsample_seed >= 0,
+                "in_sample": not (self.in_sample and self.trajectories is not None),
                 "reg": self.reg > 0,
                 "pool_points": self.pool_points >= 2,
                 "bootstrap": self.bootstrap >= 0,

@@ -16,14 +16,21 @@ reports, next to the return:
   points pooled and all learner samples pooled (both on the memory-bounded path where
   their dense forms would not fit), and the exact Wasserstein distance
   (:func:`occmatch.wasserstein_distance`, a linear program) between the pooled expert
-  points and a seeded random subset of the pooled learner samples.
+  points and a seeded random subset of the pooled learner samples;
+- the return and the metric of perturbed test episodes from the same initial states
+  (:data:`PERTURBATIONS`): actions sampled from the stochastic policy, and the mean
+  action plus Gaussian noise of 0.1 and 0.2 of the action half-range. A policy that
+  copies demonstrated states without matching the occupancy drifts off it under noise.
 
-The target is a run directory (its ``policy.pt``, else its ``checkpoint.pt``; the
-expert trajectories are the ones the run trained on: its ``expert_set.npz``, or for
-runs without one the same demonstrations, count, subsampling and seed as its
-``config.json``), an expert directory such as the bundled
-``occmatch_train/data/hopper-v5`` (the sanity check: the expert against its own
-demonstrations), or an expert / checkpoint file.
+The expert trajectories scored against are, by default, the **held-out pool** of the
+demonstrations (:func:`occmatch_train.occupancy.demo_pools`: the second half of the file,
+trajectories 16-31 of the bundled sets), which no run trains on (every run draws its
+demonstrations from the first half), subsampled every 20 steps as the paper does; a run
+that trained on one of them is refused. ``in_sample`` scores against the trajectories the
+run trained on (its ``expert_set.npz``), labelled ``"in-sample"`` in the result. The
+target is a run directory (its ``policy.pt``, else its ``checkpoint.pt``), an expert
+directory such as the bundled ``occmatch_train/data/hopper-v5`` (the expert's floor: its
+own test episodes against the held-out demonstrations), or an expert / checkpoint file.
 
 Every Sinkhorn solve behind the metric is checked: ``converged`` and
 ``max_marginal_error`` are part of the result, and the ``evaluate`` command exits
@@ -39,6 +46,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+import torch
 
 import occmatch
 
@@ -47,10 +55,10 @@ from .config import EvaluateConfig, bundled_data_dir
 from .demos import load_demonstrations
 from .envs import make_env_group
 from .expert_files import evaluate_policy, load_expert
-from .occupancy import learner_samples, load_expert_set, make_expert_set
+from .occupancy import heldout_expert_set, learner_samples, load_expert_set, make_expert_set
 from .rollout import episode_seed
 
-__all__ = ["EVALUATION_FIELDS", "HEADLINE_FIELDS", "evaluate_run", "main"]
+__all__ = ["EVALUATION_FIELDS", "HEADLINE_FIELDS", "PERTURBATIONS", "evaluate_run", "main"]
 
 #: The headline numbers of an evaluation (printed by ``evaluate``, tabled by ``summarize``).
 HEADLINE_FIELDS = (
@@ -69,6 +77,7 @@ EVALUATION_FIELDS = (
     "env_id",
     "episodes",
     "deterministic",
+    "protocol",
     "return_mean",
     "return_std",
     "returns",
@@ -87,6 +96,9 @@ EVALUATION_FIELDS = (
     "pool_points",
     "learner_points",
     "expert",
+    "train_expert",
+    "train_expert_samples",
+    "perturbed",
     "reg",
     "seed",
     "converged",
@@ -130,23 +142,77 @@ def _config_field(cfg: dict, name: str, kind: type, path: Path):
     return cfg[name]
 
 
-def _expert_points(base, run_cfg, data, demos_path, explicit, trajectories, every, seed):
-    """The expert trajectories to score against, and their description.
+def _train_spec(base: Path, run_cfg: dict | None) -> dict | None:
+    """What the run at ``base`` trained on: its expert set's spec, with ``indices``.
 
-    Explicit options win; otherwise a run's recorded ``expert_set.npz``, else the set
-    its ``config.json`` describes; for an expert, all the demonstrations.
+    Runs written before the pools existed trained on their file's first
+    ``trajectories`` demonstrations, which the spec then says.
     """
-    recorded = None if explicit or run_cfg is None else load_expert_set(base)
-    if recorded is not None:
-        return recorded.trajectories, recorded.spec
+    if run_cfg is None:
+        return None
+    recorded = load_expert_set(base)
     cfg_path = base / "config.json"
-    if run_cfg is not None:
-        trajectories = trajectories or _config_field(run_cfg, "trajectories", int, cfg_path)
-        every = every or _config_field(run_cfg, "subsample_every", int, cfg_path)
-        seed = _config_field(run_cfg, "seed", int, cfg_path) if seed is None else seed
-    n, every, seed = trajectories or data.n_episodes, every or 20, 0 if seed is None else seed
-    made = make_expert_set(data, demos_path, n, every=every, seed=seed)
-    return made.trajectories, made.spec
+    if recorded is not None:
+        spec = dict(recorded.spec)
+    else:
+        spec = {
+            "trajectories": _config_field(run_cfg, "trajectories", int, cfg_path),
+            "subsample_every": _config_field(run_cfg, "subsample_every", int, cfg_path),
+            "subsample_seed": _config_field(run_cfg, "seed", int, cfg_path),
+        }
+    spec.setdefault("indices", list(range(int(spec["trajectories"]))))
+    spec.setdefault("demos", Path(run_cfg.get("demos") or "demos.npz").name)
+    return spec
+
+
+def _expert_points(base, run_cfg, data, demos_path, cfg: EvaluateConfig, train_spec):
+    """The expert trajectories to score against, their description and the protocol.
+
+    Held out (the default): the held-out pool of the demonstrations (all of it, or its
+    first ``cfg.trajectories``), subsampled every ``cfg.subsample_every`` (20) steps from
+    offsets seeded by ``cfg.subsample_seed`` (0); refused if the run trained on any of
+    them. In sample (``cfg.in_sample``): the run's recorded ``expert_set.npz``, else
+    the set its ``config.json`` describes (the first ``trajectories`` demonstrations).
+    """
+    every = cfg.subsample_every or 20
+    seed = 0 if cfg.subsample_seed is None else cfg.subsample_seed
+    if cfg.in_sample:
+        if run_cfg is None:
+            raise ValueError(
+                "in_sample scores a run against the trajectories it trained on, but "
+                f"{str(base)!r} is not a run directory (no config.json)"
+            )
+        recorded = load_expert_set(base)
+        if recorded is not None and cfg.subsample_every is None and cfg.subsample_seed is None:
+            return recorded.trajectories, {**recorded.spec, "pool": "in-sample"}, "in-sample"
+        made = make_expert_set(
+            data, demos_path, train_spec["indices"],
+            every=cfg.subsample_every or train_spec["subsample_every"],
+            seed=train_spec["subsample_seed"] if cfg.subsample_seed is None else seed,
+            pool="in-sample",
+        )  # fmt: skip
+        return made.trajectories, made.spec, "in-sample"
+    made = heldout_expert_set(data, demos_path, every=every, seed=seed)
+    indices = made.spec["indices"]
+    if cfg.trajectories is not None:
+        if cfg.trajectories > len(indices):
+            raise ValueError(
+                f"trajectories={cfg.trajectories} but the held-out pool of "
+                f"{str(demos_path)!r} holds {len(indices)} demonstrations"
+            )
+        made = make_expert_set(
+            data, demos_path, indices[: cfg.trajectories], every=every, seed=seed,
+            pool="held-out",
+        )  # fmt: skip
+    if train_spec is not None and train_spec.get("demos") == Path(demos_path).name:
+        seen = sorted(set(train_spec["indices"]) & set(made.spec["indices"]))
+        if seen:
+            raise ValueError(
+                f"the run trained on demonstrations {seen} of {str(demos_path)!r}, which "
+                "are in its held-out pool: a held-out score would be in sample (give "
+                "in_sample to score in sample, or demos of other trajectories)"
+            )
+    return made.trajectories, made.spec, "held-out"
 
 
 def _policy_file(path: Path) -> Path:
@@ -160,6 +226,63 @@ def _policy_file(path: Path) -> Path:
     return path
 
 
+#: The perturbed evaluations: mode -> (deterministic, action noise share of the half-range).
+PERTURBATIONS = {
+    "stochastic": (False, 0.0),
+    "noise_0.1": (True, 0.1),
+    "noise_0.2": (True, 0.2),
+}
+
+
+def _score(batch, experts, cost_norm, *, reg, seed, bootstrap, horizon, full: bool) -> dict:
+    """The paper's metric of a batch of test episodes (and, with ``full``, the rest).
+
+    Returns
+    -------
+    dict
+        ``return_mean``, ``return_std``, ``returns``, ``length_mean``, ``sinkhorn_mean``,
+        ``sinkhorn_std``, ``sinkhorn_ci``, ``sinkhorn_per_episode``, ``pairing``,
+        ``sinkhorn_termination_aware``, ``converged``, ``max_marginal_error``; with
+        ``full`` also ``sinkhorn_all_trajectories``, ``sinkhorn_pooled``,
+        ``wasserstein_pooled``, ``mmd_pooled``, ``pool_points``, ``learner_points``
+        (``pool_points`` is then read from the caller's entry ``"pool_points"``).
+    """
+    learner = learner_samples(batch, cost_norm)
+    episodes_xs = [learner[s] for s in batch.slices]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", occmatch.ConvergenceWarning)
+        ev = occmatch.evaluate(
+            experts, episodes_xs, cost="cosine", reg=reg, seed=seed, pooled=full,
+            all_trajectories=full, bootstrap=bootstrap,
+        )  # fmt: skip
+        # the same pairs with each fall's remaining occupancy on an absorbing point
+        term = occmatch.evaluate(
+            experts, episodes_xs, cost="cosine", reg=reg, seed=seed, pooled=False,
+            all_trajectories=False, bootstrap=0, horizon=horizon,
+            learner_terminated=[bool(t) for t in batch.terminated], pairing=ev.pairing,
+        )  # fmt: skip
+    unconverged = [w for w in caught if issubclass(w.category, occmatch.ConvergenceWarning)]
+    out = {
+        "return_mean": float(batch.returns.mean()),
+        "return_std": float(batch.returns.std()),
+        "returns": [float(r) for r in batch.returns],
+        "length_mean": float(batch.lengths.mean()),
+        "sinkhorn_mean": ev.mean,
+        "sinkhorn_std": ev.std,
+        "sinkhorn_ci": None if ev.ci is None else [ev.ci[0], ev.ci[1]],
+        "sinkhorn_per_episode": [float(v) for v in ev.per_episode],
+        "pairing": [int(k) for k in ev.pairing],
+        "sinkhorn_termination_aware": term.mean,
+        "converged": bool(ev.converged and term.converged and not unconverged),
+        "max_marginal_error": max(ev.max_marginal_error, term.max_marginal_error),
+    }
+    if full:
+        out["sinkhorn_all_trajectories"] = ev.all_trajectories
+        out["sinkhorn_pooled"] = ev.pooled
+        out["learner"] = learner
+    return out
+
+
 def evaluate_run(
     path,
     *,
@@ -169,29 +292,42 @@ def evaluate_run(
     trajectories: int | None = None,
     subsample_every: int | None = None,
     subsample_seed: int | None = None,
+    in_sample: bool = False,
+    perturbed: bool = True,
     reg: float = 0.01,
     pool_points: int = 2000,
     bootstrap: int = 1000,
     num_envs: int = 8,
     output=None,
 ) -> dict:
-    """Evaluate a SIL run or an expert and write the result as JSON.
+    """Evaluate a run or an expert and write the result as JSON.
 
     Parameters
     ----------
     path : path-like
-        A SIL run directory, an expert directory, or an expert / checkpoint file.
+        A run directory, an expert directory, or an expert / checkpoint file.
     episodes : int, default 50
-        Deterministic test episodes.
+        Test episodes of each evaluation.
     seed : int, default 12345
-        Seeds the test resets (``episode_seed(seed, k)``), the pairing and the
-        learner-pool subset.
+        Seeds the test resets (``episode_seed(seed, 10**6)``: the same initial states
+        for every run and mode), the pairing, the learner-pool subset and the noise of
+        the perturbed evaluations.
     demos : path-like, optional
         Demonstrations (default: the run's ``demos``, else the environment's bundled file).
-    trajectories, subsample_every, subsample_seed : int, optional
-        The expert set: the first ``trajectories`` demonstrations, subsampled every
-        ``subsample_every`` steps from offsets seeded by ``subsample_seed`` (defaults:
-        the run's settings; for an expert all demonstrations, 20 and 0).
+    trajectories : int, optional
+        Score against the first ``trajectories`` of the held-out pool (default: all of
+        it). Not with ``in_sample``.
+    subsample_every, subsample_seed : int, optional
+        Subsampling of the expert trajectories scored against: every
+        ``subsample_every`` (default 20, the paper's) steps from offsets seeded by
+        ``subsample_seed`` (default 0); in sample, the run's own by default.
+    in_sample : bool, default False
+        Score against the trajectories the run trained on (labelled ``"in-sample"``)
+        instead of the demonstrations' held-out pool, which no run trains on.
+    perturbed : bool, default True
+        Also roll out and score :data:`PERTURBATIONS`: episodes sampled from the
+        stochastic policy, and deterministic episodes with Gaussian action noise of
+        0.1 and 0.2 of the action half-range, from the same initial states.
     reg : float, default 0.01
     pool_points : int, default 2000
         Size of the learner-pool subset for the exact Wasserstein distance (the pooled
@@ -204,39 +340,37 @@ def evaluate_run(
     Returns
     -------
     dict
-        Keys :data:`EVALUATION_FIELDS`: ``return_mean``, ``return_std`` (population std
-        over episodes), ``returns`` (list, one per episode), ``sinkhorn_mean``,
-        ``sinkhorn_std``, ``sinkhorn_ci`` ([low, high] or None),
-        ``sinkhorn_per_episode`` and ``pairing`` (lists, one per episode),
-        ``sinkhorn_all_trajectories``, ``sinkhorn_termination_aware`` (with ``horizon``,
-        the environment's time limit), ``sinkhorn_pooled`` and ``mmd_pooled`` (all
-        expert points against all ``learner_points`` learner samples),
-        ``wasserstein_pooled`` (against ``pool_points`` of them) (floats),
-        ``expert`` (dict: demos file, trajectories, subsample_every, subsample_seed,
-        points), and provenance (``iteration``, ``env_steps``, ``train_wall_s`` where
-        known, ``eval_wall_s``).
+        Keys :data:`EVALUATION_FIELDS`: of the deterministic test episodes,
+        ``return_mean``, ``return_std`` (population std over episodes), ``returns``
+        (list, one per episode), ``sinkhorn_mean``, ``sinkhorn_std``, ``sinkhorn_ci``
+        ([low, high] or None), ``sinkhorn_per_episode`` and ``pairing`` (lists, one per
+        episode), ``sinkhorn_all_trajectories``, ``sinkhorn_termination_aware`` (with
+        ``horizon``, the environment's time limit), ``sinkhorn_pooled`` and
+        ``mmd_pooled`` (all expert points against all ``learner_points`` learner
+        samples), ``wasserstein_pooled`` (against ``pool_points`` of them) (floats);
+        ``protocol`` (``"held-out"`` or ``"in-sample"``), ``expert`` (dict: demos file,
+        trajectories, indices, pool, subsample_every, subsample_seed, points: what was
+        scored against), ``train_expert`` (the same of what the run trained on, None for
+        an expert) and ``train_expert_samples`` (its points); ``perturbed`` (mode ->
+        dict of the per-episode keys above and ``converged``; empty without
+        ``perturbed``); and provenance (``iteration``, ``env_steps``, ``train_wall_s``
+        where known, ``eval_wall_s``).
 
     Raises
     ------
     ValueError
-        Invalid options, or demonstrations that do not match the policy's environment.
+        Invalid options, demonstrations that do not match the policy's environment, or
+        a held-out pool that the run trained on.
     FileNotFoundError
         If ``path`` holds no policy.
     """
     cfg = EvaluateConfig(
-        run_dir=str(path),
-        episodes=episodes,
-        seed=seed,
-        demos=None if demos is None else str(demos),
-        trajectories=trajectories,
-        subsample_every=subsample_every,
-        subsample_seed=subsample_seed,
-        reg=reg,
-        pool_points=pool_points,
-        bootstrap=bootstrap,
-        num_envs=num_envs,
-        output=None if output is None else str(output),
-    )
+        run_dir=str(path), episodes=episodes, seed=seed,
+        demos=None if demos is None else str(demos), trajectories=trajectories,
+        subsample_every=subsample_every, subsample_seed=subsample_seed, in_sample=in_sample,
+        perturbed=perturbed, reg=reg, pool_points=pool_points, bootstrap=bootstrap,
+        num_envs=num_envs, output=None if output is None else str(output),
+    )  # fmt: skip
     cfg.validate()
     t0 = time.perf_counter()
     path = Path(path)
@@ -244,16 +378,7 @@ def evaluate_run(
     expert = load_expert(policy_path)
     run_cfg = _run_config(path)
     base = path if path.is_dir() else path.parent
-    meta = {}
-    payload = load_checkpoint(policy_path)
-    for key in ("iteration", "env_steps", "wall_s"):
-        if key in payload:
-            meta[key] = payload[key]
-    if "env_steps" not in meta and (base / "checkpoint.pt").is_file():
-        ck = load_checkpoint(base / "checkpoint.pt")
-        meta.update({k: ck[k] for k in ("iteration", "env_steps", "wall_s") if k in ck})
-
-    explicit = demos is not None or trajectories or subsample_every or subsample_seed is not None
+    meta = _provenance(policy_path, base)
     if demos is None and run_cfg is not None and run_cfg.get("demos"):
         demos = run_cfg["demos"]
     demos = Path(demos) if demos is not None else bundled_data_dir(expert.env_id) / "demos.npz"
@@ -262,32 +387,30 @@ def evaluate_run(
     data = load_demonstrations(
         demos, env_id=expert.env_id, obs_dim=envs.obs_dim, act_dim=envs.act_dim
     )
-    experts, spec = _expert_points(
-        base, run_cfg, data, demos, explicit, trajectories, subsample_every, subsample_seed
-    )
+    train_spec = _train_spec(base, run_cfg)
+    experts, spec, protocol = _expert_points(base, run_cfg, data, demos, cfg, train_spec)
 
-    batch = evaluate_policy(
-        envs, expert.policy, expert.normalizer, episodes, episode_seed(seed, 10**6)
-    )
-    envs.close()
+    def rollout(deterministic=True, noise=0.0):
+        generator = torch.Generator().manual_seed(int(seed))
+        return evaluate_policy(
+            envs, expert.policy, expert.normalizer, episodes, episode_seed(seed, 10**6),
+            deterministic=deterministic, action_noise=noise, generator=generator,
+        )  # fmt: skip
+
+    batch = rollout()
     horizon = int(horizon or batch.lengths.max())
     cost_norm = data.normalizer()
-    learner = learner_samples(batch, cost_norm)
-    episodes_xs = [learner[s] for s in batch.slices]
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", occmatch.ConvergenceWarning)
-        ev = occmatch.evaluate(
-            experts, episodes_xs, cost="cosine", reg=reg, seed=seed, pooled=True,
-            bootstrap=bootstrap,
-        )  # fmt: skip
-        # the same pairs with each fall's remaining occupancy on an absorbing point
-        term = occmatch.evaluate(
-            experts, episodes_xs, cost="cosine", reg=reg, seed=seed, pooled=False,
-            all_trajectories=False, bootstrap=0, horizon=horizon,
-            learner_terminated=[bool(t) for t in batch.terminated], pairing=ev.pairing,
-        )  # fmt: skip
-    unconverged = [w for w in caught if issubclass(w.category, occmatch.ConvergenceWarning)]
-    converged = ev.converged and term.converged and not unconverged
+    kw = dict(reg=reg, seed=seed, bootstrap=bootstrap, horizon=horizon)
+    main = _score(batch, experts, cost_norm, full=True, **kw)
+    extra = {}
+    for mode, (deterministic, noise) in PERTURBATIONS.items() if perturbed else ():
+        extra[mode] = {
+            "deterministic": deterministic,
+            "action_noise": noise,
+            **_score(rollout(deterministic, noise), experts, cost_norm, full=False, **kw),
+        }
+    envs.close()
+    learner = main.pop("learner")
     rng = np.random.default_rng([seed, 7])
     pool = learner[rng.choice(len(learner), size=min(pool_points, len(learner)), replace=False)]
     expert_pool = np.concatenate(experts)
@@ -300,28 +423,23 @@ def evaluate_run(
         "env_id": expert.env_id,
         "episodes": int(episodes),
         "deterministic": True,
-        "return_mean": float(batch.returns.mean()),
-        "return_std": float(batch.returns.std()),
-        "returns": [float(r) for r in batch.returns],
-        "length_mean": float(batch.lengths.mean()),
-        "sinkhorn_mean": ev.mean,
-        "sinkhorn_std": ev.std,
-        "sinkhorn_ci": None if ev.ci is None else [ev.ci[0], ev.ci[1]],
-        "sinkhorn_per_episode": [float(v) for v in ev.per_episode],
-        "pairing": [int(k) for k in ev.pairing],
-        "sinkhorn_all_trajectories": ev.all_trajectories,
-        "sinkhorn_termination_aware": term.mean,
+        "protocol": protocol,
+        **{k: v for k, v in main.items() if k not in ("converged", "max_marginal_error")},
         "horizon": horizon,
-        "sinkhorn_pooled": ev.pooled,
         "wasserstein_pooled": float(w),
         "mmd_pooled": float(m),
         "pool_points": len(pool),
         "learner_points": len(learner),
         "expert": spec,
+        "train_expert": train_spec,
+        "train_expert_samples": None if train_spec is None else train_spec.get("points"),
+        "perturbed": extra,
         "reg": float(reg),
         "seed": int(seed),
-        "converged": converged,
-        "max_marginal_error": max(ev.max_marginal_error, term.max_marginal_error),
+        "converged": main["converged"] and all(e["converged"] for e in extra.values()),
+        "max_marginal_error": max(
+            [main["max_marginal_error"], *(e["max_marginal_error"] for e in extra.values())]
+        ),
         "iteration": meta.get("iteration"),
         "env_steps": meta.get("env_steps"),
         "train_wall_s": meta.get("wall_s"),
@@ -331,6 +449,19 @@ def evaluate_run(
     atomic_write_bytes(out, (json.dumps(result, indent=2) + "\n").encode())
     result["output"] = str(out)
     return result
+
+
+def _provenance(policy_path: Path, base: Path) -> dict:
+    """``iteration``, ``env_steps`` and ``wall_s`` of the policy (or its run's checkpoint)."""
+    meta = {}
+    payload = load_checkpoint(policy_path)
+    for key in ("iteration", "env_steps", "wall_s"):
+        if key in payload:
+            meta[key] = payload[key]
+    if "env_steps" not in meta and (base / "checkpoint.pt").is_file():
+        ck = load_checkpoint(base / "checkpoint.pt")
+        meta.update({k: ck[k] for k in ("iteration", "env_steps", "wall_s") if k in ck})
+    return meta
 
 
 def main(cfg: EvaluateConfig) -> int:
@@ -350,6 +481,8 @@ def main(cfg: EvaluateConfig) -> int:
         trajectories=cfg.trajectories,
         subsample_every=cfg.subsample_every,
         subsample_seed=cfg.subsample_seed,
+        in_sample=cfg.in_sample,
+        perturbed=cfg.perturbed,
         reg=cfg.reg,
         pool_points=cfg.pool_points,
         bootstrap=cfg.bootstrap,

@@ -119,8 +119,15 @@ def evaluate_policy(
     episodes: int,
     seed: int,
     deterministic: bool = True,
+    action_noise: float = 0.0,
+    generator=None,
 ) -> EpisodeBatch:
     """Roll out ``episodes`` complete episodes without touching the normaliser.
+
+    ``deterministic`` acts with the policy mean (else samples from the policy);
+    ``action_noise`` adds Gaussian noise of that share of the action half-range
+    (:func:`~occmatch_train.rollout.collect_episodes`); ``generator`` (a
+    ``torch.Generator``) seeds the policy's own noise when it samples.
 
     Returns
     -------
@@ -135,6 +142,8 @@ def evaluate_policy(
         seed=seed,
         deterministic=deterministic,
         update_normalizer=False,
+        action_noise=action_noise,
+        generator=generator,
     )
 
 

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import bundled_data_dir
+from .config import BCConfig, bundled_data_dir
 from .evaluation import HEADLINE_FIELDS
 from .run import read_rows
 
@@ -483,7 +483,8 @@ def method_of(cfg: dict) -> str:
     -------
     str
         ``"sil"`` (learned cost), ``"sil-fixed"``, ``"gail"``, ``"airl"``,
-        ``"airl-reference"``, ``"bc"`` or ``"expert"``.
+        ``"airl-reference"``, ``"bc-reference"`` (BC with every value of its
+        ``reference`` preset), ``"bc"`` or ``"expert"``.
     """
     if "cost" in cfg:
         return "sil" if cfg["cost"] == "learned" else "sil-fixed"
@@ -492,7 +493,8 @@ def method_of(cfg: dict) -> str:
     if "disc_lr" in cfg:
         return "gail"
     if "val_fraction" in cfg:
-        return "bc"
+        reference = BCConfig.PRESETS["reference"]
+        return "bc-reference" if all(cfg.get(k) == v for k, v in reference.items()) else "bc"
     return "expert"
 
 

@@ -271,6 +271,7 @@ def collect_episodes(
     generator: torch.Generator | None = None,
     update_normalizer: bool = True,
     max_episode_steps: int | None = None,
+    action_noise: float = 0.0,
 ) -> EpisodeBatch:
     """Collect complete episodes until a step budget or an episode count is met.
 
@@ -303,6 +304,12 @@ def collect_episodes(
     max_episode_steps : int, optional
         Truncate episodes at this length; defaults to the environments' time limit.
         Required when the environments have none.
+    action_noise : float, default 0.0
+        Add Gaussian noise of standard deviation ``action_noise * (high - low) / 2`` (a
+        share of the action box's half-width) to every action the policy chose, drawn
+        from a generator seeded by ``seed``; the noisy action is the one stored and
+        stepped (clipped to the box when stepped). 0 adds nothing and draws nothing, so
+        the collection is exactly the one without noise.
 
     Returns
     -------
@@ -322,8 +329,21 @@ def collect_episodes(
     limit = max_episode_steps if max_episode_steps is not None else envs.max_episode_steps
     if limit is None:
         raise ValueError("max_episode_steps is required for environments without a time limit")
+    if isinstance(action_noise, bool) or not isinstance(action_noise, (int, float)):
+        raise TypeError(f"action_noise must be a float, got {action_noise!r}")
+    if not 0 <= action_noise < float("inf"):
+        raise ValueError(f"action_noise must be finite and nonnegative, got {action_noise!r}")
 
     actor = _make_actor(policy, deterministic, generator)
+    if action_noise > 0:
+        scale = (action_noise * (envs.action_high - envs.action_low) / 2).astype(np.float32)
+        noise_rng = np.random.default_rng(np.random.SeedSequence([int(seed), 13]))
+        clean_actor = actor
+
+        def actor(obs_norm):
+            act = clean_actor(obs_norm)
+            return act + noise_rng.standard_normal(act.shape, dtype=np.float32) * scale
+
     n_env = envs.num_envs
     started = 0
     samples = 0

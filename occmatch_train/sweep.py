@@ -58,7 +58,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .cli import COMMANDS, _check_type, _field_kind, config_to_json, make_config
-from .config import TENSORBOARD_MISSING, bundled_data_dir
+from .config import TENSORBOARD_MISSING, BCConfig, bundled_data_dir
 from .provenance import recorded_command
 from .run import read_rows
 
@@ -88,6 +88,8 @@ METHODS: dict[str, tuple[str, dict]] = {
     "sil": ("sil", {"cost": "learned"}),
     "sil-fixed": ("sil", {"cost": "fixed"}),
     "bc": ("bc", {}),
+    # the reference code's BC: its preset's values (under-trained), on the same data
+    "bc-reference": ("bc", dict(BCConfig.PRESETS["reference"])),
     "gail": ("gail", {}),
     "airl": ("airl", {}),
 }

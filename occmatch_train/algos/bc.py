@@ -7,11 +7,13 @@ minimising the mean negative log-likelihood ``-log pi(a|s)``; after each epoch t
 held-out pairs (a seeded random share ``val_fraction``) are scored, and training stops
 after ``patience`` epochs without a lower held-out loss; the policy with the lowest
 held-out loss is the one exported. ``--preset reference`` is the SIL reference code's
-BC (every 20th pair, Adam 1e-4, batch 1024, 100 epochs, no held-out split), which is
-under-trained; it is offered for comparison with the paper's tables.
+BC (Adam 1e-4, batch 1024, 100 epochs, no held-out split), which is under-trained; it
+is offered for comparison with the paper's tables. Both train on the pairs of the run's
+expert data, the same samples as every other method (every 20th step by default:
+``subsample_every``).
 
-Run directory: ``config.json``, ``expert_set.npz`` (the Sinkhorn metric's expert set, for
-``evaluate``), ``progress.csv``/``progress.jsonl`` (one row per epoch: ``train_nll``,
+Run directory: ``config.json``, ``expert_set.npz`` (the expert data trained on),
+``progress.csv``/``progress.jsonl`` (one row per epoch: ``train_nll``,
 ``val_nll``, ``best_val_nll``, ``stale_epochs``), ``checkpoint.pt``, ``policy.pt`` (the
 best policy as an expert file) and ``evaluation.json``.
 """
@@ -26,7 +28,7 @@ import torch
 
 from ..config import BCConfig
 from ..demos import load_demonstrations
-from ..occupancy import make_expert_set, save_expert_set
+from ..occupancy import expert_steps_of, save_expert_set, training_expert_set
 from ..policies import GaussianPolicy
 from ..run import OFFLINE_COLUMNS, Run, columns_of
 
@@ -38,30 +40,35 @@ MODEL_COLUMNS = ("train_nll", "val_nll", "best_val_nll", "stale_epochs")
 COLUMNS = columns_of(MODEL_COLUMNS, OFFLINE_COLUMNS)
 
 
-def bc_pairs(demos, n: int, *, every: int = 1, val_fraction: float = 0.2, seed: int = 0):
+def bc_pairs(demos, expert, *, val_fraction: float = 0.2, seed: int = 0):
     """The expert's (normalised state, action) pairs, split into training and held out.
 
     Parameters
     ----------
     demos : Demonstrations
-    n : int
-        The first ``n`` demonstrations.
-    every : int, default 1
-        Keep every ``every``-th step of each demonstration, from its first.
+    expert : ExpertSet
+        The run's expert data (:func:`~occmatch_train.occupancy.training_expert_set`):
+        the pairs are the state-action pairs of exactly its steps, the samples every
+        method trains on.
     val_fraction : float, default 0.2
-        Share of the pairs held out (a seeded random permutation); 0 holds none out.
+        Share of the pairs held out for early stopping (a seeded random permutation); 0
+        holds none out.
     seed : int, default 0
 
     Returns
     -------
     train, val : tuple of (torch.Tensor, torch.Tensor)
         ``(states, actions)``: float32 ``(N, obs_dim)`` and ``(N, act_dim)``; ``val`` has
-        ``round(val_fraction * total)`` pairs (at least 1 when ``val_fraction > 0``).
+        ``round(val_fraction * total)`` pairs (at least 1 when ``val_fraction > 0``), and
+        ``len(train) + len(val) == expert.spec["points"]``.
     """
-    if not 1 <= n <= demos.n_episodes:
-        raise ValueError(f"trajectories must lie in [1, {demos.n_episodes}], got {n}")
-    s = np.concatenate([demos.normalized_observations(i)[::every] for i in range(n)])
-    a = np.concatenate([demos.episode(i).actions[::every] for i in range(n)]).astype(np.float32)
+    indices = expert.spec["indices"]
+    steps = expert_steps_of(expert, demos)
+    s = np.concatenate(
+        [demos.normalized_observations(i)[k] for i, k in zip(indices, steps, strict=True)]
+    )
+    a = np.concatenate([demos.episode(i).actions[k] for i, k in zip(indices, steps, strict=True)])
+    a = a.astype(np.float32)
     order = np.random.default_rng([int(seed), 31]).permutation(len(s))
     k = max(1, round(val_fraction * len(s))) if val_fraction > 0 else 0
     if k >= len(s):
@@ -179,11 +186,12 @@ class BCTrainer:
         self.best_val, self.stale = float(bc["best_val"]), int(bc["stale"])
 
 
-def pretrain(policy: GaussianPolicy, demos, normalizer, cfg) -> dict:
+def pretrain(policy: GaussianPolicy, demos, expert, cfg) -> dict:
     """Initialise ``policy`` by behavioural cloning (``--init-from-bc``), the bc defaults.
 
-    Trains on the first ``cfg.trajectories`` demonstrations with :class:`BCConfig`'s
-    default settings and leaves ``policy`` at its best held-out state.
+    Trains on the pairs of the run's expert data ``expert`` (an
+    :class:`~occmatch_train.occupancy.ExpertSet`) with :class:`BCConfig`'s default
+    settings and leaves ``policy`` at its best held-out state.
 
     Returns
     -------
@@ -191,10 +199,7 @@ def pretrain(policy: GaussianPolicy, demos, normalizer, cfg) -> dict:
         ``epochs``, ``best_val_nll`` and the settings used.
     """
     bc = BCConfig(env_id=cfg.env_id, seed=cfg.seed, trajectories=cfg.trajectories)
-    del normalizer  # the demonstrations normalise with their own (the same) statistics
-    train, val = bc_pairs(
-        demos, bc.trajectories, every=bc.expert_every, val_fraction=bc.val_fraction, seed=bc.seed
-    )
+    train, val = bc_pairs(demos, expert, val_fraction=bc.val_fraction, seed=bc.seed)
     trainer = BCTrainer(policy, lr=bc.lr, batch_size=bc.batch_size, seed=bc.seed)
     epochs = 0
     while epochs < bc.n_iterations() and not (bc.patience and trainer.stale >= bc.patience):
@@ -226,15 +231,10 @@ def train_bc(cfg: BCConfig) -> dict:
     # the inputs first: a missing or bad demonstrations file leaves no run directory behind
     demos_file = cfg.demos_path()
     demos = load_demonstrations(demos_file, env_id=cfg.env_id)
-    expert = make_expert_set(
-        demos, demos_file, cfg.trajectories, every=cfg.subsample_every, seed=cfg.seed
-    )
+    expert = training_expert_set(demos, demos_file, cfg)
     run = Run.open(cfg, CHECKPOINT_FORMAT, columns=MODEL_COLUMNS, core=OFFLINE_COLUMNS)
     save_expert_set(run.dir, expert)
-    train, val = bc_pairs(
-        demos, cfg.trajectories, every=cfg.expert_every, val_fraction=cfg.val_fraction,
-        seed=cfg.seed,
-    )  # fmt: skip
+    train, val = bc_pairs(demos, expert, val_fraction=cfg.val_fraction, seed=cfg.seed)
     torch.manual_seed(cfg.seed)
     obs_dim, act_dim = demos.obs_mean.shape[0], demos.episode(0).actions.shape[1]
     policy = GaussianPolicy(obs_dim, act_dim, cfg.hidden_sizes)

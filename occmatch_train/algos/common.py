@@ -32,7 +32,7 @@ import torch
 from ..checkpoint import atomic_write_bytes
 from ..demos import load_demonstrations
 from ..envs import make_env_group
-from ..occupancy import make_expert_set, save_expert_set
+from ..occupancy import save_expert_set, training_expert_set
 from ..rollout import collect_episodes, episode_seed
 from ..run import Iteration, Run
 from ..trpo import TRPOAgent
@@ -124,9 +124,7 @@ def train_imitation(
     demos = load_demonstrations(
         demos_file, env_id=cfg.env_id, obs_dim=envs.obs_dim, act_dim=envs.act_dim
     )
-    expert = make_expert_set(
-        demos, demos_file, cfg.trajectories, every=cfg.subsample_every, seed=cfg.seed
-    )
+    expert = training_expert_set(demos, demos_file, cfg)
     run = Run.open(cfg, fmt, columns=reward_columns)
     save_expert_set(run.dir, expert)
     normalizer = demos.normalizer()
@@ -136,7 +134,7 @@ def train_imitation(
     if run.restore(agent, reward) == 0 and cfg.init_from_bc:
         from .bc import pretrain
 
-        record = pretrain(agent.policy, demos, normalizer, cfg)
+        record = pretrain(agent.policy, demos, expert, cfg)
         atomic_write_bytes(run.dir / "bc.json", (json.dumps(record, indent=2) + "\n").encode())
     for it in run.iterations():
         batch, stats = trpo_iteration(
@@ -193,12 +191,13 @@ def discriminator_reward(cfg, demos, expert, normalizer, build: Callable, *, abs
     cfg : AdversarialConfig
     demos : Demonstrations
     expert : ExpertSet
-        The Sinkhorn expert set (for the monitoring distance).
+        The run's expert data: the discriminator's expert transitions are at its steps,
+        and the monitoring distance is against its points.
     normalizer : RunningNormalizer
     build : callable
         ``build(transitions, **settings) -> model``, given
-        :func:`~occmatch_train.rewards.expert_transitions` of the first ``trajectories``
-        demonstrations (every ``expert_every``-th step) and ``hidden_sizes``, ``lr``,
+        :func:`~occmatch_train.rewards.expert_transitions` of the steps of ``expert``
+        (the same samples SIL and BC train on) and ``hidden_sizes``, ``lr``,
         ``batch_size`` and ``seed`` from ``cfg``.
     absorbing : bool, default False
         Build the expert transitions with absorbing states (AIRL's option).
@@ -210,9 +209,7 @@ def discriminator_reward(cfg, demos, expert, normalizer, build: Callable, *, abs
     """
     from ..rewards import MonitoredReward, ScaledReward, expert_transitions
 
-    data = expert_transitions(
-        demos, cfg.trajectories, normalizer, every=cfg.expert_every, absorbing=absorbing
-    )
+    data = expert_transitions(demos, expert, normalizer, absorbing=absorbing)
     model = build(
         data, hidden_sizes=cfg.disc_hidden, lr=cfg.disc_lr, batch_size=cfg.disc_batch,
         seed=cfg.seed,

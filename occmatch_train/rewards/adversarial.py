@@ -42,7 +42,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from ..occupancy import learner_samples
+from ..occupancy import expert_steps_of, learner_samples
 from ..rollout import EpisodeBatch
 from .base import BatchRewardModel
 
@@ -86,39 +86,35 @@ def _transitions(rows, nxt, done, absorbing: bool) -> dict:
             "next_absorbing": zeros}  # fmt: skip
 
 
-def expert_transitions(
-    demos, n: int, normalizer, *, every: int = 1, absorbing: bool = False
-) -> dict:
-    """The expert's transitions of the first ``n`` demonstrations, as training data.
+def expert_transitions(demos, expert, normalizer, *, absorbing: bool = False) -> dict:
+    """The expert's transitions at the steps of a run's expert data, as training data.
 
     Parameters
     ----------
     demos : Demonstrations
-    n : int
-        Number of demonstrations.
+    expert : ExpertSet
+        The run's expert data (:func:`~occmatch_train.occupancy.training_expert_set`):
+        one transition per point, the samples SIL's points and BC's pairs hold.
     normalizer : RunningNormalizer
         The expert's frozen normaliser.
-    every : int, default 1
-        Keep every ``every``-th step of each demonstration, from its first (1 = all).
     absorbing : bool, default False
         Lead terminations into an absorbing state (see the module docstring).
 
     Returns
     -------
     dict
-        ``rows`` (float32 ``(N, obs_dim + act_dim)``: normalised state, action),
-        ``next_obs`` (float32 ``(N, obs_dim)``: normalised next state), ``done``
-        (float32 ``(N,)``: 1 on a terminal transition, always 0 with ``absorbing``),
-        ``absorbing`` and ``next_absorbing`` (float32 ``(N,)``: whether the state, the
-        next state, is the absorbing state; all 0 without ``absorbing``).
+        ``rows`` (float32 ``(N, obs_dim + act_dim)``: normalised state, action, with
+        ``N == expert.spec["points"]``), ``next_obs`` (float32 ``(N, obs_dim)``:
+        normalised next state), ``done`` (float32 ``(N,)``: 1 on a terminal transition,
+        always 0 with ``absorbing``), ``absorbing`` and ``next_absorbing`` (float32
+        ``(N,)``: whether the state, the next state, is the absorbing state; all 0
+        without ``absorbing``); with ``absorbing``, one ``s_a -> s_a`` transition is
+        appended per kept terminal transition.
     """
-    if not 1 <= n <= demos.n_episodes:
-        raise ValueError(f"n must lie in [1, {demos.n_episodes}], got {n}")
     rows, nxt, done = [], [], []
-    for i in range(n):
-        ep = demos.episode(i)
+    for i, keep in zip(expert.spec["indices"], expert_steps_of(expert, demos), strict=True):
+        ep = demos.episode(int(i))
         obs = normalizer.normalize(ep.observations).astype(np.float32)
-        keep = slice(0, ep.length, every)
         rows.append(np.concatenate([obs[:-1], ep.actions.astype(np.float32)], axis=1)[keep])
         nxt.append(obs[1:][keep])
         done.append(ep.terminations.astype(np.float32)[keep])

@@ -8,6 +8,7 @@ import torch
 
 from occmatch_train.demos import DemoEpisode, Demonstrations
 from occmatch_train.envs import RunningNormalizer
+from occmatch_train.occupancy import make_expert_set
 from occmatch_train.policies import GaussianPolicy
 from occmatch_train.rewards import AIRLReward, GAILReward, RewardModel, expert_transitions
 from occmatch_train.rollout import Episode, EpisodeBatch
@@ -124,7 +125,7 @@ def test_airl_learner_transitions_mark_only_terminations_and_training_separates(
             )
         )
     demos = Demonstrations.from_episodes(demo_eps, np.zeros(3), np.ones(3), 100.0)
-    data = expert_transitions(demos, 2, norm)
+    data = expert_transitions(demos, make_expert_set(demos, "demos.npz", 2, every=1), norm)
     assert data["rows"].shape == (90, 5) and data["done"].sum() == 1 and data["done"][39] == 1
     np.testing.assert_allclose(data["next_obs"][0], demo_eps[0].observations[1], rtol=1e-6)
     model = AIRLReward(data, norm, policy, gamma=0.99, hidden_sizes=(16,), lr=1e-2, seed=0)

@@ -50,7 +50,8 @@ def test_adversarial_cli_writes_resumes_exactly_and_evaluates(tmp_path, capsys, 
                  "--bootstrap", "0", "--num-envs", "2"])  # fmt: skip
     assert code == 0
     ev = json.loads((cut / "evaluation.json").read_text())
-    assert ev["expert"]["trajectories"] == 2 and ev["converged"] is True
+    assert ev["train_expert"]["trajectories"] == 2 and ev["converged"] is True
+    assert ev["protocol"] == "held-out" and ev["train_expert_samples"] == 100
     assert load_expert(cut / "policy.pt").env_id == "Hopper-v5"
 
 
@@ -80,7 +81,8 @@ def test_bc_cli_trains_stops_early_resumes_and_evaluates(tmp_path, capsys):
                 "--no-progress", "--final-eval-episodes", "0", "--run-dir", str(ref)]  # fmt: skip
     assert main(ref_args) == 0
     config = json.loads((ref / "config.json").read_text())
-    assert config["expert_every"] == 20 and config["lr"] == 1e-4 and config["patience"] == 0
+    assert config["subsample_every"] == 20 and config["lr"] == 1e-4 and config["patience"] == 0
+    assert "expert_every" not in config
 
 
 @pytest.mark.slow

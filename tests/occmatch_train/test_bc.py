@@ -9,6 +9,7 @@ import torch
 from occmatch_train.algos.bc import BCTrainer, bc_pairs
 from occmatch_train.config import bundled_data_dir
 from occmatch_train.demos import load_demonstrations
+from occmatch_train.occupancy import make_expert_set
 from occmatch_train.policies import GaussianPolicy
 
 
@@ -59,14 +60,18 @@ def test_bc_stops_early_when_the_held_out_loss_stops_falling():
 
 
 def test_bc_pairs_split_is_seeded_and_disjoint():
-    demos = load_demonstrations(bundled_data_dir("Hopper-v5") / "demos.npz")
-    (ts, ta), (vs, _) = bc_pairs(demos, 2, every=1, val_fraction=0.25, seed=3)
+    path = bundled_data_dir("Hopper-v5") / "demos.npz"
+    demos = load_demonstrations(path)
+    full = make_expert_set(demos, path, [0, 1], every=1)
+    (ts, ta), (vs, _) = bc_pairs(demos, full, val_fraction=0.25, seed=3)
     assert len(ts) + len(vs) == 2000 and len(vs) == 500 and ta.shape == (1500, 3)
-    again = bc_pairs(demos, 2, every=1, val_fraction=0.25, seed=3)
+    again = bc_pairs(demos, full, val_fraction=0.25, seed=3)
     torch.testing.assert_close(again[1][0], vs)
     rows = {tuple(r) for r in ts.numpy().round(5)}
     assert not any(tuple(r) in rows for r in vs.numpy().round(5))
-    (_, _), (none, _) = bc_pairs(demos, 1, every=20, val_fraction=0.0)
-    assert len(none) == 0
-    with pytest.raises(ValueError, match="trajectories"):
-        bc_pairs(demos, 33)
+    sub = make_expert_set(demos, path, [5], every=20, seed=2)
+    (s, a), (none, _) = bc_pairs(demos, sub, val_fraction=0.0)
+    assert len(none) == 0 and len(s) == sub.spec["points"] == 50
+    # the pairs are exactly the expert set's points, in some order
+    points = {tuple(r) for r in sub.trajectories[0].round(5)}
+    assert {tuple(r) for r in torch.cat([s, a], 1).numpy().round(5)} == points

@@ -55,15 +55,38 @@ def test_evaluate_run_fields_and_metric(sil_run, capsys):
     assert result["learner_points"] == round(3 * result["length_mean"])
     assert result["pool_points"] == min(100, result["learner_points"])
     assert 0 < result["sinkhorn_pooled"] <= 2
-    # the run's expert set: its demos, trajectory count, subsampling and seed
+    # scored against the held-out pool, subsampled as the paper does; trained on three
+    # trajectories of the training pool, 150 samples
+    assert result["protocol"] == "held-out"
     assert result["expert"] == {
         "demos": "demos.npz",
-        "trajectories": 3,
+        "trajectories": 16,
+        "indices": list(range(16, 32)),
+        "pool": "held-out",
         "subsample_every": 20,
-        "subsample_seed": 4,
-        "points": 150,
+        "subsample_seed": 0,
+        "points": 800,
     }
-    assert set(result["pairing"]) <= {0, 1, 2}
+    trained = result["train_expert"]["indices"]
+    assert len(trained) == 3 and max(trained) < 16 and result["train_expert_samples"] == 150
+    assert set(result["pairing"]) <= set(range(16))
+    # the perturbed evaluations: from the same initial states, each scored the same way
+    assert set(result["perturbed"]) == {"stochastic", "noise_0.1", "noise_0.2"}
+    for mode, ev in result["perturbed"].items():
+        assert len(ev["returns"]) == len(ev["sinkhorn_per_episode"]) == 3, mode
+        assert ev["sinkhorn_mean"] == pytest.approx(np.mean(ev["sinkhorn_per_episode"]))
+        assert ev["returns"] != result["returns"] and ev["converged"] is True
+    assert result["perturbed"]["noise_0.2"]["action_noise"] == 0.2
+    assert result["perturbed"]["stochastic"]["deterministic"] is False
+    # in sample: against the very points it trained on, labelled so
+    inside = evaluate_run(
+        sil_run, episodes=3, pool_points=100, bootstrap=0, num_envs=2, in_sample=True,
+        perturbed=False, output=sil_run / "in-sample.json",
+    )  # fmt: skip
+    assert inside["protocol"] == "in-sample" and inside["perturbed"] == {}
+    assert inside["expert"]["indices"] == trained and inside["expert"]["points"] == 150
+    assert inside["returns"] == result["returns"]
+    assert inside["sinkhorn_mean"] != result["sinkhorn_mean"]
     assert result["iteration"] == 0 and result["env_steps"] >= 200
     # the same through the command line, RUN_DIR as a positional argument
     out = sil_run / "again.json"
@@ -102,10 +125,18 @@ def test_evaluation_reads_the_runs_recorded_expert_set_not_the_algorithm(sil_run
     recorded = load_expert_set(copy)
     first = [t[:10] for t in recorded.trajectories]
     save_expert_set(copy, ExpertSet(first, {**recorded.spec, "points": 30}))
-    kw = dict(episodes=2, pool_points=50, bootstrap=0, num_envs=2)
-    assert evaluate_run(copy, **kw)["expert"]["points"] == 30
+    kw = dict(episodes=2, pool_points=50, bootstrap=0, num_envs=2, perturbed=False)
+    assert evaluate_run(copy, in_sample=True, **kw)["expert"]["points"] == 30
+    # a run that trained on a held-out trajectory is refused a held-out score
+    save_expert_set(copy, ExpertSet(first, {**recorded.spec, "indices": [0, 1, 17]}))
+    with pytest.raises(ValueError, match=r"trained on demonstrations \[17\]"):
+        evaluate_run(copy, **kw)
     (copy / EXPERT_SET_FILE).unlink()
-    assert evaluate_run(copy, **kw)["expert"]["points"] == 150
+    # without a recorded set: the config's first three trajectories, as runs trained
+    # before the pools existed
+    ev = evaluate_run(copy, in_sample=True, **kw)
+    assert ev["expert"]["points"] == 150 and ev["expert"]["indices"] == [0, 1, 2]
+    assert evaluate_run(copy, **kw)["train_expert"]["indices"] == [0, 1, 2]
     # an unreadable config.json is an error, not a silent default expert set
     (copy / "config.json").write_text("{not json")
     with pytest.raises(ValueError, match=r"config\.json.*unreadable"):
@@ -134,8 +165,10 @@ def test_evaluate_bundled_expert_against_its_demos(tmp_path):
         trajectories=4,
         pool_points=200,
         bootstrap=0,
+        perturbed=False,
         output=out,
     )
+    assert result["protocol"] == "held-out" and result["train_expert"] is None
     assert out.is_file() and result["sinkhorn_ci"] is None
     assert result["return_mean"] > 3000 and result["length_mean"] == 1000
     assert result["sinkhorn_mean"] < 0.1  # the expert matches its own demonstrations
@@ -144,7 +177,8 @@ def test_evaluate_bundled_expert_against_its_demos(tmp_path):
     assert result["sinkhorn_termination_aware"] == pytest.approx(result["sinkhorn_mean"])
     # the metric is occmatch.evaluate's paired distance on [normalised state, action]
     demos = load_demonstrations(bundled_expert_dir("Hopper-v5") / "demos.npz")
-    experts = expert_trajectories(demos, 4, every=20, seed=0)
+    experts = expert_trajectories(demos, [16, 17, 18, 19], every=20, seed=0)
+    assert result["expert"]["indices"] == [16, 17, 18, 19]
     assert result["expert"]["points"] == sum(len(e) for e in experts)
     for k, d in zip(result["pairing"], result["sinkhorn_per_episode"], strict=True):
         assert 0 <= k < 4 and 0 < d < 0.1
@@ -158,5 +192,7 @@ def test_evaluate_rejects_bad_input(tmp_path):
         evaluate_run(bundled_expert_dir("Hopper-v5"), pool_points=1)
     with pytest.raises(FileNotFoundError, match=r"policy\.pt"):
         evaluate_run(tmp_path)
+    with pytest.raises(ValueError, match="not a run directory"):
+        evaluate_run(bundled_expert_dir("Hopper-v5"), in_sample=True, episodes=1)
     with pytest.raises(FileNotFoundError, match="does not exist"):
         evaluate_run(tmp_path / "missing.pt")

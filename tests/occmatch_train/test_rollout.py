@@ -131,6 +131,27 @@ def test_deterministic_actions_are_policy_mean():
     np.testing.assert_allclose(batch.actions, mean.numpy(), rtol=1e-6)
 
 
+def test_action_noise_zero_is_the_deterministic_collection_and_noise_has_its_scale():
+    envs, policy, norm = _setup()
+    kw = dict(episodes=4, seed=3, deterministic=True, max_episode_steps=10)
+    clean = collect_episodes(envs, policy, norm, update_normalizer=False, **kw)
+    zero = collect_episodes(envs, policy, norm, update_normalizer=False, action_noise=0.0, **kw)
+    np.testing.assert_array_equal(clean.actions, zero.actions)
+    np.testing.assert_array_equal(clean.obs, zero.obs)
+    np.testing.assert_array_equal(clean.returns, zero.returns)
+    noisy = collect_episodes(envs, policy, norm, update_normalizer=False, action_noise=0.5, **kw)
+    again = collect_episodes(envs, policy, norm, update_normalizer=False, action_noise=0.5, **kw)
+    np.testing.assert_array_equal(noisy.actions, again.actions)  # seeded by seed
+    with torch.no_grad():
+        mean, _ = policy(torch.from_numpy(noisy.obs_norm))
+    noise = noisy.actions - mean.numpy()
+    half_range = (envs.action_high - envs.action_low) / 2
+    assert noise.std() == pytest.approx(0.5 * half_range[0], rel=0.35)
+    for bad in (-0.1, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="action_noise"):
+            collect_episodes(envs, policy, norm, action_noise=bad, **kw)
+
+
 def test_bad_arguments():
     envs, policy, norm = _setup()
     with pytest.raises(ValueError, match="exactly one"):

@@ -188,7 +188,7 @@ def test_main_job_ends_with_a_summary_beside_the_expert(tmp_path, capsys, monkey
     for text in ("% of the expert's", "against its own demos", "sinkhorn_fixed", "--preset small"):
         assert text in out.out
     ev = json.loads((run / "evaluation.json").read_text())
-    assert ev["episodes"] == 2 and ev["converged"] is True and ev["expert"]["trajectories"] == 4
+    assert ev["episodes"] == 2 and ev["converged"] is True and ev["train_expert"]["trajectories"] == 4
     # the same command again makes a second run directory instead of failing
     assert main(args) == 0
     assert "Hopper-v5-learned-traj4-seed0-2" in capsys.readouterr().err

@@ -590,7 +590,7 @@ def test_ray_sweep_survives_a_killed_worker_and_a_raising_trial_and_the_rerun_re
     assert f"FAILED {killed.name}: WorkerCrashedError" in out and died["run_dir"] == killed.run_dir
     raised = json.loads((failures / f"{raising.name}.json").read_text())
     assert raised["error"].startswith("ValueError: trajectories=1000 but")
-    assert "holds only" in raised["error"] and "Traceback" in raised["traceback"]
+    assert "training pool holds 16" in raised["error"] and "Traceback" in raised["traceback"]
     assert f"FAILED {raising.name}: ValueError: trajectories=1000" in out
     assert trial_state(good) == "finished" and trial_state(killed) == "resume"
     ckpt = load_checkpoint(Path(killed.run_dir) / "checkpoint.pt")["iteration"]
