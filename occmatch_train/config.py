@@ -429,13 +429,31 @@ class ImitationConfig(TrainConfig, ExpertDataConfig):
         "the first iteration, in the same run directory.",
         False,
     )
+    init_policy: str | None = option(
+        "Start from this policy instead of a fresh one: a run's policy.pt, an expert file "
+        "or directory, of the same environment and hidden sizes, whose observation "
+        "statistics are the demonstrations' (None = a fresh policy).",
+        None,
+    )
+    snapshot_every: int = option(
+        "Keep the policy every k iterations in RUN_DIR/snapshots/ (0 = off), to score the "
+        "training path afterwards with evaluate.",
+        0,
+    )
 
-    RUN_CONTROL: ClassVar[tuple[str, ...]] = (*TrainConfig.RUN_CONTROL, "final_eval_episodes")
+    RUN_CONTROL: ClassVar[tuple[str, ...]] = (
+        *TrainConfig.RUN_CONTROL,
+        "final_eval_episodes",
+        "snapshot_every",
+    )
 
     def validate(self) -> None:
         """Raise ValueError naming the first invalid field."""
         TrainConfig.validate(self)
         ExpertDataConfig.validate(self)
+        if self.init_from_bc and self.init_policy:
+            raise ValueError("give init_from_bc or init_policy, not both")
+        _fail_if_invalid(self.COMMAND, self, {"snapshot_every": self.snapshot_every >= 0})
 
     run_name = ExpertDataConfig.run_name
 
@@ -452,7 +470,9 @@ class SILConfig(ImitationConfig):
     )
     critic_hidden: tuple[int, ...] = option("Hidden layer sizes of the critic MLP.", (128, 128))
     critic_features: int = option("Critic output (feature) dimension k.", 30)
-    critic_lr: float = option("Adam learning rate of the critic.", 5e-4)
+    critic_lr: float = option(
+        "Adam learning rate of the critic (0: the critic stays at its initialisation).", 5e-4
+    )
     reg: float = option("Entropic regularisation of the Sinkhorn solves.", 0.01)
     reward_clip: float = option(
         "Clip rewards, after division by their running std, to +-reward_clip.", 10.0
@@ -518,7 +538,7 @@ class SILConfig(ImitationConfig):
             {
                 "critic_hidden": len(self.critic_hidden) >= 1 and min(self.critic_hidden) >= 1,
                 "critic_features": self.critic_features >= 1,
-                "critic_lr": self.critic_lr > 0,
+                "critic_lr": self.critic_lr >= 0,
                 "reg": self.reg > 0,
                 "reward_clip": self.reward_clip > 0,
                 "horizon": self.horizon >= 1,

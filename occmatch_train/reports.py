@@ -101,16 +101,36 @@ def expert_reference(env_id: str) -> dict | None:
     -------
     dict or None
         ``return_mean`` (deterministic return over its evaluation episodes) and, where
-        recorded, ``floor`` (the bundled ``metric-floor.json``: the expert's own
-        evaluation against its first demonstrations); None without a bundled expert.
+        recorded, ``floor`` (the bundled ``metric-floor-heldout.json``: the expert's own
+        test episodes scored against the held-out demonstrations, the protocol every run
+        is scored by) and ``floor_in_sample`` (``metric-floor.json``: against its first
+        demonstrations, the in-sample protocol); None without a bundled expert.
     """
     d = bundled_data_dir(env_id)
     if not (d / "expert.json").is_file():
         return None
     ref = {"return_mean": json.loads((d / "expert.json").read_text())["evaluation"]["return_mean"]}
-    if (d / "metric-floor.json").is_file():
-        ref["floor"] = json.loads((d / "metric-floor.json").read_text())
+    for key, name in (
+        ("floor", "metric-floor-heldout.json"),
+        ("floor_in_sample", "metric-floor.json"),
+    ):
+        if (d / name).is_file():
+            ref[key] = json.loads((d / name).read_text())
     return ref
+
+
+def _floor_of(ref: dict, evaluation: dict) -> dict | None:
+    """The expert's floor scored against the same expert set as ``evaluation``, if any."""
+    if evaluation.get("protocol", "in-sample") == "held-out":
+        floor = ref.get("floor")
+        same = floor is not None and all(
+            floor["expert"].get(k) == evaluation["expert"].get(k)
+            for k in ("demos", "indices", "subsample_every", "subsample_seed")
+        )
+        return floor if same else None
+    floor = ref.get("floor_in_sample")
+    trajectories = evaluation.get("expert", {}).get("trajectories")
+    return floor if floor is not None and floor["expert"]["trajectories"] == trajectories else None
 
 
 def _config(run_dir: Path) -> dict:
@@ -423,14 +443,16 @@ def run_summary(cfg, evaluation: dict) -> tuple[dict, str]:
     summary : dict
         ``return_mean``, ``return_pct_of_expert`` (None without a bundled expert),
         ``sinkhorn_mean``, ``expert_floor`` (the expert's own metric against the same
-        number of its demonstrations, None where not recorded), ``episodes``,
-        ``output``.
+        expert trajectories: the held-out floor for a held-out score; None where not
+        recorded), ``expert_floor_ci`` (its bootstrap interval or None), ``protocol``,
+        ``episodes``, ``output``.
     text : str
         Those numbers, what the per-iteration columns mean, and the next command.
     """
     ref = expert_reference(cfg.env_id) or {}
-    floor = ref.get("floor")
-    same_set = floor is not None and floor["expert"]["trajectories"] == cfg.trajectories
+    floor = _floor_of(ref, evaluation)
+    same_set = floor is not None
+    protocol = evaluation.get("protocol", "in-sample")
     summary = {
         "return_mean": evaluation["return_mean"],
         "return_pct_of_expert": (
@@ -438,6 +460,8 @@ def run_summary(cfg, evaluation: dict) -> tuple[dict, str]:
         ),
         "sinkhorn_mean": evaluation["sinkhorn_mean"],
         "expert_floor": floor["sinkhorn_mean"] if same_set else None,
+        "expert_floor_ci": floor.get("sinkhorn_ci") if same_set else None,
+        "protocol": protocol,
         "episodes": evaluation["episodes"],
         "output": evaluation["output"],
     }
@@ -448,10 +472,13 @@ def run_summary(cfg, evaluation: dict) -> tuple[dict, str]:
             f"  = {summary['return_pct_of_expert']:.0f}% of the expert's {ref['return_mean']:.0f}"
         )
     lines.append(ret)
-    metric = f"  Sinkhorn metric {summary['sinkhorn_mean']:8.4f}"
+    metric = f"  Sinkhorn metric {summary['sinkhorn_mean']:8.4f} ({protocol})"
     if same_set:
+        ci = summary["expert_floor_ci"]
+        within = f" [{ci[0]:.4f}, {ci[1]:.4f}]" if ci else ""
         metric += (
-            f"  (the expert against its own demos: {floor['sinkhorn_mean']:.4f}; lower is closer)"
+            f"  (the expert's own test episodes against the same demos: "
+            f"{floor['sinkhorn_mean']:.4f}{within}; lower is closer)"
         )
     lines.append(metric)
     if "cost" in dataclasses.asdict(cfg):

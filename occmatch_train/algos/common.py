@@ -16,6 +16,7 @@ differ only in their reward model::
     demos, expert set, frozen normaliser       # the expert set is written to the run
     agent, reward = TRPOAgent(...), make_reward(...)
     optional behavioural-cloning start         # --init-from-bc, before iteration 0
+    or a given policy                          # --init-policy FILE
     for it in run.iterations():
         batch, stats = trpo_iteration(it, ...)
         run.log(it, batch, stats); run.checkpoint(it, agent, reward)
@@ -43,6 +44,7 @@ __all__ = [
     "print_result",
     "train_imitation",
     "trpo_iteration",
+    "warm_start",
 ]
 
 
@@ -131,17 +133,27 @@ def train_imitation(
     torch.manual_seed(cfg.seed)
     agent = TRPOAgent(envs.obs_dim, envs.act_dim, cfg)
     reward = make_reward(demos, expert, normalizer, agent)
-    if run.restore(agent, reward) == 0 and cfg.init_from_bc:
+    fresh = run.restore(agent, reward) == 0
+    if fresh and cfg.init_from_bc:
         from .bc import pretrain
 
         record = pretrain(agent.policy, demos, expert, cfg)
         atomic_write_bytes(run.dir / "bc.json", (json.dumps(record, indent=2) + "\n").encode())
+    elif fresh and cfg.init_policy:
+        record = warm_start(agent.policy, cfg, normalizer)
+        atomic_write_bytes(run.dir / "init.json", (json.dumps(record, indent=2) + "\n").encode())
     for it in run.iterations():
         batch, stats = trpo_iteration(
             it, envs, agent, reward, normalizer, cfg, update_normalizer=False
         )
         run.log(it, batch, stats)
         run.checkpoint(it, agent, reward, normalizer=normalizer)
+        if cfg.snapshot_every and (it.index + 1) % cfg.snapshot_every == 0:
+            snapshot = run.dir / "snapshots" / f"iter_{it.index:05d}.pt"
+            snapshot.parent.mkdir(exist_ok=True)
+            run.export_policy(
+                snapshot, agent.policy.state_dict(), normalizer.state_dict(), it.index
+            )
         if after_iteration is not None:
             after_iteration(run, it)
     envs.close()
@@ -150,6 +162,58 @@ def train_imitation(
     if cfg.final_eval_episodes and run.rows and not run.finished:
         result["evaluation"], result["summary"] = final_evaluation(cfg, run.dir)
     return run, result
+
+
+def warm_start(policy, cfg, normalizer) -> dict:
+    """Load ``cfg.init_policy``'s weights into ``policy`` (``--init-policy``).
+
+    Parameters
+    ----------
+    policy : GaussianPolicy
+        The run's fresh policy, overwritten.
+    cfg : ImitationConfig
+    normalizer : RunningNormalizer
+        The run's (the demonstrations') frozen statistics, which the loaded policy's
+        must equal: a policy fed differently normalised states would act otherwise.
+
+    Returns
+    -------
+    dict
+        ``init_policy`` (the path), its ``env_id`` and, where its file records them,
+        ``iteration`` and ``env_steps``: what ``init.json`` records.
+
+    Raises
+    ------
+    ValueError
+        Another environment, other hidden sizes or other observation statistics.
+    """
+    import numpy as np
+
+    from ..expert_files import load_expert
+
+    start = load_expert(cfg.init_policy)
+    where = f"init_policy {cfg.init_policy!r}"
+    if start.env_id != cfg.env_id:
+        raise ValueError(f"{where} is a policy of {start.env_id}, not of {cfg.env_id}")
+    state = start.policy.state_dict()
+    own = policy.state_dict()
+    if {k: tuple(v.shape) for k, v in state.items()} != {k: tuple(v.shape) for k, v in own.items()}:
+        raise ValueError(f"{where} has other layer sizes than hidden_sizes={cfg.hidden_sizes}")
+    a, b = start.normalizer.state_dict(), normalizer.state_dict()
+    if not all(
+        np.allclose(np.asarray(a[k]), np.asarray(b[k]), rtol=1e-6, atol=1e-8)
+        for k in ("mean", "var")
+    ):
+        raise ValueError(
+            f"{where} normalises observations with other statistics than the "
+            "demonstrations' (it was trained against other demonstrations)"
+        )
+    policy.load_state_dict(state)
+    return {
+        "init_policy": str(cfg.init_policy),
+        "env_id": start.env_id,
+        **{k: start.info[k] for k in ("iteration", "env_steps") if k in start.info},
+    }
 
 
 def final_evaluation(cfg, run_dir) -> tuple[dict, str]:

@@ -97,6 +97,34 @@ def test_init_from_bc_pretrains_in_the_run_directory(tmp_path, capsys):
     assert rows[0]["length_mean"] > 60
 
 
+@pytest.mark.slow
+def test_init_policy_starts_from_a_given_policy_and_snapshots_the_path(tmp_path, capsys):
+    expert = str(bundled_data_dir("Hopper-v5"))
+    run = tmp_path / "warm"
+    argv = ["gail", *TINY, "--iterations", "2", "--init-policy", expert, "--snapshot-every", "1",
+            "--run-dir", str(run)]  # fmt: skip
+    assert main(argv) == 0
+    capsys.readouterr()
+    record = json.loads((run / "init.json").read_text())
+    assert record["init_policy"] == expert and record["env_id"] == "Hopper-v5"
+    rows = [json.loads(x) for x in (run / "progress.jsonl").read_text().splitlines()]
+    # the expert's policy walks from the first batch on; a fresh one falls within ~20 steps
+    assert rows[0]["length_mean"] > 200
+    assert sorted(p.name for p in (run / "snapshots").iterdir()) == [
+        "iter_00000.pt",
+        "iter_00001.pt",
+    ]
+    assert load_expert(run / "snapshots" / "iter_00001.pt").env_id == "Hopper-v5"
+    walker = str(bundled_data_dir("Walker2d-v5"))
+    code = main(["gail", *TINY, "--iterations", "1", "--init-policy", walker,
+                 "--run-dir", str(tmp_path / "w")])  # fmt: skip
+    assert code == 2 and "policy of Walker2d-v5, not of Hopper-v5" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["gail", *TINY, "--iterations", "1", "--init-policy", expert, "--init-from-bc",
+              "--run-dir", str(tmp_path / "b")])  # fmt: skip
+    assert "give init_from_bc or init_policy, not both" in capsys.readouterr().err
+
+
 def test_bad_input_gives_one_clear_error(tmp_path, capsys):
     hopper = str(bundled_data_dir("Hopper-v5") / "demos.npz")
     code = main(["gail", *TINY, "--env", "Walker2d-v5", "--demos", hopper, "--iterations", "1",

@@ -93,3 +93,22 @@ def test_committed_demonstrations_hold_the_samples_their_provenance_publishes(en
     (published,) = re.findall(r"`([0-9a-f]{64})`", text)  # the one digest it quotes
     demos = load_demonstrations(REPO / path, env_id=env_id)
     assert demos.n_episodes == 32 and demos.content_sha256() == published
+
+
+@pytest.mark.parametrize("env_id", ["Hopper-v5", "Walker2d-v5"])
+def test_held_out_floor_is_the_expert_against_the_held_out_pool(env_id):
+    """The committed floor scores the expert against demonstrations 16-31 only, and its
+    PROVENANCE publishes the same numbers."""
+    from occmatch_train.occupancy import demo_pools
+    from occmatch_train.reports import expert_reference
+
+    d = bundled_expert_dir(env_id)
+    floor = json.loads((d / "metric-floor-heldout.json").read_text())
+    _, heldout = demo_pools(load_demonstrations(d / "demos.npz").n_episodes)
+    assert floor["protocol"] == "held-out" and floor["expert"]["indices"] == list(heldout)
+    assert floor["episodes"] == 50 and floor["converged"] is True and floor["seed"] == 12345
+    low, high = floor["sinkhorn_ci"]
+    assert low < floor["sinkhorn_mean"] < high
+    assert set(floor["perturbed"]) == {"stochastic", "noise_0.1", "noise_0.2"}
+    assert f"**{floor['sinkhorn_mean']:.4f}**" in (d / "PROVENANCE.md").read_text()
+    assert expert_reference(env_id)["floor"]["sinkhorn_mean"] == floor["sinkhorn_mean"]

@@ -30,7 +30,7 @@ def test_config_presets_and_validation():
     assert make_config(SILConfig).critic_lr == paper.critic_lr == 5e-4
     assert small.critic_lr == 2e-4
     assert make_config(SILConfig, "small", critic_lr=5e-4).critic_lr == 5e-4
-    for name, bad in (("cost", "l2"), ("trajectories", 0), ("critic_lr", 0.0), ("reg", -1.0)):
+    for name, bad in (("cost", "l2"), ("trajectories", 0), ("critic_lr", -1e-4), ("reg", -1.0)):
         with pytest.raises(ValueError, match=name):
             make_config(SILConfig, **{name: bad})
 
@@ -181,14 +181,21 @@ def test_main_job_ends_with_a_summary_beside_the_expert(tmp_path, capsys, monkey
     assert result["run_dir"] == str(run.relative_to(tmp_path))
     assert "run directory: runs/sil/Hopper-v5-learned-traj4-seed0" in out.err
     summary = result["evaluation"]
-    assert summary["episodes"] == 2 and summary["expert_floor"] == pytest.approx(0.0387, abs=1e-4)
+    assert summary["episodes"] == 2 and summary["expert_floor"] == pytest.approx(0.0389, abs=1e-4)
     assert summary["return_pct_of_expert"] == pytest.approx(
         100 * summary["return_mean"] / 3460.2, rel=1e-3
     )
-    for text in ("% of the expert's", "against its own demos", "sinkhorn_fixed", "--preset small"):
+    for text in (
+        "% of the expert's",
+        "own test episodes against the same demos",
+        "sinkhorn_fixed",
+        "--preset small",
+    ):
         assert text in out.out
     ev = json.loads((run / "evaluation.json").read_text())
-    assert ev["episodes"] == 2 and ev["converged"] is True and ev["train_expert"]["trajectories"] == 4
+    assert (
+        ev["episodes"] == 2 and ev["converged"] is True and ev["train_expert"]["trajectories"] == 4
+    )
     # the same command again makes a second run directory instead of failing
     assert main(args) == 0
     assert "Hopper-v5-learned-traj4-seed0-2" in capsys.readouterr().err
