@@ -73,6 +73,10 @@ validation:
 # their tables), not listed in the navigation.
 not_in_nav: |
   /reproduction/sweep/report/*.md
+  /reproduction/fair/report/*.md
+  /reproduction/reward-cross/report/*.md
+  /results/*/README.md
+  /results/*/results.md
 
 markdown_extensions:
   - admonition

@@ -6,10 +6,16 @@ evaluates those that finished training (``policy.pt``) but have no current
 ``final_eval_episodes``), and writes into one directory:
 
 - ``table1-sinkhorn.md`` / ``.tex``: the Sinkhorn metric per environment, number of
-  expert trajectories and method (BC, GAIL, AIRL, SIL), mean +- standard deviation over
-  seeds beside the paper's published values, the best method of each row in bold; then
-  the interquartile mean over seeds with a 95% stratified-bootstrap interval
-  (:func:`occmatch.aggregate`);
+  expert trajectories and method (BC, GAIL, AIRL, SIL), the mean over seeds with a 95%
+  two-level bootstrap interval (seeds, then their test episodes:
+  :func:`occmatch_train.report_stats.hierarchical_interval`) beside the paper's
+  published values, the bundled expert's held-out floor in a column of its own, the
+  number of expert samples each method trained on, a mark on the methods that a paired
+  test cannot tell from the expert, and the best of a row in bold only where the test
+  tells it from the runner-up; then the interquartile mean over seeds with a 95%
+  stratified-bootstrap interval (:func:`occmatch.aggregate`); then the resolution
+  table: per row, the methods indistinguishable from the expert and from each other,
+  and every test's Holm-adjusted p-value (:func:`occmatch_train.report_stats.paired_comparisons`);
 - ``table2-return.md`` / ``.tex``: the same for the test return;
 - ``table3-experts.md`` / ``.tex``: the bundled experts' returns (and their own metric
   against their demonstrations) beside the paper's experts;
@@ -17,7 +23,12 @@ evaluates those that finished training (``policy.pt``) but have no current
   and metric, beside the paper's ablation;
 - ``ranking.md`` / ``.tex``: per environment and trajectory count with two methods or
   more, the methods ordered by metric and by return and Kendall's tau between the two
-  orders, ours and the paper's (:func:`ranking_table`);
+  orders (with a 95% interval from the same two-level bootstrap), ours and the paper's
+  (:func:`ranking_table`);
+- ``table5-perturbed.md`` / ``.tex``: where trials were also evaluated under perturbed
+  actions (stochastic, Gaussian noise), each method's return and metric under each
+  perturbation, and Kendall's tau between the deterministic metric's order and each
+  perturbed return's order (:func:`perturbed_tables`);
 - ``trials.md``: one row per evaluated trial (:func:`occmatch_train.reports.markdown_table`);
 - ``figures/sinkhorn-<env>.png``: the fixed-cost Sinkhorn distance of the training pairs
   during training, one panel per method, one curve per trajectory count (mean +- std over
@@ -28,6 +39,12 @@ evaluates those that finished training (``policy.pt``) but have no current
 The published values are the paper's :mod:`occmatch_train.published`: means and
 standard deviations over 50 test episodes of one policy, whereas this report's are over
 training seeds (each seed's value being its own mean over test episodes).
+
+The expert's floor is ``occmatch_train/data/<env>/metric-floor-heldout.json``: the
+bundled expert evaluated by the same protocol against the same held-out trajectories,
+an ``evaluation.json`` of its own. Test episodes start from the same seeds in every
+evaluation and episode ``k`` meets the same expert trajectory, so per-episode values
+are paired across trials and with the expert.
 """
 
 from __future__ import annotations
@@ -35,25 +52,33 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
+import numbers
 import sys
-from collections.abc import Callable
+import zlib
+from collections import Counter
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from . import published as pub
+from . import report_stats as stats
 from .config import bundled_data_dir
 
 __all__ = [
     "METHOD_LABELS",
+    "PERTURBED_MODES",
     "Cell",
     "Table",
     "ablation_tables",
+    "bundled_floors",
     "comparison_tables",
     "evaluate_pending",
     "expert_table",
     "main",
+    "perturbed_tables",
     "plot_training",
     "ranking_table",
     "trial_dirs",
@@ -63,6 +88,7 @@ __all__ = [
 #: Column labels of the methods, in the order the tables show them.
 METHOD_LABELS = {
     "bc": "BC",
+    "bc-reference": "BC (reference)",
     "gail": "GAIL",
     "airl": "AIRL",
     "airl-reference": "AIRL (reference)",
@@ -118,7 +144,8 @@ def _text(text: str) -> Cell:
 
 def _escape(text: str) -> str:
     for a, b in (("\\", r"\textbackslash{}"), ("&", r"\&"), ("%", r"\%"), ("#", r"\#"),
-                 ("_", r"\_"), ("$", r"\$"), ("±", r"$\pm$")):  # fmt: skip
+                 ("_", r"\_"), ("$", r"\$"), ("±", r"$\pm$"), ("†", r"$^\dagger$"),
+                 ("≈", r"$\approx$"), ("<", r"$<$"), (">", r"$>$")):  # fmt: skip
         text = text.replace(a, b)
     return text
 
@@ -226,23 +253,318 @@ def _env_key(env_id: str):
     return (_ENV_ORDER.index(name) if name in _ENV_ORDER else len(_ENV_ORDER), env_id)
 
 
-def _mark_best(cells: list[Cell], means: list[float | None], higher: bool) -> list[Cell]:
-    """Bold the cells whose mean is the best of the row (when at least two have one)."""
-    present = [m for m in means if m is not None]
-    if len(present) < 2:
-        return cells
-    best = max(present) if higher else min(present)
-    return [
-        _bold(c) if m is not None and m == best else c for c, m in zip(cells, means, strict=True)
-    ]
+# ---------------------------------------------------------------------- the trials' values
 
 
-def _groups(rows: list[dict], key: str) -> dict:
-    """(env_id, trajectories, method) -> the runs' values of ``key``, in seed order."""
+@dataclass
+class _Trial:
+    """One evaluation's values: a trial's (or the expert floor's)."""
+
+    run: str
+    seed: Any
+    sinkhorn: float
+    ret: float
+    sinkhorn_episodes: np.ndarray | None = None
+    return_episodes: np.ndarray | None = None
+    samples: int | None = None
+    protocol: str | None = None
+    pairing: list | None = None
+    perturbed: dict = field(default_factory=dict)
+
+    def episodes(self, quantity: str) -> np.ndarray | None:
+        """The per-episode values of ``quantity`` ("sinkhorn" or "return"), if recorded."""
+        return self.sinkhorn_episodes if quantity == "sinkhorn" else self.return_episodes
+
+    def mean(self, quantity: str) -> float:
+        """The evaluation's mean of ``quantity``."""
+        return self.sinkhorn if quantity == "sinkhorn" else self.ret
+
+    def values(self, quantity: str) -> np.ndarray:
+        """The per-episode values, or the mean alone where they are not recorded."""
+        eps = self.episodes(quantity)
+        return eps if eps is not None else np.array([self.mean(quantity)])
+
+
+def _episodes(values) -> np.ndarray | None:
+    """A recorded per-episode list as an array; None if absent or not finite numbers."""
+    if not isinstance(values, (list, tuple)) or not values:
+        return None
+    if not all(isinstance(v, numbers.Real) and not isinstance(v, bool) for v in values):
+        return None
+    a = np.asarray(values, dtype=np.float64)
+    return a if np.isfinite(a).all() else None
+
+
+def _from_evaluation(ev: Mapping, *, run: str = "", seed: Any = None) -> _Trial:
+    """The values of an ``evaluation.json`` dict (``sinkhorn_mean``, ``return_mean``, ...)."""
+    samples = ev.get("train_expert_samples")
+    perturbed = ev.get("perturbed")
+    pairing = ev.get("pairing")
+    return _Trial(
+        run=run,
+        seed=seed,
+        sinkhorn=float(ev["sinkhorn_mean"]),
+        ret=float(ev["return_mean"]),
+        sinkhorn_episodes=_episodes(ev.get("sinkhorn_per_episode")),
+        return_episodes=_episodes(ev.get("returns")),
+        samples=int(samples) if isinstance(samples, numbers.Integral) else None,
+        protocol=ev.get("protocol") if isinstance(ev.get("protocol"), str) else None,
+        pairing=list(pairing) if isinstance(pairing, list) else None,
+        perturbed={
+            str(mode): result
+            for mode, result in (perturbed.items() if isinstance(perturbed, dict) else ())
+            if isinstance(result, dict) and "return_mean" in result and "sinkhorn_mean" in result
+        },
+    )
+
+
+def _trials(rows: list[dict], evaluations: Mapping | None) -> dict:
+    """(env_id, trajectories, method) -> the rows' trials, in seed order.
+
+    A row's per-episode values, sample count, protocol and perturbed evaluations come
+    from ``evaluations[row["run"]]`` (its ``evaluation.json``) where given.
+    """
     out: dict = {}
     for r in sorted(rows, key=lambda r: (r["seed"] is None, r["seed"])):
-        out.setdefault((r["env_id"], r["trajectories"], r["method"]), []).append(float(r[key]))
+        ev = (evaluations or {}).get(r.get("run"))
+        if isinstance(ev, Mapping) and "sinkhorn_mean" in ev and "return_mean" in ev:
+            trial = _from_evaluation(ev, run=r.get("run", ""), seed=r["seed"])
+            trial.sinkhorn, trial.ret = float(r["sinkhorn_mean"]), float(r["return_mean"])
+        else:
+            trial = _Trial(r.get("run", ""), r["seed"], float(r["sinkhorn_mean"]),
+                           float(r["return_mean"]))  # fmt: skip
+        out.setdefault((r["env_id"], r["trajectories"], r["method"]), []).append(trial)
     return out
+
+
+def _floor(floors: Mapping | None, env_id: str) -> _Trial | None:
+    """The expert's held-out floor of ``env_id`` from ``floors``, if it has one."""
+    ev = (floors or {}).get(env_id)
+    if not isinstance(ev, Mapping) or "sinkhorn_mean" not in ev or "return_mean" not in ev:
+        return None
+    floor = _from_evaluation(ev, run="expert")
+    floor.protocol = floor.protocol or "held-out"
+    return floor
+
+
+def bundled_floors(env_ids) -> dict:
+    """The bundled experts' held-out floors that exist.
+
+    Parameters
+    ----------
+    env_ids : iterable of str
+
+    Returns
+    -------
+    dict
+        env_id -> the parsed ``metric-floor-heldout.json`` of its bundled data directory
+        (an ``evaluation.json`` of the expert), for those environments that have one.
+    """
+    out = {}
+    for env in set(env_ids):
+        ev = _read_json(bundled_data_dir(env) / "metric-floor-heldout.json")
+        if isinstance(ev, dict):
+            out[env] = ev
+    return out
+
+
+def _check_floors(floors) -> dict | None:
+    if floors is None:
+        return None
+    if not isinstance(floors, Mapping):
+        raise TypeError(
+            f"floors must map env_id to an evaluation dict, got {type(floors).__name__}"
+        )
+    for env, ev in floors.items():
+        if not isinstance(env, str) or not isinstance(ev, Mapping):
+            raise TypeError(
+                f"floors must map env_id (str) to an evaluation dict, got {env!r}: "
+                f"{type(ev).__name__}"
+            )
+        missing = [k for k in ("sinkhorn_mean", "return_mean") if k not in ev]
+        if missing:
+            raise ValueError(f"the floor of {env!r} lacks {', '.join(missing)}")
+    return dict(floors)
+
+
+def _rng(seed: int, *key) -> np.random.Generator:
+    """A generator of its own for each table cell, drawn from the report's seed."""
+    return np.random.default_rng([seed, zlib.crc32(repr(key).encode())])
+
+
+def _check_seed(seed) -> int:
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
+        raise TypeError(f"seed must be an integer, got {seed!r}")
+    if seed < 0:
+        raise ValueError(f"seed must be non-negative, got {seed}")
+    return int(seed)
+
+
+# ---------------------------------------------------------------------- cells and tests
+
+
+_DAGGER = "†"
+
+
+def _ci(iv: stats.Interval, decimals: int, n: int | None = None, mark: str = "") -> Cell:
+    """``mean [low, high] (n)`` and a mark; in bold the mean. No interval: ``mean (n)``."""
+    m = f"{iv.mean:.{decimals}f}"
+    count = "" if n is None else f" ({n})"
+    tex_mark = _escape(mark)
+    if iv.low is None or iv.high is None:
+        return Cell(f"{m}{count}{mark}", f"${m}${count}{tex_mark}",
+                    f"**{m}**{count}{mark}", f"$\\mathbf{{{m}}}${count}{tex_mark}")  # fmt: skip
+    lo, hi = f"{iv.low:.{decimals}f}", f"{iv.high:.{decimals}f}"
+    return Cell(
+        f"{m} [{lo}, {hi}]{count}{mark}",
+        f"${m}$ [${lo}$, ${hi}$]{count}{tex_mark}",
+        f"**{m}** [{lo}, {hi}]{count}{mark}",
+        f"$\\mathbf{{{m}}}$ [${lo}$, ${hi}$]{count}{tex_mark}",
+    )
+
+
+def _tau_cell(tau: float | None, low: float | None = None, high: float | None = None) -> Cell:
+    """``tau [low, high]`` (two decimals), ``tau`` alone without an interval, ``-`` without."""
+    if tau is None:
+        return _missing()
+    t = f"{tau:.2f}"
+    if low is None or high is None:
+        return Cell(t, f"${t}$", f"**{t}**", f"$\\mathbf{{{t}}}$")
+    lo, hi = f"{low:.2f}", f"{high:.2f}"
+    return Cell(f"{t} [{lo}, {hi}]", f"${t}$ [${lo}$, ${hi}$]",
+                f"**{t}** [{lo}, {hi}]", f"$\\mathbf{{{t}}}$ [${lo}$, ${hi}$]")  # fmt: skip
+
+
+def _interval_of(trials: list[_Trial], quantity: str, rng, n_boot: int) -> stats.Interval:
+    """The mean over the trials (seeds) of their means, two-level bootstrap interval."""
+    return stats.hierarchical_interval([t.values(quantity) for t in trials], n_boot=n_boot,
+                                       rng=rng)  # fmt: skip
+
+
+def _same_pairing(a: list | None, b: list | None) -> bool:
+    """Whether two recorded pairings agree where both have episodes (True if unknown)."""
+    if a is None or b is None:
+        return True
+    n = min(len(a), len(b))
+    return list(a[:n]) == list(b[:n])
+
+
+@dataclass
+class _RowTests:
+    """The paired tests of one row: the comparisons and what they left out."""
+
+    comparisons: list
+    excluded: list  # run names of trials with per-episode values that were not paired
+    untested: list  # methods without a single tested trial
+    expert_note: str  # why the expert was not compared ("" where it was)
+
+    def find(self, a: str, b: str):
+        for c in self.comparisons:
+            if {c.a, c.b} == {a, b}:
+                return c
+        return None
+
+
+def _row_tests(by_method: dict, floor: _Trial | None, quantity: str, *, alpha: float,
+               n_perm: int, rng) -> _RowTests:  # fmt: skip
+    """The paired tests of one row (methods' trials, the expert's floor) on ``quantity``.
+
+    Only trials with per-episode values enter, and of those only the ones scored by one
+    protocol under one pairing of episodes with expert trajectories (where recorded):
+    the floor's where any trial shares them (and then the expert is compared), else the
+    row's most common protocol and its first trial's pairing (and the expert is not).
+    """
+    with_eps = [(m, t) for m, ts in by_method.items() for t in ts
+                if t.episodes(quantity) is not None]  # fmt: skip
+    reference = floor if floor is not None and floor.episodes(quantity) is not None else None
+    note = "" if reference is not None else "no per-episode expert floor"
+    if reference is not None and not any(
+        t.protocol == reference.protocol and _same_pairing(t.pairing, reference.pairing)
+        for _, t in with_eps
+    ):
+        reference, note = None, "the expert floor's protocol or pairing is no trial's"
+    if reference is not None:
+        protocol, pairing = reference.protocol, reference.pairing
+    else:
+        counts = Counter(t.protocol for _, t in with_eps)
+        protocol, pairing = (counts.most_common(1)[0][0] if counts else None), None
+    samples: dict = {}
+    excluded = []
+    for m, t in with_eps:
+        if t.protocol != protocol or not _same_pairing(t.pairing, pairing):
+            excluded.append(t.run)
+            continue
+        pairing = pairing if pairing is not None else t.pairing
+        per_seed = samples.setdefault(m, {})
+        key = t.seed if t.seed not in per_seed else (t.seed, t.run)
+        per_seed[key] = t.episodes(quantity)
+    comparisons = stats.paired_comparisons(
+        samples,
+        reference=None if reference is None else reference.episodes(quantity),
+        alpha=alpha,
+        n_perm=n_perm,
+        rng=rng,
+    )
+    untested = [m for m in by_method if m not in samples]
+    return _RowTests(comparisons, excluded, untested, note)
+
+
+def _best(methods: list[str], means: dict, tests: _RowTests, higher: bool) -> str | None:
+    """The method of the best mean where the paired test tells it from the runner-up."""
+    present = sorted((m for m in methods if m in means), key=lambda m: -means[m] if higher
+                     else means[m])  # fmt: skip
+    if len(present) < 2 or means[present[0]] == means[present[1]]:
+        return None
+    first, second = present[:2]
+    c = tests.find(first, second)
+    if c is None or not c.distinguishable:
+        return None
+    better = c.difference > 0 if higher else c.difference < 0
+    return first if better == (c.a == first) else None
+
+
+def _samples_cell(by_method: dict, methods: list[str]) -> Cell:
+    """The expert samples the methods trained on: one count, or each method's if unequal."""
+    counts = {m: sorted({t.samples for t in by_method.get(m, []) if t.samples is not None})
+              for m in methods}  # fmt: skip
+    known = {c for v in counts.values() for c in v}
+    if not known:
+        return _missing()
+    if len(known) == 1:
+        return _text(str(known.pop()))
+    parts = [f"{METHOD_LABELS.get(m, m)} {'/'.join(map(str, v))}" for m, v in counts.items() if v]
+    return _text("unequal: " + ", ".join(parts))
+
+
+def _protocol_sentence(trials: list[_Trial]) -> str:
+    """What the trials' recorded protocols are, for a caption."""
+    counts = Counter(t.protocol for t in trials)
+    if not trials or set(counts) == {None}:
+        return (" The trials do not record their protocol (evaluated before the held-out "
+                "protocol).")  # fmt: skip
+    if set(counts) == {"held-out"}:
+        return (" Every trial is scored held-out: against expert trajectories no method "
+                "trained on.")  # fmt: skip
+    parts = [f"{n} {p or 'unrecorded'}" for p, n in sorted(counts.items(), key=str)]
+    return (f" Protocols: {', '.join(parts)} trials; only trials of one protocol (the "
+            "expert's where it is given) enter the paired tests.")  # fmt: skip
+
+
+def _marks_text(quantity: str, alpha: float) -> str:
+    """What the marks of resolution are: the caption text of the paired tests."""
+    what = "Sinkhorn metric" if quantity == "sinkhorn" else "return"
+    return (
+        f"Resolution: per row, a two-sided paired sign-flip permutation test of the mean "
+        f"per-episode difference in the {what}, of each method against the expert and of "
+        "each pair of methods, the values paired by (seed, test episode index); against "
+        "the expert, by test episode index: the mean over a method's seeds of its episode "
+        "k with the expert's episode k, which starts from the same state and meets the "
+        "same expert trajectory (each expert episode in one pair). Level "
+        f"{alpha:g}, with Holm's correction over the comparisons of one row. The test "
+        "treats the episodes of one seed as independent, which overstates the resolution "
+        "between seeds: it tells these trained policies apart, not the methods over new "
+        "seeds."
+    )
 
 
 def comparison_tables(
@@ -255,14 +577,19 @@ def comparison_tables(
     title: str,
     label: str,
     seed: int = 0,
-) -> tuple[Table, Table]:
+    evaluations: Mapping | None = None,
+    floors: Mapping | None = None,
+    alpha: float = 0.05,
+    n_boot: int = 2000,
+    n_perm: int = 2000,
+) -> tuple[Table, Table, Table]:
     """Per environment and trajectory count: each method's value over seeds, and the paper's.
 
     Parameters
     ----------
     rows : list of dict
-        :func:`occmatch_train.reports.summarize_runs` rows (``env_id``, ``trajectories``,
-        ``method``, ``seed``, ``sinkhorn_mean``, ``return_mean``).
+        :func:`occmatch_train.reports.summarize_runs` rows (``run``, ``env_id``,
+        ``trajectories``, ``method``, ``seed``, ``sinkhorn_mean``, ``return_mean``).
     quantity : {"sinkhorn", "return"}
         The Sinkhorn metric (smaller is better) or the test return (larger is better).
     methods : list of str
@@ -273,84 +600,210 @@ def comparison_tables(
         The methods of the paper's columns.
     title, label : str
     seed : int, default 0
-        Seeds the bootstrap.
+        Seeds the bootstraps and the permutation tests.
+    evaluations : mapping, optional
+        Run name (a row's ``run``) -> its ``evaluation.json`` dict, for the per-episode
+        values (``sinkhorn_per_episode``, ``returns``), ``train_expert_samples``,
+        ``protocol`` and ``pairing``; without it, or where a trial has none, the
+        intervals resample its mean alone and the trial enters no test.
+    floors : mapping, optional
+        env_id -> the expert's held-out floor (an evaluation dict of the same format).
+    alpha : float, default 0.05
+        The level of the paired tests (after Holm's correction).
+    n_boot, n_perm : int, default 2000
+        Bootstrap resamples of each interval; sign patterns of each test.
 
     Returns
     -------
     main : Table
-        Columns: environment, trajectories, each method's ``mean ± std (seeds)``, then
-        the paper's ``mean ± std``; the best of ours and the best of the paper's in bold.
+        Columns: environment, trajectories, each method's ``mean [95% interval]
+        (seeds)`` (mean over seeds of the seeds' means, two-level bootstrap interval;
+        ``†`` where indistinguishable from the expert), the expert's floor ``mean [95%
+        episode interval]`` (where any environment has one), the expert samples of the
+        row's trials (where any is recorded), then the paper's ``mean ± std``; the best
+        of ours in bold only where the paired test tells it from the runner-up.
     iqm : Table
         Columns: environment, trajectories, each method's interquartile mean over seeds
-        ``[95% bootstrap interval]``; the best in bold.
+        ``[95% stratified bootstrap interval]`` (:func:`occmatch.aggregate`); no bold.
+    resolution : Table
+        Columns: environment, trajectories, the methods indistinguishable from the
+        expert, the pairs of methods indistinguishable from each other, and every test
+        with its Holm-adjusted p-value and number of pairs.
+
+    Raises
+    ------
+    ValueError
+        An unknown ``quantity``, or invalid ``seed``, ``alpha``, ``n_boot``, ``n_perm``.
+    TypeError
+        ``floors`` or ``evaluations`` that are not mappings.
     """
     import occmatch
 
-    key = "sinkhorn_mean" if quantity == "sinkhorn" else "return_mean"
+    if quantity not in ("sinkhorn", "return"):
+        raise ValueError(f"quantity must be 'sinkhorn' or 'return', got {quantity!r}")
+    seed = _check_seed(seed)
+    floors = _check_floors(floors)
+    if evaluations is not None and not isinstance(evaluations, Mapping):
+        raise TypeError(f"evaluations must be a mapping, got {type(evaluations).__name__}")
     higher, decimals = quantity == "return", 4 if quantity == "sinkhorn" else 1
     pub_decimals = 3 if quantity == "sinkhorn" else 2
-    groups = _groups(rows, key)
+    groups = _trials(rows, evaluations)
     methods = [m for m in methods if any(k[2] == m for k in groups)]
     keys = sorted({(e, t) for e, t, m in groups if m in methods},
                   key=lambda k: (_env_key(k[0]), k[1] is None, k[1]))  # fmt: skip
+    shown = [t for k, ts in groups.items() if k[2] in methods for t in ts]
+    with_floor = any(_floor(floors, e) is not None for e, _ in keys)
+    with_samples = any(t.samples is not None for t in shown)
     labels = [METHOD_LABELS.get(m, m) for m in methods]
     paper_labels = [f"paper {METHOD_LABELS.get(m, m)}" for m in paper_methods] if paper else []
     what = "Sinkhorn metric (fixed cosine cost; smaller is closer)" if not higher else "return"
-    main = Table(
-        title=title,
-        caption=f"Test {what}: mean ± standard deviation over seeds (number of seeds), each "
-        "seed the mean over its test episodes"
-        + ("; the paper's values (-v2 environments) are mean ± standard deviation over "
-           "its 50 test episodes" if paper else "")
-        + ". The best of each row in bold.",
-        header=["Environment", "Trajectories", *labels, *paper_labels],
-        label=label,
-    )  # fmt: skip
+    caption = (
+        f"Test {what}: mean over seeds of each seed's mean over its test episodes [95% "
+        "interval] (number of seeds). The interval is a two-level bootstrap: the seeds "
+        "resampled with replacement, then each drawn seed's test episodes with "
+        "replacement, the mean of the means taken, its 2.5 and 97.5 percentiles over "
+        f"{n_boot} resamples seeded by the report's seed; with one seed, the interval of "
+        "its episodes alone."
+    )
+    if with_floor:
+        caption += (
+            " Expert: the bundled expert scored by the same protocol against the same "
+            "held-out expert trajectories (the floor), the mean over its test episodes "
+            "[95% episode bootstrap interval]."
+        )
+    if with_samples:
+        caption += (
+            " Expert samples: the expert state-action samples the row's trials trained on "
+            "(each method's where they are unequal)."
+        )
+    caption += _protocol_sentence(shown)
+    if with_floor:
+        caption += f" {_DAGGER}: indistinguishable from the expert."
+    caption += (
+        f" {_marks_text(quantity, alpha)} In bold the best of a row, only where that test "
+        "tells it from the runner-up; the pairs of methods it cannot tell apart are listed "
+        "in the resolution table."
+    )
+    if paper:
+        caption += (
+            " The paper's values (-v2 environments) are mean ± standard deviation over its "
+            "50 test episodes, not in bold: without their episodes nothing tests them."
+        )
+    header = ["Environment", "Trajectories", *labels]
+    header += ["Expert"] if with_floor else []
+    header += ["Expert samples"] if with_samples else []
+    main = Table(title=title, caption=caption, header=[*header, *paper_labels], label=label)
     iqm = Table(
         title=f"{title}: interquartile mean over seeds",
         caption=f"Test {what}: interquartile mean over seeds [95% stratified bootstrap "
-        "interval]. The best of each row in bold.",
+        "interval]. Not in bold: the resolution of the means is in the tables beside.",
         header=["Environment", "Trajectories", *labels],
         label=f"{label}-iqm" if label else "",
     )
+    resolution = Table(
+        title=f"{title}: resolution",
+        caption=f"{_marks_text(quantity, alpha)} Per row: the methods whose difference "
+        "from the expert is not significant, the pairs of methods whose difference is not "
+        "significant, and every test's Holm-adjusted p-value (pairs: the number of "
+        "(seed, episode) pairs, or of episodes against the expert). Trials without "
+        "per-episode values, or scored by another protocol or pairing than the expert's, "
+        "are not tested.",
+        header=["Environment", "Trajectories", "indistinguishable from the expert",
+                "indistinguishable pairs", "tests: Holm-adjusted p (pairs)"],
+        label=f"{label}-resolution" if label else "",
+    )  # fmt: skip
     for env, traj in keys:
         head = [_text(env), _text("-" if traj is None else str(traj))]
-        ours, means, iqm_cells, iqms = [], [], [], []
+        by_method = {m: groups[env, traj, m] for m in methods if (env, traj, m) in groups}
+        floor = _floor(floors, env)
+        tests = _row_tests(by_method, floor, quantity, alpha=alpha, n_perm=n_perm,
+                           rng=_rng(seed, "tests", quantity, env, traj))  # fmt: skip
+        same = {c.a for c in tests.comparisons if c.b == "expert" and not c.distinguishable}
+        intervals = {
+            m: _interval_of(ts, quantity, _rng(seed, quantity, env, traj, m), n_boot)
+            for m, ts in by_method.items()
+        }
+        best = _best(methods, {m: iv.mean for m, iv in intervals.items()}, tests, higher)
+        ours, iqm_cells = [], []
         for m in methods:
-            values = groups.get((env, traj, m))
-            if not values:
+            if m not in by_method:
                 ours.append(_missing())
-                means.append(None)
                 iqm_cells.append(_missing())
-                iqms.append(None)
                 continue
-            v = np.asarray(values)
-            ours.append(_stat(v.mean(), v.std(), decimals, len(v)))
-            means.append(float(v.mean()))
+            cell = _ci(intervals[m], decimals, len(by_method[m]), _DAGGER if m in same else "")
+            ours.append(_bold(cell) if m == best else cell)
+            v = np.array([t.mean(quantity) for t in by_method[m]])
             agg = occmatch.aggregate(v, seed=seed)
             iqm_cells.append(_interval(agg.iqm, agg.iqm_ci[0], agg.iqm_ci[1], decimals))
-            iqms.append(float(agg.iqm))
-        theirs, paper_means = [], []
+        extra = []
+        if with_floor:
+            extra.append(_missing() if floor is None else _ci(
+                _interval_of([floor], quantity, _rng(seed, quantity, env, "expert"), n_boot),
+                decimals,
+            ))  # fmt: skip
+        if with_samples:
+            extra.append(_samples_cell(by_method, methods))
+        theirs = []
         for m in paper_methods if paper else ():
             value = paper(env, traj, m) if traj is not None else None
             theirs.append(_missing() if value is None else _stat(*value, pub_decimals))
-            paper_means.append(None if value is None else value[0])
-        main.rows.append(
-            [*head, *_mark_best(ours, means, higher), *_mark_best(theirs, paper_means, higher)]
-        )
-        iqm.rows.append([*head, *_mark_best(iqm_cells, iqms, higher)])
-    return main, iqm
+        main.rows.append([*head, *ours, *extra, *theirs])
+        iqm.rows.append([*head, *iqm_cells])
+        resolution.rows.append([*head, *_resolution_cells(tests, methods)])
+    return main, iqm, resolution
 
 
-def ablation_tables(rows: list[dict], *, seed: int = 0) -> list[Table]:
+def _resolution_cells(tests: _RowTests, methods: list[str]) -> list[Cell]:
+    """A row of the resolution table: vs the expert, the pairs, every test's p."""
+    name = {m: METHOD_LABELS.get(m, m) for m in methods} | {"expert": "expert"}
+    if not tests.comparisons:
+        why = "no per-episode values" if not tests.excluded else "no trials to pair"
+        return [_missing(), _missing(), _text(f"- ({why})")]
+    tested = [m for m in methods if m not in tests.untested]
+    if not tests.expert_note:
+        same = [name[c.a] for c in tests.comparisons if c.b == "expert" and not c.distinguishable]
+        vs_expert = _text(", ".join(same) if same else "none")
+    else:
+        vs_expert = _text(f"- ({tests.expert_note})")
+    pairs = [f"{name[c.a]} ≈ {name[c.b]}" for c in tests.comparisons
+             if c.b != "expert" and not c.distinguishable]  # fmt: skip
+    pair_cell = _text(", ".join(pairs) if pairs else "none") if len(tested) > 1 else _missing()
+
+    def p(v: float) -> str:
+        return "< 0.001" if v < 0.001 else f"{v:.3f}"
+
+    listed = [f"{name[c.a]} vs {name[c.b]} {p(c.p_holm)} ({c.pairs})" for c in tests.comparisons]
+    if tests.untested:
+        listed.append("untested: " + ", ".join(name[m] for m in tests.untested))
+    if tests.excluded:
+        listed.append("not paired: " + ", ".join(tests.excluded))
+    return [vs_expert, pair_cell, _text("; ".join(listed))]
+
+
+def ablation_tables(
+    rows: list[dict],
+    *,
+    seed: int = 0,
+    evaluations: Mapping | None = None,
+    floors: Mapping | None = None,
+) -> list[Table]:
     """SIL with the fixed cosine cost against learned SIL (the paper's ablation, Table 4).
+
+    Parameters
+    ----------
+    rows : list of dict
+        :func:`occmatch_train.reports.summarize_runs` rows.
+    seed : int, default 0
+    evaluations, floors : mapping, optional
+        As :func:`comparison_tables`.
 
     Returns
     -------
     list of Table
-        Return, return IQM, Sinkhorn metric, metric IQM (:func:`comparison_tables`
-        with the methods ``sil-fixed`` and ``sil`` and the paper's ablation and SIL
-        values); empty when no trial is of SIL with the fixed cost.
+        Return, return IQM, return resolution, Sinkhorn metric, metric IQM, metric
+        resolution (:func:`comparison_tables` with the methods ``sil-fixed`` and
+        ``sil`` and the paper's ablation and SIL values); empty when no trial is of SIL
+        with the fixed cost.
     """
     if not any(r["method"] == "sil-fixed" for r in rows):
         return []
@@ -367,6 +820,8 @@ def ablation_tables(rows: list[dict], *, seed: int = 0) -> list[Table]:
             "critic",
             label=f"tab:ablation-{quantity}",
             seed=seed,
+            evaluations=evaluations,
+            floors=floors,
         )
     return out
 
@@ -393,15 +848,41 @@ def _order(methods: list[str], values: list[float], higher: bool) -> Cell:
     return Cell(md, tex, f"**{md}**", rf"\textbf{{{tex}}}")
 
 
-def ranking_table(rows: list[dict], methods: list[str]) -> Table | None:
+def _paired_rows(x: np.ndarray | None, y: np.ndarray | None, x_mean: float,
+                 y_mean: float) -> np.ndarray:  # fmt: skip
+    """Rows ``(x, y)`` of one trial's episodes, or its means alone where not paired."""
+    if x is not None and y is not None and len(x) == len(y):
+        return np.column_stack([x, y])
+    return np.array([[x_mean, y_mean]])
+
+
+def _tau(items: list[list[np.ndarray]], rng, n_boot: int) -> Cell:
+    """Kendall's tau of the items' means with its two-level bootstrap interval, as a cell."""
+    r = stats.rank_correlation(items, n_boot=n_boot, rng=rng)
+    return _tau_cell(r.tau, r.low, r.high)
+
+
+def ranking_table(
+    rows: list[dict],
+    methods: list[str],
+    *,
+    evaluations: Mapping | None = None,
+    seed: int = 0,
+    n_boot: int = 2000,
+) -> Table | None:
     """Does the Sinkhorn metric rank the methods as the return does? Ours and the paper's.
 
     Per environment and trajectory count with at least two of ``methods``: the methods
     ordered by their mean metric over seeds (smallest first) and by their mean return
     (largest first), Kendall's tau-b between the two orders (1: the same order, -1: the
-    reverse; of the negated metric against the return), the same tau over the row's
-    trials (every method's every seed), and the paper's orders and tau from its
-    published means of the same methods.
+    reverse; of the negated metric against the return) with a 95% interval, the same
+    tau over the row's trials (every method's every seed), and the paper's orders and
+    tau from its published means of the same methods.
+
+    The interval resamples each method's seeds, then each drawn seed's test episodes
+    (an episode's metric and return together), and takes the 2.5 and 97.5 percentiles
+    of tau over the resamples in which it is defined
+    (:func:`occmatch_train.report_stats.rank_correlation`).
 
     Parameters
     ----------
@@ -409,43 +890,53 @@ def ranking_table(rows: list[dict], methods: list[str]) -> Table | None:
         :func:`occmatch_train.reports.summarize_runs` rows.
     methods : list of str
         The methods to rank (``sil-fixed`` included where given).
+    evaluations : mapping, optional
+        As :func:`comparison_tables`: the per-episode values; without them each trial's
+        means are resampled as one value.
+    seed : int, default 0
+        Seeds the bootstrap.
+    n_boot : int, default 2000
 
     Returns
     -------
     Table or None
-        Columns: environment, trajectories, ours by metric, ours by return, tau of the
-        means, tau of the trials, the paper's by metric, by return, tau; None when no
-        row has two methods.
+        Columns: environment, trajectories, ours by metric, ours by return, ``tau
+        [95% interval]`` of the means, tau of the trials, the paper's by metric, by
+        return, tau; None when no row has two methods.
     """
-    metric, ret = _groups(rows, "sinkhorn_mean"), _groups(rows, "return_mean")
-    keys = sorted({(e, t) for e, t, m in metric if m in methods},
+    seed = _check_seed(seed)
+    groups = _trials(rows, evaluations)
+    keys = sorted({(e, t) for e, t, m in groups if m in methods},
                   key=lambda k: (_env_key(k[0]), k[1] is None, k[1]))  # fmt: skip
     table = Table(
         title="Ranking: the Sinkhorn metric against the return",
         caption="Methods best first by their mean test Sinkhorn metric over seeds (smallest "
         "first) and by their mean test return (largest first); Kendall's tau-b between "
-        "the two orders over the methods' means and over the row's trials (1: the metric "
-        "ranks as the return does); the paper's orders and tau from its published means "
-        "of the same methods.",
-        header=["Environment", "Trajectories", "by metric", "by return", "tau (means)",
-                "tau (trials)", "paper by metric", "paper by return", "paper tau"],
+        "the two orders over the methods' means [95% interval of a two-level bootstrap: "
+        "each method's seeds resampled with replacement, then each drawn seed's test "
+        "episodes, an episode's metric and return together; percentiles over the "
+        f"{n_boot} resamples where tau is defined, seeded by the report's seed] and over "
+        "the row's trials (1: the metric ranks as the return does); the paper's orders and "
+        "tau from its published means of the same methods.",
+        header=["Environment", "Trajectories", "by metric", "by return",
+                "tau (means) [95% CI]", "tau (trials)", "paper by metric", "paper by return",
+                "paper tau"],
         label="tab:ranking",
     )  # fmt: skip
-
-    def tau_cell(tau: float | None) -> Cell:
-        if tau is None:
-            return _missing()
-        t = f"{tau:.2f}"
-        return Cell(t, f"${t}$", f"**{t}**", f"$\\mathbf{{{t}}}$")
-
     for env, traj in keys:
-        present = [m for m in methods if (env, traj, m) in metric]
+        present = [m for m in methods if (env, traj, m) in groups]
         if len(present) < 2:
             continue
-        means_m = [float(np.mean(metric[env, traj, m])) for m in present]
-        means_r = [float(np.mean(ret[env, traj, m])) for m in present]
-        trials_m = [v for m in present for v in metric[env, traj, m]]
-        trials_r = [v for m in present for v in ret[env, traj, m]]
+        by_method = {m: groups[env, traj, m] for m in present}
+        means_m = [float(np.mean([t.sinkhorn for t in by_method[m]])) for m in present]
+        means_r = [float(np.mean([t.ret for t in by_method[m]])) for m in present]
+        trials_m = [t.sinkhorn for m in present for t in by_method[m]]
+        trials_r = [t.ret for m in present for t in by_method[m]]
+        items = [
+            [_paired_rows(None if t.sinkhorn_episodes is None else -t.sinkhorn_episodes,
+                          t.return_episodes, -t.sinkhorn, t.ret) for t in by_method[m]]
+            for m in present
+        ]  # fmt: skip
         paper = [
             (m, pub.published("sinkhorn", env, traj, m), pub.published("return", env, traj, m))
             for m in present
@@ -456,20 +947,151 @@ def ranking_table(rows: list[dict], methods: list[str]) -> Table | None:
             _text("-" if traj is None else str(traj)),
             _order(present, means_m, higher=False),
             _order(present, means_r, higher=True),
-            tau_cell(_kendall([-v for v in means_m], means_r)),
-            tau_cell(_kendall([-v for v in trials_m], trials_r)),
+            _tau(items, _rng(seed, "ranking", env, traj), n_boot),
+            _tau_cell(_kendall([-v for v in trials_m], trials_r)),
         ]
         if len(paper) >= 2:
             names, pm, pr = map(list, zip(*paper, strict=True))
             cells += [
                 _order(names, pm, higher=False),
                 _order(names, pr, higher=True),
-                tau_cell(_kendall([-v for v in pm], pr)),
+                _tau_cell(_kendall([-v for v in pm], pr)),
             ]
         else:
             cells += [_missing(), _missing(), _missing()]
         table.rows.append(cells)
     return table if table.rows else None
+
+
+#: The perturbed evaluations' modes in the order the table shows them, and their labels.
+PERTURBED_MODES = {
+    "stochastic": "stochastic",
+    "noise_0.1": "noise 0.1",
+    "noise_0.2": "noise 0.2",
+}
+
+
+def _perturbed(trial: _Trial, mode: str) -> _Trial | None:
+    """A trial's evaluation under one perturbation, as a trial of its own."""
+    result = trial.perturbed.get(mode)
+    if result is None:
+        return None
+    try:
+        return _from_evaluation(result, run=trial.run, seed=trial.seed)
+    except (TypeError, ValueError):
+        return None
+
+
+def perturbed_tables(
+    rows: list[dict],
+    methods: list[str],
+    *,
+    evaluations: Mapping | None,
+    floors: Mapping | None = None,
+    seed: int = 0,
+    n_boot: int = 2000,
+) -> list[Table]:
+    """The methods under perturbed actions, and whether the metric still ranks them.
+
+    Parameters
+    ----------
+    rows : list of dict
+        :func:`occmatch_train.reports.summarize_runs` rows.
+    methods : list of str
+        The methods to show, in row order.
+    evaluations : mapping
+        Run name -> its ``evaluation.json`` dict, whose ``perturbed`` maps a mode
+        (``stochastic``: actions sampled from the policy; ``noise_0.1``, ``noise_0.2``:
+        the deterministic action plus Gaussian noise of that standard deviation, in
+        units of the action half-range) to an evaluation (``return_mean``,
+        ``returns``, ``sinkhorn_mean``, ``sinkhorn_per_episode``, ...).
+    floors : mapping, optional
+        env_id -> the expert's held-out floor; its ``perturbed`` gives an expert row.
+    seed : int, default 0
+    n_boot : int, default 2000
+
+    Returns
+    -------
+    list of Table
+        Empty when no trial has a perturbed evaluation; else two tables. The first:
+        per environment, trajectory count and method (and the expert), for each mode
+        the return and the metric, ``mean [95% interval] (seeds)`` over seeds
+        (two-level bootstrap). The second: per environment and trajectory count,
+        Kendall's tau-b between the methods' order by the deterministic metric and
+        their order by each mode's return, ``tau [95% interval]`` (:func:`ranking_table`'s
+        bootstrap, an episode's deterministic metric and perturbed return resampled
+        together where both are recorded for the same episodes).
+    """
+    seed = _check_seed(seed)
+    floors = _check_floors(floors)
+    groups = _trials(rows, evaluations)
+    found = {mode for ts in groups.values() for t in ts for mode in t.perturbed}
+    if not found:
+        return []
+    modes = [m for m in PERTURBED_MODES if m in found] + sorted(found - set(PERTURBED_MODES))
+    names = [PERTURBED_MODES.get(m, m) for m in modes]
+    keys = sorted({(e, t) for e, t, m in groups if m in methods},
+                  key=lambda k: (_env_key(k[0]), k[1] is None, k[1]))  # fmt: skip
+    values = Table(
+        title="Table 5: perturbed evaluation",
+        caption="Test return and Sinkhorn metric of the trained policies under perturbed "
+        "actions: stochastic (actions sampled from the policy), noise s (the deterministic "
+        "action plus Gaussian noise of standard deviation s times the action half-range). "
+        "Mean over seeds of each seed's mean over its test episodes [95% two-level "
+        "bootstrap interval: seeds, then their episodes, resampled] (number of seeds); "
+        "the expert's row is its own evaluation under the same perturbations, against the "
+        "same held-out trajectories.",
+        header=["Environment", "Trajectories", "Method",
+                *[f"{n}: {q}" for n in names for q in ("return", "metric")]],
+        label="tab:perturbed",
+    )  # fmt: skip
+    ranks = Table(
+        title="Table 5: perturbed evaluation: rank correlation",
+        caption="Kendall's tau-b between the methods' order by the deterministic held-out "
+        "Sinkhorn metric (smallest first) and their order by each perturbed mode's return "
+        "(largest first), over the methods' means (1: the metric ranks as that return "
+        "does) [95% interval of a two-level bootstrap: each method's seeds, then their "
+        "test episodes, an episode's metric and perturbed return together, seeded by the "
+        "report's seed].",
+        header=["Environment", "Trajectories", *[f"tau: metric vs {n} return" for n in names]],
+        label="tab:perturbed-rank",
+    )  # fmt: skip
+    for env, traj in keys:
+        head = [_text(env), _text("-" if traj is None else str(traj))]
+        present = [m for m in methods if (env, traj, m) in groups]
+        listed = [(m, METHOD_LABELS.get(m, m), groups[env, traj, m]) for m in present]
+        floor = _floor(floors, env)
+        if floor is not None and floor.perturbed:
+            listed.append(("expert", "Expert (held-out floor)", [floor]))
+        for m, name, trials in listed:
+            cells = []
+            for mode in modes:
+                under = [p for p in (_perturbed(t, mode) for t in trials) if p is not None]
+                for quantity, decimals in (("return", 1), ("sinkhorn", 4)):
+                    cells.append(_missing() if not under else _ci(
+                        _interval_of(under, quantity, _rng(seed, mode, quantity, env, traj, m),
+                                     n_boot),
+                        decimals, None if m == "expert" else len(under),
+                    ))  # fmt: skip
+            if any(c.markdown != "-" for c in cells):
+                values.rows.append([*head, _text(name), *cells])
+        taus = []
+        for mode in modes:
+            items = []
+            for m in present:
+                seeds = []
+                for t in groups[env, traj, m]:
+                    p = _perturbed(t, mode)
+                    if p is not None:
+                        x = None if t.sinkhorn_episodes is None else -t.sinkhorn_episodes
+                        seeds.append(_paired_rows(x, p.return_episodes, -t.sinkhorn, p.ret))
+                if seeds:
+                    items.append(seeds)
+            taus.append(_tau(items, _rng(seed, "perturbed-rank", mode, env, traj), n_boot)
+                        if len(items) >= 2 else _missing())  # fmt: skip
+        if any(c.markdown != "-" for c in taus):
+            ranks.rows.append([*head, *taus])
+    return [values] + ([ranks] if ranks.rows else [])
 
 
 def expert_table(env_ids) -> Table:
@@ -762,7 +1384,7 @@ def _write(path: Path, text: str) -> Path:
 
 
 def write_report(sweep_dir, output=None, *, evaluate: bool = True, seed: int = 0,
-                 echo: Callable = print) -> dict:  # fmt: skip
+                 echo: Callable = print, floors: Mapping | None = None) -> dict:  # fmt: skip
     """Evaluate what is pending, then write the tables, figures and ``index.md``.
 
     Parameters
@@ -775,9 +1397,15 @@ def write_report(sweep_dir, output=None, *, evaluate: bool = True, seed: int = 0
         Evaluate trials that finished training but lack a current evaluation; without
         it they count as unfinished.
     seed : int, default 0
-        Seeds the bootstrap intervals.
+        Seeds the bootstrap intervals and the permutation tests.
     echo : callable, default print
         Receives one line per evaluation.
+    floors : mapping, optional
+        env_id -> the expert's held-out floor (an ``evaluation.json`` dict of the
+        expert: ``sinkhorn_mean``, ``return_mean``, ``sinkhorn_per_episode``,
+        ``returns``, ``perturbed``, ...), used instead of the bundled ones; default: the
+        bundled ``metric-floor-heldout.json`` of each environment that has one
+        (:func:`bundled_floors`).
 
     Returns
     -------
@@ -793,10 +1421,14 @@ def write_report(sweep_dir, output=None, *, evaluate: bool = True, seed: int = 0
     FileNotFoundError
         If ``sweep_dir`` holds no ``runs/``.
     ValueError
-        If no trial has an evaluation.
+        If no trial has an evaluation, or a floor lacks its means.
+    TypeError
+        If ``floors`` is not a mapping of env_id to dict, or ``seed`` not an integer.
     """
     from .reports import markdown_table, summarize_runs
 
+    seed = _check_seed(seed)
+    floors = _check_floors(floors)
     sweep_dir = Path(sweep_dir)
     out_dir = Path(output) if output is not None else sweep_dir / "report"
     dirs = trial_dirs(sweep_dir)
@@ -814,6 +1446,10 @@ def write_report(sweep_dir, output=None, *, evaluate: bool = True, seed: int = 0
             "directories, none finished)"
         )
     rows = summarize_runs(evaluated)
+    evaluations = {d.name: _read_json(d / "evaluation.json") for d in evaluated}
+    if floors is None:
+        floors = bundled_floors(r["env_id"] for r in rows)
+    common = dict(seed=seed, evaluations=evaluations, floors=floors)
     files: list[Path] = []
     order = [m for m in METHOD_LABELS if m != "sil-fixed"]
     found = {r["method"] for r in rows}
@@ -825,20 +1461,23 @@ def write_report(sweep_dir, output=None, *, evaluate: bool = True, seed: int = 0
             rows, quantity="sinkhorn", methods=methods,
             paper=lambda e, t, m: pub.published("sinkhorn", e, t, m),
             paper_methods=pub.METHODS, title="Table 1: Sinkhorn metric",
-            label="tab:sinkhorn", seed=seed,
+            label="tab:sinkhorn", **common,
         ))  # fmt: skip
         tables["table2-return"] = list(comparison_tables(
             rows, quantity="return", methods=methods,
             paper=lambda e, t, m: pub.published("return", e, t, m),
             paper_methods=pub.METHODS, title="Table 2: return", label="tab:return",
-            seed=seed,
+            **common,
         ))  # fmt: skip
     tables["table3-experts"] = [expert_table(r["env_id"] for r in rows)]
-    ablation = ablation_tables(rows, seed=seed)
+    ablation = ablation_tables(rows, **common)
     if ablation:
         tables["table4-ablation"] = ablation
     ranked = methods + (["sil-fixed"] if found & {"sil-fixed"} else [])
-    ranking = ranking_table(rows, ranked)
+    perturbed = perturbed_tables(rows, ranked, **common)
+    if perturbed:
+        tables["table5-perturbed"] = perturbed
+    ranking = ranking_table(rows, ranked, evaluations=evaluations, seed=seed)
     if ranking is not None:
         tables["ranking"] = [ranking]
     for name, parts in tables.items():
@@ -871,6 +1510,8 @@ def _index(sweep_dir, out_dir, tables, figures, state, rows, absorbing=frozenset
         "table2-return": "Table 2: return",
         "table3-experts": "Table 3: expert returns",
         "table4-ablation": "Table 4: ablation, SIL with the fixed cost against learned SIL",
+        "table5-perturbed": "Table 5: perturbed evaluation (stochastic actions, action "
+        "noise) and whether the metric still ranks the methods by the perturbed return",
         "ranking": "Ranking: does the Sinkhorn metric order the methods as the return does?",
     }
     lines = [
@@ -879,10 +1520,14 @@ def _index(sweep_dir, out_dir, tables, figures, state, rows, absorbing=frozenset
         f"{len(state['evaluated'])} evaluated trials of {str(sweep_dir)!r} "
         f"({len(state['evaluated_now'])} evaluated by this report), "
         f"{len(state['unfinished'])} unfinished, {len(state['errors'])} that could not be "
-        "evaluated. Our values are mean ± standard deviation over seeds (each seed's "
-        "value the mean over its test episodes) and the interquartile mean with a 95% "
-        "stratified bootstrap interval; the paper's (-v2 environments) are mean ± "
-        "standard deviation over its 50 test episodes. The best of each row is in bold.",
+        "evaluated. Our values are means over seeds (each seed's value the mean over its "
+        "test episodes) with a 95% two-level bootstrap interval (seeds, then their "
+        "episodes), and the interquartile mean with a 95% stratified bootstrap interval; "
+        "the paper's (-v2 environments) are mean ± standard deviation over its 50 test "
+        "episodes. A paired permutation test per row (Holm-corrected, level 0.05) marks "
+        "the methods indistinguishable from the expert's held-out floor and lists the "
+        "pairs of methods indistinguishable from each other; the best of a row is in bold "
+        "only where that test tells it from the runner-up.",
         "",
         "## Tables",
         "",
@@ -894,6 +1539,11 @@ def _index(sweep_dir, out_dir, tables, figures, state, rows, absorbing=frozenset
             lines.append(f"- {title}: no trial of SIL with the fixed cost in this sweep")
         elif name == "ranking":
             lines.append(f"- {title}: no environment and trajectory count with two methods")
+        elif name == "table5-perturbed":
+            lines.append(
+                f"- {title}: no trial has a perturbed evaluation (`perturbed` in "
+                "its evaluation.json), so no table"
+            )
         else:
             lines.append(f"- {title}: no trial of BC, GAIL, AIRL or SIL in this sweep")
     lines += ["- [Every evaluated trial](trials.md)", "", "## Figures", ""]

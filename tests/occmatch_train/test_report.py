@@ -28,11 +28,13 @@ KINDS = {
 }
 
 
-def _trial(sweep: Path, method, traj, seed, *, metric, ret, iterations=3, evaluated=True):
-    """A finished trial's files, made by hand: config, progress log, evaluation."""
-    cls, extra, columns = KINDS[method]
-    cfg = make_config(cls, trajectories=traj, seed=seed, **extra)
-    d = sweep / "runs" / f"{method}-Hopper-v5-traj{traj}-seed{seed}"
+def _trial(sweep: Path, method, traj, seed, *, metric, ret, iterations=3, evaluated=True,
+           extra=None, env="Hopper-v5"):  # fmt: skip
+    """A finished trial's files, made by hand: config, progress log, evaluation (its keys
+    updated from ``extra``)."""
+    cls, options, columns = KINDS[method]
+    cfg = make_config(cls, trajectories=traj, seed=seed, env_id=env, **options)
+    d = sweep / "runs" / f"{method}-{env}-traj{traj}-seed{seed}"
     d.mkdir(parents=True)
     (d / "config.json").write_text(config_to_json(cfg))
     rows = []
@@ -48,6 +50,7 @@ def _trial(sweep: Path, method, traj, seed, *, metric, ret, iterations=3, evalua
         ev = dict.fromkeys(HEADLINE_FIELDS, 0.0)
         ev.update(return_mean=ret, sinkhorn_mean=metric, iteration=iterations - 1, episodes=50)
         ev["converged"] = True
+        ev.update(extra or {})
         (d / "evaluation.json").write_text(json.dumps(ev))
     return d
 
@@ -70,56 +73,69 @@ def sweep(tmp_path):
 
 
 TABLE1 = """\
-### Table 1: Sinkhorn metric
-
-Test Sinkhorn metric (fixed cosine cost; smaller is closer): mean ± standard deviation over \
-seeds (number of seeds), each seed the mean over its test episodes; the paper's values (-v2 \
-environments) are mean ± standard deviation over its 50 test episodes. The best of each row \
-in bold.
-
 | Environment | Trajectories | BC | GAIL | SIL | paper BC | paper GAIL | paper AIRL | paper SIL |
 |---|---|---|---|---|---|---|---|---|
-| Hopper-v5 | 2 | - | - | 0.0700 ± 0.0000 (1) | 0.467 ± 0.009 | 0.098 ± 0.003 | \
-**0.069 ± 0.001** | 0.073 ± 0.001 |
-| Hopper-v5 | 4 | **0.0400 ± 0.0000** (1) | 0.0900 ± 0.0100 (2) | 0.0600 ± 0.0082 (3) | \
-0.408 ± 0.080 | 0.120 ± 0.010 | **0.066 ± 0.009** | 0.082 ± 0.010 |
+| Hopper-v5 | 2 | - | - | 0.0700 (1) | 0.467 ± 0.009 | 0.098 ± 0.003 | 0.069 ± 0.001 | \
+0.073 ± 0.001 |
+| Hopper-v5 | 4 | 0.0400 (1) | 0.0900 [0.0800, 0.1000] (2) | 0.0600 [0.0500, 0.0700] (3) | \
+0.408 ± 0.080 | 0.120 ± 0.010 | 0.066 ± 0.009 | 0.082 ± 0.010 |
 """
 
 
 def test_table1_renders_the_golden_markdown(sweep):
-    out = write_report(sweep, evaluate=False)
+    # trials without per-episode values: the intervals resample the seeds' means, a single
+    # seed shows its value alone, nothing is tested and so nothing is in bold
+    out = write_report(sweep, evaluate=False, floors={})
     text = (sweep / "report" / "table1-sinkhorn.md").read_text()
-    assert text.startswith(TABLE1 + "\n### Table 1: Sinkhorn metric: interquartile mean")
+    head, rest = text.split("\n\n| Environment", 1)
+    assert ("| Environment" + rest).startswith(
+        TABLE1 + "\n### Table 1: Sinkhorn metric: interquartile mean"
+    )
+    caption = head.split("\n\n", 1)[1]
+    assert caption.startswith(
+        "Test Sinkhorn metric (fixed cosine cost; smaller is closer): mean over seeds of each "
+        "seed's mean over its test episodes [95% interval] (number of seeds). The interval is "
+        "a two-level bootstrap: the seeds resampled with replacement, then each drawn seed's "
+        "test episodes with replacement"
+    )
+    assert "The trials do not record their protocol" in caption
+    assert "†" not in caption  # no expert floor, no mark
+    assert "not in bold: without their episodes nothing tests them." in caption
+    assert "± 0.0000" not in text and "**" not in text
     assert out["index"] == str(sweep / "report" / "index.md")
 
 
-def test_iqm_cells_are_occmatch_aggregate_and_the_best_is_marked(sweep):
-    write_report(sweep, evaluate=False, seed=3)
+def test_iqm_cells_are_occmatch_aggregate_and_nothing_untested_is_bold(sweep):
+    write_report(sweep, evaluate=False, seed=3, floors={})
     text = (sweep / "report" / "table1-sinkhorn.md").read_text()
-    iqm_part = text.split("interquartile mean over seeds", 1)[1]
+    iqm_part, resolution = text.split("interquartile mean over seeds", 1)[1].split(
+        "### Table 1: Sinkhorn metric: resolution", 1
+    )
     agg = occmatch.aggregate(np.array([0.05, 0.06, 0.07]), seed=3)
     sil = f"{agg.iqm:.4f} [{agg.iqm_ci[0]:.4f}, {agg.iqm_ci[1]:.4f}]"
-    assert "| Hopper-v5 | 4 | **0.0400** [0.0400, 0.0400] | " in iqm_part
-    assert sil in iqm_part and f"**{sil}" not in iqm_part
-    # returns: larger is better, so BC's 3460 is the best of its row
+    assert "| Hopper-v5 | 4 | 0.0400 [0.0400, 0.0400] | " in iqm_part and sil in iqm_part
     ret = (sweep / "report" / "table2-return.md").read_text()
     row = next(line for line in ret.splitlines() if line.startswith("| Hopper-v5 | 4 |"))
     cells = [c.strip() for c in row.strip("|").split("|")]
-    assert cells[2:5] == ["**3460.0 ± 0.0** (1)", "3410.0 ± 10.0 (2)", "3100.0 ± 81.6 (3)"]
-    assert cells[5:] == ["659.51 ± 166.32", "3206.85 ± 1.56", "**3353.75 ± 1.67**",
+    # the mean over seeds; two seeds (3400, 3420) resampled: their interval is [3400, 3420]
+    assert cells[2:5] == ["3460.0 (1)", "3410.0 [3400.0, 3420.0] (2)",
+                          "3100.0 [3000.0, 3200.0] (3)"]  # fmt: skip
+    # the paper's values as published, none in bold
+    assert cells[5:] == ["659.51 ± 166.32", "3206.85 ± 1.56", "3353.75 ± 1.67",
                          "3325.66 ± 4.24"]  # fmt: skip
+    assert "| Hopper-v5 | 4 | - | - | - (no per-episode values) |" in resolution
 
 
 def test_published_values_appear_in_tables_3_and_4(sweep):
-    write_report(sweep, evaluate=False)
+    write_report(sweep, evaluate=False, floors={})
     experts = (sweep / "report" / "table3-experts.md").read_text()
     assert "| Hopper-v5 | 3460.2 ± 12.4 (50) | 0.0387 ± 0.0046 (4) | 3354.74 ± 1.87 |" in experts
     ablation = (sweep / "report" / "table4-ablation.md").read_text()
-    ret_row = "| Hopper-v5 | 2 | 750.0 ± 250.0 (2) | **3300.0 ± 0.0** (1) | 264.72 ± 1.28 | "
-    assert ret_row + "**3376.70 ± 2.45** |" in ablation
-    met_row = "| Hopper-v5 | 2 | 0.6500 ± 0.0500 (2) | **0.0700 ± 0.0000** (1) | "
-    assert met_row + "**0.036 ± 0.007** | 0.073 ± 0.001 |" in ablation
-    assert "Hopper-v5 | 4 | - | 0.0600 ± 0.0082 (3) | - | 0.082 ± 0.010" in ablation
+    ret_row = "| Hopper-v5 | 2 | 750.0 [500.0, 1000.0] (2) | 3300.0 (1) | 264.72 ± 1.28 | "
+    assert ret_row + "3376.70 ± 2.45 |" in ablation
+    met_row = "| Hopper-v5 | 2 | 0.6500 [0.6000, 0.7000] (2) | 0.0700 (1) | "
+    assert met_row + "0.036 ± 0.007 | 0.073 ± 0.001 |" in ablation
+    assert "Hopper-v5 | 4 | - | 0.0600 [0.0500, 0.0700] (3) | - | 0.082 ± 0.010" in ablation
 
 
 def test_published_module():
@@ -133,15 +149,18 @@ def test_published_module():
         published("wasserstein", "Hopper-v5", 4, "sil")
 
 
-def test_latex_tables_are_well_formed(sweep):
-    write_report(sweep, evaluate=False)
-    for tex_path in sorted((sweep / "report").glob("*.tex")):
+def _check_latex(report: Path) -> None:
+    """Every .tex file of a report: balanced floats, escaped text, one cell per column."""
+    paths = sorted(report.glob("*.tex"))
+    assert paths
+    for tex_path in paths:
         tex = tex_path.read_text()
         assert tex.startswith("% needs \\usepackage{booktabs}\n")
         assert tex.count(r"\begin{table}") == tex.count(r"\end{table}") >= 1
         assert tex.count(r"\begin{tabular}") == tex.count(r"\end{tabular}")
         body = tex.split("\n", 1)[1].replace(" & ", "")  # after the leading % comment
-        assert "±" not in tex and not re.search(r"(?<!\\)[_%&#<>](?![^$]*\$)", body)
+        assert not {"±", "†", "≈"} & set(tex), tex_path
+        assert not re.search(r"(?<!\\)[_%&#<>](?![^$]*\$)", body), tex_path
         for table in tex.split(r"\begin{tabular}{")[1:]:
             ncols = len(table.split("}", 1)[0])
             body = table.split(r"\midrule", 1)[1].split(r"\bottomrule", 1)[0]
@@ -149,9 +168,16 @@ def test_latex_tables_are_well_formed(sweep):
             for line in [head, *body.strip().splitlines()]:
                 assert line.strip().endswith(r"\\") and line.count(" & ") == ncols - 1, line
                 assert line.count("$") % 2 == 0, line
+
+
+def test_latex_tables_are_well_formed(sweep):
+    write_report(sweep, evaluate=False, floors={})
+    _check_latex(sweep / "report")
     tex1 = (sweep / "report" / "table1-sinkhorn.tex").read_text()
-    assert r"$\mathbf{0.0400 \pm 0.0000}$ (1)" in tex1 and r"$\mathbf{0.066 \pm 0.009}$" in tex1
+    assert r"& $0.0400$ (1) & $0.0900$ [$0.0800$, $0.1000$] (2) & " in tex1
+    assert r"$0.066 \pm 0.009$" in tex1 and r"\mathbf" not in tex1
     assert r"\label{tab:sinkhorn}" in tex1 and r"95\% stratified" in tex1
+    assert r"\label{tab:sinkhorn-resolution}" in tex1
 
 
 def test_index_links_every_output_and_names_what_is_missing(sweep):
@@ -205,27 +231,32 @@ RANKING = """\
 
 Methods best first by their mean test Sinkhorn metric over seeds (smallest first) and by \
 their mean test return (largest first); Kendall's tau-b between the two orders over the \
-methods' means and over the row's trials (1: the metric ranks as the return does); the \
-paper's orders and tau from its published means of the same methods.
+methods' means [95% interval of a two-level bootstrap: each method's seeds resampled with \
+replacement, then each drawn seed's test episodes, an episode's metric and return together; \
+percentiles over the 2000 resamples where tau is defined, seeded by the report's seed] and \
+over the row's trials (1: the metric ranks as the return does); the paper's orders and tau \
+from its published means of the same methods.
 
-| Environment | Trajectories | by metric | by return | tau (means) | tau (trials) \
+| Environment | Trajectories | by metric | by return | tau (means) [95% CI] | tau (trials) \
 | paper by metric | paper by return | paper tau |
 |---|---|---|---|---|---|---|---|---|
-| Hopper-v5 | 2 | SIL > SIL (fixed cost) | SIL > SIL (fixed cost) | 1.00 | 0.33 | \
+| Hopper-v5 | 2 | SIL > SIL (fixed cost) | SIL > SIL (fixed cost) | 1.00 [1.00, 1.00] | 0.33 | \
 SIL (fixed cost) > SIL | SIL > SIL (fixed cost) | -1.00 |
-| Hopper-v5 | 4 | BC > SIL > GAIL | BC > GAIL > SIL | 0.33 | -0.33 | SIL > GAIL > BC | \
-SIL > GAIL > BC | 1.00 |
+| Hopper-v5 | 4 | BC > SIL > GAIL | BC > GAIL > SIL | 0.33 [0.33, 0.33] | -0.33 | \
+SIL > GAIL > BC | SIL > GAIL > BC | 1.00 |
 """
 
 
 def test_ranking_renders_the_golden_markdown(sweep):
     # traj 4: by the means BC is first both ways, SIL and GAIL swap (tau 1/3); over the
-    # six trials 5 pairs agree and 10 disagree (tau -1/3)
+    # six trials 5 pairs agree and 10 disagree (tau -1/3). Resampling the seeds never
+    # changes the orders of the means (GAIL's two seeds are both above every SIL seed in
+    # metric and in return), so the interval is the point.
     write_report(sweep, evaluate=False)
     assert (sweep / "report" / "ranking.md").read_text() == RANKING
     tex = (sweep / "report" / "ranking.tex").read_text()
     assert r"\label{tab:ranking}" in tex and "SIL (fixed cost) $>$ SIL" in tex
-    assert r"& $-1.00$ \\" in tex
+    assert r"& $-1.00$ \\" in tex and r"$0.33$ [$0.33$, $0.33$]" in tex
 
 
 def test_trials_of_the_sweep_without_a_run_directory_are_named_not_started(sweep, capsys):
@@ -288,3 +319,314 @@ def test_report_errors_are_one_line_and_exit_2(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["report"])
     assert "sweep_dir is required" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------- a planted sweep
+# Per-episode metrics and returns drawn from known distributions: BC, GAIL and the
+# expert's floor from one, SIL from a clearly shifted one; three seeds of 50 test
+# episodes each. Every perturbed return is a linear function of the episode's
+# deterministic metric: decreasing (stochastic, noise 0.1: the metric orders the methods
+# exactly as the perturbed return does, tau 1 in every resample) or increasing (noise 0.2:
+# tau -1).
+
+TRUE_METRIC = {"bc": 0.05, "gail": 0.05, "sil": 0.09, "expert": 0.05}
+TRUE_RETURN = {"bc": 3400.0, "gail": 3400.0, "sil": 2000.0, "expert": 3400.0}
+PERTURBED_RETURN = {"stochastic": (5000.0, -20000.0), "noise_0.1": (4000.0, -10000.0),
+                    "noise_0.2": (1000.0, 10000.0)}  # fmt: skip
+EPISODES = 50
+CELL = re.compile(r"^(?P<m>-?\d+\.\d+)(?: \[(?P<lo>-?\d+\.\d+), (?P<hi>-?\d+\.\d+)\])?"
+                  r"(?: \((?P<n>\d+)\))?(?P<mark>†?)$")  # fmt: skip
+
+
+def _planted_evaluation(rng, who: str, *, episodes=EPISODES, samples=4000, perturbed=True):
+    """An evaluation.json of the planted sweep: per-episode values and the new keys."""
+    metric = rng.normal(TRUE_METRIC[who], 0.01, episodes)
+    ret = rng.normal(TRUE_RETURN[who], 30.0, episodes)
+    ev = {
+        "sinkhorn_mean": float(metric.mean()),
+        "sinkhorn_std": float(metric.std()),
+        "sinkhorn_per_episode": metric.tolist(),
+        "return_mean": float(ret.mean()),
+        "return_std": float(ret.std()),
+        "returns": ret.tolist(),
+        "episodes": episodes,
+        "pairing": [k % 5 for k in range(episodes)],
+        "protocol": "held-out",
+    }
+    if samples is not None:
+        ev["train_expert_samples"] = samples
+    if perturbed:
+        ev["perturbed"] = {}
+        for mode, (a, b) in PERTURBED_RETURN.items():
+            r = a + b * metric
+            ev["perturbed"][mode] = {
+                "return_mean": float(r.mean()), "return_std": float(r.std()),
+                "returns": r.tolist(), "sinkhorn_mean": float(1.5 * metric.mean()),
+                "sinkhorn_std": float(1.5 * metric.std()), "sinkhorn_ci": None,
+                "sinkhorn_per_episode": (1.5 * metric).tolist(), "converged": True,
+            }  # fmt: skip
+    return ev
+
+
+def _plant(sweep: Path, *, seeds=(1, 2, 3), methods=("bc", "gail", "sil"), traj=4,
+           samples=None, perturbed=True, data_seed=1) -> dict:  # fmt: skip
+    """The planted trials under ``sweep``; returns the planted expert floors.
+
+    The draw is fixed by ``data_seed``. Each 95% interval covers its true mean in about
+    95% of draws, so all eight of the tables' do in about two draws of three: the
+    default draw is one of those (test_report_stats checks the coverage over many)."""
+    rng = np.random.default_rng(data_seed)
+    for method in methods:
+        for seed in seeds:
+            n = (samples or {}).get(method, 4000)
+            ev = _planted_evaluation(rng, method, samples=n, perturbed=perturbed)
+            _trial(sweep, method, traj, seed, metric=ev["sinkhorn_mean"], ret=ev["return_mean"],
+                   extra=ev)  # fmt: skip
+    floor = _planted_evaluation(rng, "expert", samples=None, perturbed=perturbed)
+    return {"Hopper-v5": floor}
+
+
+def _table_rows(text: str, title: str) -> list[list[str]]:
+    """The cells of the table headed ``### title`` in a Markdown file, header first."""
+    part = text.split(f"### {title}\n", 1)[1].split("\n### ", 1)[0]
+    lines = [line for line in part.splitlines() if line.startswith("| ")]
+    return [[c.strip() for c in line.strip().strip("|").split("|")] for line in lines]
+
+
+def _cells(text: str, title: str) -> dict:
+    """(row key, column name) -> cell text of a table, the row key its first two cells."""
+    header, *rows = _table_rows(text, title)
+    return {(tuple(r[:2]), h): c for r in rows for h, c in zip(header, r, strict=True)}
+
+
+def _parse(cell: str) -> dict:
+    match = CELL.match(cell.replace("**", ""))
+    assert match, cell
+    return match.groupdict()
+
+
+@pytest.fixture
+def planted(tmp_path):
+    s = tmp_path / "planted"
+    floors = _plant(s)
+    write_report(s, evaluate=False, floors=floors, seed=0)
+    return s, floors
+
+
+def test_planted_intervals_contain_the_true_means(planted):
+    s, floors = planted
+    row = ("Hopper-v5", "4")
+    for name, true in (("table1-sinkhorn", TRUE_METRIC), ("table2-return", TRUE_RETURN)):
+        text = (s / "report" / f"{name}.md").read_text()
+        title = "Table 1: Sinkhorn metric" if name == "table1-sinkhorn" else "Table 2: return"
+        cells = _cells(text, title)
+        for method, label in (("bc", "BC"), ("gail", "GAIL"), ("sil", "SIL"),
+                              ("expert", "Expert")):  # fmt: skip
+            got = _parse(cells[row, label])
+            lo, mean, hi = float(got["lo"]), float(got["m"]), float(got["hi"])
+            assert lo < true[method] < hi, (name, method, got)
+            assert lo < mean < hi
+            assert got["n"] == (None if method == "expert" else "3")
+        assert cells[row, "Expert samples"] == "4000"
+        caption = text.split("\n\n", 2)[1]
+        assert "Every trial is scored held-out" in caption
+        assert "two-level bootstrap" in caption and "Holm's correction" in caption
+        assert "± 0.0000" not in text
+    # the expert's cell is the episode bootstrap of its floor, centred on its mean
+    text = (s / "report" / "table1-sinkhorn.md").read_text()
+    expert = _parse(_cells(text, "Table 1: Sinkhorn metric")[row, "Expert"])
+    assert expert["m"] == f"{floors['Hopper-v5']['sinkhorn_mean']:.4f}"
+
+
+def test_planted_marks_tell_the_shifted_method_from_the_others(planted):
+    s, _ = planted
+    row = ("Hopper-v5", "4")
+    for name, title in (("table1-sinkhorn", "Table 1: Sinkhorn metric"),
+                        ("table2-return", "Table 2: return")):  # fmt: skip
+        text = (s / "report" / f"{name}.md").read_text()
+        cells = _cells(text, title)
+        assert _parse(cells[row, "BC"])["mark"] == "†"
+        assert _parse(cells[row, "GAIL"])["mark"] == "†"
+        assert _parse(cells[row, "SIL"])["mark"] == ""
+        # BC and GAIL cannot be told apart: neither is bold, and nothing else is
+        assert "**" not in text
+        resolution = _cells(text, f"{title}: resolution")
+        assert resolution[row, "indistinguishable from the expert"] == "BC, GAIL"
+        assert resolution[row, "indistinguishable pairs"] == "BC ≈ GAIL"
+        parsed = [
+            re.match(r"(.+ vs .+) (< 0\.001|\d\.\d{3}) \((\d+)\)$", t).groups()
+            for t in resolution[row, "tests: Holm-adjusted p (pairs)"].split("; ")
+        ]
+        tests = {pair: p for pair, p, _ in parsed}
+        # 3 seeds x 50 episodes between methods; 50 episodes against the expert
+        assert {pair: int(n) for pair, _, n in parsed} == {
+            pair: 50 if pair.endswith("expert") else 150 for pair in tests
+        }
+        assert set(tests) == {"BC vs expert", "GAIL vs expert", "SIL vs expert",
+                              "BC vs GAIL", "BC vs SIL", "GAIL vs SIL"}  # fmt: skip
+        for pair in ("SIL vs expert", "BC vs SIL", "GAIL vs SIL"):
+            assert tests[pair] == "< 0.001" or float(tests[pair]) <= 0.05, (name, pair)
+        for pair in ("BC vs expert", "GAIL vs expert", "BC vs GAIL"):
+            assert float(tests[pair]) > 0.05, (name, pair)
+    caption = (s / "report" / "table1-sinkhorn.md").read_text().split("\n\n", 2)[1]
+    assert "†: indistinguishable from the expert." in caption
+    assert "two-sided paired sign-flip permutation test" in caption
+    assert "paired by (seed, test episode index)" in caption and "Level 0.05" in caption
+    assert "overstates the resolution between seeds" in caption
+    _check_latex(s / "report")
+
+
+def test_planted_bold_only_where_the_best_is_resolved(tmp_path):
+    # BC against the shifted SIL: BC is the best of its row and distinguishable from it
+    s = tmp_path / "s"
+    floors = _plant(s, methods=("bc", "sil"))
+    write_report(s, evaluate=False, floors=floors)
+    for name in ("table1-sinkhorn", "table2-return"):
+        text = (s / "report" / f"{name}.md").read_text()
+        main_table = text.split("### ", 2)[1]
+        row = next(line for line in main_table.splitlines() if line.startswith("| Hopper-v5 |"))
+        assert row.count("**") == 2 and row.split(" | ")[2].startswith("**"), row
+
+
+def test_planted_ranking_tau_has_an_interval_around_it(planted):
+    s, _ = planted
+    cells = _cells((s / "report" / "ranking.md").read_text(),
+                   "Ranking: the Sinkhorn metric against the return")  # fmt: skip
+    row = ("Hopper-v5", "4")
+    got = re.match(r"^(-?\d\.\d\d) \[(-?\d\.\d\d), (-?\d\.\d\d)\]$",
+                   cells[row, "tau (means) [95% CI]"])  # fmt: skip
+    assert got, cells[row, "tau (means) [95% CI]"]
+    tau, lo, hi = map(float, got.groups())
+    assert lo <= tau <= hi and -1 <= lo and hi <= 1
+    # SIL is last by both; BC and GAIL are drawn alike, so their order is a coin's: tau
+    # takes 1/3 or 1 in the resamples
+    assert tau in (0.33, 1.0) and lo >= 0.33
+
+
+def test_planted_perturbed_table_and_its_rank_correlation(planted):
+    s, floors = planted
+    text = (s / "report" / "table5-perturbed.md").read_text()
+    header, *rows = _table_rows(text, "Table 5: perturbed evaluation")
+    assert header[:3] == ["Environment", "Trajectories", "Method"]
+    assert header[3:] == [f"{m}: {q}" for m in ("stochastic", "noise 0.1", "noise 0.2")
+                          for q in ("return", "metric")]  # fmt: skip
+    assert [r[2] for r in rows] == ["BC", "GAIL", "SIL", "Expert (held-out floor)"]
+    sil = dict(zip(header, rows[2], strict=True))
+    a, b = PERTURBED_RETURN["stochastic"]
+    got = _parse(sil["stochastic: return"])
+    assert float(got["lo"]) < a + b * TRUE_METRIC["sil"] < float(got["hi"]) and got["n"] == "3"
+    got = _parse(sil["noise 0.2: metric"])
+    assert float(got["lo"]) < 1.5 * TRUE_METRIC["sil"] < float(got["hi"])
+    expert = dict(zip(header, rows[3], strict=True))
+    perturbed_mean = floors["Hopper-v5"]["perturbed"]["noise_0.1"]["return_mean"]
+    assert _parse(expert["noise 0.1: return"])["m"] == f"{perturbed_mean:.1f}"
+    ranks = _cells(text, "Table 5: perturbed evaluation: rank correlation")
+    row = ("Hopper-v5", "4")
+    # the perturbed returns fall with the metric episode by episode: tau 1 in every
+    # resample; under noise 0.2 they rise with it: tau -1
+    assert ranks[row, "tau: metric vs stochastic return"] == "1.00 [1.00, 1.00]"
+    assert ranks[row, "tau: metric vs noise 0.1 return"] == "1.00 [1.00, 1.00]"
+    assert ranks[row, "tau: metric vs noise 0.2 return"] == "-1.00 [-1.00, -1.00]"
+    index = (s / "report" / "index.md").read_text()
+    assert "(table5-perturbed.md)" in index and "(table5-perturbed.tex)" in index
+
+
+def test_no_perturbed_evaluation_no_table(tmp_path):
+    s = tmp_path / "s"
+    floors = _plant(s, methods=("bc", "sil"), perturbed=False)
+    out = write_report(s, evaluate=False, floors=floors)
+    assert not any("table5" in Path(f).name for f in out["files"])
+    index = (s / "report" / "index.md").read_text()
+    assert (
+        "Table 5: perturbed evaluation" in index and "no trial has a perturbed evaluation" in index
+    )
+
+
+def test_one_seed_shows_its_episode_interval_not_a_zero_spread(tmp_path):
+    s = tmp_path / "s"
+    floors = _plant(s, seeds=(1,), methods=("bc", "sil"))
+    write_report(s, evaluate=False, floors=floors)
+    for name, title in (("table1-sinkhorn", "Table 1: Sinkhorn metric"),
+                        ("table2-return", "Table 2: return")):  # fmt: skip
+        text = (s / "report" / f"{name}.md").read_text()
+        assert "± 0.0000" not in text and "± 0.0 " not in text
+        got = _parse(_cells(text, title)[("Hopper-v5", "4"), "BC"])
+        assert got["n"] == "1" and float(got["lo"]) < float(got["m"]) < float(got["hi"])
+    resolution = _cells((s / "report" / "table1-sinkhorn.md").read_text(),
+                        "Table 1: Sinkhorn metric: resolution")  # fmt: skip
+    assert "(50)" in resolution[("Hopper-v5", "4"), "tests: Holm-adjusted p (pairs)"]
+
+
+def test_unequal_expert_samples_are_marked(tmp_path):
+    s = tmp_path / "s"
+    floors = _plant(s, methods=("bc", "sil"), samples={"bc": 4000, "sil": 2000})
+    write_report(s, evaluate=False, floors=floors)
+    cells = _cells((s / "report" / "table1-sinkhorn.md").read_text(), "Table 1: Sinkhorn metric")
+    assert cells[("Hopper-v5", "4"), "Expert samples"] == "unequal: BC 4000, SIL 2000"
+
+
+def test_trials_of_another_protocol_are_not_tested_against_the_expert(tmp_path):
+    s = tmp_path / "s"
+    floors = _plant(s, methods=("bc", "sil"))
+    for d in (s / "runs").glob("sil-*"):
+        ev = json.loads((d / "evaluation.json").read_text())
+        (d / "evaluation.json").write_text(json.dumps({**ev, "protocol": "in-sample"}))
+    write_report(s, evaluate=False, floors=floors)
+    text = (s / "report" / "table1-sinkhorn.md").read_text()
+    tests = _cells(text, "Table 1: Sinkhorn metric: resolution")[
+        ("Hopper-v5", "4"), "tests: Holm-adjusted p (pairs)"
+    ]
+    assert "SIL vs" not in tests and "untested: SIL" in tests and "not paired: sil-" in tests
+    assert "Protocols: 3 held-out, 3 in-sample trials" in text.split("\n\n", 2)[1]
+
+
+def test_the_bundled_heldout_floor_is_read(tmp_path, monkeypatch):
+    import occmatch_train.report as report
+
+    s = tmp_path / "s"
+    floors = _plant(s, methods=("bc", "sil"))
+    data = tmp_path / "data"
+    (data / "hopper-v5").mkdir(parents=True)
+    (data / "hopper-v5" / "metric-floor-heldout.json").write_text(json.dumps(floors["Hopper-v5"]))
+    monkeypatch.setattr(report, "bundled_data_dir", lambda env: data / env.lower())
+    write_report(s, evaluate=False)
+    cells = _cells((s / "report" / "table1-sinkhorn.md").read_text(), "Table 1: Sinkhorn metric")
+    expert = _parse(cells[("Hopper-v5", "4"), "Expert"])
+    assert expert["m"] == f"{floors['Hopper-v5']['sinkhorn_mean']:.4f}"
+    assert _parse(cells[("Hopper-v5", "4"), "BC"])["mark"] == "†"
+
+
+def test_floors_must_be_a_mapping_of_evaluations(tmp_path):
+    s = tmp_path / "s"
+    _plant(s, methods=("bc",), perturbed=False)
+    with pytest.raises(TypeError, match="floors must map"):
+        write_report(s, evaluate=False, floors=[1, 2])
+    with pytest.raises(ValueError, match="lacks return_mean"):
+        write_report(s, evaluate=False, floors={"Hopper-v5": {"sinkhorn_mean": 0.1}})
+    with pytest.raises(TypeError, match="seed must be an integer"):
+        write_report(s, evaluate=False, floors={}, seed=1.5)
+
+
+def test_trials_without_a_protocol_are_compared_with_each_other_not_the_expert(tmp_path):
+    # evaluations from before the held-out protocol: no "protocol"; the floor is held-out
+    s = tmp_path / "s"
+    floors = _plant(s, methods=("bc", "sil"))
+    for d in (s / "runs").iterdir():
+        ev = json.loads((d / "evaluation.json").read_text())
+        del ev["protocol"]
+        (d / "evaluation.json").write_text(json.dumps(ev))
+    write_report(s, evaluate=False, floors=floors)
+    text = (s / "report" / "table1-sinkhorn.md").read_text()
+    row = ("Hopper-v5", "4")
+    resolution = _cells(text, "Table 1: Sinkhorn metric: resolution")
+    assert resolution[row, "indistinguishable from the expert"] == (
+        "- (the expert floor's protocol or pairing is no trial's)"
+    )
+    assert resolution[row, "indistinguishable pairs"] == "none"
+    assert re.fullmatch(
+        r"BC vs SIL (< 0\.001|0\.0[0-4]\d) \(150\)",
+        resolution[row, "tests: Holm-adjusted p (pairs)"],
+    )
+    cells = _cells(text, "Table 1: Sinkhorn metric")
+    assert "†" not in cells[row, "BC"] and cells[row, "BC"].startswith("**")
+    assert "The trials do not record their protocol" in text.split("\n\n", 2)[1]
