@@ -638,6 +638,28 @@ def test_the_documented_sweep_files_expand(tmp_path):
         assert {c.final_eval_episodes for c in cfgs} == {50}
         assert {t.preset for t in trials} == ({None} if method == "bc" else {"small"})
     assert {t.config().cost for t in by_method["sil-fixed"]} == {"fixed"}
+    # the fair reproduction: six methods, every one on the same expert data
+    fair = load_sweep(root / "docs" / "reproduction" / "fair.toml", tmp_path / "fair")
+    assert len(fair.trials) == 54
+    methods = {t.method for t in fair.trials}
+    assert methods == {"bc-reference", "bc", "gail", "airl", "sil-fixed", "sil"}
+    data = {}
+    for t in fair.trials:
+        cfg = t.config()
+        data.setdefault((cfg.trajectories, cfg.seed), set()).add(
+            (cfg.demos, cfg.trajectories, cfg.subsample_every, cfg.seed)
+        )
+        assert cfg.final_eval_episodes == 50 and cfg.subsample_every == 20
+    assert len(data) == 9 and all(len(v) == 1 for v in data.values())
+    ref = [t.config() for t in fair.trials if t.method == "bc-reference"]
+    assert {(c.iterations, c.lr, c.batch_size, c.val_fraction) for c in ref} == {
+        (100, 1e-4, 1024, 0.0)
+    }
+    cross = load_sweep(root / "docs" / "reproduction" / "reward-cross.toml", tmp_path / "x")
+    assert len(cross.trials) == 6
+    assert {(t.config().reward_form, t.config().reward_scale) for t in cross.trials} == {
+        ("paper", "running")
+    }
     paper = load_sweep(root / "docs" / "reproduction" / "paper.toml", tmp_path / "paper")
     assert len(paper.trials) == 276
     counts = {}
