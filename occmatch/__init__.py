@@ -14,7 +14,9 @@ bootstrap interval and a permutation p-value) and :func:`aggregate` (mean,
 interquartile mean and stratified bootstrap intervals over training runs);
 ``python -m occmatch score`` scores data files from the shell. The solver tier:
 :func:`sinkhorn` and :func:`sinkhorn_batch` on cost matrices, returning frozen
-results with plans, potentials and convergence information. Whole data sets:
+results with plans, potentials and convergence information; a solve whose
+``max_iter`` runs out before its epsilon-scaling reaches ``reg`` raises
+:class:`EpsilonScalingError` (``allow_coarser=True`` returns it, labelled). Whole data sets:
 problems whose dense solve exceeds a memory budget (``memory=``, by default 4 GiB
 or a quarter of the physical memory) are solved in bounded memory, the cost in
 blocks (:mod:`occmatch.bounded`, :class:`SampleCost`, :func:`default_memory`).
@@ -42,6 +44,7 @@ from occmatch.sinkhorn import (
 )
 from occmatch.solver import (
     ConvergenceWarning,
+    EpsilonScalingError,
     SinkhornBatchResult,
     SinkhornResult,
     sinkhorn,
@@ -56,6 +59,7 @@ __all__ = [
     "Aggregate",
     "Comparison",
     "ConvergenceWarning",
+    "EpsilonScalingError",
     "Evaluation",
     "LearnedCosineCost",
     "OccupancyWeights",

@@ -65,6 +65,7 @@ def solve(
     overrelax: bool,
     init_f: list[np.ndarray | None] | None = None,
     plans: bool = True,
+    allow_coarser: bool = False,
 ) -> list[Solved]:
     """Solve float64 problems, chunked by padded size; returns one Solved each.
 
@@ -78,6 +79,10 @@ def solve(
 
     Without ``plans`` the returned plans are None (values, objectives, potentials
     and errors as with them; see :func:`occmatch._iteration.solve_chunk`).
+
+    Raises :class:`occmatch._iteration.EpsilonScalingError` where ``max_iter`` ran
+    out before the epsilon-scaling schedule reached ``reg``, unless ``allow_coarser``
+    (each outcome's ``reg`` then says which regularisation it belongs to).
     """
     init: list[tuple[str, np.ndarray] | None] = [None] * len(costs)
     if init_f is not None:
@@ -112,4 +117,5 @@ def solve(
             if flip[k]:
                 s.plan, s.f, s.g = None if s.plan is None else s.plan.T, s.g, s.f
             out[k] = s
+    _iteration.check_schedule([s.reg for s in out], reg, max_iter, allow_coarser)
     return out  # type: ignore[return-value]

@@ -55,9 +55,70 @@ _COMPACT_SHARE = 4
 
 
 class Solved:
-    """Float64 numpy outcome of one problem (internal)."""
+    """Float64 numpy outcome of one problem (internal).
 
-    __slots__ = ("converged", "error", "f", "g", "n_iter", "objective", "plan", "value")
+    ``reg`` is the regularisation the outcome belongs to: the requested one, or,
+    where ``max_iter`` ran out before the epsilon-scaling schedule reached it, the
+    larger one of the stage it ran out in (``converged`` is then False).
+    """
+
+    __slots__ = ("converged", "error", "f", "g", "n_iter", "objective", "plan", "reg", "value")
+
+
+class EpsilonScalingError(ValueError):
+    """``max_iter`` ran out during epsilon-scaling, before the requested ``reg``.
+
+    The iterate is then the solution (or an approximation) of a problem at a larger
+    regularisation than asked, whose value can be far from the requested one's.
+    Raised by every solve unless the caller of :func:`occmatch.sinkhorn` or
+    :func:`occmatch.sinkhorn_batch` passed ``allow_coarser=True``.
+
+    Attributes
+    ----------
+    reg : float
+        The requested regularisation.
+    reached : float
+        The regularisation of the stage the budget ran out in (the largest among the
+        problems, for a batch).
+    max_iter : int
+    """
+
+    def __init__(self, reg: float, reached: float, max_iter: int, n_bad: int, n_total: int):
+        which = "" if n_total == 1 else f" for {n_bad} of {n_total} problem(s)"
+        super().__init__(
+            f"max_iter={max_iter} ran out during epsilon-scaling{which}, at reg {reached:.3g}, "
+            f"before the schedule reached the requested reg={reg:g}: the result would be "
+            f"that of a problem at reg {reached:.3g}, not reg={reg:g}. Raise max_iter (each "
+            f"stage before the last takes up to {_STAGE_ITERS} iterations); on cost matrices, "
+            "occmatch.sinkhorn and occmatch.sinkhorn_batch also take eps_scaling=False "
+            "(every iteration at reg) or allow_coarser=True (the coarser result, its reg "
+            "attribute saying which reg it belongs to)"
+        )
+        self.reg = reg
+        self.reached = reached
+        self.max_iter = max_iter
+
+
+def check_schedule(regs: list[float], reg: float, max_iter: int, allow_coarser: bool) -> None:
+    """Raise :class:`EpsilonScalingError` where a solve stopped before reaching ``reg``.
+
+    Parameters
+    ----------
+    regs : list of float
+        The ``reg`` of each outcome (:class:`Solved`, ``OnlineSolved``).
+    reg : float
+        The requested regularisation.
+    max_iter : int
+    allow_coarser : bool
+        Accept coarser outcomes (nothing is raised).
+
+    Returns
+    -------
+    None
+    """
+    coarse = [r for r in regs if r > reg]
+    if coarse and not allow_coarser:
+        raise EpsilonScalingError(reg, max(coarse), max_iter, len(coarse), len(regs))
 
 
 def solve_chunk(
@@ -165,6 +226,16 @@ def solve_chunk(
         st = State.start(costs, sizes, K, low, a, b, row_ok, col_ok, F, G, eps_s, plans)
         budget = max_iter if final else max(1, min(max_iter, _STAGE_ITERS))
         n_iter = _run_stage(st, final, budget, n_iter, max_iter, tol, overrelax, out, sizes)
+        if not final and n_iter >= max_iter:
+            # The budget ran out before the schedule reached reg: the outcome is this
+            # stage's, at its larger eps (the later stages would get no iteration).
+            st.KTu = kern.kernel_t_times(st.K, st.u)
+            st.KTu += kern._TINY
+            live = st.alive.copy()
+            _record(np.ones(len(live), dtype=bool), st, out, n_iter, sizes, tol)
+            for k in live:
+                out[k].converged = False
+            break
         # The next stage starts from this one's potentials (scalings absorbed).
         a, b, row_ok, col_ok, F, G, K = (st.a, st.b, st.row_ok, st.col_ok, st.F, st.G, st.K)
     return out  # type: ignore[return-value]
@@ -646,6 +717,7 @@ def _record(finished, st: State, out, n_iter, sizes, tol) -> None:
         s.n_iter = int(n_iter)
         s.error = errors[i]
         s.converged = s.error <= tol
+        s.reg = float(eps[i, 0])
         out[k] = s
     st.recorded[J] = True
 

@@ -627,6 +627,7 @@ class OnlineSolved:
     converged: bool
     error: float
     tol: float
+    reg: float = 0.0  # the reg the outcome belongs to (larger where the schedule was cut)
 
 
 def _final_pass(src, la, lb, f, g, eps, tiles, want_plan):
@@ -1081,6 +1082,12 @@ def solve(
                     break
                 result = None
             omega = _relax(omega, history, it_stage, overrelax)
+        if not final and n_iter >= max_iter:
+            # The budget ran out before the schedule reached reg: the outcome is this
+            # stage's, at its larger eps (the later stages would get one iteration each).
+            result = _final_pass(src, la, lb, f, g, eps, tiles[0], want_plan)
+            n_iter += 1
+            break
     value, objective, plan, error = result
     # Zero-weight points (no mass in the plan, so nothing above changes): their
     # potentials are the soft c-transforms of the other side's, as on the dense path.
@@ -1100,9 +1107,10 @@ def solve(
         f=f,
         g=g,
         n_iter=n_iter,
-        converged=error <= stop_tol,
+        converged=error <= stop_tol and eps == reg,
         error=error,
         tol=stop_tol,
+        reg=float(eps),
     )
 
 

@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from occmatch import _online
+from occmatch import _iteration, _online
 from occmatch._arrays import is_tensor
 from occmatch._online import Progress
 from occmatch.costs import COSTS, LearnedCosineCost, cost_matrix, resolve_cost
@@ -168,12 +168,18 @@ def solve_source(
     init_f: Any = None,
     want_plan: bool = False,
     progress: Any = False,
+    allow_coarser: bool = False,
 ) -> _online.OnlineSolved:
-    """Run the bounded solver on ``make_source(ops)``, under no gradient."""
+    """Run the bounded solver on ``make_source(ops)``, under no gradient.
+
+    Raises :class:`occmatch.EpsilonScalingError` where ``max_iter`` ran out before
+    the epsilon-scaling schedule reached ``reg``, unless ``allow_coarser`` (the
+    outcome's ``reg`` then says which regularisation it belongs to).
+    """
     ops = _online._Ops(like, block_dtype(like))
     with _no_grad(like):
         src = make_source(ops)
-        return _online.solve(
+        solved = _online.solve(
             src,
             a,
             b,
@@ -187,6 +193,8 @@ def solve_source(
             want_plan=want_plan,
             progress=progress,
         )
+    _iteration.check_schedule([solved.reg], reg, max_iter, allow_coarser)
+    return solved
 
 
 def check_budget(n: int, m: int, like: Any, cost: Any, memory: int | None, want_plan: bool) -> None:

@@ -38,18 +38,26 @@ directory), read with the optional ``minari`` package (``pip install
 'occmatch[minari]'``).
 
 Every problem is a :class:`DataError` naming the file and the field; files are
-opened read-only and never modified.
+opened read-only and never modified. Only regular files are opened (a FIFO or a
+device is refused, never waited on), and every array's header is checked before
+any array is read: its shape and dtype against the other fields, against the
+file given as ``like`` (the expert's feature widths), and its size against the
+bytes that hold it (an ``.npy`` file, a stored ``.npz`` member) or, for
+compressed members, against ``max_bytes`` (by default 1 GiB in all, raised on the
+command line with ``--max-decompressed-mb``), so a small file cannot ask for an
+arbitrary allocation.
 """
 
 from __future__ import annotations
 
 import itertools
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from occmatch._npz import DEFAULT_MAX_BYTES, ArchiveError, open_arrays
 
 __all__ = ["DataError", "EpisodeFile", "read_episodes"]
 
@@ -88,21 +96,41 @@ class EpisodeFile:
         """Episode lengths, shape (N,), int64."""
         return np.array([len(e["terminations"]) for e in self.episodes], dtype=np.int64)
 
+    @property
+    def widths(self) -> dict:
+        """Feature columns per field.
+
+        Returns
+        -------
+        dict
+            ``{"array": d}`` for a plain file, else ``{"observations": obs_dim,
+            "actions": act_dim}``.
+        """
+        e = self.episodes[0]
+        if self.plain:
+            return {"array": e["actions"].shape[1]}
+        return {"observations": e["observations"].shape[1], "actions": e["actions"].shape[1]}
+
 
 def _fail(path: Any, field: str | None, msg: str) -> DataError:
     where = f"{path}" if field is None else f"{path}: field {field!r}"
     return DataError(f"{where}: {msg}")
 
 
+def _kind(shape: tuple, dtype: np.dtype, path: Any, field: str, ndim: tuple) -> None:
+    """Check a field's dtype (real numbers or booleans) and number of dimensions."""
+    if dtype.kind not in "biufc":
+        raise _fail(path, field, f"must be numeric, got dtype {dtype}")
+    if np.issubdtype(dtype, np.complexfloating):
+        raise _fail(path, field, f"must be real, got dtype {dtype}")
+    if len(shape) not in ndim:
+        want = " or ".join(f"{n}-D" for n in ndim)
+        raise _fail(path, field, f"must be {want}, got shape {shape}")
+
+
 def _numeric(a: Any, path: Any, field: str, ndim: tuple) -> np.ndarray:
     a = np.asarray(a)
-    if a.dtype == object or not (np.issubdtype(a.dtype, np.number) or a.dtype == np.bool_):
-        raise _fail(path, field, f"must be numeric, got dtype {a.dtype}")
-    if np.issubdtype(a.dtype, np.complexfloating):
-        raise _fail(path, field, f"must be real, got dtype {a.dtype}")
-    if a.ndim not in ndim:
-        want = " or ".join(f"{n}-D" for n in ndim)
-        raise _fail(path, field, f"must be {want}, got shape {a.shape}")
+    _kind(a.shape, a.dtype, path, field, ndim)
     a = a.astype(np.float64)
     bad = ~np.isfinite(a)
     if bad.any():
@@ -111,10 +139,25 @@ def _numeric(a: Any, path: Any, field: str, ndim: tuple) -> np.ndarray:
     return a
 
 
+def _flags_shape(shape: tuple, n: int, path: Any, field: str) -> None:
+    if shape != (n,):
+        raise _fail(path, field, f"must have shape ({n},) (one flag per action), got {shape}")
+
+
+def _obs_rows(rows: int, n_steps: int, n_eps: int, path: Any) -> None:
+    if rows not in (n_steps, n_steps + n_eps):
+        raise _fail(
+            path,
+            "observations",
+            f"has {rows} rows; with {n_steps} actions in {n_eps} episode(s) it needs "
+            f"{n_steps} (one per step) or {n_steps + n_eps} (with each episode's final "
+            "next-observation)",
+        )
+
+
 def _flags(a: Any, n: int, path: Any, field: str) -> np.ndarray:
     a = np.asarray(a)
-    if a.shape != (n,):
-        raise _fail(path, field, f"must have shape ({n},) (one flag per action), got {a.shape}")
+    _flags_shape(a.shape, n, path, field)
     if a.dtype != np.bool_:
         if not np.issubdtype(a.dtype, np.number) or not np.isin(a, (0, 1)).all():
             raise _fail(path, field, f"must hold booleans (or 0/1), got dtype {a.dtype}")
@@ -185,14 +228,8 @@ def _split(data: Any, path: Any) -> EpisodeFile:
         keep = np.ones(len(obs), dtype=bool)
         keep[np.cumsum(lengths) + np.arange(n_eps)] = False  # each final next-observation
         obs = obs[keep]
-    elif len(obs) != n_steps:
-        raise _fail(
-            path,
-            "observations",
-            f"has {len(obs)} rows; with {n_steps} actions in {n_eps} episode(s) it needs "
-            f"{n_steps} (one per step) or {n_steps + n_eps} (with each episode's final "
-            "next-observation)",
-        )
+    else:
+        _obs_rows(len(obs), n_steps, n_eps, path)
     term = np.zeros(n_steps, bool)
     trunc = np.zeros(n_steps, bool)
     if "terminations" in data:
@@ -230,12 +267,18 @@ def _split(data: Any, path: Any) -> EpisodeFile:
     return EpisodeFile(str(path), episodes, False, **stats)
 
 
+def _plain_shape(shape: tuple, dtype: np.dtype, path: Any, field: str) -> None:
+    _kind(shape, dtype, path, field, (2,))
+    if shape[0] == 0:
+        raise _fail(path, field, f"holds no sample (shape {shape}): an episode of length 0")
+    if shape[1] == 0:
+        raise _fail(path, field, f"has no feature (shape {shape})")
+
+
 def _plain(a: Any, path: Any, field: str) -> EpisodeFile:
-    x = _numeric(a, path, field, (2,))
-    if x.shape[0] == 0:
-        raise _fail(path, field, f"holds no sample (shape {x.shape}): an episode of length 0")
-    if x.shape[1] == 0:
-        raise _fail(path, field, f"has no feature (shape {x.shape})")
+    x = np.asarray(a)
+    _plain_shape(x.shape, x.dtype, path, field)
+    x = _numeric(x, path, field, (2,))
     n = len(x)
     ep = {
         "observations": None,
@@ -282,51 +325,124 @@ def _minari(path: Path) -> EpisodeFile:
     return EpisodeFile(str(path), out, False)
 
 
-def read_episodes(path: Any) -> EpisodeFile:
+#: The fields of Minari's layout that are read; other members are not opened.
+_FIELDS = (
+    "observations",
+    "actions",
+    "terminations",
+    "truncations",
+    "episode_lengths",
+    "episode_starts",
+    "obs_mean",
+    "obs_std",
+    "obs_clip",
+)
+
+
+def _layout(headers: dict, path: Any) -> dict:
+    """Check the fields of Minari's layout from their headers; return the widths."""
+    if "observations" not in headers:
+        raise _fail(path, "observations", "is missing (Minari's field layout needs it)")
+    act, obs = headers["actions"], headers["observations"]
+    _kind(act.shape, act.dtype, path, "actions", (1, 2))
+    _kind(obs.shape, obs.dtype, path, "observations", (1, 2))
+    n_steps = act.shape[0]
+    if n_steps == 0:
+        raise _fail(path, "actions", "holds no step (an episode of length 0)")
+    n_eps = 1
+    for field in ("episode_starts", "episode_lengths"):
+        if field in headers:
+            h = headers[field]
+            _kind(h.shape, h.dtype, path, field, (1,))
+            n_eps = h.shape[0]
+    _obs_rows(obs.shape[0], n_steps, n_eps, path)
+    for field in ("terminations", "truncations"):
+        if field in headers:
+            _flags_shape(headers[field].shape, n_steps, path, field)
+    return {
+        "observations": obs.shape[1] if len(obs.shape) == 2 else 1,
+        "actions": act.shape[1] if len(act.shape) == 2 else 1,
+    }
+
+
+def _check_like(path: Any, plain: bool, widths: dict, like: EpisodeFile | None) -> None:
+    """The file at ``path`` must have the form and feature widths of ``like``."""
+    if like is None:
+        return
+    if like.plain != plain:
+        kind = "a plain (n, d) array" if plain else "episodes with observations and actions"
+        raise DataError(
+            f"{path}: holds {kind}, unlike the expert file {like.path}; give both in the same form"
+        )
+    for field, want in like.widths.items():
+        if widths[field] != want:
+            raise DataError(
+                f"{path}: field {field!r} has {widths[field]} columns, but the expert file "
+                f"{like.path} has {want}"
+            )
+
+
+def read_episodes(
+    path: Any, *, like: EpisodeFile | None = None, max_bytes: int = DEFAULT_MAX_BYTES
+) -> EpisodeFile:
     """Read the episodes of a data file (see the module docstring for the formats).
 
     Parameters
     ----------
     path : str or path-like
         An ``.npz`` or ``.npy`` file, or a Minari dataset directory.
+    like : EpisodeFile, optional
+        A file already read (the expert's) whose form (plain array or Minari's
+        fields) and feature widths (:attr:`EpisodeFile.widths`) this one must
+        have; for ``.npz`` and ``.npy`` files checked from the headers, before any
+        array is read.
+    max_bytes : int
+        The most bytes that the compressed ``.npz`` members read may declare
+        together (default 1 GiB); uncompressed arrays are bounded by the file's size.
 
     Returns
     -------
     EpisodeFile
+        The file's episodes.
 
     Raises
     ------
     DataError
-        A missing or unreadable file, a missing field, wrong shapes, NaN or inf,
-        an episode of length 0, or inconsistent episode boundaries; the message
-        names the file and the field.
+        A missing or unreadable file, one that is not a regular file or not an
+        ``.npz`` / ``.npy`` archive, an array declaring more bytes than the file
+        holds or than ``max_bytes``, a missing field, wrong shapes, NaN or inf, an
+        episode of length 0, inconsistent episode boundaries, or a form or width
+        unlike ``like``'s; the message names the file and the field.
+    TypeError, ValueError
+        If ``max_bytes`` is not a positive integer.
     """
     path = Path(path)
     if path.is_dir():
-        return _minari(path)
-    if not path.exists():
-        raise _fail(path, None, "does not exist")
+        out = _minari(path)
+        _check_like(path, out.plain, out.widths, like)
+        return out
+    hint = "max_bytes, or --max-decompressed-mb of python -m occmatch score"
     try:
-        loaded = np.load(path, allow_pickle=False, mmap_mode=None)
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise _fail(path, None, f"is not a readable .npz or .npy file ({exc})") from None
-    if isinstance(loaded, np.ndarray):
-        return _plain(loaded, path, "array")
-    try:
-        with loaded as data:
-            keys = set(data.files)
-            if "actions" in keys:
-                return _split({k: data[k] for k in keys}, path)
-            if len(keys) == 1:
+        with open_arrays(path, (), max_bytes=max_bytes, raise_with=hint) as arrays:
+            keys = arrays.names
+            if arrays.is_npy or ("actions" not in keys and len(keys) == 1):
                 (key,) = keys
-                return _plain(data[key], path, key)
-    except (ValueError, OSError, zipfile.BadZipFile) as exc:
-        if isinstance(exc, DataError):
-            raise
-        raise _fail(path, None, f"could not be read ({exc})") from None
-    raise _fail(
-        path,
-        "actions",
-        f"is missing: an .npz needs Minari's fields (observations, actions, ...) or "
-        f"exactly one (n, d) array; it holds {sorted(keys)}",
-    )
+                arrays.check(keys)
+                h = arrays.headers[key]
+                label = "array" if arrays.is_npy else key
+                _plain_shape(h.shape, h.dtype, path, label)
+                _check_like(path, True, {"array": h.shape[1]}, like)
+                return _plain(arrays.read(key), path, label)
+            if "actions" not in keys:
+                raise _fail(
+                    path,
+                    "actions",
+                    "is missing: an .npz needs Minari's fields (observations, actions, ...) "
+                    f"or exactly one (n, d) array; it holds {sorted(keys)}",
+                )
+            arrays.check(_FIELDS)
+            widths = _layout(arrays.headers, path)
+            _check_like(path, False, widths, like)
+            return _split({k: arrays.read(k) for k in arrays.headers}, path)
+    except ArchiveError as exc:
+        raise _fail(path, exc.field, exc.reason) from None

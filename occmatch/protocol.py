@@ -447,6 +447,10 @@ def evaluate(
 
     Raises
     ------
+    EpsilonScalingError
+        (a ValueError) When ``max_iter`` runs out during epsilon-scaling in some
+        solve, before the schedule reaches ``reg`` (see
+        :func:`occmatch.sinkhorn_distance`).
     ValueError
         Empty lists, mismatched feature dimensions, invalid samples or options.
     TypeError

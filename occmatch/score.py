@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -34,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from occmatch._npz import DEFAULT_MAX_BYTES
 from occmatch.io import DataError, EpisodeFile, read_episodes
 from occmatch.wasserstein import numpy_only_pot
 
@@ -69,24 +71,6 @@ def _stats(expert: EpisodeFile, normalize: str) -> tuple | None:
     return obs.mean(axis=0), np.sqrt(obs.var(axis=0) + 1e-8), 5.0
 
 
-def _check_widths(expert: EpisodeFile, learner: EpisodeFile) -> None:
-    e0, l0 = expert.episodes[0], learner.episodes[0]
-    if expert.plain != learner.plain:
-        kind = "a plain (n, d) array" if learner.plain else "episodes with observations and actions"
-        raise DataError(
-            f"{learner.path}: holds {kind}, unlike the expert file {expert.path}; give both "
-            "in the same form"
-        )
-    for field in ("observations", "actions") if not expert.plain else ("actions",):
-        de, dl = e0[field].shape[1], l0[field].shape[1]
-        if de != dl:
-            label = "array" if expert.plain else field
-            raise DataError(
-                f"{learner.path}: field {label!r} has {dl} columns, but the expert file "
-                f"{expert.path} has {de}"
-            )
-
-
 def _mean_ci(values: np.ndarray, idx: np.ndarray, confidence: float) -> dict:
     q = 1.0 - confidence
     lo, hi = np.quantile(values[idx].mean(axis=1), [q / 2, 1 - q / 2])
@@ -110,6 +94,7 @@ def score_files(
     discount: float = 0.99,
     n_boot: int = 1000,
     confidence: float = 0.95,
+    max_bytes: int = DEFAULT_MAX_BYTES,
 ) -> dict:
     """Score learner files against an expert file.
 
@@ -128,6 +113,9 @@ def score_files(
     discount : float
     n_boot : int
     confidence : float
+    max_bytes : int
+        The most bytes the compressed arrays of one ``.npz`` may declare (see
+        :func:`occmatch.io.read_episodes`).
 
     Returns
     -------
@@ -147,10 +135,9 @@ def score_files(
     import occmatch
 
     t0 = time.perf_counter()
-    expert = read_episodes(expert_path)
-    learners = [read_episodes(p) for p in learner_paths]
-    for f in learners:
-        _check_widths(expert, f)
+    expert = read_episodes(expert_path, max_bytes=max_bytes)
+    # the learners' form and widths are checked from their headers, before their arrays
+    learners = [read_episodes(p, like=expert, max_bytes=max_bytes) for p in learner_paths]
     stats = _stats(expert, normalize)
     experts = _features(expert, features, stats)
     if horizon is None:
@@ -351,6 +338,15 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--output", type=Path, default=None, help="write the results as JSON to this file"
     )
+    p.add_argument(
+        "--max-decompressed-mb",
+        type=float,
+        default=DEFAULT_MAX_BYTES / 2**20,
+        metavar="MB",
+        help="the most MiB that the compressed arrays of one .npz may declare "
+        f"(default {DEFAULT_MAX_BYTES // 2**20}); uncompressed arrays are bounded by the "
+        "file's size",
+    )
     return p
 
 
@@ -369,12 +365,29 @@ def _check_options(args: argparse.Namespace) -> None:
         raise DataError(f"option --bootstrap must be >= 1, got {args.bootstrap}")
     if not 0.0 < args.confidence < 1.0:
         raise DataError(f"option --confidence must lie in (0, 1), got {args.confidence}")
+    mb = args.max_decompressed_mb
+    if not (np.isfinite(mb) and mb > 0):
+        raise DataError(f"option --max-decompressed-mb must be positive, got {mb}")
     if args.output is not None:
-        inputs = {Path(p).resolve() for p in [args.expert, *args.learners]}
-        if args.output.resolve() in inputs:
-            raise DataError(
-                f"option --output {args.output} is an input file; it would be overwritten"
-            )
+        _check_output(args.output, [args.expert, *args.learners])
+
+
+def _check_output(output: Path, inputs: list) -> None:
+    """Refuse an ``--output`` that could not be written, before any scoring work."""
+    if output.resolve() in {Path(p).resolve() for p in inputs}:
+        raise DataError(f"option --output {output} is an input file; it would be overwritten")
+    if output.is_dir():
+        raise DataError(f"option --output {output} is a directory, not a file")
+    if output.exists() and not output.is_file():
+        raise DataError(f"option --output {output} exists and is not a regular file")
+    parent = output.parent
+    nearest = next(q for q in [parent, *parent.parents] if q.exists())
+    if not nearest.is_dir():
+        raise DataError(f"option --output {output}: {nearest} is a file, not a directory")
+    if nearest != parent:
+        raise DataError(f"option --output {output}: directory {parent} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise DataError(f"option --output {output}: directory {parent} is not writable")
 
 
 def format_table(result: dict) -> str:
@@ -437,6 +450,7 @@ def main(argv: list[str] | None = None) -> int:
             discount=args.discount,
             n_boot=args.bootstrap,
             confidence=args.confidence,
+            max_bytes=max(1, int(args.max_decompressed_mb * 2**20)),
         )
     except DataError as exc:
         print(f"error: {exc}", file=sys.stderr)

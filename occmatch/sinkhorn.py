@@ -250,6 +250,8 @@ def sinkhorn_distance(
     expert_weights, learner_weights : None or array_like, shapes (n,) and (m,)
         Sample weights (nonnegative, summing to 1); None means uniform.
     max_iter : int, default 100000
+        Cap on the iterations of all epsilon-scaling stages together (see Raises
+        and Warns for what happens when it is reached).
     tol : float, default 1e-9
         Stop when both marginal errors are at most ``tol`` (L2 norm).
     horizon : int, optional
@@ -297,12 +299,20 @@ def sinkhorn_distance(
     Warns
     -----
     ConvergenceWarning
-        When ``max_iter`` is reached first. No flag is returned: the warning says
-        how to inspect the solve (:func:`occmatch.sinkhorn` on the cost matrix,
-        whose result holds ``converged`` and ``error``).
+        When ``max_iter`` is reached at the requested ``reg`` before ``tol``. No flag
+        is returned: the warning says how to inspect the solve
+        (:func:`occmatch.sinkhorn` on the cost matrix, whose result holds
+        ``converged`` and ``error``).
 
     Raises
     ------
+    EpsilonScalingError
+        (a ValueError) When ``max_iter`` runs out during epsilon-scaling, before
+        the schedule reaches ``reg``: the value would be that of a larger ``reg``.
+        This function and the other metric functions (:func:`sinkhorn_distances`,
+        :func:`sinkhorn_divergence`, :func:`sinkhorn_rewards`) always raise then;
+        :func:`occmatch.sinkhorn` with ``allow_coarser=True`` returns such a solve,
+        labelled with its ``reg``.
     ValueError
         Invalid samples or weights (see :func:`occmatch.as_samples`), a cost of the
         wrong shape or with NaN or inf entries (an overflowing cost included), a

@@ -47,7 +47,7 @@ import numpy as np
 
 from occmatch import _batching
 from occmatch._arrays import backend_of, from_float64, is_tensor, to_float64
-from occmatch._iteration import Solved
+from occmatch._iteration import EpsilonScalingError, Solved
 from occmatch.validation import (
     check_bool,
     check_cost_matrix,
@@ -64,6 +64,7 @@ from occmatch.validation import (
 
 __all__ = [
     "ConvergenceWarning",
+    "EpsilonScalingError",
     "SinkhornBatchResult",
     "SinkhornResult",
     "sinkhorn",
@@ -109,6 +110,12 @@ class SinkhornResult:
     error : float
         The larger of the L2 norms of the plan's two marginal errors,
         :math:`\\max(\\|P 1 - a\\|_2, \\|P^\\top 1 - b\\|_2)`.
+    reg : float or None
+        The regularisation the result belongs to: the requested ``reg``, except
+        where ``allow_coarser=True`` let :func:`sinkhorn` return a solve whose
+        ``max_iter`` ran out during epsilon-scaling; it is then the larger ``reg``
+        of the stage the budget ran out in (and ``converged`` is False). None for
+        results built by hand.
     """
 
     value: Any
@@ -119,6 +126,7 @@ class SinkhornResult:
     n_iter: int
     converged: bool
     error: float
+    reg: float | None = None
 
 
 @dataclass(frozen=True)
@@ -141,6 +149,10 @@ class SinkhornBatchResult:
     converged : numpy.ndarray of bool, shape (B,)
     errors : numpy.ndarray of float, shape (B,)
         Marginal errors as in :class:`SinkhornResult`.
+    regs : numpy.ndarray of float, shape (B,), or None
+        The regularisation each result belongs to, as ``reg`` of
+        :class:`SinkhornResult` (larger than the requested one only for problems
+        returned under ``allow_coarser=True``). None for results built by hand.
     """
 
     values: Any
@@ -151,6 +163,7 @@ class SinkhornBatchResult:
     n_iter: np.ndarray
     converged: np.ndarray
     errors: np.ndarray
+    regs: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.plans)
@@ -165,6 +178,7 @@ class SinkhornBatchResult:
             n_iter=int(self.n_iter[k]),
             converged=bool(self.converged[k]),
             error=float(self.errors[k]),
+            reg=None if self.regs is None else float(self.regs[k]),
         )
 
 
@@ -200,6 +214,20 @@ def _warn_unconverged(
     )
 
 
+def _warn_coarser(regs: list[float], reg: float, max_iter: int, stacklevel: int = 3) -> None:
+    """Warn that ``allow_coarser`` let results of a larger ``reg`` through."""
+    coarse = [r for r in regs if r > reg]
+    if coarse:
+        warnings.warn(
+            f"max_iter={max_iter} ran out during epsilon-scaling for {len(coarse)} of "
+            f"{len(regs)} problem(s): their results belong to reg up to {max(coarse):.3g}, "
+            f"not the requested reg={reg:g} (their reg attribute says which; converged is "
+            "False). Raise max_iter or pass eps_scaling=False for results at reg.",
+            ConvergenceWarning,
+            stacklevel=stacklevel,
+        )
+
+
 def _finish(solved: Solved, like: Any, C_orig: Any) -> SinkhornResult:
     plan = None if solved.plan is None else from_float64(solved.plan, like)
     if is_tensor(C_orig) and C_orig.requires_grad:
@@ -220,6 +248,7 @@ def _finish(solved: Solved, like: Any, C_orig: Any) -> SinkhornResult:
         n_iter=solved.n_iter,
         converged=solved.converged,
         error=solved.error,
+        reg=solved.reg,
     )
 
 
@@ -237,6 +266,7 @@ def sinkhorn(
     memory: int | str | None = None,
     plan: bool | None = None,
     progress: Any = False,
+    allow_coarser: bool = False,
 ) -> SinkhornResult:
     r"""Solve one entropic optimal transport problem on a cost matrix.
 
@@ -257,7 +287,11 @@ def sinkhorn(
         Entropic regularisation :math:`\varepsilon > 0` in POT's convention
         (kernel :math:`\exp(-C/\varepsilon)`).
     max_iter : int, default 100000
-        Cap on Sinkhorn iterations (all epsilon-scaling stages together).
+        Cap on Sinkhorn iterations (all epsilon-scaling stages together). Where it
+        runs out before the epsilon-scaling schedule reaches ``reg``, the iterate
+        belongs to a larger ``reg``: :class:`EpsilonScalingError` is raised (see
+        ``allow_coarser``). Where it runs out in the final stage, at ``reg``, before
+        ``tol``: a :class:`ConvergenceWarning` and ``converged`` False.
     tol : float, default 1e-9
         Stop when both marginal errors of the plan are at most ``tol`` in L2 norm.
     eps_scaling : bool or None, default None
@@ -295,22 +329,33 @@ def sinkhorn(
         On the bounded path, report progress after 2 s and every 2 s (True: a
         line on ``sys.stderr``; a callable receives an
         :class:`occmatch.bounded.Progress`).
+    allow_coarser : bool, default False
+        Where ``max_iter`` runs out during epsilon-scaling, return the solve of the
+        stage it ran out in (at that stage's larger regularisation, given in the
+        result's ``reg``; ``converged`` False, with a :class:`ConvergenceWarning`)
+        instead of raising :class:`EpsilonScalingError`.
 
     Returns
     -------
     SinkhornResult
         ``value`` (:math:`\langle P, C\rangle`), ``objective``, ``plan`` (n, m) or
         None (see ``plan``), potentials ``f`` (n,) and ``g`` (m,), ``n_iter``,
-        ``converged``, ``error``. With a torch ``C`` that requires grad, ``value``
-        and ``objective`` carry the envelope gradient (``P`` held fixed).
+        ``converged``, ``error``, ``reg`` (the requested one, or the larger one
+        reached under ``allow_coarser``). With a torch ``C`` that requires grad,
+        ``value`` and ``objective`` carry the envelope gradient (``P`` held fixed).
 
     Warns
     -----
     ConvergenceWarning
         When ``max_iter`` is reached before ``tol``; ``converged`` is then False.
+        Also when ``allow_coarser`` returns a result of a larger ``reg``.
 
     Raises
     ------
+    EpsilonScalingError
+        (a ValueError) When ``max_iter`` runs out before the epsilon-scaling
+        schedule reaches ``reg`` and ``allow_coarser`` is False; the message names
+        ``max_iter``, the ``reg`` reached and what to change.
     TypeError
         A complex, string or object cost matrix, an ``eps_scaling`` that is not a
         bool or None or an ``overrelax`` that is not a bool (numpy bools are
@@ -346,12 +391,14 @@ def sinkhorn(
     memory = check_memory(memory)
     plan = check_bool(plan, "plan", allow_none=True)
     progress = check_progress(progress)
+    allow_coarser = check_bool(allow_coarser, "allow_coarser")
     if not sample_cost:
         C = check_cost_matrix(C, "C")
     if bounded.uses_bounded([tuple(C.shape)], memory):
         return _bounded(
-            a, b, C, reg, max_iter, tol, eps_scaling, overrelax, init_f, memory, plan, progress
-        )
+            a, b, C, reg, max_iter, tol, eps_scaling, overrelax, init_f, memory, plan, progress,
+            allow_coarser,
+        )  # fmt: skip
     if sample_cost:
         C = check_cost_matrix(C.matrix(), "C")
     C64 = to_float64(C)
@@ -362,9 +409,11 @@ def sinkhorn(
     f0 = None if init_f is None else check_vector(init_f, n, "init_f")
     (solved,) = _batching.solve(
         [C64], [a64], [b64], reg, max_iter, tol, eps_scaling, overrelax, [f0],
-        plans=plan is not False or _needs_plan(C),
+        plans=plan is not False or _needs_plan(C), allow_coarser=allow_coarser,
     )  # fmt: skip
-    if not solved.converged:
+    if solved.reg > reg:
+        _warn_coarser([solved.reg], reg, max_iter)
+    elif not solved.converged:
         _warn_unconverged(1, 1, max_iter, tol, solved.error, batch=False)
     res = _finish(solved, C, C)
     if plan is False:
@@ -372,7 +421,10 @@ def sinkhorn(
     return res
 
 
-def _bounded(a, b, C, reg, max_iter, tol, eps_scaling, overrelax, init_f, memory, plan, progress):
+def _bounded(
+    a, b, C, reg, max_iter, tol, eps_scaling, overrelax, init_f, memory, plan, progress,
+    allow_coarser,
+):  # fmt: skip
     """:func:`sinkhorn` on the memory-bounded path (arguments checked but C, a, b)."""
     from occmatch import _online, bounded
 
@@ -409,8 +461,11 @@ def _bounded(a, b, C, reg, max_iter, tol, eps_scaling, overrelax, init_f, memory
         init_f=f0,
         want_plan=want_plan,
         progress=progress,
+        allow_coarser=allow_coarser,
     )
-    if not solved.converged:
+    if solved.reg > reg:
+        _warn_coarser([solved.reg], reg, max_iter, stacklevel=4)
+    elif not solved.converged:
         _warn_unconverged(1, 1, max_iter, solved.tol, solved.error, batch=False)
     dtype = like.dtype if hasattr(like, "dtype") and _is_floating(like) else np.float64
 
@@ -435,6 +490,7 @@ def _bounded(a, b, C, reg, max_iter, tol, eps_scaling, overrelax, init_f, memory
         n_iter=solved.n_iter,
         converged=solved.converged,
         error=solved.error,
+        reg=solved.reg,
     )
 
 
@@ -455,6 +511,7 @@ def sinkhorn_batch(
     eps_scaling: bool | None = None,
     overrelax: bool = True,
     init_f: Any = None,
+    allow_coarser: bool = False,
 ) -> SinkhornBatchResult:
     r"""Solve many entropic optimal transport problems of different sizes at once.
 
@@ -479,12 +536,17 @@ def sinkhorn_batch(
         Row potentials to start each problem from, as ``init_f`` of :func:`sinkhorn`
         (None entries start cold). With ``eps_scaling`` None, annealing stays off
         for a chunk whose problems are all warm-started.
+    allow_coarser : bool, default False
+        As in :func:`sinkhorn`: return the problems whose ``max_iter`` ran out
+        during epsilon-scaling at the larger ``reg`` reached (in ``regs``) instead
+        of raising :class:`EpsilonScalingError`.
 
     Returns
     -------
     SinkhornBatchResult
         ``values`` (B,), ``objectives`` (B,), ``plans`` (B arrays (n_k, m_k)),
-        ``f``, ``g``, ``n_iter`` (B,), ``converged`` (B,), ``errors`` (B,).
+        ``f``, ``g``, ``n_iter`` (B,), ``converged`` (B,), ``errors`` (B,),
+        ``regs`` (B,).
         ``values`` and ``objectives`` are numpy arrays of the first cost's dtype,
         or torch tensors (carrying the envelope gradient where the costs do).
 
@@ -492,10 +554,14 @@ def sinkhorn_batch(
     -----
     ConvergenceWarning
         When some problem reaches ``max_iter`` before ``tol``; its entries of
-        ``converged`` are then False.
+        ``converged`` are then False. Also when ``allow_coarser`` returns results
+        of a larger ``reg``.
 
     Raises
     ------
+    EpsilonScalingError
+        (a ValueError) When ``max_iter`` runs out before the epsilon-scaling
+        schedule of some problem reaches ``reg`` and ``allow_coarser`` is False.
     TypeError, ValueError
         As :func:`sinkhorn`, for any of the problems (the message names the
         entry, such as ``costs[k]``, where it concerns one); ``reg`` is checked
@@ -521,6 +587,7 @@ def sinkhorn_batch(
         overrelax=overrelax,
         init_f=init_f,
         plans=True,
+        allow_coarser=check_bool(allow_coarser, "allow_coarser"),
     )
 
 
@@ -594,6 +661,7 @@ def _tensor_batch_result(solved: list[Solved], like: Any, plans: bool) -> Sinkho
         n_iter=np.array([s.n_iter for s in solved], dtype=np.int64),
         converged=np.array([s.converged for s in solved], dtype=bool),
         errors=np.array([s.error for s in solved]),
+        regs=np.array([s.reg for s in solved]),
     )
 
 
@@ -610,6 +678,7 @@ def _sinkhorn_batch(
     init_f: Any,
     plans: bool,
     checked: bool = False,
+    allow_coarser: bool = False,
 ) -> SinkhornBatchResult:
     """:func:`sinkhorn_batch`; without ``plans`` its ``plans`` are None.
 
@@ -657,11 +726,13 @@ def _sinkhorn_batch(
         ]
     keep_plans = plans or any(_needs_plan(c) for c in costs)
     solved = _batching.solve(
-        C64, a64, b64, reg, max_iter, tol, eps_scaling, overrelax, f0, plans=keep_plans
-    )
-    n_bad = sum(not s.converged for s in solved)
+        C64, a64, b64, reg, max_iter, tol, eps_scaling, overrelax, f0, plans=keep_plans,
+        allow_coarser=allow_coarser,
+    )  # fmt: skip
+    _warn_coarser([s.reg for s in solved], reg, max_iter, stacklevel=4)
+    n_bad = sum(not s.converged and s.reg <= reg for s in solved)
     if n_bad:
-        worst = max(s.error for s in solved)
+        worst = max(s.error for s in solved if not s.converged and s.reg <= reg)
         # (the caller of sinkhorn_batch, one frame further up)
         _warn_unconverged(n_bad, B, max_iter, tol, worst, batch=True, stacklevel=4)
     if _tensors_alike(costs):
@@ -685,4 +756,5 @@ def _sinkhorn_batch(
         n_iter=np.array([r.n_iter for r in results], dtype=np.int64),
         converged=np.array([r.converged for r in results], dtype=bool),
         errors=np.array([r.error for r in results]),
+        regs=np.array([s.reg for s in solved]),
     )

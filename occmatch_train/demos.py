@@ -38,11 +38,12 @@ from __future__ import annotations
 import io
 import json
 import os
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from occmatch._npz import DEFAULT_MAX_BYTES, ArchiveError, open_arrays
 
 from .checkpoint import atomic_write_bytes
 from .envs import RunningNormalizer
@@ -352,14 +353,23 @@ def load_demonstrations(
     env_id: str | None = None,
     obs_dim: int | None = None,
     act_dim: int | None = None,
+    max_bytes: int = DEFAULT_MAX_BYTES,
 ) -> Demonstrations:
     """Load and validate a demonstrations file.
+
+    Every array's header is checked before any array is decompressed: its dtype,
+    its shape against the other fields (and ``obs_dim`` / ``act_dim``), and its
+    size against ``max_bytes``, so a small file cannot ask for an arbitrary
+    allocation.
 
     Parameters
     ----------
     path : path-like
     env_id, obs_dim, act_dim : optional
         When given, the file must match them.
+    max_bytes : int
+        The most bytes the file's compressed arrays may declare together (default
+        1 GiB); uncompressed ones are bounded by the file's size.
 
     Returns
     -------
@@ -370,10 +380,11 @@ def load_demonstrations(
     FileNotFoundError
         If ``path`` does not exist.
     ValueError
-        If ``path`` is not a regular file or not an ``.npz`` archive, is corrupt, lacks a
-        field, has a field of the wrong kind (text where numbers belong, a non-scalar
-        ``obs_clip``, fractional episode lengths), has inconsistent shapes, or does not
-        match ``env_id`` / ``obs_dim`` / ``act_dim``. The message starts with
+        If ``path`` is not a regular file or not an ``.npz`` archive, is corrupt, declares
+        an array larger than the file holds or than ``max_bytes``, lacks a field, has a
+        field of the wrong kind (text where numbers belong, a non-scalar ``obs_clip``,
+        fractional episode lengths), has inconsistent shapes, or does not match
+        ``env_id`` / ``obs_dim`` / ``act_dim``. The message starts with
         ``"invalid demonstrations"`` and names the file and the field.
     """
     path = Path(path)
@@ -384,7 +395,7 @@ def load_demonstrations(
         raise ValueError(f"{where}: it is a directory, not an .npz file")
     if not path.is_file():
         raise ValueError(f"{where}: it is not a regular file")
-    data = _read_npz(path, where)
+    data = _read_npz(path, where, obs_dim, act_dim, max_bytes)
     for name in ("format", "metadata"):
         if data[name].dtype.kind != "U" or data[name].ndim != 0:
             raise ValueError(
@@ -449,8 +460,13 @@ _ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")
 _NPY_MAGIC = b"\x93NUMPY"
 
 
-def _read_npz(path: Path, where: str) -> dict:
-    """All fields of an ``.npz`` demonstrations file as arrays, or a clear ValueError."""
+def _read_npz(
+    path: Path, where: str, obs_dim: int | None, act_dim: int | None, max_bytes: int
+) -> dict:
+    """All fields of an ``.npz`` demonstrations file as arrays, or a clear ValueError.
+
+    The headers are checked (:func:`_check_headers`) before any array is read.
+    """
     try:
         with path.open("rb") as f:
             head = f.read(6)
@@ -461,22 +477,82 @@ def _read_npz(path: Path, where: str) -> dict:
     if not head.startswith(_ZIP_MAGIC):
         start = "it is empty" if not head else f"it starts with {head!r}"
         raise ValueError(f"{where}: it is not an .npz archive ({start})")
+    hint = "load_demonstrations(max_bytes=...)"
     try:
-        with np.load(path, allow_pickle=False) as f:
-            missing = [k for k in _KEYS if k not in f.files]
+        with open_arrays(path, (), max_bytes=max_bytes, raise_with=hint) as arrays:
+            missing = [k for k in _KEYS if k not in arrays.names]
             if missing:
                 raise ValueError(f"{where}: it lacks fields {missing}")
-            data = {}
-            for k in _KEYS:
-                try:
-                    data[k] = f[k]
-                except ValueError as exc:
-                    raise ValueError(
-                        f"{where}: field {k} is unreadable (object arrays are not accepted): {exc}"
-                    ) from exc
-    except (OSError, zipfile.BadZipFile, EOFError) as exc:
-        raise ValueError(f"{where}: it is unreadable: {exc}") from exc
-    return data
+            arrays.check(_KEYS)
+            heads = arrays.headers
+            # the lengths first, bounded by the actions' rows (one step at least each)
+            n_steps = heads["actions"].shape[0] if heads["actions"].shape else 0
+            if len(heads["episode_lengths"].shape) != 1 or not (
+                0 < heads["episode_lengths"].shape[0] <= n_steps
+            ):
+                raise ValueError(
+                    f"{where}: episode_lengths must be a non-empty 1-D array of at most one "
+                    f"entry per action row ({n_steps}), got shape {heads['episode_lengths'].shape}"
+                )
+            if heads["episode_lengths"].dtype.kind not in "iuf":
+                raise ValueError(
+                    f"{where}: episode_lengths must hold integers, got dtype "
+                    f"{heads['episode_lengths'].dtype}"
+                )
+            lengths = _require_whole(arrays.read("episode_lengths"), "episode_lengths", where)
+            _check_headers(heads, lengths, where, obs_dim, act_dim)
+            return {k: arrays.read(k) for k in _KEYS}
+    except ArchiveError as exc:
+        if exc.field is None:
+            raise ValueError(f"{where}: it is unreadable: the file {exc.reason}") from None
+        raise ValueError(f"{where}: field {exc.field} {exc.reason}") from None
+
+
+def _check_headers(
+    heads: dict, lengths: np.ndarray, where: str, obs_dim: int | None, act_dim: int | None
+) -> None:
+    """Check the fields' dtypes and shapes from their headers (``lengths`` read)."""
+    for name in ("format", "metadata"):
+        h = heads[name]
+        if h.dtype.kind != "U" or h.shape != ():
+            raise ValueError(
+                f"{where}: {name} must be a scalar string, got dtype {h.dtype} and shape {h.shape}"
+            )
+    for name in ("observations", "actions", "rewards", "obs_mean", "obs_std", "obs_clip"):
+        _require_real(heads[name], name, where)
+    for name in ("terminations", "truncations"):
+        if heads[name].dtype.kind not in "biuf":
+            raise ValueError(
+                f"{where}: {name} must hold booleans (or 0/1), got dtype {heads[name].dtype}"
+            )
+    if np.any(lengths < 1):
+        raise ValueError(
+            f"{where}: episode_lengths must be a non-empty 1-D array of positive ints, "
+            f"got {lengths}"
+        )
+    s, n = int(lengths.sum()), len(lengths)
+    obs, act = heads["observations"].shape, heads["actions"].shape
+    if len(act) != 2 or act[0] != s:
+        raise ValueError(f"{where}: actions has shape {act}, expected ({s}, act_dim)")
+    if len(obs) != 2 or obs[0] != s + n:
+        raise ValueError(f"{where}: observations has shape {obs}, expected ({s + n}, obs_dim)")
+    if obs_dim is not None and obs[1] != obs_dim:
+        raise ValueError(f"{where}: observation dimension is {obs[1]}, expected {obs_dim}")
+    if act_dim is not None and act[1] != act_dim:
+        raise ValueError(f"{where}: action dimension is {act[1]}, expected {act_dim}")
+    want = {
+        "rewards": (s,),
+        "terminations": (s,),
+        "truncations": (s,),
+        "episode_starts": (n,),
+        "obs_mean": (obs[1],),
+        "obs_std": (obs[1],),
+    }
+    for name, shape in want.items():
+        if heads[name].shape != shape:
+            raise ValueError(f"{where}: {name} has shape {heads[name].shape}, expected {shape}")
+    if heads["obs_clip"].shape != ():
+        raise ValueError(f"{where}: obs_clip must be a scalar, got shape {heads['obs_clip'].shape}")
 
 
 def _require_real(a: np.ndarray, name: str, where: str) -> None:

@@ -432,8 +432,9 @@ def test_divergence_at_a_huge_reg_is_refused_not_garbage():
 def test_metric_convergence_warning_says_where_to_look(metric):
     from occmatch import ConvergenceWarning
 
+    # (reg 0.01: no epsilon-scaling, so max_iter runs out at the requested reg)
     with pytest.warns(ConvergenceWarning, match=r"returns no convergence flag.*occmatch.sinkhorn"):
-        metric(X, Y, reg=1e-3, max_iter=2)
+        metric(X, Y, reg=1e-2, max_iter=2)
 
 
 def test_solver_convergence_warning_points_at_the_result():

@@ -290,7 +290,7 @@ def test_unconverged_evaluation_is_flagged_and_the_warning_points_at_it():
 
     experts, learners = _data(seed=3)
     with pytest.warns(ConvergenceWarning, match=r"Evaluation.*converged and max_marginal_error"):
-        ev = evaluate(experts, learners, reg=1e-3, max_iter=2, bootstrap=0)
+        ev = evaluate(experts, learners, reg=1e-2, max_iter=2, bootstrap=0)
     assert ev.converged is False
     assert ev.max_marginal_error > 1e-9
     assert np.isfinite(ev.per_episode).all()

@@ -171,3 +171,135 @@ def test_reads_a_dataset_written_by_minaris_data_collector(tmp_path, monkeypatch
     assert f.episodes[0]["observations"].shape == (30, 3)
     code, _, err = _run([path, path, "--every", "3", "--bootstrap", "20"], capsys)
     assert code == 0, err
+
+
+def _one_line_error(code, err, *needles):
+    assert code == 2, err
+    assert "Traceback" not in err and err.count("\n") == 1 and err.startswith("error: ")
+    for needle in needles:
+        assert needle in err, err
+
+
+def test_a_header_asking_for_any_allocation_is_refused(tmp_path, capsys):
+    # before: a 192-byte .npy declaring shape (10**12, 7) ended in numpy's
+    # "_ArrayMemoryError: Unable to allocate 50.9 TiB" traceback, exit 1
+    from tests.npz_files import npy_bytes
+
+    np.save(tmp_path / "expert.npy", np.ones((5, 7)))
+    bomb = tmp_path / "bomb.npy"
+    bomb.write_bytes(npy_bytes((10**12, 7), data=bytes(64)))
+    code, _, err = _run([tmp_path / "expert.npy", bomb], capsys)
+    _one_line_error(code, err, "bomb.npy", "declares shape (1000000000000, 7)")
+    code, _, err = _run([bomb, tmp_path / "expert.npy"], capsys)
+    _one_line_error(code, err, "bomb.npy", "64 bytes")
+
+
+def test_a_learner_of_the_wrong_width_is_refused_before_it_is_decompressed(
+    tmp_path, capsys, monkeypatch
+):
+    # before: a deflated npz of 4M x 7 zeros took 854 MB before the width error
+    import tracemalloc
+
+    from occmatch import _npz
+    from tests.npz_files import write_zeros_member
+
+    expert = _write(tmp_path / "expert.npz")
+    np.save(tmp_path / "plain.npy", np.ones((5, 5)))
+    wide = write_zeros_member(tmp_path / "wide.npz", "x", (1_000_000, 7))
+    read = []
+    original = _npz.Arrays.read
+    monkeypatch.setattr(_npz.Arrays, "read", lambda self, k: read.append(k) or original(self, k))
+    tracemalloc.start()
+    try:
+        code, _, err = _run([tmp_path / "plain.npy", wide], capsys)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    _one_line_error(code, err, "wide.npz", "'array' has 7 columns", "has 5")
+    assert peak < 5_000_000 and read == ["array"]  # only the expert's array was read
+    code, _, err = _run([expert, wide], capsys)
+    _one_line_error(code, err, "wide.npz", "plain (n, d) array", "same form")
+    code, _, err = _run([expert, wide, "--max-decompressed-mb", "1"], capsys)
+    _one_line_error(code, err, "wide.npz", "field 'x'", "--max-decompressed-mb")
+    code, _, err = _run([expert, expert, "--max-decompressed-mb", "0"], capsys)
+    _one_line_error(code, err, "--max-decompressed-mb must be positive")
+
+
+def test_a_stored_member_larger_than_the_file_names_the_member(tmp_path, capsys):
+    from tests.npz_files import npy_bytes, write_zip
+
+    expert = _write(tmp_path / "expert.npz")
+    bad = write_zip(
+        tmp_path / "bad.npz",
+        {
+            "observations": npy_bytes((123, 3), data=bytes(123 * 3 * 8)),
+            "actions": npy_bytes((10**10, 2), data=bytes(80)),
+        },
+    )
+    code, _, err = _run([expert, bad], capsys)
+    _one_line_error(code, err, "bad.npz", "field 'actions'", "stored member holds only 80 bytes")
+
+
+def test_inconsistent_headers_are_refused_before_the_arrays_are_read(tmp_path, monkeypatch):
+    from occmatch import _npz
+    from occmatch.io import DataError
+
+    path = _write(tmp_path / "bad.npz", terminations=np.zeros(7, bool))
+    monkeypatch.setattr(_npz.Arrays, "read", lambda self, k: pytest.fail(f"read {k}"))
+    with pytest.raises(DataError, match="'terminations': must have shape \\(120,\\)"):
+        read_episodes(path)
+
+
+@pytest.mark.parametrize(
+    "content",
+    [bytes(range(40, 104)), b"observations,actions\n0.1,0.2\n"],
+    ids=["random bytes", "text"],
+)
+def test_what_is_not_an_archive_gets_our_message_not_numpys(tmp_path, capsys, content):
+    # before: numpy's "Cannot load file containing pickled data when allow_pickle=False"
+    expert = _write(tmp_path / "expert.npz")
+    (tmp_path / "x.npz").write_bytes(content)
+    code, _, err = _run([expert, tmp_path / "x.npz"], capsys)
+    _one_line_error(code, err, "x.npz", "not an .npz or .npy archive")
+    assert "pickle" not in err
+
+
+def test_a_fifo_learner_is_refused_not_waited_on(tmp_path, capsys):
+    import os
+    import threading
+
+    if not hasattr(os, "mkfifo"):
+        pytest.skip("no FIFOs here")
+    expert = _write(tmp_path / "expert.npz")
+    fifo = tmp_path / "fifo.npz"
+    os.mkfifo(fifo)
+    codes = []
+    t = threading.Thread(target=lambda: codes.append(main([str(expert), str(fifo)])), daemon=True)
+    t.start()
+    t.join(10)
+    if t.is_alive():  # before: blocked forever; release it before failing
+        os.close(os.open(fifo, os.O_WRONLY | os.O_NONBLOCK))
+        t.join(5)
+        pytest.fail("reading a FIFO blocked")
+    _one_line_error(codes[0], capsys.readouterr().err, "fifo.npz", "not a regular file")
+
+
+@pytest.mark.parametrize(
+    ("output", "needle"),
+    [
+        (".", "is a directory"),
+        ("expert.npz.d/out.json", "does not exist"),
+        ("plain.npy/out.json", "is a file, not a directory"),
+        ("plain.npy/deeper/out.json", "is a file, not a directory"),
+    ],
+)
+def test_a_bad_output_is_refused_before_any_scoring(tmp_path, capsys, monkeypatch, output, needle):
+    # before: the files were read and scored, and the write failed at the end (or a
+    # directory got IsADirectoryError after all the work)
+    import occmatch.score
+
+    expert = _write(tmp_path / "expert.npz")
+    np.save(tmp_path / "plain.npy", np.ones((5, 5)))
+    monkeypatch.setattr(occmatch.score, "read_episodes", lambda *a, **k: pytest.fail("read"))
+    code, _, err = _run([expert, expert, "--output", tmp_path / output], capsys)
+    _one_line_error(code, err, "--output", needle)

@@ -629,6 +629,70 @@ def test_batch_flags_only_the_unconverged_problems():
     assert batch.errors[0] > TOL and batch.errors[1] <= TOL
 
 
+def _readme_example():
+    rng = np.random.default_rng(0)
+    return rng.normal(size=(50, 14)), rng.normal(size=(1000, 14))
+
+
+#: The converged value of the README's example at reg 1e-4 (sinkhorn_distance).
+_README_VALUE = 0.43335780
+
+
+@pytest.mark.parametrize("memory", [None, 600_000], ids=["dense", "bounded"])
+def test_a_budget_ending_in_the_epsilon_schedule_is_an_error(memory):
+    # before: sinkhorn_distance(reg=1e-4, max_iter=50) returned 4.2e-10 with a warning,
+    # the later stages of the schedule having had no iteration at all
+    from occmatch import EpsilonScalingError, sinkhorn_distance
+
+    x, y = _readme_example()
+    with pytest.raises(EpsilonScalingError, match=r"max_iter=50 ran out during epsilon") as e:
+        sinkhorn_distance(x, y, reg=1e-4, max_iter=50, memory=memory)
+    assert "requested reg=0.0001" in str(e.value) and "allow_coarser=True" in str(e.value)
+    assert e.value.reached > 1e-4 and e.value.max_iter == 50
+    assert isinstance(e.value, ValueError)
+    C = cosine_cost(x, y)
+    with pytest.raises(EpsilonScalingError):
+        sinkhorn(None, None, C, reg=1e-4, max_iter=50, memory=memory)
+    with pytest.warns(ConvergenceWarning, match="belong to reg up to"):
+        res = sinkhorn(None, None, C, reg=1e-4, max_iter=50, memory=memory, allow_coarser=True)
+    assert res.reg == e.value.reached and res.converged is False
+    assert float(res.value) == pytest.approx(_README_VALUE, rel=0.05)
+    assert sinkhorn(None, None, C, reg=1e-4, memory=memory).reg == 1e-4
+
+
+def test_no_budget_returns_another_problems_value_without_an_error():
+    # every max_iter that ends inside the schedule (52 iterations here) raises; the
+    # first that reaches reg = 1e-4 returns a value within 5% of the converged one
+    from occmatch import EpsilonScalingError
+
+    C = cosine_cost(*_readme_example())
+    first = None
+    for max_iter in range(1, 60):
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", ConvergenceWarning)
+                res = sinkhorn(None, None, C, reg=1e-4, max_iter=max_iter)
+        except EpsilonScalingError as exc:
+            assert first is None and exc.reached > 1e-4
+            continue
+        first = first or res
+        assert res.reg == 1e-4
+    assert first is not None and float(first.value) == pytest.approx(_README_VALUE, rel=0.05)
+
+
+def test_a_batch_labels_each_coarser_problem():
+    from occmatch import EpsilonScalingError
+
+    C = cosine_cost(*_readme_example())
+    with pytest.raises(EpsilonScalingError, match="for 2 of 2 problem"):
+        sinkhorn_batch([C, C[:, :500]], reg=1e-4, max_iter=50)
+    with pytest.warns(ConvergenceWarning, match="2 of 2 problem"):
+        res = sinkhorn_batch([C, C[:, :500]], reg=1e-4, max_iter=50, allow_coarser=True)
+    assert (res.regs > 1e-4).all() and not res.converged.any() and res[1].reg == res.regs[1]
+    with pytest.raises(TypeError, match="allow_coarser"):
+        sinkhorn_batch([C], reg=1e-4, allow_coarser="yes")
+
+
 def test_a_converged_solve_emits_no_warning():
     with warnings.catch_warnings():
         warnings.simplefilter("error")

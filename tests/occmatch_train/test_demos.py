@@ -300,3 +300,34 @@ def test_shape_errors_of_a_file_name_the_file(tmp_path):
     with pytest.raises(ValueError, match="actions has shape") as info:
         load_demonstrations(path)
     assert str(info.value).startswith(f"invalid demonstrations in {str(path)!r}: ")
+
+
+def test_headers_are_checked_before_any_array_is_read(tmp_path, monkeypatch):
+    # before: np.load read every array first, so a small file could declare any size
+    from occmatch import _npz
+    from tests.npz_files import npy_bytes
+
+    *_, demos = _demos()
+    good = save_demonstrations(tmp_path / "good.npz", demos)
+    read = []
+    original = _npz.Arrays.read
+    monkeypatch.setattr(_npz.Arrays, "read", lambda self, k: read.append(k) or original(self, k))
+    with pytest.raises(ValueError, match="observation dimension is 2, expected 11"):
+        load_demonstrations(good, obs_dim=11)
+    assert read == ["episode_lengths"]
+    with pytest.raises(ValueError, match=r"field observations declares .* more than the limit"):
+        load_demonstrations(good, max_bytes=100)
+    arrays = {k: np.asarray(v) for k, v in _arrays(demos).items()}
+    bomb = tmp_path / "bomb.npz"
+    with zipfile.ZipFile(bomb, "w") as zf:
+        for name, a in arrays.items():
+            if name == "observations":
+                zf.writestr(f"{name}.npy", npy_bytes((10**11, 2), data=bytes(64)))
+            else:
+                buf = io.BytesIO()
+                np.save(buf, a)
+                zf.writestr(f"{name}.npy", buf.getvalue())
+    read.clear()
+    with pytest.raises(ValueError, match=r"field observations declares shape \(100000000000, 2\)"):
+        load_demonstrations(bomb)
+    assert read == []
