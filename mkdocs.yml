@@ -88,6 +88,16 @@ markdown_extensions:
   - pymdownx.snippets:  # reproduction.md includes the committed report's tables
       base_path: ["."]
       check_paths: true
+  # Math: \( ... \) inline and \[ ... \] displayed (docs/griffe_rst.py writes the
+  # docstrings' :math: roles and math directives so), marked up in arithmatex's generic
+  # form (<span class="arithmatex">, <div class="arithmatex">) for a renderer served with
+  # the site; "$" is left alone (the pages use it as a shell prompt and for money).
+  # Neither mkdocs-material nor pymdown-extensions ships a renderer, and the build
+  # fetches nothing: without one the formulas show as their TeX source.
+  - pymdownx.arithmatex:
+      generic: true
+      inline_syntax: [round]
+      block_syntax: [square, begin]
 
 plugins:
   - search

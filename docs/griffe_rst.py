@@ -7,8 +7,9 @@ After a package is loaded, every docstring is rewritten:
   become optional cross-references: a link where the target is on the site, the name
   as code where it is not (a private helper, a module without a page); a ``~`` shows
   the last part of the name only;
-- ``:math:`x``` becomes the code span ``x``, and a ``.. math::`` directive an indented
-  code block of its formula;
+- ``:math:`x``` becomes the inline math ``\\(x\\)``, and a ``.. math::`` directive the
+  display math ``\\[ ... \\]`` of its formula, at the directive's indentation (the
+  site's ``pymdownx.arithmatex`` marks both up for a math renderer);
 - a paragraph ending in ``::`` (a reST literal block follows) ends in ``:``, and
   ``.. code-block::`` directives go (the indented block under them stays code).
 
@@ -19,13 +20,19 @@ does for the current module; a name that does not resolve is taken as written.
 from __future__ import annotations
 
 import re
+import textwrap
 from typing import Any
 
 import griffe
 
 _ROLE = re.compile(r":(?P<role>func|class|meth|mod|data|attr|obj|exc|const):`(?P<target>[^`]+)`")
 _MATH_ROLE = re.compile(r":math:`(?P<formula>[^`]+)`")
-_MATH_BLOCK = re.compile(r"^(?P<indent>[ \t]*)\.\. math::[ \t]*\n[ \t]*\n", re.MULTILINE)
+# a directive, blank lines, then the formula: the lines indented deeper (or blank)
+_MATH_BLOCK = re.compile(
+    r"^(?P<indent>[ \t]*)\.\. math::[ \t]*\n(?:[ \t]*\n)+"
+    r"(?P<body>(?:(?P=indent)[ \t]+\S.*(?:\n|$)|[ \t]*\n)+)",
+    re.MULTILINE,
+)
 _MATH_LINE = re.compile(r"^(?P<indent>[ \t]*)\.\. math::[ \t]+(?P<formula>\S.*)$", re.MULTILINE)
 _CODE_BLOCK = re.compile(r"^[ \t]*\.\. code-block::.*\n(?:[ \t]*\n)?", re.MULTILINE)
 _LITERAL_MARKER = re.compile(r"(?<=\S)::[ \t]*$", re.MULTILINE)
@@ -74,11 +81,18 @@ def _reference(obj: griffe.Object, match: re.Match[str]) -> str:
     return f'<autoref identifier="{identifier}" optional><code>{shown}</code></autoref>'
 
 
+def _display(indent: str, formula: str) -> str:
+    """``formula`` (its lines dedented) as a display-math block at ``indent``."""
+    lines = textwrap.dedent(formula).strip("\n").splitlines()
+    body = "\n".join(f"{indent}{line}".rstrip() for line in lines)
+    return f"{indent}\\[\n{body}\n{indent}\\]\n\n"
+
+
 def convert(obj: griffe.Object, text: str) -> str:
     """``text``, a docstring of ``obj``, with its reST markup as Markdown."""
-    text = _MATH_BLOCK.sub("", text)
-    text = _MATH_LINE.sub(lambda m: f"{m['indent']}    {m['formula']}", text)
-    text = _MATH_ROLE.sub(lambda m: f"`{m['formula']}`", text)
+    text = _MATH_BLOCK.sub(lambda m: _display(m["indent"], m["body"]), text)
+    text = _MATH_LINE.sub(lambda m: _display(m["indent"], m["formula"]).rstrip("\n"), text)
+    text = _MATH_ROLE.sub(lambda m: f"\\({m['formula']}\\)", text)
     text = _CODE_BLOCK.sub("", text)
     text = _LITERAL_MARKER.sub(":", text)
     return _ROLE.sub(lambda m: _reference(obj, m), text)

@@ -428,7 +428,8 @@ def _import_torch(what: str) -> Any:
         import torch
     except ImportError:  # pragma: no cover - depends on the installation
         raise ImportError(
-            f"{what} needs torch; install it with `pip install occmatch[torch]`"
+            f'{what} needs torch; install it with `pip install -e ".[torch]"` in a '
+            "checkout of the repository, or `pip install 'occmatch[torch]'` from a package index"
         ) from None
     return torch
 

@@ -18,6 +18,27 @@ def _missing_extra() -> list[str]:
     return [name for name in _TRAIN_EXTRA if importlib.util.find_spec(name) is None]
 
 
+def _install_hint(extra: str) -> str:
+    """Say how to install the optional dependencies ``extra`` of occmatch.
+
+    Parameters
+    ----------
+    extra : str
+        The name of an extra of ``pyproject.toml`` (``"train"``, ``"sweep"``, ...).
+
+    Returns
+    -------
+    str
+        One line with both commands: ``pip install -e ".[EXTRA]"`` from a checkout of
+        the repository (its root as the working directory), and
+        ``pip install 'occmatch[EXTRA]'`` from a package index.
+    """
+    return (
+        f'pip install -e ".[{extra}]" in a checkout of the repository, '
+        f"or pip install 'occmatch[{extra}]' from a package index"
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     """Parse ``argv`` (default ``sys.argv[1:]``) and run the chosen command.
 
@@ -45,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     if missing:
         print(
             f"{parser.prog} {ns.command}: needs the training extra ({', '.join(missing)} "
-            "not installed): pip install 'occmatch[train]'",
+            f"not installed): {_install_hint('train')}",
             file=sys.stderr,
         )
         return 1

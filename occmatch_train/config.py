@@ -15,6 +15,10 @@ because they do not change its training state.
 from __future__ import annotations
 
 import dataclasses
+import difflib
+import json
+import re
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
@@ -39,7 +43,9 @@ __all__ = [
     "SweepConfig",
     "TRPOConfig",
     "TrainConfig",
+    "bundled_env_ids",
     "option",
+    "suggest_env_id",
 ]
 
 #: What a run with ``tensorboard`` says when the tensorboard package is missing.
@@ -109,6 +115,75 @@ def bundled_data_dir(env_id: str) -> Path:
         ``occmatch_train/data/<env_id lower-case>`` (it may not exist).
     """
     return DATA_DIR / env_id.lower()
+
+
+def bundled_env_ids() -> tuple[str, ...]:
+    """The environment ids that come with a bundled expert, as Gymnasium spells them.
+
+    Returns
+    -------
+    tuple of str
+        The ``env_id`` of each ``occmatch_train/data/*/expert.json``, sorted (for example
+        ``("Ant-v5", "HalfCheetah-v5", "Hopper-v5", "Humanoid-v5", "Walker2d-v5")``).
+    """
+    ids = []
+    for path in sorted(DATA_DIR.glob("*/expert.json")):
+        try:
+            ids.append(str(json.loads(path.read_text())["env_id"]))
+        except (OSError, ValueError, KeyError, TypeError):
+            continue  # an unreadable record names no environment
+    return tuple(sorted(ids))
+
+
+_VERSION = re.compile(r"-v\d+$")
+
+
+def suggest_env_id(env_id: str, candidates: Iterable[str] | None = None) -> str | None:
+    """The id that a mistyped, mis-cased or version-less ``env_id`` most likely means.
+
+    Parameters
+    ----------
+    env_id : str
+        The id as given, such as ``"HalfCheetah"``, ``"hopper-v5"`` or ``"Walker-v5"``.
+    candidates : iterable of str, optional
+        The ids to choose from; default :func:`bundled_env_ids`.
+
+    Returns
+    -------
+    str or None
+        A candidate other than ``env_id`` itself: the one equal to it but for case; else,
+        among the candidates of the same name but for case and version, the highest
+        version (``"HalfCheetah"`` and ``"HalfCheetah-v4"`` give ``"HalfCheetah-v5"``);
+        else the closest by :func:`difflib.get_close_matches` (case ignored, cutoff 0.6).
+        None when ``env_id`` is a candidate or nothing is close.
+
+    Examples
+    --------
+    >>> suggest_env_id("HalfCheetah", ["Hopper-v5", "HalfCheetah-v5"])
+    'HalfCheetah-v5'
+    >>> suggest_env_id("Walker-v5", ["Hopper-v5", "Walker2d-v5"])
+    'Walker2d-v5'
+    >>> suggest_env_id("Hopper-v5", ["Hopper-v5"]) is None
+    True
+    """
+    ids = sorted({str(c) for c in (bundled_env_ids() if candidates is None else candidates)})
+    if env_id in ids:
+        return None
+    key = env_id.strip().lower()
+    by_lower = {c.lower(): c for c in ids}
+    if key in by_lower:
+        return by_lower[key]
+
+    def version(c: str) -> int:
+        match = _VERSION.search(c)
+        return int(match.group()[2:]) if match else -1
+
+    name = _VERSION.sub("", key)
+    same_name = [c for c in ids if _VERSION.sub("", c.lower()) == name]
+    if same_name:
+        return max(same_name, key=version)
+    close = difflib.get_close_matches(key, list(by_lower), n=1, cutoff=0.6)
+    return by_lower[close[0]] if close else None
 
 
 @dataclass
@@ -382,24 +457,33 @@ class ExpertDataConfig(RunConfig):
         FileNotFoundError
             When ``demos`` is not given and ``env_id`` has no bundled demonstrations
             (the experts of some environments come without them, to keep the package
-            small); the message gives the ``demos`` command that generates them.
+            small); the message gives the ``demos`` command that generates them, and
+            for a mistyped or version-less id the bundled id it likely means
+            (:func:`suggest_env_id`).
         """
         if self.demos:
             return Path(self.demos)
         path = bundled_data_dir(self.env_id) / "demos.npz"
         if not path.exists():
-            has_expert = (path.parent / "policy.pt").exists()
-            raise FileNotFoundError(
-                f"no bundled demonstrations for env_id {self.env_id!r}"
-                + (
-                    " (its expert is bundled without them): generate them with "
-                    f"'python -m occmatch_train demos --env {self.env_id} --episodes 32 "
-                    f"--output runs/demos/{self.env_id}.npz' and pass that file as demos"
-                    if has_expert
-                    else ": pass a demonstrations file as demos (the demos command "
-                    "writes one from an expert)"
-                )
+            meant = suggest_env_id(self.env_id)
+            env_id = meant or self.env_id
+            generate = (
+                "generate them with 'python -m occmatch_train demos "
+                f"--env {env_id} --episodes 32 --output runs/demos/{env_id}.npz' "
+                "and pass that file as demos"
             )
+            if not (bundled_data_dir(env_id) / "policy.pt").exists():
+                hint = (
+                    ": pass a demonstrations file as demos (the demos command writes one "
+                    "from an expert)"
+                )
+            elif not meant:
+                hint = f" (its expert is bundled without them): {generate}"
+            elif (bundled_data_dir(meant) / "demos.npz").exists():
+                hint = f": did you mean {meant!r}? (its demonstrations are bundled)"
+            else:
+                hint = f": did you mean {meant!r}? Its expert is bundled without them: {generate}"
+            raise FileNotFoundError(f"no bundled demonstrations for env_id {self.env_id!r}{hint}")
         return path
 
     def run_name(self) -> str:
@@ -815,7 +899,10 @@ class SummarizeConfig:
     overhead), then one per method over its seeds (mean, interquartile mean, interval)."""
 
     runs: tuple[str, ...] = option(
-        "Evaluated run directories (required), e.g. docs/results/sil-hopper/*-seed*.", ()
+        "Evaluated run directories, or directories holding them at any depth (the evaluated "
+        "runs found below, sorted), e.g. runs/sil or docs/results/sil-hopper (required: no "
+        "default).",
+        (),
     )
 
     def validate(self) -> None:
@@ -829,8 +916,8 @@ class PlotConfig:
     """Plot training curves of runs: return (expert line) and, for SIL, Sinkhorn distance."""
 
     runs: tuple[str, ...] = option(
-        "Run directories holding progress.csv (required), e.g. "
-        "docs/results/sil-hopper/learned-traj4-seed0.",
+        "Run directories holding progress.csv, e.g. "
+        "docs/results/sil-hopper/learned-traj4-seed0 (required: no default).",
         (),
     )
     output: str = option("PNG file to write.", "runs/training-curves.png")

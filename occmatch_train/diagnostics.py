@@ -39,9 +39,13 @@ PANELS: tuple[tuple[str, tuple[str, ...], str], ...] = (
     ("Reward scale (running std)", ("reward_std",), "std"),
     ("Scaled reward mean", ("reward_scaled_mean",), "reward / running std"),
     ("Rewards at the clip", ("reward_clip_fraction",), "fraction"),
-    ("Discriminator accuracy: learner / expert", ("disc_acc_learner", "disc_acc_expert"), ""),
+    (
+        "Discriminator accuracy: learner / expert",
+        ("disc_acc_learner", "disc_acc_expert"),
+        "accuracy",
+    ),
     ("Value loss", ("value_loss",), "loss"),
-    ("Explained variance", ("explained_variance",), ""),
+    ("Explained variance", ("explained_variance",), "explained variance"),
     ("KL of the TRPO step", ("kl",), "KL"),
     ("Line-search step fraction", ("step_fraction",), "fraction"),
     ("Policy entropy", ("entropy",), "nats"),
@@ -56,7 +60,9 @@ def plot_diagnostics(run_dirs, output, labels=None, title: str | None = None) ->
     run, against environment steps in millions; the return panel carries the bundled
     expert's deterministic return as a dashed line where one is known. Columns a run
     does not log, or logs as NaN (e.g. the learned distance of a fixed-cost run), are
-    left out of its lines.
+    left out of its lines. The figure's legend, under the panels, gives each run's
+    colour (and the expert's line); a panel of several columns has a legend of its own
+    naming the column of each line style.
 
     Parameters
     ----------
@@ -83,6 +89,8 @@ def plot_diagnostics(run_dirs, output, labels=None, title: str | None = None) ->
         No run directory, a run without progress rows, or runs that log none of the
         panels' columns.
     """
+    from matplotlib.lines import Line2D
+
     plt = pyplot()
     runs = [(label, rows, cfg) for _, label, rows, cfg in load_runs(run_dirs, labels)]
     logged = set().union(*(rows[0].keys() for _, rows, _ in runs))
@@ -91,10 +99,19 @@ def plot_diagnostics(run_dirs, output, labels=None, title: str | None = None) ->
         raise ValueError("the runs log none of the diagnostic columns")
     ncols = 3 if len(panels) > 4 else len(panels)
     nrows = math.ceil(len(panels) / ncols)
-    fig, axes = plt.subplots(nrows, ncols, figsize=(4.6 * ncols, 3.0 * nrows), squeeze=False)
+    # constrained layout keeps the suptitle, the panel titles and the legend strip apart
+    fig, axes = plt.subplots(
+        nrows,
+        ncols,
+        figsize=(4.6 * ncols, 3.0 * nrows + 0.8),
+        squeeze=False,
+        layout="constrained",
+    )
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     envs = sorted({cfg.get("env_id", "?") for *_, cfg in runs})
+    expert_drawn = False
     for ax, (panel_title, columns, ylabel) in zip(axes.flat, panels, strict=False):
+        styles_drawn = {}
         for k, (label, rows, _) in enumerate(runs):
             steps = np.array([r["env_steps"] for r in rows], dtype=float) / 1e6
             for column, style in zip(columns, _STYLES, strict=False):
@@ -105,11 +122,22 @@ def plot_diagnostics(run_dirs, output, labels=None, title: str | None = None) ->
                     continue
                 name = label if len(columns) == 1 else f"{label}: {column}"
                 ax.plot(steps, y, style, color=colours[k % len(colours)], lw=1.0, label=name)
+                styles_drawn[column] = style
+        if len(columns) > 1 and styles_drawn:
+            # which line style is which column (the colours are the runs, in the
+            # figure's legend)
+            keys = [
+                Line2D([], [], color="0.3", ls=styles_drawn[c], lw=1.0, label=c)
+                for c in columns
+                if c in styles_drawn
+            ]
+            ax.legend(handles=keys, fontsize=7, loc="best")
         if columns == ("return_mean",):
             for env_id in envs:
                 ref = expert_reference(env_id)
                 if ref is not None:
                     ax.axhline(ref["return_mean"], color="k", ls="--", lw=1, label="expert")
+                    expert_drawn = True
         ax.set_title(panel_title, fontsize=10)
         ax.set_xlabel("environment steps (millions)")
         if ylabel:
@@ -117,11 +145,15 @@ def plot_diagnostics(run_dirs, output, labels=None, title: str | None = None) ->
         ax.grid(alpha=0.3)
     for ax in list(axes.flat)[len(panels) :]:
         ax.set_visible(False)
-    handles, names = axes.flat[0].get_legend_handles_labels()
+    # the figure's legend: one colour per run, and the expert's line where drawn
+    handles = [
+        Line2D([], [], color=colours[k % len(colours)], lw=1.0, label=label)
+        for k, (label, _, _) in enumerate(runs)
+    ]
+    if expert_drawn:
+        handles.append(Line2D([], [], color="k", ls="--", lw=1, label="expert"))
     fig.suptitle(title or ", ".join(envs))
-    band = 0.12 / nrows  # the legend's strip at the bottom
-    fig.tight_layout(rect=(0, band, 1, 1))
-    fig.legend(handles, names, loc="lower center", ncol=min(len(names), 6), fontsize=8)
+    fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 6), fontsize=8)
     return save_figure(fig, output), [p[0] for p in panels]
 
 

@@ -5,19 +5,35 @@ Gymnasium's vector environments reset a finished sub-environment on the *next* c
 need that machinery: :class:`EnvGroup` is a plain list of environments that the collector
 steps and resets itself, so no autoreset slot ever exists and every returned transition
 is a real sample.
+
+:func:`make_env` refuses an id Gymnasium does not register, or one without a version
+(which Gymnasium would resolve to its latest version with a warning, while the bundled
+experts and demonstrations are kept under the versioned id), and says which id was most
+likely meant. While it creates an environment, the deprecation notices of Gymnasium and
+of MuJoCo's model compiler (HalfCheetah-v5's ``settotalmass``) are not shown: they
+concern those libraries' next releases, not the user's command.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+import contextlib
+import sys
+import warnings
+from collections.abc import Callable, Iterator, Sequence
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 import torch
+from gymnasium.envs.registration import parse_env_id
+
+from .config import suggest_env_id
 
 __all__ = [
     "MUJOCO_ENVS",
     "EnvGroup",
+    "MujocoDeprecationWarning",
+    "MujocoWarning",
     "RunningNormalizer",
     "make_env",
     "make_env_group",
@@ -27,13 +43,50 @@ __all__ = [
 MUJOCO_ENVS = ("Hopper-v5", "HalfCheetah-v5", "Walker2d-v5", "Ant-v5", "Humanoid-v5")
 
 
+class MujocoWarning(UserWarning):
+    """A warning of MuJoCo's C library, raised while :func:`make_env` creates an environment."""
+
+
+class MujocoDeprecationWarning(MujocoWarning, DeprecationWarning):
+    """A deprecation notice of MuJoCo's C library (such as a deprecated compiler attribute)."""
+
+
+def _mujoco_warning(message: str) -> None:
+    # MuJoCo calls this from C in place of printing the message and appending it to
+    # MUJOCO_LOG.TXT in the working directory; no exception may escape into C.
+    category = MujocoDeprecationWarning if "deprecated" in message else MujocoWarning
+    try:
+        warnings.warn_explicit(f"MuJoCo: {message}", category, "mujoco", 0, module="mujoco")
+    except Exception:  # a filter turned it into an error: report it as MuJoCo would
+        print(f"WARNING: {message}", file=sys.stderr)
+
+
+@contextlib.contextmanager
+def _library_deprecations_hidden() -> Iterator[None]:
+    """Hide Gymnasium's and MuJoCo's deprecation warnings inside the block, and only those."""
+    previous = mujoco.get_mju_user_warning()
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", category=DeprecationWarning, module=r"gymnasium(\.|$)")
+        warnings.filterwarnings("ignore", category=MujocoDeprecationWarning, module=r"mujoco$")
+        mujoco.set_mju_user_warning(_mujoco_warning)
+        try:
+            yield
+        finally:
+            mujoco.set_mju_user_warning(previous)
+
+
+def _did_you_mean(env_id: str) -> str:
+    suggestion = suggest_env_id(env_id, gym.registry)
+    return f": did you mean {suggestion!r}?" if suggestion else ""
+
+
 def make_env(env_id: str, **kwargs) -> gym.Env:
     """Create one Gymnasium environment with its registered time limit.
 
     Parameters
     ----------
     env_id : str
-        A registered Gymnasium id such as ``"Hopper-v5"``.
+        A registered Gymnasium id with its version, such as ``"Hopper-v5"``.
     **kwargs
         Passed to :func:`gymnasium.make`.
 
@@ -41,11 +94,36 @@ def make_env(env_id: str, **kwargs) -> gym.Env:
     -------
     gymnasium.Env
         The environment, wrapped by :func:`gymnasium.make` (time limit included).
+
+    Raises
+    ------
+    TypeError
+        When ``env_id`` is not a non-empty string.
+    ValueError
+        When ``env_id`` has no version (``"HalfCheetah"``), is not registered
+        (``"HalfCheeta-v5"``, ``"hopper-v5"``), or cannot be created; the message names
+        the closest registered id where there is one (``'HalfCheetah-v5'``).
     """
     if not isinstance(env_id, str) or not env_id:
         raise TypeError(f"env_id must be a non-empty string, got {env_id!r}")
+    if ":" not in env_id:  # "module:Id" ids register themselves when gym.make imports them
+        try:
+            versioned = parse_env_id(env_id)[2] is not None
+        except gym.error.Error:  # malformed: reported below as not registered
+            versioned = True
+        if not versioned:
+            raise ValueError(
+                f"env_id {env_id!r} names no environment version (ids end in -v<N>)"
+                + _did_you_mean(env_id)
+            )
+        if env_id not in gym.registry:
+            raise ValueError(
+                f"env_id {env_id!r} is not a registered Gymnasium environment"
+                + _did_you_mean(env_id)
+            )
     try:
-        return gym.make(env_id, **kwargs)
+        with _library_deprecations_hidden():
+            return gym.make(env_id, **kwargs)
     except gym.error.Error as exc:
         raise ValueError(f"env_id {env_id!r} cannot be created: {exc}") from exc
 

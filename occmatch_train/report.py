@@ -32,8 +32,9 @@ evaluates those that finished training (``policy.pt``) but have no current
 - ``trials.md``: one row per evaluated trial (:func:`occmatch_train.reports.markdown_table`);
 - ``figures/sinkhorn-<env>.png``: the fixed-cost Sinkhorn distance of the training pairs
   during training, one panel per method, one curve per trajectory count (mean +- std over
-  seeds; the paper's Figures 1 and 2); ``figures/return-<env>.png``: the training return
-  the same way, with the bundled expert's return as a dashed line;
+  seeds; on a log axis the geometric mean and std, so the band stays positive; the
+  paper's Figures 1 and 2); ``figures/return-<env>.png``: the training return the same
+  way, with the bundled expert's return as a dashed line (:func:`plot_training`);
 - ``index.md``: links to all of it, and what was evaluated, unfinished or failed.
 
 The published values are the paper's :mod:`occmatch_train.published`: means and
@@ -1234,20 +1235,34 @@ def evaluate_pending(run_dirs, *, echo: Callable = print) -> dict:
 # ---------------------------------------------------------------------- figures
 
 
-def _curve(runs: list[list[dict]], key: str):
-    """Mean and std over runs of ``key`` per iteration (the runs that reached it)."""
+def _curve(runs: list[list[dict]], key: str, *, geometric: bool = False):
+    """The centre and band over runs of ``key`` per iteration (the runs that reached it).
+
+    Returns ``x`` (mean environment steps, millions), ``centre``, ``low`` and ``high``:
+    the mean and mean -+ std; or, ``geometric``, the geometric mean and geometric std
+    of the positive values (the mean and std of their logarithms, exponentiated: the
+    band ``centre / s`` to ``centre * s`` stays positive, for a log axis).
+    """
     n = max(len(r) for r in runs)
-    x, mean, std = [], [], []
+    x, centre, low, high = [], [], [], []
     for k in range(n):
         at = [r[k] for r in runs if len(r) > k and key in r[k]]
         values = np.array([float(row[key]) for row in at])
-        values = values[np.isfinite(values)]
+        values = values[np.isfinite(values) & ((values > 0) if geometric else True)]
         if not values.size:
             continue
         x.append(np.mean([row["env_steps"] for row in at]) / 1e6)
-        mean.append(values.mean())
-        std.append(values.std())
-    return np.array(x), np.array(mean), np.array(std)
+        if geometric:
+            logs = np.log(values)
+            mid, spread = logs.mean(), logs.std()
+            centre.append(np.exp(mid))
+            low.append(np.exp(mid - spread))
+            high.append(np.exp(mid + spread))
+        else:
+            centre.append(values.mean())
+            low.append(values.mean() - values.std())
+            high.append(values.mean() + values.std())
+    return np.array(x), np.array(centre), np.array(low), np.array(high)
 
 
 def plot_training(
@@ -1259,8 +1274,16 @@ def plot_training(
     ylabel: str,
     expert: float | None = None,
     panel_titles: dict | None = None,
+    panel_ylabels: dict | None = None,
 ) -> Path:
-    """One panel per method, one curve per trajectory count: mean ± std over seeds.
+    """One panel per method, one curve per trajectory count, with a band over seeds.
+
+    The panels share their y axis; it is logarithmic where the curves of ``key`` (any
+    column but ``return_mean``) span more than a decade. On a linear axis each curve is
+    the mean over seeds with a band of ± one std; on a log axis the geometric mean with
+    a band of ×/÷ one geometric std (the mean and std of the logarithms of the positive
+    values), which stays positive where the mean - std would not. The title ends with
+    which of the two is drawn.
 
     Parameters
     ----------
@@ -1270,16 +1293,29 @@ def plot_training(
         The progress column plotted (``sinkhorn_fixed``, ``return_mean``).
     output : path-like
         The PNG to write.
-    title, ylabel : str
+    title : str
+        The figure's title, before `` (mean ± std over seeds)`` or `` (geometric mean
+        ×/÷ geometric std over seeds)``.
+    ylabel : str
+        The y label of the panels, shown once, on the leftmost panel without one of its
+        own.
     expert : float, optional
         A dashed horizontal line (the expert's return).
     panel_titles : dict, optional
         method -> the title of its panel (default: its label).
+    panel_ylabels : dict, optional
+        method -> the y label of its panel, for a panel whose quantity differs from
+        ``ylabel`` (its tick labels are shown too).
 
     Returns
     -------
     pathlib.Path
         The written PNG.
+
+    Raises
+    ------
+    ValueError
+        When ``curves`` holds no method.
     """
     from .reports import pyplot, save_figure
 
@@ -1288,32 +1324,50 @@ def plot_training(
     if not methods:
         raise ValueError("curves must hold at least one method")
     width = max(6.4, 4.0 * len(methods) + 0.8)
-    fig, axes = plt.subplots(1, len(methods), figsize=(width, 3.8), sharey=True, squeeze=False)
-    shown = []
+    fig, axes = plt.subplots(
+        1, len(methods), figsize=(width, 4.0), sharey=True, squeeze=False, layout="constrained"
+    )
     order = sorted({t for c in curves.values() for t in c}, key=lambda t: (t is None, t))
+
+    def trajectories(method):
+        return sorted(curves[method], key=lambda t: (t is None, t))
+
+    means = [
+        v
+        for m in methods
+        for t in trajectories(m)
+        for v in _curve(curves[m][t], key)[1]
+        if np.isfinite(v) and v > 0
+    ]
+    log = key != "return_mean" and bool(means) and max(means) > 10 * min(means)
     for ax, method in zip(axes[0], methods, strict=True):
-        for traj in sorted(curves[method], key=lambda t: (t is None, t)):
+        for traj in trajectories(method):
             runs = curves[method][traj]
-            x, mean, std = _curve(runs, key)
+            x, centre, low, high = _curve(runs, key, geometric=log)
             if not x.size:
                 continue
             color = f"C{order.index(traj) % 10}"  # one colour per trajectory count
             seeds = f"{len(runs)} seed{'s' if len(runs) > 1 else ''}"
-            ax.plot(x, mean, color=color, label=f"{traj} traj. ({seeds})")
-            ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.2)
-            shown.extend(mean)
+            ax.plot(x, centre, color=color, label=f"{traj} traj. ({seeds})")
+            ax.fill_between(x, low, high, color=color, alpha=0.2)
         if expert is not None:
             ax.axhline(expert, color="k", ls="--", lw=1, label="expert")
         ax.set_title((panel_titles or {}).get(method, METHOD_LABELS.get(method, method)))
         ax.set_xlabel("environment steps (millions)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    axes[0][0].set_ylabel(ylabel)
-    v = np.asarray([s for s in shown if np.isfinite(s) and s > 0])
-    if key != "return_mean" and v.size and v.max() > 10 * v.min():
+        own = (panel_ylabels or {}).get(method)
+        if own:
+            ax.set_ylabel(own)
+            ax.tick_params(labelleft=True)
+    shared = [ax for ax, m in zip(axes[0], methods, strict=True) if m not in (panel_ylabels or {})]
+    if shared:
+        shared[0].set_ylabel(ylabel)
+        shared[0].tick_params(labelleft=True)
+    if log:
         axes[0][0].set_yscale("log")
-    fig.suptitle(title, fontsize=11)
-    fig.tight_layout()
+    band = "geometric mean \u00d7/\u00f7 geometric std" if log else "mean ± std"
+    fig.suptitle(f"{title} ({band} over seeds)", fontsize=11)
     return save_figure(fig, output)
 
 
@@ -1355,18 +1409,21 @@ def _figures(evaluated: list[Path], out_dir: Path) -> tuple[list[tuple[str, str,
             if any("sinkhorn_fixed" in run[0] for runs in c.values() for run in runs)
         }
         if sinkhorn:
+            absorbing = [m for m in sinkhorn if (env, m) in trained]
             path = plot_training(
                 sinkhorn, "sinkhorn_fixed", out_dir / "figures" / f"sinkhorn-{slug}.png",
-                title=f"{env}: Sinkhorn distance during training (mean ± std over seeds)",
+                title=f"{env}: Sinkhorn distance during training",
                 ylabel="Sinkhorn distance (fixed cost, training pairs)",
                 panel_titles={m: f"{METHOD_LABELS.get(m, m)}:\nits absorbing-form distance"
-                              for m in sinkhorn if (env, m) in trained},
+                              for m in absorbing},
+                panel_ylabels={m: "Sinkhorn distance (fixed cost, absorbing form,\n"
+                                  "training solves)" for m in absorbing},
             )  # fmt: skip
             figures.append((env, "sinkhorn", path))
         ref = expert_reference(env)
         path = plot_training(
             curves, "return_mean", out_dir / "figures" / f"return-{slug}.png",
-            title=f"{env}: return during training (mean ± std over seeds)",
+            title=f"{env}: return during training",
             ylabel="return of the training episodes",
             expert=None if ref is None else ref["return_mean"],
         )  # fmt: skip

@@ -5,11 +5,12 @@ Everything here reads the one progress schema of :mod:`occmatch_train.run`
 :mod:`occmatch_train.evaluation`:
 
 - :func:`plot_runs` (``plot-progress``): return against environment steps for any runs,
-  with the expert's return as a reference line, and the fixed-cost Sinkhorn distance
-  for runs that log it;
+  with the expert's return as a reference line and each evaluated run's test return
+  marked at its last step, and the fixed-cost Sinkhorn distance for runs that log it;
 - :func:`plot_sinkhorn`: one SIL run's distances (learned and fixed cost) and return;
-- :func:`summarize_runs` / :func:`markdown_table` / :func:`aggregate_table`
-  (``summarize``): one row per evaluated run, flagging an ``evaluation.json`` older than
+- :func:`find_run_dirs`, :func:`summarize_runs` / :func:`markdown_table` /
+  :func:`aggregate_table` (``summarize``): the evaluated runs given or found below the
+  directories given, one row per evaluated run, flagging an ``evaluation.json`` older than
   the run's last iteration, then one row per method over its runs (mean, interquartile
   mean and a bootstrap interval, :func:`occmatch.aggregate`);
 - :func:`run_summary`: the few lines that end an imitation run, beside the expert.
@@ -22,6 +23,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import shlex
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +37,7 @@ from .run import read_rows
 __all__ = [
     "aggregate_table",
     "expert_reference",
+    "find_run_dirs",
     "load_runs",
     "markdown_table",
     "method_of",
@@ -169,8 +174,14 @@ def load_runs(run_dirs, labels=None) -> list[tuple[Path, str, list[dict], dict]]
 
 
 def _log_scale_if_wide(ax, values) -> None:
+    """A log y axis where the positive ``values`` span more than a decade; its lines then
+    leave out their non-positive points (which a log axis cannot show)."""
     v = np.asarray([x for x in values if np.isfinite(x) and x > 0])
     if v.size and v.max() > 10 * v.min():
+        for line in ax.get_lines():
+            y = np.asarray(line.get_ydata(), dtype=float)
+            if (y <= 0).any():
+                line.set_ydata(np.where(y > 0, y, np.nan))
         ax.set_yscale("log")
 
 
@@ -233,13 +244,30 @@ def plot_sinkhorn(rows: list[dict], output, title: str) -> Path:
     return save_figure(fig, output)
 
 
+def _test_return(run_dir: Path) -> tuple[float | None, float] | None:
+    """The environment steps and return mean of a run's ``evaluation.json``, if any."""
+    path = run_dir / "evaluation.json"
+    if not path.is_file():
+        return None
+    try:
+        ev = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{str(path)!r} is not valid JSON: {exc}") from exc
+    if not isinstance(ev, dict) or not isinstance(ev.get("return_mean"), (int, float)):
+        return None
+    steps = ev.get("env_steps")
+    return (float(steps) if isinstance(steps, (int, float)) else None), float(ev["return_mean"])
+
+
 def plot_runs(run_dirs, output, labels=None, title: str | None = None) -> Path:
     """Overlay the training curves of runs (any trainer), with the expert's return.
 
     The left panel is the mean training return against environment steps, with a
     dashed line at the bundled expert's deterministic return for each environment
-    shown; when any run logs ``sinkhorn_fixed`` (SIL), a right panel shows that
-    distance.
+    shown, and a star in the run's colour at the test episodes' return of each run
+    that has an ``evaluation.json`` (its ``return_mean``, at the environment steps of
+    the policy it scored, else at the run's last step); when any run logs
+    ``sinkhorn_fixed`` (SIL), a right panel shows that distance.
 
     Parameters
     ----------
@@ -268,9 +296,16 @@ def plot_runs(run_dirs, output, labels=None, title: str | None = None) -> Path:
     # more runs than the default cycle's 10 colours: 20 distinct ones
     cycle = plt.get_cmap("tab20").colors if len(runs) > 10 else [None]
     colours = [cycle[k % len(cycle)] for k in range(len(runs))]
-    for (_, label, rows, _), colour in zip(runs, colours, strict=True):
+    tested = False
+    for (d, label, rows, _), colour in zip(runs, colours, strict=True):
         steps = np.array([r["env_steps"] for r in rows], dtype=float) / 1e6
-        ax.plot(steps, [r["return_mean"] for r in rows], label=label, color=colour)
+        (line,) = ax.plot(steps, [r["return_mean"] for r in rows], label=label, color=colour)
+        test = _test_return(d)
+        if test is not None:
+            at, value = test
+            at = steps[-1] if at is None else at / 1e6
+            ax.plot([at], [value], "*", color=line.get_color(), ms=11, mec="k", mew=0.6)
+            tested = True
         if sinkhorn and "sinkhorn_fixed" in rows[0]:
             y = [r["sinkhorn_fixed"] for r in rows]
             axes[1].plot(steps, y, label=label, color=colour)
@@ -279,6 +314,8 @@ def plot_runs(run_dirs, output, labels=None, title: str | None = None) -> Path:
         ref = expert_reference(env_id)
         if ref is not None:
             ax.axhline(ref["return_mean"], color="k", ls="--", lw=1, label=f"expert ({env_id})")
+    if tested:  # one legend entry for the runs' markers (each in its run's colour)
+        ax.plot([], [], "*", color="0.6", ms=11, mec="k", mew=0.6, label="test episodes' return")
     ax.set_title("Return (training episodes)")
     ax.set_ylabel("environment return")
     outside = len(runs) > 6  # many runs: the legend beside the panels, not over the curves
@@ -299,18 +336,119 @@ def plot_runs(run_dirs, output, labels=None, title: str | None = None) -> Path:
     return save_figure(fig, output)
 
 
+def _evaluate_hint(run_dirs: list[Path]) -> str:
+    """How to evaluate the (sorted, unevaluated) ``run_dirs``: a command that works."""
+    kept = [d for d in run_dirs if (d / "policy.pt").is_file() or (d / "checkpoint.pt").is_file()]
+    parts = []
+    if kept:
+        first = f"python -m occmatch_train evaluate {shlex.quote(str(kept[0]))}"
+        parts.append(f"evaluate {'it' if len(run_dirs) == 1 else 'them'} first: {first}")
+        if len(kept) > 1:
+            parts[-1] += f" and likewise the other {len(kept) - 1}"
+    if len(kept) < len(run_dirs):
+        none = len(run_dirs) - len(kept)
+        which = (
+            "it keeps"
+            if len(run_dirs) == 1
+            else "none of them keeps"
+            if none == len(run_dirs)
+            else f"{none} of them keep"
+        )
+        parts.append(f"{which} no policy to evaluate (neither policy.pt nor checkpoint.pt)")
+    return "; ".join(parts)
+
+
+def find_run_dirs(paths) -> tuple[list[tuple[Path, str]], list[Path]]:
+    """The run directories given, and those found below the other directories given.
+
+    A run directory holds ``config.json``; an evaluated one also ``evaluation.json``.
+    A path that is not a run directory is searched recursively (not below the run
+    directories found in it), so ``runs/sil`` or a sweep's storage stands for every run
+    it holds.
+
+    Parameters
+    ----------
+    paths : sequence of path-like
+        Run directories, or directories holding them at any depth.
+
+    Returns
+    -------
+    evaluated : list of (pathlib.Path, str)
+        Each evaluated run once, in the order given, those found below one path sorted
+        by their path: the directory, and its name for a table (the directory name for a
+        run given itself; for a run found below a path, its path relative to that one,
+        with ``/`` separators, such as ``budget-study/v2-learned-traj4-seed0``).
+    unevaluated : list of pathlib.Path
+        The run directories found below a path that have no ``evaluation.json`` (sorted;
+        a run directory given itself without one is an error).
+
+    Raises
+    ------
+    FileNotFoundError
+        When a path does not exist or is not a directory; when a run directory given
+        itself has no ``evaluation.json`` (the message gives the ``evaluate`` command for
+        it); when a directory holds no evaluated run (the message gives the ``evaluate``
+        command of its first unevaluated run, if it has any).
+    """
+    evaluated: list[tuple[Path, str]] = []
+    unevaluated: list[Path] = []
+    for top in map(Path, paths):
+        if not top.is_dir():
+            what = "is not a directory" if top.exists() else "does not exist"
+            raise FileNotFoundError(f"{str(top)!r} {what}")
+        if (top / "evaluation.json").is_file():
+            evaluated.append((top, top.name))
+            continue
+        if (top / "config.json").is_file():
+            raise FileNotFoundError(
+                f"{str(top / 'evaluation.json')!r} does not exist: {_evaluate_hint([top])}"
+            )
+        found, bare = [], []
+        for root, dirs, files in os.walk(top):
+            here = Path(root)
+            if "evaluation.json" in files:
+                found.append(here)
+            elif "config.json" in files:
+                bare.append(here)
+            else:
+                continue
+            dirs.clear()  # a run directory's own subdirectories hold no other runs
+        if not found:
+            raise FileNotFoundError(
+                f"no evaluated run under {str(top)!r}: "
+                + (
+                    f"its {len(bare)} run director{'y has' if len(bare) == 1 else 'ies have'} "
+                    f"no evaluation.json; {_evaluate_hint(sorted(bare))}"
+                    if bare
+                    else "it holds no run directory (one with config.json)"
+                )
+            )
+        evaluated += [(d, d.relative_to(top).as_posix()) for d in sorted(found)]
+        unevaluated += sorted(bare)
+    seen: set[Path] = set()
+    unique = []
+    for d, name in evaluated:
+        if d.resolve() not in seen:
+            seen.add(d.resolve())
+            unique.append((d, name))
+    return unique, unevaluated
+
+
 def summarize_runs(run_dirs) -> list[dict]:
     """One summary row per evaluated run: test metrics, budget and reward-step share.
 
     Parameters
     ----------
     run_dirs : sequence of path-like
-        Run directories holding ``evaluation.json``, ``config.json`` and a progress log.
+        Run directories holding ``evaluation.json``, ``config.json`` and a progress log,
+        or directories holding them at any depth (:func:`find_run_dirs`: the evaluated
+        runs below, sorted; runs without ``evaluation.json`` below them are left out).
 
     Returns
     -------
     list of dict
-        Per run: ``run`` (directory name), ``method`` (:func:`method_of`), ``env_id``,
+        Per run: ``run`` (directory name; for a run found below a directory given, its
+        path relative to that directory), ``method`` (:func:`method_of`), ``env_id``,
         ``cost`` (SIL; else ``-``),
         ``seed``, ``trajectories`` (SIL; else None), ``return_mean``, ``return_std``,
         ``sinkhorn_mean``, ``sinkhorn_std``, ``sinkhorn_all_trajectories``,
@@ -328,15 +466,13 @@ def summarize_runs(run_dirs) -> list[dict]:
     Raises
     ------
     FileNotFoundError
-        If a directory lacks a needed file.
+        As :func:`find_run_dirs`, or if a run directory lacks a needed file.
+    ValueError
+        If a run has no progress rows.
     """
     out = []
-    for d in map(Path, run_dirs):
+    for d, name in find_run_dirs(run_dirs)[0]:
         ev_path = d / "evaluation.json"
-        if not ev_path.is_file():
-            raise FileNotFoundError(
-                f"{str(ev_path)!r} does not exist: run python -m occmatch_train evaluate {d}"
-            )
         ev, cfg, rows = json.loads(ev_path.read_text()), _config(d), read_rows(d)
         if not rows:
             raise ValueError(f"{str(d)!r} has no progress rows")
@@ -353,7 +489,7 @@ def summarize_runs(run_dirs) -> list[dict]:
             steps_to_90 = int(reached[0]["env_steps"]) if reached else None
         out.append(
             {
-                "run": d.name,
+                "run": name,
                 "method": method_of(cfg),
                 "env_id": cfg.get("env_id", "?"),
                 "cost": cfg.get("cost", "-"),
@@ -573,12 +709,25 @@ def aggregate_table(rows: list[dict], *, seed: int = 0) -> str:
 def summarize_main(cfg) -> int:
     """The ``summarize`` command.
 
+    Prints the tables of the evaluated runs given or found below the directories given
+    (:func:`find_run_dirs`), and on stderr one line naming the run directories found
+    below them that were left out for want of an ``evaluation.json``.
+
     Returns
     -------
     int
         0.
     """
+    unevaluated = find_run_dirs(cfg.runs)[1]
     rows = summarize_runs(cfg.runs)
+    if unevaluated:
+        names = ", ".join(str(d) for d in unevaluated)
+        print(
+            f"summarize: left out {len(unevaluated)} run director"
+            f"{'y' if len(unevaluated) == 1 else 'ies'} without evaluation.json ({names}); "
+            f"{_evaluate_hint(unevaluated)}",
+            file=sys.stderr,
+        )
     print(markdown_table(rows))
     print(aggregate_table(rows), end="")
     return 0

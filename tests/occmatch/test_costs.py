@@ -197,6 +197,18 @@ def test_learned_cosine_cost_rejects_a_non_module():
         LearnedCosineCost(lambda x: x)
 
 
+def test_learned_cosine_cost_without_torch_says_how_to_install_it(monkeypatch):
+    import sys
+
+    embedding = torch.nn.Linear(2, 2)
+    monkeypatch.setitem(sys.modules, "torch", None)  # import torch raises ImportError
+    with pytest.raises(ImportError) as info:
+        LearnedCosineCost(embedding)
+    message = str(info.value)
+    assert message.startswith("LearnedCosineCost needs torch")
+    assert 'pip install -e ".[torch]"' in message and "pip install 'occmatch[torch]'" in message
+
+
 # --------------------------------------------------------------------------- cost_matrix checks
 
 

@@ -78,6 +78,8 @@ def test_without_the_train_extra_one_line_says_what_to_install():
     assert out.returncode == 1
     assert out.stderr.strip().count("\n") == 0
     assert "pip install 'occmatch[train]'" in out.stderr and "Traceback" not in out.stderr
+    # and how to install from a checkout of the repository
+    assert 'pip install -e ".[train]"' in out.stderr
 
 
 def test_invalid_choice_and_unknown_option_show_the_subcommand(capsys):
@@ -222,4 +224,17 @@ def test_a_missing_demonstrations_file_is_named_and_leaves_no_run_directory(
     missing = tmp_path / "nowhere.npz"
     assert main([command, "--demos", str(missing), "--run-dir", str(run_dir)]) == 2
     assert f"demonstrations file '{missing}' does not exist" in capsys.readouterr().err
+    assert not run_dir.exists()
+
+
+@pytest.mark.parametrize("command", ["sil", "bc"])
+def test_a_version_less_env_id_gets_one_line_naming_the_bundled_id(
+    command, tmp_path, monkeypatch, capfd
+):
+    monkeypatch.chdir(tmp_path)
+    run_dir = tmp_path / "run"
+    assert main([command, "--env", "HalfCheetah", "--run-dir", str(run_dir)]) == 2
+    out, err = capfd.readouterr()
+    assert err.count("\n") == 1 and "did you mean 'HalfCheetah-v5'" in err, err
+    assert "deprecated" not in out + err and "WARN" not in out + err
     assert not run_dir.exists()

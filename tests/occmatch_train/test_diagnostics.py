@@ -7,6 +7,7 @@ import json
 import pytest
 
 from occmatch_train.diagnostics import PANELS, plot_diagnostics
+from tests.occmatch_train.figures import drawn_figures, overlapping_titles
 
 
 def _run(tmp_path, name, columns, n=5):
@@ -67,3 +68,31 @@ def test_plot_diagnostics_command(tmp_path, capsys):
     with pytest.raises(SystemExit) as info:
         main(["plot-diagnostics"])
     assert info.value.code == 2 and "runs is required" in capsys.readouterr().err
+
+
+def test_titles_do_not_overlap_and_multi_line_panels_name_their_lines(tmp_path, monkeypatch):
+    import occmatch_train.diagnostics as diagnostics
+
+    every = [c for _, columns, _ in PANELS for c in columns]
+    runs = [_run(tmp_path, name, every) for name in ("a", "b")]
+    saved = drawn_figures(monkeypatch, diagnostics)
+    _, panels = plot_diagnostics(runs, tmp_path / "d.png", labels=["run a", "run b"])
+    ((fig, renderer),) = saved
+    shown = [ax for ax in fig.axes if ax.get_visible()]
+    assert [ax.get_title() for ax in shown] == panels
+    assert fig.get_suptitle() == "Hopper-v5" and overlapping_titles(fig, renderer) == []
+    for ax in shown:
+        assert ax.get_xlabel() and ax.get_ylabel(), ax.get_title()
+    for ax, (_, columns, _) in zip(shown, PANELS, strict=True):
+        legend = ax.get_legend()
+        if len(columns) > 1:
+            assert [t.get_text() for t in legend.get_texts()] == list(columns)
+            styles = [h.get_linestyle() for h in legend.legend_handles]
+            assert len(set(styles)) == len(columns)
+        else:
+            assert legend is None
+    (legend,) = fig.legends
+    assert [t.get_text() for t in legend.get_texts()] == ["run a", "run b", "expert"]
+    # the figure's legend under the panels, not over them
+    bottom = min(ax.get_window_extent(renderer).y0 for ax in shown)
+    assert legend.get_window_extent(renderer).y1 <= bottom

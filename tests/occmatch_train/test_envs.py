@@ -1,7 +1,18 @@
+import warnings
+
+import mujoco
 import numpy as np
 import pytest
 
-from occmatch_train.envs import MUJOCO_ENVS, RunningNormalizer, make_env, make_env_group
+from occmatch_train.envs import (
+    MUJOCO_ENVS,
+    MujocoDeprecationWarning,
+    MujocoWarning,
+    RunningNormalizer,
+    _mujoco_warning,
+    make_env,
+    make_env_group,
+)
 
 
 def test_running_statistics_equal_batch_statistics():
@@ -78,3 +89,51 @@ def test_bad_env_arguments():
         make_env(3)
     with pytest.raises(ValueError, match="num_envs"):
         make_env_group("Hopper-v5", 0)
+
+
+@pytest.mark.parametrize(
+    ("given", "meant"),
+    [("HalfCheetah", "HalfCheetah-v5"), ("Hopper", "Hopper-v5"), ("CartPole", "CartPole-v1")],
+)
+def test_a_version_less_id_is_refused_naming_the_versioned_one(given, meant):
+    # Gymnasium would resolve it to its latest version with a warning; the bundled
+    # experts and demonstrations are kept under the versioned id
+    with pytest.raises(ValueError, match=rf"^env_id '{given}' names no environment version"):
+        make_env(given)
+    with pytest.raises(ValueError, match=rf"did you mean '{meant}'\?$"):
+        make_env(given)
+
+
+@pytest.mark.parametrize(
+    ("given", "meant"),
+    [("hopper-v5", "Hopper-v5"), ("HalfCheeta-v5", "HalfCheetah-v5"), ("Walker-v5", "Walker2d-v5")],
+)
+def test_an_unregistered_id_names_the_closest_registered_one(given, meant):
+    with pytest.raises(ValueError, match=rf"'{given}' is not a registered .*'{meant}'\?$"):
+        make_env(given)
+    with pytest.raises(ValueError, match=r"^env_id 'NoSuchThing-v0' is not a registered [^:]*$"):
+        make_env("NoSuchThing-v0")  # nothing close: no suggestion
+
+
+def test_library_deprecations_are_not_shown_when_an_environment_is_made(
+    tmp_path, monkeypatch, capfd
+):
+    monkeypatch.chdir(tmp_path)
+    previous = mujoco.get_mju_user_warning()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        make_env("HalfCheetah-v5").close()  # MuJoCo: compiler attribute 'settotalmass'
+        make_env("Hopper-v4").close()  # Gymnasium: the environment is out of date
+    out, err = capfd.readouterr()
+    assert "deprecated" not in err + out and "out of date" not in err + out
+    assert [str(w.message) for w in caught] == []
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
+    assert mujoco.get_mju_user_warning() is previous  # MuJoCo's own handler back
+
+
+def test_other_mujoco_warnings_still_reach_the_user():
+    with pytest.warns(MujocoWarning, match="^MuJoCo: Nan, Inf or huge value") as record:
+        _mujoco_warning("Nan, Inf or huge value in QACC at DOF 0")
+    assert not issubclass(record[0].category, DeprecationWarning)
+    with pytest.warns(MujocoDeprecationWarning):
+        _mujoco_warning("compiler attribute 'x' is deprecated")

@@ -630,3 +630,69 @@ def test_trials_without_a_protocol_are_compared_with_each_other_not_the_expert(t
     cells = _cells(text, "Table 1: Sinkhorn metric")
     assert "†" not in cells[row, "BC"] and cells[row, "BC"].startswith("**")
     assert "The trials do not record their protocol" in text.split("\n\n", 2)[1]
+
+
+def _seed_rows(values, key="sinkhorn_fixed"):
+    """Progress rows of one seed: ``key`` at 1000, 2000, ... environment steps."""
+    return [{"env_steps": 1000 * (i + 1), key: v} for i, v in enumerate(values)]
+
+
+def test_plot_training_on_a_log_axis_draws_a_positive_geometric_band(tmp_path, monkeypatch):
+    import occmatch_train.reports as reports
+    from occmatch_train.report import plot_training
+    from tests.occmatch_train.figures import drawn_figures, overlapping_titles, plotted_y
+
+    saved = drawn_figures(monkeypatch, reports)
+    # seeds far apart: their mean - std is below zero (0.334 - 0.471 at every step)
+    spread = [_seed_rows([0.001] * 4), _seed_rows([0.002] * 4), _seed_rows([1.0] * 4)]
+    tight = [_seed_rows([0.01, 0.011, 0.012, 0.013]), _seed_rows([0.012, 0.013, 0.014, 0.015])]
+    curves = {"sil": {4: spread}, "sil-fixed": {4: tight}}
+    out = plot_training(
+        curves,
+        "sinkhorn_fixed",
+        tmp_path / "s.png",
+        title="Hopper-v5: Sinkhorn distance during training",
+        ylabel="Sinkhorn distance (fixed cost, training pairs)",
+        panel_titles={"sil-fixed": "SIL, fixed cost:\nits absorbing-form distance"},
+        panel_ylabels={"sil-fixed": "absorbing-form distance"},
+    )
+    assert out.read_bytes()[:8] == PNG
+    ((fig, renderer),) = saved
+    ax, other = fig.axes
+    assert ax.get_yscale() == "log"
+    for a in (ax, other):
+        y = plotted_y(a)
+        assert y.size and (y > 0).all(), a.get_title()
+    # the centre is the geometric mean, the band x/÷ the geometric std
+    logs = np.log([0.001, 0.002, 1.0])
+    centre = ax.get_lines()[0].get_ydata()
+    np.testing.assert_allclose(centre, np.exp(logs.mean()), rtol=1e-12)
+    (band,) = ax.collections
+    low = band.get_paths()[0].vertices[:, 1].min()
+    assert low == pytest.approx(np.exp(logs.mean() - logs.std()), rel=1e-12)
+    assert "geometric mean" in fig.get_suptitle() and overlapping_titles(fig, renderer) == []
+    # the shared label on the first panel, the panel of another quantity its own
+    assert ax.get_ylabel() == "Sinkhorn distance (fixed cost, training pairs)"
+    assert other.get_ylabel() == "absorbing-form distance"
+    for a in (ax, other):
+        assert a.get_xlabel() == "environment steps (millions)"
+        assert a.get_legend().get_texts()[0].get_text().startswith("4 traj.")
+
+
+def test_plot_training_on_a_linear_axis_keeps_mean_and_std(tmp_path, monkeypatch):
+    import occmatch_train.reports as reports
+    from occmatch_train.report import plot_training
+    from tests.occmatch_train.figures import drawn_figures
+
+    saved = drawn_figures(monkeypatch, reports)
+    runs = [_seed_rows([100.0, 200.0], "return_mean"), _seed_rows([300.0, 400.0], "return_mean")]
+    plot_training(
+        {"gail": {2: runs}}, "return_mean", tmp_path / "r.png", title="t", ylabel="return",
+        expert=500.0,
+    )  # fmt: skip
+    ((fig, _),) = saved
+    (ax,) = fig.axes
+    assert ax.get_yscale() == "linear" and "mean ± std over seeds" in fig.get_suptitle()
+    np.testing.assert_allclose(ax.get_lines()[0].get_ydata(), [200.0, 300.0])
+    assert ax.get_ylabel() == "return"
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == ["2 traj. (2 seeds)", "expert"]

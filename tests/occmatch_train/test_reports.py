@@ -197,3 +197,159 @@ def test_plot_sinkhorn_draws_the_training_solves_where_they_are_a_curve_of_their
     out = plot_sinkhorn(rows, tmp_path / "s.png", f"sil-{cost} Hopper-v5")
     assert out.read_bytes()[:8] == PNG
     assert labels[: len(expected)] == expected and labels[len(expected)] == "learner"
+
+
+def _evaluated(path, *, seed=0, evaluated=True, policy=True):
+    run = _run(path, SIL_COLUMNS, 3, {"env_id": "Hopper-v5", "cost": "learned", "seed": seed})
+    if evaluated:
+        ev = {**dict.fromkeys(HEADLINE_FIELDS, 0.1), "iteration": 2}
+        (run / "evaluation.json").write_text(json.dumps(ev))
+    if policy:
+        (run / "policy.pt").write_bytes(b"")
+    return run
+
+
+def _command_works(command, run_dir):
+    """``command`` is ``python -m occmatch_train evaluate DIR``, parsed as that command."""
+    import shlex
+
+    from occmatch_train.cli import build_parser
+
+    words = shlex.split(command)
+    assert words[:3] == ["python", "-m", "occmatch_train"], command
+    ns, extra = build_parser()[0].parse_known_args(words[3:])
+    assert not extra and ns.command == "evaluate"
+    assert Path(getattr(ns, "run_dir_positional", getattr(ns, "run_dir", ""))) == run_dir
+
+
+def test_summarize_finds_the_evaluated_runs_below_a_parent_directory(tmp_path, capsys):
+    parent = tmp_path / "runs" / "sil"
+    _evaluated(parent / "b-seed1", seed=1)
+    _evaluated(parent / "a-seed0", seed=0)
+    _evaluated(parent / "deeper" / "c-seed2", seed=2)
+    _evaluated(parent / "waiting-seed3", evaluated=False)  # not evaluated yet
+    _evaluated(parent / "stopped-seed4", evaluated=False, policy=False)  # no policy kept
+    (parent / "a-seed0" / "snapshots").mkdir()  # a run's own subdirectory is not searched
+    rows = summarize_runs([parent])
+    assert [r["run"] for r in rows] == ["a-seed0", "b-seed1", "deeper/c-seed2"]
+    assert [r["seed"] for r in rows] == [0, 1, 2]
+    # a run given itself keeps its directory name; a run given twice counts once
+    assert [r["run"] for r in summarize_runs([parent / "b-seed1", parent])] == [
+        "b-seed1",
+        "a-seed0",
+        "deeper/c-seed2",
+    ]
+    assert main(["summarize", "--runs", str(parent)]) == 0
+    out, err = capsys.readouterr()
+    assert out.count("| a-seed0 |") == 1 and "| deeper/c-seed2 |" in out
+    # the runs left out are named, with an evaluate command that works for one of them
+    assert err.count("\n") == 1 and "left out 2 run directories" in err
+    assert str(parent / "stopped-seed4") in err and "keep no policy" in err
+    command = err.split("evaluate them first: ")[1].split(" and likewise")[0].split(";")[0]
+    _command_works(command.strip(), parent / "waiting-seed3")
+
+
+def test_summarize_errors_name_the_directory_and_a_command_that_works(tmp_path, capsys):
+    parent = tmp_path / "runs"
+    waiting = _evaluated(parent / "sil" / "waiting", evaluated=False)
+    with pytest.raises(FileNotFoundError, match="no evaluated run under") as info:
+        summarize_runs([parent])
+    _command_works(str(info.value).split("evaluate it first: ")[1], waiting)
+    with pytest.raises(FileNotFoundError, match="does not exist: evaluate it first") as info:
+        summarize_runs([waiting])
+    _command_works(str(info.value).split("evaluate it first: ")[1], waiting)
+    stopped = _evaluated(tmp_path / "stopped", evaluated=False, policy=False)
+    with pytest.raises(FileNotFoundError, match="it keeps no policy to evaluate"):
+        summarize_runs([stopped])
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError, match="holds no run directory"):
+        summarize_runs([tmp_path / "empty"])
+    for bad in (tmp_path / "nowhere", tmp_path / "empty"):
+        assert main(["summarize", "--runs", str(bad)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "Traceback" not in err and str(bad) in err
+
+
+def test_summarize_help_says_required_once_and_shows_no_empty_default(capsys):
+    for command in ("summarize", "plot-progress", "plot-diagnostics"):
+        with pytest.raises(SystemExit):
+            main([command, "--help"])
+        text = " ".join(capsys.readouterr().out.split())
+        runs = text.split("--runs STR [STR ...]")[-1].split(" --")[0]
+        assert "(default: )" not in runs and runs.count("required") == 1, runs
+
+
+def _progress(path, rows, config):
+    path.mkdir(parents=True)
+    (path / "config.json").write_text(json.dumps(config))
+    with open(path / "progress.jsonl", "w") as f:
+        for i, row in enumerate(rows):
+            base = dict.fromkeys(SIL_COLUMNS, 0.1)
+            f.write(json.dumps({**base, "iteration": i, "env_steps": 1000 * (i + 1), **row}) + "\n")
+    return path
+
+
+def test_plot_runs_marks_the_test_return_and_keeps_its_log_axis_positive(tmp_path, monkeypatch):
+    import occmatch_train.reports as reports
+    from tests.occmatch_train.figures import drawn_figures, overlapping_titles, plotted_y
+
+    config = {"env_id": "Hopper-v5", "cost": "learned"}
+    distances = [1.0, 0.1, 0.01, 0.0]  # a decade apart, and a zero a log axis cannot show
+    a = _progress(tmp_path / "a", [{"return_mean": 100.0 * i, "sinkhorn_fixed": d}
+                                   for i, d in enumerate(distances)], config)  # fmt: skip
+    b = _progress(tmp_path / "b", [{"return_mean": 50.0 * i} for i in range(3)], config)
+    (a / "evaluation.json").write_text(json.dumps({"return_mean": 2500.0, "env_steps": 4000}))
+    saved = drawn_figures(monkeypatch, reports)
+    plot_runs([a, b], tmp_path / "p.png", labels=["A", "B"])
+    ((fig, renderer),) = saved
+    ret, dist = fig.axes
+    stars = [line for line in ret.get_lines() if line.get_marker() == "*" and len(line.get_xdata())]
+    (star,) = stars  # run b has no evaluation.json
+    assert list(star.get_xdata()) == [0.004] and list(star.get_ydata()) == [2500.0]
+    assert star.get_color() == ret.get_lines()[0].get_color()  # run a's colour
+    names = [t.get_text() for t in ret.get_legend().get_texts()]
+    assert names[:2] == ["A", "B"] and "test episodes' return" in names
+    assert "expert (Hopper-v5)" in names
+    assert dist.get_yscale() == "log"
+    y = plotted_y(dist)
+    assert y.size == 3 + 3 and (y > 0).all()  # run a's zero left out, run b's three 0.1
+    assert overlapping_titles(fig, renderer) == []
+    for axis in (ret, dist):
+        assert axis.get_xlabel() and axis.get_ylabel() and axis.get_title()
+
+
+def test_plot_runs_without_evaluations_marks_nothing(tmp_path, monkeypatch):
+    import occmatch_train.reports as reports
+    from tests.occmatch_train.figures import drawn_figures
+
+    run = _progress(tmp_path / "r", [{"return_mean": 10.0}, {"return_mean": 20.0}], {})
+    (run / "evaluation.json").write_text("{not json")
+    with pytest.raises(ValueError, match=r"evaluation\.json' is not valid JSON"):
+        plot_runs([run], tmp_path / "p.png")
+    (run / "evaluation.json").unlink()
+    saved = drawn_figures(monkeypatch, reports)
+    plot_runs([run], tmp_path / "p.png")
+    ((fig, _),) = saved
+    assert not [line for line in fig.axes[0].get_lines() if line.get_marker() == "*"]
+
+
+def test_plot_sinkhorn_on_a_log_axis_plots_no_zero(tmp_path, monkeypatch):
+    import occmatch_train.reports as reports
+    from tests.occmatch_train.figures import drawn_figures, overlapping_titles, plotted_y
+
+    fixed = [1.0, 0.1, 0.01, 0.0]
+    rows = [
+        {"env_steps": 1000 * (i + 1), "return_mean": 100.0 * i, "sinkhorn_fixed": d}
+        | {"sinkhorn_learned": 1.2 - 0.1 * i}
+        for i, d in enumerate(fixed)
+    ]
+    saved = drawn_figures(monkeypatch, reports)
+    plot_sinkhorn(rows, tmp_path / "s.png", "sil-learned Hopper-v5")
+    ((fig, renderer),) = saved
+    dist, ret = fig.axes
+    assert dist.get_yscale() == "log"
+    y = plotted_y(dist)
+    assert y.size == 3 + 4 and (y > 0).all()  # the fixed cost's zero left out
+    assert [t.get_text() for t in dist.get_legend().get_texts()] == ["fixed cosine cost", "learned"]
+    assert [t.get_text() for t in ret.get_legend().get_texts()] == ["learner", "expert"]
+    assert overlapping_titles(fig, renderer) == []
