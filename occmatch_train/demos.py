@@ -395,7 +395,7 @@ def load_demonstrations(
         raise ValueError(f"{where}: it is a directory, not an .npz file")
     if not path.is_file():
         raise ValueError(f"{where}: it is not a regular file")
-    data = _read_npz(path, where, obs_dim, act_dim, max_bytes)
+    data = _read_npz(path, where, obs_dim, act_dim, max_bytes, env_id)
     for name in ("format", "metadata"):
         if data[name].dtype.kind != "U" or data[name].ndim != 0:
             raise ValueError(
@@ -461,11 +461,18 @@ _NPY_MAGIC = b"\x93NUMPY"
 
 
 def _read_npz(
-    path: Path, where: str, obs_dim: int | None, act_dim: int | None, max_bytes: int
+    path: Path,
+    where: str,
+    obs_dim: int | None,
+    act_dim: int | None,
+    max_bytes: int,
+    env_id: str | None = None,
 ) -> dict:
     """All fields of an ``.npz`` demonstrations file as arrays, or a clear ValueError.
 
-    The headers are checked (:func:`_check_headers`) before any array is read.
+    The headers are checked (:func:`_check_headers`) before any array is read; with
+    ``env_id``, the file's recorded environment is checked first (a file of another
+    environment is named as such, not by the dimension it then gets wrong).
     """
     try:
         with path.open("rb") as f:
@@ -500,12 +507,27 @@ def _read_npz(
                     f"{heads['episode_lengths'].dtype}"
                 )
             lengths = _require_whole(arrays.read("episode_lengths"), "episode_lengths", where)
+            if env_id is not None:
+                _check_env(arrays, heads, where, env_id)
             _check_headers(heads, lengths, where, obs_dim, act_dim)
             return {k: arrays.read(k) for k in _KEYS}
     except ArchiveError as exc:
         if exc.field is None:
             raise ValueError(f"{where}: it is unreadable: the file {exc.reason}") from None
         raise ValueError(f"{where}: field {exc.field} {exc.reason}") from None
+
+
+def _check_env(arrays, heads: dict, where: str, env_id: str) -> None:
+    """Refuse a file whose metadata records another environment than ``env_id``."""
+    meta = heads["metadata"]
+    if meta.dtype.kind != "U" or meta.shape != ():
+        return  # the full validation names the bad field
+    try:
+        recorded = json.loads(str(arrays.read("metadata"))).get("env_id")
+    except (ValueError, AttributeError):
+        return
+    if recorded is not None and recorded != env_id:
+        raise ValueError(f"{where}: file was recorded on env_id {recorded!r}, expected {env_id!r}")
 
 
 def _check_headers(
