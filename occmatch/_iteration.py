@@ -232,6 +232,7 @@ def solve_chunk(
             st.KTu = kern.kernel_t_times(st.K, st.u)
             st.KTu += kern._TINY
             live = st.alive.copy()
+            _finish_unconverged(st, np.ones(len(live), dtype=bool))
             _record(np.ones(len(live), dtype=bool), st, out, n_iter, sizes, tol)
             for k in live:
                 out[k].converged = False
@@ -351,7 +352,13 @@ def _run_stage(
         err = np.maximum(_norms(st.u * st.Kv - st.a), _norms(st.v * st.KTu - st.b))
         if final:
             # Converged, or out of iterations (recorded as unconverged).
-            done = err <= tol if n_iter < max_iter else np.ones(len(err), dtype=bool)
+            if n_iter < max_iter:
+                done = err <= tol
+            else:
+                done = np.ones(len(err), dtype=bool)
+                late = (err > tol) & ~st.recorded
+                if late.any():
+                    _finish_unconverged(st, late)
             done &= ~st.recorded
             if done.any():
                 _record(done, st, out, n_iter, sizes, tol)
@@ -405,6 +412,61 @@ def _run_stage(
         elif overrelax and len(st.history) > 10 and it_stage % 10 == 0:
             st.omega = _adapt_omega(st.omega, st.history[-11], st.history[-1], 10)
         st.absorb_if_large()
+
+
+def _finish_unconverged(st: State, late: np.ndarray) -> None:
+    """Turn the last iterate of the ``late`` problems, out of iterations, into their best.
+
+    The problems are recorded next, from ``u``, ``K`` and ``v``, whatever the last
+    iteration left there: a Newton step (:mod:`occmatch._newton`) not yet judged, or
+    an over-relaxed update, whose plan ``u K v`` can be far from both marginals
+    (values of 1e20 were returned for a cosine cost at reg 1e-4, whose converged
+    value is 0.43). Here, as the next iteration would, a pending Newton step is kept
+    only if it raised the semi-dual (else the potentials go back to where it
+    started: :func:`_newton.judge_steps`), and every late problem then takes a plain
+    column update, ``v = b / K^T u``: its plan's column marginal is ``b`` (to
+    rounding) and its total mass one. Works in place on ``st`` (``v``, ``Kv``,
+    ``KTu`` and, for undone steps, ``u``), one problem at a time (no copy of the
+    kernels).
+
+    Parameters
+    ----------
+    st : State
+        The final stage's state at the top of an iteration (``st.KTu`` is ``K^T u``
+        of the current ``u``, floored).
+    late : numpy.ndarray of bool, shape (len(st.alive),)
+        The unrecorded problems whose marginal error is above the tolerance.
+
+    Returns
+    -------
+    None
+    """
+    js = np.flatnonzero(late).tolist()
+    stepped = late & st.newton & st.polished
+    if stepped.any():
+        # What the next iteration would do before judging: the column update (the
+        # semi-dual's columns are exact), then the row error g and J.
+        for j in js:
+            _column_update(st, j)
+        idx = np.flatnonzero(stepped)
+        st.J[idx] = newton.semi_dual(st, idx)
+        g = _norms(st.a - st.u * st.Kv)
+        undone = newton.judge_steps(st, stepped, np.ones_like(st.u), g)
+        for j in np.flatnonzero(undone).tolist():
+            # The restored scalings are those of the step's start, after its column
+            # update: K^T u again, so that the columns are exact to rounding.
+            st.KTu[j : j + 1] = kern.kernel_t_times(st.K[j : j + 1], st.u[j : j + 1])
+            st.KTu[j] += kern._TINY
+            _column_update(st, j)
+    else:
+        for j in js:
+            _column_update(st, j)
+
+
+def _column_update(st: State, j: int) -> None:
+    """The plain column update ``v = b / K^T u`` of live problem ``j``, and ``K v``."""
+    st.v[j] = st.b_fill[j] / st.KTu[j]
+    st.Kv[j : j + 1] = kern.kernel_times(st.K[j : j + 1], st.v[j : j + 1])
 
 
 # Metadata of the per-problem fields of State: the axes after the problem axis,

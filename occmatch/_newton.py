@@ -167,11 +167,16 @@ def schedule(st: State, u_new: np.ndarray, g: np.ndarray) -> np.ndarray:
     return live
 
 
-def judge_steps(st: State, stepped: np.ndarray, u_new: np.ndarray, g: np.ndarray) -> None:
+def judge_steps(st: State, stepped: np.ndarray, u_new: np.ndarray, g: np.ndarray) -> np.ndarray:
     """Keep or undo the Newton steps of the ``stepped`` problems (see schedule).
 
     Updates the damping and Hessian flags in place; for undone steps restores the
     scalings, the plain row update ``u_new`` and the gradient norm ``g``.
+
+    Returns
+    -------
+    numpy.ndarray of bool, shape (len(stepped),)
+        The problems whose step was undone (their scalings restored).
     """
     # (saved_J is -inf for problems that took no step: no rounding there.)
     rounding = np.where(np.isfinite(st.saved_J), 1e-13 * (np.abs(st.saved_J) + st.eps), 0.0)
@@ -211,6 +216,7 @@ def judge_steps(st: State, stepped: np.ndarray, u_new: np.ndarray, g: np.ndarray
     better = stepped & ~worse
     st.lam[better] = np.where(st.lam[better] > _LAM_MIN, 0.1 * st.lam[better], 0.0)
     st.has_hessian &= ~(better & (g > _CHORD_GAIN * st.polish_err))
+    return worse
 
 
 def hessian(st: State, which: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

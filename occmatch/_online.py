@@ -1074,6 +1074,12 @@ def solve(
                 polish = polish_fails < _POLISH_TRIES
                 omega, history, it_stage = np.ones(1), [], 1
                 continue
+            if n_iter >= max_iter and err > stop_tol and w != 1.0:
+                # Out of passes after an over-relaxed update, whose plan has neither
+                # marginal exact: a plain column update (one pass) makes the returned
+                # plan's column marginal b and its mass one.
+                g = _lse_pass(src, 1, f / eps + la, eps, tiles[1])
+                n_iter += 1
             if err <= stop_tol or n_iter >= max_iter:
                 # The stopping rule, on the plan returned: both marginals measured.
                 result = _final_pass(src, la, lb, f, g, eps, tiles[0], want_plan)

@@ -95,7 +95,8 @@ def _warn_unconverged(
         return
     warnings.warn(
         f"Sinkhorn did not converge for {n_bad} of {converged.size} problem(s) within "
-        f"max_iter={max_iter} (worst marginal error {errors.max():.3g} > tol={tol:g}); "
+        f"max_iter={max_iter} (worst marginal error {errors.max():.3g} > tol={tol:g}): "
+        "their values are approximate (the last iterate's, its plan of total mass one); "
         f"raise max_iter, loosen tol or increase reg. {where}",
         ConvergenceWarning,
         stacklevel=stacklevel,

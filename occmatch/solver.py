@@ -197,15 +197,19 @@ def _warn_unconverged(
         what = (
             f"Sinkhorn did not converge for {n_bad} of {n_total} problem(s) within "
             f"max_iter={max_iter}: their worst marginal error, {worst:.3g}, is above "
-            f"tol={tol:g}. The SinkhornBatchResult holds a flag per problem in "
+            f"tol={tol:g}, and their values, plans and potentials are approximate (the "
+            "last iterate's, each plan with one marginal exact and total mass one). "
+            "The SinkhornBatchResult holds a flag per problem in "
             "converged (False for these) and each problem's marginal error in errors "
             "(result[k] gives problem k with converged and error)"
         )
     else:
         what = (
             f"Sinkhorn did not converge within max_iter={max_iter}: the marginal error "
-            f"reached, {worst:.3g}, is above tol={tol:g}. The SinkhornResult holds "
-            "converged=False and that marginal error in error"
+            f"reached, {worst:.3g}, is above tol={tol:g}, and the value, plan and "
+            "potentials are approximate (the last iterate's, its plan with one marginal "
+            "exact and total mass one). The SinkhornResult holds converged=False and "
+            "that marginal error in error"
         )
     warnings.warn(
         f"{what}; raise max_iter, loosen tol or increase reg.",
@@ -291,7 +295,10 @@ def sinkhorn(
         runs out before the epsilon-scaling schedule reaches ``reg``, the iterate
         belongs to a larger ``reg``: :class:`EpsilonScalingError` is raised (see
         ``allow_coarser``). Where it runs out in the final stage, at ``reg``, before
-        ``tol``: a :class:`ConvergenceWarning` and ``converged`` False.
+        ``tol``: a :class:`ConvergenceWarning` and ``converged`` False; the result is
+        then the last iterate, approximate, its plan with one marginal exact and
+        total mass one (a last Newton step is kept only if it improved the
+        semi-dual, and the solve ends on a plain update of one side).
     tol : float, default 1e-9
         Stop when both marginal errors of the plan are at most ``tol`` in L2 norm.
     eps_scaling : bool or None, default None

@@ -398,6 +398,28 @@ def test_polish_plan_meets_tolerance(problem, scale):
         np.testing.assert_allclose(P, res.plan, atol=1e-12)
 
 
+def test_a_budget_ending_after_a_relaxed_update_returns_a_plan_of_mass_one():
+    # before: max_iter 9 to 44 here (over-relaxed updates, no polish yet) returned
+    # plans whose total mass was off by up to 0.15 and values up to 9% off; now a
+    # plain column update ends such a solve: the plan's columns are b, its mass one,
+    # and only the tiny budgets (max_iter 12 at most) are more than 5% off
+    C = np.random.default_rng(1).random((40, 300)) * 2
+    assert bounded.uses_bounded([C.shape], 300_000)
+    reference = float(sinkhorn(None, None, C, reg=0.002, eps_scaling=False).value)
+    far = []
+    for max_iter in range(2, 50):
+        with pytest.warns(occmatch.ConvergenceWarning, match="approximate"):
+            res = sinkhorn(
+                None, None, C, reg=0.002, max_iter=max_iter, eps_scaling=False,
+                memory=300_000, plan=True,
+            )  # fmt: skip
+        assert res.plan.sum() == pytest.approx(1.0, abs=1e-12)
+        np.testing.assert_allclose(res.plan.sum(axis=0), 1 / 300, atol=1e-14)
+        if abs(float(res.value) - reference) > 0.05 * reference:
+            far.append(max_iter)
+    assert far == list(range(2, 13))
+
+
 # --------------------------------------------------------------------------- memory
 
 

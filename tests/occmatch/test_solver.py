@@ -34,6 +34,7 @@ from occmatch import (
     _batching,
     _iteration,
     _newton,
+    bounded,
     cosine_cost,
     sinkhorn,
     sinkhorn_batch,
@@ -678,6 +679,102 @@ def test_no_budget_returns_another_problems_value_without_an_error():
         first = first or res
         assert res.reg == 1e-4
     assert first is not None and float(first.value) == pytest.approx(_README_VALUE, rel=0.05)
+
+
+def _sweep_max_iter(C, max_iters, reg=1e-4, **kw):
+    """``{max_iter: (result or None where EpsilonScalingError, warning messages)}``."""
+    from occmatch import EpsilonScalingError
+
+    out = {}
+    for max_iter in max_iters:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", ConvergenceWarning)
+            try:
+                res = sinkhorn(None, None, C, reg=reg, max_iter=max_iter, **kw)
+            except EpsilonScalingError:
+                res = None
+        out[max_iter] = res, [str(w.message) for w in caught]
+    return out
+
+
+def _check_sweep(outcomes, reference, *, allow_far=()):
+    """Every returned value within 5% of ``reference`` (but ``allow_far``), each
+    unconverged one warned as approximate with a finite plan of total mass one;
+    returns the max_iters whose value was more than 5% off."""
+    far = []
+    for max_iter, (res, messages) in outcomes.items():
+        if res is None:
+            continue
+        value = float(res.value)
+        assert np.isfinite(value), max_iter
+        if res.plan is not None:
+            assert np.isfinite(res.plan).all() and res.plan.sum() == pytest.approx(1, abs=1e-12)
+        if not res.converged:
+            assert any("approximate" in m for m in messages), (max_iter, messages)
+        if abs(value - reference) > 0.05 * abs(reference):
+            far.append(max_iter)
+    assert set(far) <= set(allow_far), far
+    return far
+
+
+def test_an_unconverged_solve_at_reg_returns_its_best_iterate():
+    # before: max_iter 55, 60 and 67 returned 2.4e5, 2.28 and 3e20 (plans of total mass
+    # 5e5, 5.3 and 7e20): the Newton step of the last iteration, never judged, was
+    # recorded with the column scalings of the step before it. Now the step is judged
+    # and a plain column update ends the solve: every max_iter that reaches reg (53
+    # on) is within 0.02% of the converged value
+    C = cosine_cost(*_readme_example())
+    outcomes = _sweep_max_iter(C, range(1, 131))
+    assert [k for k, (res, _) in outcomes.items() if res is None] == list(range(1, 53))
+    assert not outcomes[55][0].converged and not outcomes[67][0].converged
+    _check_sweep(outcomes, _README_VALUE)
+    # the same without plans (values and marginals from the kernel products)
+    outcomes = _sweep_max_iter(C, range(53, 75), plan=False)
+    _check_sweep(outcomes, _README_VALUE)
+    # and the metric, as the issue called it
+    from occmatch import sinkhorn_distance
+
+    for max_iter in (55, 60, 67):
+        with pytest.warns(ConvergenceWarning, match="values are approximate"):
+            d = sinkhorn_distance(*_readme_example(), reg=1e-4, max_iter=max_iter)
+        assert float(d) == pytest.approx(_README_VALUE, rel=0.05)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("memory", [None, 1_500_000], ids=["dense", "bounded"])
+def test_every_budget_returns_a_value_near_the_converged_one_or_an_error(memory):
+    # max_iter 1 to 400 on the README's example: an EpsilonScalingError below the
+    # final stage (52 iterations dense, 129 passes bounded), within 5% after
+    x, y = _readme_example()
+    outcomes = _sweep_max_iter(bounded.SampleCost(x, y), range(1, 401), memory=memory)
+    assert sum(res is None for res, _ in outcomes.values()) == (52 if memory is None else 129)
+    _check_sweep(outcomes, _README_VALUE)
+
+
+def test_a_tiny_budget_at_reg_returns_a_plan_of_mass_one_and_says_approximate():
+    # without epsilon-scaling a few iterations at reg cannot reach 5% of the
+    # converged value: the result is then finite, its plan of mass one, its warning
+    # says approximate (the first 21 max_iters here: 5-7% off)
+    C = _tiny_budget_problem()
+    reference = float(sinkhorn(None, None, C, reg=0.002, eps_scaling=False).value)
+    outcomes = _sweep_max_iter(C, range(1, 61), reg=0.002, eps_scaling=False)
+    far = _check_sweep(outcomes, reference, allow_far=range(1, 25))
+    assert far == list(range(1, len(far) + 1))
+
+
+def _tiny_budget_problem():
+    return np.random.default_rng(1).random((40, 300)) * 2
+
+
+def test_a_coarser_solve_is_its_stages_best_iterate():
+    # before: allow_coarser=True at max_iter 25 and 41 returned 63.7 and 4996 (the
+    # stage's unjudged Newton step); now the coarser problem's value, near 0.433
+    C = cosine_cost(*_readme_example())
+    for max_iter in (13, 25, 29, 41, 45):
+        with pytest.warns(ConvergenceWarning, match="belong to reg"):
+            res = sinkhorn(None, None, C, reg=1e-4, max_iter=max_iter, allow_coarser=True)
+        assert res.reg > 1e-4 and res.plan.sum() == pytest.approx(1, abs=1e-12)
+        assert float(res.value) == pytest.approx(_README_VALUE, rel=0.05)
 
 
 def test_a_batch_labels_each_coarser_problem():
