@@ -16,6 +16,8 @@ inside torch: :func:`require_keys`, :func:`require_number`,
 
 from __future__ import annotations
 
+import errno
+import io
 import math
 import os
 import pickle
@@ -28,6 +30,7 @@ from pathlib import Path
 import torch
 
 __all__ = [
+    "WriteError",
     "atomic_write_bytes",
     "load_checkpoint",
     "load_state_dict_checked",
@@ -50,11 +53,50 @@ def _current_umask() -> int:
 _UMASK = _current_umask()
 
 
+class WriteError(OSError, ValueError):
+    """A file could not be written: a full disk, a read-only or missing directory.
+
+    An :class:`OSError` (``errno``, ``strerror`` and ``filename``, the target, are
+    those of the failure) and a :class:`ValueError`, so that the command line reports it
+    as one line with exit status 2. Its message names the target file and the cause.
+    """
+
+    def __init__(self, code: int | None, cause: str, filename: str, message: str):
+        super().__init__(code, cause, filename)
+        self.message = message
+
+    def __str__(self) -> str:
+        return self.message
+
+    def __reduce__(self):  # (pickled by Ray, for instance)
+        return (type(self), (self.errno, self.strerror, self.filename, self.message))
+
+
+#: The errors of a device without room for the file.
+NO_SPACE = (errno.ENOSPC, errno.EDQUOT)
+
+
+def _write_error(path: Path, exc: OSError) -> WriteError:
+    """The :class:`WriteError` of a failed write of ``path``."""
+    cause = exc.strerror or " ".join(str(exc).split()) or type(exc).__name__
+    if exc.errno in NO_SPACE:
+        cause += " (the disk is full)"
+    return WriteError(exc.errno, exc.strerror or cause, str(path),
+                      f"cannot write {str(path)!r}: {cause}")  # fmt: skip
+
+
 def _atomic_write(path: str | os.PathLike, write: Callable) -> Path:
-    """Call ``write(file)`` on a temporary file next to ``path``, fsync, rename over it."""
+    """Call ``write(file)`` on a temporary file next to ``path``, fsync, rename over it.
+
+    An OSError on the way (no room, no permission) is raised as a :class:`WriteError`
+    naming ``path``, once the temporary file is removed.
+    """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as exc:
+        raise _write_error(path, exc) from exc
     try:
         with os.fdopen(fd, "wb") as f:
             write(f)
@@ -62,9 +104,11 @@ def _atomic_write(path: str | os.PathLike, write: Callable) -> Path:
             os.fsync(f.fileno())
         os.chmod(tmp, 0o666 & ~_UMASK)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and not isinstance(exc, WriteError):
+            raise _write_error(path, exc) from exc
         raise
     return path
 
@@ -79,6 +123,12 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     -------
     pathlib.Path
         The written path.
+
+    Raises
+    ------
+    WriteError
+        (an OSError and a ValueError) When the file cannot be written; the message
+        names ``path`` and the cause (``the disk is full`` for ENOSPC and EDQUOT).
     """
     return _atomic_write(path, lambda f: f.write(data))
 
@@ -96,10 +146,20 @@ def save_checkpoint(path: str | os.PathLike, payload: dict) -> Path:
     -------
     pathlib.Path
         The written path.
+
+    Raises
+    ------
+    WriteError
+        As :func:`atomic_write_bytes`. The payload is serialised in memory first and
+        then written by :func:`atomic_write_bytes` (the same bytes as ``torch.save``
+        into the file), so that a full disk is an OSError with its errno, not a torch
+        RuntimeError about file positions.
     """
     if not isinstance(payload, dict):
         raise TypeError(f"payload must be a dict, got {type(payload).__name__}")
-    return _atomic_write(path, lambda f: torch.save(payload, f))
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    return atomic_write_bytes(path, buffer.getvalue())
 
 
 def load_checkpoint(path: str | os.PathLike) -> dict:

@@ -964,6 +964,11 @@ class SweepConfig:
     )
     local: bool = option("Run the trials one after another in this process, without Ray.", False)
     dry_run: bool = option("List the trials, their state and their commands; run nothing.", False)
+    max_trials: int = option(
+        "The most trials the sweep file's grid may have (all methods together), checked "
+        "before any trial is built.",
+        10_000,
+    )
     progress: bool = option(
         "Show an overall progress bar (a line per finished trial is always printed).", True
     )

@@ -40,6 +40,7 @@ turns it on when resumed first writes the rows it already has.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import functools
@@ -58,6 +59,7 @@ from pathlib import Path
 import numpy as np
 
 from .checkpoint import (
+    NO_SPACE,
     atomic_write_bytes,
     load_checkpoint,
     load_state_dict_checked,
@@ -83,6 +85,7 @@ __all__ = [
     "OFFLINE_COLUMNS",
     "Iteration",
     "Run",
+    "RunDirectoryError",
     "RunLockedError",
     "columns_of",
     "read_rows",
@@ -126,8 +129,18 @@ RUN_FILES = (
 )
 
 
-class RunLockedError(RuntimeError):
-    """Another process holds the run directory's lock."""
+class RunLockedError(ValueError, RuntimeError):
+    """Another process holds the run directory's lock.
+
+    A ValueError (as well as the RuntimeError it always was), so that the command line
+    reports it as one line with exit status 2.
+    """
+
+
+class RunDirectoryError(ValueError):
+    """The run directory cannot be created or written (a file in its path, no
+    permission, a full disk); the message names the path and the cause, and, for a
+    write that failed during training, what ``--resume`` will continue from."""
 
 
 def tensorboard_writer(log_dir, *, purge_step: int | None = None):
@@ -325,6 +338,8 @@ class Run:
         self._lock = None
         self._bar = None
         self._tb = None
+        self._log_sizes: dict[str, int] = {}  # the logs' sizes at the last checkpoint
+        self._checkpointed: int | None = None  # the iteration of the last checkpoint
         self.core = CORE_COLUMNS
         self.label = f"{config.COMMAND} {config.env_id}"
 
@@ -368,15 +383,22 @@ class Run:
             raise ValueError(f"run_dir {str(run_dir)!r} exists and is not a directory")
         run = cls(run_dir, config, fmt, columns_of(columns, core))
         run.core = core
-        run_dir.mkdir(parents=True, exist_ok=True)
+        _make_directory(run_dir)
         run._acquire_lock()
         try:
-            run._prepare()
+            try:
+                run._prepare()
+            except OSError as exc:
+                which = f" ({Path(exc.filename).name})" if exc.filename else ""
+                raise RunDirectoryError(
+                    f"run_dir {str(run_dir)!r} cannot be written{which}: {_cause(exc)}"
+                ) from None
             if getattr(config, "tensorboard", False):
                 run._open_tensorboard()
         except BaseException:
             run._release_lock()
             raise
+        run._mark_logs()
         return run
 
     def _open_tensorboard(self) -> None:
@@ -398,7 +420,12 @@ class Run:
     def _acquire_lock(self) -> None:
         if fcntl is None:  # pragma: no cover
             return
-        f = open(self.dir / ".lock", "a+")  # held for the run's lifetime
+        try:
+            f = open(self.dir / ".lock", "a+")  # held for the run's lifetime
+        except OSError as exc:
+            raise RunDirectoryError(
+                f"run_dir {str(self.dir)!r} cannot be written (its lock file .lock): {_cause(exc)}"
+            ) from None
         try:
             fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
@@ -441,6 +468,7 @@ class Run:
                 "from; pass --restart to start the run over"
             )
         elif cfg.resume and ckpt.exists():
+            self._check_saved_config()
             self._load(ckpt)
         if not self.rows:
             header = ",".join(self.columns) + "\n"
@@ -455,6 +483,26 @@ class Run:
                 "environment steps); pass a larger --iterations (or --max-env-steps) "
                 "with --resume to extend it"
             )
+
+    def _check_saved_config(self) -> None:
+        """Refuse to resume over a ``config.json`` that is not this command's config.
+
+        Resuming rewrites ``config.json`` from the given config; one that cannot be read
+        as a config (truncated, not JSON, edited into another command's) says the
+        directory was damaged, and is an error rather than silently replaced.
+        """
+        path = self.dir / "config.json"
+        if not path.exists() and not path.is_symlink():
+            return  # (absent: written from the config)
+        try:
+            config_from_json(type(self.config), path.read_bytes().decode("utf-8"))
+        except (OSError, UnicodeDecodeError, ValueError, TypeError) as exc:
+            cause = _cause(exc) if isinstance(exc, OSError) else " ".join(str(exc).split())
+            raise ValueError(
+                f"run_dir {str(self.dir)!r}: config.json is corrupt ({cause}); --resume does "
+                "not replace it: restore it, or delete it to resume with the checkpoint's "
+                "config, or pass --restart to start the run over"
+            ) from None
 
     def _load(self, path: Path) -> None:
         cfg = self.config
@@ -474,6 +522,7 @@ class Run:
             raise ValueError("resume config differs from the checkpoint's: " + "; ".join(diffs))
         self._state, self._path = state, path
         self.start = require_number(state, "iteration", path, minimum=0) + 1
+        self._checkpointed = self.start - 1
         self.env_steps = require_number(state, "env_steps", path, minimum=0)
         self.wall_s = float(require_number(state, "wall_s", path, float, minimum=0))
         self.rows = self._intact_rows(self.start)
@@ -635,10 +684,13 @@ class Run:
             raise ValueError(f"iteration {it.index} lacks the columns {missing}")
         row = {c: values[c] for c in self.columns}
         self.rows.append(row)
-        with (self.dir / "progress.csv").open("a") as f:
-            f.write(",".join(_fmt(row[k]) for k in self.columns) + "\n")
-        with (self.dir / "progress.jsonl").open("a") as f:
-            f.write(json.dumps(row) + "\n")
+        try:
+            with (self.dir / "progress.csv").open("a") as f:
+                f.write(",".join(_fmt(row[k]) for k in self.columns) + "\n")
+            with (self.dir / "progress.jsonl").open("a") as f:
+                f.write(json.dumps(row) + "\n")
+        except OSError as exc:
+            raise self._failed_write("the progress logs", exc) from None
         if self._tb is not None:
             self._write_scalars(row)
         if self._bar is not None:
@@ -687,7 +739,52 @@ class Run:
             payload.update(c.state_dict())
         if normalizer is not None:
             payload["normalizer"] = normalizer.state_dict()
-        return save_checkpoint(self.dir / "checkpoint.pt", payload)
+        try:
+            path = save_checkpoint(self.dir / "checkpoint.pt", payload)
+        except OSError as exc:
+            raise self._failed_write("checkpoint.pt", exc) from None
+        self._mark_logs()
+        self._checkpointed = it.index
+        return path
+
+    def _mark_logs(self) -> None:
+        """Remember the logs' sizes: those of the state ``checkpoint.pt`` holds."""
+        self._log_sizes = {}
+        for name in ("progress.csv", "progress.jsonl"):
+            with contextlib.suppress(OSError):
+                self._log_sizes[name] = (self.dir / name).stat().st_size
+
+    def _failed_write(self, what: str, exc: OSError) -> RunDirectoryError:
+        """The error of a write that failed during training, the run left resumable.
+
+        Both logs are cut back (in place: truncation needs no room) to their sizes at
+        the last checkpoint, so that the directory holds a state ``--resume`` accepts:
+        the last checkpoint and its rows, or, before the first checkpoint, empty logs
+        (``--resume`` then starts over). The run is over: its lock is released.
+        """
+        for name, size in self._log_sizes.items():
+            with contextlib.suppress(OSError):
+                os.truncate(self.dir / name, size)
+        self._abort()
+        last = self._checkpointed
+        resume = (
+            f"--resume continues from its checkpoint of iteration {last}"
+            if last is not None
+            else "no checkpoint was written yet: --resume starts the run over"
+        )
+        return RunDirectoryError(
+            f"run_dir {str(self.dir)!r}: writing {what} failed: {_cause(exc)}; the logs "
+            f"were cut back to the last checkpoint, so once that is fixed {resume}"
+        )
+
+    def _abort(self) -> None:
+        """Close the progress bar and TensorBoard writer and release the lock (no export)."""
+        for closer in (self._bar, self._tb):
+            if closer is not None:
+                with contextlib.suppress(Exception):
+                    closer.close()
+        self._bar = self._tb = None
+        self._release_lock()
 
     def export_policy(self, path, policy_state: dict, normalizer_state: dict, iteration: int):
         """Write a policy in the expert-file format (:mod:`occmatch_train.expert_files`).
@@ -727,9 +824,18 @@ class Run:
         ckpt = self.dir / "checkpoint.pt"
         if export_policy and ckpt.exists():
             final = load_checkpoint(ckpt)
-            self.export_policy(
-                self.dir / "policy.pt", final["policy"], final["normalizer"], final["iteration"]
-            )
+            try:
+                self.export_policy(
+                    self.dir / "policy.pt", final["policy"], final["normalizer"],
+                    final["iteration"],
+                )  # fmt: skip
+            except OSError as exc:
+                self._release_lock()
+                raise RunDirectoryError(
+                    f"run_dir {str(self.dir)!r}: writing policy.pt failed: {_cause(exc)}; "
+                    f"the checkpoint of iteration {final['iteration']} is intact: once that "
+                    "is fixed, --resume writes policy.pt"
+                ) from None
         self._release_lock()
         last = self.rows[-1] if self.rows else None
         return {
@@ -743,6 +849,29 @@ class Run:
     def _say(self, text: str) -> None:
         """A message for the user on stderr (shown with and without --progress)."""
         print(text, file=sys.stderr, flush=True)
+
+
+def _cause(exc: OSError) -> str:
+    """The cause of an OSError in words: its strerror (``the disk is full`` added for
+    ENOSPC and EDQUOT), else its message."""
+    cause = exc.strerror or " ".join(str(exc).split()) or type(exc).__name__
+    if exc.errno in NO_SPACE:
+        cause += " (the disk is full)"
+    return cause
+
+
+def _make_directory(run_dir: Path) -> None:
+    """Create ``run_dir`` and its parents; a RunDirectoryError naming the cause if not."""
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        cause = _cause(exc)
+        for parent in run_dir.parents:
+            if parent.exists() or parent.is_symlink():
+                if not parent.is_dir():
+                    cause = f"{str(parent)!r} is a file, not a directory"
+                break
+        raise RunDirectoryError(f"run_dir {str(run_dir)!r} cannot be created: {cause}") from None
 
 
 def _has_rows(run_dir: Path) -> bool:

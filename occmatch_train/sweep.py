@@ -45,9 +45,12 @@ import importlib.util
 import itertools
 import json
 import logging
+import math
 import os
 import re
 import shlex
+import stat
+import string
 import sys
 import time
 import traceback
@@ -59,8 +62,6 @@ from pathlib import Path
 
 from .cli import COMMANDS, _check_type, _field_kind, config_to_json, make_config
 from .config import TENSORBOARD_MISSING, BCConfig, bundled_data_dir
-from .provenance import recorded_command
-from .run import read_rows
 
 try:
     import tomllib
@@ -68,6 +69,7 @@ except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
 __all__ = [
+    "MAX_TRIALS",
     "METHODS",
     "RAY_MISSING",
     "Sweep",
@@ -105,6 +107,14 @@ RAY_MISSING = (
     'needs Ray (not installed): pip install "occmatch[sweep]", or run the trials one '
     "after another in this process with --local"
 )
+
+#: The most trials a sweep may have unless the sweep command's --max-trials raises it.
+MAX_TRIALS = 10_000
+#: The longest trial name (in UTF-8 bytes): with ``.json.tmp`` appended (its failure
+#: record's temporary file) it is still a valid file name (255 bytes).
+_MAX_NAME_BYTES = 240
+#: The largest sweep file read (a grid of MAX_TRIALS trials takes a few hundred bytes).
+MAX_FILE_BYTES = 2**20
 
 _TOP_KEYS = ("grid", "base", "methods")
 _NAME_FIELDS = ("env_id", "trajectories", "seed")
@@ -211,7 +221,7 @@ class Sweep:
 # ---------------------------------------------------------------------- the file
 
 
-def load_sweep(path, storage=None) -> Sweep:
+def load_sweep(path, storage=None, *, max_trials: int = MAX_TRIALS) -> Sweep:
     """Read and expand a sweep file; every trial's config is validated.
 
     Parameters
@@ -221,6 +231,9 @@ def load_sweep(path, storage=None) -> Sweep:
     storage : path-like, optional
         The sweep directory (default: beside the file, named after it without its
         suffix).
+    max_trials : int, default MAX_TRIALS
+        The most trials the grid may have, checked before any is built
+        (:func:`expand_sweep`).
 
     Returns
     -------
@@ -229,25 +242,72 @@ def load_sweep(path, storage=None) -> Sweep:
     Raises
     ------
     FileNotFoundError
-        If ``path`` is not a file.
+        If ``path`` does not exist.
     ValueError
-        Malformed TOML, or any invalid entry (the message names the file and the entry).
+        Naming the file: not a regular file (a directory, say), unreadable, larger
+        than ``MAX_FILE_BYTES``, not UTF-8, malformed TOML, a grid of more than
+        ``max_trials`` trials, or any invalid entry (the message names the entry too);
+        or a ``max_trials`` below 1.
     """
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"sweep file {str(path)!r} does not exist")
+    if isinstance(max_trials, bool) or not isinstance(max_trials, int) or max_trials < 1:
+        raise ValueError(
+            f"max_trials (--max-trials) must be a positive integer, got {max_trials!r}"
+        )
+    text = _read_sweep_file(path)
     try:
-        spec = tomllib.loads(path.read_text())
+        spec = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+        raise ValueError(f"{path}: not valid TOML: {_one_line(exc)}") from None
     directory = Path(storage) if storage else path.with_suffix("")
     if directory.resolve() == path.resolve():
         raise ValueError(f"{path}: give the sweep directory with --storage (it has no suffix)")
     try:
-        trials = expand_sweep(spec, base_dir=path.parent, directory=directory)
+        trials = expand_sweep(
+            spec, base_dir=path.parent, directory=directory, max_trials=max_trials
+        )
     except ValueError as exc:
         raise ValueError(f"{path}: {exc}") from None
     return Sweep(path, directory.resolve(), tuple(trials))
+
+
+def _read_sweep_file(path: Path) -> str:
+    """The text of the sweep file ``path``, checked to be a small regular UTF-8 file."""
+    try:
+        info = path.stat()
+    except FileNotFoundError:
+        raise FileNotFoundError(f"sweep file {str(path)!r} does not exist") from None
+    except OSError as exc:
+        raise ValueError(f"sweep file {str(path)!r} cannot be read: {_os_cause(exc)}") from None
+    if stat.S_ISDIR(info.st_mode):
+        raise ValueError(f"sweep file {str(path)!r} is a directory, not a TOML file")
+    if not stat.S_ISREG(info.st_mode):
+        raise ValueError(f"sweep file {str(path)!r} is not a regular file")
+    if info.st_size > MAX_FILE_BYTES:
+        raise ValueError(
+            f"sweep file {str(path)!r} is {info.st_size:,} bytes, more than a sweep file "
+            f"may be ({MAX_FILE_BYTES:,})"
+        )
+    try:
+        with path.open("rb") as f:
+            data = f.read(MAX_FILE_BYTES + 1)
+    except OSError as exc:
+        raise ValueError(f"sweep file {str(path)!r} cannot be read: {_os_cause(exc)}") from None
+    if len(data) > MAX_FILE_BYTES:
+        raise ValueError(f"sweep file {str(path)!r} is more than {MAX_FILE_BYTES:,} bytes")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data[: exc.start].count(b"\n") + 1
+        raise ValueError(
+            f"{path}: not UTF-8 text (byte 0x{data[exc.start]:02x} on line {line}); a sweep "
+            "file is TOML, which is UTF-8: save it as UTF-8"
+        ) from None
+
+
+def _os_cause(exc: OSError) -> str:
+    """The cause of an OSError in words (its strerror, else its message)."""
+    return exc.strerror or _one_line(exc)
 
 
 def _table(spec: dict, key: str, where: str) -> dict:
@@ -307,20 +367,75 @@ def _value_text(value) -> str:
 
 
 def _fill_fields(config, template: str, where: str) -> str:
-    """``template`` with each ``{field}`` replaced by the trial config's value of it."""
+    """``template`` with each ``{field}`` replaced by the trial config's value of it.
+
+    Only plain field names are accepted between braces: no attribute (``{a.b}``),
+    index (``{a[0]}``), conversion (``{a!r}``) or format spec (``{a:>9}``), and no empty
+    ``{}``; ``{{`` and ``}}`` are literal braces. Each field's value is written as
+    ``str`` writes it.
+
+    Parameters
+    ----------
+    config : dataclass instance
+        The trial's config.
+    template : str
+    where : str
+        The entry of the sweep file, for the messages (``"base.demos"``).
+
+    Returns
+    -------
+    str
+        The filled template.
+
+    Raises
+    ------
+    ValueError
+        Naming ``where`` and the template: unbalanced braces, or a field that is not a
+        plain name of a field of the config.
+    """
     values = {f.name: getattr(config, f.name) for f in dataclasses.fields(config)}
+    hint = "braces name a config field, as in 'demos/{env_id}.npz'"
+    shown = _short(repr(template), 80)
     try:
-        return template.format_map(values)
-    except KeyError as exc:
+        parts = list(string.Formatter().parse(template))
+    except ValueError as exc:
+        raise ValueError(f"{where}: {shown} is not a valid template ({exc}); {hint}") from None
+    out = []
+    for literal, name, spec, conversion in parts:
+        out.append(literal)
+        if name is None:
+            continue
+        text = "{" + name + ("" if conversion is None else "!" + conversion)
+        text += ("" if not spec else ":" + spec) + "}"
+        if not name.isidentifier() or conversion is not None or spec:
+            raise ValueError(
+                f"{where}: {shown} has {_short(text)}, which is not a plain field name "
+                f"(no attribute, index, conversion or format spec); {hint}"
+            )
+        if name not in values:
+            raise ValueError(
+                f"{where}: {shown} names {{{name}}}, which is not a field of "
+                f"{type(config).__name__}"
+            )
+        out.append(str(values[name]))
+    return "".join(out)
+
+
+def _short(text: str, limit: int = 60) -> str:
+    """``text``, cut to ``limit`` characters with an ellipsis where longer."""
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _check_size(sizes: dict, max_trials: int) -> None:
+    """Refuse a grid of more than ``max_trials`` trials (``sizes``: method -> count)."""
+    total = sum(sizes.values())
+    if total > max_trials:
+        each = ", ".join(f"{m}: {n:,}" for m, n in sizes.items())
         raise ValueError(
-            f"{where}: {template!r} names {{{exc.args[0]}}}, which is not a field of "
-            f"{type(config).__name__}"
-        ) from None
-    except (ValueError, IndexError, AttributeError) as exc:
-        raise ValueError(
-            f"{where}: {template!r} is not a valid template ({exc}); braces name a "
-            "config field, as in 'demos/{env_id}.npz'"
-        ) from None
+            f"the grid has {total:,} trials ({each}), more than the {max_trials:,} a sweep "
+            "may have: shorten its axes, split it into several files, or raise the cap "
+            "with --max-trials"
+        )
 
 
 def trial_name(method: str, config, axes: dict) -> str:
@@ -346,7 +461,7 @@ def trial_name(method: str, config, axes: dict) -> str:
     return name
 
 
-def expand_sweep(spec: dict, *, base_dir, directory) -> list[Trial]:
+def expand_sweep(spec: dict, *, base_dir, directory, max_trials: int = MAX_TRIALS) -> list[Trial]:
     """The trials of a parsed sweep file.
 
     Parameters
@@ -359,6 +474,9 @@ def expand_sweep(spec: dict, *, base_dir, directory) -> list[Trial]:
         Relative ``demos`` paths are taken from here (the sweep file's directory).
     directory : path-like
         The sweep directory.
+    max_trials : int, default MAX_TRIALS
+        The most trials the grid may have (all methods together, each method's grid
+        the product of its axes' lengths), checked before any trial is built.
 
     Returns
     -------
@@ -372,7 +490,9 @@ def expand_sweep(spec: dict, *, base_dir, directory) -> list[Trial]:
     ValueError
         Naming the entry: an unknown top-level key, method or field, a field the sweep
         sets itself, a grid axis that is not a list, a value of the wrong type, an
-        invalid preset or value, two trials of the same name.
+        invalid preset or value, a ``demos`` template that is not plain field names, a
+        trial name too long for a file name, two trials of the same name; or a grid of
+        more than ``max_trials`` trials (its size per method).
     """
     directory = Path(directory).resolve()
     unknown = sorted(set(spec) - set(_TOP_KEYS))
@@ -398,6 +518,14 @@ def expand_sweep(spec: dict, *, base_dir, directory) -> list[Trial]:
             raise ValueError(f"methods.{m} must be a table, got {table!r}")
     base_preset = base.pop("preset", None)
     axes = {k: v for k, v in grid.items() if k != "method"}
+    # Each method's grid is sized before any trial is built: the product of its axes'
+    # lengths (a few lists of ten values are billions of trials).
+    sizes = {m: math.prod(len(v) for v in axes.values()) for m in methods}
+    for m in methods:
+        own_grid = method_tables.get(m, {}).get("grid", {})
+        if isinstance(own_grid, dict):
+            sizes[m] *= math.prod(len(v) for v in own_grid.values() if isinstance(v, list))
+    _check_size(sizes, max_trials)
     trials: list = []  # (place in grid order, Trial)
     for m in methods:
         own = dict(method_tables.get(m, {}))
@@ -464,6 +592,12 @@ def expand_sweep(spec: dict, *, base_dir, directory) -> list[Trial]:
                     "in a sweep (a trial is finished when its final evaluation exists)"
                 )
             name = trial_name(m, cfg, {"method": m, **values})
+            if len(name.encode()) > _MAX_NAME_BYTES:
+                raise ValueError(
+                    f"trial {described}: its name is {len(name.encode())} bytes long, more "
+                    f"than a run directory's name may be ({_MAX_NAME_BYTES}): shorten the "
+                    "values of its grid axes"
+                )
             opts = {k: list(v) if isinstance(v, tuple) else v for k, v in opts.items()}
             trials.append(
                 (
@@ -504,6 +638,8 @@ def _last_iteration(run_dir: Path) -> int | None:
     """The iteration of the last logged row (``progress.jsonl`` if intact, else
     ``progress.csv``, as a committed run keeps only the CSV); None without one."""
     try:
+        from .run import read_rows  # (torch: not imported to read or refuse a sweep file)
+
         rows = read_rows(run_dir)
     except (OSError, ValueError):
         return None
@@ -600,6 +736,8 @@ def run_trial(trial: Trial) -> dict:
     state = trial_state(trial)
     if state != "finished":
         import torch
+
+        from .provenance import recorded_command
 
         control = {"resume": True} if state == "resume" else {}
         control = {"restart": True} if state == "restart" else control
@@ -909,7 +1047,13 @@ def check_demonstrations(sweep: Sweep) -> None:
         except FileNotFoundError as exc:
             missing.append((t, str(exc)))
             continue
-        if not path.is_file():
+        try:
+            present = path.is_file()
+        except OSError as exc:  # a name too long, say
+            missing.append((t, f"demos file {_short(repr(str(path)))} cannot be checked: "
+                               f"{_os_cause(exc)}"))  # fmt: skip
+            continue
+        if not present:
             hint = ""
             if (bundled_data_dir(cfg.env_id) / "policy.pt").exists():
                 hint = (
@@ -952,7 +1096,7 @@ def main(cfg) -> int:
         Ray (without ``local``) or tensorboard (for a trial with ``tensorboard``) is not
         installed.
     """
-    sweep = load_sweep(cfg.sweep, cfg.storage)
+    sweep = load_sweep(cfg.sweep, cfg.storage, max_trials=cfg.max_trials)
     if cfg.dry_run:
         _print_plan(sweep)
     check_demonstrations(sweep)

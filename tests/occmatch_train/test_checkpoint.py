@@ -51,6 +51,32 @@ def test_round_trip_and_atomic_failure(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["ck.pt"]
 
 
+def test_a_full_disk_is_one_error_naming_the_target_file(tmp_path, monkeypatch):
+    # before: a bare OSError (from atomic_write_bytes) or torch's "unexpected pos 87680
+    # vs 87568" RuntimeError (from save_checkpoint, torch writing into the file itself)
+    import errno
+
+    from occmatch_train.checkpoint import WriteError
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(os, "fsync", full)
+    for write, path in (
+        (lambda p: save_checkpoint(p, {"w": torch.arange(3.0)}), tmp_path / "checkpoint.pt"),
+        (lambda p: atomic_write_bytes(p, b"{}"), tmp_path / "config.json"),
+    ):
+        with pytest.raises(WriteError) as e:
+            write(path)
+        assert isinstance(e.value, OSError) and isinstance(e.value, ValueError)
+        assert e.value.errno == errno.ENOSPC and e.value.filename == str(path)
+        assert str(e.value) == (
+            f"cannot write {str(path)!r}: No space left on device (the disk is full)"
+        )
+        assert list(tmp_path.iterdir()) == []  # no temporary file left
+    assert pickle.loads(pickle.dumps(e.value)).message == e.value.message
+
+
 def test_load_rejects_corrupt_and_unsafe_files(tmp_path):
     corrupt = tmp_path / "corrupt.pt"
     save_checkpoint(corrupt, {"w": torch.zeros(100)})

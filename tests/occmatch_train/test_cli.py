@@ -238,3 +238,76 @@ def test_a_version_less_env_id_gets_one_line_naming_the_bundled_id(
     assert err.count("\n") == 1 and "did you mean 'HalfCheetah-v5'" in err, err
     assert "deprecated" not in out + err and "WARN" not in out + err
     assert not run_dir.exists()
+
+
+# --------------------------------------------------------------------------- run refusals
+
+#: A BC run of one epoch and no final evaluation (a couple of seconds).
+_TINY_BC = ["bc", "--iterations", "1", "--final-eval-episodes", "0", "--no-progress"]
+
+
+def _one_line_error(capsys) -> str:
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    return err
+
+
+def test_a_run_directory_held_by_a_live_run_is_refused_with_status_2(tmp_path, capsys):
+    # before: an uncaught RunLockedError, status 1
+    from occmatch_train.run import Run
+
+    run_dir = tmp_path / "run"
+    holder = Run.open(make_config(ExpertConfig, run_dir=str(run_dir), progress=False), "f/1")
+    try:
+        assert main([*_TINY_BC, "--run-dir", str(run_dir), "--resume"]) == 2
+        err = _one_line_error(capsys)
+        assert f"run_dir '{run_dir}' is in use by pid" in err
+    finally:
+        holder.close()
+
+
+def test_a_bad_run_directory_is_refused_with_status_2(tmp_path, capsys):
+    # before: a NotADirectoryError traceback, status 1
+    (tmp_path / "file").write_text("x")
+    run_dir = tmp_path / "file" / "run"
+    assert main([*_TINY_BC, "--run-dir", str(run_dir)]) == 2
+    err = _one_line_error(capsys)
+    assert f"run_dir '{run_dir}' cannot be created: '{tmp_path / 'file'}' is a file" in err
+
+
+def test_a_full_disk_at_the_first_checkpoint_is_one_line_and_resumable(
+    tmp_path, capsys, monkeypatch
+):
+    # before: torch's "unexpected pos 87680 vs 87568" traceback, then --resume refused the
+    # directory (logs without a checkpoint)
+    import errno
+
+    from occmatch_train import checkpoint
+
+    write = checkpoint.atomic_write_bytes
+
+    def full(path, data):
+        if str(path).endswith("checkpoint.pt"):
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return write(path, data)
+
+    run_dir = tmp_path / "run"
+    with monkeypatch.context() as m:
+        m.setattr(checkpoint, "atomic_write_bytes", full)
+        assert main([*_TINY_BC, "--run-dir", str(run_dir)]) == 2
+    err = _one_line_error(capsys)
+    assert f"run_dir '{run_dir}': writing checkpoint.pt failed: No space left on device" in err
+    assert "(the disk is full)" in err and "--resume starts the run over" in err
+    assert main([*_TINY_BC, "--run-dir", str(run_dir), "--resume"]) == 0
+    assert (run_dir / "checkpoint.pt").is_file() and (run_dir / "policy.pt").is_file()
+
+
+def test_a_corrupt_config_json_is_refused_on_resume(tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    assert main([*_TINY_BC, "--run-dir", str(run_dir)]) == 0
+    capsys.readouterr()
+    (run_dir / "config.json").write_text('{"batch_size": 25')
+    # before: status 0, config.json rewritten from the checkpoint's config
+    assert main([*_TINY_BC, "--run-dir", str(run_dir), "--resume"]) == 2
+    assert "config.json is corrupt (config JSON is malformed" in _one_line_error(capsys)
+    assert (run_dir / "config.json").read_text() == '{"batch_size": 25'

@@ -1,5 +1,6 @@
 """The run directory: creation, naming, locking, resume and its log repair, restart."""
 
+import errno
 import json
 import os
 import shutil
@@ -8,13 +9,21 @@ import subprocess
 import sys
 import textwrap
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from occmatch_train.cli import make_config
 from occmatch_train.config import ExpertConfig
-from occmatch_train.run import CORE_COLUMNS, Run, RunLockedError, columns_of, read_rows
+from occmatch_train.run import (
+    CORE_COLUMNS,
+    Run,
+    RunDirectoryError,
+    RunLockedError,
+    columns_of,
+    read_rows,
+)
 
 FMT = "test-checkpoint/1"
 
@@ -372,3 +381,129 @@ def test_a_run_without_rollouts_resumes(tmp_path):
     assert run.start == 2 and [r["iteration"] for r in read_rows(tmp_path)] == [0, 1]
     train(run, 4, upto=3)
     assert [r["loss"] for r in read_rows(tmp_path)] == [0.0, 1.0, 2.0, 3.0]
+
+
+# --------------------------------------------------------------------------- refusals
+
+
+def test_a_held_lock_is_a_value_error_naming_the_directory(tmp_path):
+    # before: a RuntimeError only, which the command line let through as a traceback
+    run = Run.open(_cfg(tmp_path, iterations=1), FMT)
+    with pytest.raises(ValueError, match=f"run_dir '{tmp_path}' is in use by pid {os.getpid()}"):
+        Run.open(_cfg(tmp_path, iterations=1, resume=True), FMT)
+    run.close()
+
+
+def test_a_run_directory_that_cannot_be_created_names_the_cause(tmp_path, monkeypatch):
+    (tmp_path / "file").write_text("x")
+    target = tmp_path / "file" / "sub" / "run"
+    # before: NotADirectoryError
+    with pytest.raises(RunDirectoryError, match=f"run_dir '{target}' cannot be created: "
+                       f"'{tmp_path / 'file'}' is a file, not a directory"):  # fmt: skip
+        Run.open(_cfg(target), FMT)
+
+    def refused(self, *args, **kwargs):
+        raise PermissionError(errno.EPERM, "Operation not permitted", str(self))
+
+    monkeypatch.setattr(Path, "mkdir", refused)
+    # before: PermissionError (a directory under /sys, say)
+    with pytest.raises(RunDirectoryError, match="cannot be created: Operation not permitted"):
+        Run.open(_cfg(tmp_path / "denied"), FMT)
+
+
+def _full_disk(monkeypatch, name="checkpoint.pt", after=0):
+    """Writes of ``name`` (through checkpoint.atomic_write_bytes) fail with ENOSPC after
+    ``after`` successful ones."""
+    from occmatch_train import checkpoint
+
+    write, done = checkpoint.atomic_write_bytes, []
+
+    def full(path, data):
+        if Path(path).name == name:
+            if len(done) >= after:
+                raise OSError(errno.ENOSPC, "No space left on device")
+            done.append(path)
+        return write(path, data)
+
+    monkeypatch.setattr(checkpoint, "atomic_write_bytes", full)
+
+
+def test_a_full_disk_at_the_first_checkpoint_leaves_a_run_that_resume_accepts(
+    tmp_path, monkeypatch
+):
+    # before: torch's "unexpected pos 87680 vs 87568", and once space was freed --resume
+    # refused the directory (logs without a checkpoint)
+    with monkeypatch.context() as m:
+        _full_disk(m)
+        run = Run.open(_cfg(tmp_path, iterations=3), FMT)
+        with pytest.raises(RunDirectoryError) as e:
+            _train(run, 3)
+    message = str(e.value)
+    assert message.startswith(f"run_dir '{tmp_path}': writing checkpoint.pt failed: No space")
+    assert "(the disk is full)" in message and "--resume starts the run over" in message
+    assert "\n" not in message
+    assert read_rows(tmp_path) == [] and not (tmp_path / "checkpoint.pt").exists()
+    run = Run.open(_cfg(tmp_path, iterations=3, resume=True), FMT)  # the lock was released
+    assert run.start == 0
+    _train(run, 3)
+    assert [r["iteration"] for r in read_rows(tmp_path)] == [0, 1, 2]
+
+
+def test_a_full_disk_at_a_later_checkpoint_resumes_from_the_one_before(tmp_path, monkeypatch):
+    with monkeypatch.context() as m:
+        _full_disk(m, after=2)
+        run = Run.open(_cfg(tmp_path, iterations=4), FMT)
+        with pytest.raises(RunDirectoryError, match=r"checkpoint of iteration 1$"):
+            _train(run, 4)
+    assert [r["iteration"] for r in read_rows(tmp_path)] == [0, 1]
+    run = Run.open(_cfg(tmp_path, iterations=4, resume=True), FMT)
+    assert run.start == 2
+    # and a resumed run that fails before its own first checkpoint names the resumed one
+    with monkeypatch.context() as m:
+        _full_disk(m)
+        with pytest.raises(RunDirectoryError, match=r"checkpoint of iteration 1$"):
+            _train(run, 4)
+    assert [r["iteration"] for r in read_rows(tmp_path)] == [0, 1]
+
+
+def test_a_full_disk_while_logging_cuts_both_logs_back(tmp_path, monkeypatch):
+    run = Run.open(_cfg(tmp_path, iterations=3), FMT)
+    opened = Path.open
+
+    def full(self, mode="r", *args, **kwargs):
+        if self.name == "progress.jsonl" and mode == "a" and run.start == 1:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return opened(self, mode, *args, **kwargs)
+
+    with monkeypatch.context() as m:
+        m.setattr(Path, "open", full)
+        with pytest.raises(RunDirectoryError, match="writing the progress logs failed: No space"):
+            _train(run, 3)
+    # iteration 1's CSV line had been appended: cut, as the JSONL log has no such row
+    csv_lines = (tmp_path / "progress.csv").read_text().splitlines()
+    assert len(csv_lines) == 2 and [r["iteration"] for r in read_rows(tmp_path)] == [0]
+    assert Run.open(_cfg(tmp_path, iterations=3, resume=True), FMT).start == 1
+
+
+@pytest.mark.parametrize(
+    "content",
+    [b"{broken", b"[1, 2]", b'{"bogus_field": 1}', b"\xff\xfe", None],
+    ids=["not-json", "not-an-object", "unknown-field", "not-utf8", "directory"],
+)
+def test_a_corrupt_config_json_on_resume_is_an_error(tmp_path, content):
+    run = Run.open(_cfg(tmp_path, iterations=2), FMT)
+    _train(run, 1)
+    config = tmp_path / "config.json"
+    config.unlink()
+    if content is None:
+        config.mkdir()
+    else:
+        config.write_bytes(content)
+    # before: silently rewritten from the given config
+    with pytest.raises(ValueError, match=f"run_dir '{tmp_path}': config.json is corrupt"):
+        Run.open(_cfg(tmp_path, iterations=2, resume=True), FMT)
+    if content is not None:
+        assert config.read_bytes() == content  # left as it was
+        config.unlink()  # deleted: the resume writes it from the config
+        assert Run.open(_cfg(tmp_path, iterations=2, resume=True), FMT).start == 1
+        assert json.loads(config.read_text())["iterations"] == 2

@@ -22,6 +22,7 @@ from occmatch_train.sweep import (
     expand_sweep,
     load_sweep,
     run_sweep,
+    tomllib,
     trial_state,
 )
 
@@ -262,6 +263,139 @@ def test_bad_files_are_one_line_and_exit_2_before_anything_starts(tmp_path, caps
     with pytest.raises(SystemExit):
         main(["sweep"])
     assert "sweep is required" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "template",
+    [
+        "{seed:>300000000}",  # before: 2.6 GB of padding, then an OSError traceback
+        "demos/{env_id.__class__.__mro__}.npz",  # before: accepted (the first name checked)
+        "{env_id!r}",
+        "{env_id[0]}",
+        "demos/{}.npz",
+        "{0}",
+    ],
+)
+def test_demos_templates_take_plain_field_names_only(tmp_path, template):
+    spec = {"grid": {"method": ["bc"]}, "base": {"demos": template}}
+    with pytest.raises(ValueError, match=r"base\.demos: .* which is not a plain field name"):
+        expand_sweep(spec, base_dir=tmp_path, directory=tmp_path / "s")
+
+
+def test_doubled_braces_in_a_demos_template_are_literal(tmp_path):
+    spec = {"grid": {"method": ["bc"]}, "base": {"demos": "d/{{x}}-{env_id}-{seed}.npz"}}
+    (trial,) = expand_sweep(spec, base_dir=tmp_path, directory=tmp_path / "s")
+    assert trial.config().demos == str(tmp_path.resolve() / "d" / "{x}-Hopper-v5-0.npz")
+
+
+def _ten_axes(values=10):
+    """A grid of ten axes of ``values`` values each (``values ** 10`` trials)."""
+    fields = ["seed", "trajectories", "iterations", "patience", "num_envs", "batch_size",
+              "final_eval_episodes", "subsample_every", "threads", "lr"]  # fmt: skip
+    lines = ["[grid]", 'method = ["bc"]']
+    for name in fields:
+        numbers = [k + 1 if name != "lr" else (k + 1) / 100 for k in range(values)]
+        lines.append(f"{name} = {numbers}")
+    return "\n".join(lines) + "\n"
+
+
+def test_a_grid_is_sized_before_it_is_expanded_and_capped(tmp_path, capsys):
+    spec = {"grid": {"method": ["bc", "sil"], "seed": [1, 2, 3]},
+            "methods": {"sil": {"grid": {"critic_lr": [1e-4, 2e-4]}}}}  # fmt: skip
+    with pytest.raises(ValueError, match=r"has 9 trials \(bc: 3, sil: 6\), more than the 8 a"):
+        expand_sweep(spec, base_dir=tmp_path, directory=tmp_path, max_trials=8)
+    assert len(expand_sweep(spec, base_dir=tmp_path, directory=tmp_path, max_trials=9)) == 9
+    # before: a grid of 10^10 trials was still enumerating after 120 s
+    with pytest.raises(ValueError, match=r"the grid has 10,000,000,000 trials \(bc: 10,000,"):
+        expand_sweep(tomllib.loads(_ten_axes()), base_dir=tmp_path, directory=tmp_path)
+    # the command's --max-trials raises the cap (default 10,000)
+    path = _write(tmp_path / "grid.toml", _ten_axes(values=3))  # 59,049 trials
+    assert main(["sweep", str(path), "--dry-run"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "grid.toml: the grid has 59,049 trials" in err
+    assert "more than the 10,000 a sweep may have" in err and "--max-trials" in err
+    small = _write(tmp_path / "small.toml", TINY)
+    assert main(["sweep", str(small), "--dry-run", "--max-trials", "1"]) == 2
+    assert "has 2 trials (bc: 2), more than the 1 a" in capsys.readouterr().err
+    assert main(["sweep", str(small), "--dry-run", "--max-trials", "2"]) == 0
+    assert main(["sweep", str(small), "--dry-run", "--max-trials", "0"]) == 2
+    assert "max_trials (--max-trials) must be a positive integer" in capsys.readouterr().err
+
+
+def test_a_trial_name_too_long_for_a_file_name_is_refused(tmp_path):
+    spec = {"grid": {"method": ["bc"], "hidden_sizes": [[8] * 150]}}
+    with pytest.raises(ValueError, match=r"its name is \d+ bytes long, more than a run dir"):
+        expand_sweep(spec, base_dir=tmp_path, directory=tmp_path / "s")
+
+
+def test_unreadable_sweep_files_are_named(tmp_path, capsys):
+    latin = tmp_path / "latin.toml"
+    latin.write_bytes(b'[grid]\nmethod = ["bc"]\n# caf\xe9\n')
+    assert main(["sweep", str(latin)]) == 2
+    err = capsys.readouterr().err
+    # before: "'utf-8' codec can't decode byte 0xe9 in position 28", no file named
+    assert err.count("\n") == 1 and f"{latin}: not UTF-8 text (byte 0xe9 on line 3)" in err
+    (tmp_path / "x.toml").mkdir()
+    assert main(["sweep", str(tmp_path / "x.toml")]) == 2
+    # before: "does not exist"
+    assert "x.toml' is a directory, not a TOML file" in capsys.readouterr().err
+    huge = tmp_path / "huge.toml"
+    huge.write_bytes(b"#" * (2**20 + 1))
+    assert main(["sweep", str(huge)]) == 2
+    assert "huge.toml' is 1,048,577 bytes, more than a sweep file may be" in capsys.readouterr().err
+
+
+#: Runs the command in a fresh interpreter and prints its peak resident memory (kB): the
+#: high-water mark of this process image (VmHWM), not ru_maxrss, which on Linux keeps the
+#: peak of the forked parent (the test process) across exec.
+_PEAK = """
+import sys
+from occmatch_train.__main__ import main
+status = main(sys.argv[1:])
+with open("/proc/self/status") as f:
+    print(next(line.split()[1] for line in f if line.startswith("VmHWM:")))
+sys.exit(status)
+"""
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        ('[grid]\nmethod = ["bc"]\n[base]\ndemos = "{seed:>300000000}"\n',
+         "which is not a plain field name"),
+        ('[grid]\nmethod = ["bc"]\n[base]\ndemos = "{env_id.__class__.__mro__}"\n',
+         "which is not a plain field name"),
+        (_ten_axes(), "the grid has 10,000,000,000 trials"),
+        (b"[grid]\n# \xff\n", "not UTF-8 text"),
+        (None, "is a directory"),
+    ],
+    ids=["padding", "attribute", "1e10-trials", "not-utf8", "directory"],
+)  # fmt: skip
+def test_each_refusal_is_quick_small_and_one_line(tmp_path, content, message):
+    import resource
+    import subprocess
+
+    path = tmp_path / "case.toml"
+    if content is None:
+        path.mkdir()
+    elif isinstance(content, bytes):
+        path.write_bytes(content)
+    else:
+        path.write_text(content)
+
+    def limit():  # (the old code's 2.6 GB ends in a MemoryError here instead)
+        resource.setrlimit(resource.RLIMIT_AS, (2**31, 2**31))
+
+    start = time.monotonic()
+    done = subprocess.run(
+        [sys.executable, "-c", _PEAK, "sweep", str(path), "--dry-run"],
+        capture_output=True, text=True, timeout=60, preexec_fn=limit,
+    )  # fmt: skip
+    seconds = time.monotonic() - start
+    assert done.returncode == 2, done.stderr[-2000:]
+    assert done.stderr.count("\n") == 1 and message in done.stderr and str(path) in done.stderr
+    assert "Traceback" not in done.stderr and seconds < 10
+    assert int(done.stdout.split()[-1]) < 300 * 1024  # kB
 
 
 def test_dry_run_lists_trials_states_and_commands_and_runs_nothing(tmp_path, capsys):
