@@ -76,7 +76,9 @@ def main(argv: list[str] | None = None) -> int:
     run = command.load()
     try:
         return int(run(config) or 0)
-    except (ValueError, FileNotFoundError, FileExistsError, IsADirectoryError) as exc:
+    except (ValueError, OSError) as exc:
+        # a refused input or an operating-system refusal (a missing, unreadable or
+        # unwritable path, a full disk): one line naming it, not a traceback
         print(f"{parser.prog} {ns.command}: error: {exc}", file=sys.stderr)
         return 2
 

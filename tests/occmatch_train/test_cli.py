@@ -311,3 +311,17 @@ def test_a_corrupt_config_json_is_refused_on_resume(tmp_path, capsys):
     assert main([*_TINY_BC, "--run-dir", str(run_dir), "--resume"]) == 2
     assert "config.json is corrupt (config JSON is malformed" in _one_line_error(capsys)
     assert (run_dir / "config.json").read_text() == '{"batch_size": 25'
+
+
+def test_any_operating_system_refusal_is_one_line_with_status_2(tmp_path, capsys, monkeypatch):
+    # before: only some OSError subclasses were caught; a PermissionError (here while
+    # reading the demonstrations) ended in a traceback with status 1
+    import occmatch_train.algos.bc as bc
+
+    def refuse(*args, **kwargs):
+        raise PermissionError(13, "Permission denied", str(tmp_path / "demos.npz"))
+
+    monkeypatch.setattr(bc, "load_demonstrations", refuse)
+    assert main([*_TINY_BC, "--run-dir", str(tmp_path / "run")]) == 2
+    err = _one_line_error(capsys)
+    assert "Permission denied" in err and "demos.npz" in err
