@@ -23,6 +23,7 @@ nav:
       - Sinkhorn Imitation Learning: sil.md
       - "Baselines: BC, GAIL and AIRL": baselines.md
       - Trainer, TRPO and experts: training.md
+      - Score a policy of another library: score-a-policy.md
   - Sweeps and reproduction:
       - "Sweeps, reports and their cost": sweeps.md
       - The reduced reproduction: reproduction.md
@@ -44,6 +45,7 @@ nav:
           - algos.sil: api/train/sil.md
           - evaluation: api/train/evaluation.md
           - rollout: api/train/rollout.md
+          - policy_files: api/train/policy_files.md
           - trpo: api/train/trpo.md
           - sweep: api/train/sweep.md
           - report: api/train/report.md

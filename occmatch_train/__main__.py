@@ -6,7 +6,7 @@ import importlib.util
 import sys
 
 from .cli import COMMANDS, build_parser, config_from_namespace
-from .config import TENSORBOARD_MISSING
+from .config import SB3_MISSING, TENSORBOARD_MISSING, needs_sb3
 
 __all__ = ["main"]
 
@@ -46,7 +46,8 @@ def main(argv: list[str] | None = None) -> int:
     -------
     int
         The process exit status: 0 on success, 1 when the ``train`` extra (or, for
-        ``--tensorboard``, the ``tensorboard`` extra) is not installed, 2 when the
+        ``--tensorboard``, the ``tensorboard`` extra; for a Stable-Baselines3
+        ``--policy``, the ``sb3`` extra) is not installed, 2 when the
         command rejects its input (the message goes to stderr); a command may return
         another status (``evaluate``: 3 when a solve did not converge; ``sweep``: 1
         when a trial failed). Invalid options exit through argparse with the
@@ -72,6 +73,9 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     if getattr(config, "tensorboard", False) and importlib.util.find_spec("tensorboard") is None:
         print(f"{parser.prog} {ns.command}: {TENSORBOARD_MISSING}", file=sys.stderr)
+        return 1
+    if needs_sb3(config) and importlib.util.find_spec("stable_baselines3") is None:
+        print(f"{parser.prog} {ns.command}: {SB3_MISSING}", file=sys.stderr)
         return 1
     run = command.load()
     try:

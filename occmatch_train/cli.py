@@ -106,7 +106,14 @@ COMMANDS: dict[str, Command] = {
             "evaluate",
             _cfg.EvaluateConfig,
             "occmatch_train.evaluation:main",
-            "Evaluate a run or an expert: return and Sinkhorn metric.",
+            "Evaluate a run, an expert or a policy of another library (--policy): return "
+            "and Sinkhorn metric.",
+        ),
+        Command(
+            "rollout",
+            _cfg.RolloutConfig,
+            "occmatch_train.policy_files:rollout_main",
+            "Write a policy's deterministic test episodes (.npz) for python -m occmatch score.",
         ),
         Command(
             "summarize",

@@ -37,6 +37,7 @@ __all__ = [
     "ImitationConfig",
     "PlotConfig",
     "ReportConfig",
+    "RolloutConfig",
     "RunConfig",
     "SILConfig",
     "SummarizeConfig",
@@ -44,6 +45,7 @@ __all__ = [
     "TRPOConfig",
     "TrainConfig",
     "bundled_env_ids",
+    "needs_sb3",
     "option",
     "suggest_env_id",
 ]
@@ -53,6 +55,28 @@ TENSORBOARD_MISSING = (
     "--tensorboard needs the tensorboard package (not installed): "
     "pip install 'occmatch[tensorboard]'"
 )
+
+#: What ``evaluate --policy`` and ``rollout`` say about an SB3 file without stable_baselines3.
+SB3_MISSING = (
+    "a Stable-Baselines3 --policy needs the stable_baselines3 package (not installed): "
+    'pip install -e ".[sb3]" in a checkout of the repository, or pip install '
+    "'occmatch[sb3]' from a package index"
+)
+
+
+def needs_sb3(config: Any) -> bool:
+    """Whether a config names a Stable-Baselines3 policy (``--policy FILE.zip``, or
+    ``--policy-kind sb3``).
+
+    Returns
+    -------
+    bool
+        False for configs without a ``policy`` field and for other policies.
+    """
+    policy = getattr(config, "policy", None)
+    kind = getattr(config, "policy_kind", "auto")
+    return bool(policy) and (kind == "sb3" or (kind == "auto" and policy.endswith(".zip")))
+
 
 #: Where the bundled experts and demonstrations live (``data/<env_id lower-case>``).
 DATA_DIR = Path(__file__).resolve().parent / "data"
@@ -814,22 +838,52 @@ class ExportExpertConfig:
         )
 
 
+#: The help of the options that name a policy of another library (``evaluate``, ``rollout``).
+_POLICY_HELP = (
+    "A policy of another library: a Stable-Baselines3 .zip, a TorchScript file (float32 "
+    "observations (n, obs_dim) to actions (n, act_dim)) or module:function (numpy "
+    "observations (n, obs_dim) to actions (n, act_dim)), acting on the raw observations of "
+    "--env; an SB3 file holds pickled objects that loading runs, so give only files you "
+    "trust."
+)
+_POLICY_ENV_HELP = "Gymnasium environment id of --policy, such as Hopper-v5 (alias --env)."
+_POLICY_KIND_HELP = (
+    "Kind of --policy: auto tells an SB3 .zip (its data and policy.pth) from a TorchScript "
+    "file (its code), and takes a module:function that is not a file as a callable."
+)
+_VEC_NORMALIZE_HELP = (
+    "Stable-Baselines3 VecNormalize statistics (VecNormalize.save) that normalise the SB3 "
+    "--policy's observations: a pickle, read only when this option names it, and loading it "
+    "runs code from the file, so give only a file you trust."
+)
+_POLICY_KINDS = ("auto", "sb3", "torchscript", "callable")
+
+
 @dataclass
 class EvaluateConfig:
-    """Evaluate a run (or an expert) on test episodes: return and Sinkhorn metric."""
+    """Evaluate a run, an expert or another library's policy: return and Sinkhorn metric."""
 
     run_dir: str | None = option(
-        "Run directory, expert directory or expert/checkpoint file (required; also "
-        "accepted as the positional RUN_DIR).",
+        "Run directory, expert directory or expert/checkpoint file (required unless "
+        "--policy; also accepted as the positional RUN_DIR).",
         None,
         positional=True,
     )
+    policy: str | None = option(
+        _POLICY_HELP + " Scored as runs are, against the held-out demonstrations of --env "
+        "(default: none, RUN_DIR is scored).",
+        None,
+    )
+    env_id: str | None = option(_POLICY_ENV_HELP, None, aliases=("--env",))
+    policy_kind: str = option(_POLICY_KIND_HELP, "auto", choices=_POLICY_KINDS)
+    vec_normalize: str | None = option(_VEC_NORMALIZE_HELP, None)
     episodes: int = option("Test episodes (deterministic actions).", 50)
     seed: int = option(
         "Seed of the test episodes' resets, the pairing and the learner-pool subset.", 12345
     )
     demos: str | None = option(
-        "Demonstrations file (default: the run's, else the bundled demos).", None
+        "Demonstrations file (default: the run's, else the bundled demos of the environment).",
+        None,
     )
     trajectories: int | None = option(
         "Score against the first N trajectories of the held-out pool (default: all of it).",
@@ -864,17 +918,41 @@ class EvaluateConfig:
     num_envs: int = option("Environments stepped in process per policy call.", 8)
     output: str | None = option(
         "JSON file to write (default: evaluation.json in the run directory, or next to "
-        "the file evaluated).",
+        "the file evaluated; for --policy, STEM.evaluation.json next to its file, or "
+        "MODULE.FUNCTION.evaluation.json in the working directory).",
         None,
     )
 
     def validate(self) -> None:
         """Raise ValueError naming the first invalid field."""
-        if not self.run_dir:
+        if self.policy:
+            if self.run_dir:
+                raise ValueError("give either RUN_DIR or --policy, not both")
+            if not self.env_id:
+                raise ValueError(
+                    "env_id is required with --policy: give the environment it acts in "
+                    "(--env Hopper-v5)"
+                )
+            if self.in_sample:
+                raise ValueError(
+                    "in_sample scores a run against the trajectories it trained on; a "
+                    "--policy is scored against the held-out demonstrations"
+                )
+        elif not self.run_dir:
             raise ValueError(
                 "run_dir is required: give a run directory (e.g. runs/sil/"
-                "Hopper-v5-learned-traj4-seed0) or occmatch_train/data/hopper-v5"
+                "Hopper-v5-learned-traj4-seed0) or occmatch_train/data/hopper-v5, or "
+                "--policy FILE --env ENV for a policy of another library"
             )
+        else:
+            for name in ("env_id", "vec_normalize"):
+                if getattr(self, name):
+                    raise ValueError(
+                        f"{name} goes with --policy; a run directory knows its environment "
+                        "and observation statistics"
+                    )
+            if self.policy_kind != "auto":
+                raise ValueError("policy_kind goes with --policy")
         _fail_if_invalid(
             "evaluate",
             self,
@@ -889,6 +967,51 @@ class EvaluateConfig:
                 "pool_points": self.pool_points >= 2,
                 "bootstrap": self.bootstrap >= 0,
                 "num_envs": self.num_envs >= 1,
+                **_choice_checks(self),
+            },
+        )
+
+
+@dataclass
+class RolloutConfig:
+    """Write another library's policy's test episodes (.npz) for python -m occmatch score."""
+
+    policy: str | None = option(_POLICY_HELP + " (Required: no default.)", None)
+    env_id: str | None = option(
+        _POLICY_ENV_HELP + " (Required: no default.)", None, aliases=("--env",)
+    )
+    policy_kind: str = option(_POLICY_KIND_HELP, "auto", choices=_POLICY_KINDS)
+    vec_normalize: str | None = option(_VEC_NORMALIZE_HELP, None)
+    episodes: int = option("Test episodes to write (deterministic actions).", 50)
+    seed: int = option(
+        "Seed of the episodes' resets: with the same seed, the initial states of evaluate's "
+        "test episodes.",
+        12345,
+    )
+    num_envs: int = option("Environments stepped in process per policy call.", 8)
+    output: str | None = option("The .npz file to write (required: no default).", None)
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first missing or invalid field."""
+        if not self.policy:
+            raise ValueError(
+                "policy is required: --policy FILE (an SB3 .zip, a TorchScript file or "
+                "module:function)"
+            )
+        if not self.env_id:
+            raise ValueError("env_id is required: the environment the policy acts in (--env)")
+        if not self.output:
+            raise ValueError("output is required: --output episodes.npz")
+        if not self.output.endswith(".npz"):
+            raise ValueError(f"output must be an .npz file, got {self.output!r}")
+        _fail_if_invalid(
+            "rollout",
+            self,
+            {
+                "episodes": self.episodes >= 1,
+                "seed": self.seed >= 0,
+                "num_envs": self.num_envs >= 1,
+                **_choice_checks(self),
             },
         )
 

@@ -32,6 +32,11 @@ target is a run directory (its ``policy.pt``, else its ``checkpoint.pt``), an ex
 directory such as the bundled ``occmatch_train/data/hopper-v5`` (the expert's floor: its
 own test episodes against the held-out demonstrations), or an expert / checkpoint file.
 
+:func:`evaluate_policy_file` scores a policy that is not a run (a Stable-Baselines3
+``.zip``, a TorchScript file or ``module:function``, :mod:`occmatch_train.policy_files`)
+by the same protocol and code, against the held-out pool of the bundled demonstrations,
+beside the bundled expert's return and metric floor.
+
 Every Sinkhorn solve behind the metric is checked: ``converged`` and
 ``max_marginal_error`` are part of the result, and the ``evaluate`` command exits
 with status 3 (after writing ``evaluation.json``) when a solve did not converge.
@@ -58,7 +63,15 @@ from .expert_files import evaluate_policy, load_expert
 from .occupancy import heldout_expert_set, learner_samples, load_expert_set, make_expert_set
 from .rollout import episode_seed
 
-__all__ = ["EVALUATION_FIELDS", "HEADLINE_FIELDS", "PERTURBATIONS", "evaluate_run", "main"]
+__all__ = [
+    "EVALUATION_FIELDS",
+    "HEADLINE_FIELDS",
+    "PERTURBATIONS",
+    "POLICY_EVALUATION_FIELDS",
+    "evaluate_policy_file",
+    "evaluate_run",
+    "main",
+]
 
 #: The headline numbers of an evaluation (printed by ``evaluate``, tabled by ``summarize``).
 HEADLINE_FIELDS = (
@@ -283,6 +296,94 @@ def _score(batch, experts, cost_norm, *, reg, seed, bootstrap, horizon, full: bo
     return out
 
 
+#: Keys of :func:`_protocol_scores` that the result places after the expert sets.
+_SCORES_TAIL = ("perturbed", "perturbed_skipped", "converged", "max_marginal_error")
+
+
+def _protocol_scores(
+    envs, policy, normalizer, experts, cost_norm, *, episodes, seed, perturbed, reg,
+    pool_points, bootstrap, no_sampling: str | None = None,
+) -> dict:  # fmt: skip
+    """Roll out a policy's test episodes and score them by the paper's protocol.
+
+    The deterministic episodes from ``episode_seed(seed, 10**6)`` and, with
+    ``perturbed``, the :data:`PERTURBATIONS` from the same initial states, each scored
+    against ``experts`` on ``[cost_norm(state), action]`` rows; then the exact
+    Wasserstein distance and the MMD of the pooled samples. ``envs`` is closed.
+
+    Parameters
+    ----------
+    envs : EnvGroup
+    policy, normalizer
+        What :func:`~occmatch_train.expert_files.evaluate_policy` acts with (a
+        :class:`~occmatch_train.policy_files.FilePolicy` with ``normalizer`` None).
+    experts : list of numpy.ndarray
+        The expert trajectories scored against, each (L_k, obs_dim + act_dim).
+    cost_norm : RunningNormalizer
+        Normalises the learner's states for the cost (the demonstrations' statistics).
+    no_sampling : str, optional
+        Why the policy cannot sample: the perturbations with sampled actions are then
+        skipped, with this reason.
+
+    Returns
+    -------
+    dict
+        The deterministic episodes' keys of :func:`_score` (with ``full``, less
+        ``converged`` and ``max_marginal_error``), then ``horizon``,
+        ``wasserstein_pooled``, ``mmd_pooled``, ``pool_points``, ``learner_points``,
+        ``perturbed`` (mode -> dict), ``perturbed_skipped`` (mode -> reason),
+        ``converged`` and ``max_marginal_error`` (over every evaluation).
+    """
+    horizon = envs.max_episode_steps
+
+    def rollout(deterministic=True, noise=0.0):
+        generator = torch.Generator().manual_seed(int(seed))
+        return evaluate_policy(
+            envs, policy, normalizer, episodes, episode_seed(seed, 10**6),
+            deterministic=deterministic, action_noise=noise, generator=generator,
+        )  # fmt: skip
+
+    try:
+        batch = rollout()
+        horizon = int(horizon or batch.lengths.max())
+        kw = dict(reg=reg, seed=seed, bootstrap=bootstrap, horizon=horizon)
+        main = _score(batch, experts, cost_norm, full=True, **kw)
+        extra, skipped = {}, {}
+        for mode, (deterministic, noise) in PERTURBATIONS.items() if perturbed else ():
+            if not deterministic and no_sampling is not None:
+                skipped[mode] = no_sampling
+                continue
+            extra[mode] = {
+                "deterministic": deterministic,
+                "action_noise": noise,
+                **_score(rollout(deterministic, noise), experts, cost_norm, full=False, **kw),
+            }
+    finally:
+        envs.close()
+    learner = main.pop("learner")
+    rng = np.random.default_rng([seed, 7])
+    pool = learner[rng.choice(len(learner), size=min(pool_points, len(learner)), replace=False)]
+    expert_pool = np.concatenate(experts)
+    w = occmatch.wasserstein_distance(
+        expert_pool.astype(np.float64), pool.astype(np.float64), cost="cosine"
+    )
+    m = occmatch.mmd(expert_pool.astype(np.float64), learner.astype(np.float64))
+    return {
+        **{k: v for k, v in main.items() if k not in ("converged", "max_marginal_error")},
+        "horizon": horizon,
+        "wasserstein_pooled": float(w),
+        "mmd_pooled": float(m),
+        "pool_points": len(pool),
+        "learner_points": len(learner),
+        "perturbed": extra,
+        "perturbed_skipped": skipped,
+        "converged": main["converged"] and all(e["converged"] for e in extra.values()),
+        "max_marginal_error": max(
+            [main["max_marginal_error"], *(e["max_marginal_error"] for e in extra.values())]
+        ),
+    }
+
+
 def evaluate_run(
     path,
     *,
@@ -383,63 +484,30 @@ def evaluate_run(
         demos = run_cfg["demos"]
     demos = Path(demos) if demos is not None else bundled_data_dir(expert.env_id) / "demos.npz"
     envs = make_env_group(expert.env_id, num_envs)
-    horizon = envs.max_episode_steps
     data = load_demonstrations(
         demos, env_id=expert.env_id, obs_dim=envs.obs_dim, act_dim=envs.act_dim
     )
     train_spec = _train_spec(base, run_cfg)
     experts, spec, protocol = _expert_points(base, run_cfg, data, demos, cfg, train_spec)
-
-    def rollout(deterministic=True, noise=0.0):
-        generator = torch.Generator().manual_seed(int(seed))
-        return evaluate_policy(
-            envs, expert.policy, expert.normalizer, episodes, episode_seed(seed, 10**6),
-            deterministic=deterministic, action_noise=noise, generator=generator,
-        )  # fmt: skip
-
-    batch = rollout()
-    horizon = int(horizon or batch.lengths.max())
-    cost_norm = data.normalizer()
-    kw = dict(reg=reg, seed=seed, bootstrap=bootstrap, horizon=horizon)
-    main = _score(batch, experts, cost_norm, full=True, **kw)
-    extra = {}
-    for mode, (deterministic, noise) in PERTURBATIONS.items() if perturbed else ():
-        extra[mode] = {
-            "deterministic": deterministic,
-            "action_noise": noise,
-            **_score(rollout(deterministic, noise), experts, cost_norm, full=False, **kw),
-        }
-    envs.close()
-    learner = main.pop("learner")
-    rng = np.random.default_rng([seed, 7])
-    pool = learner[rng.choice(len(learner), size=min(pool_points, len(learner)), replace=False)]
-    expert_pool = np.concatenate(experts)
-    w = occmatch.wasserstein_distance(
-        expert_pool.astype(np.float64), pool.astype(np.float64), cost="cosine"
-    )
-    m = occmatch.mmd(expert_pool.astype(np.float64), learner.astype(np.float64))
+    scores = _protocol_scores(
+        envs, expert.policy, expert.normalizer, experts, data.normalizer(), episodes=episodes,
+        seed=seed, perturbed=perturbed, reg=reg, pool_points=pool_points, bootstrap=bootstrap,
+    )  # fmt: skip
     result = {
         "target": str(policy_path),
         "env_id": expert.env_id,
         "episodes": int(episodes),
         "deterministic": True,
         "protocol": protocol,
-        **{k: v for k, v in main.items() if k not in ("converged", "max_marginal_error")},
-        "horizon": horizon,
-        "wasserstein_pooled": float(w),
-        "mmd_pooled": float(m),
-        "pool_points": len(pool),
-        "learner_points": len(learner),
+        **{k: v for k, v in scores.items() if k not in _SCORES_TAIL},
         "expert": spec,
         "train_expert": train_spec,
         "train_expert_samples": None if train_spec is None else train_spec.get("points"),
-        "perturbed": extra,
+        "perturbed": scores["perturbed"],
         "reg": float(reg),
         "seed": int(seed),
-        "converged": main["converged"] and all(e["converged"] for e in extra.values()),
-        "max_marginal_error": max(
-            [main["max_marginal_error"], *(e["max_marginal_error"] for e in extra.values())]
-        ),
+        "converged": scores["converged"],
+        "max_marginal_error": scores["max_marginal_error"],
         "iteration": meta.get("iteration"),
         "env_steps": meta.get("env_steps"),
         "train_wall_s": meta.get("wall_s"),
@@ -449,6 +517,189 @@ def evaluate_run(
     atomic_write_bytes(out, (json.dumps(result, indent=2) + "\n").encode())
     result["output"] = str(out)
     return result
+
+
+#: Keys of the evaluation of a policy of another library (:func:`evaluate_policy_file`):
+#: :data:`EVALUATION_FIELDS` and what it adds.
+POLICY_EVALUATION_FIELDS = (
+    *EVALUATION_FIELDS,
+    "policy",
+    "perturbed_skipped",
+    "expert_return_mean",
+    "return_pct_of_expert",
+    "expert_floor",
+    "expert_floor_ci",
+)
+
+
+def _bundled_demos(env_id: str) -> Path:
+    """The bundled demonstrations of ``env_id``, or a FileNotFoundError saying what to do."""
+    path = bundled_data_dir(env_id) / "demos.npz"
+    if path.is_file():
+        return path
+    generate = (
+        f"python -m occmatch_train demos --env {env_id} --episodes 32 --output "
+        f"runs/demos/{env_id}.npz writes them from the bundled expert"
+        if (bundled_data_dir(env_id) / "policy.pt").is_file()
+        else "the demos command writes them from an expert"
+    )
+    raise FileNotFoundError(
+        f"no bundled demonstrations for {env_id!r}: give demos ({generate}; a policy is "
+        "then scored against that file's held-out half)"
+    )
+
+
+def evaluate_policy_file(
+    policy,
+    env_id: str,
+    *,
+    policy_kind: str = "auto",
+    vec_normalize=None,
+    episodes: int = 50,
+    seed: int = 12345,
+    demos=None,
+    trajectories: int | None = None,
+    subsample_every: int | None = None,
+    subsample_seed: int | None = None,
+    perturbed: bool = True,
+    reg: float = 0.01,
+    pool_points: int = 2000,
+    bootstrap: int = 1000,
+    num_envs: int = 8,
+    output=None,
+) -> dict:
+    """Evaluate a policy of another library as :func:`evaluate_run` evaluates a run.
+
+    The policy (:func:`occmatch_train.policy_files.load_policy`: a Stable-Baselines3
+    ``.zip``, a TorchScript file or ``module:function``) acts on the raw observations
+    of ``env_id`` (an SB3 policy, with ``vec_normalize``, on its own normalised ones). It
+    is rolled out and scored by the same protocol and the same code as a run: the same
+    initial states, the held-out pool of the demonstrations, the same pairing, the
+    perturbed evaluations (the ``stochastic`` one only for a policy that can sample:
+    skipped, with its reason, for TorchScript and callables), and the result is put
+    beside the bundled expert's return and its metric floor
+    (``occmatch_train/data/<env>/metric-floor-heldout.json``, the expert's own test
+    episodes scored the same way) where they exist. torch runs on one thread.
+
+    Parameters
+    ----------
+    policy : str or path-like
+        A Stable-Baselines3 ``.zip``, a TorchScript file or ``module:function``.
+    env_id : str
+        The Gymnasium environment it acts in.
+    policy_kind : {"auto", "sb3", "torchscript", "callable"}
+    vec_normalize : path-like, optional
+        SB3 ``VecNormalize`` statistics of the policy (a pickle: loading it runs code).
+    episodes, seed, demos, trajectories, subsample_every, subsample_seed : optional
+        As for :func:`evaluate_run` (``demos`` default: the bundled demonstrations of
+        ``env_id``).
+    perturbed, reg, pool_points, bootstrap, num_envs : optional
+        As for :func:`evaluate_run`.
+    output : path-like, optional
+        JSON file (default ``STEM.evaluation.json`` beside the policy file, or
+        ``MODULE.FUNCTION.evaluation.json`` in the working directory for a callable).
+
+    Returns
+    -------
+    dict
+        Keys :data:`POLICY_EVALUATION_FIELDS` and ``output``: those of
+        :func:`evaluate_run` (``train_expert``, ``train_expert_samples``,
+        ``iteration`` and ``train_wall_s`` None; ``env_steps`` an SB3 file's
+        ``num_timesteps``, else None), and ``policy`` (dict: ``kind``, ``source``, the
+        file's ``sha256``, for SB3 ``policy_class``, ``sb3_version``, ``vec_normalize``),
+        ``perturbed_skipped`` (mode -> why it was not rolled out), ``expert_return_mean``
+        and ``return_pct_of_expert`` (floats, None without a bundled expert),
+        ``expert_floor`` (float) and ``expert_floor_ci`` ([low, high]): the bundled
+        expert's metric against the same expert trajectories, None where none is
+        recorded for them (other demonstrations, other subsampling or trajectories).
+
+    Raises
+    ------
+    FileNotFoundError
+        A missing policy, statistics or demonstrations file.
+    ValueError
+        Invalid options, a policy of no known kind or one that does not fit ``env_id``
+        (see :func:`~occmatch_train.policy_files.load_policy`), or demonstrations of
+        another environment.
+    """
+    from .policy_files import load_policy
+
+    cfg = EvaluateConfig(
+        policy=str(policy), env_id=env_id, policy_kind=policy_kind,
+        vec_normalize=None if vec_normalize is None else str(vec_normalize), episodes=episodes,
+        seed=seed, demos=None if demos is None else str(demos), trajectories=trajectories,
+        subsample_every=subsample_every, subsample_seed=subsample_seed, perturbed=perturbed,
+        reg=reg, pool_points=pool_points, bootstrap=bootstrap, num_envs=num_envs,
+        output=None if output is None else str(output),
+    )  # fmt: skip
+    cfg.validate()
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    loaded = load_policy(policy, env_id, kind=policy_kind, vec_normalize=vec_normalize)
+    demos_path = Path(demos) if demos is not None else _bundled_demos(env_id)
+    envs = make_env_group(env_id, num_envs)
+    try:
+        data = load_demonstrations(
+            demos_path, env_id=env_id, obs_dim=envs.obs_dim, act_dim=envs.act_dim
+        )
+        experts, spec, protocol = _expert_points(None, None, data, demos_path, cfg, None)
+    except BaseException:
+        envs.close()
+        raise
+    scores = _protocol_scores(
+        envs, loaded, None, experts, data.normalizer(), episodes=episodes, seed=seed,
+        perturbed=perturbed, reg=reg, pool_points=pool_points, bootstrap=bootstrap,
+        no_sampling=loaded.no_sampling,
+    )  # fmt: skip
+    result = {
+        "target": str(policy),
+        "policy": loaded.info,
+        "env_id": env_id,
+        "episodes": int(episodes),
+        "deterministic": True,
+        "protocol": protocol,
+        **{k: v for k, v in scores.items() if k not in _SCORES_TAIL},
+        "expert": spec,
+        "train_expert": None,
+        "train_expert_samples": None,
+        "perturbed": scores["perturbed"],
+        "perturbed_skipped": scores["perturbed_skipped"],
+        "reg": float(reg),
+        "seed": int(seed),
+        "converged": scores["converged"],
+        "max_marginal_error": scores["max_marginal_error"],
+        "iteration": None,
+        "env_steps": loaded.info.get("num_timesteps"),
+        "train_wall_s": None,
+        "eval_wall_s": time.perf_counter() - t0,
+        **_beside_the_expert(env_id, demos_path, protocol, spec, scores["return_mean"]),
+    }
+    if output is not None:
+        out = Path(output)
+    elif loaded.kind == "callable":
+        out = Path(str(policy).replace(":", ".") + ".evaluation.json")
+    else:
+        out = Path(policy).with_name(Path(policy).stem + ".evaluation.json")
+    atomic_write_bytes(out, (json.dumps(result, indent=2) + "\n").encode())
+    result["output"] = str(out)
+    return result
+
+
+def _beside_the_expert(env_id: str, demos_path: Path, protocol: str, spec: dict, ret) -> dict:
+    """The bundled expert's return and, for the same expert trajectories, its floor."""
+    from .reports import _floor_of, expert_reference
+
+    ref = expert_reference(env_id) or {}
+    bundled = bundled_data_dir(env_id) / "demos.npz"
+    same_file = bundled.is_file() and Path(demos_path).resolve() == bundled.resolve()
+    floor = _floor_of(ref, {"protocol": protocol, "expert": spec}) if same_file else None
+    expert_return = ref.get("return_mean")
+    return {
+        "expert_return_mean": expert_return,
+        "return_pct_of_expert": None if not expert_return else 100 * ret / expert_return,
+        "expert_floor": None if floor is None else floor["sinkhorn_mean"],
+        "expert_floor_ci": None if floor is None else floor.get("sinkhorn_ci"),
+    }
 
 
 def _provenance(policy_path: Path, base: Path) -> dict:
@@ -467,12 +718,18 @@ def _provenance(policy_path: Path, base: Path) -> dict:
 def main(cfg: EvaluateConfig) -> int:
     """The ``evaluate`` command: evaluate, print the headline numbers as JSON.
 
+    A run or expert (``cfg.run_dir``) by :func:`evaluate_run`; a policy of another
+    library (``cfg.policy``) by :func:`evaluate_policy_file`, printed beside the
+    expert's return and floor, and in words on stderr.
+
     Returns
     -------
     int
         0, or 3 when a Sinkhorn solve behind the metric did not converge (the result
         is written all the same, with ``converged: false``).
     """
+    if cfg.policy:
+        return _policy_main(cfg)
     result = evaluate_run(
         cfg.run_dir,
         episodes=cfg.episodes,
@@ -491,6 +748,11 @@ def main(cfg: EvaluateConfig) -> int:
     )
     keys = (*HEADLINE_FIELDS, "sinkhorn_termination_aware", "converged", "output")
     print(json.dumps({k: result[k] for k in keys}, indent=2))
+    return _unconverged_status(result)
+
+
+def _unconverged_status(result: dict) -> int:
+    """0, or 3 with a warning on stderr when a solve behind the metric did not converge."""
     if not result["converged"]:
         print(
             f"WARNING: a Sinkhorn solve of the metric did not converge (worst marginal error "
@@ -500,3 +762,74 @@ def main(cfg: EvaluateConfig) -> int:
         )
         return 3
     return 0
+
+
+def _policy_main(cfg: EvaluateConfig) -> int:
+    """``evaluate --policy``: evaluate, print the score beside the expert's floor.
+
+    Prints a JSON object on stdout: the return beside the expert's and the metric beside
+    the expert's floor and its interval, the pooled distances, each perturbed mode's
+    return and metric and the skipped modes; then the same in words on stderr.
+    """
+    result = evaluate_policy_file(
+        cfg.policy,
+        cfg.env_id,
+        policy_kind=cfg.policy_kind,
+        vec_normalize=cfg.vec_normalize,
+        episodes=cfg.episodes,
+        seed=cfg.seed,
+        demos=cfg.demos,
+        trajectories=cfg.trajectories,
+        subsample_every=cfg.subsample_every,
+        subsample_seed=cfg.subsample_seed,
+        perturbed=cfg.perturbed,
+        reg=cfg.reg,
+        pool_points=cfg.pool_points,
+        bootstrap=cfg.bootstrap,
+        num_envs=cfg.num_envs,
+        output=cfg.output,
+    )
+    keys = (
+        "target", "env_id", "protocol", "episodes", "return_mean", "return_std",
+        "expert_return_mean", "return_pct_of_expert", "sinkhorn_mean", "sinkhorn_std",
+        "sinkhorn_ci", "expert_floor", "expert_floor_ci", "sinkhorn_all_trajectories",
+        "sinkhorn_termination_aware", "wasserstein_pooled", "mmd_pooled",
+    )  # fmt: skip
+    printed = {k: result[k] for k in keys}
+    printed["perturbed"] = {
+        mode: {k: ev[k] for k in ("return_mean", "sinkhorn_mean")}
+        for mode, ev in result["perturbed"].items()
+    }
+    printed.update({k: result[k] for k in ("perturbed_skipped", "converged", "output")})
+    print(json.dumps(printed, indent=2))
+    print(_in_words(result), file=sys.stderr)
+    return _unconverged_status(result)
+
+
+def _in_words(result: dict) -> str:
+    """The evaluation of a policy beside the expert, in a few lines."""
+    lines = [f"{result['target']} on {result['episodes']} deterministic test episodes:"]
+    ret = f"  return          {result['return_mean']:8.1f}"
+    if result["expert_return_mean"]:
+        ret += (
+            f"  = {result['return_pct_of_expert']:.0f}% of the bundled expert's "
+            f"{result['expert_return_mean']:.0f}"
+        )
+    lines.append(ret)
+    metric = f"  Sinkhorn metric {result['sinkhorn_mean']:8.4f} ({result['protocol']})"
+    if result["sinkhorn_ci"]:
+        metric += f" [{result['sinkhorn_ci'][0]:.4f}, {result['sinkhorn_ci'][1]:.4f}]"
+    if result["expert_floor"] is not None:
+        ci = result["expert_floor_ci"]
+        within = f" [{ci[0]:.4f}, {ci[1]:.4f}]" if ci else ""
+        metric += (
+            f"; the expert's own test episodes against the same demos: "
+            f"{result['expert_floor']:.4f}{within} (lower is closer)"
+        )
+    else:
+        metric += "; no expert floor is recorded for these expert trajectories"
+    lines.append(metric)
+    for mode, reason in result["perturbed_skipped"].items():
+        lines.append(f"  {mode}: skipped ({reason})")
+    lines.append(f"Details: {result['output']}.")
+    return "\n".join(lines)

@@ -114,8 +114,8 @@ def load_expert(path: str | os.PathLike) -> Expert:
 
 def evaluate_policy(
     envs: EnvGroup,
-    policy: GaussianPolicy,
-    normalizer: RunningNormalizer,
+    policy,
+    normalizer: RunningNormalizer | None,
     episodes: int,
     seed: int,
     deterministic: bool = True,
@@ -124,7 +124,11 @@ def evaluate_policy(
 ) -> EpisodeBatch:
     """Roll out ``episodes`` complete episodes without touching the normaliser.
 
-    ``deterministic`` acts with the policy mean (else samples from the policy);
+    ``policy`` is a :class:`~occmatch_train.policies.GaussianPolicy` acting on
+    observations normalised by ``normalizer``, or a policy of another library
+    (:func:`occmatch_train.policy_files.load_policy`) with ``normalizer`` None, acting on
+    the raw observations. ``deterministic`` acts with the policy mean (else samples from
+    the policy);
     ``action_noise`` adds Gaussian noise of that share of the action half-range
     (:func:`~occmatch_train.rollout.collect_episodes`); ``generator`` (a
     ``torch.Generator``) seeds the policy's own noise when it samples.

@@ -206,15 +206,18 @@ def episode_seed(seed: int, *keys: int) -> int:
     return int(ss.generate_state(1, dtype=np.uint32)[0])
 
 
-def _make_actor(policy: GaussianPolicy, deterministic: bool, generator):
+def _make_actor(policy, deterministic: bool, generator):
     """A fast ``obs_norm (n, obs_dim) float32 -> actions (n, act_dim) float32`` function.
 
     The policy is fixed during a collection, so its MLP is evaluated with numpy on copies
     of the weights (torch's per-call overhead dominates for 8 rows). Noise comes from a
     numpy generator seeded by one draw from ``generator`` (or torch's global generator),
     so a collection is reproducible from the torch RNG state. Policies whose mean network
-    is not a plain Linear/ReLU stack fall back to :meth:`GaussianPolicy.act`.
+    is not a plain Linear/ReLU stack fall back to :meth:`GaussianPolicy.act`. Any other
+    policy object acts through its own ``make_actor(deterministic, generator)``.
     """
+    if not isinstance(policy, torch.nn.Module) and callable(getattr(policy, "make_actor", None)):
+        return policy.make_actor(deterministic, generator)
     seed = int(torch.randint(0, 2**62, (1,), generator=generator).item())
     rng = np.random.default_rng(seed)
     layers = []
@@ -261,8 +264,8 @@ class _Builder:
 
 def collect_episodes(
     envs: EnvGroup,
-    policy: GaussianPolicy,
-    normalizer: RunningNormalizer,
+    policy,
+    normalizer: RunningNormalizer | None,
     *,
     steps: int | None = None,
     episodes: int | None = None,
@@ -284,12 +287,17 @@ def collect_episodes(
     Parameters
     ----------
     envs : EnvGroup
-    policy : GaussianPolicy
-        Acts on normalised observations.
-    normalizer : RunningNormalizer
+    policy : GaussianPolicy or object with ``make_actor``
+        Acts on normalised observations. Any other object with a method
+        ``make_actor(deterministic, generator)`` returning a function from an
+        observation batch (n, obs_dim) to actions (n, act_dim) acts through that
+        function (a policy from another library,
+        :func:`occmatch_train.policy_files.load_policy`).
+    normalizer : RunningNormalizer or None
         Normalises observations for the policy. With ``update_normalizer`` (and when not
         frozen) it is updated once, after collection, with every raw observation, so the
-        stored ``obs_norm`` are exactly what the policy saw.
+        stored ``obs_norm`` are exactly what the policy saw. None: the policy gets the
+        raw observations (float64) and ``obs_norm`` holds them as float32.
     steps : int, optional
         Minimum number of samples. Exactly one of ``steps`` and ``episodes`` is given.
     episodes : int, optional
@@ -315,6 +323,12 @@ def collect_episodes(
     -------
     EpisodeBatch
         Episodes in the order they were started.
+
+    Raises
+    ------
+    ValueError
+        Invalid options, or a policy whose actions are not finite or not of shape
+        (n, act_dim) for a batch of n observations.
     """
     if (steps is None) == (episodes is None):
         raise ValueError("give exactly one of steps and episodes")
@@ -324,7 +338,7 @@ def collect_episodes(
         raise ValueError(f"episodes must be a positive int, got {episodes!r}")
     if not isinstance(envs, EnvGroup):
         raise TypeError(f"envs must be an EnvGroup, got {type(envs).__name__}")
-    if normalizer.dim != envs.obs_dim:
+    if normalizer is not None and normalizer.dim != envs.obs_dim:
         raise ValueError(f"normalizer.dim is {normalizer.dim}, envs.obs_dim is {envs.obs_dim}")
     limit = max_episode_steps if max_episode_steps is not None else envs.max_episode_steps
     if limit is None:
@@ -363,8 +377,12 @@ def collect_episodes(
     while any(b is not None for b in builders):
         active = [i for i in range(n_env) if builders[i] is not None]
         obs = current[active]
-        obs_norm = normalizer.normalize(obs)
-        act = actor(obs_norm)
+        if normalizer is None:
+            obs_norm = obs.astype(np.float32)
+            act = _checked(actor(obs.copy()), len(active), envs)
+        else:
+            obs_norm = normalizer.normalize(obs)
+            act = _checked(actor(obs_norm), len(active), envs)
         for j, i in enumerate(active):
             b = builders[i]
             next_obs, reward, terminated, truncated = envs.step(i, act[j].astype(np.float64))
@@ -384,7 +402,11 @@ def collect_episodes(
                     terminated=bool(terminated),
                     truncated=not terminated,
                     final_obs=next_obs,
-                    final_obs_norm=normalizer.normalize(next_obs),
+                    final_obs_norm=(
+                        next_obs.astype(np.float32)
+                        if normalizer is None
+                        else normalizer.normalize(next_obs)
+                    ),
                 )
                 finished.append((b.order, ep))
                 builders[i] = None
@@ -397,6 +419,22 @@ def collect_episodes(
 
     finished.sort(key=lambda item: item[0])
     batch = EpisodeBatch(ep for _, ep in finished)
-    if update_normalizer:
+    if update_normalizer and normalizer is not None:
         normalizer.update(batch.obs)
     return batch
+
+
+def _checked(act, n: int, envs: EnvGroup) -> np.ndarray:
+    """The actions of ``n`` observations as float32 (n, act_dim), or a ValueError."""
+    act = np.asarray(act)
+    if act.shape != (n, envs.act_dim):
+        env = f" of {envs.env_id}" if envs.env_id else ""
+        raise ValueError(
+            f"the policy returned actions of shape {act.shape} for {n} observations; the "
+            f"action space{env} needs ({n}, {envs.act_dim})"
+        )
+    if act.dtype != np.float32:
+        act = act.astype(np.float32)
+    if not np.all(np.isfinite(act)):
+        raise ValueError("the policy returned an action that is not finite (NaN or inf)")
+    return act

@@ -49,6 +49,7 @@ def test_every_public_name_of_occmatch_has_an_api_entry():
         "diagnostics",
         "provenance",
         "rollout",
+        "policy_files",
         "trpo",
     ],
 )

@@ -108,7 +108,7 @@ def test_evaluate_run_fields_and_metric(sil_run, capsys):
     assert table.count("\n") == 3 and f"{result['sinkhorn_mean']:.4f}" in table
     assert main(["summarize", "--runs", str(sil_run)]) == 0
     assert f"{result['return_mean']:.1f}" in capsys.readouterr().out
-    with pytest.raises(FileNotFoundError, match="evaluation"):
+    with pytest.raises(FileNotFoundError, match="does not exist"):
         summarize_runs([sil_run.parent / "nothing"])
 
 

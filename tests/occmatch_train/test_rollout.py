@@ -235,3 +235,57 @@ def test_actions_clipped_for_the_env_but_stored_raw():
     )
     np.testing.assert_allclose(batch.actions, 3.0)
     assert envs.envs[0].actions_seen == [1.0] * batch.n_steps
+
+
+class _RecordingPolicy:
+    """A policy of another library: acts through ``make_actor``, recording what it sees."""
+
+    def __init__(self, act):
+        self.act = act
+        self.seen = []
+        self.modes = []
+
+    def make_actor(self, deterministic, generator):
+        self.modes.append(deterministic)
+
+        def actor(obs):
+            self.seen.append(obs.copy())
+            return self.act(obs)
+
+        return actor
+
+
+def test_a_policy_with_make_actor_gets_the_raw_observations_without_a_normaliser():
+    envs = EnvGroup([CountingEnv for _ in range(2)])
+    policy = _RecordingPolicy(lambda obs: 0.125 * obs[:, :1])
+    batch = collect_episodes(
+        envs, policy, None, episodes=3, seed=5, deterministic=True, max_episode_steps=10
+    )
+    assert policy.modes == [True]
+    seen = np.concatenate(policy.seen)
+    # raw float64 observations, stored as obs (and as float32 in obs_norm)
+    assert seen.dtype == np.float64
+    np.testing.assert_array_equal(np.sort(seen[:, 0]), np.sort(batch.obs[:, 0]))
+    np.testing.assert_array_equal(batch.obs_norm, batch.obs.astype(np.float32))
+    np.testing.assert_array_equal(batch.final_obs_norm[:, 0], batch.lengths)
+    # the actions it chose, as float32, are the ones stored and stepped
+    assert batch.actions.dtype == np.float32
+    np.testing.assert_array_equal(batch.actions[:, 0], 0.125 * batch.obs[:, 0])
+    assert sorted(a for e in envs.envs for a in e.actions_seen) == sorted(batch.actions[:, 0])
+    # update_normalizer has nothing to update
+    collect_episodes(envs, policy, None, episodes=1, seed=5, max_episode_steps=10)
+    assert policy.modes == [True, False]
+
+
+@pytest.mark.parametrize(
+    ("act", "message"),
+    [
+        (lambda obs: np.zeros((len(obs), 2)), r"shape \(\d, 2\) for \d observations.*\(\d, 1\)"),
+        (lambda obs: np.zeros(1), r"shape \(1,\)"),
+        (lambda obs: np.full((len(obs), 1), np.nan), "not finite"),
+    ],
+)
+def test_actions_of_the_wrong_shape_or_not_finite_are_refused(act, message):
+    envs = EnvGroup([CountingEnv for _ in range(2)])
+    with pytest.raises(ValueError, match=message):
+        collect_episodes(envs, _RecordingPolicy(act), None, episodes=2, max_episode_steps=10)
