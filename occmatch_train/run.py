@@ -468,8 +468,9 @@ class Run:
                 "from; pass --restart to start the run over"
             )
         elif cfg.resume and ckpt.exists():
+            state = self._checkpoint_of_this_command(ckpt)
             self._check_saved_config()
-            self._load(ckpt)
+            self._load(ckpt, state)
         if not self.rows:
             header = ",".join(self.columns) + "\n"
             atomic_write_bytes(self.dir / "progress.csv", header.encode())
@@ -504,13 +505,18 @@ class Run:
                 "config, or pass --restart to start the run over"
             ) from None
 
-    def _load(self, path: Path) -> None:
-        cfg = self.config
+    def _checkpoint_of_this_command(self, path: Path) -> dict:
+        """The checkpoint's state, refused first if it is another command's (a BC run
+        resumed by ``gail`` is named as such, before its config is read as GAIL's)."""
         state = load_checkpoint(path)
         if state.get("format") != self.format:
             raise ValueError(
                 f"{str(path)!r} is a {state.get('format')!r} checkpoint, not {self.format!r}"
             )
+        return state
+
+    def _load(self, path: Path, state: dict) -> None:
+        cfg = self.config
         require_keys(state, ("config", "iteration", "env_steps", "wall_s"), path)
         saved = parse_config(state, path, functools.partial(config_from_json, type(cfg)))
         diffs = [
