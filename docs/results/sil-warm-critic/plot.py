@@ -24,14 +24,16 @@ for run in sorted((here / "runs").iterdir()):
     if not (run / "evaluation.json").is_file():
         continue
     kind, seed = run.name.rsplit("-seed", 1)
+    kind, small_steps = kind.removesuffix("-kl0.01"), kind.endswith("-kl0.01")
     colour, label = styles[kind]
+    label += ", max KL 0.01" if small_steps else ""
     points = [(-1, start)]
     for snap in sorted((run / "snapshots").glob("iter_*.json")):
         points.append((int(snap.stem.split("_")[1]), json.loads(snap.read_text())))
     final = json.loads((run / "evaluation.json").read_text())
     points.append((int(final["iteration"]), final))
     x = [p[0] + 1 for p in points]
-    line = "-" if seed == "0" else "--"
+    line = ":" if small_steps else ("-" if seed == "0" else "--")
     top.plot(x, [p[1]["sinkhorn_mean"] for p in points], line, color=colour, marker=".",
              label=f"{label}, seed {seed}")  # fmt: skip
     bottom.plot(x, [p[1]["return_mean"] for p in points], line, color=colour, marker=".")
