@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import math
 import os
 import sys
 import time
@@ -390,6 +391,37 @@ def _check_output(output: Path, inputs: list) -> None:
         raise DataError(f"option --output {output}: directory {parent} is not writable")
 
 
+def p_value_text(p: float, n_perm: int) -> str:
+    """A permutation p-value as the text its resolution supports.
+
+    With ``n_perm`` permutations the smallest p-value is ``1 / (n_perm + 1)``: a test
+    that reached it says only that p is at most that bound, rounded up.
+
+    Parameters
+    ----------
+    p : float
+        The p-value, ``(1 + #{|d*| >= |d|}) / (1 + n_perm)``.
+    n_perm : int
+        The number of permutations.
+
+    Returns
+    -------
+    str
+        ``"p <= 0.001"`` at the bound of 1,000 permutations, else ``"p = 0.0123"``.
+
+    Examples
+    --------
+    >>> p_value_text(1 / 1001, 1000)
+    'p <= 0.001'
+    >>> p_value_text(0.25, 1000)
+    'p = 0.2500'
+    """
+    bound = 1.0 / (int(n_perm) + 1)
+    if p <= bound * (1 + 1e-9):
+        return f"p <= {math.ceil(bound * 1e4 - 1e-9) / 1e4:g}"
+    return f"p = {p:.4f}"
+
+
 def format_table(result: dict) -> str:
     """The printed report of :func:`score_files`.
 
@@ -425,7 +457,8 @@ def format_table(result: dict) -> str:
             lines.append(
                 f"{Path(c['a']).name} - {Path(c['b']).name} ({c['metric']}): "
                 f"{c['difference']:+.4f} "
-                f"[{c['ci'][0]:+.4f}, {c['ci'][1]:+.4f}], p = {c['p_value']:.4f} "
+                f"[{c['ci'][0]:+.4f}, {c['ci'][1]:+.4f}], "
+                f"{p_value_text(c['p_value'], result['options']['n_boot'])} "
                 f"({mark} at {c['alpha']})"
             )
     lines.append(f"({result['seconds']:.2f} s)")

@@ -303,3 +303,25 @@ def test_a_bad_output_is_refused_before_any_scoring(tmp_path, capsys, monkeypatc
     monkeypatch.setattr(occmatch.score, "read_episodes", lambda *a, **k: pytest.fail("read"))
     code, _, err = _run([expert, expert, "--output", tmp_path / output], capsys)
     _one_line_error(code, err, "--output", needle)
+
+
+def test_a_p_value_at_the_permutation_bound_is_printed_as_a_bound():
+    # before: 1,000 permutations printed "p = 0.0010", a resolution they do not have
+    from occmatch.score import format_table
+
+    result = {
+        "options": {"confidence": 0.95, "n_boot": 1000, "every": 20, "horizon": None,
+                    "discount": None, "reg": 0.01},
+        "expert": {"path": "expert.npz", "episodes": 4},
+        "learners": [],
+        "comparisons": [
+            {"a": "a.npz", "b": "b.npz", "metric": "paper", "difference": 0.1, "ci": [0.05, 0.15],
+             "p_value": 1 / 1001, "significant": True, "alpha": 0.05, "paired": False},
+            {"a": "a.npz", "b": "c.npz", "metric": "paper", "difference": 0.01, "ci": [-0.1, 0.1],
+             "p_value": 0.4, "significant": False, "alpha": 0.05, "paired": False},
+        ],
+        "seconds": 1.0,
+    }  # fmt: skip
+    text = format_table(result)
+    assert "p <= 0.001 (significant" in text and "p = 0.0010" not in text
+    assert "p = 0.4000 (not significant" in text
