@@ -191,6 +191,15 @@ def columns_of(reward_columns: tuple[str, ...], core: tuple[str, ...] = CORE_COL
     return (*core[:k], *reward_columns, *core[k:])
 
 
+def _same_file(f, path: Path) -> bool:
+    """Whether the open file ``f`` is the file at ``path`` (not one removed since)."""
+    try:
+        a, b = os.fstat(f.fileno()), os.stat(path)
+    except OSError:
+        return False
+    return (a.st_dev, a.st_ino) == (b.st_dev, b.st_ino)
+
+
 def _fmt(v) -> str:
     if isinstance(v, (bool, np.bool_)):
         return str(int(v))
@@ -420,22 +429,30 @@ class Run:
     def _acquire_lock(self) -> None:
         if fcntl is None:  # pragma: no cover
             return
-        try:
-            f = open(self.dir / ".lock", "a+")  # held for the run's lifetime
-        except OSError as exc:
-            raise RunDirectoryError(
-                f"run_dir {str(self.dir)!r} cannot be written (its lock file .lock): {_cause(exc)}"
-            ) from None
-        try:
-            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            f.seek(0)
-            holder = f.read().strip() or "another process"
-            f.close()
-            raise RunLockedError(
-                f"run_dir {str(self.dir)!r} is in use by {holder}; wait for it to finish "
-                "or choose another run_dir"
-            ) from None
+        path = self.dir / ".lock"
+        for _ in range(10):
+            try:
+                f = open(path, "a+")  # held for the run's lifetime
+            except OSError as exc:
+                raise RunDirectoryError(
+                    f"run_dir {str(self.dir)!r} cannot be written (its lock file .lock): "
+                    f"{_cause(exc)}"
+                ) from None
+            try:
+                fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                f.seek(0)
+                holder = f.read().strip() or "another process"
+                f.close()
+                raise RunLockedError(
+                    f"run_dir {str(self.dir)!r} is in use by {holder}; wait for it to finish "
+                    "or choose another run_dir"
+                ) from None
+            if _same_file(f, path):
+                break
+            f.close()  # the holder removed it on its way out: lock the new file
+        else:  # pragma: no cover (ten removals in a row)
+            raise RunLockedError(f"run_dir {str(self.dir)!r}: its .lock keeps changing")
         f.seek(0)
         f.truncate()
         f.write(f"pid {os.getpid()} on {socket.gethostname()} since {time.ctime()}\n")
@@ -443,7 +460,12 @@ class Run:
         self._lock = f
 
     def _release_lock(self) -> None:
+        """Remove ``.lock`` (still holding it, so no other run has it) and release it."""
         if self._lock is not None:
+            path = self.dir / ".lock"
+            with contextlib.suppress(OSError):
+                if _same_file(self._lock, path):
+                    path.unlink()
             self._lock.close()
             self._lock = None
 

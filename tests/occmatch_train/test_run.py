@@ -507,3 +507,22 @@ def test_a_corrupt_config_json_on_resume_is_an_error(tmp_path, content):
         config.unlink()  # deleted: the resume writes it from the config
         assert Run.open(_cfg(tmp_path, iterations=2, resume=True), FMT).start == 1
         assert json.loads(config.read_text())["iterations"] == 2
+
+
+def test_a_clean_close_removes_the_lock_file_and_a_stale_handle_cannot_lock(tmp_path):
+    # before: .lock stayed behind after a clean exit
+    run = Run.open(_cfg(tmp_path), "f/1")
+    assert (tmp_path / ".lock").is_file()
+    with pytest.raises(RunLockedError):
+        Run.open(_cfg(tmp_path, resume=True), "f/1")
+    run.close()
+    assert not (tmp_path / ".lock").exists()
+    # a run opened after the close locks a new file and is the only holder
+    again = Run.open(_cfg(tmp_path, resume=True), "f/1")
+    try:
+        assert (tmp_path / ".lock").is_file()
+        with pytest.raises(RunLockedError):
+            Run.open(_cfg(tmp_path, resume=True), "f/1")
+    finally:
+        again.close()
+    assert not (tmp_path / ".lock").exists()
