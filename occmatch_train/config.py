@@ -922,6 +922,11 @@ class EvaluateConfig:
         "MODULE.FUNCTION.evaluation.json in the working directory).",
         None,
     )
+    replace: bool = option(
+        "Overwrite an existing default evaluation.json (without it, a run's evaluation is "
+        "kept and the new one goes beside it as evaluation-2.json, -3, ...).",
+        False,
+    )
 
     def validate(self) -> None:
         """Raise ValueError naming the first invalid field."""

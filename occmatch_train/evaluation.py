@@ -730,6 +730,7 @@ def main(cfg: EvaluateConfig) -> int:
     """
     if cfg.policy:
         return _policy_main(cfg)
+    output = cfg.output if cfg.output is not None else _default_output(cfg.run_dir, cfg.replace)
     result = evaluate_run(
         cfg.run_dir,
         episodes=cfg.episodes,
@@ -744,11 +745,37 @@ def main(cfg: EvaluateConfig) -> int:
         pool_points=cfg.pool_points,
         bootstrap=cfg.bootstrap,
         num_envs=cfg.num_envs,
-        output=cfg.output,
+        output=output,
     )
     keys = (*HEADLINE_FIELDS, "sinkhorn_termination_aware", "converged", "output")
     print(json.dumps({k: result[k] for k in keys}, indent=2))
+    if output is not None and cfg.output is None:
+        print(
+            f"{Path(output).parent / 'evaluation.json'} exists and is kept: wrote {output} "
+            "(--replace overwrites evaluation.json)",
+            file=sys.stderr,
+        )
     return _unconverged_status(result)
+
+
+def _default_output(target, replace: bool) -> Path | None:
+    """Where ``evaluate`` writes when no ``--output`` is given.
+
+    Returns
+    -------
+    pathlib.Path or None
+        None (``evaluate_run``'s own default, ``evaluation.json`` beside the target) when
+        that file does not exist yet or ``replace``; else the first free
+        ``evaluation-N.json`` (N = 2, 3, ...) beside it.
+    """
+    path = Path(target)
+    base = path if path.is_dir() else path.parent
+    if replace or not (base / "evaluation.json").exists():
+        return None
+    n = 2
+    while (base / f"evaluation-{n}.json").exists():
+        n += 1
+    return base / f"evaluation-{n}.json"
 
 
 def _unconverged_status(result: dict) -> int:

@@ -1,6 +1,7 @@
 """The evaluate command: documented fields, the paper's metric, the expert sanity check."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -196,3 +197,33 @@ def test_evaluate_rejects_bad_input(tmp_path):
         evaluate_run(bundled_expert_dir("Hopper-v5"), in_sample=True, episodes=1)
     with pytest.raises(FileNotFoundError, match="does not exist"):
         evaluate_run(tmp_path / "missing.pt")
+
+
+def test_evaluate_keeps_a_runs_evaluation_unless_told_to_replace_it(tmp_path, monkeypatch, capsys):
+    # before: evaluate silently overwrote the run's evaluation.json
+    import occmatch_train.evaluation as evaluation
+    from occmatch_train.config import EvaluateConfig
+
+    seen = []
+
+    def fake(path, **kw):
+        seen.append(kw["output"])
+        out = kw["output"] or Path(path) / "evaluation.json"
+        Path(out).write_text("{}")
+        values = dict.fromkeys(evaluation.EVALUATION_FIELDS, 0.5)
+        return values | {"converged": True, "output": str(out)}
+
+    monkeypatch.setattr(evaluation, "evaluate_run", fake)
+    assert evaluation.main(EvaluateConfig(run_dir=str(tmp_path))) == 0
+    assert seen[-1] is None  # the first: evaluation.json itself
+    capsys.readouterr()
+    assert evaluation.main(EvaluateConfig(run_dir=str(tmp_path))) == 0
+    assert seen[-1] == tmp_path / "evaluation-2.json"
+    assert "evaluation-2.json" in capsys.readouterr().err
+    assert evaluation.main(EvaluateConfig(run_dir=str(tmp_path))) == 0
+    assert seen[-1] == tmp_path / "evaluation-3.json"
+    assert evaluation.main(EvaluateConfig(run_dir=str(tmp_path), replace=True)) == 0
+    assert seen[-1] is None
+    out = tmp_path / "mine.json"
+    assert evaluation.main(EvaluateConfig(run_dir=str(tmp_path), output=str(out))) == 0
+    assert seen[-1] == str(out)
