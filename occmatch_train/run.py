@@ -191,6 +191,32 @@ def columns_of(reward_columns: tuple[str, ...], core: tuple[str, ...] = CORE_COL
     return (*core[:k], *reward_columns, *core[k:])
 
 
+#: Console lines: the key quantities of a run shown in its compact line, by column, with
+#: their header labels (every column is in progress.csv and progress.jsonl).
+KEY_COLUMNS = {
+    "sinkhorn_fixed": "metric",
+    "sinkhorn_learned": "learned",
+    "critic_loss": "critic",
+    "disc_loss": "disc",
+    "train_nll": "train_nll",
+    "val_nll": "val_nll",
+}
+#: The header is printed again every this many lines.
+HEADER_EVERY = 20
+#: No console line is longer.
+LINE_WIDTH = 120
+
+
+def _short_count(n: int) -> str:
+    """``1234567`` as ``1.23M``, ``98765`` as ``98.8k``."""
+    n = int(n)
+    if n >= 1_000_000:
+        return f"{n / 1e6:.2f}M"
+    if n >= 1_000:
+        return f"{n / 1e3:.1f}k"
+    return str(n)
+
+
 def _same_file(f, path: Path) -> bool:
     """Whether the open file ``f`` is the file at ``path`` (not one removed since)."""
     try:
@@ -346,6 +372,8 @@ class Run:
         self._path: Path | None = None
         self._lock = None
         self._bar = None
+        self._printed = 0
+        self._last_printed = None
         self._tb = None
         self._log_sizes: dict[str, int] = {}  # the logs' sizes at the last checkpoint
         self._checkpointed: int | None = None  # the iteration of the last checkpoint
@@ -641,10 +669,11 @@ class Run:
         """
         cfg = self.config
         n = cfg.n_iterations()
+        if not self.finished:
+            self._say(f"run directory: {self.dir}")
         if cfg.progress and not self.finished:
             from tqdm import tqdm
 
-            self._say(f"run directory: {self.dir}")
             self._bar = tqdm(total=n, initial=min(self.start, n), desc=self.label)
         it = self.start
         while it < n:
@@ -722,25 +751,55 @@ class Run:
         if self._tb is not None:
             self._write_scalars(row)
         if self._bar is not None:
-            self._bar.write(self._line(row))
+            if self._printable(row):
+                self._print_row(row)
             self._bar.update(1)
         return row
 
-    def _line(self, row: dict) -> str:
-        extra = [c for c in self.columns if c not in self.core and not c.startswith("time_")]
-        parts = [f"it {row['iteration']:4d}"]
+    def _printable(self, row: dict) -> bool:
+        """Whether ``row`` gets a console line: every iteration of a run that steps an
+        environment, every 10th epoch (and the first) of one that does not (BC)."""
+        every = 1 if "env_steps" in self.columns else 10
+        return row["iteration"] % every == 0
+
+    def _print_row(self, row: dict) -> None:
+        header, line = self._line(row)
+        if self._printed % HEADER_EVERY == 0:
+            self._bar.write(header)
+        self._bar.write(line)
+        self._printed += 1
+        self._last_printed = row["iteration"]
+
+    def _line(self, row: dict) -> tuple[str, str]:
+        """The compact console header and line of a row (the full row is in the logs).
+
+        Returns
+        -------
+        header, line : str
+            Right-aligned cells of the same widths, at most :data:`LINE_WIDTH`
+            characters: iteration, environment steps, return and length (runs that
+            step an environment), the run's key quantities (:data:`KEY_COLUMNS`), the
+            KL of the TRPO step, the reward step's share of the iteration and its time.
+        """
+        cells = [("it", f"{row['iteration']}")]
         if "env_steps" in row:
-            parts += [
-                f"steps {row['env_steps']:8d}",
-                f"return {row['return_mean']:8.1f}",
-                f"len {row['length_mean']:6.1f}",
+            cells += [
+                ("steps", _short_count(row["env_steps"])),
+                ("return", f"{row['return_mean']:.1f}"),
+                ("len", f"{row['length_mean']:.0f}"),
             ]
-        parts += [f"{c} {row[c]:.4f}" for c in extra]
+        cells += [(label, f"{row[c]:.4f}") for c, label in KEY_COLUMNS.items() if c in row]
         if "kl" in row:
-            parts += [f"kl {row['kl']:.4f}", f"entropy {row['entropy']:.3f}"]
+            cells.append(("kl", f"{row['kl']:.4f}"))
         if "time_reward_s" in row:
-            parts.append(f"reward_s {row['time_reward_s']:.2f}/{row['time_iteration_s']:.2f}")
-        return " ".join(parts)
+            share = row["time_reward_s"] / max(row["time_iteration_s"], 1e-12)
+            cells.append(("reward%", f"{100 * share:.1f}"))
+        if "time_iteration_s" in row:
+            cells.append(("s", f"{row['time_iteration_s']:.1f}"))
+        widths = [max(len(a), len(b), 5) for a, b in cells]
+        header = "  ".join(a.rjust(w) for (a, _), w in zip(cells, widths, strict=True))
+        line = "  ".join(b.rjust(w) for (_, b), w in zip(cells, widths, strict=True))
+        return header[:LINE_WIDTH], line[:LINE_WIDTH]
 
     def checkpoint(self, it: Iteration, *components, normalizer=None) -> Path:
         """Write ``checkpoint.pt`` atomically after iteration ``it``.
@@ -844,6 +903,8 @@ class Run:
             ``final_return_mean`` (training return of the last iteration or None).
         """
         if self._bar is not None:
+            if self.rows and self._last_printed != self.rows[-1]["iteration"]:
+                self._print_row(self.rows[-1])  # the last epoch, whatever its number
             self._bar.close()
             self._bar = None
         if self._tb is not None:

@@ -247,9 +247,11 @@ _TINY_BC = ["bc", "--iterations", "1", "--final-eval-episodes", "0", "--no-progr
 
 
 def _one_line_error(capsys) -> str:
+    """The one error line on stderr (after the run directory's line, where the run began)."""
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "Traceback" not in err, err
-    return err
+    lines = [line for line in err.splitlines() if not line.startswith("run directory: ")]
+    assert len(lines) == 1 and err.endswith("\n") and "Traceback" not in err, err
+    return lines[0] + "\n"
 
 
 def test_a_run_directory_held_by_a_live_run_is_refused_with_status_2(tmp_path, capsys):

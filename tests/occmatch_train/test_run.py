@@ -526,3 +526,43 @@ def test_a_clean_close_removes_the_lock_file_and_a_stale_handle_cannot_lock(tmp_
     finally:
         again.close()
     assert not (tmp_path / ".lock").exists()
+
+
+def test_console_lines_are_compact_with_a_periodic_header(tmp_path, capsys):
+    # before: about 560 characters a line, no header, and bc printed every epoch
+    from occmatch_train.run import HEADER_EVERY, LINE_WIDTH
+
+    run = Run.open(_cfg(tmp_path), "f/1", columns=("sinkhorn_fixed", "sinkhorn_learned", "kl"))
+    row = {
+        "iteration": 12345, "env_steps": 123_456_789, "return_mean": -12345.678,
+        "length_mean": 999.9, "sinkhorn_fixed": 0.12345, "sinkhorn_learned": 1.5, "kl": 0.0299,
+        "time_reward_s": 0.5, "time_iteration_s": 10.0,
+    }  # fmt: skip
+    header, line = run._line(row)
+    assert len(header) == len(line) <= LINE_WIDTH
+    assert header.split() == ["it", "steps", "return", "len", "metric", "learned", "kl",
+                              "reward%", "s"]  # fmt: skip
+    assert line.split() == ["12345", "123.46M", "-12345.7", "1000", "0.1235", "1.5000",
+                            "0.0299", "5.0", "10.0"]  # fmt: skip
+    next(run.iterations())  # the loop's start names the directory, even without progress
+    run.close()
+    assert f"run directory: {tmp_path}" in capsys.readouterr().err
+    # a run without environment steps (bc) prints every 10th epoch and its last one
+    bc = make_config(ExpertConfig, run_dir=str(tmp_path / "bc"), progress=True, iterations=25)
+    lines = []
+    from occmatch_train.run import OFFLINE_COLUMNS
+
+    offline = Run.open(bc, "f/1", columns=("train_nll",), core=OFFLINE_COLUMNS)
+    its = offline.iterations()
+    first = next(its)  # (the loop's start opens the bar, replaced here by a recorder)
+    offline._bar = type("Bar", (), {"write": lambda self, t: lines.append(t),
+                                    "update": lambda self, n: None,
+                                    "close": lambda self: None})()  # fmt: skip
+    for it in [first, *its]:
+        with it.phase("update"):
+            pass
+        offline.log_values(it, {"train_nll": 1.0 / (it.index + 1)})
+    offline.close()
+    numbers = [int(t.split()[0]) for t in lines if not t.startswith(" " * 3 + "it")]
+    assert numbers == [0, 10, 20, 24], lines
+    assert sum(t.split()[0] == "it" for t in lines) == 1 + (len(numbers) - 1) // HEADER_EVERY
