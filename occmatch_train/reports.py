@@ -565,7 +565,40 @@ def markdown_table(rows: list[dict]) -> str:
     return head + "".join(lines) + "".join(notes)
 
 
-def run_summary(cfg, evaluation: dict) -> tuple[dict, str]:
+def _column_guide(cfg, rows: list[dict]) -> str:
+    """What SIL's per-iteration columns did in this run, first iteration to last."""
+
+    def moved(name: str) -> str | None:
+        values = [r[name] for r in rows if name in r and np.isfinite(r[name])]
+        if len(values) < 2:
+            return None
+        a, b = values[0], values[-1]
+        verb = "rose" if b > a else "fell" if b < a else "stayed"
+        return f"{name} {verb} from {a:.4f} to {b:.4f}"
+
+    fixed, learned = moved("sinkhorn_fixed"), moved("sinkhorn_learned")
+    parts = []
+    if fixed:
+        parts.append(
+            f"{fixed} (the paper's metric on the training pairs, fixed cosine cost; lower "
+            "is closer)"
+        )
+    if learned:
+        parts.append(
+            f"{learned} (the same pairs under the critic's cost, which each critic step "
+            "raises: it rises while the critic finds differences and falls when the policy "
+            "closes them faster)"
+        )
+    trained = "sinkhorn_learned" if cfg.cost == "learned" else "sinkhorn_fixed"
+    form = cfg.reward_form == "absorbing"
+    parts.append(
+        f"sinkhorn_trained is the distance the rewards came from: {trained}"
+        + (", with an early end's remaining mass at cost 2 (the absorbing form)" if form else "")
+    )
+    return "In this run: " + "; ".join(parts) + "."
+
+
+def run_summary(cfg, evaluation: dict, rows: list[dict] | None = None) -> tuple[dict, str]:
     """Where a finished imitation run stands beside the expert, as numbers and as text.
 
     Parameters
@@ -573,6 +606,9 @@ def run_summary(cfg, evaluation: dict) -> tuple[dict, str]:
     cfg : ImitationConfig or BCConfig
     evaluation : dict
         :func:`~occmatch_train.evaluation.evaluate_run`'s result.
+    rows : list of dict, optional
+        The run's progress rows: the text then says what its columns did, first
+        iteration to last, and compares the training return with the test return.
 
     Returns
     -------
@@ -617,16 +653,16 @@ def run_summary(cfg, evaluation: dict) -> tuple[dict, str]:
             f"{floor['sinkhorn_mean']:.4f}{within}; lower is closer)"
         )
     lines.append(metric)
-    if "cost" in dataclasses.asdict(cfg):
+    last = rows[-1] if rows else None
+    if last is not None and "return_mean" in last and "length_mean" in last:
         lines.append(
-            "Per-iteration columns: sinkhorn_learned is <P, C> under the critic's cost, which "
-            "the critic raises each step (it is adversarial), so it tends to rise; "
-            "sinkhorn_fixed is the same pairing under the fixed cosine cost, the paper's "
-            "metric, which falls as the learner imitates; sinkhorn_trained is the distance "
-            "the rewards came from (under the absorbing reward form an episode that ended "
-            "early has its remaining mass at cost 2); reward_s is the reward step "
-            "(Sinkhorn solves and critic) over the whole iteration in seconds."
+            f"The last iteration's training episodes (sampled actions) returned "
+            f"{last['return_mean']:.1f} over {last['length_mean']:.0f} steps; the test "
+            f"episodes above act with the policy's mean, so the two differ, most where the "
+            f"policy's noise is large or its gait is still unstable."
         )
+    if "cost" in dataclasses.asdict(cfg) and rows:
+        lines.append(_column_guide(cfg, rows))
     details = f"Details: {summary['output']}."
     pct = summary["return_pct_of_expert"]
     if pct is None or pct < 90:

@@ -227,9 +227,10 @@ def final_evaluation(cfg, run_dir) -> tuple[dict, str]:
     """
     from ..evaluation import evaluate_run
     from ..reports import run_summary
+    from ..run import read_rows
 
     ev = evaluate_run(run_dir, episodes=cfg.final_eval_episodes, num_envs=cfg.num_envs)
-    return run_summary(cfg, ev)
+    return run_summary(cfg, ev, read_rows(run_dir))
 
 
 def print_result(cfg, result: dict) -> int:

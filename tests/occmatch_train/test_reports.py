@@ -353,3 +353,25 @@ def test_plot_sinkhorn_on_a_log_axis_plots_no_zero(tmp_path, monkeypatch):
     assert [t.get_text() for t in dist.get_legend().get_texts()] == ["fixed cosine cost", "learned"]
     assert [t.get_text() for t in ret.get_legend().get_texts()] == ["learner", "expert"]
     assert overlapping_titles(fig, renderer) == []
+
+
+def test_run_summary_says_what_this_runs_columns_did():
+    # before: a fixed text said sinkhorn_learned "tends to rise", in runs where it fell
+    from occmatch_train.cli import make_config
+    from occmatch_train.config import SILConfig
+    from occmatch_train.reports import run_summary
+
+    cfg = make_config(SILConfig, trajectories=4)
+    evaluation = {"return_mean": 900.0, "sinkhorn_mean": 0.3, "episodes": 10, "output": "e.json"}
+    keys = ("return_mean", "length_mean", "sinkhorn_fixed", "sinkhorn_learned")
+    rows = [dict(zip(keys, (100.0, 40.0, 0.9, 1.96), strict=True)),
+            dict(zip(keys, (1129.0, 300.0, 0.4, 1.5), strict=True))]  # fmt: skip
+    _, text = run_summary(cfg, evaluation, rows)
+    assert "sinkhorn_fixed fell from 0.9000 to 0.4000" in text
+    assert "sinkhorn_learned fell from 1.9600 to 1.5000" in text
+    assert "tends to rise" not in text
+    assert "returned 1129.0 over 300 steps" in text and "policy's mean" in text
+    assert "sinkhorn_trained is the distance the rewards came from: sinkhorn_learned" in text
+    fixed = make_config(SILConfig, trajectories=4, cost="fixed", reward_form="paper")
+    _, text = run_summary(fixed, evaluation, rows)
+    assert "came from: sinkhorn_fixed." in text
