@@ -606,6 +606,13 @@ class SILConfig(ImitationConfig):
         "(Gymnasium MuJoCo: 1000).",
         1000,
     )
+    expert_pairing: str = option(
+        "'random': each learner episode is solved against one expert trajectory drawn for "
+        "it (the paper's); 'pooled': against the points of all expert trajectories at "
+        "once, so a sample's reward does not depend on the trajectory its episode drew.",
+        "random",
+        choices=("random", "pooled"),
+    )
     plot_every: int = option("Redraw sinkhorn.png every k iterations (0 = only at the end).", 10)
 
     COMMAND: ClassVar[str] = "sil"

@@ -15,10 +15,12 @@ from ..policies import mlp
 from ..rollout import EpisodeBatch
 from .base import BatchRewardModel
 
-__all__ = ["REWARD_FORMS", "MonitoredReward", "SinkhornReward", "make_critic"]
+__all__ = ["PAIRINGS", "REWARD_FORMS", "MonitoredReward", "SinkhornReward", "make_critic"]
 
 #: The reward forms of :class:`SinkhornReward`.
 REWARD_FORMS = ("paper", "horizon", "absorbing")
+#: How :class:`SinkhornReward` pairs learner episodes with the expert set.
+PAIRINGS = ("random", "pooled")
 #: Cost from every expert sample to a terminated episode's absorbing point: the
 #: maximum of the (learned or fixed) cosine cost.
 ABSORBING_COST = 2.0
@@ -85,6 +87,12 @@ class SinkhornReward(BatchRewardModel):
         trajectories are taken as never terminated.
     horizon : int, default 1000
         The ``T`` of the horizon and absorbing forms.
+    pairing : {"random", "pooled"}, default "random"
+        ``"random"``: each learner episode is solved against one expert trajectory drawn
+        for it (the paper's). ``"pooled"``: against all expert trajectories' points at
+        once, uniformly weighted (one expert set of ``sum n_k`` points), so a learner
+        sample's reward does not depend on which trajectory its episode was dealt. The
+        monitor's ``sinkhorn_fixed`` is then against the pooled set too.
 
     Attributes
     ----------
@@ -129,6 +137,7 @@ class SinkhornReward(BatchRewardModel):
         monitor: bool = True,
         reward_form: str = "paper",
         horizon: int = 1000,
+        pairing: str = "random",
     ):
         if cost not in ("learned", "fixed"):
             raise ValueError(f"cost must be 'learned' or 'fixed', got {cost!r}")
@@ -138,9 +147,15 @@ class SinkhornReward(BatchRewardModel):
             raise ValueError(f"horizon must be a positive int, got {horizon!r}")
         if not reg > 0:
             raise ValueError(f"reg must be positive, got {reg!r}")
+        if pairing not in PAIRINGS:
+            raise ValueError(f"pairing must be one of {PAIRINGS}, got {pairing!r}")
         if len(expert) == 0:
             raise ValueError("expert must hold at least one trajectory")
         self.expert = [torch.as_tensor(e) for e in expert]
+        self.pairing = pairing
+        if pairing == "pooled":
+            # one expert set: every episode is paired with index 0
+            self.expert = [torch.cat(self.expert, dim=0)]
         self.normalizer = normalizer
         self.cost, self.seed, self.reg, self.monitor = cost, int(seed), float(reg), monitor
         self.reward_form, self.horizon = reward_form, int(horizon)

@@ -370,3 +370,46 @@ def test_scaled_reward_fixed_factor_is_unclipped_and_keeps_statistics():
     for bad in (0.0, -1.0, float("inf"), float("nan"), "2"):
         with pytest.raises(ValueError, match="factor"):
             ScaledReward(Fixed(), factor=bad)
+
+
+# ---------------------------------------------------------------- pairing
+
+
+@pytest.mark.parametrize("form", ["paper", "absorbing"])
+def test_pooled_pairing_solves_every_episode_against_all_expert_points(form):
+    rng = np.random.default_rng(11)
+    norm = _identity_normalizer(3)
+    expert = [rng.normal(size=(n, 5)).astype(np.float32) for n in (12, 9, 15)]
+    batch = _batch(rng, [30, 20, 40], [True, False, True])
+    learner = learner_samples(batch, norm)
+
+    def model(expert_set, pairing="random"):
+        return SinkhornReward(
+            expert_set, norm, cost="fixed", reward_form=form, horizon=50, pairing=pairing
+        )
+
+    def rewards(m, iteration):
+        row = m.update(batch, iteration=iteration)
+        return m.rewards(batch), row
+
+    pooled = model(expert, "pooled")
+    r_pooled, row = rewards(pooled, 3)
+    # the same as a model given one expert trajectory of every point
+    r_single, _ = rewards(model([np.concatenate(expert)]), 3)
+    np.testing.assert_allclose(r_pooled, r_single, rtol=1e-6, atol=1e-7)
+    # whatever the iteration: no draw decides a sample's reward
+    r_next, _ = rewards(model(expert, "pooled"), 4)
+    np.testing.assert_allclose(r_next, r_pooled, rtol=1e-5, atol=1e-6)
+    # the monitor is against the pooled set: the library's distances of the episodes
+    ref = occmatch.sinkhorn_distances(
+        [np.concatenate(expert)] * 3, [learner[s] for s in batch.slices], reg=0.01
+    )
+    assert row["sinkhorn_fixed"] == pytest.approx(float(np.mean(ref)), rel=1e-5)
+    # the paper's random pairing gives other rewards on this batch
+    r_random, _ = rewards(model(expert), 3)
+    assert not np.allclose(r_random, r_pooled, atol=1e-4)
+
+
+def test_pairing_is_checked():
+    with pytest.raises(ValueError, match="pairing must be one of"):
+        SinkhornReward([np.ones((3, 2), dtype=np.float32)], None, pairing="nearest")

@@ -121,6 +121,17 @@ def test_sil_cli_smoke_run_writes_artefacts_and_resumes(tmp_path, capsys):
     assert code == 2 and "reg" in capsys.readouterr().err
 
 
+def test_expert_pairing_reaches_the_reward_model():
+    from occmatch_train.algos.sil import sinkhorn_reward
+
+    expert = [np.ones((4, 3), dtype=np.float32), np.zeros((6, 3), dtype=np.float32)]
+    for pairing, sizes in (("random", [4, 6]), ("pooled", [10])):
+        cfg = SILConfig(cost="fixed", expert_pairing=pairing)
+        model = sinkhorn_reward(cfg, expert, None).model
+        assert model.pairing == pairing and [len(e) for e in model.expert] == sizes
+    assert SILConfig().expert_pairing == "random"
+
+
 @pytest.mark.slow
 def test_sil_fixed_cost_ablation_smoke(tmp_path, capsys):
     run = tmp_path / "fixed"
