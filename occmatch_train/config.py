@@ -614,6 +614,14 @@ class SILConfig(ImitationConfig):
         choices=("random", "pooled"),
     )
     plot_every: int = option("Redraw sinkhorn.png every k iterations (0 = only at the end).", 10)
+    reward_cost: str = option(
+        "The per-sample cost of the rewards: 'transported', the cost the plan moves from "
+        "the sample (the paper's); 'potential', its weight times its dual potential (the "
+        "first variation of the distance in the sample's mass), shifted so that an "
+        "episode's costs sum to its distance as the transported ones do.",
+        "transported",
+        choices=("transported", "potential"),
+    )
 
     COMMAND: ClassVar[str] = "sil"
     PRESETS: ClassVar[dict[str, dict]] = {

@@ -64,6 +64,7 @@ def sinkhorn_reward(cfg: SILConfig, expert, normalizer) -> ScaledReward:
         reward_form=cfg.reward_form,
         horizon=cfg.horizon,
         pairing=cfg.expert_pairing,
+        reward_cost=cfg.reward_cost,
     )
     factor = cfg.horizon / 2 if cfg.reward_scale == "fixed" else None
     return ScaledReward(model, clip=cfg.reward_clip, factor=factor, diagnostics=True)

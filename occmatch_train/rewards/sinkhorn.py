@@ -15,12 +15,21 @@ from ..policies import mlp
 from ..rollout import EpisodeBatch
 from .base import BatchRewardModel
 
-__all__ = ["PAIRINGS", "REWARD_FORMS", "MonitoredReward", "SinkhornReward", "make_critic"]
+__all__ = [
+    "PAIRINGS",
+    "REWARD_COSTS",
+    "REWARD_FORMS",
+    "MonitoredReward",
+    "SinkhornReward",
+    "make_critic",
+]
 
 #: The reward forms of :class:`SinkhornReward`.
 REWARD_FORMS = ("paper", "horizon", "absorbing")
 #: How :class:`SinkhornReward` pairs learner episodes with the expert set.
 PAIRINGS = ("random", "pooled")
+#: Which per-sample cost of a plan :class:`SinkhornReward` turns into rewards.
+REWARD_COSTS = ("transported", "potential")
 #: Cost from every expert sample to a terminated episode's absorbing point: the
 #: maximum of the (learned or fixed) cosine cost.
 ABSORBING_COST = 2.0
@@ -93,6 +102,15 @@ class SinkhornReward(BatchRewardModel):
         once, uniformly weighted (one expert set of ``sum n_k`` points), so a learner
         sample's reward does not depend on which trajectory its episode was dealt. The
         monitor's ``sinkhorn_fixed`` is then against the pooled set too.
+    reward_cost : {"transported", "potential"}, default "transported"
+        The per-sample cost ``c_j`` of the rewards. ``"transported"``: the cost the plan
+        moves from sample ``j``, ``sum_i P_ij C_ij`` (the paper's). ``"potential"``:
+        ``2 b_j (g_j - s)``, the sample's weight times its dual potential ``g_j`` (the
+        first variation of the pair's entropic transport cost in the sample's mass),
+        shifted by the one constant ``s`` per pair that makes the samples' costs sum to
+        what their transported costs sum to (``<P, C>``, less an absorbing point's
+        constant cost): an episode's return is the same under both, only its split over
+        the steps differs.
 
     Attributes
     ----------
@@ -138,6 +156,7 @@ class SinkhornReward(BatchRewardModel):
         reward_form: str = "paper",
         horizon: int = 1000,
         pairing: str = "random",
+        reward_cost: str = "transported",
     ):
         if cost not in ("learned", "fixed"):
             raise ValueError(f"cost must be 'learned' or 'fixed', got {cost!r}")
@@ -152,7 +171,9 @@ class SinkhornReward(BatchRewardModel):
         if len(expert) == 0:
             raise ValueError("expert must hold at least one trajectory")
         self.expert = [torch.as_tensor(e) for e in expert]
-        self.pairing = pairing
+        if reward_cost not in REWARD_COSTS:
+            raise ValueError(f"reward_cost must be one of {REWARD_COSTS}, got {reward_cost!r}")
+        self.pairing, self.reward_cost = pairing, reward_cost
         if pairing == "pooled":
             # one expert set: every episode is paired with index 0
             self.expert = [torch.cat(self.expert, dim=0)]
@@ -326,6 +347,27 @@ class SinkhornReward(BatchRewardModel):
                 costs[i] = wide[:, a:b]
         return costs, weights
 
+    @staticmethod
+    def _potential_rewards(res, i: int, weights, episode: slice) -> torch.Tensor:
+        """``2 (2 b_j - c_j)`` of pair ``i``'s samples with the potential costs ``c_j``.
+
+        ``c_j = 2 b_j (g_j - s)``, ``s`` such that the samples' costs sum to what the
+        transported costs of the samples sum to: ``<P, C>`` less the absorbing point's
+        ``ABSORBING_COST (T - L)/T`` where there is one (every expert sample is at that
+        cost from it, so its transported cost is its mass times that).
+        """
+        n = episode.stop - episode.start
+        g = res.g[i].detach().double()
+        if weights is None or weights[i] is None:
+            b = torch.full_like(g, 1.0 / g.shape[0])
+        else:
+            b = torch.as_tensor(weights[i], dtype=torch.float64)
+        g, b = g[:n], b[:n]
+        mass = float(b.sum())
+        target = float(res.values[i]) - ABSORBING_COST * (1.0 - mass)
+        shift = (float((b * g).sum()) - target / 2.0) / mass
+        return 2.0 * (2.0 * b - 2.0 * b * (g - shift))
+
     def step(self, learner, slices, pairing, terminated=None) -> tuple[np.ndarray, dict]:
         """One reward-and-critic step on learner samples already paired with experts.
 
@@ -372,8 +414,13 @@ class SinkhornReward(BatchRewardModel):
             plan = torch.cat(
                 [res.plans[i][:, : slices[i].stop - slices[i].start] for i in members], dim=1
             )
-            # (plans and costs finite and of one shape by construction: unchecked)
-            rewards[torch.from_numpy(cols)] = _transport_rewards(plan, block, True).double()
+            if self.reward_cost == "potential":
+                rewards[torch.from_numpy(cols)] = torch.cat(
+                    [self._potential_rewards(res, i, weights, slices[i]) for i in members]
+                )
+            else:
+                # (plans and costs finite and of one shape by construction: unchecked)
+                rewards[torch.from_numpy(cols)] = _transport_rewards(plan, block, True).double()
             if learned:
                 plan = plan.to(ue.dtype)
                 objective = objective - (plan.sum() - (ue * (plan @ ul)).sum())

@@ -413,3 +413,60 @@ def test_pooled_pairing_solves_every_episode_against_all_expert_points(form):
 def test_pairing_is_checked():
     with pytest.raises(ValueError, match="pairing must be one of"):
         SinkhornReward([np.ones((3, 2), dtype=np.float32)], None, pairing="nearest")
+
+
+# ---------------------------------------------------------------- potential costs
+
+
+@pytest.mark.parametrize("form", ["paper", "absorbing"])
+def test_potential_costs_keep_each_episodes_return(form):
+    rng = np.random.default_rng(5)
+    norm = _identity_normalizer(3)
+    expert = [rng.normal(size=(n, 5)).astype(np.float32) for n in (12, 9)]
+    batch = _batch(rng, [30, 20, 40], [True, False, True])
+
+    def rewards(reward_cost):
+        m = SinkhornReward(
+            expert, norm, cost="fixed", reward_form=form, horizon=50, reward_cost=reward_cost
+        )
+        m.update(batch, iteration=0)
+        return m.rewards(batch)
+
+    transported, potential = rewards("transported"), rewards("potential")
+    for s in batch.slices:
+        # the same return per episode (4 - 2 W, or 4 L/T - 2 W_T minus the absorbing
+        # point's cost), split otherwise over the steps
+        np.testing.assert_allclose(potential[s].sum(), transported[s].sum(), atol=1e-5)
+    assert not np.allclose(potential, transported, atol=1e-4)
+
+
+def test_potential_costs_are_the_first_variation_of_the_entropic_cost():
+    # moving mass delta from learner sample k to sample j changes the entropic transport
+    # cost (the dual objective <a, f> + <b, g> at the optimum) by (g_j - g_k) delta:
+    # the potential costs c_j / b_j = 2 (g_j - s) carry twice those differences
+    rng = np.random.default_rng(0)
+    expert = rng.normal(size=(7, 4)).astype(np.float32)
+    learner = rng.normal(size=(11, 4)).astype(np.float32)
+    model = SinkhornReward([expert], None, cost="fixed", reward_cost="potential")
+    r, _ = model.step(learner, [slice(0, 11)], np.array([0]))
+    b = np.full(11, 1 / 11)
+    c = 2.0 * b - r / 2.0  # r_j = 2 (2 b_j - c_j), c_j = 2 b_j (g_j - s)
+    per_mass = c / b  # 2 (g_j - s)
+    C = occmatch.cosine_cost(expert.astype(np.float64), learner.astype(np.float64))
+
+    def dual_objective(b):
+        res = occmatch.sinkhorn(None, b, C, reg=0.01, tol=1e-12)
+        return float(np.full(7, 1 / 7) @ res.f + b @ res.g)
+
+    delta = 1e-5
+    for j, k in ((0, 1), (3, 8), (10, 2)):
+        moved = b.copy()
+        moved[j] += delta
+        moved[k] -= delta
+        slope = (dual_objective(moved) - dual_objective(b)) / delta
+        assert slope == pytest.approx((per_mass[j] - per_mass[k]) / 2.0, rel=2e-2, abs=1e-3)
+
+
+def test_reward_cost_is_checked():
+    with pytest.raises(ValueError, match="reward_cost must be one of"):
+        SinkhornReward([np.ones((3, 2), dtype=np.float32)], None, reward_cost="dual")
