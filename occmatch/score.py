@@ -20,6 +20,10 @@ statistics (the file's ``obs_mean`` / ``obs_std`` / ``obs_clip`` when it has the
 else the mean and standard deviation of the expert's observations, clipped at
 5) unless ``--normalize none``. Plain ``(n, d)`` arrays are used as they are.
 See :mod:`occmatch.io` for the file formats.
+
+The command prints :func:`format_table` (at most :data:`WIDTH` characters a line) on
+stdout, writes the whole result as JSON with ``--output``, and shows its progress on
+stderr (:class:`StatusLine`; ``--quiet``: none).
 """
 
 from __future__ import annotations
@@ -29,10 +33,12 @@ import itertools
 import json
 import math
 import os
+import shutil
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 import numpy as np
 
@@ -40,9 +46,12 @@ from occmatch._npz import DEFAULT_MAX_BYTES
 from occmatch.io import DataError, EpisodeFile, read_episodes
 from occmatch.wasserstein import numpy_only_pot
 
-__all__ = ["main", "score_files"]
+__all__ = ["StatusLine", "format_table", "main", "score_files"]
 
 METRICS = ("paper", "termination", "discounted", "wasserstein", "mmd")
+
+#: The most characters in a line of :func:`format_table`.
+WIDTH = 100
 
 
 def _features(f: EpisodeFile, kind: str, stats: tuple | None) -> list:
@@ -96,6 +105,7 @@ def score_files(
     n_boot: int = 1000,
     confidence: float = 0.95,
     max_bytes: int = DEFAULT_MAX_BYTES,
+    progress: Callable[[str, int, int], None] | None = None,
 ) -> dict:
     """Score learner files against an expert file.
 
@@ -117,6 +127,13 @@ def score_files(
     max_bytes : int
         The most bytes the compressed arrays of one ``.npz`` may declare (see
         :func:`occmatch.io.read_episodes`).
+    progress : callable, optional
+        ``progress(stage, done, total)``, called with ``done = 0`` when a stage starts
+        (each learner's five metrics, each comparison) and with ``done = 1 .. total``
+        as its units (episodes, or one batch of solves) finish; the first call comes
+        after every file was read and checked, so a refused input is reported before
+        any progress. A :class:`StatusLine` shows them on a terminal or in a log. None:
+        nothing is called.
 
     Returns
     -------
@@ -136,9 +153,11 @@ def score_files(
     import occmatch
 
     t0 = time.perf_counter()
+    report = progress if progress is not None else _no_progress
     expert = read_episodes(expert_path, max_bytes=max_bytes)
     # the learners' form and widths are checked from their headers, before their arrays
     learners = [read_episodes(p, like=expert, max_bytes=max_bytes) for p in learner_paths]
+    labels = _labels([f.path for f in learners])
     stats = _stats(expert, normalize)
     experts = _features(expert, features, stats)
     if horizon is None:
@@ -192,39 +211,18 @@ def score_files(
     )
     expert_flags = any(bool(e["terminations"].any()) for e in experts)
     rows, episode_sets = [], []
-    for f in learners:
+    for k, f in enumerate(learners):
         eps = _features(f, features, stats)
         samples = [e["samples"] for e in eps]
         flags = [bool(e["terminations"].any()) for e in eps]
         episode_sets.append((samples, flags))
         pair = pairing[: len(eps)]
-        values = {
-            "paper": occmatch.evaluate(ex_maps, samples, pairing=pair, **common).per_episode,
-            # With no terminations on either side the termination-aware solves are
-            # the paper's, bit for bit: they are not repeated.
-            "termination": None
-            if not (any(flags) or expert_flags)
-            else occmatch.evaluate(
-                ex_maps, _maps(samples, flags), pairing=pair, horizon=horizon, **common
-            ).per_episode,
-            "discounted": occmatch.evaluate(
-                ex_maps, samples, pairing=pair, discount=discount, **common
-            ).per_episode,
-            "wasserstein": np.array(
-                [
-                    float(occmatch.wasserstein_distance(points[j], y))
-                    for j, y in zip(pair, samples, strict=True)
-                ]
-            ),
-            "mmd": np.array(
-                [
-                    float(occmatch.mmd(points[j], y, unbiased=False))
-                    for j, y in zip(pair, samples, strict=True)
-                ]
-            ),
-        }
-        if values["termination"] is None:
-            values["termination"] = values["paper"]
+        who = f"learner {k + 1}/{len(learners)} {labels[k]} ({len(eps)} episodes)"
+        values = _metric_values(
+            ex_maps, samples, flags, pair, points, common,
+            horizon=horizon if any(flags) or expert_flags else None,
+            discount=discount, report=report, who=who,
+        )  # fmt: skip
         # The interval of every metric resamples the same episodes.
         idx = np.random.default_rng(boot_seq.spawn(1)[0]).integers(
             0, len(eps), size=(n_boot, len(eps))
@@ -242,6 +240,8 @@ def score_files(
     comparisons = []
     for (i, a), (j, b) in itertools.combinations(enumerate(episode_sets), 2):
         for name, extra in (("paper", {}), ("termination", {"horizon": horizon})):
+            stage = f"comparing {labels[i]} - {labels[j]}: {name}"
+            report(stage, 0, 1)
             c = occmatch.compare(
                 ex_maps,
                 _maps(*a),
@@ -267,6 +267,7 @@ def score_files(
                     "paired": c.paired,
                 }
             )
+            report(stage, 1, 1)
     return {
         "options": options,
         "expert": {"path": expert.path, "episodes": len(experts)},
@@ -274,6 +275,71 @@ def score_files(
         "comparisons": comparisons,
         "seconds": time.perf_counter() - t0,
     }
+
+
+def _metric_values(
+    ex_maps: list,
+    samples: list,
+    flags: list,
+    pair: np.ndarray,
+    points: list,
+    common: dict,
+    *,
+    horizon: int | None,
+    discount: float,
+    report: Callable[[str, int, int], None],
+    who: str,
+) -> dict:
+    """Each metric of :data:`METRICS` on one learner's episodes, as ``(n_episodes,)`` arrays.
+
+    ``horizon`` None: no episode terminated on either side, so the termination-aware
+    solves would be the paper's, bit for bit; they are not repeated.
+    """
+    import occmatch
+
+    def solved(metric: str, **extra: Any) -> np.ndarray:
+        report(f"{who}: {metric}", 0, 1)
+        eps = _maps(samples, flags) if "horizon" in extra else samples
+        out = occmatch.evaluate(ex_maps, eps, pairing=pair, **common, **extra).per_episode
+        report(f"{who}: {metric}", 1, 1)
+        return np.asarray(out)
+
+    def per_episode(metric: str, distance: Callable) -> np.ndarray:
+        out: list[float] = []
+        report(f"{who}: {metric}", 0, len(samples))
+        for j, y in zip(pair, samples, strict=True):
+            out.append(float(distance(points[j], y)))
+            report(f"{who}: {metric}", len(out), len(samples))
+        return np.array(out)
+
+    values = {"paper": solved("paper")}
+    values["termination"] = (
+        values["paper"] if horizon is None else solved("termination", horizon=horizon)
+    )
+    values["discounted"] = solved("discounted", discount=discount)
+    values["wasserstein"] = per_episode("wasserstein", occmatch.wasserstein_distance)
+    values["mmd"] = per_episode("mmd", lambda x, y: occmatch.mmd(x, y, unbiased=False))
+    return values
+
+
+def _no_progress(stage: str, done: int, total: int) -> None:
+    """The ``progress`` of :func:`score_files` when none is given: nothing."""
+
+
+def _labels(paths: list) -> list[str]:
+    """The shortest trailing parts of ``paths`` that tell them apart (file names if unique).
+
+    ``runs/a/episodes.npz`` and ``runs/b/episodes.npz`` become ``a/episodes.npz`` and
+    ``b/episodes.npz``; the same path given twice keeps its file name.
+    """
+    parts = [Path(p).parts or (str(p),) for p in paths]
+    depth = 1
+    while True:
+        labels = ["/".join(q[-depth:]) for q in parts]
+        distinct = {str(Path(p)) for p in paths}
+        if len(set(labels)) == len(distinct) or depth >= max(len(q) for q in parts):
+            return labels
+        depth += 1
 
 
 def _maps(samples: list, flags: list) -> list:
@@ -348,6 +414,12 @@ def _parser() -> argparse.ArgumentParser:
         f"(default {DEFAULT_MAX_BYTES // 2**20}); uncompressed arrays are bounded by the "
         "file's size",
     )
+    p.add_argument(
+        "--quiet",
+        action="store_true",
+        help="show no progress on stderr (default: a status line on a terminal, else a line "
+        "per stage)",
+    )
     return p
 
 
@@ -391,6 +463,70 @@ def _check_output(output: Path, inputs: list) -> None:
         raise DataError(f"option --output {output}: directory {parent} is not writable")
 
 
+class StatusLine:
+    """The ``progress`` of :func:`score_files` shown on a text stream.
+
+    On a terminal, one status line rewritten in place: the seconds since the start, the
+    stage and its count (``wasserstein 12/50``), erased by :meth:`close`. Elsewhere (a
+    pipe, a log file), one line per stage when it starts, without counts.
+
+    Parameters
+    ----------
+    stream : text stream, optional
+        Default :data:`sys.stderr`.
+    live : bool, optional
+        Rewrite one line in place; default: whether ``stream`` is a terminal.
+    """
+
+    def __init__(self, stream: TextIO | None = None, *, live: bool | None = None):
+        self.stream = sys.stderr if stream is None else stream
+        if live is None:
+            isatty = getattr(self.stream, "isatty", None)
+            live = bool(isatty()) if callable(isatty) else False
+        self.live = live
+        self._t0 = time.perf_counter()
+        self._shown = False
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        """Show that ``done`` of the ``total`` units of ``stage`` are finished.
+
+        Returns
+        -------
+        None
+        """
+        elapsed = time.perf_counter() - self._t0
+        if self.live:
+            count = f" {done}/{total}" if total > 1 else ""
+            text = _fit(
+                f"[{elapsed:5.1f} s] {stage}{count}", max(self._columns() - 1, 20), keep="both"
+            )
+            self.stream.write(f"\r{text}\x1b[K")  # back to the line's start, clear its rest
+            self._shown = True
+        elif done == 0:
+            self.stream.write(f"[{elapsed:5.1f} s] {stage}\n")
+        else:
+            return
+        self.stream.flush()
+
+    def close(self) -> None:
+        """Erase the status line on a terminal (the lines of a log stay).
+
+        Returns
+        -------
+        None
+        """
+        if self.live and self._shown:
+            self.stream.write("\r\x1b[K")
+            self.stream.flush()
+            self._shown = False
+
+    def _columns(self) -> int:
+        try:
+            return os.get_terminal_size(self.stream.fileno()).columns
+        except (AttributeError, OSError, ValueError):
+            return shutil.get_terminal_size((WIDTH, 24)).columns
+
+
 def p_value_text(p: float, n_perm: int) -> str:
     """A permutation p-value as the text its resolution supports.
 
@@ -422,44 +558,89 @@ def p_value_text(p: float, n_perm: int) -> str:
     return f"p = {p:.4f}"
 
 
+def _fit(text: str, width: int, *, keep: str = "end") -> str:
+    """``text`` cut to ``width`` characters with an ellipsis, keeping its end
+    (``keep="end"``: a path's file name) or both its ends (``"both"``)."""
+    if len(text) <= width:
+        return text
+    if keep == "end":
+        return "…" + text[len(text) - width + 1 :]
+    head = (width - 1) // 2
+    return text[:head] + "…" + text[len(text) - (width - 1 - head) :]
+
+
 def format_table(result: dict) -> str:
-    """The printed report of :func:`score_files`.
+    """The printed report of :func:`score_files`, every line at most :data:`WIDTH` wide.
+
+    Three parts: the learners (episodes, mean length, terminated episodes); each
+    metric of :data:`METRICS` for every learner, grouped by metric, as the mean over
+    episodes with its bootstrap interval; and the pairwise comparisons, grouped by
+    pair. Learners are named by the shortest trailing parts of their paths that tell
+    them apart; a name or path too long for its column is cut with an ellipsis. The
+    per-episode values, the standard deviations and every option are in the result
+    (the JSON of ``--output``), not in the table.
+
+    Parameters
+    ----------
+    result : dict
+        As :func:`score_files` returns it.
 
     Returns
     -------
     str
+        The report's lines joined by newlines, without a final newline; no line is
+        longer than :data:`WIDTH` characters.
     """
-    conf = round(100 * result["options"]["confidence"])
     o = result["options"]
+    conf = round(100 * o["confidence"])
     lines = [
-        f"expert: {result['expert']['path']} ({result['expert']['episodes']} trajectories, "
-        f"every {o['every']} steps); horizon {o['horizon']}, discount {o['discount']}, "
-        f"reg {o['reg']}",
-        f"each cell: mean over episodes [{conf}% bootstrap interval]; "
-        "smaller is closer to the expert",
+        "expert: " + _fit(str(result["expert"]["path"]), WIDTH - len("expert: ")),
+        f"  {result['expert']['episodes']} trajectories, every {o['every']} steps; "
+        f"horizon {o['horizon']}, discount {o['discount']}, reg {o['reg']}",
     ]
-    head = f"{'learner':<28}{'eps':>4}{'len':>7}{'term':>5}" + "".join(f"{m:>26}" for m in METRICS)
-    lines += [head, "-" * len(head)]
-    for r in result["learners"]:
-        name = Path(r["path"]).name[:27]
-        cells = "".join(
-            f"{r[m]['mean']:>9.4f} [{r[m]['ci'][0]:.4f}, {r[m]['ci'][1]:.4f}]"[:26].rjust(26)
-            for m in METRICS
-        )
+    learners = result["learners"]
+    labels = _labels([r["path"] for r in learners])
+    # a metric's row is the name and 46 characters (metric 12, mean 2 + 8, interval 3 + 17
+    # for "[-0.0001, 0.0123]"), so names are cut at WIDTH - 46
+    name_w = min(max([len("learner"), *map(len, labels)]), WIDTH - 46)
+    names = [_fit(label, name_w, keep="both") for label in labels]
+    if learners:
+        head = f"{'learner':<{name_w}}  {'episodes':>8}  {'mean length':>11}  {'terminated':>10}"
+        lines += ["", head, "-" * len(head)]
+        for name, r in zip(names, learners, strict=True):
+            lines.append(
+                f"{name:<{name_w}}  {r['episodes']:>8}  {r['mean_length']:>11.1f}"
+                f"  {r['terminated']:>10}"
+            )
+        head = f"{'metric':<12}{'learner':<{name_w}}  {'mean':>8}   {conf}% interval"
+        lines += ["", head, "-" * len(head)]
+        for m in METRICS:
+            for k, (name, r) in enumerate(zip(names, learners, strict=True)):
+                lo, hi = r[m]["ci"]
+                lines.append(
+                    f"{m if k == 0 else '':<12}{name:<{name_w}}  {r[m]['mean']:>8.4f}"
+                    f"   [{lo:.4f}, {hi:.4f}]"
+                )
         lines.append(
-            f"{name:<28}{r['episodes']:>4}{r['mean_length']:>7.0f}{r['terminated']:>5}{cells}"
+            f"each metric: mean over episodes [{conf}% bootstrap interval]; smaller is closer "
+            "to the expert"
         )
     if result["comparisons"]:
-        lines.append("")
-        lines.append(f"pairwise: difference A - B [{conf}% interval], permutation p-value")
+        label = dict(zip([r["path"] for r in learners], labels, strict=True))
+        lines += ["", f"pairwise: difference A - B [{conf}% interval], permutation p-value"]
+        pair = None
         for c in result["comparisons"]:
+            if (c["a"], c["b"]) != pair:
+                pair = (c["a"], c["b"])
+                a, b = (label.get(x, Path(x).name) for x in pair)
+                if len(a) + len(b) + 3 > WIDTH:  # each name keeps both its ends
+                    a, b = (_fit(x, (WIDTH - 3) // 2, keep="both") for x in (a, b))
+                lines.append(f"{a} - {b}")
             mark = "significant" if c["significant"] else "not significant"
             lines.append(
-                f"{Path(c['a']).name} - {Path(c['b']).name} ({c['metric']}): "
-                f"{c['difference']:+.4f} "
-                f"[{c['ci'][0]:+.4f}, {c['ci'][1]:+.4f}], "
-                f"{p_value_text(c['p_value'], result['options']['n_boot'])} "
-                f"({mark} at {c['alpha']})"
+                f"  {c['metric']:<12}{c['difference']:>+9.4f}  "
+                f"[{c['ci'][0]:+.4f}, {c['ci'][1]:+.4f}]  "
+                f"{p_value_text(c['p_value'], o['n_boot'])} ({mark} at {c['alpha']})"
             )
     lines.append(f"({result['seconds']:.2f} s)")
     return "\n".join(lines)
@@ -469,6 +650,7 @@ def main(argv: list[str] | None = None) -> int:
     """Run the ``score`` command; returns the exit status (2 for bad files or options)."""
     args = _parser().parse_args(argv)
     numpy_only_pot()  # the files hold numpy data
+    progress = None if args.quiet else StatusLine(sys.stderr)
     try:
         _check_options(args)
         result = score_files(
@@ -484,10 +666,14 @@ def main(argv: list[str] | None = None) -> int:
             n_boot=args.bootstrap,
             confidence=args.confidence,
             max_bytes=max(1, int(args.max_decompressed_mb * 2**20)),
+            progress=progress,
         )
     except DataError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    finally:
+        if progress is not None:
+            progress.close()  # the status line is erased before the table or the error
     print(format_table(result))
     if args.output is not None:
         try:

@@ -116,6 +116,12 @@ COMMANDS: dict[str, Command] = {
             "Write a policy's deterministic test episodes (.npz) for python -m occmatch score.",
         ),
         Command(
+            "video",
+            _cfg.VideoConfig,
+            "occmatch_train.video:main",
+            "Write a GIF of a run's or a policy's test episode beside the bundled expert's.",
+        ),
+        Command(
             "summarize",
             _cfg.SummarizeConfig,
             "occmatch_train.reports:summarize_main",

@@ -44,6 +44,7 @@ __all__ = [
     "SweepConfig",
     "TRPOConfig",
     "TrainConfig",
+    "VideoConfig",
     "bundled_env_ids",
     "needs_sb3",
     "option",
@@ -613,7 +614,6 @@ class SILConfig(ImitationConfig):
         "random",
         choices=("random", "pooled"),
     )
-    plot_every: int = option("Redraw sinkhorn.png every k iterations (0 = only at the end).", 10)
     reward_cost: str = option(
         "The per-sample cost of the rewards: 'transported', the cost the plan moves from "
         "the sample (the paper's); 'potential', its weight times its dual potential (the "
@@ -622,6 +622,7 @@ class SILConfig(ImitationConfig):
         "transported",
         choices=("transported", "potential"),
     )
+    plot_every: int = option("Redraw sinkhorn.png every k iterations (0 = only at the end).", 10)
 
     COMMAND: ClassVar[str] = "sil"
     PRESETS: ClassVar[dict[str, dict]] = {
@@ -1031,6 +1032,92 @@ class RolloutConfig:
                 "episodes": self.episodes >= 1,
                 "seed": self.seed >= 0,
                 "num_envs": self.num_envs >= 1,
+                **_choice_checks(self),
+            },
+        )
+
+
+@dataclass
+class VideoConfig:
+    """A GIF of a deterministic test episode of a run or a policy beside the bundled expert's."""
+
+    run_dir: str | None = option(
+        "Run directory, expert directory or expert/checkpoint file (required unless "
+        "--policy; also accepted as the positional RUN_DIR).",
+        None,
+        positional=True,
+    )
+    policy: str | None = option(
+        _POLICY_HELP + " Shown instead of RUN_DIR (default: none, RUN_DIR is shown).", None
+    )
+    env_id: str | None = option(_POLICY_ENV_HELP, None, aliases=("--env",))
+    policy_kind: str = option(_POLICY_KIND_HELP, "auto", choices=_POLICY_KINDS)
+    vec_normalize: str | None = option(_VEC_NORMALIZE_HELP, None)
+    episode_steps: int = option(
+        "The most environment steps shown, one frame per step (the video ends earlier "
+        "when both episodes end).",
+        300,
+    )
+    fps: int = option("Frames per second of the GIF (at most 50: GIF timing is in 1/100 s).", 30)
+    width: int = option("Width of each panel, in pixels.", 320)
+    height: int = option("Height of each panel, in pixels.", 240)
+    seed: int = option(
+        "Seed of the episode's reset: with the same seed, the initial state of evaluate's "
+        "first test episode.",
+        12345,
+    )
+    expert: bool = option(
+        "Show the bundled expert of the environment beside the policy (without one "
+        "bundled, or with --no-expert, the policy alone).",
+        True,
+    )
+    output: str | None = option(
+        "The .gif file to write, replacing one that exists (default: video.gif in the run "
+        "directory; STEM.video.gif beside an expert or checkpoint file, or beside the "
+        "--policy file; MODULE.FUNCTION.video.gif in the working directory for a "
+        "module:function).",
+        None,
+    )
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first missing or invalid field."""
+        if self.policy:
+            if self.run_dir:
+                raise ValueError("give either RUN_DIR or --policy, not both")
+            if not self.env_id:
+                raise ValueError(
+                    "env_id is required with --policy: give the environment it acts in "
+                    "(--env Hopper-v5)"
+                )
+        elif not self.run_dir:
+            raise ValueError(
+                "run_dir is required: give a run directory (e.g. runs/sil/"
+                "Hopper-v5-learned-traj4-seed0) or occmatch_train/data/hopper-v5, or "
+                "--policy FILE --env ENV for a policy of another library"
+            )
+        else:
+            for name in ("env_id", "vec_normalize"):
+                if getattr(self, name):
+                    raise ValueError(
+                        f"{name} goes with --policy; a run directory knows its environment "
+                        "and observation statistics"
+                    )
+            if self.policy_kind != "auto":
+                raise ValueError("policy_kind goes with --policy")
+        if self.output is not None and not self.output.lower().endswith(".gif"):
+            raise ValueError(
+                f"output must be a .gif file, got {self.output!r} (for an MP4, convert the "
+                "GIF: ffmpeg -i video.gif video.mp4)"
+            )
+        _fail_if_invalid(
+            "video",
+            self,
+            {
+                "episode_steps": self.episode_steps >= 1,
+                "fps": 1 <= self.fps <= 50,
+                "width": 16 <= self.width <= 4096,
+                "height": 16 <= self.height <= 4096,
+                "seed": self.seed >= 0,
                 **_choice_checks(self),
             },
         )

@@ -325,3 +325,122 @@ def test_a_p_value_at_the_permutation_bound_is_printed_as_a_bound():
     text = format_table(result)
     assert "p <= 0.001 (significant" in text and "p = 0.0010" not in text
     assert "p = 0.4000 (not significant" in text
+
+
+def _learner_set(tmp_path):
+    """An expert and three learners: one that falls, two of the same file name."""
+    expert = _write(tmp_path / "expert-demonstrations-of-a-hopper.npz", n_eps=4, length=60)
+    (tmp_path / "seed-0").mkdir()
+    (tmp_path / "seed-1").mkdir()
+    return expert, [
+        _write(tmp_path / "seed-0" / "learner-episodes.npz", length=60, final=False),
+        _write(tmp_path / "seed-1" / "learner-episodes.npz", length=60),
+        _write(tmp_path / "a-learner-whose-episodes-all-end-in-a-fall.npz", length=20,
+               terminate=(0, 1, 2)),
+    ]  # fmt: skip
+
+
+def test_the_table_fits_100_columns_and_the_json_keeps_every_field(tmp_path, capsys):
+    # before: a table 178 characters wide (five metrics with intervals on one row)
+    expert, learners = _learner_set(tmp_path)
+    out = tmp_path / "out.json"
+    code, text, err = _run(
+        [expert, *learners, "--every", "5", "--bootstrap", "20", "--output", out], capsys
+    )
+    assert code == 0, err
+    lines = text.splitlines()
+    assert max(map(len, lines)) <= 100, max(lines, key=len)
+    # the learners are told apart by their directories, every metric is shown
+    assert "seed-0/learner-episodes.npz" in text and "seed-1/learner-episodes.npz" in text
+    for metric in ("paper", "termination", "discounted", "wasserstein", "mmd", "pairwise"):
+        assert metric in text
+    result = json.loads(out.read_text())
+    assert set(result) == {"options", "expert", "learners", "comparisons", "seconds"}
+    assert set(result["options"]) == {
+        "features", "normalize", "reg", "seed", "every", "horizon", "discount", "n_boot",
+        "confidence",
+    }  # fmt: skip
+    assert [r["path"] for r in result["learners"]] == [str(p) for p in learners]
+    for row in result["learners"]:
+        assert {"path", "episodes", "mean_length", "terminated"} <= set(row)
+        for metric in ("paper", "termination", "discounted", "wasserstein", "mmd"):
+            assert set(row[metric]) == {"mean", "std", "ci", "per_episode"}
+            assert len(row[metric]["per_episode"]) == row["episodes"]
+    assert len(result["comparisons"]) == 2 * 3  # three pairs, two metrics each
+    for c in result["comparisons"]:
+        assert set(c) == {
+            "a", "b", "metric", "difference", "ci", "p_value", "significant", "alpha", "paired"
+        }  # fmt: skip
+
+
+def test_progress_goes_to_stderr_a_line_per_stage_and_quiet_silences_it(tmp_path, capsys):
+    expert, learners = _learner_set(tmp_path)
+    args = [expert, *learners[:2], "--every", "5", "--bootstrap", "20"]
+    code, text, err = _run(args, capsys)
+    assert code == 0, err
+    stages = err.splitlines()
+    # not a terminal: one line per stage (five metrics of two learners, two comparisons)
+    assert len(stages) == 2 * 4 + 2, err  # no termination-aware solves: nothing terminated
+    assert stages[0].endswith("learner 1/2 seed-0/learner-episodes.npz (3 episodes): paper")
+    assert any(
+        s.endswith("learner 2/2 seed-1/learner-episodes.npz (3 episodes): mmd") for s in stages
+    )
+    assert stages[-1].endswith(": termination") and "comparing" in stages[-1]
+    assert "\r" not in err and "learner 1/2" not in text and "comparing" not in text
+    code, quiet, err = _run([*args, "--quiet"], capsys)
+    assert code == 0 and err == ""
+    assert quiet.replace(quiet.splitlines()[-1], "") == text.replace(text.splitlines()[-1], "")
+
+
+def test_progress_on_a_terminal_rewrites_one_status_line_and_erases_it():
+    import io
+
+    from occmatch.score import StatusLine
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    stream = Terminal()
+    progress = StatusLine(stream)
+    assert progress.live
+    progress("learner 1/1 a.npz (3 episodes): wasserstein", 0, 3)
+    progress("learner 1/1 a.npz (3 episodes): wasserstein", 2, 3)
+    progress("comparing a.npz - b.npz: paper", 0, 1)
+    progress.close()
+    shown = stream.getvalue()
+    assert "\n" not in shown and shown.count("\r") == 4 and shown.endswith("\r\x1b[K")
+    assert "wasserstein 0/3" in shown and "wasserstein 2/3" in shown
+    assert "paper 0/1" not in shown and "comparing a.npz - b.npz: paper\x1b[K" in shown
+    log = io.StringIO()
+    progress = StatusLine(log)
+    progress("wasserstein", 0, 3)
+    progress("wasserstein", 1, 3)
+    progress.close()
+    assert not progress.live and log.getvalue().count("\n") == 1
+
+
+def test_long_names_and_paths_are_cut_to_the_width():
+    from occmatch.score import METRICS, format_table
+
+    long = "/data/" + "x" * 150 + "/expert.npz"
+    cell = {"mean": 0.1234, "std": 0.01, "ci": [0.1, 0.2], "per_episode": [0.1234]}
+    names = ["a" * 80 + "-first.npz", "a" * 80 + "-second.npz"]
+    result = {
+        "options": {"confidence": 0.95, "n_boot": 1000, "every": 20, "horizon": 1000,
+                    "discount": 0.99, "reg": 0.01},
+        "expert": {"path": long, "episodes": 32},
+        "learners": [{"path": n, "episodes": 1, "mean_length": 1000.0, "terminated": 0,
+                      **{m: cell for m in METRICS}} for n in names],
+        "comparisons": [{"a": names[0], "b": names[1], "metric": "paper", "difference": -0.01,
+                         "ci": [-0.02, 0.0], "p_value": 0.04, "significant": False,
+                         "alpha": 0.01, "paired": True}],
+        "seconds": 1.0,
+    }  # fmt: skip
+    lines = format_table(result).splitlines()
+    assert max(map(len, lines)) <= 100
+    assert lines[0].startswith("expert: …") and lines[0].endswith("x/expert.npz")
+    # each name keeps its start and its end, so the two stay distinct: in the learners'
+    # table, in each metric's rows and in the comparison's heading
+    for end in ("-first.npz", "-second.npz"):
+        assert sum(end in line for line in lines) == 1 + len(METRICS) + 1

@@ -38,7 +38,7 @@ def test_help_lists_every_config_field(command, capsys):
 
 def test_every_command_is_in_the_table_and_its_runner_exists():
     names = {"sil", "bc", "gail", "airl", "expert", "demos", "export-expert", "evaluate", "rollout"}
-    names |= {"summarize", "plot-progress", "plot-diagnostics", "sweep", "report"}
+    names |= {"video", "summarize", "plot-progress", "plot-diagnostics", "sweep", "report"}
     assert set(COMMANDS) == names
     top = build_parser()[0].format_help()
     for name, cmd in COMMANDS.items():
