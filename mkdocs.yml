@@ -47,9 +47,11 @@ nav:
           - rollout: api/train/rollout.md
           - policy_files: api/train/policy_files.md
           - trpo: api/train/trpo.md
+          - methods: api/train/methods.md
+          - run_state: api/train/run_state.md
           - sweep: api/train/sweep.md
-          - report: api/train/report.md
-          - reports: api/train/reports.md
+          - sweep_report: api/train/sweep_report.md
+          - run_summary: api/train/run_summary.md
           - diagnostics: api/train/diagnostics.md
           - provenance: api/train/provenance.md
 

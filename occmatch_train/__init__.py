@@ -12,7 +12,10 @@ The package is organised as a pipeline, one module per stage:
 - :mod:`occmatch_train.rewards`: the batch-level reward-model interface.
 - :mod:`occmatch_train.checkpoint`: atomic checkpoints loaded without unpickling.
 - :mod:`occmatch_train.demos`: demonstration files (.npz with Minari's field names).
-- :mod:`occmatch_train.algos`: training loops (``expert``).
+- :mod:`occmatch_train.algos`: training loops, one per method of
+  :mod:`occmatch_train.methods` (the registry the command line, the sweeps and the
+  reports are generated from).
+- :mod:`occmatch_train.run_state`: a run directory's state, read in one place.
 - :mod:`occmatch_train.__main__`: the command line, generated from config dataclasses.
 """
 

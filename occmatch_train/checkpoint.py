@@ -12,6 +12,8 @@ The checks below turn a checkpoint that does not fit the code reading it into on
 ValueError naming the file and the field, instead of a KeyError or a RuntimeError from
 inside torch: :func:`require_keys`, :func:`require_number`,
 :func:`load_state_dict_checked`, :func:`restore_rng` and :func:`parse_config`.
+:data:`EXPERT_FORMAT` is the format of the expert files that runs and ``export-expert``
+write.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from pathlib import Path
 import torch
 
 __all__ = [
+    "EXPERT_FORMAT",
     "WriteError",
     "atomic_write_bytes",
     "load_checkpoint",
@@ -41,6 +44,12 @@ __all__ = [
     "restore_rng",
     "save_checkpoint",
 ]
+
+
+#: The ``format`` of an expert file (a policy and its frozen normaliser): written by a run
+#: (``policy.pt``, its snapshots) and by ``export-expert``
+#: (:mod:`occmatch_train.expert_files`, which reads it).
+EXPERT_FORMAT = "occmatch_train.expert/1"
 
 
 def _current_umask() -> int:

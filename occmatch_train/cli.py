@@ -2,8 +2,10 @@
 
 Every command is one row of :data:`COMMANDS`: its name, its config dataclass (from the
 torch-free :mod:`occmatch_train.config`), the ``module:function`` that runs it, and a
-line of help. The runner's module is imported only when the command runs, so
-``python -m occmatch_train --help`` and ``COMMAND --help`` start without torch.
+line of help. The training commands are generated from the method registry
+(:data:`occmatch_train.methods.METHODS`); the others are listed here. The runner's
+module is imported only when the command runs, so ``python -m occmatch_train --help``
+and ``COMMAND --help`` start without torch.
 
 Each config field becomes one ``--option`` whose help string is the field's
 ``metadata["help"]``. A class attribute ``PRESETS`` (name -> field overrides) provides
@@ -15,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import importlib
 import json
 import types
 import typing
@@ -23,6 +24,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from . import config as _cfg
+from .methods import METHODS, load
 
 __all__ = [
     "COMMANDS",
@@ -52,105 +54,82 @@ class Command:
         -------
         callable
         """
-        module, _, function = self.runner.partition(":")
-        return getattr(importlib.import_module(module), function)
+        return load(self.runner)
 
 
-#: Every subcommand, by name, in the order ``--help`` lists them.
+#: The commands that train no method, in the order ``--help`` lists them after the
+#: training commands.
+_OTHER_COMMANDS = (
+    Command(
+        "demos",
+        _cfg.DemosConfig,
+        "occmatch_train.demos:main",
+        "Write expert demonstrations (.npz).",
+    ),
+    Command(
+        "export-expert",
+        _cfg.ExportExpertConfig,
+        "occmatch_train.expert_files:main",
+        "Export a checkpoint as an expert directory.",
+    ),
+    Command(
+        "evaluate",
+        _cfg.EvaluateConfig,
+        "occmatch_train.evaluation:main",
+        "Evaluate a run, an expert or a policy of another library (--policy): return "
+        "and Sinkhorn metric.",
+    ),
+    Command(
+        "rollout",
+        _cfg.RolloutConfig,
+        "occmatch_train.policy_files:rollout_main",
+        "Write a policy's deterministic test episodes (.npz) for python -m occmatch score.",
+    ),
+    Command(
+        "video",
+        _cfg.VideoConfig,
+        "occmatch_train.video:main",
+        "Write a GIF of a run's or a policy's test episode beside the bundled expert's.",
+    ),
+    Command(
+        "summarize",
+        _cfg.SummarizeConfig,
+        "occmatch_train.run_summary:summarize_main",
+        "Markdown table of evaluated runs.",
+    ),
+    Command(
+        "plot-progress",
+        _cfg.PlotConfig,
+        "occmatch_train.run_summary:plot_main",
+        "Plot training curves (return, Sinkhorn distance) of runs.",
+    ),
+    Command(
+        "plot-diagnostics",
+        _cfg.DiagnosticsConfig,
+        "occmatch_train.diagnostics:main",
+        "Plot every logged diagnostic of runs (lengths, distances, critic, reward, TRPO).",
+    ),
+    Command(
+        "sweep",
+        _cfg.SweepConfig,
+        "occmatch_train.sweep:main",
+        "Run a grid of training trials from a sweep file (on Ray, or --local).",
+    ),
+    Command(
+        "report",
+        _cfg.ReportConfig,
+        "occmatch_train.sweep_report:main",
+        "The paper's tables and figures from a sweep directory.",
+    ),
+)
+
+#: Every subcommand, by name, in the order ``--help`` lists them: the training methods
+#: of :data:`occmatch_train.methods.METHODS`, then the other commands.
 COMMANDS: dict[str, Command] = {
     c.name: c
     for c in (
-        Command(
-            "sil",
-            _cfg.SILConfig,
-            "occmatch_train.algos.sil:main",
-            "Sinkhorn Imitation Learning from demonstrations.",
-        ),
-        Command(
-            "bc",
-            _cfg.BCConfig,
-            "occmatch_train.algos.bc:main",
-            "Behavioural cloning on the demonstrations (held-out early stopping).",
-        ),
-        Command(
-            "gail",
-            _cfg.GAILConfig,
-            "occmatch_train.algos.gail:main",
-            "GAIL: discriminator reward and TRPO.",
-        ),
-        Command(
-            "airl",
-            _cfg.AIRLConfig,
-            "occmatch_train.algos.airl:main",
-            "AIRL: f(s, a, s') - log pi reward and TRPO.",
-        ),
-        Command(
-            "expert",
-            _cfg.ExpertConfig,
-            "occmatch_train.algos.train_expert:main",
-            "Train a TRPO expert on the true reward.",
-        ),
-        Command(
-            "demos",
-            _cfg.DemosConfig,
-            "occmatch_train.demos:main",
-            "Write expert demonstrations (.npz).",
-        ),
-        Command(
-            "export-expert",
-            _cfg.ExportExpertConfig,
-            "occmatch_train.expert_files:main",
-            "Export a checkpoint as an expert directory.",
-        ),
-        Command(
-            "evaluate",
-            _cfg.EvaluateConfig,
-            "occmatch_train.evaluation:main",
-            "Evaluate a run, an expert or a policy of another library (--policy): return "
-            "and Sinkhorn metric.",
-        ),
-        Command(
-            "rollout",
-            _cfg.RolloutConfig,
-            "occmatch_train.policy_files:rollout_main",
-            "Write a policy's deterministic test episodes (.npz) for python -m occmatch score.",
-        ),
-        Command(
-            "video",
-            _cfg.VideoConfig,
-            "occmatch_train.video:main",
-            "Write a GIF of a run's or a policy's test episode beside the bundled expert's.",
-        ),
-        Command(
-            "summarize",
-            _cfg.SummarizeConfig,
-            "occmatch_train.reports:summarize_main",
-            "Markdown table of evaluated runs.",
-        ),
-        Command(
-            "plot-progress",
-            _cfg.PlotConfig,
-            "occmatch_train.reports:plot_main",
-            "Plot training curves (return, Sinkhorn distance) of runs.",
-        ),
-        Command(
-            "plot-diagnostics",
-            _cfg.DiagnosticsConfig,
-            "occmatch_train.diagnostics:main",
-            "Plot every logged diagnostic of runs (lengths, distances, critic, reward, TRPO).",
-        ),
-        Command(
-            "sweep",
-            _cfg.SweepConfig,
-            "occmatch_train.sweep:main",
-            "Run a grid of training trials from a sweep file (on Ray, or --local).",
-        ),
-        Command(
-            "report",
-            _cfg.ReportConfig,
-            "occmatch_train.report:main",
-            "The paper's tables and figures from a sweep directory.",
-        ),
+        *(Command(m.name, m.config_cls, m.runner, m.help) for m in METHODS),
+        *_OTHER_COMMANDS,
     )
 }
 

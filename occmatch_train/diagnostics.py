@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from .reports import expert_reference, load_runs, pyplot, save_figure
+from .run_summary import expert_reference, load_runs, pyplot, save_figure
 
 __all__ = ["PANELS", "main", "plot_diagnostics"]
 

@@ -55,13 +55,21 @@ import torch
 
 import occmatch
 
-from .checkpoint import atomic_write_bytes, load_checkpoint
+from .checkpoint import atomic_write_bytes
 from .config import EvaluateConfig, bundled_data_dir
 from .demos import load_demonstrations
 from .envs import make_env_group
 from .expert_files import evaluate_policy, load_expert
 from .occupancy import heldout_expert_set, learner_samples, load_expert_set, make_expert_set
 from .rollout import episode_seed
+from .run_state import (
+    CONFIG_FILE,
+    EVALUATION_FILE,
+    HEADLINE_FIELDS,
+    policy_file,
+    run_config,
+    trained_progress,
+)
 
 __all__ = [
     "EVALUATION_FIELDS",
@@ -72,17 +80,6 @@ __all__ = [
     "evaluate_run",
     "main",
 ]
-
-#: The headline numbers of an evaluation (printed by ``evaluate``, tabled by ``summarize``).
-HEADLINE_FIELDS = (
-    "return_mean",
-    "return_std",
-    "sinkhorn_mean",
-    "sinkhorn_std",
-    "sinkhorn_all_trajectories",
-    "wasserstein_pooled",
-    "mmd_pooled",
-)
 
 #: Keys of the evaluation dict (and of ``evaluation.json``).
 EVALUATION_FIELDS = (
@@ -123,32 +120,6 @@ EVALUATION_FIELDS = (
 )
 
 
-def _run_config(path: Path) -> dict | None:
-    """The ``config.json`` of a run directory (or of a file's directory) as a dict.
-
-    Returns
-    -------
-    dict or None
-        None where there is no ``config.json`` (an expert directory or file).
-
-    Raises
-    ------
-    ValueError
-        If ``config.json`` exists but is not a readable JSON object: scoring the run
-        with default settings instead would compare it against the wrong expert set.
-    """
-    cfg_path = path / "config.json" if path.is_dir() else path.parent / "config.json"
-    if not cfg_path.is_file():
-        return None
-    try:
-        cfg = json.loads(cfg_path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{str(cfg_path)!r} is unreadable ({exc}); fix or remove it") from exc
-    if not isinstance(cfg, dict):
-        raise ValueError(f"{str(cfg_path)!r} does not hold a config object; fix or remove it")
-    return cfg
-
-
 def _config_field(cfg: dict, name: str, kind: type, path: Path):
     if name not in cfg or not isinstance(cfg[name], kind) or isinstance(cfg[name], bool):
         raise ValueError(f"{str(path)!r}: config.json lacks a valid {name!r}")
@@ -164,7 +135,7 @@ def _train_spec(base: Path, run_cfg: dict | None) -> dict | None:
     if run_cfg is None:
         return None
     recorded = load_expert_set(base)
-    cfg_path = base / "config.json"
+    cfg_path = base / CONFIG_FILE
     if recorded is not None:
         spec = dict(recorded.spec)
     else:
@@ -226,17 +197,6 @@ def _expert_points(base, run_cfg, data, demos_path, cfg: EvaluateConfig, train_s
                 "in_sample to score in sample, or demos of other trajectories)"
             )
     return made.trajectories, made.spec, "held-out"
-
-
-def _policy_file(path: Path) -> Path:
-    if path.is_dir():
-        for name in ("policy.pt", "checkpoint.pt"):
-            if (path / name).is_file():
-                return path / name
-        raise FileNotFoundError(f"{str(path)!r} holds neither policy.pt nor checkpoint.pt")
-    if not path.is_file():
-        raise FileNotFoundError(f"{str(path)!r} does not exist")
-    return path
 
 
 #: The perturbed evaluations: mode -> (deterministic, action noise share of the half-range).
@@ -475,11 +435,11 @@ def evaluate_run(
     cfg.validate()
     t0 = time.perf_counter()
     path = Path(path)
-    policy_path = _policy_file(path)
+    policy_path = policy_file(path)
     expert = load_expert(policy_path)
-    run_cfg = _run_config(path)
+    run_cfg = run_config(path)
     base = path if path.is_dir() else path.parent
-    meta = _provenance(policy_path, base)
+    meta = trained_progress(policy_path, base)
     if demos is None and run_cfg is not None and run_cfg.get("demos"):
         demos = run_cfg["demos"]
     demos = Path(demos) if demos is not None else bundled_data_dir(expert.env_id) / "demos.npz"
@@ -513,7 +473,7 @@ def evaluate_run(
         "train_wall_s": meta.get("wall_s"),
         "eval_wall_s": time.perf_counter() - t0,
     }
-    out = Path(output) if output is not None else base / "evaluation.json"
+    out = Path(output) if output is not None else base / EVALUATION_FILE
     atomic_write_bytes(out, (json.dumps(result, indent=2) + "\n").encode())
     result["output"] = str(out)
     return result
@@ -687,7 +647,7 @@ def evaluate_policy_file(
 
 def _beside_the_expert(env_id: str, demos_path: Path, protocol: str, spec: dict, ret) -> dict:
     """The bundled expert's return and, for the same expert trajectories, its floor."""
-    from .reports import _floor_of, expert_reference
+    from .run_summary import _floor_of, expert_reference
 
     ref = expert_reference(env_id) or {}
     bundled = bundled_data_dir(env_id) / "demos.npz"
@@ -700,19 +660,6 @@ def _beside_the_expert(env_id: str, demos_path: Path, protocol: str, spec: dict,
         "expert_floor": None if floor is None else floor["sinkhorn_mean"],
         "expert_floor_ci": None if floor is None else floor.get("sinkhorn_ci"),
     }
-
-
-def _provenance(policy_path: Path, base: Path) -> dict:
-    """``iteration``, ``env_steps`` and ``wall_s`` of the policy (or its run's checkpoint)."""
-    meta = {}
-    payload = load_checkpoint(policy_path)
-    for key in ("iteration", "env_steps", "wall_s"):
-        if key in payload:
-            meta[key] = payload[key]
-    if "env_steps" not in meta and (base / "checkpoint.pt").is_file():
-        ck = load_checkpoint(base / "checkpoint.pt")
-        meta.update({k: ck[k] for k in ("iteration", "env_steps", "wall_s") if k in ck})
-    return meta
 
 
 def main(cfg: EvaluateConfig) -> int:
@@ -770,7 +717,7 @@ def _default_output(target, replace: bool) -> Path | None:
     """
     path = Path(target)
     base = path if path.is_dir() else path.parent
-    if replace or not (base / "evaluation.json").exists():
+    if replace or not (base / EVALUATION_FILE).exists():
         return None
     n = 2
     while (base / f"evaluation-{n}.json").exists():

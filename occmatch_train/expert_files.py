@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from .checkpoint import (
+    EXPERT_FORMAT,
     atomic_write_bytes,
     load_checkpoint,
     load_state_dict_checked,
@@ -32,6 +33,7 @@ from .config import DATA_DIR
 from .envs import EnvGroup, RunningNormalizer, make_env_group
 from .policies import GaussianPolicy
 from .rollout import EpisodeBatch, collect_episodes
+from .run_state import CONFIG_FILE, read_json, read_rows
 
 __all__ = [
     "EXPERT_FORMAT",
@@ -45,7 +47,6 @@ __all__ = [
     "policy_from_checkpoint",
 ]
 
-EXPERT_FORMAT = "occmatch_train.expert/1"
 _DATA = DATA_DIR
 
 
@@ -302,16 +303,14 @@ def normalizer_from_checkpoint(
 def _snapshot_provenance(path: Path, iteration) -> dict:
     """For a snapshot in ``RUN_DIR/snapshots/``: its run's config, and the environment
     steps and logged seconds of its iteration (from the run's progress log)."""
-    from .run import read_rows
-
     run_dir = path.parent.parent
-    if path.parent.name != "snapshots" or not (run_dir / "config.json").is_file():
+    if path.parent.name != "snapshots" or not (run_dir / CONFIG_FILE).is_file():
         return {}
     out = {}
-    try:
-        out["config"] = json.loads((run_dir / "config.json").read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+    saved = read_json(run_dir / CONFIG_FILE)
+    if saved is None:
         return {}
+    out["config"] = saved
     try:
         rows = read_rows(run_dir)
     except (OSError, ValueError):

@@ -1,8 +1,8 @@
-"""The statistics of the report's tables: intervals over seeds and episodes, paired tests.
+"""The statistics of the sweep report's tables: intervals over seeds and episodes, tests.
 
-The report's values are means over training seeds of each seed's mean over its test
-episodes. Two sources of variation make them uncertain: which seeds were trained and
-which episodes were drawn. Here:
+The values of the sweep report (:mod:`occmatch_train.sweep_report`) are means over
+training seeds of each seed's mean over its test episodes. Two sources of variation
+make them uncertain: which seeds were trained and which episodes were drawn. Here:
 
 - :func:`hierarchical_bootstrap` / :func:`hierarchical_interval`: the two-level
   bootstrap of such a mean of means (resample the seeds with replacement, then each

@@ -255,11 +255,64 @@ def _make_actor(policy, deterministic: bool, generator):
 
 
 class _Builder:
+    """The steps of one episode in flight, and its place in the order of starting."""
+
     __slots__ = ("actions", "obs", "obs_norm", "order", "rewards")
 
     def __init__(self, order):
         self.order = order
         self.obs, self.obs_norm, self.actions, self.rewards = [], [], [], []
+
+    def episode(self, final_obs, terminated, normalizer) -> Episode:
+        """The finished episode: terminated, else truncated, with its final observation."""
+        return Episode(
+            obs=np.asarray(self.obs, dtype=np.float64),
+            obs_norm=np.asarray(self.obs_norm, dtype=np.float32),
+            actions=np.asarray(self.actions, dtype=np.float32),
+            rewards=np.asarray(self.rewards, dtype=np.float64),
+            terminated=bool(terminated),
+            truncated=not terminated,
+            final_obs=final_obs,
+            final_obs_norm=(
+                final_obs.astype(np.float32)
+                if normalizer is None
+                else normalizer.normalize(final_obs)
+            ),
+        )
+
+
+def _episode_limit(envs, normalizer, steps, episodes, max_episode_steps, action_noise) -> int:
+    """The longest episode of a collection, after checking :func:`collect_episodes`' options."""
+    if (steps is None) == (episodes is None):
+        raise ValueError("give exactly one of steps and episodes")
+    if steps is not None and (not isinstance(steps, int) or steps < 1):
+        raise ValueError(f"steps must be a positive int, got {steps!r}")
+    if episodes is not None and (not isinstance(episodes, int) or episodes < 1):
+        raise ValueError(f"episodes must be a positive int, got {episodes!r}")
+    if not isinstance(envs, EnvGroup):
+        raise TypeError(f"envs must be an EnvGroup, got {type(envs).__name__}")
+    if normalizer is not None and normalizer.dim != envs.obs_dim:
+        raise ValueError(f"normalizer.dim is {normalizer.dim}, envs.obs_dim is {envs.obs_dim}")
+    limit = max_episode_steps if max_episode_steps is not None else envs.max_episode_steps
+    if limit is None:
+        raise ValueError("max_episode_steps is required for environments without a time limit")
+    if isinstance(action_noise, bool) or not isinstance(action_noise, (int, float)):
+        raise TypeError(f"action_noise must be a float, got {action_noise!r}")
+    if not 0 <= action_noise < float("inf"):
+        raise ValueError(f"action_noise must be finite and nonnegative, got {action_noise!r}")
+    return limit
+
+
+def _noisy(actor, envs, action_noise: float, seed: int):
+    """``actor`` plus Gaussian noise of ``action_noise`` action half-ranges, seeded by ``seed``."""
+    scale = (action_noise * (envs.action_high - envs.action_low) / 2).astype(np.float32)
+    noise_rng = np.random.default_rng(np.random.SeedSequence([int(seed), 13]))
+
+    def noisy_actor(obs_norm):
+        act = actor(obs_norm)
+        return act + noise_rng.standard_normal(act.shape, dtype=np.float32) * scale
+
+    return noisy_actor
 
 
 def collect_episodes(
@@ -330,34 +383,10 @@ def collect_episodes(
         Invalid options, or a policy whose actions are not finite or not of shape
         (n, act_dim) for a batch of n observations.
     """
-    if (steps is None) == (episodes is None):
-        raise ValueError("give exactly one of steps and episodes")
-    if steps is not None and (not isinstance(steps, int) or steps < 1):
-        raise ValueError(f"steps must be a positive int, got {steps!r}")
-    if episodes is not None and (not isinstance(episodes, int) or episodes < 1):
-        raise ValueError(f"episodes must be a positive int, got {episodes!r}")
-    if not isinstance(envs, EnvGroup):
-        raise TypeError(f"envs must be an EnvGroup, got {type(envs).__name__}")
-    if normalizer is not None and normalizer.dim != envs.obs_dim:
-        raise ValueError(f"normalizer.dim is {normalizer.dim}, envs.obs_dim is {envs.obs_dim}")
-    limit = max_episode_steps if max_episode_steps is not None else envs.max_episode_steps
-    if limit is None:
-        raise ValueError("max_episode_steps is required for environments without a time limit")
-    if isinstance(action_noise, bool) or not isinstance(action_noise, (int, float)):
-        raise TypeError(f"action_noise must be a float, got {action_noise!r}")
-    if not 0 <= action_noise < float("inf"):
-        raise ValueError(f"action_noise must be finite and nonnegative, got {action_noise!r}")
-
+    limit = _episode_limit(envs, normalizer, steps, episodes, max_episode_steps, action_noise)
     actor = _make_actor(policy, deterministic, generator)
     if action_noise > 0:
-        scale = (action_noise * (envs.action_high - envs.action_low) / 2).astype(np.float32)
-        noise_rng = np.random.default_rng(np.random.SeedSequence([int(seed), 13]))
-        clean_actor = actor
-
-        def actor(obs_norm):
-            act = clean_actor(obs_norm)
-            return act + noise_rng.standard_normal(act.shape, dtype=np.float32) * scale
-
+        actor = _noisy(actor, envs, action_noise, seed)
     n_env = envs.num_envs
     started = 0
     samples = 0
@@ -394,21 +423,7 @@ def collect_episodes(
             if not terminated and len(b.rewards) >= limit:
                 truncated = True
             if terminated or truncated:
-                ep = Episode(
-                    obs=np.asarray(b.obs, dtype=np.float64),
-                    obs_norm=np.asarray(b.obs_norm, dtype=np.float32),
-                    actions=np.asarray(b.actions, dtype=np.float32),
-                    rewards=np.asarray(b.rewards, dtype=np.float64),
-                    terminated=bool(terminated),
-                    truncated=not terminated,
-                    final_obs=next_obs,
-                    final_obs_norm=(
-                        next_obs.astype(np.float32)
-                        if normalizer is None
-                        else normalizer.normalize(next_obs)
-                    ),
-                )
-                finished.append((b.order, ep))
+                finished.append((b.order, b.episode(next_obs, terminated, normalizer)))
                 builders[i] = None
                 if may_start():
                     current[i] = envs.reset(i, episode_seed(seed, started))

@@ -30,7 +30,8 @@ What the directory guarantees:
   resumed config must match the checkpoint's (except the run-control fields), and
   ``--resume`` with logs but no checkpoint is an error;
 - **provenance**: every start appends the code revision, library versions and command
-  line to ``provenance.json`` (:mod:`occmatch_train.provenance`).
+  line to ``provenance.json`` (:mod:`occmatch_train.provenance`), and ``config.json``
+  records the command beside the config (:func:`occmatch_train.run_state.config_json`).
 
 With ``tensorboard`` set in the config, every logged row is also written as TensorBoard
 scalars (one tag per progress column, the iteration as the step) to ``tensorboard/`` in
@@ -41,10 +42,8 @@ turns it on when resumed first writes the rows it already has.
 from __future__ import annotations
 
 import contextlib
-import csv
 import dataclasses
 import functools
-import io
 import json
 import math
 import os
@@ -59,6 +58,7 @@ from pathlib import Path
 import numpy as np
 
 from .checkpoint import (
+    EXPERT_FORMAT,
     NO_SPACE,
     atomic_write_bytes,
     load_checkpoint,
@@ -71,9 +71,9 @@ from .checkpoint import (
 )
 from .cli import config_from_json, config_to_json
 from .config import TENSORBOARD_MISSING
-from .expert_files import EXPERT_FORMAT
 from .provenance import PROVENANCE_FILE, record_session
 from .rollout import EpisodeBatch
+from .run_state import CONFIG_FILE, config_json, has_rows, holds_run, log_readings, split_command
 
 try:  # POSIX
     import fcntl
@@ -88,7 +88,6 @@ __all__ = [
     "RunDirectoryError",
     "RunLockedError",
     "columns_of",
-    "read_rows",
     "tensorboard_writer",
 ]
 
@@ -234,81 +233,12 @@ def _fmt(v) -> str:
     return f"{float(v):.6g}"
 
 
-def _parse_jsonl(path: Path) -> tuple[list[dict], str | None]:
-    """Rows of a JSONL log and a problem description (None when intact)."""
-    if not path.is_file():
-        return [], f"{path.name} is missing"
-    lines = path.read_text().splitlines()
-    rows = []
-    for k, line in enumerate(lines):
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError:
-            if k == len(lines) - 1:  # a write cut short by a kill
-                break
-            return rows, f"{path.name} line {k + 1} is corrupt"
-        if not isinstance(row, dict):
-            return rows, f"{path.name} line {k + 1} is not an object"
-        rows.append(row)
-    return rows, None
-
-
-def _parse_csv(path: Path) -> tuple[list[dict], str | None]:
-    if not path.is_file():
-        return [], f"{path.name} is missing"
-    text = path.read_text()
-    reader = csv.DictReader(io.StringIO(text))
-    rows = []
-    lines = text.splitlines()
-    for k, raw in enumerate(reader):
-        try:
-            row = {key: float(value) for key, value in raw.items()}
-        except (TypeError, ValueError):
-            if k == len(lines) - 2:  # the last line, cut short
-                break
-            return rows, f"{path.name} row {k + 1} is corrupt"
-        rows.append(row)
-    return rows, None
-
-
 def _as_row(row: dict, columns: tuple[str, ...]) -> dict:
     out = {c: row.get(c, math.nan) for c in columns}
     for c in ("iteration", "env_steps", "episodes"):
         if c in out:  # a run without rollouts (BC) logs no steps or episodes
             out[c] = int(out[c])
     return out
-
-
-def read_rows(run_dir: str | os.PathLike) -> list[dict]:
-    """The progress rows of a run directory, JSONL if intact, else CSV.
-
-    Parameters
-    ----------
-    run_dir : path-like
-        A directory holding ``progress.jsonl`` and/or ``progress.csv``.
-
-    Returns
-    -------
-    list of dict
-        One dict per finished iteration (column name to number), in order.
-
-    Raises
-    ------
-    FileNotFoundError
-        If the directory holds neither log.
-    ValueError
-        If no log is readable.
-    """
-    run_dir = Path(run_dir)
-    if not (run_dir / "progress.jsonl").is_file() and not (run_dir / "progress.csv").is_file():
-        raise FileNotFoundError(f"{str(run_dir)!r} holds no progress.csv or progress.jsonl")
-    problems = []
-    for parse, name in ((_parse_jsonl, "progress.jsonl"), (_parse_csv, "progress.csv")):
-        rows, problem = parse(run_dir / name)
-        if problem is None:
-            return rows
-        problems.append(problem)
-    raise ValueError(f"{str(run_dir)!r}: no readable log ({'; '.join(problems)})")
 
 
 @dataclasses.dataclass
@@ -501,7 +431,7 @@ class Run:
         cfg = self.config
         remove_stale_temporaries(self.dir)
         ckpt = self.dir / "checkpoint.pt"
-        has_logs = _has_rows(self.dir)
+        has_logs = has_rows(self.dir)
         if cfg.restart:
             for name in RUN_FILES:
                 (self.dir / name).unlink(missing_ok=True)
@@ -525,7 +455,7 @@ class Run:
             header = ",".join(self.columns) + "\n"
             atomic_write_bytes(self.dir / "progress.csv", header.encode())
             atomic_write_bytes(self.dir / "progress.jsonl", b"")
-        atomic_write_bytes(self.dir / "config.json", (config_to_json(cfg) + "\n").encode())
+        atomic_write_bytes(self.dir / CONFIG_FILE, (config_json(cfg) + "\n").encode())
         record_session(self.dir, self.start)
         self.finished = self.start > 0 and self._budget_reached()
         if self.finished:
@@ -542,11 +472,12 @@ class Run:
         as a config (truncated, not JSON, edited into another command's) says the
         directory was damaged, and is an error rather than silently replaced.
         """
-        path = self.dir / "config.json"
+        path = self.dir / CONFIG_FILE
         if not path.exists() and not path.is_symlink():
             return  # (absent: written from the config)
         try:
-            config_from_json(type(self.config), path.read_bytes().decode("utf-8"))
+            text = path.read_bytes().decode("utf-8")
+            config_from_json(type(self.config), self._config_fields(text))
         except (OSError, UnicodeDecodeError, ValueError, TypeError) as exc:
             cause = _cause(exc) if isinstance(exc, OSError) else " ".join(str(exc).split())
             raise ValueError(
@@ -554,6 +485,21 @@ class Run:
                 "not replace it: restore it, or delete it to resume with the checkpoint's "
                 "config, or pass --restart to start the run over"
             ) from None
+
+    def _config_fields(self, text: str) -> str:
+        """The fields of a saved ``config.json`` as JSON, its recorded command removed
+        (a ValueError where it records another command than this run's)."""
+        try:
+            values = json.loads(text)
+        except json.JSONDecodeError:
+            return text  # (config_from_json says what is wrong with it)
+        if not isinstance(values, dict):
+            return text
+        command, fields = split_command(values)
+        if command is not None and command != self.config.COMMAND:
+            theirs, ours = repr(command), repr(self.config.COMMAND)
+            raise ValueError(f"it is the config of a {theirs} run, not of {ours}")
+        return json.dumps(fields)
 
     def _checkpoint_of_this_command(self, path: Path) -> dict:
         """The checkpoint's state, refused first if it is another command's (a BC run
@@ -591,8 +537,7 @@ class Run:
         nan in those rows; a column that some rows hold and others lack is a mismatch.
         """
         problems = []
-        for parse, name in ((_parse_jsonl, "progress.jsonl"), (_parse_csv, "progress.csv")):
-            rows, problem = parse(self.dir / name)
+        for name, rows, problem in log_readings(self.dir):
             if problem is None:
                 rows = [r for r in rows if r.get("iteration", math.inf) < n]
                 added = set(self.columns).difference(*rows) if rows else set()
@@ -963,23 +908,11 @@ def _make_directory(run_dir: Path) -> None:
         raise RunDirectoryError(f"run_dir {str(run_dir)!r} cannot be created: {cause}") from None
 
 
-def _has_rows(run_dir: Path) -> bool:
-    """Whether either log holds a row (a header alone is an empty log)."""
-    jsonl, csv_path = run_dir / "progress.jsonl", run_dir / "progress.csv"
-    if jsonl.is_file() and jsonl.stat().st_size > 0:
-        return True
-    return csv_path.is_file() and len(csv_path.read_bytes().splitlines()) > 1
-
-
 def _free_name(path: Path) -> Path:
     """``path``, or ``path-2``, ``path-3``, ... : the first that holds no run."""
-
-    def taken(p: Path) -> bool:
-        return p.is_dir() and ((p / "checkpoint.pt").exists() or _has_rows(p))
-
-    if not taken(path):
+    if not holds_run(path):
         return path
     k = 2
-    while taken(path.with_name(f"{path.name}-{k}")):
+    while holds_run(path.with_name(f"{path.name}-{k}")):
         k += 1
     return path.with_name(f"{path.name}-{k}")

@@ -60,8 +60,19 @@ from contextlib import redirect_stderr, redirect_stdout
 from dataclasses import dataclass
 from pathlib import Path
 
+from . import run_state
 from .cli import COMMANDS, _check_type, _field_kind, config_to_json, make_config
-from .config import TENSORBOARD_MISSING, BCConfig, bundled_data_dir
+from .config import TENSORBOARD_MISSING, bundled_data_dir
+from .methods import sweep_methods
+from .run_state import (
+    CONFIG_FILE,
+    has_checkpoint,
+    has_policy,
+    has_rows,
+    read_evaluation,
+    read_json,
+    split_command,
+)
 
 try:
     import tomllib
@@ -85,16 +96,9 @@ __all__ = [
     "trial_state",
 ]
 
-#: Method name -> (command, the config values that define it).
-METHODS: dict[str, tuple[str, dict]] = {
-    "sil": ("sil", {"cost": "learned"}),
-    "sil-fixed": ("sil", {"cost": "fixed"}),
-    "bc": ("bc", {}),
-    # the reference code's BC: its preset's values (under-trained), on the same data
-    "bc-reference": ("bc", dict(BCConfig.PRESETS["reference"])),
-    "gail": ("gail", {}),
-    "airl": ("airl", {}),
-}
+#: Method name -> (command, the config values that define it): the methods of
+#: :data:`occmatch_train.methods.METHODS` that a sweep may train.
+METHODS: dict[str, tuple[str, dict]] = sweep_methods()
 
 #: Fields the sweep sets itself: a sweep file may not.
 SWEEP_FIELDS = ("run_dir", "resume", "restart", "progress")
@@ -495,6 +499,42 @@ def expand_sweep(spec: dict, *, base_dir, directory, max_trials: int = MAX_TRIAL
         more than ``max_trials`` trials (its size per method).
     """
     directory = Path(directory).resolve()
+    grid, base, method_tables = _sections(spec)
+    methods = grid["method"]
+    base_preset = base.pop("preset", None)
+    axes = {k: v for k, v in grid.items() if k != "method"}
+    _check_size(_grid_sizes(methods, axes, method_tables), max_trials)
+    trials: list = []  # (place in grid order, Trial)
+    for m in methods:
+        preset, options, coerced, sources = _method_settings(
+            m, base, axes, method_tables, base_preset
+        )
+        ranges = [range(len(v)) for v in coerced.values()]
+        for own_rank, index in enumerate(itertools.product(*ranges)):
+            at = dict(zip(coerced, index, strict=True))
+            values = {k: coerced[k][i] for k, i in at.items()}
+            # the place in grid order: [grid]'s axes as written (method among them), then
+            # the method's own axes
+            place = (*(methods.index(m) if k == "method" else at[k] for k in grid), own_rank)
+            trial = _trial(m, preset, {**options, **values}, values, sources,
+                           base_dir=base_dir, directory=directory)  # fmt: skip
+            trials.append((place, trial))
+    return _unique([t for _, t in sorted(trials, key=lambda item: item[0])])
+
+
+def _sections(spec: dict) -> tuple[dict, dict, dict]:
+    """The ``[grid]``, ``[base]`` and ``[methods]`` tables of a sweep file, checked.
+
+    Returns
+    -------
+    grid : dict
+        Its axes, each a non-empty list; ``method`` a list of distinct methods of
+        :data:`METHODS`.
+    base : dict
+        A copy of ``[base]``.
+    method_tables : dict
+        Method -> its table, each of a method in ``grid.method``.
+    """
     unknown = sorted(set(spec) - set(_TOP_KEYS))
     if unknown:
         raise ValueError(f"unknown top-level keys {unknown} (a sweep file has {list(_TOP_KEYS)})")
@@ -516,104 +556,123 @@ def expand_sweep(spec: dict, *, base_dir, directory, max_trials: int = MAX_TRIAL
             raise ValueError(f"methods.{m}: {m} is not in grid.method {methods}")
         if not isinstance(table, dict):
             raise ValueError(f"methods.{m} must be a table, got {table!r}")
-    base_preset = base.pop("preset", None)
-    axes = {k: v for k, v in grid.items() if k != "method"}
-    # Each method's grid is sized before any trial is built: the product of its axes'
-    # lengths (a few lists of ten values are billions of trials).
+    return grid, base, method_tables
+
+
+def _grid_sizes(methods: list, axes: dict, method_tables: dict) -> dict:
+    """Method -> its number of trials, the product of its axes' lengths.
+
+    Each method's grid is sized before any trial is built: a few lists of ten values are
+    billions of trials.
+    """
     sizes = {m: math.prod(len(v) for v in axes.values()) for m in methods}
     for m in methods:
         own_grid = method_tables.get(m, {}).get("grid", {})
         if isinstance(own_grid, dict):
             sizes[m] *= math.prod(len(v) for v in own_grid.values() if isinstance(v, list))
-    _check_size(sizes, max_trials)
-    trials: list = []  # (place in grid order, Trial)
-    for m in methods:
-        own = dict(method_tables.get(m, {}))
-        preset = own.pop("preset", base_preset)
-        where_preset = (
-            f"methods.{m}.preset" if "preset" in method_tables.get(m, {}) else "base.preset"
+    return sizes
+
+
+def _method_settings(m: str, base: dict, axes: dict, method_tables: dict, base_preset):
+    """What every trial of method ``m`` is built from, checked.
+
+    Returns
+    -------
+    preset : str or None
+    options : dict
+        The method's defining values, ``[base]`` and its own table's, each checked
+        against its field.
+    coerced : dict
+        Every grid axis of the method (``[grid]``'s and its own) -> its checked values.
+    sources : dict
+        Field -> the entry of the sweep file that sets it (``"base"``, ``"grid"``,
+        ``"methods.<m>"``, ``"methods.<m>.grid"``).
+    """
+    own = dict(method_tables.get(m, {}))
+    preset = own.pop("preset", base_preset)
+    where_preset = f"methods.{m}.preset" if "preset" in method_tables.get(m, {}) else "base.preset"
+    own_axes = _axes(_table(own, "grid", f"methods.{m}."), f"methods.{m}.grid")
+    own.pop("grid", None)
+    command, fixed = METHODS[m]
+    cls = COMMANDS[command].config_cls
+    entries = (("base", base), ("grid", axes), (f"methods.{m}", own),
+               (f"methods.{m}.grid", own_axes))  # fmt: skip
+    for where, table in entries:
+        _check_fields(m, table, where)
+    sources: dict = {}
+    for where, table in entries:
+        for key in table:
+            if key in sources:
+                raise ValueError(f"{where}.{key} is also set in {sources[key]}.{key}")
+            sources[key] = where
+    if preset is not None and not isinstance(preset, str):
+        raise ValueError(f"{where_preset} must be a string, got {preset!r}")
+    preset = preset or None
+    presets = getattr(cls, "PRESETS", {})
+    if preset is not None and preset not in presets:
+        raise ValueError(
+            f"{where_preset}: {preset!r} is not a preset of {m} (its presets: "
+            f'{sorted(presets)}); set methods.{m}.preset = "" for its defaults'
         )
-        own_axes = _axes(_table(own, "grid", f"methods.{m}."), f"methods.{m}.grid")
-        own.pop("grid", None)
-        command, fixed = METHODS[m]
-        cls = COMMANDS[command].config_cls
-        for where, entries in (("base", base), ("grid", axes), (f"methods.{m}", own)):
-            _check_fields(m, entries, where)
-        _check_fields(m, own_axes, f"methods.{m}.grid")
-        sources = {}
-        for where, entries in (("base", base), ("grid", axes), (f"methods.{m}", own),
-                               (f"methods.{m}.grid", own_axes)):  # fmt: skip
-            for key in entries:
-                if key in sources:
-                    raise ValueError(f"{where}.{key} is also set in {sources[key]}.{key}")
-                sources[key] = where
-        if preset is not None and not isinstance(preset, str):
-            raise ValueError(f"{where_preset} must be a string, got {preset!r}")
-        preset = preset or None
-        presets = getattr(cls, "PRESETS", {})
-        if preset is not None and preset not in presets:
-            raise ValueError(
-                f"{where_preset}: {preset!r} is not a preset of {m} (its presets: "
-                f'{sorted(presets)}); set methods.{m}.preset = "" for its defaults'
-            )
-        fixed_values = {**base, **own}
-        options = dict(fixed)
-        for key, value in fixed_values.items():
-            options[key] = _coerce(cls, key, value, f"{sources[key]}.{key}")
-        all_axes = {**axes, **own_axes}
-        coerced = {
-            key: [_coerce(cls, key, v, f"{sources[key]}.{key}[{i}]") for i, v in enumerate(values)]
-            for key, values in all_axes.items()
-        }
-        ranges = [range(len(v)) for v in coerced.values()]
-        for own_rank, index in enumerate(itertools.product(*ranges)):
-            at = dict(zip(coerced, index, strict=True))
-            values = {k: coerced[k][i] for k, i in at.items()}
-            # the place in grid order: [grid]'s axes as written (method among them), then
-            # the method's own axes
-            place = (*(methods.index(m) if k == "method" else at[k] for k in grid), own_rank)
-            opts = {**options, **values}
-            described = " ".join(
-                [f"method={m}", *(f"{k}={_value_text(v)}" for k, v in values.items())]
-            )
-            try:
-                cfg = make_config(cls, preset, **opts)
-                if isinstance(cfg.demos, str) and "{" in cfg.demos:
-                    opts["demos"] = _fill_fields(cfg, cfg.demos, f"{sources['demos']}.demos")
-                if opts.get("demos") is not None and not Path(opts["demos"]).is_absolute():
-                    opts["demos"] = _portable(Path(base_dir) / opts["demos"])
-                if opts.get("demos") != cfg.demos:
-                    cfg = make_config(cls, preset, **opts)
-            except ValueError as exc:
-                raise ValueError(f"trial {described}: {exc}") from None
-            if cfg.final_eval_episodes < 1:
-                raise ValueError(
-                    f"trial {described}: final_eval_episodes must be at least 1 "
-                    "in a sweep (a trial is finished when its final evaluation exists)"
-                )
-            name = trial_name(m, cfg, {"method": m, **values})
-            if len(name.encode()) > _MAX_NAME_BYTES:
-                raise ValueError(
-                    f"trial {described}: its name is {len(name.encode())} bytes long, more "
-                    f"than a run directory's name may be ({_MAX_NAME_BYTES}): shorten the "
-                    "values of its grid axes"
-                )
-            opts = {k: list(v) if isinstance(v, tuple) else v for k, v in opts.items()}
-            trials.append(
-                (
-                    place,
-                    Trial(
-                        name=name,
-                        method=m,
-                        command=command,
-                        preset=preset,
-                        options=opts,
-                        run_dir=_portable(directory / "runs" / name),
-                        log=_portable(directory / "logs" / f"{name}.log"),
-                    ),
-                )
-            )
-    trials = [t for _, t in sorted(trials, key=lambda item: item[0])]
+    options = dict(fixed)
+    for key, value in {**base, **own}.items():
+        options[key] = _coerce(cls, key, value, f"{sources[key]}.{key}")
+    coerced = {
+        key: [_coerce(cls, key, v, f"{sources[key]}.{key}[{i}]") for i, v in enumerate(values)]
+        for key, values in {**axes, **own_axes}.items()
+    }
+    return preset, options, coerced, sources
+
+
+def _trial(m: str, preset, opts: dict, values: dict, sources: dict, *, base_dir,
+           directory: Path) -> Trial:  # fmt: skip
+    """One trial of method ``m``: its config built (and its ``demos`` template filled).
+
+    Returns
+    -------
+    Trial
+        Named by :func:`trial_name` from ``values`` (its grid values), with its run
+        directory and log in ``directory``.
+    """
+    command = METHODS[m][0]
+    cls = COMMANDS[command].config_cls
+    described = " ".join([f"method={m}", *(f"{k}={_value_text(v)}" for k, v in values.items())])
+    try:
+        cfg = make_config(cls, preset, **opts)
+        if isinstance(cfg.demos, str) and "{" in cfg.demos:
+            opts["demos"] = _fill_fields(cfg, cfg.demos, f"{sources['demos']}.demos")
+        if opts.get("demos") is not None and not Path(opts["demos"]).is_absolute():
+            opts["demos"] = _portable(Path(base_dir) / opts["demos"])
+        if opts.get("demos") != cfg.demos:
+            cfg = make_config(cls, preset, **opts)
+    except ValueError as exc:
+        raise ValueError(f"trial {described}: {exc}") from None
+    if cfg.final_eval_episodes < 1:
+        raise ValueError(
+            f"trial {described}: final_eval_episodes must be at least 1 "
+            "in a sweep (a trial is finished when its final evaluation exists)"
+        )
+    name = trial_name(m, cfg, {"method": m, **values})
+    if len(name.encode()) > _MAX_NAME_BYTES:
+        raise ValueError(
+            f"trial {described}: its name is {len(name.encode())} bytes long, more "
+            f"than a run directory's name may be ({_MAX_NAME_BYTES}): shorten the "
+            "values of its grid axes"
+        )
+    opts = {k: list(v) if isinstance(v, tuple) else v for k, v in opts.items()}
+    return Trial(
+        name=name,
+        method=m,
+        command=command,
+        preset=preset,
+        options=opts,
+        run_dir=_portable(directory / "runs" / name),
+        log=_portable(directory / "logs" / f"{name}.log"),
+    )
+
+
+def _unique(trials: list[Trial]) -> list[Trial]:
+    """``trials``, refused where two have the same name."""
     seen: dict[str, Trial] = {}
     for t in trials:
         if t.name in seen:
@@ -625,35 +684,6 @@ def expand_sweep(spec: dict, *, base_dir, directory, max_trials: int = MAX_TRIAL
 
 
 # ---------------------------------------------------------------------- trial state
-
-
-def _read_json(path: Path):
-    try:
-        return json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        return None
-
-
-def _last_iteration(run_dir: Path) -> int | None:
-    """The iteration of the last logged row (``progress.jsonl`` if intact, else
-    ``progress.csv``, as a committed run keeps only the CSV); None without one."""
-    try:
-        from .run import read_rows  # (torch: not imported to read or refuse a sweep file)
-
-        rows = read_rows(run_dir)
-    except (OSError, ValueError):
-        return None
-    try:
-        return int(rows[-1]["iteration"]) if rows else None
-    except (KeyError, TypeError, ValueError):
-        return None
-
-
-def _has_rows(run_dir: Path) -> bool:
-    jsonl, csv_path = run_dir / "progress.jsonl", run_dir / "progress.csv"
-    if jsonl.is_file() and jsonl.stat().st_size > 0:
-        return True
-    return csv_path.is_file() and len(csv_path.read_bytes().splitlines()) > 1
 
 
 def evaluation_is_current(run_dir, config) -> bool:
@@ -670,21 +700,24 @@ def evaluation_is_current(run_dir, config) -> bool:
     bool
         True when ``policy.pt`` exists, ``evaluation.json`` is readable, has
         ``final_eval_episodes`` episodes and is not of an earlier iteration than the
-        last logged row, and ``config.json`` equals ``config`` in every field but
-        ``run_dir``, ``resume``, ``restart``, ``progress``, ``threads`` and
-        ``tensorboard``.
+        last logged row (:func:`occmatch_train.run_state.evaluation_is_current`, strict),
+        and ``config.json`` is of the config's command (where it records one) and equals
+        ``config`` in every field but ``run_dir``, ``resume``, ``restart``, ``progress``,
+        ``threads`` and ``tensorboard``.
     """
     run_dir = Path(run_dir)
-    if not (run_dir / "policy.pt").is_file():
+    if not has_policy(run_dir):
         return False
-    ev = _read_json(run_dir / "evaluation.json")
-    saved = _read_json(run_dir / "config.json")
-    if not isinstance(ev, dict) or not isinstance(saved, dict):
+    ev = read_evaluation(run_dir)
+    saved = read_json(run_dir / CONFIG_FILE)
+    if ev is None or not isinstance(saved, dict):
         return False
     if ev.get("episodes") != config.final_eval_episodes:
         return False
-    last = _last_iteration(run_dir)
-    if last is None or not isinstance(ev.get("iteration"), int) or ev["iteration"] < last:
+    if not run_state.evaluation_is_current(run_dir, strict=True, evaluation=ev):
+        return False
+    command, saved = split_command(saved)
+    if command is not None and command != config.COMMAND:
         return False
     wanted = json.loads(config_to_json(config))
     return all(saved.get(k) == v for k, v in wanted.items() if k not in _NOT_COMPARED)
@@ -702,9 +735,9 @@ def trial_state(trial: Trial) -> str:
     run_dir = Path(trial.run_dir)
     if evaluation_is_current(run_dir, trial.config()):
         return "finished"
-    if (run_dir / "checkpoint.pt").is_file():
+    if has_checkpoint(run_dir):
         return "resume"
-    if run_dir.is_dir() and _has_rows(run_dir):
+    if run_dir.is_dir() and has_rows(run_dir):
         return "restart"
     return "new"
 
@@ -754,13 +787,13 @@ def run_trial(trial: Trial) -> dict:
                 if status:
                     raise RuntimeError(f"{trial.command} exited with status {status}")
                 if not evaluation_is_current(trial.run_dir, cfg):
-                    from .algos.common import final_evaluation
+                    from .algos.results import final_evaluation
 
                     final_evaluation(cfg, trial.run_dir)
             except BaseException:
                 print(_portable_traceback(), end="", flush=True)  # into the trial's log
                 raise
-    ev = _read_json(Path(trial.run_dir) / "evaluation.json") or {}
+    ev = read_evaluation(trial.run_dir) or {}
     return {
         "name": trial.name,
         "status": "skipped" if state == "finished" else "finished",

@@ -482,9 +482,9 @@ def write_video(cfg: VideoConfig, log: Callable[[str], None] | None = None) -> d
     import torch
 
     from .envs import make_env
-    from .evaluation import _policy_file
     from .expert_files import bundled_expert_dir, load_expert
     from .rollout import episode_seed
+    from .run_state import policy_file
 
     say = log if log is not None else (lambda line: None)
     torch.set_num_threads(1)
@@ -501,7 +501,7 @@ def write_video(cfg: VideoConfig, log: Callable[[str], None] | None = None) -> d
         shown.append((Path(cfg.policy).name, str(cfg.policy), loaded, None))
     else:
         path = Path(cfg.run_dir)
-        policy_path = _policy_file(path)
+        policy_path = policy_file(path)
         learner = load_expert(policy_path)
         env_id = learner.env_id
         label = path.resolve().name if path.is_dir() else path.name

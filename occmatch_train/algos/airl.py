@@ -17,7 +17,8 @@ from __future__ import annotations
 from ..config import AIRLConfig
 from ..rewards import AIRLReward, GAILReward
 from ..run import columns_of
-from .common import discriminator_reward, print_result, train_imitation
+from .common import discriminator_reward, train_imitation
+from .results import print_result
 
 __all__ = ["CHECKPOINT_FORMAT", "COLUMNS", "AIRLConfig", "main", "train_airl"]
 

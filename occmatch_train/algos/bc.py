@@ -31,8 +31,9 @@ from ..demos import load_demonstrations
 from ..occupancy import expert_steps_of, save_expert_set, training_expert_set
 from ..policies import GaussianPolicy
 from ..run import OFFLINE_COLUMNS, Run, columns_of
+from .results import final_evaluation, print_result
 
-__all__ = ["COLUMNS", "BCTrainer", "bc_pairs", "main", "pretrain", "train_bc"]
+__all__ = ["COLUMNS", "BCTrainer", "bc_pairs", "main", "train_bc"]
 
 CHECKPOINT_FORMAT = "occmatch_train.bc-checkpoint/1"
 MODEL_COLUMNS = ("train_nll", "val_nll", "best_val_nll", "stale_epochs")
@@ -186,36 +187,6 @@ class BCTrainer:
         self.best_val, self.stale = float(bc["best_val"]), int(bc["stale"])
 
 
-def pretrain(policy: GaussianPolicy, demos, expert, cfg) -> dict:
-    """Initialise ``policy`` by behavioural cloning (``--init-from-bc``), the bc defaults.
-
-    Trains on the pairs of the run's expert data ``expert`` (an
-    :class:`~occmatch_train.occupancy.ExpertSet`) with :class:`BCConfig`'s default
-    settings and leaves ``policy`` at its best held-out state.
-
-    Returns
-    -------
-    dict
-        ``epochs``, ``best_val_nll`` and the settings used.
-    """
-    bc = BCConfig(env_id=cfg.env_id, seed=cfg.seed, trajectories=cfg.trajectories)
-    train, val = bc_pairs(demos, expert, val_fraction=bc.val_fraction, seed=bc.seed)
-    trainer = BCTrainer(policy, lr=bc.lr, batch_size=bc.batch_size, seed=bc.seed)
-    epochs = 0
-    while epochs < bc.n_iterations() and not (bc.patience and trainer.stale >= bc.patience):
-        trainer.epoch(train, val)
-        epochs += 1
-    policy.load_state_dict(trainer.best_state)
-    return {
-        "epochs": epochs,
-        "best_val_nll": trainer.best_val,
-        "lr": bc.lr,
-        "batch_size": bc.batch_size,
-        "val_fraction": bc.val_fraction,
-        "patience": bc.patience,
-    }
-
-
 def train_bc(cfg: BCConfig) -> dict:
     """Train (or resume) behavioural cloning; see the module docstring.
 
@@ -225,8 +196,6 @@ def train_bc(cfg: BCConfig) -> dict:
         :meth:`Run.close`'s dict (``iteration`` is the last epoch) plus ``best_val_nll``,
         ``evaluation`` and ``summary`` (None unless ``final_eval_episodes``).
     """
-    from .common import final_evaluation
-
     torch.set_num_threads(cfg.threads)
     # the inputs first: a missing or bad demonstrations file leaves no run directory behind
     demos_file = cfg.demos_path()
@@ -264,6 +233,4 @@ def main(cfg: BCConfig) -> int:
     int
         0.
     """
-    from .common import print_result
-
     return print_result(cfg, train_bc(cfg))

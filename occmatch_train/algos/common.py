@@ -37,14 +37,13 @@ from ..occupancy import save_expert_set, training_expert_set
 from ..rollout import collect_episodes, episode_seed
 from ..run import Iteration, Run
 from ..trpo import TRPOAgent
+from .initial_policy import pretrain, warm_start
+from .results import final_evaluation
 
 __all__ = [
     "discriminator_reward",
-    "final_evaluation",
-    "print_result",
     "train_imitation",
     "trpo_iteration",
-    "warm_start",
 ]
 
 
@@ -135,8 +134,6 @@ def train_imitation(
     reward = make_reward(demos, expert, normalizer, agent)
     fresh = run.restore(agent, reward) == 0
     if fresh and cfg.init_from_bc:
-        from .bc import pretrain
-
         record = pretrain(agent.policy, demos, expert, cfg)
         atomic_write_bytes(run.dir / "bc.json", (json.dumps(record, indent=2) + "\n").encode())
     elif fresh and cfg.init_policy:
@@ -162,90 +159,6 @@ def train_imitation(
     if cfg.final_eval_episodes and run.rows and not run.finished:
         result["evaluation"], result["summary"] = final_evaluation(cfg, run.dir)
     return run, result
-
-
-def warm_start(policy, cfg, normalizer) -> dict:
-    """Load ``cfg.init_policy``'s weights into ``policy`` (``--init-policy``).
-
-    Parameters
-    ----------
-    policy : GaussianPolicy
-        The run's fresh policy, overwritten.
-    cfg : ImitationConfig
-    normalizer : RunningNormalizer
-        The run's (the demonstrations') frozen statistics, which the loaded policy's
-        must equal: a policy fed differently normalised states would act otherwise.
-
-    Returns
-    -------
-    dict
-        ``init_policy`` (the path), its ``env_id`` and, where its file records them,
-        ``iteration`` and ``env_steps``: what ``init.json`` records.
-
-    Raises
-    ------
-    ValueError
-        Another environment, other hidden sizes or other observation statistics.
-    """
-    import numpy as np
-
-    from ..expert_files import load_expert
-
-    start = load_expert(cfg.init_policy)
-    where = f"init_policy {cfg.init_policy!r}"
-    if start.env_id != cfg.env_id:
-        raise ValueError(f"{where} is a policy of {start.env_id}, not of {cfg.env_id}")
-    state = start.policy.state_dict()
-    own = policy.state_dict()
-    if {k: tuple(v.shape) for k, v in state.items()} != {k: tuple(v.shape) for k, v in own.items()}:
-        raise ValueError(f"{where} has other layer sizes than hidden_sizes={cfg.hidden_sizes}")
-    a, b = start.normalizer.state_dict(), normalizer.state_dict()
-    if not all(
-        np.allclose(np.asarray(a[k]), np.asarray(b[k]), rtol=1e-6, atol=1e-8)
-        for k in ("mean", "var")
-    ):
-        raise ValueError(
-            f"{where} normalises observations with other statistics than the "
-            "demonstrations' (it was trained against other demonstrations)"
-        )
-    policy.load_state_dict(state)
-    return {
-        "init_policy": str(cfg.init_policy),
-        "env_id": start.env_id,
-        **{k: start.info[k] for k in ("iteration", "env_steps") if k in start.info},
-    }
-
-
-def final_evaluation(cfg, run_dir) -> tuple[dict, str]:
-    """Evaluate a finished run by the paper's protocol and summarise it beside the expert.
-
-    Returns
-    -------
-    summary : dict
-    text : str
-        See :func:`~occmatch_train.reports.run_summary`.
-    """
-    from ..evaluation import evaluate_run
-    from ..reports import run_summary
-    from ..run import read_rows
-
-    ev = evaluate_run(run_dir, episodes=cfg.final_eval_episodes, num_envs=cfg.num_envs)
-    return run_summary(cfg, ev, read_rows(run_dir))
-
-
-def print_result(cfg, result: dict) -> int:
-    """Print a training result as JSON, then its summary (with ``--progress``).
-
-    Returns
-    -------
-    int
-        0.
-    """
-    summary = result.pop("summary", None)
-    print(json.dumps(result, indent=2))
-    if summary and cfg.progress:
-        print(summary)
-    return 0
 
 
 def discriminator_reward(cfg, demos, expert, normalizer, build: Callable, *, absorbing=False):

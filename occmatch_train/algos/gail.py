@@ -14,7 +14,8 @@ from __future__ import annotations
 from ..config import GAILConfig
 from ..rewards import GAILReward
 from ..run import columns_of
-from .common import discriminator_reward, print_result, train_imitation
+from .common import discriminator_reward, train_imitation
+from .results import print_result
 
 __all__ = ["CHECKPOINT_FORMAT", "COLUMNS", "GAILConfig", "main", "train_gail"]
 

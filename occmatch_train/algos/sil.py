@@ -30,10 +30,11 @@ Run directory layout::
 from __future__ import annotations
 
 from ..config import SILConfig
-from ..reports import plot_sinkhorn
 from ..rewards import ScaledReward, SinkhornReward
 from ..run import columns_of
-from .common import print_result, train_imitation
+from ..run_summary import plot_sinkhorn
+from .common import train_imitation
+from .results import print_result
 
 __all__ = ["CHECKPOINT_FORMAT", "COLUMNS", "SILConfig", "main", "sinkhorn_reward", "train_sil"]
 

@@ -100,7 +100,7 @@ def test_held_out_floor_is_the_expert_against_the_held_out_pool(env_id):
     """The committed floor scores the expert against demonstrations 16-31 only, and its
     PROVENANCE publishes the same numbers."""
     from occmatch_train.occupancy import demo_pools
-    from occmatch_train.reports import expert_reference
+    from occmatch_train.run_summary import expert_reference
 
     d = bundled_expert_dir(env_id)
     floor = json.loads((d / "metric-floor-heldout.json").read_text())

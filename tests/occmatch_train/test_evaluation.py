@@ -12,7 +12,7 @@ from occmatch_train.demos import load_demonstrations
 from occmatch_train.evaluation import EVALUATION_FIELDS, evaluate_run
 from occmatch_train.expert_files import bundled_expert_dir
 from occmatch_train.occupancy import EXPERT_SET_FILE, expert_trajectories
-from occmatch_train.reports import markdown_table, summarize_runs
+from occmatch_train.run_summary import markdown_table, summarize_runs
 
 
 @pytest.fixture(scope="module")

@@ -22,8 +22,8 @@ from occmatch_train.run import (
     RunDirectoryError,
     RunLockedError,
     columns_of,
-    read_rows,
 )
+from occmatch_train.run_state import read_rows
 
 FMT = "test-checkpoint/1"
 
@@ -566,3 +566,23 @@ def test_console_lines_are_compact_with_a_periodic_header(tmp_path, capsys):
     numbers = [int(t.split()[0]) for t in lines if not t.startswith(" " * 3 + "it")]
     assert numbers == [0, 10, 20, 24], lines
     assert sum(t.split()[0] == "it" for t in lines) == 1 + (len(numbers) - 1) // HEADER_EVERY
+
+
+def test_config_json_records_the_command_and_resumes_over_an_old_one(tmp_path):
+    run = Run.open(_cfg(tmp_path, iterations=2), FMT)
+    _train(run, 1)
+    config = tmp_path / "config.json"
+    saved = json.loads(config.read_text())
+    assert saved["command"] == "expert"
+    # a run directory written before the command was recorded resumes as before
+    del saved["command"]
+    config.write_text(json.dumps(saved))
+    assert Run.open(_cfg(tmp_path, iterations=2, resume=True), FMT).start == 1
+    assert json.loads(config.read_text())["command"] == "expert"
+    # one that records another command is refused, and left as it was
+    text = json.dumps({**saved, "command": "sil"})
+    config.write_text(text)
+    corrupt = r"config\.json is corrupt \(it is the config of a 'sil' run"
+    with pytest.raises(ValueError, match=corrupt):
+        Run.open(_cfg(tmp_path, iterations=2, resume=True), FMT)
+    assert config.read_text() == text

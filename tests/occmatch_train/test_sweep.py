@@ -516,7 +516,7 @@ def test_local_sweep_records_a_failure_resumes_it_and_skips_the_finished(
     out = capsys.readouterr().out
     assert "1 already finished, 1 to run (1 resumed)" in out
     assert f"resumed and finished {crashed.name}" in out and good.name not in out.split("\n", 1)[1]
-    from occmatch_train.run import read_rows
+    from occmatch_train.run_state import read_rows
 
     rows = read_rows(crashed.run_dir)
     assert [r["iteration"] for r in rows] == [0, 1, 2]  # 0 and 1 kept, 2 run once
@@ -706,7 +706,7 @@ def test_ray_sweep_survives_a_killed_worker_and_a_raising_trial_and_the_rerun_re
     tmp_path, capsys
 ):
     from occmatch_train.checkpoint import load_checkpoint
-    from occmatch_train.run import read_rows
+    from occmatch_train.run_state import read_rows
 
     path = _write(tmp_path / "ray.toml", RAY_TRIALS)
     sweep = load_sweep(path)

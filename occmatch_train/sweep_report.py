@@ -1,9 +1,14 @@
 """The ``report`` command: a sweep directory's trials as the paper's tables and figures.
 
+A sweep's report, over its trials; the summaries of single runs (``summarize``,
+``plot-progress``) are :mod:`occmatch_train.run_summary`, whose rows it tables, and the
+statistics behind its intervals and marks are :mod:`occmatch_train.report_stats`.
+
 :func:`write_report` reads every run directory under ``SWEEP_DIR/runs/``, first
 evaluates those that finished training (``policy.pt``) but have no current
-``evaluation.json`` (:func:`occmatch_train.evaluation.evaluate_run`, with the run's
-``final_eval_episodes``), and writes into one directory:
+``evaluation.json`` (:func:`occmatch_train.run_state.evaluation_is_current`;
+:func:`occmatch_train.evaluation.evaluate_run`, with the run's ``final_eval_episodes``),
+and writes into one directory:
 
 - ``table1-sinkhorn.md`` / ``.tex``: the Sinkhorn metric per environment, number of
   expert trajectories and method (BC, GAIL, AIRL, SIL), the mean over seeds with a 95%
@@ -29,7 +34,7 @@ evaluates those that finished training (``policy.pt``) but have no current
   actions (stochastic, Gaussian noise), each method's return and metric under each
   perturbation, and Kendall's tau between the deterministic metric's order and each
   perturbed return's order (:func:`perturbed_tables`);
-- ``trials.md``: one row per evaluated trial (:func:`occmatch_train.reports.markdown_table`);
+- ``trials.md``: one row per evaluated trial (:func:`occmatch_train.run_summary.markdown_table`);
 - ``figures/sinkhorn-<env>.png``: the fixed-cost Sinkhorn distance of the training pairs
   during training, one panel per method, one curve per trajectory count (mean +- std over
   seeds; on a log axis the geometric mean and std, so the band stays positive; the
@@ -52,7 +57,6 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-import json
 import numbers
 import sys
 import zlib
@@ -64,9 +68,12 @@ from typing import Any
 
 import numpy as np
 
+from . import methods as registry
 from . import published as pub
 from . import report_stats as stats
+from . import run_state
 from .config import bundled_data_dir
+from .run_state import CONFIG_FILE, has_policy, read_evaluation, read_json, read_rows
 
 __all__ = [
     "METHOD_LABELS",
@@ -86,16 +93,10 @@ __all__ = [
     "write_report",
 ]
 
-#: Column labels of the methods, in the order the tables show them.
-METHOD_LABELS = {
-    "bc": "BC",
-    "bc-reference": "BC (reference)",
-    "gail": "GAIL",
-    "airl": "AIRL",
-    "airl-reference": "AIRL (reference)",
-    "sil": "SIL",
-    "sil-fixed": "SIL (fixed cost)",
-}
+#: Column labels of the methods, in the order the tables show them: the paper's methods
+#: in its column order, each followed by its variants, then the other methods of
+#: :data:`occmatch_train.methods.METHODS`.
+METHOD_LABELS = registry.labels(first=pub.METHODS)
 
 _ENV_ORDER = ("Hopper", "HalfCheetah", "Walker2d", "Ant", "Humanoid")
 
@@ -363,7 +364,7 @@ def bundled_floors(env_ids) -> dict:
     """
     out = {}
     for env in set(env_ids):
-        ev = _read_json(bundled_data_dir(env) / "metric-floor-heldout.json")
+        ev = read_json(bundled_data_dir(env) / "metric-floor-heldout.json")
         if isinstance(ev, dict):
             out[env] = ev
     return out
@@ -589,7 +590,7 @@ def comparison_tables(
     Parameters
     ----------
     rows : list of dict
-        :func:`occmatch_train.reports.summarize_runs` rows (``run``, ``env_id``,
+        :func:`occmatch_train.run_summary.summarize_runs` rows (``run``, ``env_id``,
         ``trajectories``, ``method``, ``seed``, ``sinkhorn_mean``, ``return_mean``).
     quantity : {"sinkhorn", "return"}
         The Sinkhorn metric (smaller is better) or the test return (larger is better).
@@ -638,72 +639,124 @@ def comparison_tables(
     TypeError
         ``floors`` or ``evaluations`` that are not mappings.
     """
-    import occmatch
-
     if quantity not in ("sinkhorn", "return"):
         raise ValueError(f"quantity must be 'sinkhorn' or 'return', got {quantity!r}")
     seed = _check_seed(seed)
     floors = _check_floors(floors)
     if evaluations is not None and not isinstance(evaluations, Mapping):
         raise TypeError(f"evaluations must be a mapping, got {type(evaluations).__name__}")
-    higher, decimals = quantity == "return", 4 if quantity == "sinkhorn" else 1
-    pub_decimals = 3 if quantity == "sinkhorn" else 2
     groups = _trials(rows, evaluations)
     methods = [m for m in methods if any(k[2] == m for k in groups)]
     keys = sorted({(e, t) for e, t, m in groups if m in methods},
                   key=lambda k: (_env_key(k[0]), k[1] is None, k[1]))  # fmt: skip
     shown = [t for k, ts in groups.items() if k[2] in methods for t in ts]
-    with_floor = any(_floor(floors, e) is not None for e, _ in keys)
-    with_samples = any(t.samples is not None for t in shown)
-    labels = [METHOD_LABELS.get(m, m) for m in methods]
-    paper_labels = [f"paper {METHOD_LABELS.get(m, m)}" for m in paper_methods] if paper else []
-    what = "Sinkhorn metric (fixed cosine cost; smaller is closer)" if not higher else "return"
+    c = _Comparison(
+        quantity=quantity, methods=methods, paper=paper, paper_methods=paper_methods,
+        seed=seed, floors=floors, alpha=alpha, n_boot=n_boot, n_perm=n_perm,
+        with_floor=any(_floor(floors, e) is not None for e, _ in keys),
+        with_samples=any(t.samples is not None for t in shown),
+    )  # fmt: skip
+    main, iqm, resolution = _comparison_frames(c, title, label, shown)
+    for env, traj in keys:
+        head = [_text(env), _text("-" if traj is None else str(traj))]
+        ours, iqm_cells, tests = _compared_cells(c, env, traj, groups)
+        main.rows.append([*head, *ours])
+        iqm.rows.append([*head, *iqm_cells])
+        resolution.rows.append([*head, *_resolution_cells(tests, methods)])
+    return main, iqm, resolution
+
+
+@dataclass
+class _Comparison:
+    """The settings of :func:`comparison_tables`, and which optional columns it shows."""
+
+    quantity: str
+    methods: list
+    paper: Callable | None
+    paper_methods: tuple[str, ...] | list[str]
+    seed: int
+    floors: dict | None
+    alpha: float
+    n_boot: int
+    n_perm: int
+    with_floor: bool
+    with_samples: bool
+
+    @property
+    def higher(self) -> bool:
+        """Whether larger is better (the return)."""
+        return self.quantity == "return"
+
+    @property
+    def decimals(self) -> int:
+        """The decimals of our values."""
+        return 4 if self.quantity == "sinkhorn" else 1
+
+    @property
+    def what(self) -> str:
+        """The quantity in words, for the captions."""
+        if self.higher:
+            return "return"
+        return "Sinkhorn metric (fixed cosine cost; smaller is closer)"
+
+
+def _comparison_caption(c: _Comparison, shown: list[_Trial]) -> str:
+    """The caption of :func:`comparison_tables`' main table."""
     caption = (
-        f"Test {what}: mean over seeds of each seed's mean over its test episodes [95% "
+        f"Test {c.what}: mean over seeds of each seed's mean over its test episodes [95% "
         "interval] (number of seeds). The interval is a two-level bootstrap: the seeds "
         "resampled with replacement, then each drawn seed's test episodes with "
         "replacement, the mean of the means taken, its 2.5 and 97.5 percentiles over "
-        f"{n_boot} resamples seeded by the report's seed; with one seed, the interval of "
+        f"{c.n_boot} resamples seeded by the report's seed; with one seed, the interval of "
         "its episodes alone."
     )
-    if with_floor:
+    if c.with_floor:
         caption += (
             " Expert: the bundled expert scored by the same protocol against the same "
             "held-out expert trajectories (the floor), the mean over its test episodes "
             "[95% episode bootstrap interval]."
         )
-    if with_samples:
+    if c.with_samples:
         caption += (
             " Expert samples: the expert state-action samples the row's trials trained on "
             "(each method's where they are unequal)."
         )
     caption += _protocol_sentence(shown)
-    if with_floor:
+    if c.with_floor:
         caption += f" {_DAGGER}: indistinguishable from the expert."
     caption += (
-        f" {_marks_text(quantity, alpha)} In bold the best of a row, only where that test "
-        "tells it from the runner-up; the pairs of methods it cannot tell apart are listed "
-        "in the resolution table."
+        f" {_marks_text(c.quantity, c.alpha)} In bold the best of a row, only where that "
+        "test tells it from the runner-up; the pairs of methods it cannot tell apart are "
+        "listed in the resolution table."
     )
-    if paper:
+    if c.paper:
         caption += (
             " The paper's values (-v2 environments) are mean ± standard deviation over its "
             "50 test episodes, not in bold: without their episodes nothing tests them."
         )
+    return caption
+
+
+def _comparison_frames(c: _Comparison, title: str, label: str,
+                       shown: list[_Trial]) -> tuple[Table, Table, Table]:  # fmt: skip
+    """:func:`comparison_tables`' three tables, with their captions and headers, no rows."""
+    labels = [METHOD_LABELS.get(m, m) for m in c.methods]
+    paper_labels = [f"paper {METHOD_LABELS.get(m, m)}" for m in c.paper_methods] if c.paper else []
     header = ["Environment", "Trajectories", *labels]
-    header += ["Expert"] if with_floor else []
-    header += ["Expert samples"] if with_samples else []
-    main = Table(title=title, caption=caption, header=[*header, *paper_labels], label=label)
+    header += ["Expert"] if c.with_floor else []
+    header += ["Expert samples"] if c.with_samples else []
+    main = Table(title=title, caption=_comparison_caption(c, shown),
+                 header=[*header, *paper_labels], label=label)  # fmt: skip
     iqm = Table(
         title=f"{title}: interquartile mean over seeds",
-        caption=f"Test {what}: interquartile mean over seeds [95% stratified bootstrap "
+        caption=f"Test {c.what}: interquartile mean over seeds [95% stratified bootstrap "
         "interval]. Not in bold: the resolution of the means is in the tables beside.",
         header=["Environment", "Trajectories", *labels],
         label=f"{label}-iqm" if label else "",
     )
     resolution = Table(
         title=f"{title}: resolution",
-        caption=f"{_marks_text(quantity, alpha)} Per row: the methods whose difference "
+        caption=f"{_marks_text(c.quantity, c.alpha)} Per row: the methods whose difference "
         "from the expert is not significant, the pairs of methods whose difference is not "
         "significant, and every test's Holm-adjusted p-value (pairs: the number of "
         "(seed, episode) pairs, or of episodes against the expert). Trials without "
@@ -713,45 +766,58 @@ def comparison_tables(
                 "indistinguishable pairs", "tests: Holm-adjusted p (pairs)"],
         label=f"{label}-resolution" if label else "",
     )  # fmt: skip
-    for env, traj in keys:
-        head = [_text(env), _text("-" if traj is None else str(traj))]
-        by_method = {m: groups[env, traj, m] for m in methods if (env, traj, m) in groups}
-        floor = _floor(floors, env)
-        tests = _row_tests(by_method, floor, quantity, alpha=alpha, n_perm=n_perm,
-                           rng=_rng(seed, "tests", quantity, env, traj))  # fmt: skip
-        same = {c.a for c in tests.comparisons if c.b == "expert" and not c.distinguishable}
-        intervals = {
-            m: _interval_of(ts, quantity, _rng(seed, quantity, env, traj, m), n_boot)
-            for m, ts in by_method.items()
-        }
-        best = _best(methods, {m: iv.mean for m, iv in intervals.items()}, tests, higher)
-        ours, iqm_cells = [], []
-        for m in methods:
-            if m not in by_method:
-                ours.append(_missing())
-                iqm_cells.append(_missing())
-                continue
-            cell = _ci(intervals[m], decimals, len(by_method[m]), _DAGGER if m in same else "")
-            ours.append(_bold(cell) if m == best else cell)
-            v = np.array([t.mean(quantity) for t in by_method[m]])
-            agg = occmatch.aggregate(v, seed=seed)
-            iqm_cells.append(_interval(agg.iqm, agg.iqm_ci[0], agg.iqm_ci[1], decimals))
-        extra = []
-        if with_floor:
-            extra.append(_missing() if floor is None else _ci(
-                _interval_of([floor], quantity, _rng(seed, quantity, env, "expert"), n_boot),
-                decimals,
-            ))  # fmt: skip
-        if with_samples:
-            extra.append(_samples_cell(by_method, methods))
-        theirs = []
-        for m in paper_methods if paper else ():
-            value = paper(env, traj, m) if traj is not None else None
-            theirs.append(_missing() if value is None else _stat(*value, pub_decimals))
-        main.rows.append([*head, *ours, *extra, *theirs])
-        iqm.rows.append([*head, *iqm_cells])
-        resolution.rows.append([*head, *_resolution_cells(tests, methods)])
     return main, iqm, resolution
+
+
+def _compared_cells(c: _Comparison, env: str, traj, groups: dict):
+    """One row of :func:`comparison_tables` after its environment and trajectory count.
+
+    Returns
+    -------
+    main : list of Cell
+        Each method's interval (the best in bold, ``†`` where indistinguishable from the
+        expert), the expert's floor and the expert samples where shown, the paper's.
+    iqm : list of Cell
+        Each method's interquartile mean over seeds.
+    tests : _RowTests
+        The row's paired tests (for the resolution table).
+    """
+    import occmatch
+
+    quantity, seed, decimals = c.quantity, c.seed, c.decimals
+    by_method = {m: groups[env, traj, m] for m in c.methods if (env, traj, m) in groups}
+    floor = _floor(c.floors, env)
+    tests = _row_tests(by_method, floor, quantity, alpha=c.alpha, n_perm=c.n_perm,
+                       rng=_rng(seed, "tests", quantity, env, traj))  # fmt: skip
+    same = {t.a for t in tests.comparisons if t.b == "expert" and not t.distinguishable}
+    intervals = {
+        m: _interval_of(ts, quantity, _rng(seed, quantity, env, traj, m), c.n_boot)
+        for m, ts in by_method.items()
+    }
+    best = _best(c.methods, {m: iv.mean for m, iv in intervals.items()}, tests, c.higher)
+    ours, iqm_cells = [], []
+    for m in c.methods:
+        if m not in by_method:
+            ours.append(_missing())
+            iqm_cells.append(_missing())
+            continue
+        cell = _ci(intervals[m], decimals, len(by_method[m]), _DAGGER if m in same else "")
+        ours.append(_bold(cell) if m == best else cell)
+        v = np.array([t.mean(quantity) for t in by_method[m]])
+        agg = occmatch.aggregate(v, seed=seed)
+        iqm_cells.append(_interval(agg.iqm, agg.iqm_ci[0], agg.iqm_ci[1], decimals))
+    if c.with_floor:
+        ours.append(_missing() if floor is None else _ci(
+            _interval_of([floor], quantity, _rng(seed, quantity, env, "expert"), c.n_boot),
+            decimals,
+        ))  # fmt: skip
+    if c.with_samples:
+        ours.append(_samples_cell(by_method, c.methods))
+    pub_decimals = 3 if quantity == "sinkhorn" else 2
+    for m in c.paper_methods if c.paper else ():
+        value = c.paper(env, traj, m) if traj is not None else None
+        ours.append(_missing() if value is None else _stat(*value, pub_decimals))
+    return ours, iqm_cells, tests
 
 
 def _resolution_cells(tests: _RowTests, methods: list[str]) -> list[Cell]:
@@ -793,7 +859,7 @@ def ablation_tables(
     Parameters
     ----------
     rows : list of dict
-        :func:`occmatch_train.reports.summarize_runs` rows.
+        :func:`occmatch_train.run_summary.summarize_runs` rows.
     seed : int, default 0
     evaluations, floors : mapping, optional
         As :func:`comparison_tables`.
@@ -888,7 +954,7 @@ def ranking_table(
     Parameters
     ----------
     rows : list of dict
-        :func:`occmatch_train.reports.summarize_runs` rows.
+        :func:`occmatch_train.run_summary.summarize_runs` rows.
     methods : list of str
         The methods to rank (``sil-fixed`` included where given).
     evaluations : mapping, optional
@@ -997,7 +1063,7 @@ def perturbed_tables(
     Parameters
     ----------
     rows : list of dict
-        :func:`occmatch_train.reports.summarize_runs` rows.
+        :func:`occmatch_train.run_summary.summarize_runs` rows.
     methods : list of str
         The methods to show, in row order.
     evaluations : mapping
@@ -1065,34 +1131,47 @@ def perturbed_tables(
         if floor is not None and floor.perturbed:
             listed.append(("expert", "Expert (held-out floor)", [floor]))
         for m, name, trials in listed:
-            cells = []
-            for mode in modes:
-                under = [p for p in (_perturbed(t, mode) for t in trials) if p is not None]
-                for quantity, decimals in (("return", 1), ("sinkhorn", 4)):
-                    cells.append(_missing() if not under else _ci(
-                        _interval_of(under, quantity, _rng(seed, mode, quantity, env, traj, m),
-                                     n_boot),
-                        decimals, None if m == "expert" else len(under),
-                    ))  # fmt: skip
+            cells = _perturbed_cells(trials, modes, m, env, traj, seed=seed, n_boot=n_boot)
             if any(c.markdown != "-" for c in cells):
                 values.rows.append([*head, _text(name), *cells])
-        taus = []
-        for mode in modes:
-            items = []
-            for m in present:
-                seeds = []
-                for t in groups[env, traj, m]:
-                    p = _perturbed(t, mode)
-                    if p is not None:
-                        x = None if t.sinkhorn_episodes is None else -t.sinkhorn_episodes
-                        seeds.append(_paired_rows(x, p.return_episodes, -t.sinkhorn, p.ret))
-                if seeds:
-                    items.append(seeds)
-            taus.append(_tau(items, _rng(seed, "perturbed-rank", mode, env, traj), n_boot)
-                        if len(items) >= 2 else _missing())  # fmt: skip
+        taus = [
+            _perturbed_tau([groups[env, traj, m] for m in present], mode,
+                           _rng(seed, "perturbed-rank", mode, env, traj), n_boot)
+            for mode in modes
+        ]  # fmt: skip
         if any(c.markdown != "-" for c in taus):
             ranks.rows.append([*head, *taus])
     return [values] + ([ranks] if ranks.rows else [])
+
+
+def _perturbed_cells(trials: list[_Trial], modes: list[str], method: str, env, traj, *,
+                     seed: int, n_boot: int) -> list[Cell]:  # fmt: skip
+    """A row of the perturbed table: per mode, the return and the metric of ``trials``."""
+    cells = []
+    for mode in modes:
+        under = [p for p in (_perturbed(t, mode) for t in trials) if p is not None]
+        for quantity, decimals in (("return", 1), ("sinkhorn", 4)):
+            cells.append(_missing() if not under else _ci(
+                _interval_of(under, quantity, _rng(seed, mode, quantity, env, traj, method),
+                             n_boot),
+                decimals, None if method == "expert" else len(under),
+            ))  # fmt: skip
+    return cells
+
+
+def _perturbed_tau(by_method: list[list[_Trial]], mode: str, rng, n_boot: int) -> Cell:
+    """Kendall's tau between the methods' deterministic metric and their ``mode`` return."""
+    items = []
+    for trials in by_method:
+        seeds = []
+        for t in trials:
+            p = _perturbed(t, mode)
+            if p is not None:
+                x = None if t.sinkhorn_episodes is None else -t.sinkhorn_episodes
+                seeds.append(_paired_rows(x, p.return_episodes, -t.sinkhorn, p.ret))
+        if seeds:
+            items.append(seeds)
+    return _tau(items, rng, n_boot) if len(items) >= 2 else _missing()
 
 
 def expert_table(env_ids) -> Table:
@@ -1121,12 +1200,12 @@ def expert_table(env_ids) -> Table:
     )
     for env in sorted(set(env_ids), key=_env_key):
         d = bundled_data_dir(env)
-        info = _read_json(d / "expert.json")
+        info = read_json(d / "expert.json")
         ours = _missing()
         if isinstance(info, dict) and isinstance(info.get("evaluation"), dict):
             e = info["evaluation"]
             ours = _stat(e["return_mean"], e["return_std"], 1, e.get("episodes"))
-        floor = _read_json(d / "metric-floor.json")
+        floor = read_json(d / "metric-floor.json")
         floor_cell = _missing()
         if isinstance(floor, dict) and "sinkhorn_mean" in floor:
             n = floor.get("expert", {}).get("trajectories")
@@ -1138,13 +1217,6 @@ def expert_table(env_ids) -> Table:
 
 
 # ---------------------------------------------------------------------- trials
-
-
-def _read_json(path: Path):
-    try:
-        return json.loads(Path(path).read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        return None
 
 
 def trial_dirs(sweep_dir) -> list[Path]:
@@ -1168,21 +1240,7 @@ def trial_dirs(sweep_dir) -> list[Path]:
     runs = Path(sweep_dir) / "runs"
     if not runs.is_dir():
         raise FileNotFoundError(f"{str(runs)!r} does not exist: is {str(sweep_dir)!r} a sweep?")
-    return sorted(d for d in runs.iterdir() if (d / "config.json").is_file())
-
-
-def _evaluation_is_current(run_dir: Path) -> bool:
-    from .run import read_rows
-
-    ev = _read_json(run_dir / "evaluation.json")
-    if not isinstance(ev, dict):
-        return False
-    try:
-        rows = read_rows(run_dir)
-    except (FileNotFoundError, ValueError):
-        return False
-    last = rows[-1]["iteration"] if rows else None
-    return ev.get("iteration") is None or last is None or int(ev["iteration"]) >= int(last)
+    return sorted(d for d in runs.iterdir() if (d / CONFIG_FILE).is_file())
 
 
 def evaluate_pending(run_dirs, *, echo: Callable = print) -> dict:
@@ -1207,15 +1265,15 @@ def evaluate_pending(run_dirs, *, echo: Callable = print) -> dict:
     """
     out = {"evaluated": [], "evaluated_now": [], "unfinished": [], "errors": {}}
     for d in map(Path, run_dirs):
-        if _evaluation_is_current(d):
+        if run_state.evaluation_is_current(d):
             out["evaluated"].append(str(d))
             continue
-        if not (d / "policy.pt").is_file():
+        if not has_policy(d):
             out["unfinished"].append(str(d))
             continue
         from .evaluation import evaluate_run
 
-        cfg = _read_json(d / "config.json") or {}
+        cfg = read_json(d / CONFIG_FILE) or {}
         episodes = int(cfg.get("final_eval_episodes") or 50)
         try:
             ev = evaluate_run(d, episodes=episodes, num_envs=int(cfg.get("num_envs", 8)))
@@ -1317,7 +1375,7 @@ def plot_training(
     ValueError
         When ``curves`` holds no method.
     """
-    from .reports import pyplot, save_figure
+    from .run_summary import pyplot, save_figure
 
     plt = pyplot()
     methods = list(curves)
@@ -1374,19 +1432,18 @@ def plot_training(
 def _figures(evaluated: list[Path], out_dir: Path) -> tuple[list[tuple[str, str, Path]], set]:
     """The training figures of every environment, ``(env_id, kind, path)``, and the
     environments whose Sinkhorn figure has a panel of absorbing-form distances."""
-    from .reports import expert_reference, method_of
-    from .run import read_rows
+    from .run_summary import expert_reference
 
     by_env: dict = {}
     # (env, method) whose sinkhorn_fixed is the absorbing-form distance: fixed-cost SIL
     # runs of the absorbing form logged before the plain monitor and sinkhorn_trained
     trained = set()
     for d in evaluated:
-        cfg = _read_json(d / "config.json") or {}
+        cfg = read_json(d / CONFIG_FILE) or {}
         rows = read_rows(d)
         if not rows or "env_steps" not in rows[0]:
             continue  # BC logs epochs, not rollouts
-        method = method_of(cfg)
+        method = registry.method_of(cfg)
         env = cfg.get("env_id", "?")
         if (
             cfg.get("cost") == "fixed"
@@ -1482,20 +1539,14 @@ def write_report(sweep_dir, output=None, *, evaluate: bool = True, seed: int = 0
     TypeError
         If ``floors`` is not a mapping of env_id to dict, or ``seed`` not an integer.
     """
-    from .reports import markdown_table, summarize_runs
+    from .run_summary import markdown_table, summarize_runs
 
     seed = _check_seed(seed)
     floors = _check_floors(floors)
     sweep_dir = Path(sweep_dir)
     out_dir = Path(output) if output is not None else sweep_dir / "report"
     dirs = trial_dirs(sweep_dir)
-    if evaluate:
-        state = evaluate_pending(dirs, echo=echo)
-    else:
-        current = [d for d in dirs if _evaluation_is_current(d)]
-        state = {"evaluated": [str(d) for d in current], "evaluated_now": [], "errors": {},
-                 "unfinished": [str(d) for d in dirs if d not in current]}  # fmt: skip
-    state["not_started"] = _not_started(sweep_dir, dirs)
+    state = _trial_states(sweep_dir, dirs, evaluate=evaluate, echo=echo)
     evaluated = [Path(p) for p in state["evaluated"]]
     if not evaluated:
         raise ValueError(
@@ -1503,11 +1554,40 @@ def write_report(sweep_dir, output=None, *, evaluate: bool = True, seed: int = 0
             "directories, none finished)"
         )
     rows = summarize_runs(evaluated)
-    evaluations = {d.name: _read_json(d / "evaluation.json") for d in evaluated}
+    evaluations = {d.name: read_evaluation(d) for d in evaluated}
     if floors is None:
         floors = bundled_floors(r["env_id"] for r in rows)
-    common = dict(seed=seed, evaluations=evaluations, floors=floors)
+    tables = _tables(rows, seed=seed, evaluations=evaluations, floors=floors)
     files: list[Path] = []
+    for name, parts in tables.items():
+        files.append(_write(out_dir / f"{name}.md", "\n".join(t.markdown() for t in parts)))
+        tex = "% needs \\usepackage{booktabs}\n" + "\n".join(t.latex() for t in parts)
+        files.append(_write(out_dir / f"{name}.tex", tex))
+    trials_md = "## Every evaluated trial\n\n" + markdown_table(rows)
+    files.append(_write(out_dir / "trials.md", trials_md))
+    figures, absorbing = _figures(evaluated, out_dir)
+    files += [p for *_, p in figures]
+    index = _index(sweep_dir, out_dir, tables, figures, state, rows, absorbing)
+    files.insert(0, _write(out_dir / "index.md", index))
+    return {"index": str(out_dir / "index.md"), "files": [str(f) for f in files], **state}
+
+
+def _trial_states(sweep_dir: Path, dirs: list[Path], *, evaluate: bool, echo: Callable) -> dict:
+    """What :func:`write_report` reports on: :func:`evaluate_pending`'s dict (evaluating
+    what is pending only with ``evaluate``) and ``not_started``."""
+    if evaluate:
+        state = evaluate_pending(dirs, echo=echo)
+    else:
+        current = [d for d in dirs if run_state.evaluation_is_current(d)]
+        state = {"evaluated": [str(d) for d in current], "evaluated_now": [], "errors": {},
+                 "unfinished": [str(d) for d in dirs if d not in current]}  # fmt: skip
+    state["not_started"] = _not_started(sweep_dir, dirs)
+    return state
+
+
+def _tables(rows: list[dict], *, seed: int, evaluations: dict, floors) -> dict[str, list]:
+    """The report's tables, by file name (those that have rows), in the index's order."""
+    common = dict(seed=seed, evaluations=evaluations, floors=floors)
     order = [m for m in METHOD_LABELS if m != "sil-fixed"]
     found = {r["method"] for r in rows}
     methods = [m for m in order if m in found]
@@ -1537,22 +1617,12 @@ def write_report(sweep_dir, output=None, *, evaluate: bool = True, seed: int = 0
     ranking = ranking_table(rows, ranked, evaluations=evaluations, seed=seed)
     if ranking is not None:
         tables["ranking"] = [ranking]
-    for name, parts in tables.items():
-        files.append(_write(out_dir / f"{name}.md", "\n".join(t.markdown() for t in parts)))
-        tex = "% needs \\usepackage{booktabs}\n" + "\n".join(t.latex() for t in parts)
-        files.append(_write(out_dir / f"{name}.tex", tex))
-    trials_md = "## Every evaluated trial\n\n" + markdown_table(rows)
-    files.append(_write(out_dir / "trials.md", trials_md))
-    figures, absorbing = _figures(evaluated, out_dir)
-    files += [p for *_, p in figures]
-    index = _index(sweep_dir, out_dir, tables, figures, state, rows, absorbing)
-    files.insert(0, _write(out_dir / "index.md", index))
-    return {"index": str(out_dir / "index.md"), "files": [str(f) for f in files], **state}
+    return tables
 
 
 def _not_started(sweep_dir: Path, dirs) -> list[str]:
     """The trials that the sweep's ``trials.json`` lists and that have no run directory."""
-    listing = _read_json(Path(sweep_dir) / "trials.json")
+    listing = read_json(Path(sweep_dir) / "trials.json")
     if not isinstance(listing, list):
         return []
     have = {Path(d).name for d in dirs}
@@ -1560,17 +1630,21 @@ def _not_started(sweep_dir: Path, dirs) -> list[str]:
     return [n for n in names if isinstance(n, str) and n not in have]
 
 
+#: The tables of ``index.md``: file name -> title.
+_TABLE_TITLES = {
+    "table1-sinkhorn": "Table 1: Sinkhorn metric (the paper's metric: fixed cosine cost, "
+    "smaller is closer)",
+    "table2-return": "Table 2: return",
+    "table3-experts": "Table 3: expert returns",
+    "table4-ablation": "Table 4: ablation, SIL with the fixed cost against learned SIL",
+    "table5-perturbed": "Table 5: perturbed evaluation (stochastic actions, action "
+    "noise) and whether the metric still ranks the methods by the perturbed return",
+    "ranking": "Ranking: does the Sinkhorn metric order the methods as the return does?",
+}
+
+
 def _index(sweep_dir, out_dir, tables, figures, state, rows, absorbing=frozenset()) -> str:
-    titles = {
-        "table1-sinkhorn": "Table 1: Sinkhorn metric (the paper's metric: fixed cosine cost, "
-        "smaller is closer)",
-        "table2-return": "Table 2: return",
-        "table3-experts": "Table 3: expert returns",
-        "table4-ablation": "Table 4: ablation, SIL with the fixed cost against learned SIL",
-        "table5-perturbed": "Table 5: perturbed evaluation (stochastic actions, action "
-        "noise) and whether the metric still ranks the methods by the perturbed return",
-        "ranking": "Ranking: does the Sinkhorn metric order the methods as the return does?",
-    }
+    """The text of ``index.md``: what was evaluated, the tables, the figures, the notes."""
     lines = [
         f"# Report: {Path(sweep_dir).resolve().name}",
         "",
@@ -1588,8 +1662,23 @@ def _index(sweep_dir, out_dir, tables, figures, state, rows, absorbing=frozenset
         "",
         "## Tables",
         "",
+        *_table_lines(tables),
+        "- [Every evaluated trial](trials.md)",
+        "",
+        "## Figures",
+        "",
+        *_figure_lines(figures, out_dir, absorbing),
     ]
-    for name, title in titles.items():
+    notes = _notes(sweep_dir, state, rows)
+    if notes:
+        lines += ["## Notes", "", *[f"- {n}" for n in notes], ""]
+    return "\n".join(lines).rstrip("\n") + "\n"
+
+
+def _table_lines(tables) -> list[str]:
+    """The index's list of tables: a link to each written, else why there is none."""
+    lines = []
+    for name, title in _TABLE_TITLES.items():
         if name in tables:
             lines.append(f"- [{title}]({name}.md) ([LaTeX]({name}.tex))")
         elif name == "table4-ablation":
@@ -1603,7 +1692,12 @@ def _index(sweep_dir, out_dir, tables, figures, state, rows, absorbing=frozenset
             )
         else:
             lines.append(f"- {title}: no trial of BC, GAIL, AIRL or SIL in this sweep")
-    lines += ["- [Every evaluated trial](trials.md)", "", "## Figures", ""]
+    return lines
+
+
+def _figure_lines(figures, out_dir, absorbing) -> list[str]:
+    """The index's figures, each under a heading, with a note on absorbing-form panels."""
+    lines = []
     if not figures:
         lines.append("No trial with rollouts (BC has none), so no training curves.")
     kinds = {"sinkhorn": "Sinkhorn distance during training (the paper's Figures 1 and 2)",
@@ -1623,6 +1717,11 @@ def _index(sweep_dir, out_dir, tables, figures, state, rows, absorbing=frozenset
                 "sinkhorn_trained.",
                 "",
             ]
+    return lines
+
+
+def _notes(sweep_dir, state, rows) -> list[str]:
+    """The index's notes: unfinished, not started, failed and unconverged trials."""
     unconverged = [r["run"] for r in rows if not _converged(Path(sweep_dir) / "runs" / r["run"])]
     notes = []
     if state["unfinished"]:
@@ -1641,14 +1740,12 @@ def _index(sweep_dir, out_dir, tables, figures, state, rows, absorbing=frozenset
     if unconverged:
         notes.append("A Sinkhorn solve of the metric did not converge (approximate values): "
                      + ", ".join(unconverged))  # fmt: skip
-    if notes:
-        lines += ["## Notes", "", *[f"- {n}" for n in notes], ""]
-    return "\n".join(lines).rstrip("\n") + "\n"
+    return notes
 
 
 def _converged(run_dir: Path) -> bool:
-    ev = _read_json(run_dir / "evaluation.json")
-    return not isinstance(ev, dict) or ev.get("converged", True) is not False
+    ev = read_evaluation(run_dir)
+    return ev is None or ev.get("converged", True) is not False
 
 
 def main(cfg) -> int:

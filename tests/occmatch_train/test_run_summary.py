@@ -1,4 +1,4 @@
-"""Reports: training-curve figures, the summary table, stale evaluations, committed results."""
+"""Run summaries: training-curve figures, the summary table, stale evaluations, results."""
 
 import json
 from pathlib import Path
@@ -11,7 +11,8 @@ from occmatch_train.algos.sil import COLUMNS as SIL_COLUMNS
 from occmatch_train.algos.train_expert import COLUMNS as EXPERT_COLUMNS
 from occmatch_train.cli import config_to_json
 from occmatch_train.evaluation import HEADLINE_FIELDS
-from occmatch_train.reports import (
+from occmatch_train.run_state import read_rows
+from occmatch_train.run_summary import (
     aggregate_table,
     expert_reference,
     markdown_table,
@@ -19,7 +20,6 @@ from occmatch_train.reports import (
     plot_sinkhorn,
     summarize_runs,
 )
-from occmatch_train.run import read_rows
 
 RESULTS = Path(__file__).resolve().parents[2] / "docs" / "results" / "sil-hopper"
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -107,7 +107,7 @@ def test_summary_flags_an_evaluation_older_than_the_run(tmp_path):
 
 def test_method_of_every_trainer_config():
     from occmatch_train.config import AIRLConfig, BCConfig, ExpertConfig, GAILConfig, SILConfig
-    from occmatch_train.reports import method_of
+    from occmatch_train.methods import method_of
 
     def cfg(cls, **kw):
         return json.loads(config_to_json(cls(**kw)))
@@ -138,7 +138,7 @@ def test_summary_of_a_run_without_rollouts(tmp_path):
 def test_run_summary_hints_at_the_budget_only_below_90_percent(ret, hint):
     from occmatch_train.cli import make_config
     from occmatch_train.config import GAILConfig
-    from occmatch_train.reports import run_summary
+    from occmatch_train.run_summary import run_summary
 
     cfg = make_config(GAILConfig, "small", trajectories=4)
     evaluation = {"return_mean": ret, "sinkhorn_mean": 0.05, "episodes": 50, "output": "e.json"}
@@ -290,7 +290,7 @@ def _progress(path, rows, config):
 
 
 def test_plot_runs_marks_the_test_return_and_keeps_its_log_axis_positive(tmp_path, monkeypatch):
-    import occmatch_train.reports as reports
+    import occmatch_train.run_summary as reports
     from tests.occmatch_train.figures import drawn_figures, overlapping_titles, plotted_y
 
     config = {"env_id": "Hopper-v5", "cost": "learned"}
@@ -319,7 +319,7 @@ def test_plot_runs_marks_the_test_return_and_keeps_its_log_axis_positive(tmp_pat
 
 
 def test_plot_runs_without_evaluations_marks_nothing(tmp_path, monkeypatch):
-    import occmatch_train.reports as reports
+    import occmatch_train.run_summary as reports
     from tests.occmatch_train.figures import drawn_figures
 
     run = _progress(tmp_path / "r", [{"return_mean": 10.0}, {"return_mean": 20.0}], {})
@@ -334,7 +334,7 @@ def test_plot_runs_without_evaluations_marks_nothing(tmp_path, monkeypatch):
 
 
 def test_plot_sinkhorn_on_a_log_axis_plots_no_zero(tmp_path, monkeypatch):
-    import occmatch_train.reports as reports
+    import occmatch_train.run_summary as reports
     from tests.occmatch_train.figures import drawn_figures, overlapping_titles, plotted_y
 
     fixed = [1.0, 0.1, 0.01, 0.0]
@@ -359,7 +359,7 @@ def test_run_summary_says_what_this_runs_columns_did():
     # before: a fixed text said sinkhorn_learned "tends to rise", in runs where it fell
     from occmatch_train.cli import make_config
     from occmatch_train.config import SILConfig
-    from occmatch_train.reports import run_summary
+    from occmatch_train.run_summary import run_summary
 
     cfg = make_config(SILConfig, trajectories=4)
     evaluation = {"return_mean": 900.0, "sinkhorn_mean": 0.3, "episodes": 10, "output": "e.json"}

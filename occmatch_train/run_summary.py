@@ -1,8 +1,9 @@
-"""Reports on run directories: training-curve figures, summary tables, the run summary.
+"""Summaries of run directories: training-curve figures, summary tables, the run summary.
 
-Everything here reads the one progress schema of :mod:`occmatch_train.run`
-(``progress.jsonl`` if intact, else ``progress.csv``) and the ``evaluation.json`` of
-:mod:`occmatch_train.evaluation`:
+This module reads runs one by one (a sweep's tables are :mod:`occmatch_train.sweep_report`),
+through :mod:`occmatch_train.run_state`: the one progress schema of
+:mod:`occmatch_train.run` (``progress.jsonl`` if intact, else ``progress.csv``) and the
+``evaluation.json`` of :mod:`occmatch_train.evaluation`:
 
 - :func:`plot_runs` (``plot-progress``): return against environment steps for any runs,
   with the expert's return as a reference line and each evaluated run's test return
@@ -30,9 +31,19 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import BCConfig, bundled_data_dir
-from .evaluation import HEADLINE_FIELDS
-from .run import read_rows
+from .config import bundled_data_dir
+from .methods import method_of
+from .run_state import (
+    CONFIG_FILE,
+    EVALUATION_FILE,
+    HEADLINE_FIELDS,
+    has_checkpoint,
+    has_policy,
+    is_current,
+    load_json,
+    read_config,
+    read_rows,
+)
 
 __all__ = [
     "aggregate_table",
@@ -40,7 +51,6 @@ __all__ = [
     "find_run_dirs",
     "load_runs",
     "markdown_table",
-    "method_of",
     "paths_and_labels",
     "plot_runs",
     "plot_sinkhorn",
@@ -138,19 +148,6 @@ def _floor_of(ref: dict, evaluation: dict) -> dict | None:
     return floor if floor is not None and floor["expert"]["trajectories"] == trajectories else None
 
 
-def _config(run_dir: Path) -> dict:
-    path = run_dir / "config.json"
-    if not path.is_file():
-        raise FileNotFoundError(f"{str(path)!r} does not exist")
-    try:
-        cfg = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{str(path)!r} is not valid JSON: {exc}") from exc
-    if not isinstance(cfg, dict):
-        raise ValueError(f"{str(path)!r} does not hold a config object")
-    return cfg
-
-
 def load_runs(run_dirs, labels=None) -> list[tuple[Path, str, list[dict], dict]]:
     """The runs to plot: directory, legend label, progress rows and config of each.
 
@@ -166,7 +163,9 @@ def load_runs(run_dirs, labels=None) -> list[tuple[Path, str, list[dict], dict]]
         Labels that do not match the runs, or a run without progress rows.
     """
     run_dirs, labels = paths_and_labels(run_dirs, labels, "run_dirs", lambda d: d.name)
-    runs = [(d, label, read_rows(d), _config(d)) for d, label in zip(run_dirs, labels, strict=True)]
+    runs = [
+        (d, label, read_rows(d), read_config(d)) for d, label in zip(run_dirs, labels, strict=True)
+    ]
     for d, _, rows, _ in runs:
         if not rows:
             raise ValueError(f"{str(d)!r} has no progress rows yet")
@@ -246,13 +245,10 @@ def plot_sinkhorn(rows: list[dict], output, title: str) -> Path:
 
 def _test_return(run_dir: Path) -> tuple[float | None, float] | None:
     """The environment steps and return mean of a run's ``evaluation.json``, if any."""
-    path = run_dir / "evaluation.json"
+    path = run_dir / EVALUATION_FILE
     if not path.is_file():
         return None
-    try:
-        ev = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{str(path)!r} is not valid JSON: {exc}") from exc
+    ev = load_json(path)
     if not isinstance(ev, dict) or not isinstance(ev.get("return_mean"), (int, float)):
         return None
     steps = ev.get("env_steps")
@@ -338,7 +334,7 @@ def plot_runs(run_dirs, output, labels=None, title: str | None = None) -> Path:
 
 def _evaluate_hint(run_dirs: list[Path]) -> str:
     """How to evaluate the (sorted, unevaluated) ``run_dirs``: a command that works."""
-    kept = [d for d in run_dirs if (d / "policy.pt").is_file() or (d / "checkpoint.pt").is_file()]
+    kept = [d for d in run_dirs if has_policy(d) or has_checkpoint(d)]
     parts = []
     if kept:
         first = f"python -m occmatch_train evaluate {shlex.quote(str(kept[0]))}"
@@ -396,19 +392,19 @@ def find_run_dirs(paths) -> tuple[list[tuple[Path, str]], list[Path]]:
         if not top.is_dir():
             what = "is not a directory" if top.exists() else "does not exist"
             raise FileNotFoundError(f"{str(top)!r} {what}")
-        if (top / "evaluation.json").is_file():
+        if (top / EVALUATION_FILE).is_file():
             evaluated.append((top, top.name))
             continue
-        if (top / "config.json").is_file():
+        if (top / CONFIG_FILE).is_file():
             raise FileNotFoundError(
                 f"{str(top / 'evaluation.json')!r} does not exist: {_evaluate_hint([top])}"
             )
         found, bare = [], []
         for root, dirs, files in os.walk(top):
             here = Path(root)
-            if "evaluation.json" in files:
+            if EVALUATION_FILE in files:
                 found.append(here)
-            elif "config.json" in files:
+            elif CONFIG_FILE in files:
                 bare.append(here)
             else:
                 continue
@@ -448,7 +444,8 @@ def summarize_runs(run_dirs) -> list[dict]:
     -------
     list of dict
         Per run: ``run`` (directory name; for a run found below a directory given, its
-        path relative to that directory), ``method`` (:func:`method_of`), ``env_id``,
+        path relative to that directory), ``method``
+        (:func:`occmatch_train.methods.method_of`), ``env_id``,
         ``cost`` (SIL; else ``-``),
         ``seed``, ``trajectories`` (SIL; else None), ``return_mean``, ``return_std``,
         ``sinkhorn_mean``, ``sinkhorn_std``, ``sinkhorn_all_trajectories``,
@@ -472,8 +469,7 @@ def summarize_runs(run_dirs) -> list[dict]:
     """
     out = []
     for d, name in find_run_dirs(run_dirs)[0]:
-        ev_path = d / "evaluation.json"
-        ev, cfg, rows = json.loads(ev_path.read_text()), _config(d), read_rows(d)
+        ev, cfg, rows = load_json(d / EVALUATION_FILE), read_config(d), read_rows(d)
         if not rows:
             raise ValueError(f"{str(d)!r} has no progress rows")
         # runs without rollouts (BC) have no reward step: their share is nan
@@ -504,8 +500,7 @@ def summarize_runs(run_dirs) -> list[dict]:
                 "overhead_max": float(np.max(reward / total)),
                 "return_pct": pct,
                 "steps_to_90": steps_to_90,
-                "stale": ev.get("iteration") is not None
-                and int(ev["iteration"]) < int(rows[-1]["iteration"]),
+                "stale": not is_current(ev.get("iteration"), int(rows[-1]["iteration"])),
             }
         )
     return out
@@ -673,28 +668,6 @@ def run_summary(cfg, evaluation: dict, rows: list[dict] | None = None) -> tuple[
         )
     lines.append(details)
     return summary, "\n".join(lines)
-
-
-def method_of(cfg: dict) -> str:
-    """The method a run's ``config.json`` belongs to.
-
-    Returns
-    -------
-    str
-        ``"sil"`` (learned cost), ``"sil-fixed"``, ``"gail"``, ``"airl"``,
-        ``"airl-reference"``, ``"bc-reference"`` (BC with every value of its
-        ``reference`` preset), ``"bc"`` or ``"expert"``.
-    """
-    if "cost" in cfg:
-        return "sil" if cfg["cost"] == "learned" else "sil-fixed"
-    if "variant" in cfg:
-        return "airl" if cfg["variant"] == "airl" else "airl-reference"
-    if "disc_lr" in cfg:
-        return "gail"
-    if "val_fraction" in cfg:
-        reference = BCConfig.PRESETS["reference"]
-        return "bc-reference" if all(cfg.get(k) == v for k, v in reference.items()) else "bc"
-    return "expert"
 
 
 def aggregate_table(rows: list[dict], *, seed: int = 0) -> str:

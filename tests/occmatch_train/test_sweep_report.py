@@ -16,7 +16,7 @@ from occmatch_train.cli import config_to_json, make_config
 from occmatch_train.config import AIRLConfig, BCConfig, GAILConfig, SILConfig
 from occmatch_train.evaluation import HEADLINE_FIELDS
 from occmatch_train.published import env_name, published
-from occmatch_train.report import write_report
+from occmatch_train.sweep_report import write_report
 
 PNG = b"\x89PNG\r\n\x1a\n"
 KINDS = {
@@ -581,7 +581,7 @@ def test_trials_of_another_protocol_are_not_tested_against_the_expert(tmp_path):
 
 
 def test_the_bundled_heldout_floor_is_read(tmp_path, monkeypatch):
-    import occmatch_train.report as report
+    import occmatch_train.sweep_report as report
 
     s = tmp_path / "s"
     floors = _plant(s, methods=("bc", "sil"))
@@ -638,8 +638,8 @@ def _seed_rows(values, key="sinkhorn_fixed"):
 
 
 def test_plot_training_on_a_log_axis_draws_a_positive_geometric_band(tmp_path, monkeypatch):
-    import occmatch_train.reports as reports
-    from occmatch_train.report import plot_training
+    import occmatch_train.run_summary as reports
+    from occmatch_train.sweep_report import plot_training
     from tests.occmatch_train.figures import drawn_figures, overlapping_titles, plotted_y
 
     saved = drawn_figures(monkeypatch, reports)
@@ -680,8 +680,8 @@ def test_plot_training_on_a_log_axis_draws_a_positive_geometric_band(tmp_path, m
 
 
 def test_plot_training_on_a_linear_axis_keeps_mean_and_std(tmp_path, monkeypatch):
-    import occmatch_train.reports as reports
-    from occmatch_train.report import plot_training
+    import occmatch_train.run_summary as reports
+    from occmatch_train.sweep_report import plot_training
     from tests.occmatch_train.figures import drawn_figures
 
     saved = drawn_figures(monkeypatch, reports)
