@@ -83,6 +83,7 @@ REPO = Path(__file__).resolve().parents[2]
     ("env_id", "path"),
     [
         ("Hopper-v5", "occmatch_train/data/hopper-v5/demos.npz"),
+        ("HalfCheetah-v5", "occmatch_train/data/halfcheetah-v5/demos.npz"),
         ("Humanoid-v5", "docs/reproduction/demos/Humanoid-v5.npz"),
     ],
 )
@@ -95,7 +96,7 @@ def test_committed_demonstrations_hold_the_samples_their_provenance_publishes(en
     assert demos.n_episodes == 32 and demos.content_sha256() == published
 
 
-@pytest.mark.parametrize("env_id", ["Hopper-v5", "Walker2d-v5"])
+@pytest.mark.parametrize("env_id", ["Hopper-v5", "Walker2d-v5", "HalfCheetah-v5"])
 def test_held_out_floor_is_the_expert_against_the_held_out_pool(env_id):
     """The committed floor scores the expert against demonstrations 16-31 only, and its
     PROVENANCE publishes the same numbers."""

@@ -36,13 +36,14 @@ def test_suggest_env_id_is_none_for_an_exact_or_a_far_id():
 
 
 def test_demos_path_of_a_version_less_id_names_the_bundled_one_and_its_demos_command():
+    # Ant-v5's expert is bundled without demonstrations
     with pytest.raises(FileNotFoundError) as info:
-        SILConfig(env_id="HalfCheetah").demos_path()
+        SILConfig(env_id="Ant").demos_path()
     message = str(info.value)
-    assert message.startswith(
-        "no bundled demonstrations for env_id 'HalfCheetah': did you mean 'HalfCheetah-v5'?"
-    )
-    assert "'python -m occmatch_train demos --env HalfCheetah-v5 --episodes 32" in message
+    assert message.startswith("no bundled demonstrations for env_id 'Ant': did you mean 'Ant-v5'?")
+    assert "'python -m occmatch_train demos --env Ant-v5 --episodes 32" in message
+    with pytest.raises(FileNotFoundError, match=r"did you mean 'HalfCheetah-v5'\? \(its demo"):
+        SILConfig(env_id="HalfCheetah").demos_path()
     with pytest.raises(FileNotFoundError, match=r"did you mean 'Hopper-v5'\? \(its demo"):
         SILConfig(env_id="Hopper").demos_path()
     with pytest.raises(FileNotFoundError, match="pass a demonstrations file as demos"):
