@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from occmatch._typing import Array, Samples
+
 __all__ = [
     "as_samples",
     "backend_of",
@@ -150,7 +152,7 @@ def _one_episode(x: Any, name: str) -> Any:
     return _as_2d(x, name)
 
 
-def as_samples(x: Any, name: str) -> Any:
+def as_samples(x: Samples, name: str) -> Array:
     """Read one set of samples as a 2-D array ``(n_samples, n_features)``.
 
     Parameters

@@ -36,6 +36,7 @@ import numpy as np
 from occmatch import _iteration, _online
 from occmatch._arrays import is_tensor
 from occmatch._online import Progress
+from occmatch._typing import Array, ArrayLike, CostLike
 from occmatch.costs import COSTS, LearnedCosineCost, cost_matrix, resolve_cost
 from occmatch.validation import check_pair
 
@@ -88,11 +89,11 @@ class SampleCost:
     (True, True, (60,))
     """
 
-    x: Any
-    y: Any
-    cost: Any
+    x: Array
+    y: Array
+    cost: CostLike
 
-    def __init__(self, x: Any, y: Any, cost: Any = "cosine") -> None:
+    def __init__(self, x: ArrayLike, y: ArrayLike, cost: CostLike = "cosine") -> None:
         resolve_cost(cost)
         x, y = check_pair(x, y)
         object.__setattr__(self, "x", x)
@@ -103,7 +104,7 @@ class SampleCost:
     def shape(self) -> tuple[int, int]:
         return (int(self.x.shape[0]), int(self.y.shape[0]))
 
-    def matrix(self) -> Any:
+    def matrix(self) -> Array:
         """The dense cost matrix, shape (n, m), as :func:`occmatch.costs.cost_matrix` gives it."""
         return cost_matrix(self.cost, self.x, self.y)
 

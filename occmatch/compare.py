@@ -11,11 +11,14 @@ stratified bootstrap intervals. Everything random is drawn from a seed.
 from __future__ import annotations
 
 import numbers
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
+from occmatch._typing import Samples
 from occmatch.protocol import _check_confidence, _read_only, evaluate, pair_episodes
 from occmatch.validation import check_int
 
@@ -134,16 +137,16 @@ def paired_difference_test(
 
 
 def compare(
-    expert_trajectories: Any,
-    learner_a: Any,
-    learner_b: Any,
+    expert_trajectories: Sequence[Samples],
+    learner_a: Sequence[Samples],
+    learner_b: Sequence[Samples],
     *,
     seed: int = 0,
     n_boot: int = 2000,
     n_perm: int = 2000,
     confidence: float = 0.95,
     alpha: float = 0.01,
-    **metric: Any,
+    **metric: object,
 ) -> Comparison:
     r"""The difference of two learners' metrics, with an interval and a p-value.
 
@@ -309,7 +312,7 @@ def interquartile_mean(values: np.ndarray, axis: int = -1) -> np.ndarray:
 
 
 def aggregate(
-    values_per_run: Any,
+    values_per_run: npt.ArrayLike,
     *,
     seed: int = 0,
     n_boot: int = 2000,

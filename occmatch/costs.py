@@ -16,12 +16,16 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from occmatch._arrays import _as_2d, _check_finite, backend_of, is_tensor
+from occmatch._typing import Array, ArrayLike, CostLike
 from occmatch.validation import check_cost_matrix
+
+if TYPE_CHECKING:
+    import torch
 
 __all__ = [
     "COSTS",
@@ -106,7 +110,7 @@ def _unit_rows(x: Any) -> Any:
     return x / np.where(norm > 0, norm, np.ones_like(norm))
 
 
-def unit_rows(x: Any) -> Any:
+def unit_rows(x: ArrayLike) -> Array:
     r"""Rows of ``x`` scaled to unit Euclidean norm; rows of zeros stay zero.
 
     The cosine cost is :math:`C = 1 - U V^\top` for the unit rows ``U`` of ``x`` and
@@ -180,7 +184,7 @@ def _clip(c: Any, lo: float, hi: float | None) -> Any:
     return np.clip(c, lo, hi)
 
 
-def cosine_cost(x: Any, y: Any) -> Any:
+def cosine_cost(x: ArrayLike, y: ArrayLike) -> Array:
     r"""Cosine cost matrix :math:`C_{ij} = 1 - \cos(x_i, y_j)`, clipped to [0, 2].
 
     Parameters
@@ -221,7 +225,7 @@ def cosine_cost(x: Any, y: Any) -> Any:
     return np.clip(s, 0.0, 2.0, out=s)
 
 
-def sqeuclidean_cost(x: Any, y: Any) -> Any:
+def sqeuclidean_cost(x: ArrayLike, y: ArrayLike) -> Array:
     r"""Squared Euclidean cost matrix :math:`C_{ij} = \|x_i - y_j\|^2`.
 
     Parameters
@@ -257,7 +261,7 @@ def sqeuclidean_cost(x: Any, y: Any) -> Any:
     return cdist(x, y, "sqeuclidean").astype(np.result_type(x.dtype, y.dtype), copy=False)
 
 
-def euclidean_cost(x: Any, y: Any) -> Any:
+def euclidean_cost(x: ArrayLike, y: ArrayLike) -> Array:
     r"""Euclidean cost matrix :math:`C_{ij} = \|x_i - y_j\|`.
 
     Parameters
@@ -302,7 +306,7 @@ def euclidean_cost(x: Any, y: Any) -> Any:
     return d.to(dtype)
 
 
-COSTS: dict[str, Callable[[Any, Any], Any]] = {
+COSTS: dict[str, Callable[[ArrayLike, ArrayLike], Array]] = {
     "cosine": cosine_cost,
     "sqeuclidean": sqeuclidean_cost,
     "euclidean": euclidean_cost,
@@ -332,7 +336,7 @@ class LearnedCosineCost:
     torch.Size([4, 5])
     """
 
-    def __init__(self, embedding: Any) -> None:
+    def __init__(self, embedding: torch.nn.Module) -> None:
         torch = _import_torch("LearnedCosineCost")
         if not isinstance(embedding, torch.nn.Module):
             raise TypeError(f"embedding must be a torch.nn.Module, got {type(embedding).__name__}")
@@ -352,7 +356,7 @@ class LearnedCosineCost:
                 return int(module.in_features)
         return None
 
-    def features(self, x: Any, name: str = "x") -> Any:
+    def features(self, x: torch.Tensor, name: str = "x") -> torch.Tensor:
         """Return the embedding of ``x``.
 
         Parameters
@@ -390,7 +394,7 @@ class LearnedCosineCost:
                 f"the embedding cannot take {name} of shape {tuple(x.shape)}: {exc}"
             ) from None
 
-    def unit_features(self, x: Any, name: str = "x") -> Any:
+    def unit_features(self, x: torch.Tensor, name: str = "x") -> torch.Tensor:
         """Return the embedding of ``x`` with rows scaled to unit norm (:func:`unit_rows`).
 
         The learned cost is ``1 - unit_features(x) @ unit_features(y).T``, clipped to
@@ -403,7 +407,7 @@ class LearnedCosineCost:
         """
         return _unit_rows(self.features(x, name))
 
-    def __call__(self, x: Any, y: Any) -> Any:
+    def __call__(self, x: ArrayLike, y: ArrayLike) -> Array:
         """Return the cost matrix ``(n, m)`` between ``x`` (n, d) and ``y`` (m, d).
 
         Numpy inputs (or array-likes) give a numpy matrix of their promoted
@@ -434,7 +438,7 @@ def _import_torch(what: str) -> Any:
     return torch
 
 
-def resolve_cost(cost: Any, name: str = "cost") -> Callable[[Any, Any], Any]:
+def resolve_cost(cost: CostLike, name: str = "cost") -> Callable[[Array, Array], Array]:
     """Return the cost callable named or given by ``cost``.
 
     Raises
@@ -456,7 +460,7 @@ def resolve_cost(cost: Any, name: str = "cost") -> Callable[[Any, Any], Any]:
     raise TypeError(f"{name} must be a string or a callable (x, y) -> (n, m), got {cost!r}")
 
 
-def cost_matrix(cost: Any, x: Any, y: Any, name: str = "cost") -> Any:
+def cost_matrix(cost: CostLike, x: Array, y: Array, name: str = "cost") -> Array:
     """Evaluate ``cost`` on ``x`` (n, d) and ``y`` (m, d) and check its output.
 
     The output follows the dtype rule of

@@ -51,6 +51,7 @@ arbitrary allocation.
 from __future__ import annotations
 
 import itertools
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -383,7 +384,10 @@ def _check_like(path: Any, plain: bool, widths: dict, like: EpisodeFile | None) 
 
 
 def read_episodes(
-    path: Any, *, like: EpisodeFile | None = None, max_bytes: int = DEFAULT_MAX_BYTES
+    path: str | os.PathLike[str],
+    *,
+    like: EpisodeFile | None = None,
+    max_bytes: int = DEFAULT_MAX_BYTES,
 ) -> EpisodeFile:
     """Read the episodes of a data file (see the module docstring for the formats).
 

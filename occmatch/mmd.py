@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from occmatch._arrays import is_tensor, to_float64
+from occmatch._typing import KernelLike, Samples, Scalar, Terminated
 from occmatch.costs import _common_scale, cost_matrix
 from occmatch.validation import check_int, check_pair, check_reg
 
@@ -90,7 +91,11 @@ def _scaled_median(x: np.ndarray, y: np.ndarray, max_points: int, seed: int) -> 
 
 
 def median_bandwidth(
-    expert: Any, learner: Any, *, max_points: int = _MEDIAN_MAX_POINTS, seed: int = _MEDIAN_SEED
+    expert: Samples,
+    learner: Samples,
+    *,
+    max_points: int = _MEDIAN_MAX_POINTS,
+    seed: int = _MEDIAN_SEED,
 ) -> float:
     r"""Median heuristic for a kernel bandwidth: the median pairwise distance.
 
@@ -202,18 +207,18 @@ def _trace(K: Any) -> Any:
 
 
 def mmd(
-    expert: Any,
-    learner: Any,
+    expert: Samples,
+    learner: Samples,
     *,
-    kernel: Any = "rbf",
-    bandwidth: Any = "median",
+    kernel: KernelLike = "rbf",
+    bandwidth: float | str = "median",
     unbiased: bool = True,
     horizon: int | None = None,
     discount: float | None = None,
-    expert_terminated: Any = None,
-    learner_terminated: Any = None,
+    expert_terminated: Terminated = None,
+    learner_terminated: Terminated = None,
     memory: int | str | None = None,
-) -> Any:
+) -> Scalar:
     r"""Squared maximum mean discrepancy between expert and learner samples.
 
     With kernel matrices :math:`K^{xx}_{ii'} = k(x_i, x_{i'})`,

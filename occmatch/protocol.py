@@ -16,14 +16,16 @@ from __future__ import annotations
 import contextlib
 import numbers
 import sys
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from occmatch import bounded
 from occmatch._arrays import as_samples, backend_of, is_tensor, to_float64
+from occmatch._typing import Array, CostLike, ProgressOption, Samples, Seed, Terminated
 from occmatch.sinkhorn import _bounded_solve, _solve_pairs, _warn_unconverged
 from occmatch.validation import check_int, check_memory, check_progress, check_reg, check_tol
 from occmatch.variants import (
@@ -48,7 +50,9 @@ def _generator(rng: Any, name: str) -> np.random.Generator:
     raise TypeError(f"{name} must be an int seed or a numpy.random.Generator, got {rng!r}")
 
 
-def subsample(episode: Any, *, every: int = 20, offset: int | None = None, rng: Any = None) -> Any:
+def subsample(
+    episode: Samples, *, every: int = 20, offset: int | None = None, rng: Seed | None = None
+) -> Array:
     r"""Every ``every``-th step of an episode, starting at ``offset``.
 
     Returns the rows ``offset, offset + every, offset + 2 every, ...`` of the
@@ -117,7 +121,7 @@ def subsample(episode: Any, *, every: int = 20, offset: int | None = None, rng: 
     return samples[offset::every]
 
 
-def pair_episodes(n_learner: int, n_expert: int, *, rng: Any) -> np.ndarray:
+def pair_episodes(n_learner: int, n_expert: int, *, rng: Seed) -> np.ndarray:
     """One uniformly random expert trajectory for each learner episode.
 
     Parameters
@@ -327,10 +331,10 @@ def _occupancies(raw, sets, terminated, name, horizon, discount, every, rng):
 
 
 def evaluate(
-    expert_trajectories: Any,
-    learner_episodes: Any,
+    expert_trajectories: Sequence[Samples],
+    learner_episodes: Sequence[Samples],
     *,
-    cost: Any = "cosine",
+    cost: CostLike = "cosine",
     reg: float = 0.01,
     seed: int = 0,
     subsample_every: int | None = None,
@@ -342,12 +346,12 @@ def evaluate(
     tol: float = 1e-9,
     horizon: int | None = None,
     discount: float | None = None,
-    expert_terminated: Any = None,
-    learner_terminated: Any = None,
+    expert_terminated: Terminated = None,
+    learner_terminated: Terminated = None,
     absorbing_cost: float | None = None,
-    pairing: Any = None,
+    pairing: npt.ArrayLike | None = None,
     memory: int | str | None = None,
-    progress: Any = False,
+    progress: ProgressOption = False,
 ) -> Evaluation:
     r"""Sinkhorn metric of learner episodes against expert trajectories.
 

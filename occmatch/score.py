@@ -92,8 +92,8 @@ def _mean_ci(values: np.ndarray, idx: np.ndarray, confidence: float) -> dict:
 
 
 def score_files(
-    expert_path: Any,
-    learner_paths: list,
+    expert_path: str | os.PathLike[str],
+    learner_paths: list[str | os.PathLike[str]],
     *,
     features: str = "state-action",
     normalize: str = "expert",

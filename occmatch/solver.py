@@ -40,14 +40,16 @@ from __future__ import annotations
 import dataclasses
 import math
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from occmatch import _batching
 from occmatch._arrays import backend_of, from_float64, is_tensor, to_float64
 from occmatch._iteration import EpsilonScalingError, Solved
+from occmatch._typing import Array, ArrayLike, ProgressOption, Scalar, Weights
 from occmatch.validation import (
     check_bool,
     check_cost_matrix,
@@ -61,6 +63,9 @@ from occmatch.validation import (
     check_vector,
     check_weights,
 )
+
+if TYPE_CHECKING:
+    from occmatch.bounded import SampleCost
 
 __all__ = [
     "ConvergenceWarning",
@@ -118,11 +123,11 @@ class SinkhornResult:
         results built by hand.
     """
 
-    value: Any
-    objective: Any
-    plan: Any
-    f: Any
-    g: Any
+    value: Scalar
+    objective: Scalar
+    plan: Array | None
+    f: Array
+    g: Array
     n_iter: int
     converged: bool
     error: float
@@ -155,8 +160,8 @@ class SinkhornBatchResult:
         returned under ``allow_coarser=True``). None for results built by hand.
     """
 
-    values: Any
-    objectives: Any
+    values: Array
+    objectives: Array
     plans: tuple
     f: tuple
     g: tuple
@@ -257,19 +262,19 @@ def _finish(solved: Solved, like: Any, C_orig: Any) -> SinkhornResult:
 
 
 def sinkhorn(
-    a: Any,
-    b: Any,
-    C: Any,
+    a: Weights,
+    b: Weights,
+    C: Array | SampleCost,
     *,
     reg: float,
     max_iter: int = 100_000,
     tol: float = 1e-9,
     eps_scaling: bool | None = None,
     overrelax: bool = True,
-    init_f: Any = None,
+    init_f: ArrayLike | None = None,
     memory: int | str | None = None,
     plan: bool | None = None,
-    progress: Any = False,
+    progress: ProgressOption = False,
     allow_coarser: bool = False,
 ) -> SinkhornResult:
     r"""Solve one entropic optimal transport problem on a cost matrix.
@@ -508,16 +513,16 @@ def _is_floating(x: Any) -> bool:
 
 
 def sinkhorn_batch(
-    costs: Any,
+    costs: Sequence[Array],
     *,
     reg: float,
-    a: Any = None,
-    b: Any = None,
+    a: Sequence[Weights] | None = None,
+    b: Sequence[Weights] | None = None,
     max_iter: int = 100_000,
     tol: float = 1e-9,
     eps_scaling: bool | None = None,
     overrelax: bool = True,
-    init_f: Any = None,
+    init_f: Sequence[ArrayLike | None] | None = None,
     allow_coarser: bool = False,
 ) -> SinkhornBatchResult:
     r"""Solve many entropic optimal transport problems of different sizes at once.

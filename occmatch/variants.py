@@ -51,6 +51,7 @@ from typing import Any
 import numpy as np
 
 from occmatch._arrays import _is_episode_like, as_samples, is_tensor
+from occmatch._typing import Samples, Terminated
 
 __all__ = ["OccupancyWeights", "occupancy_weights"]
 
@@ -206,11 +207,11 @@ def episode_occupancy(
 
 
 def occupancy_weights(
-    x: Any,
+    x: Samples,
     *,
     horizon: int | None = None,
     discount: float | None = None,
-    terminated: Any = None,
+    terminated: Terminated = None,
     name: str = "samples",
 ) -> OccupancyWeights:
     r"""The termination-aware and discounted weights of a sample set.

@@ -12,11 +12,11 @@ from __future__ import annotations
 import os
 import sys
 import warnings
-from typing import Any
 
 import numpy as np
 
 from occmatch._arrays import from_float64, is_tensor, to_float64
+from occmatch._typing import CostLike, Samples, Scalar, Terminated, Weights
 from occmatch.costs import cost_matrix
 from occmatch.solver import ConvergenceWarning
 from occmatch.validation import check_int, check_pair, check_sample_weights
@@ -83,19 +83,19 @@ def _exact_plan(a: np.ndarray, b: np.ndarray, C: np.ndarray, max_iter: int) -> n
 
 
 def wasserstein_distance(
-    expert: Any,
-    learner: Any,
+    expert: Samples,
+    learner: Samples,
     *,
-    cost: Any = "cosine",
-    expert_weights: Any = None,
-    learner_weights: Any = None,
+    cost: CostLike = "cosine",
+    expert_weights: Weights = None,
+    learner_weights: Weights = None,
     max_iter: int = 1_000_000,
     horizon: int | None = None,
     discount: float | None = None,
-    expert_terminated: Any = None,
-    learner_terminated: Any = None,
+    expert_terminated: Terminated = None,
+    learner_terminated: Terminated = None,
     absorbing_cost: float | None = None,
-) -> Any:
+) -> Scalar:
     r"""Exact optimal transport cost between expert and learner samples.
 
     .. math::
