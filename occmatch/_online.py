@@ -46,21 +46,33 @@ are its exact soft c-transform ``g(f)``),
     -\nabla^2 J = \tfrac{1}{\varepsilon}\big(\mathrm{diag}(r) - P\,
         \mathrm{diag}(1/b)\, P^\top\big),
 
-with ``r`` the row marginal of the plan of ``(f, g(f))``. Its Hessian is never
-formed: the passes of the polish run over blocks of whole rows of the larger side
-(whole columns of ``P``), in which ``E_ji = P_ij / b_j`` sums to one over ``i``, so
-that one pass gives ``g(f)`` (a running maximum per row), ``r``, the Hessian's
-diagonal and ``J``, and one pass gives a Hessian-vector product
-``sum_j P_:j (P_:j . v) / b_j``. Conjugate gradients, preconditioned by the
-Hessian's diagonal and residual-smoothed, solve each Newton system to the
-Eisenstat-Walker forcing term; a backtracking line search on ``J`` (Armijo, or,
-within ``J``'s rounding, a smaller gradient) keeps each step an ascent, and a
-step that fails sends the solve back to Sinkhorn for ``_POLISH_COOLDOWN``
-iterations. The stopping rule is unchanged: the final pass measures both
-marginals of the returned plan. An epsilon-scaling stage before the last ends with
-the same polish, to the stage's tolerance ``_STAGE_TOL``, under the same two
-conditions (Sinkhorn slows down most in the late stages of costs whose spread is
-thousands of ``reg``).
+with ``r`` the row marginal of the plan of ``(f, g(f))``. The passes of the polish
+run over blocks of whole rows of the larger side (whole columns of ``P``), in
+which ``E_ji = P_ij / b_j`` sums to one over ``i``, so that one pass gives ``g(f)``
+(a running maximum per row), ``r``, the Hessian's diagonal and ``J``, and one pass
+gives a Hessian-vector product ``sum_j P_:j (P_:j . v) / b_j``. Conjugate
+gradients, preconditioned by the Hessian's diagonal and residual-smoothed, solve
+each Newton system to the Eisenstat-Walker forcing term; a backtracking line
+search on ``J`` (Armijo, or, within ``J``'s rounding, a smaller gradient; its
+first trial moves no potential by more than ``_STEP_MAX`` eps) keeps each step an
+ascent, and a step that fails sends the solve back to Sinkhorn for
+``_POLISH_COOLDOWN`` iterations. The stopping rule is unchanged: the final pass
+measures both marginals of the returned plan. An epsilon-scaling stage before the
+last ends with the same polish, to the stage's tolerance ``_STAGE_TOL``, under the
+same two conditions (Sinkhorn slows down most in the late stages of costs whose
+spread is thousands of ``reg``).
+
+At small ``reg`` the Hessian is ill-conditioned and conjugate gradients take
+hundreds of products a step. Where the smaller side has at most
+``_DIRECT_MAX_SIDE`` (1024) points, the first step whose conjugate gradients took
+more than ``max(4, N / 32)`` products switches the polish, for the rest of the
+solve, to the dense path's method (:mod:`occmatch._newton`): each evaluation pass
+also forms the Hessian ``P diag(1/b) P^T`` (one Gram product a block, ``N^2``
+float64 counted against the budget, the blocks beside it made smaller), as a
+Laplacian (its diagonal the sum of the off-diagonal weights, the constant null
+vector coupled out), and each step is its exact Newton step, from a Cholesky
+factorisation. Where only a float32 Hessian fits, its factor (the diagonal raised
+by ``_PRECOND_DAMPING``) preconditions the conjugate gradients instead.
 
 Work is counted in passes over the blocks (``n_iter``): a one-pass Sinkhorn
 iteration is one, the two-pass iteration two, each polish evaluation, line-search
@@ -69,10 +81,24 @@ pass and the c-transforms of zero-weight points.
 
 Arrays: numpy float64, or torch on the inputs' device. The potentials and every
 reduction are float64; the blocks are float64 too except on CUDA, where float32
-samples give float32 blocks (float64 samples: float64 blocks). A float32 block
-resolves the exponent ``(g_j - C_ij)/eps`` to about ``1e-7 / eps``, so the marginal
-error of a float32 solve stops near ``_FLOAT32_TOL`` times the weights' L2 norm;
-the stopping rule then uses that floor when it exceeds ``tol``.
+samples give float32 blocks (float64 samples: float64 blocks). float32 samples in
+float64 blocks are solved with the float64 cost of the samples (the squared
+Euclidean factors and cost blocks alike; the dense path rounds its cost matrix to
+float32, which moves the value by up to about 5e-8 relative). A float32 block
+resolves the exponent ``(f_i + g_j - C_ij)/eps`` to about ``6e-8 spread / eps``, so
+the marginal error of a float32 solve stops near :func:`precision_floor`,
+``max(1e-5, 5e-8 spread / reg)`` times the weights' L2 norm; the stopping rule then
+uses that floor when it exceeds ``tol`` (measured, 381 x 251 points, cosine:
+converged at reg 1e-2, 1e-3 and 1e-4 in 51, 149 and 308 passes, the values 2e-7,
+8e-7 and 3e-5 relative from float64's).
+
+No solve runs to ``max_iter`` at a floor of rounding: where its marginal error is
+within ``_STALL_NOISE`` times the blocks' noise (``_NOISE`` times spread / reg
+times the weights' norm: float64 blocks reach it only at reg of about 1e-7 of the
+spread) and its best has not halved in ``_STALL_WINDOW`` final-stage iterations,
+or where its final pass has missed the stopping rule ``_STALL_CHECKS`` times
+without halving while the iteration met it, it stops: unconverged, with
+``stalled`` set (the metric functions say so in their warning).
 """
 
 from __future__ import annotations
@@ -115,8 +141,32 @@ _STAGE_TOL = 1e-5
 _STAGE_ITERS = 300
 #: Epsilon-scaling is on by default when the cost's spread exceeds this many regs.
 _AUTO_SCALING_RATIO = 1000.0
-#: A float32 solve's marginal error floor, relative to the weights' L2 norm.
+#: A float32 solve's marginal error floor, relative to the weights' L2 norm ...
 _FLOAT32_TOL = 1e-5
+#: ... or this times the cost's spread over reg where more: the exponent
+#: ``(f_i + g_j - C_ij) / eps`` of a float32 block has an absolute rounding of about
+#: 6e-8 spread / eps, and each plan entry the same relative one (measured, 381 x 251
+#: Gaussian points, cosine cost: the marginal error's floor 2e-6, 6e-5 and 6e-4 of
+#: the weights' norm at reg 1e-2, 1e-3 and 1e-4).
+_FLOAT32_RESOLUTION = 5e-8
+#: The blocks' rounding of the exponent, per unit of spread / reg, by item size
+#: (float64: 1.1e-16, about a unit roundoff; float32: ``_FLOAT32_RESOLUTION``): the
+#: noise of a marginal error recomputed from the blocks, relative to the weights'
+#: norm. (The dense path computes its kernel once, so that its iterations see one
+#: fixed rounding and reach any tol; the blocks are recomputed at every pass.)
+_NOISE = {8: 1.1e-16, 4: _FLOAT32_RESOLUTION}
+#: A solve whose marginal error is within this many times the noise stops
+#: (unconverged) when the best marginal error of a window of this many final-stage
+#: iterations is not below this times the best before it ...
+_STALL_NOISE = 100.0
+_STALL_WINDOW = 200
+_STALL_GAIN = 0.5
+#: ... and a polish there returns to Sinkhorn after this many Newton steps that did
+#: not halve its best gradient norm.
+_POLISH_STALL = 10
+#: Any solve stops (unconverged) when its final pass has missed the stopping rule
+#: this many times since its error last halved, the iteration meeting it each time.
+_STALL_CHECKS = 8
 #: Stand-in for log 0 (zero weights) in a block: exp of it, shifted, is exactly 0.
 _LOG_ZERO = -1e30
 #: Over-relaxation is first adapted at this iteration of the final stage, then every 10.
@@ -135,10 +185,18 @@ _POLISH_UNLESS = 20
 #: Its conjugate gradients' preconditioner, the Hessian's diagonal, is at least this
 #: times the marginal (the diagonal is a difference of nearly equal numbers).
 _PRECOND_FLOOR = 1e-3
+#: A float32 Hessian, a preconditioner, has its diagonal raised by this share: at
+#: small reg an all but disconnected plan leaves the Laplacian near-null directions
+#: beside the constant one (eigenvalues 1e-15 of the largest), which float32's
+#: Cholesky factorisation cannot resolve; conjugate gradients take those few.
+_PRECOND_DAMPING = 1e-5
 #: Conjugate-gradient products (passes) per Newton step at most.
 _CG_MAX = 300
 #: Conjugate gradients need not go below this times the tolerance.
 _CG_TARGET = 0.1
+#: The polish goes back to Sinkhorn after its final pass missed the stopping rule
+#: this many times (each miss halves the semi-dual's target).
+_POLISH_MISSES = 4
 #: After a failed polish step, Sinkhorn iterations before the next try (times the
 #: failures so far), and the tries at most.
 _POLISH_COOLDOWN = 20
@@ -149,8 +207,28 @@ _ETA_MAX = 0.5
 #: Line search: Armijo's constant, trials at most, the semi-dual's relative rounding
 #: (by the blocks' item size: float32 blocks resolve the exponent to about 1e-7).
 _ARMIJO = 1e-4
+#: Its first trial moves no potential by more than this many eps (the dense path's
+#: bound on a Newton step, :data:`occmatch._kernels.ABSORB_LOG`).
+_STEP_MAX = 50.0
 _LINE_SEARCH = 6
 _J_ROUNDING = {8: 1e-13, 4: 1e-6}
+#: The polish may form the semi-dual's Hessian and take exact Newton steps (as the
+#: dense path does) where the smaller side has at most this many points and the
+#: Hessian fits the budget beside the blocks: the steps then need no conjugate
+#: gradients, which take hundreds of passes a step at small ``reg``, where the
+#: Hessian is ill-conditioned.
+_DIRECT_MAX_SIDE = 1024
+#: The formed Hessian is used where it fits (None: from the first Newton step whose
+#: conjugate gradients took more than ``max(_DIRECT_MIN_CG, N / _GRAM_PASSES)``
+#: products, to the end of the solve; True: from the first polish; False: never,
+#: a switch for comparisons). A pass that forms it costs about N / 100 plain ones
+#: (measured, N = 1000 on one core, 14 dimensions: 95 ms against 9 ms).
+_DIRECT: bool | None = None
+_DIRECT_MIN_CG = 4
+_GRAM_PASSES = 32
+#: The formed Hessian's item sizes, in order of preference: float64 (exact Newton
+#: steps), float32 (a Cholesky preconditioner, half the memory).
+_HESSIAN_ITEMSIZES = (8, 4)
 #: Exponentials and matrix products of numpy blocks through torch's kernels when
 #: torch is installed (None: whenever it imports; False: numpy's; a switch for
 #: comparisons). On CPUs without AVX-512 numpy's float64 exp is scalar, about 2.5x
@@ -312,6 +390,56 @@ class _Ops:
         if self.torch:
             return E.mul_(E)
         return np.multiply(E, E, out=E)
+
+    def scale_rows_(self, Z: Any, w: Any) -> Any:
+        """``w_i Z_ij`` (``w`` float64), overwriting the block ``Z``."""
+        if self.torch:
+            return Z.mul_(w.to(Z.dtype)[:, None])
+        return np.multiply(Z, w.astype(Z.dtype, copy=False)[:, None], out=Z)
+
+    def hessian_buffer(self, n: int, itemsize: int = 8) -> Any:
+        """A zeroed ``(n, n)`` float64 (or float32) buffer for a formed Hessian.
+
+        numpy's is Fortran-ordered, so that BLAS and LAPACK work on it in place.
+        """
+        if self.torch:
+            dtype = self.tm.float64 if itemsize == 8 else self.tm.float32
+            return self.tm.zeros((n, n), dtype=dtype, device=self.device)
+        return np.zeros((n, n), dtype=np.float64 if itemsize == 8 else np.float32, order="F")
+
+    def zero_(self, W: Any) -> None:
+        if self.torch:
+            W.zero_()
+        else:
+            W.fill(0.0)
+
+    @property
+    def gram_full(self) -> bool:
+        """Whether :meth:`gram_add_` fills all of ``W`` (else its upper triangle only)."""
+        return self.torch or self._tfrom is not None
+
+    def gram_add_(self, W: Any, Q: Any) -> None:
+        """``W += Q^T Q`` in ``W``'s dtype, in place (see :attr:`gram_full`).
+
+        numpy blocks go through torch's product where its kernels are on (mixing
+        in numpy's BLAS threads between torch's kernels contends for the cores:
+        measured 13 ms a call against 0.3 ms alone), else BLAS's ``syrk``.
+        """
+        if self.torch:
+            Q = Q.to(W.dtype)
+            W.addmm_(Q.T, Q)
+            return
+        Q = np.asarray(Q, dtype=W.dtype)
+        if self._tfrom is not None:
+            # W is Fortran-ordered: its transpose is a C-ordered view of the same
+            # symmetric matrix.
+            tQ = self._tfrom(Q)
+            self._tfrom(W.T).addmm_(tQ.T, tQ)
+            return
+        from scipy.linalg.blas import dsyrk, ssyrk
+
+        syrk = dsyrk if W.dtype == np.float64 else ssyrk
+        syrk(1.0, Q.T, beta=1.0, c=W, trans=0, overwrite_c=1)
 
     def dot(self, x: Any, y: Any) -> float:
         """``sum_i x_i y_i`` of two float64 vectors, as a float."""
@@ -484,7 +612,17 @@ class SamplesCost(BlockCost):
                 return (1.0 - T).clamp_(0.0, 2.0)
             C = np.subtract(1.0, T, out=T)
             return np.clip(C, 0.0, 2.0, out=C)
-        return ops.asblk(self.cost(self.x[i0:i1], self.y[j0:j1]))
+        x, y = self.x[i0:i1], self.y[j0:j1]
+        if self._fac is not None:
+            # The squared Euclidean factors are float64 whatever the samples' dtype:
+            # the cost blocks (final pass, polish line search) must be the same
+            # problem's, the float64 cost of the samples. Of float32 samples, the
+            # float32 cost function's blocks differ by its rounding (1e-7 of the
+            # cost), which moves the measured marginals by about 1e-7 spread / reg:
+            # far above tol, so that the final pass never met it and the solve ran
+            # to max_iter.
+            x, y = ops.asvec(x), ops.asvec(y)
+        return ops.asblk(self.cost(x, y))
 
     def factors(self, side):
         if self._fac is None:
@@ -628,6 +766,7 @@ class OnlineSolved:
     error: float
     tol: float
     reg: float = 0.0  # the reg the outcome belongs to (larger where the schedule was cut)
+    stalled: bool = False  # stopped before max_iter, its marginal error held above tol
 
 
 def _final_pass(src, la, lb, f, g, eps, tiles, want_plan):
@@ -671,6 +810,53 @@ def _final_pass(src, la, lb, f, g, eps, tiles, want_plan):
     total = float(rows.sum())
     objective = dual + eps * (1.0 - total)
     return value, objective, plan, error
+
+
+def precision_floor(itemsize: int, spread: float, reg: float, w_norm: float) -> float:
+    """The marginal error a solve in blocks of ``itemsize`` bytes can reach.
+
+    0 for float64 blocks; for float32 blocks ``w_norm`` (the weights' largest L2
+    norm) times ``max(_FLOAT32_TOL, _FLOAT32_RESOLUTION * spread / reg)``.
+    """
+    if itemsize != 4:
+        return 0.0
+    return w_norm * max(_FLOAT32_TOL, _FLOAT32_RESOLUTION * spread / reg)
+
+
+def _final_stalled(misses: list) -> bool:
+    """Whether the final pass's misses stopped shrinking: the last ``_STALL_CHECKS``
+    of them none below half the best before them."""
+    if len(misses) <= _STALL_CHECKS:
+        return False
+    return min(misses[-_STALL_CHECKS:]) > 0.5 * min(misses[:-_STALL_CHECKS])
+
+
+def _direct_tiles(src: BlockCost, memory: int, want_plan: bool) -> tuple[dict, int] | None:
+    """Tiles (by side) of polish passes beside a formed Hessian, and its item size.
+
+    The Hessian is ``(N, N)``, ``N`` the smaller side, float64 where it fits the
+    budget beside the vectors, factors and blocks, else float32 (a preconditioner);
+    numpy factors it in place, torch keeps its Cholesky factor beside it. The
+    passes need whole rows of the larger side. None where neither fits.
+    """
+    n, m = src.n, src.m
+    N = min(n, m)
+    if _DIRECT is False or N > _DIRECT_MAX_SIDE:
+        return None
+    ops = src.ops
+    for itemsize in _HESSIAN_ITEMSIZES:
+        hessian_bytes = itemsize * N * N * (2 if ops.torch else 1)
+        try:
+            entries = block_entries_for(
+                n, m, src.factor_bytes + hessian_bytes, memory, ops.itemsize, want_plan
+            )
+        except ValueError:
+            continue
+        if ops.device is None or ops.device.type == "cpu":
+            entries = min(entries, max(_CPU_BLOCK_ENTRIES, n, m))
+        if entries >= N:
+            return {0: tiles_for(n, m, entries), 1: tiles_for(m, n, entries)}, itemsize
+    return None
 
 
 def _sinkhorn_left(history: list, tol: float) -> float:
@@ -721,6 +907,8 @@ class _SemiDual:
         self.pos_a, self.pos_b = la > -np.inf, lb > -np.inf
         self.a, self.b = ops.exp(la), ops.exp(lb)
         self.bi = tiles[1 - s][0]
+        #: The formed Hessian's buffer (N, N) where the polish forms it (None: CG).
+        self.W: Any = None
 
     def evaluate(self, h: Any) -> tuple[Any, Any, Any, float]:
         """One pass at ``h`` (N,): ``(k, r, d, J)``.
@@ -728,13 +916,20 @@ class _SemiDual:
         ``k`` (O,) is the exact c-transform of ``h`` (a running maximum per row of
         ``E``), ``r`` (N,) the Newton side's marginal of the plan ``(h, k)`` (the
         other side's marginal is exact), ``d`` (N,) the sums ``sum_j P_ij^2 / b_j``
-        and ``J = <a, h> + <b, k>`` the semi-dual.
+        and ``J = <a, h> + <b, k>`` the semi-dual. Where :attr:`W` holds a buffer,
+        the same pass forms ``W = P diag(1/b) P^T = sum_j b_j E_j: E_j:^T`` in it
+        (numpy: its upper triangle, the lower one left 0; torch: all of it), and
+        ``d`` is None (the formed Hessian gives its diagonal).
         """
         ops, eps = self.ops, self.eps
         exponent, row_const, shift = self.src.prepare(1 - self.s, h / eps + self.la, 1.0 / eps)
         k = ops.full(self.O, 0.0)
         r = ops.full(self.N, 0.0)
-        d = ops.full(self.N, 0.0)
+        W = self.W
+        d = None if W is not None else ops.full(self.N, 0.0)
+        if W is not None:
+            ops.zero_(W)
+            sqrt_b = self.b**0.5
         for i0 in range(0, self.O, self.bi):
             i1 = min(i0 + self.bi, self.O)
             Z = exponent(i0, i1, 0, self.N)
@@ -744,9 +939,15 @@ class _SemiDual:
             if row_const is not None:
                 lse = lse + row_const[i0:i1]
             k[i0:i1] = -eps * lse
-            w = self.b[i0:i1] / S
-            r += ops.weighted_colsum(w, Z)
-            d += ops.weighted_colsum(w / S, ops.square_(Z))
+            if W is None:
+                w = self.b[i0:i1] / S
+                r += ops.weighted_colsum(w, Z)
+                d += ops.weighted_colsum(w / S, ops.square_(Z))
+            else:
+                # Q_ji = sqrt(b_j) E_ji: r = sqrt(b) Q, W = Q^T Q
+                Q = ops.scale_rows_(Z, sqrt_b[i0:i1] / S)
+                r += ops.weighted_colsum(sqrt_b[i0:i1], Q)
+                ops.gram_add_(W, Q)
         J = self.value(h, k)
         return k, r, d, J
 
@@ -780,6 +981,71 @@ class _SemiDual:
 
         return product
 
+    def factorize(self, r: Any) -> Callable[[Any], Any] | None:
+        """The solver ``v -> x`` of ``(diag(r) - W) x = v`` from the formed Hessian.
+
+        As on the dense path (:func:`occmatch._newton.hessian`), the matrix is the
+        Laplacian of the weights ``W``: its diagonal is the sum of each row's
+        off-diagonal weights (positive terms only; ``r_i - W_ii`` is a difference of
+        nearly equal numbers at small ``reg``), its null vector 1 removed by a
+        rank-one coupling of the positive-weight points (a right-hand side summing
+        to zero, as the gradient does, keeps its solution), and zero-weight points
+        are decoupled. A Cholesky factorisation overwrites :attr:`W` (numpy: in
+        place). The solver works in ``W``'s dtype and returns float64. Returns None
+        where the matrix is not numerically positive definite.
+        """
+        ops, W, pos = self.ops, self.W, self.pos_a
+        n = self.N
+        if ops.torch:
+            torch = ops.tm
+            diag = W.diagonal().clone()
+            off = W.sum(dim=1) - diag
+            keep = pos.to(W.dtype)
+            coupling = float((r * pos).sum()) / max(float(pos.sum()), 1.0)
+            W.neg_().add_(coupling)
+            W.mul_(keep[:, None]).mul_(keep[None, :])
+            damp = 1.0 + (_PRECOND_DAMPING if W.dtype == torch.float32 else 0.0)
+            W.diagonal().copy_(torch.where(pos, off * damp + coupling, torch.ones_like(off)))
+            L, info = torch.linalg.cholesky_ex(W)
+            if int(info) != 0 or not bool(torch.isfinite(L).all()):
+                return None
+
+            def solve_torch(v: Any) -> Any:
+                x = torch.cholesky_solve(v.to(L.dtype)[:, None], L)[:, 0].to(ops.vec)
+                return torch.where(pos, x, torch.zeros_like(x))
+
+            return solve_torch
+        from scipy.linalg import LinAlgError, cho_factor, cho_solve
+
+        idx = np.arange(n)
+        diag = W[idx, idx].copy()
+        if ops.gram_full:
+            off = W.sum(axis=1) - diag
+        else:
+            # Upper triangle filled, lower 0: a full row sum is the row's plus the
+            # column's sum, less the diagonal counted twice.
+            off = W.sum(axis=1) + W.sum(axis=0) - 2.0 * diag
+        coupling = float(r[pos].mean()) if bool(pos.any()) else 1.0
+        np.negative(W, out=W)
+        W += W.dtype.type(coupling)
+        if not bool(pos.all()):
+            W[~pos, :] = 0.0
+            W[:, ~pos] = 0.0
+        damp = 1.0 + (_PRECOND_DAMPING if W.dtype == np.float32 else 0.0)
+        W[idx, idx] = np.where(pos, off * damp + coupling, 1.0)
+        try:
+            factor = cho_factor(W, lower=False, overwrite_a=True, check_finite=False)
+        except LinAlgError:
+            return None
+        if not bool(np.isfinite(W[idx, idx]).all()):
+            return None
+
+        def solve_numpy(v: Any) -> Any:
+            x = cho_solve(factor, v.astype(W.dtype, copy=False), check_finite=False)
+            return np.where(pos, x.astype(np.float64, copy=False), 0.0)
+
+        return solve_numpy
+
 
 @dataclass
 class _Polished:
@@ -791,25 +1057,28 @@ class _Polished:
     passes: int
     result: tuple | None
     steps: int
+    formed: bool = False  # it formed the Hessian (from the start or on slow CG)
 
 
 def _cg(product, r, grad, precond, target, max_passes):
     """Preconditioned conjugate gradients for ``(diag(r) - M) x = grad``, residual smoothed.
 
     ``product(p)`` gives ``M p`` (one pass), ``precond`` the positive diagonal of the
-    preconditioner. The iterates are smoothed so that the residual's L2 norm never
-    grows (minimal residual smoothing: each smoothed iterate is the point of least
-    residual on the segment from the last one to the new CG iterate); CG's own
-    residual can grow for a while on an ill-conditioned Hessian. Stops when the
-    smoothed residual's L2 norm is at most ``target``, after ``max_passes``
-    products, or at a direction of no curvature (the null vector of the
-    semi-dual's Hessian, or rounding). Returns ``(y, residual norm, passes)``.
+    preconditioner or a function applying its inverse. The iterates are smoothed
+    so that the residual's L2 norm never grows (minimal residual smoothing: each
+    smoothed iterate is the point of least residual on the segment from the last
+    one to the new CG iterate); CG's own residual can grow for a while on an
+    ill-conditioned Hessian. Stops when the smoothed residual's L2 norm is at most
+    ``target``, after ``max_passes`` products, or at a direction of no curvature
+    (the null vector of the semi-dual's Hessian, or rounding). Returns ``(y,
+    residual norm, passes)``.
     """
+    inverse = precond if callable(precond) else (lambda v: v / precond)
     x = grad * 0.0
     res = grad
     y, s = x, res
     s_norm = float((s * s).sum()) ** 0.5
-    z = res / precond
+    z = inverse(res)
     p = z
     rz = float((res * z).sum())
     passes = 0
@@ -829,14 +1098,17 @@ def _cg(product, r, grad, precond, target, max_passes):
             y = y + theta * (x - y)
             s = s + theta * u
             s_norm = float((s * s).sum()) ** 0.5
-        z = res / precond
+        z = inverse(res)
         rz_new = float((res * z).sum())
         p = z + (rz_new / rz) * p
         rz = rz_new
     return y, s_norm, passes
 
 
-def _polish(src, la, lb, f, g, eps, tiles, stop_tol, max_passes, want_plan, tick) -> _Polished:
+def _polish(
+    src, la, lb, f, g, eps, tiles, stop_tol, max_passes, want_plan, tick, direct=None,
+    direct_after=0.0, noise=0.0,
+) -> _Polished:  # fmt: skip
     """Newton-CG on the semi-dual of the smaller side from ``(f, g)``, to the stopping rule.
 
     Each Newton step: the gradient ``a - r`` and the semi-dual from one pass at the
@@ -845,13 +1117,45 @@ def _polish(src, la, lb, f, g, eps, tiles, stop_tol, max_passes, want_plan, tick
     trial's pass is the next step's first). Returns when the final pass meets the
     stopping rule, when ``max_passes`` passes are spent (both with the final pass's
     result), or when a step fails (with None: the caller goes back to Sinkhorn from
-    the returned potentials, whose other side is the exact c-transform).
+    the returned potentials, whose other side is the exact c-transform), or when
+    the final pass has missed the stopping rule ``_POLISH_MISSES`` times, or once
+    where the semi-dual's gradient was below ``_CG_TARGET`` tol (also None: the
+    semi-dual's passes then resolve another rounding than the final pass measures),
+    or after ``_POLISH_STALL`` steps that did not halve its best gradient norm
+    within ``_STALL_NOISE`` times ``noise``, the blocks' rounding (also None).
     ``tick(passes, error)`` is called after each step.
+
+    ``direct``, where given, is ``(tiles, itemsize)``: the tiles (by side) of
+    passes that leave room for an ``(N, N)`` Hessian of that item size. Each
+    evaluation then also forms the Hessian (:meth:`_SemiDual.evaluate`), and each
+    step is its exact Newton step (float64: a Cholesky solve,
+    :meth:`_SemiDual.factorize`), as on the dense path, or conjugate gradients
+    preconditioned by its Cholesky factor (float32, where only that fits); the
+    passes, the final one included, run on those tiles. A Hessian that is not
+    numerically positive definite sends the rest of the polish to conjugate
+    gradients preconditioned by the diagonal. With ``direct_after`` > 0 the
+    polish starts with diagonally preconditioned conjugate gradients and forms
+    the Hessian from the first step whose conjugate gradients took more products
+    than that (the result's ``formed`` says whether it did).
     """
     ops = src.ops
     s = 0 if src.n <= src.m else 1
     laN, lbO = (la, lb) if s == 0 else (lb, la)
     sd = _SemiDual(src, s, laN, lbO, eps, tiles)
+    exact = formed = False
+
+    def form():
+        # float64: exact Newton steps; float32: the preconditioner of conjugate
+        # gradients.
+        nonlocal tiles, exact, formed
+        tiles, itemsize = direct
+        sd.bi = tiles[1 - s][0]
+        sd.W = ops.hessian_buffer(sd.N, itemsize)
+        exact = itemsize == 8
+        formed = True
+
+    if direct is not None and direct_after <= 0.0:
+        form()
     h = f if s == 0 else g
     pos = sd.pos_a
 
@@ -867,23 +1171,54 @@ def _polish(src, la, lb, f, g, eps, tiles, stop_tol, max_passes, want_plan, tick
     passes = 1
     eta = _ETA_MAX
     tol_local = stop_tol
-    steps = 0
+    steps = misses = since_best = 0
+    best = err
     while True:
         if err <= tol_local or passes >= max_passes:
             f_, g_ = potentials(h, k)
             result = _final_pass(src, la, lb, f_, g_, eps, tiles[0], want_plan)
             passes += 1
             if result[3] <= stop_tol or passes >= max_passes:
-                return _Polished(f_, g_, passes, result, steps)
+                return _Polished(f_, g_, passes, result, steps, formed)
+            misses += 1
+            if misses >= _POLISH_MISSES or err <= _CG_TARGET * stop_tol:
+                # Missed though the semi-dual's gradient is far below tol (or again
+                # and again): the final pass measures another rounding than the
+                # semi-dual's passes resolve, and more steps cannot close the gap.
+                return _Polished(f_, g_, passes, None, steps, formed)
             # The final pass measured more than the semi-dual's pass (rounding of
             # its other side): aim lower.
             tol_local = 0.5 * min(tol_local, err)
-        # The Hessian's diagonal r_i - sum_j P_ij^2 / b_j (times 1 / eps).
-        precond = ops.where(pos, ops.maximum(r - dsq, _PRECOND_FLOOR * r), 1.0)
-        target = max(eta * err, _CG_TARGET * stop_tol)
-        budget = min(_CG_MAX, max(1, max_passes - passes - 1))
-        x, lin_res, cg_passes = _cg(sd.hessian_times(h, k), r, grad, precond, target, budget)
-        passes += cg_passes
+        x = precond = None
+        if sd.W is not None:
+            solver = sd.factorize(r)
+            if solver is None:
+                # Not positive definite to rounding: conjugate gradients from here,
+                # on the diagonal of one more (plain) pass.
+                sd.W = None
+                k, r, dsq, J, grad, err = state(h)
+                passes += 1
+            elif exact:
+                x, lin_res = solver(grad), 0.0
+                if not bool(ops.isfinite(x).all()):
+                    x = None
+                    sd.W = None
+                    k, r, dsq, J, grad, err = state(h)
+                    passes += 1
+            else:
+                precond = solver
+        if x is None:
+            if precond is None:
+                # The Hessian's diagonal r_i - sum_j P_ij^2 / b_j (times 1 / eps).
+                precond = ops.where(pos, ops.maximum(r - dsq, _PRECOND_FLOOR * r), 1.0)
+            target = max(eta * err, _CG_TARGET * stop_tol)
+            budget = min(_CG_MAX, max(1, max_passes - passes - 1))
+            x, lin_res, cg_passes = _cg(sd.hessian_times(h, k), r, grad, precond, target, budget)
+            passes += cg_passes
+            if direct is not None and not formed and cg_passes > direct_after:
+                # Slow conjugate gradients: the Hessian from the next pass on (the
+                # line search's trials form it).
+                form()
         d = eps * x
         slope = ops.dot(grad, d)
         accepted = None
@@ -893,7 +1228,13 @@ def _polish(src, la, lb, f, g, eps, tiles, stop_tol, max_passes, want_plan, tick
                 + ops.dot(sd.b, ops.where(sd.pos_b, abs(k), 0.0))
                 + eps
             )
-            t = 1.0
+            # A step that moves a potential by more than _STEP_MAX eps leaves the
+            # region where the semi-dual is near its quadratic model (at small reg,
+            # an all but disconnected plan gives the Hessian a near-null direction
+            # along which the full step is millions of eps): it starts shorter, as
+            # the dense path bounds its Newton steps.
+            longest = float(abs(x).max())
+            t = 1.0 if longest <= _STEP_MAX else _STEP_MAX / longest
             for _ in range(_LINE_SEARCH):
                 trial = state(h + t * d)
                 passes += 1
@@ -907,7 +1248,7 @@ def _polish(src, la, lb, f, g, eps, tiles, stop_tol, max_passes, want_plan, tick
                 t = min(max(t_new, 0.1 * t), 0.5 * t)
         if accepted is None:
             f_, g_ = potentials(h, k)
-            return _Polished(f_, g_, passes, None, steps)
+            return _Polished(f_, g_, passes, None, steps, formed)
         steps += 1
         err_prev = err
         h = h + t * d
@@ -920,6 +1261,15 @@ def _polish(src, la, lb, f, g, eps, tiles, stop_tol, max_passes, want_plan, tick
             eta_new = max(eta_new, floor)
         eta = min(eta_new, _ETA_MAX)
         tick(passes, err)
+        if err < 0.5 * best:
+            best, since_best = err, 0
+        else:
+            since_best += 1
+            if since_best >= _POLISH_STALL and err <= _STALL_NOISE * noise:
+                # Held above tol by the blocks' rounding: back to Sinkhorn (whose
+                # own window then stops the solve).
+                f_, g_ = potentials(h, k)
+                return _Polished(f_, g_, passes, None, steps, formed)
 
 
 def solve(
@@ -954,15 +1304,13 @@ def solve(
     tiles = {0: tiles_for(n, m, entries), 1: tiles_for(m, n, entries)}
     la, lb = ops.log(ops.asvec(a)), ops.log(ops.asvec(b))
     pos_a, pos_b = la > -np.inf, lb > -np.inf
-    floor = 0.0
-    if ops.itemsize == 4:
-        floor = _FLOAT32_TOL * max(float(np.linalg.norm(a)), float(np.linalg.norm(b)))
-    stop_tol = max(tol, floor)
     report = _Progress(progress, n, m)
+    w_norm = max(float(np.linalg.norm(a)), float(np.linalg.norm(b)))
 
     warm = init_f is not None
     spread_pass = src.spread is None
     spread = spread_of(src, tiles[0])
+    stop_tol = max(tol, precision_floor(ops.itemsize, spread, reg, w_norm))
     if eps_scaling is None:
         eps_scaling = not warm and spread > _AUTO_SCALING_RATIO * reg
     schedule = [reg]
@@ -979,11 +1327,22 @@ def solve(
         polish = _POLISH
     # The polish needs blocks of whole rows of the larger side.
     polish = polish and tiles[0 if n > m else 1][1] == min(n, m)
-    polish_start = _POLISH_START * max(float(np.linalg.norm(a)), float(np.linalg.norm(b)))
+    # The formed Hessian's tiles where it fits; used from the first polish whose
+    # conjugate gradients took more products than a pass forming it costs.
+    direct = _direct_tiles(src, memory, want_plan) if polish else None
+    direct_after = 0.0 if _DIRECT else max(_DIRECT_MIN_CG, min(n, m) / _GRAM_PASSES)
+    polish_start = _POLISH_START * w_norm
     polish_fails = cooldown = 0
     result = None
+    stalled = False
+    # The final pass's misses of the stopping rule (see _final_stalled), and the
+    # final stage's best marginal error before and within the current window.
+    misses: list[float] = []
+    best_before = best_window = np.inf
     for stage, eps in enumerate(schedule):
         final = stage == len(schedule) - 1
+        # The rounding of a marginal error recomputed from this stage's blocks.
+        noise = _NOISE[ops.itemsize] * spread / eps * w_norm
         omega = np.ones(1)
         history: list[np.ndarray] = []
         it_stage = stage_cooldown = 0
@@ -1032,8 +1391,11 @@ def solve(
                         lambda p, e, n0=n_iter, st=stage, ep=eps: report(
                             st, len(schedule), ep, n0 + p, e
                         ),
+                        direct, direct_after, noise,
                     )  # fmt: skip
                     f, g, n_iter = out.f, out.g, n_iter + out.passes
+                    if out.formed:
+                        direct_after = 0.0
                     if out.result is not None:
                         break
                     stage_cooldown = it_stage + _POLISH_COOLDOWN
@@ -1062,8 +1424,13 @@ def solve(
                     lambda p, e, n0=n_iter, st=stage, ep=eps: report(
                         st, len(schedule), ep, n0 + p, e
                     ),
+                    direct,
+                    direct_after,
+                    noise,
                 )
                 f, g, n_iter = out.f, out.g, n_iter + out.passes
+                if out.formed:
+                    direct_after = 0.0
                 if out.result is not None:
                     result = out.result
                     break
@@ -1074,17 +1441,32 @@ def solve(
                 polish = polish_fails < _POLISH_TRIES
                 omega, history, it_stage = np.ones(1), [], 1
                 continue
-            if n_iter >= max_iter and err > stop_tol and w != 1.0:
+            # A solve held above the tolerance by its blocks' rounding: no new best
+            # marginal error for a window of iterations, near the noise.
+            best_window = min(best_window, err)
+            if it_stage % _STALL_WINDOW == 0:
+                stalled = (
+                    stop_tol < err <= _STALL_NOISE * noise
+                    and best_window > _STALL_GAIN * best_before
+                )
+                best_before, best_window = min(best_before, best_window), np.inf
+            if (n_iter >= max_iter or stalled) and err > stop_tol and w != 1.0:
                 # Out of passes after an over-relaxed update, whose plan has neither
                 # marginal exact: a plain column update (one pass) makes the returned
                 # plan's column marginal b and its mass one.
                 g = _lse_pass(src, 1, f / eps + la, eps, tiles[1])
                 n_iter += 1
-            if err <= stop_tol or n_iter >= max_iter:
+            if err <= stop_tol or n_iter >= max_iter or stalled:
                 # The stopping rule, on the plan returned: both marginals measured.
                 result = _final_pass(src, la, lb, f, g, eps, tiles[0], want_plan)
                 n_iter += 1
-                if result[3] <= stop_tol or n_iter >= max_iter:
+                if result[3] <= stop_tol or n_iter >= max_iter or stalled:
+                    break
+                misses.append(result[3])
+                if _final_stalled(misses):
+                    # The iteration keeps meeting tol, the plan measured does not:
+                    # the rounding of the iteration's blocks is above tol.
+                    stalled = True
                     break
                 result = None
             omega = _relax(omega, history, it_stage, overrelax)
@@ -1117,6 +1499,7 @@ def solve(
         error=error,
         tol=stop_tol,
         reg=float(eps),
+        stalled=stalled and error > stop_tol,
     )
 
 

@@ -85,14 +85,43 @@ _INSPECT_BOUNDED = (
 
 
 def _warn_unconverged(
-    converged: Any, errors: Any, max_iter: int, tol: float, where: str, stacklevel: int = 3
+    converged: Any,
+    errors: Any,
+    max_iter: int,
+    tol: float,
+    where: str,
+    stacklevel: int = 3,
+    stalled: Any = None,
 ) -> None:
-    """Warn (ConvergenceWarning) when some solve stopped at ``max_iter``."""
+    """Warn (ConvergenceWarning) when some solve stopped at ``max_iter`` or stalled.
+
+    ``stalled`` (bounded solves) flags the solves that stopped before ``max_iter``
+    because their marginal error no longer fell: the precision their blocks
+    resolve is above ``tol`` (see :mod:`occmatch._online`).
+    """
     converged = np.atleast_1d(np.asarray(converged, dtype=bool))
     errors = np.atleast_1d(np.asarray(errors, dtype=np.float64))
     n_bad = int((~converged).sum())
     if not n_bad:
         return
+    if stalled is not None:
+        stalled = np.atleast_1d(np.asarray(stalled, dtype=bool)) & ~converged
+        n_stalled = int(stalled.sum())
+        if n_stalled:
+            rest = n_bad - n_stalled
+            also = f"; {rest} more reached max_iter={max_iter}" if rest else ""
+            warnings.warn(
+                f"Sinkhorn stopped early for {n_stalled} of {converged.size} problem(s), "
+                f"its marginal error (worst {errors[stalled].max():.3g}) no longer falling "
+                f"towards tol={tol:g}: that is the precision its blocks resolve (float32 "
+                "blocks: about 5e-8 times the cost's spread over reg, relative to the "
+                f"weights' L2 norm){also}. Their values are approximate (the last "
+                "iterate's); loosen tol, increase reg, or give float64 samples for "
+                f"float64 blocks. {where}",
+                ConvergenceWarning,
+                stacklevel=stacklevel,
+            )
+            return
     warnings.warn(
         f"Sinkhorn did not converge for {n_bad} of {converged.size} problem(s) within "
         f"max_iter={max_iter} (worst marginal error {errors.max():.3g} > tol={tol:g}): "
@@ -282,8 +311,12 @@ def sinkhorn_distance(
         (4 GiB, or a quarter of the physical memory where less). The bounded path
         takes no ``horizon`` or ``discount`` and computes no gradient; on CUDA it
         runs on the GPU, in float32 blocks for float32 samples (float64 samples:
-        float64), where the marginal tolerance is at least 1e-5 times the
-        weights' L2 norm.
+        float64), where the marginal tolerance is at least ``max(1e-5, 5e-8
+        spread / reg)`` times the weights' L2 norm (``spread`` the cost's range:
+        2 for cosine costs), the precision float32 blocks reach. Elsewhere its
+        blocks are float64, float32 samples included (their float64 cost; the
+        dense path's float32 cost matrix differs by its rounding, so that the two
+        values agree to about 1e-7 relative).
     progress : bool or callable, default False
         On the bounded path, report progress after 2 s and every 2 s: True
         prints a line to ``sys.stderr``, a callable receives an
@@ -300,8 +333,10 @@ def sinkhorn_distance(
     Warns
     -----
     ConvergenceWarning
-        When ``max_iter`` is reached at the requested ``reg`` before ``tol``. No flag
-        is returned: the warning says how to inspect the solve
+        When ``max_iter`` is reached at the requested ``reg`` before ``tol``, or,
+        on the bounded path, when the marginal error stopped falling above ``tol``
+        at the precision its blocks resolve (it stops there, before ``max_iter``).
+        No flag is returned: the warning says how to inspect the solve
         (:func:`occmatch.sinkhorn` on the cost matrix, whose result holds
         ``converged`` and ``error``).
 
@@ -358,7 +393,9 @@ def sinkhorn_distance(
             res = _bounded_solve(
                 x, y, expert_weights, learner_weights, cost, reg, max_iter, tol, memory, progress
             )
-            _warn_unconverged(res.converged, res.error, max_iter, res.tol, _INSPECT_BOUNDED)
+            _warn_unconverged(
+                res.converged, res.error, max_iter, res.tol, _INSPECT_BOUNDED, stalled=res.stalled
+            )
             return _scalar_like(res.value, x)
         C = cost_matrix(cost, x, y)
     check_reg_scale(reg, [C])
@@ -703,6 +740,7 @@ def _bounded_divergence(x, y, a, b, cost, reg, max_iter, tol, memory, progress):
         max_iter,
         max(r.tol for r in results),
         _INSPECT_BOUNDED,
+        stalled=[r.stalled for r in results],
     )
     o = [r.objective for r in results]
     return _scalar_like(o[0] - 0.5 * o[1] - 0.5 * o[2], x)

@@ -20,7 +20,7 @@ from unittest import mock
 import numpy as np
 import pytest
 import torch
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import occmatch
@@ -560,13 +560,16 @@ def test_torch_cpu_equals_numpy(seed, cost):
         assert abs(float(res_t.value) - float(res_n.value)) <= 1e-12
         np.testing.assert_allclose(res_t.f.numpy(), res_n.f, atol=1e-10)
         np.testing.assert_allclose(res_t.g.numpy(), res_n.g, atol=1e-10)
-    # float32 samples keep their dtype. (This problem fits SMALL, so this call is
-    # dense; forced onto the bounded path, float32 samples with the squared
-    # Euclidean cost stall near a marginal error of 1e-8: its iteration takes the
-    # exponent from float64 factors, its final pass the cost blocks of the float32
-    # cost function.)
+    # float32 samples keep their dtype, on the bounded path too (forced here: the
+    # problem fits SMALL). Its blocks there are float64, the cost blocks of the
+    # squared Euclidean cost those of the float64 samples, like its factors (see
+    # test_float32_samples_converge_and_equal_dense).
     d_t = occmatch.sinkhorn_distance(xt.float(), yt.float(), cost=cost, reg=reg, memory=SMALL)
     assert d_t.dtype == torch.float32
+    with small_blocks(97):
+        d_b = occmatch.sinkhorn_distance(xt.float(), yt.float(), cost=cost, reg=reg, memory=SMALL)
+    assert d_b.dtype == torch.float32
+    assert abs(float(d_b) - float(d_t)) <= 1e-6 * max(1.0, abs(float(d_t)))
 
 
 def test_float32_blocks_keep_reg_001_correct():
@@ -617,3 +620,276 @@ def test_cuda_sample_cost_potentials():
     ref = sinkhorn(None, None, cosine_cost(x, y), reg=0.05)
     assert res.f.device.type == "cuda" and res.converged
     assert abs(float(res.value) - float(ref.value)) <= 1e-8
+
+
+# --------------------------------------------------------------------------- no cliffs
+
+
+def _samples32(n=381, m=251, d=14, seed=0):
+    rng = np.random.default_rng(seed)
+    x = rng.normal(size=(n, d)).astype(np.float32)
+    y = (rng.normal(size=(m, d)) + 0.3).astype(np.float32)
+    return x, y
+
+
+def test_float32_samples_converge_and_equal_dense():
+    """float32 samples, squared Euclidean cost, 381 x 251 points under 1 MB (the
+    bounded path). Before, the iteration took its exponent from float64 factors and
+    the final pass the blocks of the float32 cost function, whose rounding (1e-7 of
+    the cost) moved the measured marginals far above tol: the stopping rule was
+    never met, and the solve ran to max_iter (100,000 passes, 159-229 s, against
+    0.3 s dense). Both now use the float64 cost of the samples: converged in a few
+    hundred passes, equal to the dense value (of the float32 cost matrix) to the
+    result's float32 rounding."""
+    x, y = _samples32()
+    assert bounded.uses_bounded([(381, 251)], check_memory("1MB"))
+    res = sinkhorn(None, None, SampleCost(x, y, "sqeuclidean"), reg=0.01, memory="1MB")
+    assert res.converged and res.error <= 1e-9 and res.n_iter < 2_000
+    assert res.value.dtype == np.float32 and res.f.dtype == np.float32
+    dense = float(occmatch.sinkhorn_distance(x, y, cost="sqeuclidean"))
+    assert abs(float(res.value) - dense) <= 1e-6 * dense
+    # torch on the CPU: float64 blocks too
+    xt, yt = torch.from_numpy(x), torch.from_numpy(y)
+    d_t = occmatch.sinkhorn_distance(xt, yt, cost="sqeuclidean", memory="1MB")
+    assert d_t.dtype == torch.float32 and abs(float(d_t) - dense) <= 1e-6 * dense
+    # the divergence (three bounded solves; before: 129 s at 381 x 251)
+    x, y = _samples32(200, 150, 6, seed=1)
+    assert bounded.uses_bounded([(200, 150), (200, 200), (150, 150)], check_memory("500kB"))
+    dense = float(occmatch.sinkhorn_divergence(x, y, cost="sqeuclidean"))
+    blocked = occmatch.sinkhorn_divergence(x, y, cost="sqeuclidean", memory="500kB")
+    assert blocked.dtype == np.float32 and abs(float(blocked) - dense) <= 1e-6 * abs(dense)
+
+
+def _float32_blocks(x, y, cost="cosine"):
+    """A float32-block source on the CPU (the CUDA default for float32 samples)."""
+    xt, yt = torch.from_numpy(x).float(), torch.from_numpy(y).float()
+    ops = _online._Ops(xt, "float32")
+    fn = {"cosine": cosine_cost, "sqeuclidean": sqeuclidean_cost}[cost]
+    return _online.SamplesCost(xt, yt, fn, cost, ops)
+
+
+@pytest.mark.parametrize("reg", [1e-3, 1e-4])
+def test_float32_blocks_stop_at_their_precision(reg):
+    """float32 blocks resolve the exponent ``(f_i + g_j - C_ij) / eps`` to about 6e-8
+    spread / reg: at reg 1e-3 and 1e-4 (cosine, spread 2) the marginal error's floor
+    lies far above the old one, 1e-5 of the weights' norm, and the solve ran to
+    max_iter. The floor is now ``max(1e-5, 5e-8 spread / reg)`` of the norm, met in a
+    few hundred passes, the value within 1e-4 of float64's."""
+    x, y, a, b = _gaussian_problem(381, 251, False, seed=0)
+    ref = sinkhorn(a, b, cosine_cost(x, y), reg=reg)
+    res = _online.solve(
+        _float32_blocks(x, y), a, b, reg, max_iter=100_000, tol=1e-9, eps_scaling=None,
+        memory=10**8,
+    )  # fmt: skip
+    assert res.converged and not res.stalled and res.n_iter < 2_000
+    w_norm = max(np.linalg.norm(a), np.linalg.norm(b))
+    assert res.tol == pytest.approx(_online._FLOAT32_RESOLUTION * 2.0 / reg * w_norm)
+    assert res.tol == pytest.approx(_online.precision_floor(4, 2.0, reg, w_norm))
+    assert _online.precision_floor(8, 2.0, reg, w_norm) == 0.0
+    assert abs(res.value - float(ref.value)) <= 1e-4 * float(ref.value)
+
+
+def test_float32_blocks_that_stall_stop_and_warn(monkeypatch):
+    """Where the floor underestimates what float32 blocks reach (here the old floor,
+    1e-5 of the weights' norm, at reg 1e-3), the solve stops once its marginal error
+    no longer falls (its best not halved over 200 final-stage iterations):
+    unconverged and flagged, after under a thousand passes instead of 100,000; the
+    metric functions warn that it stalled, and return a finite value."""
+    monkeypatch.setattr(_online, "_FLOAT32_RESOLUTION", 0.0)
+    x, y, a, b = _gaussian_problem(200, 150, False, seed=0)
+    res = _online.solve(
+        _float32_blocks(x, y), a, b, 1e-3, max_iter=100_000, tol=1e-9, eps_scaling=None,
+        memory=10**8,
+    )  # fmt: skip
+    assert res.stalled and not res.converged and res.n_iter < 2_000
+    assert np.isfinite(res.value) and res.error > res.tol
+    # The public path with float32 blocks on the CPU (as on CUDA).
+    monkeypatch.setattr(bounded, "block_dtype", lambda x: "float32")
+    xt, yt = torch.from_numpy(x).float(), torch.from_numpy(y).float()
+    with pytest.warns(occmatch.ConvergenceWarning, match="stopped early for 1 of 1"):
+        d = occmatch.sinkhorn_distance(xt, yt, reg=1e-3, memory="500kB")
+    assert d.dtype == torch.float32 and bool(torch.isfinite(d))
+    ref = float(sinkhorn(a, b, cosine_cost(x, y), reg=1e-3).value)
+    assert abs(float(d) - ref) <= 1e-3 * ref
+
+
+class _SkewedCost(_online.SamplesCost):
+    """Cosine factors for the iteration, cost blocks off by 1e-7: the final pass then
+    measures another problem than the one iterated (the float32 bug, in float64)."""
+
+    def block(self, i0, i1, j0, j1):
+        C = super().block(i0, i1, j0, j1)
+        i, j = np.arange(i0, i1)[:, None], np.arange(j0, j1)[None, :]
+        return C + 1e-7 * np.cos(i + 2.0 * j)
+
+
+def test_a_final_pass_that_keeps_missing_stops_the_solve():
+    """Where the iteration meets tol and the final pass keeps measuring more (the
+    rounding of the iteration's blocks above tol), the solve stops unconverged after
+    a few final passes that no longer improve, instead of running to max_iter."""
+    x, y, a, b = _gaussian_problem(120, 90, False, seed=1)
+    ops = _online._Ops(x)
+    src = _SkewedCost(x, y, cosine_cost, "cosine", ops)
+    res = _online.solve(src, a, b, 0.01, max_iter=100_000, tol=1e-9, eps_scaling=None, memory=10**7)
+    assert res.stalled and not res.converged and res.n_iter < 1_000
+    ref = sinkhorn(a, b, cosine_cost(x, y), reg=0.01)
+    assert abs(res.value - float(ref.value)) <= 1e-5
+
+
+@contextlib.contextmanager
+def hessian_spy():
+    """Record the dtype of each Hessian the polish factorises."""
+    dtypes = []
+    factorize = _online._SemiDual.factorize
+
+    def spy(self, r):
+        dtypes.append(str(self.W.dtype).rsplit(".", 1)[-1])
+        return factorize(self, r)
+
+    with mock.patch.object(_online._SemiDual, "factorize", spy):
+        yield dtypes
+
+
+@pytest.mark.parametrize("route", ["numpy", "numpy-blas", "torch"])
+def test_tiny_reg_forms_the_hessian_and_equals_dense(route):
+    """reg 1e-6 with the cosine cost (spread / reg 2e6: 11 epsilon-scaling stages).
+    Before, the polish's conjugate gradients took hundreds of products a Newton step
+    in the late stages, where the Hessian is ill-conditioned (381 x 251 points at
+    reg 1e-8: over 120 s, against 0.5 s dense); now, as the dense path does, the
+    polish forms the semi-dual's Hessian (the smaller side has at most 1024 points)
+    once conjugate gradients slow down, and takes exact Newton steps: a few hundred
+    passes, the dense value. numpy blocks through torch's products or BLAS's syrk,
+    and torch tensors."""
+    x, y, a, b = _gaussian_problem(120, 90, True, seed=2)
+    ref = sinkhorn(a, b, cosine_cost(x, y), reg=1e-6)
+    assert ref.converged
+    kernels = False if route == "numpy-blas" else None
+    as_ = torch.from_numpy if route == "torch" else np.asarray
+    with (
+        bounded_path(),
+        hessian_spy() as dtypes,
+        mock.patch.object(_online, "_TORCH_KERNELS", kernels),
+    ):
+        res = sinkhorn(as_(a), as_(b), SampleCost(as_(x), as_(y)), reg=1e-6, memory="400kB")
+    assert dtypes and set(dtypes) == {"float64"}
+    assert res.converged and res.error <= 1e-9 and res.n_iter < 1_000
+    assert abs(float(res.value) - float(ref.value)) <= 1e-10
+
+
+def test_reg_1e8_converges_or_stops_at_the_noise():
+    """At reg 1e-8 (cosine: spread / reg 2e8) a float64 block resolves the exponent
+    to about 2e-8 of each plan entry, so that the marginal error recomputed from the
+    blocks is noisy at about 1e-9, tol itself: the solve converges (381 x 251
+    points: 465 passes) or stops once the error no longer falls, unconverged and
+    warned, within a few hundred passes; its value is the dense one to 1e-8 either
+    way. (The dense path forms its kernel once, so that its iterations see one
+    rounding and reach tol.)"""
+    x, y, a, b = _gaussian_problem(120, 90, False, seed=2)
+    ref = sinkhorn(a, b, cosine_cost(x, y), reg=1e-8)
+    with bounded_path(), warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", occmatch.ConvergenceWarning)
+        res = sinkhorn(None, None, SampleCost(x, y), reg=1e-8, memory="400kB")
+    assert res.n_iter < 2_000
+    assert res.converged == (not caught)
+    assert res.converged or res.error <= 1e-8
+    assert abs(float(res.value) - float(ref.value)) <= 1e-8
+
+
+@pytest.mark.parametrize("backend_name", ["numpy", "torch"])
+def test_float32_hessian_preconditions_where_float64_does_not_fit(backend_name):
+    """Where only a float32 Hessian fits the budget, its Cholesky factor (the diagonal
+    raised by 1e-5 of itself) preconditions the conjugate gradients: the same value."""
+    x, y, a, b = _gaussian_problem(150, 110, False, seed=4)
+    ref = sinkhorn(a, b, cosine_cost(x, y), reg=1e-4)
+    as_ = torch.from_numpy if backend_name == "torch" else np.asarray
+    with (
+        bounded_path(),
+        hessian_spy() as dtypes,
+        mock.patch.object(_online, "_HESSIAN_ITEMSIZES", (4,)),
+        mock.patch.object(_online, "_DIRECT", True),
+    ):
+        res = sinkhorn(None, None, SampleCost(as_(x), as_(y)), reg=1e-4, memory="600kB")
+    assert dtypes and set(dtypes) == {"float32"}
+    assert res.converged and res.error <= 1e-9
+    assert abs(float(res.value) - float(ref.value)) <= 1e-8
+
+
+def test_formed_hessian_stays_under_budget():
+    """The formed Hessian counts against the budget: the blocks beside it shrink."""
+    x, y, _, _ = _gaussian_problem(200, 150, False, seed=5)
+    budget = 600_000
+    assert bounded.uses_bounded([(200, 150)], budget)
+    import scipy.linalg  # noqa: F401  (imported before tracing: its modules are no data)
+
+    with hessian_spy() as dtypes:
+        tracemalloc.start()
+        try:
+            tracemalloc.reset_peak()
+            d = occmatch.sinkhorn_distance(x, y, reg=1e-4, memory=budget)
+            _, peak = tracemalloc.get_traced_memory()
+        finally:
+            tracemalloc.stop()
+    assert dtypes and peak <= budget
+    ref = occmatch.sinkhorn_distance(x, y, reg=1e-4)
+    assert abs(float(d) - float(ref)) <= 1e-8
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    pair=sample_pairs(max_n=30),
+    cost=st.sampled_from(["cosine", "sqeuclidean", "euclidean"]),
+    log_reg=st.floats(-8.0, 0.0),
+    dtype=st.sampled_from(["float64", "float32", "float32 blocks"]),
+)
+def test_fuzz_bounded_agrees_with_dense_or_warns(pair, cost, log_reg, dtype):
+    """Random small problems, float32 samples and float32 blocks included, at reg
+    from 1e-8 to 1 times the cost's largest entry: the bounded solve (odd blocks)
+    agrees with the dense one to the tolerance or warns (or, where max_iter ran out
+    during epsilon-scaling, raises EpsilonScalingError); never NaN, never a hang
+    (max_iter caps every solve)."""
+    x, y, a, b = pair
+    scale = float(cost_matrix(cost, x, y).max())
+    if scale == 0.0:
+        return
+    reg = scale * 10.0**log_reg
+    kw = dict(reg=reg, max_iter=5_000)
+    xs, ys = x, y
+    patches = [small_blocks(97)]
+    if dtype == "float32":
+        xs, ys = x.astype(np.float32), y.astype(np.float32)
+    elif dtype == "float32 blocks":
+        xs, ys = torch.from_numpy(x).float(), torch.from_numpy(y).float()
+        a = None if a is None else torch.from_numpy(a)
+        b = None if b is None else torch.from_numpy(b)
+        patches.append(mock.patch.object(bounded, "block_dtype", lambda x: "float32"))
+    outcomes = {}
+    for path in ("dense", "bounded"):
+        with contextlib.ExitStack() as stack:
+            if path == "bounded":
+                for p in patches:
+                    stack.enter_context(p)
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always", occmatch.ConvergenceWarning)
+                try:
+                    res = sinkhorn(
+                        a, b, SampleCost(xs, ys, cost), memory=SMALL if path == "bounded" else None,
+                        **kw,
+                    )  # fmt: skip
+                except occmatch.EpsilonScalingError:
+                    outcomes[path] = None
+                    continue
+        warned = any(issubclass(w.category, occmatch.ConvergenceWarning) for w in caught)
+        assert warned == (not res.converged)
+        value = float(res.value)
+        assert np.isfinite(value) and np.isfinite(res.error)
+        assert np.isfinite(np.asarray(res.f, dtype=np.float64)).all()
+        outcomes[path] = (value, res.converged, res.error)
+    dense, blocked = outcomes["dense"], outcomes["bounded"]
+    if dense is None or blocked is None or not (dense[1] and blocked[1]):
+        return  # one of them warned or raised: nothing to compare at the tolerance
+    # Both meet their stopping rule: the values agree to the marginals' precision
+    # (float32 blocks stop at theirs, up to 5e-8 spread / reg of the weights' norm:
+    # a few percent of the mass at the smallest regs), and the dtype's.
+    accuracy = {"float64": 1e-6, "float32": 1e-5, "float32 blocks": 1e-3}[dtype]
+    mass = 4.0 * np.sqrt(max(len(x), len(y))) * max(dense[2], blocked[2])
+    assert abs(blocked[0] - dense[0]) <= (accuracy + mass) * scale

@@ -744,10 +744,10 @@ def test_an_unconverged_solve_at_reg_returns_its_best_iterate():
 @pytest.mark.parametrize("memory", [None, 1_500_000], ids=["dense", "bounded"])
 def test_every_budget_returns_a_value_near_the_converged_one_or_an_error(memory):
     # max_iter 1 to 400 on the README's example: an EpsilonScalingError below the
-    # final stage (52 iterations dense, 129 passes bounded), within 5% after
+    # final stage (52 iterations dense, 108 passes bounded), within 5% after
     x, y = _readme_example()
     outcomes = _sweep_max_iter(bounded.SampleCost(x, y), range(1, 401), memory=memory)
-    assert sum(res is None for res, _ in outcomes.values()) == (52 if memory is None else 129)
+    assert sum(res is None for res, _ in outcomes.values()) == (52 if memory is None else 108)
     _check_sweep(outcomes, _README_VALUE)
 
 
