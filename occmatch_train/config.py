@@ -875,6 +875,35 @@ _VEC_NORMALIZE_HELP = (
 _POLICY_KINDS = ("auto", "sb3", "torchscript", "callable")
 
 
+def _check_policy_source(cfg) -> None:
+    """Raise ValueError unless ``cfg`` names exactly one policy source: a ``run_dir``, or a
+    ``policy`` with its ``env_id`` (and ``env_id``, ``vec_normalize``, ``policy_kind``
+    only with ``policy``). Shared by the commands that take either."""
+    if cfg.policy:
+        if cfg.run_dir:
+            raise ValueError("give either RUN_DIR or --policy, not both")
+        if not cfg.env_id:
+            raise ValueError(
+                "env_id is required with --policy: give the environment it acts in "
+                "(--env Hopper-v5)"
+            )
+        return
+    if not cfg.run_dir:
+        raise ValueError(
+            "run_dir is required: give a run directory (e.g. runs/sil/"
+            "Hopper-v5-learned-traj4-seed0) or occmatch_train/data/hopper-v5, or "
+            "--policy FILE --env ENV for a policy of another library"
+        )
+    for name in ("env_id", "vec_normalize"):
+        if getattr(cfg, name):
+            raise ValueError(
+                f"{name} goes with --policy; a run directory knows its environment "
+                "and observation statistics"
+            )
+    if cfg.policy_kind != "auto":
+        raise ValueError("policy_kind goes with --policy")
+
+
 @dataclass
 class EvaluateConfig:
     """Evaluate a run, an expert or another library's policy: return and Sinkhorn metric."""
@@ -946,34 +975,12 @@ class EvaluateConfig:
 
     def validate(self) -> None:
         """Raise ValueError naming the first invalid field."""
-        if self.policy:
-            if self.run_dir:
-                raise ValueError("give either RUN_DIR or --policy, not both")
-            if not self.env_id:
-                raise ValueError(
-                    "env_id is required with --policy: give the environment it acts in "
-                    "(--env Hopper-v5)"
-                )
-            if self.in_sample:
-                raise ValueError(
-                    "in_sample scores a run against the trajectories it trained on; a "
-                    "--policy is scored against the held-out demonstrations"
-                )
-        elif not self.run_dir:
+        _check_policy_source(self)
+        if self.policy and self.in_sample:
             raise ValueError(
-                "run_dir is required: give a run directory (e.g. runs/sil/"
-                "Hopper-v5-learned-traj4-seed0) or occmatch_train/data/hopper-v5, or "
-                "--policy FILE --env ENV for a policy of another library"
+                "in_sample scores a run against the trajectories it trained on; a "
+                "--policy is scored against the held-out demonstrations"
             )
-        else:
-            for name in ("env_id", "vec_normalize"):
-                if getattr(self, name):
-                    raise ValueError(
-                        f"{name} goes with --policy; a run directory knows its environment "
-                        "and observation statistics"
-                    )
-            if self.policy_kind != "auto":
-                raise ValueError("policy_kind goes with --policy")
         _fail_if_invalid(
             "evaluate",
             self,
@@ -1081,29 +1088,7 @@ class VideoConfig:
 
     def validate(self) -> None:
         """Raise ValueError naming the first missing or invalid field."""
-        if self.policy:
-            if self.run_dir:
-                raise ValueError("give either RUN_DIR or --policy, not both")
-            if not self.env_id:
-                raise ValueError(
-                    "env_id is required with --policy: give the environment it acts in "
-                    "(--env Hopper-v5)"
-                )
-        elif not self.run_dir:
-            raise ValueError(
-                "run_dir is required: give a run directory (e.g. runs/sil/"
-                "Hopper-v5-learned-traj4-seed0) or occmatch_train/data/hopper-v5, or "
-                "--policy FILE --env ENV for a policy of another library"
-            )
-        else:
-            for name in ("env_id", "vec_normalize"):
-                if getattr(self, name):
-                    raise ValueError(
-                        f"{name} goes with --policy; a run directory knows its environment "
-                        "and observation statistics"
-                    )
-            if self.policy_kind != "auto":
-                raise ValueError("policy_kind goes with --policy")
+        _check_policy_source(self)
         if self.output is not None and not self.output.lower().endswith(".gif"):
             raise ValueError(
                 f"output must be a .gif file, got {self.output!r} (for an MP4, convert the "
