@@ -580,7 +580,9 @@ class SILConfig(ImitationConfig):
     critic_hidden: tuple[int, ...] = option("Hidden layer sizes of the critic MLP.", (128, 128))
     critic_features: int = option("Critic output (feature) dimension k.", 30)
     critic_lr: float = option(
-        "Adam learning rate of the critic (0: the critic stays at its initialisation).", 5e-4
+        "Adam learning rate of the critic (0: the critic stays at its initialisation; "
+        "the paper's: 5e-4).",
+        2e-4,
     )
     reg: float = option("Entropic regularisation of the Sinkhorn solves.", 0.01)
     reward_clip: float = option(
@@ -619,10 +621,17 @@ class SILConfig(ImitationConfig):
         "the sample (the paper's); 'potential', its weight times its dual potential (the "
         "first variation of the distance in the sample's mass), shifted so that an "
         "episode's costs sum to its distance as the transported ones do.",
-        "transported",
+        "potential",
         choices=("transported", "potential"),
     )
     plot_every: int = option("Redraw sinkhorn.png every k iterations (0 = only at the end).", 10)
+    # The defaults are the main job's budget: the small preset's TRPO settings for 60
+    # iterations of 10,000 steps (about 0.8M steps), which on Hopper-v5 reaches the
+    # expert's deterministic return (docs/sil.md, "The main job").
+    iterations: int | None = option("Number of training iterations.", 60)
+    steps_per_iteration: int = option(
+        "Minimum environment steps per iteration (whole episodes are finished).", 10000
+    )
 
     COMMAND: ClassVar[str] = "sil"
     PRESETS: ClassVar[dict[str, dict]] = {
@@ -647,6 +656,7 @@ class SILConfig(ImitationConfig):
             "fvp_subsample": 1,
             "reward_form": "paper",
             "reward_scale": "running",
+            "reward_cost": "transported",
             "critic_lr": 5e-4,
             "final_eval_episodes": 50,
         },

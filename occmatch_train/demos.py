@@ -729,13 +729,12 @@ def write_demonstrations(cfg) -> dict:
     import hashlib
     import time
 
-    import torch
-
     from .envs import make_env_group
     from .expert_files import bundled_expert_dir, evaluate_policy, load_expert
+    from .threads import limit_threads
 
     cfg.validate()
-    torch.set_num_threads(cfg.threads)
+    limit_threads(cfg.threads)
     source = Path(cfg.expert) if cfg.expert else bundled_expert_dir(cfg.env_id)
     expert = load_expert(source)
     if expert.env_id != cfg.env_id:

@@ -70,6 +70,7 @@ from .run_state import (
     run_config,
     trained_progress,
 )
+from .threads import limit_threads
 
 __all__ = [
     "EVALUATION_FIELDS",
@@ -593,7 +594,7 @@ def evaluate_policy_file(
         output=None if output is None else str(output),
     )  # fmt: skip
     cfg.validate()
-    torch.set_num_threads(1)
+    limit_threads(1)
     t0 = time.perf_counter()
     loaded = load_policy(policy, env_id, kind=policy_kind, vec_normalize=vec_normalize)
     demos_path = Path(demos) if demos is not None else _bundled_demos(env_id)
@@ -677,6 +678,7 @@ def main(cfg: EvaluateConfig) -> int:
     """
     if cfg.policy:
         return _policy_main(cfg)
+    limit_threads(1)
     output = cfg.output if cfg.output is not None else _default_output(cfg.run_dir, cfg.replace)
     result = evaluate_run(
         cfg.run_dir,

@@ -34,6 +34,7 @@ from .envs import EnvGroup, RunningNormalizer, make_env_group
 from .policies import GaussianPolicy
 from .rollout import EpisodeBatch, collect_episodes
 from .run_state import CONFIG_FILE, read_json, read_rows
+from .threads import limit_threads
 
 __all__ = [
     "EXPERT_FORMAT",
@@ -341,7 +342,7 @@ def main(cfg) -> int:
     import hashlib
 
     cfg.validate()
-    torch.set_num_threads(cfg.threads)
+    limit_threads(cfg.threads)
     info = load_expert(cfg.checkpoint).info
     provenance = {k: v for k, v in info.items() if k in ("iteration", "env_steps", "wall_s")}
     if "config" in info:

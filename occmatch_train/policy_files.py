@@ -48,6 +48,7 @@ import torch
 
 from .config import SB3_MISSING
 from .envs import RunningNormalizer, make_env
+from .threads import limit_threads
 
 __all__ = [
     "POLICY_KINDS",
@@ -523,7 +524,7 @@ def write_policy_episodes(
         vec_normalize=None if vec_normalize is None else str(vec_normalize),
         episodes=episodes, seed=seed, num_envs=num_envs, output=str(output),
     ).validate()  # fmt: skip
-    torch.set_num_threads(1)
+    limit_threads(1)
     loaded = load_policy(policy, env_id, kind=policy_kind, vec_normalize=vec_normalize)
     envs = make_env_group(env_id, num_envs)
     t0 = time.perf_counter()

@@ -768,14 +768,13 @@ def run_trial(trial: Trial) -> dict:
     t0 = time.perf_counter()
     state = trial_state(trial)
     if state != "finished":
-        import torch
-
         from .provenance import recorded_command
+        from .threads import limit_threads
 
         control = {"resume": True} if state == "resume" else {}
         control = {"restart": True} if state == "restart" else control
         cfg = trial.config(**control)
-        torch.set_num_threads(cfg.threads)
+        limit_threads(cfg.threads)
         log = Path(trial.log)
         log.parent.mkdir(parents=True, exist_ok=True)
         with log.open("a") as f, redirect_stdout(f), redirect_stderr(f):

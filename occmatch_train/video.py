@@ -479,15 +479,14 @@ def write_video(cfg: VideoConfig, log: Callable[[str], None] | None = None) -> d
     cfg.validate()
     backend = choose_gl_backend()
 
-    import torch
-
     from .envs import make_env
     from .expert_files import bundled_expert_dir, load_expert
     from .rollout import episode_seed
     from .run_state import policy_file
+    from .threads import limit_threads
 
     say = log if log is not None else (lambda line: None)
-    torch.set_num_threads(1)
+    limit_threads(1)
     shown = []  # (label, source, policy, normalizer)
     kind = None
     if cfg.policy:

@@ -31,6 +31,7 @@ from ..demos import load_demonstrations
 from ..occupancy import expert_steps_of, save_expert_set, training_expert_set
 from ..policies import GaussianPolicy
 from ..run import OFFLINE_COLUMNS, Run, columns_of
+from ..threads import limit_threads
 from .results import final_evaluation, print_result
 
 __all__ = ["COLUMNS", "BCTrainer", "bc_pairs", "main", "train_bc"]
@@ -196,7 +197,7 @@ def train_bc(cfg: BCConfig) -> dict:
         :meth:`Run.close`'s dict (``iteration`` is the last epoch) plus ``best_val_nll``,
         ``evaluation`` and ``summary`` (None unless ``final_eval_episodes``).
     """
-    torch.set_num_threads(cfg.threads)
+    limit_threads(cfg.threads)
     # the inputs first: a missing or bad demonstrations file leaves no run directory behind
     demos_file = cfg.demos_path()
     demos = load_demonstrations(demos_file, env_id=cfg.env_id)

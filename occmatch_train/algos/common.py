@@ -36,6 +36,7 @@ from ..envs import make_env_group
 from ..occupancy import save_expert_set, training_expert_set
 from ..rollout import collect_episodes, episode_seed
 from ..run import Iteration, Run
+from ..threads import limit_threads
 from ..trpo import TRPOAgent
 from .initial_policy import pretrain, warm_start
 from .results import final_evaluation
@@ -118,7 +119,7 @@ def train_imitation(
         :meth:`Run.close`'s dict plus ``evaluation`` (the final evaluation's summary or
         None) and ``summary`` (its text or None).
     """
-    torch.set_num_threads(cfg.threads)
+    limit_threads(cfg.threads)
     # the inputs first: a missing or bad demonstrations file leaves no run directory behind
     envs = make_env_group(cfg.env_id, cfg.num_envs)
     demos_file = cfg.demos_path()

@@ -31,6 +31,7 @@ from ..expert_files import evaluate_policy
 from ..rewards import EnvironmentReward
 from ..rollout import episode_seed
 from ..run import Run, columns_of
+from ..threads import limit_threads
 from ..trpo import TRPOAgent
 from .common import trpo_iteration
 
@@ -51,7 +52,7 @@ def train_expert(cfg: ExpertConfig) -> dict:
         ``wall_s`` (float), ``final_return_mean`` (training return of the last
         iteration, float or None) and ``eval`` (deterministic evaluation or None).
     """
-    torch.set_num_threads(cfg.threads)
+    limit_threads(cfg.threads)
     run = Run.open(cfg, CHECKPOINT_FORMAT, columns=EnvironmentReward.columns)
     envs = make_env_group(cfg.env_id, cfg.num_envs)
     torch.manual_seed(cfg.seed)
