@@ -280,7 +280,9 @@ class RunConfig:
     )
     resume: bool = option("Continue the run in run_dir from its checkpoint.", False)
     restart: bool = option("Discard run_dir's checkpoint and logs and start the run over.", False)
-    threads: int = option("torch CPU threads (1 is fastest for stepping).", 1)
+    threads: int = option(
+        "CPU threads of torch and of numpy's BLAS (1 is fastest for stepping).", 1
+    )
     progress: bool = option("Show a progress bar and one line per iteration.", True)
     tensorboard: bool = option(
         "Also write every progress column as a TensorBoard scalar per iteration, to "
@@ -829,7 +831,7 @@ class DemosConfig:
     num_envs: int = option("Environments stepped in process per policy call.", 8)
     output: str | None = option("Output .npz path (default: runs/demos/<env_id>.npz).", None)
     deterministic: bool = option("Act with the policy mean (the reference's choice).", True)
-    threads: int = option("torch CPU threads.", 1)
+    threads: int = option("CPU threads of torch and of numpy's BLAS.", 1)
 
     def validate(self) -> None:
         """Raise ValueError naming the first invalid field."""
@@ -849,7 +851,7 @@ class ExportExpertConfig:
     episodes: int = option("Deterministic evaluation episodes.", 50)
     seed: int = option("Base seed of the evaluation resets.", 12345)
     num_envs: int = option("Environments stepped in process per policy call.", 8)
-    threads: int = option("torch CPU threads.", 1)
+    threads: int = option("CPU threads of torch and of numpy's BLAS.", 1)
 
     def validate(self) -> None:
         """Raise ValueError naming the first invalid field."""
