@@ -114,6 +114,7 @@ from typing import Any
 import numpy as np
 
 from occmatch._iteration import _adapt_omega
+from occmatch._typing import ArrayLike, ProgressOption
 
 #: Bytes per entry of a dense solve of one problem: the cost, the stabilised
 #: kernel and its exponent, the plan (float64) and a mask (measured: 6.5 GB for a
@@ -1274,18 +1275,18 @@ def _polish(
 
 def solve(
     src: BlockCost,
-    a: Any,
-    b: Any,
+    a: np.ndarray,
+    b: np.ndarray,
     reg: float,
     *,
     max_iter: int,
     tol: float,
     eps_scaling: bool | None,
     overrelax: bool = True,
-    init_f: Any = None,
+    init_f: ArrayLike | None = None,
     memory: int,
     want_plan: bool = False,
-    progress: Any = False,
+    progress: ProgressOption = False,
     polish: bool | None = None,
 ) -> OnlineSolved:
     """Solve one entropic OT problem on the blocks of ``src``; see the module notes.
@@ -1546,7 +1547,7 @@ class _Progress:
     with a :class:`Progress`.
     """
 
-    def __init__(self, progress: Any, n: int, m: int) -> None:
+    def __init__(self, progress: ProgressOption | None, n: int, m: int) -> None:
         self.sink: Callable[[Progress], None] | None
         if progress is True:
             self.sink = _print_progress

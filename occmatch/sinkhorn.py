@@ -10,14 +10,31 @@ from __future__ import annotations
 
 import sys
 import warnings
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 
 from occmatch import bounded
 from occmatch._arrays import backend_of, is_tensor
+from occmatch._typing import (
+    Array,
+    ArrayLike,
+    CostLike,
+    ProgressOption,
+    Samples,
+    Scalar,
+    Terminated,
+    Weights,
+)
 from occmatch.costs import LearnedCosineCost, cosine_cost, cost_matrix, resolve_cost
-from occmatch.solver import ConvergenceWarning, _sinkhorn_batch, sinkhorn, sinkhorn_batch
+from occmatch.solver import (
+    ConvergenceWarning,
+    SinkhornBatchResult,
+    _sinkhorn_batch,
+    sinkhorn,
+    sinkhorn_batch,
+)
 from occmatch.validation import (
     check_bool,
     check_cost_matrix,
@@ -48,14 +65,16 @@ __all__ = [
 ]
 
 
-def _check_pair_weights(x: Any, y: Any, expert_weights: Any, learner_weights: Any, k=None) -> None:
+def _check_pair_weights(
+    x: Array, y: Array, expert_weights: Weights, learner_weights: Weights, k: int | None = None
+) -> None:
     """Validate the weights under the caller's names (the solver calls them a and b)."""
     suffix = "" if k is None else f"[{k}]"
     check_sample_weights(expert_weights, x, f"expert_weights{suffix}")
     check_sample_weights(learner_weights, y, f"learner_weights{suffix}")
 
 
-def _quietly(solve: Any, *args: Any, **kwargs: Any) -> Any:
+def _quietly(solve: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
     """Run a solver call with its own ConvergenceWarning silenced.
 
     The metric functions warn themselves (:func:`_warn_unconverged`), saying where
@@ -85,13 +104,13 @@ _INSPECT_BOUNDED = (
 
 
 def _warn_unconverged(
-    converged: Any,
-    errors: Any,
+    converged: ArrayLike,
+    errors: ArrayLike,
     max_iter: int,
     tol: float,
     where: str,
     stacklevel: int = 3,
-    stalled: Any = None,
+    stalled: ArrayLike | None = None,
 ) -> None:
     """Warn (ConvergenceWarning) when some solve stopped at ``max_iter`` or stalled.
 
@@ -132,7 +151,7 @@ def _warn_unconverged(
     )
 
 
-def _cost_range(cost: Any) -> float | None:
+def _cost_range(cost: CostLike) -> float | None:
     """The width of the range a cost's values lie in, where it is known: 2 for cosine costs."""
     if isinstance(cost, str):
         cost = resolve_cost(cost)
@@ -220,7 +239,7 @@ def _bounded_solve(x, y, a, b, cost, reg, max_iter, tol, memory, progress):
     )
 
 
-def _scalar_like(value: float, x: Any) -> Any:
+def _scalar_like(value: float, x: Array) -> Scalar:
     """A float as a numpy scalar or 0-d tensor of ``x``'s dtype and device."""
     if is_tensor(x):
         return sys.modules["torch"].as_tensor(value, dtype=x.dtype, device=x.device)
@@ -235,23 +254,23 @@ _NO_BOUNDED_VARIANTS = (
 
 
 def sinkhorn_distance(
-    expert: Any,
-    learner: Any,
+    expert: Samples,
+    learner: Samples,
     *,
-    cost: Any = "cosine",
+    cost: CostLike = "cosine",
     reg: float = 0.01,
-    expert_weights: Any = None,
-    learner_weights: Any = None,
+    expert_weights: Weights = None,
+    learner_weights: Weights = None,
     max_iter: int = 100_000,
     tol: float = 1e-9,
     horizon: int | None = None,
     discount: float | None = None,
-    expert_terminated: Any = None,
-    learner_terminated: Any = None,
+    expert_terminated: Terminated = None,
+    learner_terminated: Terminated = None,
     absorbing_cost: float | None = None,
     memory: int | str | None = None,
-    progress: Any = False,
-) -> Any:
+    progress: ProgressOption = False,
+) -> Scalar:
     r"""Sinkhorn distance between expert and learner samples (the paper's metric).
 
     .. math::
@@ -416,21 +435,21 @@ def sinkhorn_distance(
 
 
 def sinkhorn_distances(
-    experts: Any,
-    learners: Any,
+    experts: Sequence[Samples],
+    learners: Sequence[Samples],
     *,
-    cost: Any = "cosine",
+    cost: CostLike = "cosine",
     reg: float = 0.01,
-    expert_weights: Any = None,
-    learner_weights: Any = None,
+    expert_weights: Sequence[Weights] | None = None,
+    learner_weights: Sequence[Weights] | None = None,
     max_iter: int = 100_000,
     tol: float = 1e-9,
     horizon: int | None = None,
     discount: float | None = None,
-    expert_terminated: Any = None,
-    learner_terminated: Any = None,
+    expert_terminated: Sequence[Terminated] | None = None,
+    learner_terminated: Sequence[Terminated] | None = None,
     absorbing_cost: float | None = None,
-) -> Any:
+) -> Array:
     r"""Sinkhorn distances of many (expert, learner) pairs in one batched solve.
 
     Pair ``k`` compares ``experts[k]`` with ``learners[k]``; sizes may differ
@@ -519,17 +538,17 @@ def sinkhorn_distances(
 
 
 def _solve_pairs(
-    experts: Any,
-    learners: Any,
+    experts: Sequence[Samples],
+    learners: Sequence[Samples],
     *,
-    cost: Any,
+    cost: CostLike,
     reg: float,
-    expert_weights: Any,
-    learner_weights: Any,
+    expert_weights: Sequence[Weights] | None,
+    learner_weights: Sequence[Weights] | None,
     max_iter: int,
     tol: float,
-    absorbing: Any = None,
-) -> Any:
+    absorbing: tuple[list[float], list[float], float | None] | None = None,
+) -> SinkhornBatchResult:
     """The batched solve behind :func:`sinkhorn_distances`, without its warning.
 
     ``absorbing``, when given, is ``(alphas, betas, absorbing_cost)``: the
@@ -587,23 +606,23 @@ def _solve_pairs(
 
 
 def sinkhorn_divergence(
-    expert: Any,
-    learner: Any,
+    expert: Samples,
+    learner: Samples,
     *,
-    cost: Any = "cosine",
+    cost: CostLike = "cosine",
     reg: float = 0.01,
-    expert_weights: Any = None,
-    learner_weights: Any = None,
+    expert_weights: Weights = None,
+    learner_weights: Weights = None,
     max_iter: int = 100_000,
     tol: float = 1e-9,
     horizon: int | None = None,
     discount: float | None = None,
-    expert_terminated: Any = None,
-    learner_terminated: Any = None,
+    expert_terminated: Terminated = None,
+    learner_terminated: Terminated = None,
     absorbing_cost: float | None = None,
     memory: int | str | None = None,
-    progress: Any = False,
-) -> Any:
+    progress: ProgressOption = False,
+) -> Scalar:
     r"""Debiased Sinkhorn divergence (Genevay et al. 2018; Feydy et al. 2019).
 
     .. math::
@@ -746,7 +765,7 @@ def _bounded_divergence(x, y, a, b, cost, reg, max_iter, tol, memory, progress):
     return _scalar_like(o[0] - 0.5 * o[1] - 0.5 * o[2], x)
 
 
-def transport_rewards(plan: Any, C: Any, *, shaped: bool = False) -> Any:
+def transport_rewards(plan: ArrayLike, C: ArrayLike, *, shaped: bool = False) -> Array:
     r"""Per-learner-sample reward proxy from a plan and its cost matrix.
 
     The reward of learner sample :math:`j` is minus its transported cost
@@ -805,7 +824,7 @@ def transport_rewards(plan: Any, C: Any, *, shaped: bool = False) -> Any:
     return _transport_rewards(plan, C, shaped)
 
 
-def _transport_rewards(plan: Any, C: Any, shaped: bool) -> Any:
+def _transport_rewards(plan: Array, C: Array, shaped: bool) -> Array:
     """:func:`transport_rewards` of a plan and cost already checked (finite, same shape)."""
     if is_tensor(plan):
         plan, C = plan.detach(), C.detach().to(plan.dtype)
@@ -820,17 +839,17 @@ def _transport_rewards(plan: Any, C: Any, shaped: bool) -> Any:
 
 
 def sinkhorn_rewards(
-    expert: Any,
-    learner: Any,
+    expert: Samples,
+    learner: Samples,
     *,
-    cost: Any = "cosine",
+    cost: CostLike = "cosine",
     reg: float = 0.01,
     shaped: bool = False,
-    expert_weights: Any = None,
-    learner_weights: Any = None,
+    expert_weights: Weights = None,
+    learner_weights: Weights = None,
     max_iter: int = 100_000,
     tol: float = 1e-9,
-) -> Any:
+) -> Array:
     r"""The SIL reward proxy of every learner sample against an expert set.
 
     Solves the entropic plan between ``expert`` and ``learner`` and returns

@@ -12,15 +12,17 @@ import pytest
 import occmatch
 from occmatch import _typing
 
-# The modules whose public functions and classes have been annotated. sinkhorn.py and
-# _online.py are not annotated yet: add them here once they are.
+# The modules whose public functions and classes have been annotated (occmatch._online
+# exports Progress, through occmatch.bounded).
 COVERED = (
     "occmatch._arrays",
+    "occmatch._online",
     "occmatch.bounded",
     "occmatch.compare",
     "occmatch.costs",
     "occmatch.mmd",
     "occmatch.protocol",
+    "occmatch.sinkhorn",
     "occmatch.solver",
     "occmatch.variants",
     "occmatch.wasserstein",
