@@ -584,17 +584,20 @@ def evaluate(
         )
     values = np.array(to_float64(res.values), dtype=np.float64)
     converged, errors = np.asarray(res.converged), np.asarray(res.errors)
+    stalled = np.zeros(converged.shape, dtype=bool)
     if bounded_pool is not None:
         pool = _bounded_solve(*bounded_pool, None, None, cost, reg, max_iter, tol, memory, progress)
         values = np.append(values, pool.value)
         converged = np.append(converged, pool.converged)
         errors = np.append(errors, pool.error)
+        stalled = np.append(stalled, pool.stalled)
     _warn_unconverged(
         converged,
         errors,
         max_iter,
         tol,
         "The Evaluation returned records this: see its converged and max_marginal_error.",
+        stalled=stalled,
     )
 
     pooled_value = float(values[-1]) if pooled else None

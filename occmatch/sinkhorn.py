@@ -759,6 +759,7 @@ def _bounded_divergence(x, y, a, b, cost, reg, max_iter, tol, memory, progress):
         max_iter,
         max(r.tol for r in results),
         _INSPECT_BOUNDED,
+        stacklevel=4,  # (the caller of sinkhorn_divergence)
         stalled=[r.stalled for r in results],
     )
     o = [r.objective for r in results]

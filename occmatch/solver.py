@@ -196,8 +196,26 @@ def _warn_unconverged(
     *,
     batch: bool,
     stacklevel: int = 3,
+    stalled: bool = False,
 ) -> None:
-    """Warn that some problem stopped at ``max_iter``, saying where the result says so."""
+    """Warn that some problem stopped at ``max_iter``, saying where the result says so.
+
+    ``stalled`` (a single bounded solve): it stopped before ``max_iter`` because its
+    marginal error no longer fell, the precision its blocks resolve being above ``tol``.
+    """
+    if stalled and not batch:
+        warnings.warn(
+            f"Sinkhorn stopped early: its marginal error, {worst:.3g}, no longer fell "
+            f"towards tol={tol:g}, which is the precision its blocks resolve (float32 "
+            "blocks: about 5e-8 times the cost's spread over reg, relative to the "
+            "weights' L2 norm); the value, plan and potentials are approximate (the last "
+            "iterate's). The SinkhornResult holds converged=False and that marginal "
+            "error in error; loosen tol, increase reg, or give float64 samples for "
+            "float64 blocks.",
+            ConvergenceWarning,
+            stacklevel=stacklevel,
+        )
+        return
     if batch:
         what = (
             f"Sinkhorn did not converge for {n_bad} of {n_total} problem(s) within "
@@ -478,7 +496,9 @@ def _bounded(
     if solved.reg > reg:
         _warn_coarser([solved.reg], reg, max_iter, stacklevel=4)
     elif not solved.converged:
-        _warn_unconverged(1, 1, max_iter, solved.tol, solved.error, batch=False)
+        _warn_unconverged(
+            1, 1, max_iter, solved.tol, solved.error, batch=False, stalled=solved.stalled
+        )
     dtype = like.dtype if hasattr(like, "dtype") and _is_floating(like) else np.float64
 
     def out(x):

@@ -711,6 +711,17 @@ def test_float32_blocks_that_stall_stop_and_warn(monkeypatch):
     assert d.dtype == torch.float32 and bool(torch.isfinite(d))
     ref = float(sinkhorn(a, b, cosine_cost(x, y), reg=1e-3).value)
     assert abs(float(d) - ref) <= 1e-3 * ref
+    # occmatch.sinkhorn on the bounded path and the pooled solve of occmatch.evaluate say
+    # "stopped early", not max_iter; the divergence's warning points at its caller.
+    with pytest.warns(occmatch.ConvergenceWarning, match="stopped early: its marginal") as w:
+        r = occmatch.sinkhorn(None, None, bounded.SampleCost(xt, yt), reg=1e-3, memory="500kB")
+    assert not r.converged and "max_iter" not in str(w[0].message)
+    with pytest.warns(occmatch.ConvergenceWarning, match="stopped early for 1 of") as w:
+        ev = occmatch.evaluate([xt[:50], xt[50:]], [yt], reg=1e-3, memory="500kB", bootstrap=0)
+    assert not ev.converged
+    with pytest.warns(occmatch.ConvergenceWarning) as w:
+        occmatch.sinkhorn_divergence(xt, yt, reg=1e-3, memory="500kB")
+    assert w[0].filename == __file__
 
 
 class _SkewedCost(_online.SamplesCost):
