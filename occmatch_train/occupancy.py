@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 import occmatch
+from occmatch._npz import ArchiveError, open_arrays
 
 from .checkpoint import atomic_write_bytes
 from .demos import Demonstrations
@@ -418,12 +419,30 @@ def load_expert_set(run_dir: str | os.PathLike) -> ExpertSet | None:
     path = Path(run_dir) / EXPERT_SET_FILE
     if not path.is_file():
         return None
+    where = f"{str(path)!r} is not a valid expert set"
     try:
-        with np.load(path, allow_pickle=False) as f:
-            spec = json.loads(str(f["spec"]))
-            trajectories = [f[f"trajectory_{k}"] for k in range(int(spec["trajectories"]))]
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise ValueError(f"{str(path)!r} is not a valid expert set: {exc}") from exc
-    if any(t.ndim != 2 or t.shape[0] == 0 for t in trajectories):
-        raise ValueError(f"{str(path)!r} holds an empty or non-2-D trajectory")
+        # every header is checked (shapes, dtypes, declared sizes) before any data is read
+        with open_arrays(path, ("spec",), raise_with="a smaller expert set") as arrays:
+            head = arrays.headers.get("spec")
+            if head is None or head.dtype.kind != "U" or head.shape != ():
+                raise ValueError(f"{where}: it has no JSON text field 'spec'")
+            spec = json.loads(str(arrays.read("spec")))
+            count = spec.get("trajectories") if isinstance(spec, dict) else None
+            if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+                raise ValueError(f"{where}: its spec names no trajectory count")
+            names = [f"trajectory_{k}" for k in range(count)]
+            missing = [n for n in names if n not in arrays.names]
+            if missing:
+                raise ValueError(f"{where}: it lacks {missing[:3]} of {count} trajectories")
+            arrays.check(names)
+            heads = [arrays.headers[n] for n in names]
+            if any(len(h.shape) != 2 or h.shape[0] == 0 or h.dtype.kind != "f" for h in heads):
+                raise ValueError(f"{where}: it holds an empty, non-2-D or non-float trajectory")
+            if len({h.shape[1] for h in heads}) != 1:
+                raise ValueError(f"{where}: its trajectories differ in their number of columns")
+            trajectories = [arrays.read(n) for n in names]
+    except ArchiveError as exc:
+        raise ValueError(f"{where}: {exc}") from None
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{where}: {exc}") from None
     return ExpertSet(trajectories, spec)

@@ -1,5 +1,8 @@
 """Occupancy samples: expert subsampling, pairing, learner rows, the recorded expert set."""
 
+import io
+import json
+
 import numpy as np
 import pytest
 
@@ -17,6 +20,7 @@ from occmatch_train.occupancy import (
     training_expert_set,
     training_trajectories,
 )
+from tests.npz_files import npy_bytes, write_zip
 
 
 def test_expert_subsampling_is_seeded_and_reproducible():
@@ -75,6 +79,35 @@ def test_expert_set_is_recorded_and_read_back_exactly(tmp_path):
         load_expert_set(tmp_path)
     with pytest.raises(ValueError, match="trajectories=40"):
         make_expert_set(demos, path, 40)
+
+
+def _spec_member(count) -> bytes:
+    buf = io.BytesIO()
+    np.save(buf, np.array(json.dumps({"trajectories": count})))
+    return buf.getvalue()
+
+
+@pytest.mark.parametrize(
+    ("members", "match"),
+    [
+        # a 200-byte member declaring 56 TB: refused from its header, nothing allocated
+        ({"trajectory_0": npy_bytes((10**12, 7))}, "trajectory_0.*declares shape"),
+        ({"trajectory_0": npy_bytes((4, 7), np.int64, bytes(224))}, "non-float"),
+        ({"trajectory_0": npy_bytes((0, 7))}, "empty"),
+        ({}, "lacks"),
+    ],
+)
+def test_an_expert_set_with_lying_or_wrong_headers_is_refused(tmp_path, members, match):
+    write_zip(tmp_path / "expert_set.npz", {"spec": _spec_member(1), **members})
+    with pytest.raises(ValueError, match=f"not a valid expert set: .*{match}"):
+        load_expert_set(tmp_path)
+
+
+def test_an_expert_set_without_a_usable_spec_is_refused(tmp_path):
+    for spec, match in ((_spec_member(0), "no trajectory count"), (npy_bytes((), data=bytes(8)), "no JSON")):
+        write_zip(tmp_path / "expert_set.npz", {"spec": spec})
+        with pytest.raises(ValueError, match=match):
+            load_expert_set(tmp_path)
 
 
 def test_pools_split_the_file_in_two_disjoint_halves():
