@@ -584,7 +584,7 @@ class SILConfig(ImitationConfig):
     critic_lr: float = option(
         "Adam learning rate of the critic (0: the critic stays at its initialisation; "
         "the paper's: 5e-4).",
-        2e-4,
+        1e-4,
     )
     reg: float = option("Entropic regularisation of the Sinkhorn solves.", 0.01)
     reward_clip: float = option(
@@ -627,10 +627,9 @@ class SILConfig(ImitationConfig):
         choices=("transported", "potential"),
     )
     plot_every: int = option("Redraw sinkhorn.png every k iterations (0 = only at the end).", 10)
-    # The defaults are the main job's budget: the small preset's TRPO settings for 60
-    # iterations of 10,000 steps (about 0.8M steps), which on Hopper-v5 reaches the
-    # expert's deterministic return (docs/sil.md, "The main job").
-    iterations: int | None = option("Number of training iterations.", 60)
+    # The defaults are the main job's budget: the small preset's settings for 120
+    # iterations of 10,000 steps (about 1.5M steps; docs/sil.md, "The main job").
+    iterations: int | None = option("Number of training iterations.", 120)
     steps_per_iteration: int = option(
         "Minimum environment steps per iteration (whole episodes are finished).", 10000
     )
@@ -640,13 +639,14 @@ class SILConfig(ImitationConfig):
         "small": {
             # 3M steps in 300 TRPO steps of 10,000: on Hopper-v5 this learns much
             # faster than 150 steps of 20,000, and a critic slower than the paper's
-            # 5e-4 keeps the policy on the expert's gait once it has found it
-            # (docs/sil.md).
+            # 5e-4 keeps the policy on the expert's gait once it has found it: 1e-4
+            # was chosen against 2e-4 and 5e-4 on tuning seeds 0 and 1 by the held-out
+            # metric (docs/results.md, "The reward cost from scratch").
             "iterations": 300,
             "steps_per_iteration": 10000,
             "max_env_steps": 3_000_000,
             "max_kl": 0.03,
-            "critic_lr": 2e-4,
+            "critic_lr": 1e-4,
             "final_eval_episodes": 50,
         },
         "paper": {

@@ -104,7 +104,8 @@ def test_an_expert_set_with_lying_or_wrong_headers_is_refused(tmp_path, members,
 
 
 def test_an_expert_set_without_a_usable_spec_is_refused(tmp_path):
-    for spec, match in ((_spec_member(0), "no trajectory count"), (npy_bytes((), data=bytes(8)), "no JSON")):
+    cases = ((_spec_member(0), "no trajectory count"), (npy_bytes((), data=bytes(8)), "no JSON"))
+    for spec, match in cases:
         write_zip(tmp_path / "expert_set.npz", {"spec": spec})
         with pytest.raises(ValueError, match=match):
             load_expert_set(tmp_path)

@@ -18,10 +18,10 @@ from occmatch_train.occupancy import load_expert_set
 
 
 def test_config_presets_and_validation():
-    # The defaults are the main job's: 60 iterations of 10,000 steps, the small preset's
+    # The defaults are the main job's: 120 iterations of 10,000 steps, the small preset's
     # trust region and critic, the potential reward cost.
     main_job = make_config(SILConfig)
-    assert main_job.n_iterations() == 60 and main_job.steps_per_iteration == 10000
+    assert main_job.n_iterations() == 120 and main_job.steps_per_iteration == 10000
     assert main_job.max_env_steps is None and main_job.reward_cost == "potential"
     paper = make_config(SILConfig, "paper")
     assert paper.n_iterations() == 250 and paper.steps_per_iteration == 50000
@@ -31,9 +31,9 @@ def test_config_presets_and_validation():
     assert small.n_iterations() * small.steps_per_iteration == 3_000_000
     assert small.max_env_steps == 3_000_000
     # The paper's preset is the paper's critic and reward cost; the default and the
-    # 3M-step preset use a critic of 2e-4.
+    # 3M-step preset use a critic of 1e-4.
     assert paper.critic_lr == 5e-4 and paper.reward_cost == "transported"
-    assert make_config(SILConfig).critic_lr == small.critic_lr == 2e-4
+    assert make_config(SILConfig).critic_lr == small.critic_lr == 1e-4
     assert small.max_kl == main_job.max_kl == 0.03
     assert make_config(SILConfig, "small", critic_lr=5e-4).critic_lr == 5e-4
     for name, bad in (("cost", "l2"), ("trajectories", 0), ("critic_lr", -1e-4), ("reg", -1.0)):
