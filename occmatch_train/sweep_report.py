@@ -40,6 +40,10 @@ and writes into one directory:
   seeds; on a log axis the geometric mean and std, so the band stays positive; the
   paper's Figures 1 and 2); ``figures/return-<env>.png``: the training return the same
   way, with the bundled expert's return as a dashed line (:func:`plot_training`);
+- ``figures/metric-return.png``: every evaluated trial's test Sinkhorn metric against its
+  test return as a fraction of its environment's expert return, one point per trial, a
+  marker per method and a colour per environment, so that the trials of several
+  environments share one axis (:func:`plot_metric_return`);
 - ``index.md``: links to all of it, and what was evaluated, unfinished or failed.
 
 The published values are the paper's :mod:`occmatch_train.published`: means and
@@ -77,6 +81,7 @@ from .run_state import CONFIG_FILE, has_policy, read_evaluation, read_json, read
 
 __all__ = [
     "METHOD_LABELS",
+    "METRIC_RETURN_FIGURE",
     "PERTURBED_MODES",
     "Cell",
     "Table",
@@ -87,6 +92,7 @@ __all__ = [
     "expert_table",
     "main",
     "perturbed_tables",
+    "plot_metric_return",
     "plot_training",
     "ranking_table",
     "trial_dirs",
@@ -1488,6 +1494,149 @@ def _figures(evaluated: list[Path], out_dir: Path) -> tuple[list[tuple[str, str,
     return figures, {env for env, _ in trained}
 
 
+#: The figure of every trial's test metric against its return, under ``figures/``.
+METRIC_RETURN_FIGURE = "metric-return.png"
+
+#: The markers of the methods in :func:`plot_metric_return`, in the methods' order.
+_MARKERS = ("o", "s", "^", "v", "D", "P", "X", "*", "<", ">", "h", "p")
+
+
+def plot_metric_return(
+    points: list[dict],
+    output,
+    *,
+    floors: Mapping | None = None,
+    ylabel: str = "test Sinkhorn metric (fixed cosine cost)",
+) -> Path:
+    """Each trial's test Sinkhorn metric against its return as a fraction of the expert's.
+
+    One point per trial: a marker per method, a colour per environment, so that the
+    trials of several environments share one axis (a return of 1 is the expert's, 0 a
+    return of zero; a negative return, which HalfCheetah allows, is drawn where it
+    falls, left of 0). A dashed vertical line marks the expert's return; a dotted
+    horizontal line in an environment's colour its expert's metric floor, where given.
+    The y axis is logarithmic where the metrics are positive and span more than a
+    decade. The legend has one entry per method (its marker, in grey) and one per
+    environment (its colour), methods first.
+
+    Parameters
+    ----------
+    points : list of dict
+        One per trial: ``env_id``, ``method``, ``sinkhorn`` (its test metric) and
+        ``fraction`` (its test return divided by its environment's expert return).
+    output : path-like
+        The PNG to write.
+    floors : mapping, optional
+        env_id -> the expert's metric floor in that environment.
+    ylabel : str, default "test Sinkhorn metric (fixed cosine cost)"
+
+    Returns
+    -------
+    pathlib.Path
+        The written PNG.
+
+    Raises
+    ------
+    ValueError
+        When ``points`` is empty.
+    """
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    from .run_summary import pyplot, save_figure
+
+    if not points:
+        raise ValueError("points must hold at least one trial")
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(8.0, 4.8), layout="constrained")
+    envs = sorted({p["env_id"] for p in points}, key=_env_key)
+    order = list(METHOD_LABELS)
+    methods = sorted({p["method"] for p in points},
+                     key=lambda m: (order.index(m) if m in order else len(order), m))  # fmt: skip
+    colour = {e: f"C{k % 10}" for k, e in enumerate(envs)}
+    marker = {m: _MARKERS[k % len(_MARKERS)] for k, m in enumerate(methods)}
+    for env in envs:
+        for m in methods:
+            at = [p for p in points if p["env_id"] == env and p["method"] == m]
+            if at:
+                ax.scatter([p["fraction"] for p in at], [p["sinkhorn"] for p in at],
+                           color=colour[env], marker=marker[m], s=40, alpha=0.85)  # fmt: skip
+        if floors and env in floors:
+            ax.axhline(floors[env], color=colour[env], ls=":", lw=1.2)
+    ax.axvline(1.0, color="k", ls="--", lw=1)
+    metrics = np.array([p["sinkhorn"] for p in points], dtype=float)
+    if (metrics > 0).all() and metrics.max() > 10 * metrics.min():
+        ax.set_yscale("log")
+    ax.set_xlabel("test return / the expert's return (1: the expert's)")
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    handles = [Line2D([], [], ls="none", marker=marker[m], color="0.4",
+                      label=METHOD_LABELS.get(m, m)) for m in methods]  # fmt: skip
+    handles += [Patch(color=colour[e], label=e) for e in envs]
+    ax.legend(handles=handles, fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    dotted = "; dotted: each environment's expert floor" if floors else ""
+    ax.set_title(
+        "Test Sinkhorn metric against the return, one point per trial\n"
+        f"(dashed: the expert's return{dotted})",
+        fontsize=10,
+    )
+    return save_figure(fig, output)
+
+
+def _expert_returns(env_ids, floors: Mapping | None) -> dict[str, float]:
+    """env_id -> the expert return a trial's return is divided by in the figure.
+
+    The expert's held-out floor's (the same protocol and test episodes as the trials)
+    where ``floors`` has one, else the bundled ``expert.json``'s; environments with
+    neither, or with an expert return that is not positive, are left out.
+    """
+    from .run_summary import expert_reference
+
+    out = {}
+    for env in set(env_ids):
+        floor = _floor(floors, env)
+        if floor is not None:
+            value = floor.ret
+        else:
+            ref = expert_reference(env)
+            value = None if ref is None else float(ref["return_mean"])
+        if value is not None and np.isfinite(value) and value > 0:
+            out[env] = value
+    return out
+
+
+def _metric_return_figure(rows: list[dict], evaluations: Mapping, floors: Mapping | None,
+                          out_dir: Path) -> tuple[Path | None, list[str]]:  # fmt: skip
+    """:func:`plot_metric_return` of every evaluated trial, into ``figures/``.
+
+    Returns the figure's path (None when no trial's environment has an expert return)
+    and the environments left out for want of one.
+    """
+    experts = _expert_returns((r["env_id"] for r in rows), floors)
+    points = [
+        {"env_id": r["env_id"], "method": r["method"], "sinkhorn": float(r["sinkhorn_mean"]),
+         "fraction": float(r["return_mean"]) / experts[r["env_id"]],
+         "protocol": (evaluations.get(r["run"]) or {}).get("protocol")}
+        for r in rows
+        if r["env_id"] in experts
+    ]  # fmt: skip
+    left_out = sorted({r["env_id"] for r in rows} - set(experts), key=_env_key)
+    if not points:
+        return None, left_out
+    held_out = all(p["protocol"] == "held-out" for p in points)
+    floor_metrics = {}
+    for env in {p["env_id"] for p in points}:
+        floor = _floor(floors, env)
+        if held_out and floor is not None and floor.protocol == "held-out":
+            floor_metrics[env] = floor.sinkhorn
+    path = plot_metric_return(
+        points, out_dir / "figures" / METRIC_RETURN_FIGURE, floors=floor_metrics,
+        ylabel="held-out Sinkhorn metric (fixed cosine cost)" if held_out
+        else "test Sinkhorn metric (fixed cosine cost)",
+    )  # fmt: skip
+    return path, left_out
+
+
 # ---------------------------------------------------------------------- the report
 
 
@@ -1567,7 +1716,9 @@ def write_report(sweep_dir, output=None, *, evaluate: bool = True, seed: int = 0
     files.append(_write(out_dir / "trials.md", trials_md))
     figures, absorbing = _figures(evaluated, out_dir)
     files += [p for *_, p in figures]
-    index = _index(sweep_dir, out_dir, tables, figures, state, rows, absorbing)
+    scatter = _metric_return_figure(rows, evaluations, floors, out_dir)
+    files += [scatter[0]] if scatter[0] is not None else []
+    index = _index(sweep_dir, out_dir, tables, figures, state, rows, absorbing, scatter)
     files.insert(0, _write(out_dir / "index.md", index))
     return {"index": str(out_dir / "index.md"), "files": [str(f) for f in files], **state}
 
@@ -1643,8 +1794,12 @@ _TABLE_TITLES = {
 }
 
 
-def _index(sweep_dir, out_dir, tables, figures, state, rows, absorbing=frozenset()) -> str:
-    """The text of ``index.md``: what was evaluated, the tables, the figures, the notes."""
+def _index(sweep_dir, out_dir, tables, figures, state, rows, absorbing=frozenset(),
+           scatter=(None, [])) -> str:  # fmt: skip
+    """The text of ``index.md``: what was evaluated, the tables, the figures, the notes.
+
+    ``scatter`` is :func:`_metric_return_figure`'s path and the environments it left out.
+    """
     lines = [
         f"# Report: {Path(sweep_dir).resolve().name}",
         "",
@@ -1667,6 +1822,7 @@ def _index(sweep_dir, out_dir, tables, figures, state, rows, absorbing=frozenset
         "",
         "## Figures",
         "",
+        *_metric_return_lines(*scatter, out_dir),
         *_figure_lines(figures, out_dir, absorbing),
     ]
     notes = _notes(sweep_dir, state, rows)
@@ -1692,6 +1848,29 @@ def _table_lines(tables) -> list[str]:
             )
         else:
             lines.append(f"- {title}: no trial of BC, GAIL, AIRL or SIL in this sweep")
+    return lines
+
+
+def _metric_return_lines(path: Path | None, left_out: list[str], out_dir: Path) -> list[str]:
+    """The index's heading, link and description of :func:`plot_metric_return`'s figure."""
+    lines = ["### Every trial: the test metric against the return, across environments", ""]
+    if path is None:
+        return [*lines, "No trial's environment has an expert return to divide by, so no figure.",
+                ""]  # fmt: skip
+    rel = path.relative_to(out_dir).as_posix()
+    lines += [
+        f"![metric against return]({rel})",
+        "",
+        "One point per evaluated trial: its test Sinkhorn metric (y) against its test "
+        "return divided by its environment's expert return (x; 1 is the expert's: the "
+        "return of the expert's held-out floor where the environment has one, scored on "
+        "the same test episodes, else the bundled expert's), a marker per method and a "
+        "colour per environment, every trajectory count together. A trial with a negative "
+        "return falls left of 0.",
+        "",
+    ]
+    if left_out:
+        lines += ["Left out, without an expert return: " + ", ".join(left_out) + ".", ""]
     return lines
 
 

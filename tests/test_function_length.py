@@ -4,7 +4,8 @@ A function's code lines are the lines of its body that hold code: its docstring,
 lines and comment-only lines do not count (the docstrings of functions defined inside it
 neither); a function defined inside another counts in both. The check is enabled package
 by package (:data:`ENABLED`): occmatch_train now, occmatch once its long functions are
-split (until then its test is skipped; ``too_long("occmatch")`` lists them).
+split (until then its test is an expected failure, strict, so that it reports when the
+last one is split; ``too_long("occmatch")`` lists them).
 """
 
 from __future__ import annotations
@@ -108,7 +109,9 @@ def test_code_lines_leave_out_docstrings_comments_and_blank_lines():
     [
         pytest.param(
             name,
-            marks=[] if on else pytest.mark.skip(reason=f"{name}: enabled later"),
+            marks=[]
+            if on
+            else pytest.mark.xfail(strict=True, reason=f"{name}: long functions not yet split"),
         )
         for name, on in ENABLED.items()
     ],

@@ -818,6 +818,59 @@ def test_the_documented_sweep_files_expand(tmp_path):
     assert len(load_sweep(path).trials) == 120
 
 
+def test_the_three_environment_sweep_runs_halfcheetah_first_on_the_fair_protocol(tmp_path):
+    """docs/reproduction/three-envs.toml: fair.toml's six methods and settings on
+    HalfCheetah-v5 and Walker2d-v5 with 4 trajectories, every HalfCheetah trial first."""
+    from occmatch_train.config import bundled_data_dir
+
+    root = Path(__file__).resolve().parents[2]
+    path = root / "docs" / "reproduction" / "three-envs.toml"
+    sweep = load_sweep(path, tmp_path / "three-envs")
+    assert len(sweep.trials) == 36
+    assert load_sweep(path).directory == root / "docs" / "reproduction" / "three-envs"
+    cfgs = [t.config() for t in sweep.trials]
+    envs = [c.env_id for c in cfgs]
+    assert envs == ["HalfCheetah-v5"] * 18 + ["Walker2d-v5"] * 18
+    # within an environment by method (the grid's order), then seed
+    assert [t.method for t in sweep.trials[:18:3]] == [
+        "bc-reference", "bc", "gail", "airl", "sil-fixed", "sil"
+    ]  # fmt: skip
+    assert [c.seed for c in cfgs[:3]] == [100, 101, 102]
+    trpo = [t for t in sweep.trials if t.command != "bc"]
+    assert len(trpo) == 24 and {t.preset for t in trpo} == {"small"}
+    assert {t.preset for t in sweep.trials if t.command == "bc"} == {None}
+    assert {t.method for t in trpo} == {"gail", "airl", "sil-fixed", "sil"}
+    data = {}
+    for cfg in cfgs:
+        assert cfg.trajectories == 4 and cfg.final_eval_episodes == 50
+        assert cfg.subsample_every == 20
+        assert cfg.demos_path() == bundled_data_dir(cfg.env_id) / "demos.npz"
+        data.setdefault((cfg.env_id, cfg.seed), set()).add(
+            (str(cfg.demos_path()), cfg.trajectories, cfg.subsample_every, cfg.seed)
+        )
+    # one row per (environment, seed), and within it every method's expert data the same
+    assert len(data) == 6 and all(len(v) == 1 for v in data.values())
+    ref = [c for t, c in zip(sweep.trials, cfgs, strict=True) if t.method == "bc-reference"]
+    assert {(c.iterations, c.lr, c.batch_size, c.val_fraction) for c in ref} == {
+        (100, 1e-4, 1024, 0.0)
+    }
+    assert {t.config().cost for t in sweep.trials if t.method == "sil-fixed"} == {"fixed"}
+    # the same [base] and [methods.*] as fair.toml
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib
+    spec = tomllib.loads(path.read_text())
+    fair = tomllib.loads((root / "docs" / "reproduction" / "fair.toml").read_text())
+    assert spec["base"] == fair["base"] and spec["methods"] == fair["methods"]
+    assert sorted(spec["grid"]["method"]) == sorted(fair["grid"]["method"])
+    # the held-out floors the report compares with, and the header's count
+    for env in ("HalfCheetah-v5", "Walker2d-v5"):
+        assert (bundled_data_dir(env) / "metric-floor-heldout.json").is_file()
+    header = path.read_text().split("[grid]", 1)[0]
+    assert "36 trials" in " ".join(header.split())
+
+
 def test_a_sweep_inside_the_working_directory_records_relative_paths_and_its_command(
     tmp_path, monkeypatch, capsys
 ):

@@ -187,7 +187,7 @@ def test_index_links_every_output_and_names_what_is_missing(sweep):
     links = re.findall(r"\]\(([^)]+)\)", index)
     names = {"table1-sinkhorn.md", "table1-sinkhorn.tex", "table2-return.md", "table3-experts.md",
              "table4-ablation.md", "trials.md", "figures/sinkhorn-hopper-v5.png",
-             "figures/return-hopper-v5.png"}  # fmt: skip
+             "figures/return-hopper-v5.png", "figures/metric-return.png"}  # fmt: skip
     assert names <= set(links)
     for link in links:
         assert (report / link).is_file(), link
@@ -281,11 +281,13 @@ def test_a_sweep_without_the_ablation_or_rollouts(tmp_path):
     _trial(s, "bc", 2, 1, metric=0.3, ret=1000)
     out = write_report(s, tmp_path / "out", evaluate=False)
     names = sorted(Path(f).name for f in out["files"])
-    assert names == ["index.md", "table1-sinkhorn.md", "table1-sinkhorn.tex", "table2-return.md",
-                     "table2-return.tex", "table3-experts.md", "table3-experts.tex",
-                     "trials.md"]  # fmt: skip
+    # BC has no training curves; its test values are in the tables and the scatter figure
+    assert names == ["index.md", "metric-return.png", "table1-sinkhorn.md", "table1-sinkhorn.tex",
+                     "table2-return.md", "table2-return.tex", "table3-experts.md",
+                     "table3-experts.tex", "trials.md"]  # fmt: skip
     index = (tmp_path / "out" / "index.md").read_text()
     assert "no trial of SIL with the fixed cost" in index and "no training curves" in index
+    assert "(figures/metric-return.png)" in index
 
 
 def test_report_evaluates_a_finished_trial_without_evaluation(tmp_path, capsys):
@@ -369,8 +371,8 @@ def _planted_evaluation(rng, who: str, *, episodes=EPISODES, samples=4000, pertu
 
 
 def _plant(sweep: Path, *, seeds=(1, 2, 3), methods=("bc", "gail", "sil"), traj=4,
-           samples=None, perturbed=True, data_seed=1) -> dict:  # fmt: skip
-    """The planted trials under ``sweep``; returns the planted expert floors.
+           samples=None, perturbed=True, data_seed=1, env="Hopper-v5") -> dict:  # fmt: skip
+    """The planted trials of ``env`` under ``sweep``; returns the planted expert floors.
 
     The draw is fixed by ``data_seed``. Each 95% interval covers its true mean in about
     95% of draws, so all eight of the tables' do in about two draws of three: the
@@ -381,9 +383,9 @@ def _plant(sweep: Path, *, seeds=(1, 2, 3), methods=("bc", "gail", "sil"), traj=
             n = (samples or {}).get(method, 4000)
             ev = _planted_evaluation(rng, method, samples=n, perturbed=perturbed)
             _trial(sweep, method, traj, seed, metric=ev["sinkhorn_mean"], ret=ev["return_mean"],
-                   extra=ev)  # fmt: skip
+                   extra=ev, env=env)  # fmt: skip
     floor = _planted_evaluation(rng, "expert", samples=None, perturbed=perturbed)
-    return {"Hopper-v5": floor}
+    return {env: floor}
 
 
 def _table_rows(text: str, title: str) -> list[list[str]]:
@@ -696,3 +698,173 @@ def test_plot_training_on_a_linear_axis_keeps_mean_and_std(tmp_path, monkeypatch
     np.testing.assert_allclose(ax.get_lines()[0].get_ydata(), [200.0, 300.0])
     assert ax.get_ylabel() == "return"
     assert [t.get_text() for t in ax.get_legend().get_texts()] == ["2 traj. (2 seeds)", "expert"]
+
+
+# ---------------------------------------------------------------------- two environments
+# The planted sweep twice, on Hopper-v5 and HalfCheetah-v5 (another draw), each with its
+# own expert floor: one report, a row per environment in every table, each beside the
+# paper's values of its environment, and one figure of every trial across both.
+
+TWO_ENVS = ("Hopper-v5", "HalfCheetah-v5")  # the paper's order, which the tables keep
+
+
+def _plant_two_envs(sweep: Path) -> dict:
+    """BC, GAIL and SIL with three seeds on both environments; returns their floors."""
+    floors = {}
+    for k, env in enumerate(TWO_ENVS):
+        floors |= _plant(sweep, env=env, data_seed=1 + k)
+    return floors
+
+
+def _planted_values(sweep: Path, env: str, method: str, key: str) -> list[float]:
+    return [
+        json.loads((sweep / "runs" / f"{method}-{env}-traj4-seed{seed}" / "evaluation.json")
+                   .read_text())[key]
+        for seed in (1, 2, 3)
+    ]  # fmt: skip
+
+
+@pytest.fixture
+def two_envs(tmp_path):
+    s = tmp_path / "two-envs"
+    floors = _plant_two_envs(s)
+    write_report(s, evaluate=False, floors=floors, seed=0)
+    return s, floors
+
+
+@pytest.mark.parametrize(
+    ("name", "title", "quantity", "key", "decimals"),
+    [
+        ("table1-sinkhorn", "Table 1: Sinkhorn metric", "sinkhorn", "sinkhorn_mean", 4),
+        ("table2-return", "Table 2: return", "return", "return_mean", 1),
+    ],
+)
+def test_two_environments_have_a_row_each_beside_the_papers_values(
+    two_envs, name, title, quantity, key, decimals
+):
+    s, floors = two_envs
+    text = (s / "report" / f"{name}.md").read_text()
+    header, *rows = _table_rows(text, title)
+    # the paper's layout: rows environment x trajectories, a column per method
+    assert [tuple(r[:2]) for r in rows] == [(env, "4") for env in TWO_ENVS]
+    assert header == ["Environment", "Trajectories", "BC", "GAIL", "SIL", "Expert",
+                      "Expert samples", "paper BC", "paper GAIL", "paper AIRL",
+                      "paper SIL"]  # fmt: skip
+    cells = _cells(text, title)
+    pub_decimals = 3 if quantity == "sinkhorn" else 2
+    for env in TWO_ENVS:
+        row = (env, "4")
+        for method, label in (("bc", "BC"), ("gail", "GAIL"), ("sil", "SIL")):
+            got = _parse(cells[row, label])
+            mean = np.mean(_planted_values(s, env, method, key))
+            assert got["m"] == f"{mean:.{decimals}f}" and got["n"] == "3", (env, method)
+            assert float(got["lo"]) <= float(got["m"]) <= float(got["hi"])
+        # SIL is drawn far from the expert in both environments: never marked
+        assert _parse(cells[row, "SIL"])["mark"] == ""
+        # each row's expert is its own environment's floor
+        assert _parse(cells[row, "Expert"])["m"] == f"{floors[env][key]:.{decimals}f}"
+        for method, label in (("bc", "BC"), ("gail", "GAIL"), ("airl", "AIRL"), ("sil", "SIL")):
+            mean, std = published(quantity, env, 4, method)
+            assert cells[row, f"paper {label}"] == (
+                f"{mean:.{pub_decimals}f} ± {std:.{pub_decimals}f}"
+            )
+    # as printed in the paper
+    paper_sil = {"sinkhorn": ("0.082 ± 0.010", "0.620 ± 0.101"),
+                 "return": ("3325.66 ± 4.24", "4505.88 ± 130.50")}[quantity]  # fmt: skip
+    assert (cells[("Hopper-v5", "4"), "paper SIL"],
+            cells[("HalfCheetah-v5", "4"), "paper SIL"]) == paper_sil  # fmt: skip
+    resolution = _cells(text, f"{title}: resolution")
+    for env in TWO_ENVS:
+        tests = resolution[(env, "4"), "tests: Holm-adjusted p (pairs)"]
+        assert "SIL vs expert" in tests and "BC vs GAIL" in tests
+        assert "SIL" not in resolution[(env, "4"), "indistinguishable from the expert"]
+
+
+def test_two_environments_in_the_expert_perturbed_and_ranking_tables(two_envs):
+    s, _ = two_envs
+    experts = _cells((s / "report" / "table3-experts.md").read_text(), "Table 3: expert returns")
+    assert experts[("Hopper-v5", "3460.2 ± 12.4 (50)"), "paper expert return"] == "3354.74 ± 1.87"
+    assert experts[("HalfCheetah-v5", "5750.0 ± 120.2 (50)"), "paper expert return"] == (
+        "4726.53 ± 133.12"
+    )
+    text = (s / "report" / "table5-perturbed.md").read_text()
+    _, *rows = _table_rows(text, "Table 5: perturbed evaluation")
+    assert [(r[0], r[2]) for r in rows] == [
+        (env, m) for env in TWO_ENVS for m in ("BC", "GAIL", "SIL", "Expert (held-out floor)")
+    ]
+    ranks = _cells(text, "Table 5: perturbed evaluation: rank correlation")
+    for env in TWO_ENVS:
+        assert ranks[(env, "4"), "tau: metric vs stochastic return"] == "1.00 [1.00, 1.00]"
+    _, *ranking = _table_rows((s / "report" / "ranking.md").read_text(),
+                              "Ranking: the Sinkhorn metric against the return")  # fmt: skip
+    assert [r[0] for r in ranking] == list(TWO_ENVS)
+    _check_latex(s / "report")
+
+
+def test_the_metric_return_figure_has_a_point_per_trial_of_both_environments(tmp_path, monkeypatch):
+    import occmatch_train.run_summary as reports
+    from tests.occmatch_train.figures import drawn_figures, overlapping_titles
+
+    saved = drawn_figures(monkeypatch, reports)
+    s = tmp_path / "two-envs"
+    floors = _plant_two_envs(s)
+    out = write_report(s, evaluate=False, floors=floors)
+    path = s / "report" / "figures" / "metric-return.png"
+    assert str(path) in out["files"] and path.read_bytes()[:8] == PNG
+    index = (s / "report" / "index.md").read_text()
+    assert "![metric against return](figures/metric-return.png)" in index
+    ((fig, renderer),) = [
+        (f, r) for f, r in saved if f.axes[0].get_xlabel().startswith("test return /")
+    ]
+    (ax,) = fig.axes
+    assert ax.get_xlabel() == "test return / the expert's return (1: the expert's)"
+    assert ax.get_ylabel() == "held-out Sinkhorn metric (fixed cosine cost)"
+    assert overlapping_titles(fig, renderer) == [] and ax.get_title()
+    # one legend entry per method, then one per environment
+    legend = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert legend == ["BC", "GAIL", "SIL", *TWO_ENVS]
+    # one point per trial: x its return over its environment's expert floor's, y its metric
+    xy = np.concatenate([np.asarray(c.get_offsets(), dtype=float) for c in ax.collections])
+    assert xy.shape == (18, 2) and np.isfinite(xy).all() and (xy[:, 0] >= 0).all()
+    expected = [
+        (r / floors[env]["return_mean"], m)
+        for env in TWO_ENVS
+        for method in ("bc", "gail", "sil")
+        for r, m in zip(_planted_values(s, env, method, "return_mean"),
+                        _planted_values(s, env, method, "sinkhorn_mean"), strict=True)
+    ]  # fmt: skip
+    np.testing.assert_allclose(sorted(map(tuple, xy)), sorted(expected), rtol=1e-12)
+    # a collection per (environment, method), environment first: a colour per environment,
+    # a marker per method
+    assert len(ax.collections) == 6
+    colours = [tuple(c.get_facecolor()[0]) for c in ax.collections]
+    markers = [c.get_paths()[0].vertices.tobytes() for c in ax.collections]
+    assert len(set(colours[:3])) == len(set(colours[3:])) == 1 and colours[0] != colours[3]
+    assert len(set(markers[:3])) == 3 and markers[:3] == markers[3:]
+    # the expert's return at x = 1, each environment's floor metric dotted at its height
+    vertical = [ln for ln in ax.get_lines() if ln.get_linestyle() == "--"]
+    assert len(vertical) == 1 and list(vertical[0].get_xdata()) == [1.0, 1.0]
+    dotted = sorted(ln.get_ydata()[0] for ln in ax.get_lines() if ln.get_linestyle() == ":")
+    assert dotted == pytest.approx(sorted(f["sinkhorn_mean"] for f in floors.values()))
+
+
+def test_plot_metric_return_keeps_a_negative_return_and_needs_a_point(tmp_path, monkeypatch):
+    import occmatch_train.run_summary as reports
+    from occmatch_train.sweep_report import plot_metric_return
+    from tests.occmatch_train.figures import drawn_figures
+
+    saved = drawn_figures(monkeypatch, reports)
+    points = [
+        {"env_id": "HalfCheetah-v5", "method": "bc", "sinkhorn": 0.9, "fraction": -0.05},
+        {"env_id": "HalfCheetah-v5", "method": "sil", "sinkhorn": 0.05, "fraction": 0.97},
+    ]
+    plot_metric_return(points, tmp_path / "f.png")
+    ((fig, _),) = saved
+    (ax,) = fig.axes
+    xy = np.concatenate([np.asarray(c.get_offsets(), dtype=float) for c in ax.collections])
+    # HalfCheetah's return can be negative: drawn where it falls, not clipped to 0
+    assert sorted(xy[:, 0]) == [-0.05, 0.97]
+    assert ax.get_yscale() == "log"  # the metrics span more than a decade
+    assert "dotted" not in ax.get_title()  # no floors given
+    with pytest.raises(ValueError, match="at least one trial"):
+        plot_metric_return([], tmp_path / "g.png")
