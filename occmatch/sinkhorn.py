@@ -29,6 +29,8 @@ from occmatch._typing import (
 )
 from occmatch.costs import LearnedCosineCost, cosine_cost, cost_matrix, resolve_cost
 from occmatch.solver import (
+    STALLED_ADVICE,
+    STALLED_PRECISION,
     ConvergenceWarning,
     SinkhornBatchResult,
     _sinkhorn_batch,
@@ -132,11 +134,9 @@ def _warn_unconverged(
             warnings.warn(
                 f"Sinkhorn stopped early for {n_stalled} of {converged.size} problem(s), "
                 f"its marginal error (worst {errors[stalled].max():.3g}) no longer falling "
-                f"towards tol={tol:g}: that is the precision its blocks resolve (float32 "
-                "blocks: about 5e-8 times the cost's spread over reg, relative to the "
-                f"weights' L2 norm){also}. Their values are approximate (the last "
-                "iterate's); loosen tol, increase reg, or give float64 samples for "
-                f"float64 blocks. {where}",
+                f"towards tol={tol:g}: that is the precision its blocks resolve "
+                f"({STALLED_PRECISION}){also}. Their values are approximate (the last "
+                f"iterate's); {STALLED_ADVICE}. {where}",
                 ConvergenceWarning,
                 stacklevel=stacklevel,
             )

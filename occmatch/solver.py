@@ -187,6 +187,13 @@ class SinkhornBatchResult:
         )
 
 
+#: What limits a stalled bounded solve, and what to change (the warnings of every path).
+STALLED_PRECISION = (
+    "float32 blocks: about 5e-8 times the cost's spread over reg, relative to the weights' L2 norm"
+)
+STALLED_ADVICE = "loosen tol, increase reg, or give float64 samples for float64 blocks"
+
+
 def _warn_unconverged(
     n_bad: int,
     n_total: int,
@@ -206,12 +213,10 @@ def _warn_unconverged(
     if stalled and not batch:
         warnings.warn(
             f"Sinkhorn stopped early: its marginal error, {worst:.3g}, no longer fell "
-            f"towards tol={tol:g}, which is the precision its blocks resolve (float32 "
-            "blocks: about 5e-8 times the cost's spread over reg, relative to the "
-            "weights' L2 norm); the value, plan and potentials are approximate (the last "
-            "iterate's). The SinkhornResult holds converged=False and that marginal "
-            "error in error; loosen tol, increase reg, or give float64 samples for "
-            "float64 blocks.",
+            f"towards tol={tol:g}, which is the precision its blocks resolve "
+            f"({STALLED_PRECISION}); the value, plan and potentials are approximate (the "
+            "last iterate's). The SinkhornResult holds converged=False and that marginal "
+            f"error in error; {STALLED_ADVICE}.",
             ConvergenceWarning,
             stacklevel=stacklevel,
         )
