@@ -78,6 +78,7 @@ validation:
 not_in_nav: |
   /reproduction/sweep/report/*.md
   /reproduction/fair/report/*.md
+  /reproduction/fair/reevaluated/*.md
   /reproduction/reward-cross/report/*.md
   /results/*/README.md
   /results/*/results.md
