@@ -75,7 +75,7 @@ def case_occmatch(args) -> dict:
     if args.numpy_kernels:
         _online._TORCH_KERNELS = False
     else:
-        _online._Ops(np.zeros(1))  # torch's import (about 2 s, 60 MB traced) not timed
+        _online.Ops(np.zeros(1))  # torch's import (about 2 s, 60 MB traced) not timed
     x, y = data(args.n, args.n, args.d)
     tracemalloc.start()
     t = time.perf_counter()
@@ -109,7 +109,7 @@ def case_occmatch(args) -> dict:
         "cpu_seconds": cpu,
         "tracemalloc_peak_mb": peak / 1e6,
         "peak_rss_mb": _peak_rss_mb(),
-        "torch_kernels": _online._Ops(x)._tfrom is not None,
+        "torch_kernels": _online.Ops(x)._tfrom is not None,
     }
 
 
@@ -131,7 +131,7 @@ def case_floor(args) -> dict:
     out = {}
     for route in (None, False):
         _online._TORCH_KERNELS = route
-        ops = _online._Ops(x)
+        ops = _online.Ops(x)
         t = time.perf_counter()
         total = 0.0
         cpu = time.process_time()

@@ -20,10 +20,14 @@ import numpy as np
 from occmatch._typing import Array, Samples
 
 __all__ = [
+    "as_2d",
     "as_samples",
     "backend_of",
+    "check_finite",
     "from_float64",
+    "is_episode_like",
     "is_tensor",
+    "read_only",
     "to_float64",
 ]
 
@@ -51,7 +55,9 @@ def backend_of(*arrays: Any) -> str:
     return kinds.pop() if kinds else "numpy"
 
 
-def _is_episode_like(x: Any) -> bool:
+def is_episode_like(x: Any) -> bool:
+    """Return True when ``x`` can be one episode: an array, a tensor, an
+    ``(observations, actions)`` tuple, a mapping or an object with both attributes."""
     return (
         isinstance(x, (np.ndarray, tuple, Mapping))
         or is_tensor(x)
@@ -67,7 +73,19 @@ def _concat(parts: list, name: str) -> Any:
     return np.concatenate(parts, axis=1) if len(parts) == 2 else np.concatenate(parts, axis=0)
 
 
-def _as_2d(x: Any, name: str) -> Any:
+def as_2d(x: Any, name: str) -> Any:
+    """``x`` as a real floating 2-D array or tensor of shape (n, d).
+
+    Integer and boolean inputs become float64 arrays (tensors: torch's default dtype);
+    floating inputs keep their dtype.
+
+    Raises
+    ------
+    TypeError
+        Naming ``name``, for an input that is not numeric, or is complex.
+    ValueError
+        Naming ``name``, for an input that is not 2-D.
+    """
     if is_tensor(x):
         arr = x
         if arr.dtype.is_complex:
@@ -104,8 +122,8 @@ def _as_2d(x: Any, name: str) -> Any:
 
 
 def _pair_to_samples(obs: Any, act: Any, name: str) -> Any:
-    obs = _as_2d(_column_if_1d(obs), f"{name} observations")
-    act = _as_2d(_column_if_1d(act), f"{name} actions")
+    obs = as_2d(_column_if_1d(obs), f"{name} observations")
+    act = as_2d(_column_if_1d(act), f"{name} actions")
     backend_of(obs, act)
     n_obs, n_act = obs.shape[0], act.shape[0]
     if n_obs == n_act + 1:
@@ -149,7 +167,7 @@ def _one_episode(x: Any, name: str) -> Any:
         return _pair_to_samples(x["observations"], x["actions"], name)
     if not isinstance(x, np.ndarray) and not is_tensor(x) and hasattr(x, "observations"):
         return _pair_to_samples(x.observations, x.actions, name)
-    return _as_2d(x, name)
+    return as_2d(x, name)
 
 
 def as_samples(x: Samples, name: str) -> Array:
@@ -184,7 +202,7 @@ def as_samples(x: Samples, name: str) -> Array:
     """
     if isinstance(x, list) and not x:
         raise ValueError(f"{name} holds no samples (an empty list)")
-    if isinstance(x, list) and all(_is_episode_like(e) for e in x):
+    if isinstance(x, list) and all(is_episode_like(e) for e in x):
         parts = [_one_episode(e, f"{name}[{i}]") for i, e in enumerate(x)]
         backend_of(*parts)
         widths = {p.shape[1] for p in parts}
@@ -203,7 +221,7 @@ def as_samples(x: Samples, name: str) -> Array:
         raise ValueError(f"{name} holds no samples (shape {tuple(samples.shape)})")
     if samples.shape[1] == 0:
         raise ValueError(f"{name} has no features (shape {tuple(samples.shape)})")
-    _check_finite(samples, name)
+    check_finite(samples, name)
     return samples
 
 
@@ -215,7 +233,9 @@ def _concat_rows(parts: list) -> Any:
     return np.concatenate(parts, axis=0)
 
 
-def _check_finite(x: Any, name: str) -> None:
+def check_finite(x: Any, name: str) -> None:
+    """Raise ValueError naming ``name`` (and the count of bad entries) when ``x`` holds a
+    NaN or an infinity; return None otherwise."""
     if is_tensor(x):
         torch = sys.modules["torch"]
         bad = ~torch.isfinite(x.detach())
@@ -253,3 +273,9 @@ def from_float64(x: np.ndarray, like: Any) -> Any:
         return torch.as_tensor(x, dtype=like.dtype, device=like.device)
     dtype = like.dtype if hasattr(like, "dtype") else np.float64
     return np.asarray(x, dtype=dtype)
+
+
+def read_only(x: np.ndarray) -> np.ndarray:
+    """Mark ``x`` read-only, in place, and return it (the same array, any shape)."""
+    x.setflags(write=False)
+    return x

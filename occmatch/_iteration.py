@@ -1,8 +1,8 @@
 r"""The Sinkhorn iteration of one chunk of padded problems, with its state.
 
 :func:`solve_chunk` solves a chunk, ``B`` problems padded to one shape
-``(n, m)``, iterating all of them together; :class:`State` holds the arrays of
-one epsilon stage, one row per problem still being iterated. The basic update is
+``(n, m)``, iterating all of them together; :class:`occmatch._state.State` holds
+the arrays of one epsilon stage, one row per problem still being iterated. The basic update is
 Sinkhorn-Knopp on a stabilised kernel ``K = exp((F + G - C) / eps)``
 (:mod:`occmatch._kernels`), with the plan ``P = diag(u) K diag(v)``::
 
@@ -16,22 +16,19 @@ the problems that finished and compaction of the chunk (see :func:`solve_chunk`)
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
-
 import numpy as np
 
 from occmatch import _kernels as kern
 from occmatch import _newton as newton
+from occmatch._schedule import (
+    ADAPT_FIRST,
+    STAGE_ITERS,
+    eps_schedule,
+    relaxation,
+    stage_over,
+)
+from occmatch._state import State, workspace
 
-#: Scalings outside [_ABSORB_LO, _ABSORB_HI] are absorbed into the potentials.
-_ABSORB_HI, _ABSORB_LO = float(np.exp(kern.ABSORB_LOG)), float(np.exp(-kern.ABSORB_LOG))
-#: Epsilon-scaling is on by default when the cost's range exceeds this many regs.
-_AUTO_SCALING_RATIO = 1000.0
-#: An epsilon-scaling stage ends at this marginal error (or after _STAGE_ITERS).
-_STAGE_TOL = 1e-5
-_STAGE_ITERS = 300
-#: Cap of the over-relaxation parameter.
-_OMEGA_MAX = 1.9
 #: A relaxed problem whose marginal error grows by this factor in one iteration
 #: returns to plain updates.
 _OMEGA_RESET_GROWTH = 2.0
@@ -39,12 +36,12 @@ _OMEGA_RESET_GROWTH = 2.0
 #: with ``masked=False``): far above any real cost, finite so that 0 * it is 0. The
 #: solver itself pads kernels with zeros and keeps the costs unpadded.
 PAD_COST = 1e300
-#: Over-relaxation is first adapted at this iteration of the final stage, then every 10;
-#: earlier where the Newton polish is on (it ends the relaxed phase within some 15
+#: Over-relaxation is first adapted at this iteration of the final stage where the
+#: Newton polish is on, then every 10 (:func:`occmatch._schedule.relaxation`): earlier
+#: than without it, ``ADAPT_FIRST`` (the polish ends the relaxed phase within some 15
 #: iterations, so relaxing sooner pays: 5-10% fewer iterations on 50 x 1000 batches at
-#: reg 0.01), later without it (a long relaxed phase wants the longer first window:
-#: square problems of 2000 and 4000 points took 10% more iterations at 4).
-_ADAPT_FIRST = 6
+#: reg 0.01; a long relaxed phase wants the longer first window: square problems of
+#: 2000 and 4000 points took 10% more iterations at 4).
 _ADAPT_FIRST_NEWTON = 4
 #: Chunks of more than one problem of at most this many padded entries each build
 #: their first kernels together (:func:`_kernels.initial_kernels`): per-problem
@@ -89,7 +86,7 @@ class EpsilonScalingError(ValueError):
             f"max_iter={max_iter} ran out during epsilon-scaling{which}, at reg {reached:.3g}, "
             f"before the schedule reached the requested reg={reg:g}: the result would be "
             f"that of a problem at reg {reached:.3g}, not reg={reg:g}. Raise max_iter (each "
-            f"stage before the last takes up to {_STAGE_ITERS} iterations); on cost matrices, "
+            f"stage before the last takes up to {STAGE_ITERS} iterations); on cost matrices, "
             "occmatch.sinkhorn and occmatch.sinkhorn_batch also take eps_scaling=False "
             "(every iteration at reg) or allow_coarser=True (the coarser result, its reg "
             "attribute saying which reg it belongs to)"
@@ -179,12 +176,12 @@ def solve_chunk(
     3. *Epsilon-scaling.* With ``eps_scaling`` (by default, when the cost's range
        exceeds 1000 ``reg`` and the chunk is not all warm-started), ``reg`` is
        annealed from the cost's range down by factors of 4; each stage but the
-       last runs to a marginal error of ``_STAGE_TOL`` or ``_STAGE_ITERS``
+       last runs to a marginal error of ``STAGE_TOL`` or ``STAGE_ITERS``
        iterations, and its scalings are absorbed into the potentials that start
        the next stage.
     4. *Iteration* (:func:`_run_stage`): the Sinkhorn update above, over-relaxed
        (``x <- x (x_new / x)^omega``) with ``omega`` adapted per problem from its
-       observed convergence rate (:func:`_adapt_omega`) when ``overrelax``.
+       observed convergence rate (:func:`occmatch._schedule.adapt_omega`) when ``overrelax``.
     5. *Newton polish* (:mod:`occmatch._newton`): once a problem's error is small
        and the chunk's smaller side has at most ``NEWTON_MAX_SIDE`` points, its row
        update becomes a damped Newton step on the semi-dual.
@@ -207,7 +204,7 @@ def solve_chunk(
     a, b = _pad_weights(a_list, b_list, n, m)
     row_ok, col_ok = a > 0, b > 0
     warm = [x is not None for x in init]
-    schedule = _eps_schedule(costs, reg, eps_scaling, warm=all(warm))
+    schedule = eps_schedule(reg, lambda: _spread(costs), eps_scaling, all(warm))
     # The kernels of the first stage from hard c-transforms (the gap C - F - G in
     # each problem's block of K becomes its kernel in place; padding is 0).
     K = np.empty((B, n, m))
@@ -224,13 +221,13 @@ def solve_chunk(
             # Kernels of this stage's epsilon from the last stage's potentials.
             low = _stage_kernels(K, costs, F, G, eps_s, row_ok, col_ok)
         st = State.start(costs, sizes, K, low, a, b, row_ok, col_ok, F, G, eps_s, plans)
-        budget = max_iter if final else max(1, min(max_iter, _STAGE_ITERS))
+        budget = max_iter if final else max(1, min(max_iter, STAGE_ITERS))
         n_iter = _run_stage(st, final, budget, n_iter, max_iter, tol, overrelax, out, sizes)
         if not final and n_iter >= max_iter:
             # The budget ran out before the schedule reached reg: the outcome is this
             # stage's, at its larger eps (the later stages would get no iteration).
             st.KTu = kern.kernel_t_times(st.K, st.u)
-            st.KTu += kern._TINY
+            st.KTu += kern.TINY
             live = st.alive.copy()
             _finish_unconverged(st, np.ones(len(live), dtype=bool))
             _record(np.ones(len(live), dtype=bool), st, out, n_iter, sizes, tol)
@@ -257,7 +254,7 @@ def _initial_kernels(K, costs, row_ok, col_ok, init, eps):
         n_k, m_k = c.shape
         # A padded problem's block is strided: compute it in a contiguous workspace.
         padded = (n_k, m_k) != (n, m)
-        K_k = _workspace(buffer, n_k, m_k) if padded else K[k]
+        K_k = workspace(buffer, n_k, m_k) if padded else K[k]
         x = init[k]
         start = {} if x is None else {"F0" if x[0] == "rows" else "G0": x[1]}
         F[k, :n_k], G[k, :m_k] = kern.initial_potentials(
@@ -269,15 +266,6 @@ def _initial_kernels(K, costs, row_ok, col_ok, init, eps):
             K[k, n_k:] = 0.0
             K[k, :n_k, m_k:] = 0.0
     return F, G, low
-
-
-def _workspace(buffer: np.ndarray, n: int, m: int) -> np.ndarray:
-    """A contiguous ``(n, m)`` view of the front of a flat buffer.
-
-    Elementwise operations on contiguous arrays run several times faster than on a
-    problem's block of the padded kernel array (rows strided by the padded width).
-    """
-    return buffer[: n * m].reshape(n, m)
 
 
 def _pad_weights(
@@ -303,22 +291,9 @@ def _stage_kernels(K, costs, F, G, eps, row_ok, col_ok) -> np.ndarray:
     return low
 
 
-def _eps_schedule(
-    costs: list[np.ndarray], reg: float, eps_scaling: bool | None, warm: bool = False
-) -> list[float]:
-    """The regularisations of the epsilon-scaling stages, the target ``reg`` last."""
-    if eps_scaling is False or (eps_scaling is None and warm):
-        # (a warm start replaces the annealing)
-        return [reg]
-    spread = max(float(c.max() - c.min()) for c in costs)
-    if eps_scaling is None:
-        eps_scaling = spread > _AUTO_SCALING_RATIO * reg
-    if not eps_scaling:
-        return [reg]
-    schedule = [reg]
-    while schedule[-1] * 4.0 < spread:
-        schedule.append(schedule[-1] * 4.0)
-    return schedule[::-1]
+def _spread(costs: list[np.ndarray]) -> float:
+    """The largest range (largest entry less smallest) of the chunk's costs."""
+    return max(float(c.max() - c.min()) for c in costs)
 
 
 def _run_stage(
@@ -336,18 +311,18 @@ def _run_stage(
 
     The final stage records each problem into ``out`` as it finishes and compacts
     ``st``; an earlier stage ends, its scalings absorbed into the potentials, once
-    every problem's error is at most ``max(tol, _STAGE_TOL)`` or after ``budget``
+    every problem's error is at most ``max(tol, STAGE_TOL)`` or after ``budget``
     iterations.
     """
     n = st.a.shape[1]  # the chunk's rows: Newton's entry threshold and size limit
     newton_ok = n <= newton.NEWTON_MAX_SIDE
-    adapt_first = _ADAPT_FIRST_NEWTON if newton_ok else _ADAPT_FIRST
+    adapt_first = _ADAPT_FIRST_NEWTON if newton_ok else ADAPT_FIRST
     it_stage = 0
     while True:
-        # Column sums K^T u, floored by adding _TINY (padding: exactly _TINY, as K is 0
+        # Column sums K^T u, floored by adding TINY (padding: exactly TINY, as K is 0
         # there; any column sum above 1e-284 is unchanged, and none is 0).
         st.KTu = kern.kernel_t_times(st.K, st.u)
-        st.KTu += kern._TINY
+        st.KTu += kern.TINY
         # Marginal errors of the current plan u K v (Kv is from v, unchanged).
         err = np.maximum(_norms(st.u * st.Kv - st.a), _norms(st.v * st.KTu - st.b))
         if final:
@@ -367,7 +342,7 @@ def _run_stage(
                     return n_iter
                 if st.recorded.sum() * _COMPACT_SHARE >= len(st.alive) or it_stage % 16 == 0:
                     err = err[st.compact(sizes)]
-        elif (err <= max(tol, _STAGE_TOL)).all() or it_stage >= budget or n_iter >= max_iter:
+        elif stage_over(err, tol, it_stage, budget, n_iter, max_iter):
             # Carry the scalings into the potentials for the next stage.
             st.absorb(np.ones(len(st.alive), dtype=bool))
             return n_iter
@@ -385,17 +360,17 @@ def _run_stage(
         omega = np.where(st.newton, 1.0, st.omega) if any_newton else st.omega
         plain = bool((omega == 1.0).all())
         # The Sinkhorn update, columns then rows (over-relaxed where omega > 1).
-        # b_fill is b on the problem's columns and _TINY elsewhere, where the update
-        # is then _TINY / _TINY = 1: padding and zero-weight columns stay at one.
+        # b_fill is b on the problem's columns and TINY elsewhere, where the update
+        # is then TINY / TINY = 1: padding and zero-weight columns stay at one.
         if plain:
             st.v = st.b_fill / st.KTu
         else:
-            # v_new / v, 1 on padding (where b_fill = K^T u = _TINY and v = 1)
+            # v_new / v, 1 on padding (where b_fill = K^T u = TINY and v = 1)
             ratio = np.divide(st.b_fill, st.KTu)
             ratio /= st.v
             st.v = _relaxed(st.v, ratio, omega)
         st.Kv = kern.kernel_times(st.K, st.v)
-        u_new = st.a_fill / np.maximum(st.Kv, kern._TINY)
+        u_new = st.a_fill / np.maximum(st.Kv, kern.TINY)
         if any_newton:
             # With the columns exact, the plan's error is the row error g (a is 0,
             # u is 1 and K v is 0 off the problems' rows).
@@ -407,10 +382,8 @@ def _run_stage(
         st.u = u_new if plain else _relaxed(st.u, u_new / st.u, omega)
         n_iter += 1
         it_stage += 1
-        if overrelax and it_stage == adapt_first:
-            st.omega = _adapt_omega(st.omega, st.history[1], st.history[-1], it_stage - 2)
-        elif overrelax and len(st.history) > 10 and it_stage % 10 == 0:
-            st.omega = _adapt_omega(st.omega, st.history[-11], st.history[-1], 10)
+        if overrelax:
+            st.omega = relaxation(st.omega, st.history, it_stage, adapt_first)
         st.absorb_if_large()
 
 
@@ -456,7 +429,7 @@ def _finish_unconverged(st: State, late: np.ndarray) -> None:
             # The restored scalings are those of the step's start, after its column
             # update: K^T u again, so that the columns are exact to rounding.
             st.KTu[j : j + 1] = kern.kernel_t_times(st.K[j : j + 1], st.u[j : j + 1])
-            st.KTu[j] += kern._TINY
+            st.KTu[j] += kern.TINY
             _column_update(st, j)
     else:
         for j in js:
@@ -467,210 +440,6 @@ def _column_update(st: State, j: int) -> None:
     """The plain column update ``v = b / K^T u`` of live problem ``j``, and ``K v``."""
     st.v[j] = st.b_fill[j] / st.KTu[j]
     st.Kv[j : j + 1] = kern.kernel_times(st.K[j : j + 1], st.v[j : j + 1])
-
-
-# Metadata of the per-problem fields of State: the axes after the problem axis,
-# which compaction crops to the live problems' shape (n, m).
-_PER_PROBLEM = {"axes": ""}  # one value per problem, (B,)
-_PER_ROW = {"axes": "n"}  # (B, n)
-_PER_COLUMN = {"axes": "m"}  # (B, m)
-_PER_ENTRY = {"axes": "nm"}  # (B, n, m)
-_PER_ROW_PAIR = {"axes": "nn"}  # (B, n, n)
-_HISTORY = {"axes": "history"}  # a list of (B,) arrays, one per past iteration
-
-
-@dataclass(eq=False)
-class State:
-    """The arrays of one epsilon stage of a chunk, compacted as problems finish.
-
-    Every per-problem field (its metadata names its axes, ``_PER_ROW`` and so on)
-    has the live problems on its first axis; :meth:`compact` drops the finished
-    ones from all of them.
-    """
-
-    costs: list  # the chunk's costs, (n_k, m_k) each (not padded, indexed by alive)
-    sizes: np.ndarray  # their shapes (B, 2)
-    alive: np.ndarray = field(metadata=_PER_PROBLEM)  # indices of the live problems in the chunk
-    K: np.ndarray = field(metadata=_PER_ENTRY)  # stabilised kernels exp((F + G - C) / eps)
-    a: np.ndarray = field(metadata=_PER_ROW)  # row weights, 0 on padding
-    b: np.ndarray = field(metadata=_PER_COLUMN)  # column weights, 0 on padding
-    row_ok: np.ndarray = field(metadata=_PER_ROW)  # rows of positive weight
-    col_ok: np.ndarray = field(metadata=_PER_COLUMN)  # columns of positive weight
-    a_fill: np.ndarray = field(metadata=_PER_ROW)  # a, and _TINY off the problem's rows
-    b_fill: np.ndarray = field(metadata=_PER_COLUMN)  # b, and _TINY off the problem's columns
-    inv_sqrt_b: np.ndarray = field(metadata=_PER_COLUMN)  # 1 / sqrt(b), 0 off the columns
-    b_log_b: np.ndarray = field(metadata=_PER_PROBLEM)  # sum_j b_j log b_j
-    F: np.ndarray = field(metadata=_PER_ROW)  # absorbed row potentials (cost units)
-    G: np.ndarray = field(metadata=_PER_COLUMN)  # absorbed column potentials
-    u: np.ndarray = field(metadata=_PER_ROW)  # row scalings
-    v: np.ndarray = field(metadata=_PER_COLUMN)  # column scalings
-    Kv: np.ndarray = field(metadata=_PER_ROW)  # K v
-    KTu: np.ndarray | None = field(metadata=_PER_COLUMN)  # K^T u, floored (set each iteration)
-    eps: np.ndarray = field(metadata=_PER_PROBLEM)  # regularisation of the stage
-    # Kernels with entries truncated to zero are rebuilt from the cost on
-    # absorption (so that entries can come back as the potentials move); the others
-    # are rescaled.
-    truncated: np.ndarray = field(metadata=_PER_PROBLEM)
-    omega: np.ndarray = field(metadata=_PER_PROBLEM)  # over-relaxation
-    history: list = field(metadata=_HISTORY)  # marginal errors of past iterations
-    recorded: np.ndarray = field(metadata=_PER_PROBLEM)  # finished and stored in the output
-    cooldown: np.ndarray = field(metadata=_PER_PROBLEM)  # iterations before Newton again
-    newton: np.ndarray = field(metadata=_PER_PROBLEM)  # in Newton mode
-    polished: np.ndarray = field(metadata=_PER_PROBLEM)  # took a Newton step last iteration
-    lam: np.ndarray = field(
-        metadata=_PER_PROBLEM
-    )  # Levenberg-Marquardt damping of the Newton steps
-    saved_f: np.ndarray = field(metadata=_PER_ROW)  # row potentials where the last step started
-    saved_g: np.ndarray = field(metadata=_PER_COLUMN)  # column potentials there
-    J: np.ndarray = field(metadata=_PER_PROBLEM)  # semi-dual objective at this iteration
-    saved_J: np.ndarray = field(metadata=_PER_PROBLEM)  # semi-dual objective where the step started
-    polish_err: np.ndarray = field(
-        metadata=_PER_PROBLEM
-    )  # semi-dual gradient norm at the last step
-    fresh: np.ndarray = field(metadata=_PER_PROBLEM)  # that step formed a new Hessian
-    has_hessian: np.ndarray = field(metadata=_PER_PROBLEM)  # hess holds a usable Hessian
-    hess: np.ndarray = field(metadata=_PER_ROW_PAIR)  # semi-dual Hessians (see _newton.hessian)
-    hess_r: np.ndarray = field(metadata=_PER_ROW)  # their damping scale, the row marginals
-    cooling: bool = False  # whether any cooldown is positive
-    plans: bool = True  # record the plans (else values and marginals from K v, K^T u)
-    scratch: np.ndarray | None = None  # one problem's (n, m) workspace, made on first use
-
-    def workspace(self, n: int, m: int) -> np.ndarray:
-        """A contiguous ``(n, m)`` scratch array for one problem at a time (not zeroed)."""
-        if self.scratch is None:
-            self.scratch = np.empty(self.K.shape[1] * self.K.shape[2])
-        return _workspace(self.scratch, n, m)
-
-    @classmethod
-    def start(cls, costs, sizes, K, low, a, b, row_ok, col_ok, F, G, eps_s, plans) -> State:
-        """The state at the start of a stage: the stage's kernels ``K``, scalings one.
-
-        ``low`` (B,) counts each problem's kernel entries below the floor (on its
-        own entries, masked ones included).
-        """
-        B = len(costs)
-        alive = np.arange(B)
-        eps = np.full(B, eps_s)
-        b_fill = np.where(col_ok, b, kern._TINY)
-        # Entries of zero-weight rows and columns are masked to 0 and never come back.
-        masked = sizes.prod(axis=1) - row_ok.sum(axis=1) * col_ok.sum(axis=1)
-        return cls(
-            costs=costs,
-            sizes=sizes,
-            alive=alive,
-            K=K,
-            a=a,
-            b=b,
-            row_ok=row_ok,
-            col_ok=col_ok,
-            a_fill=np.where(row_ok, a, kern._TINY),
-            b_fill=b_fill,
-            inv_sqrt_b=np.where(col_ok, 1.0 / np.sqrt(b_fill), 0.0),
-            b_log_b=np.einsum("bj,bj->b", b, np.log(b_fill)),
-            F=F,
-            G=G,
-            u=np.ones_like(F),
-            v=np.ones_like(G),
-            Kv=kern.kernel_times(K, np.ones_like(G)),
-            KTu=None,
-            eps=eps,
-            truncated=low > masked,
-            omega=np.ones(B),
-            history=[],
-            recorded=np.zeros(B, dtype=bool),
-            cooldown=np.zeros(B, dtype=np.int64),
-            newton=np.zeros(B, dtype=bool),
-            polished=np.zeros(B, dtype=bool),
-            lam=np.zeros(B),
-            saved_f=np.zeros_like(F),
-            saved_g=np.zeros_like(G),
-            J=np.full(B, -np.inf),
-            saved_J=np.full(B, -np.inf),
-            polish_err=np.full(B, np.inf),
-            fresh=np.zeros(B, dtype=bool),
-            has_hessian=np.zeros(B, dtype=bool),
-            hess=np.zeros((B, F.shape[1], F.shape[1])),
-            hess_r=np.ones_like(F),
-            plans=plans,
-        )
-
-    def absorb(self, which: np.ndarray) -> None:
-        """Carry the scalings of the selected problems into their potentials and kernels.
-
-        ``exp((F + eps log u + G + eps log v - C) / eps) = u_i K_ij v_j``: the kernel is
-        rescaled in place rather than rebuilt from the cost (two products instead of an
-        exponential, and no rounding of ``(F + G - C) / eps`` in the exponent).
-        """
-        eps = self.eps[which, None]
-        self.F[which] += eps * np.log(self.u[which])
-        self.G[which] += eps * np.log(self.v[which])
-        for j in np.flatnonzero(which):
-            if self.truncated[j]:
-                k = self.alive[j]
-                n_k, m_k = self.sizes[k]
-                kern.stabilised_kernel(
-                    self.K[j, :n_k, :m_k],
-                    self.costs[k],
-                    self.F[j, :n_k],
-                    self.G[j, :m_k],
-                    self.eps[j],
-                    self.row_ok[j, :n_k],
-                    self.col_ok[j, :m_k],
-                )
-            elif kern.rescale_kernel(self.K[j], self.u[j], self.v[j]):
-                self.truncated[j] = True
-            self.Kv[j] = self.K[j].sum(axis=1)  # K v with v = 1
-        self.u[which], self.v[which] = 1.0, 1.0
-
-    def absorb_if_large(self) -> None:
-        """Absorb the problems whose scalings left ``[_ABSORB_LO, _ABSORB_HI]``."""
-        # |log x| > ABSORB_LOG, without taking logs of the whole batch.
-        hi, lo = _ABSORB_HI, _ABSORB_LO
-        u, v = self.u, self.v
-        if u.max() <= hi and u.min() >= lo and v.max() <= hi and v.min() >= lo:
-            return
-        big = (self.u.max(axis=1) > hi) | (self.u.min(axis=1) < lo)
-        big |= (self.v.max(axis=1) > hi) | (self.v.min(axis=1) < lo)
-        if big.any():
-            self.absorb(big)
-
-    def compact(self, sizes: np.ndarray) -> np.ndarray:
-        """Drop the recorded problems and crop the padding; returns the kept order.
-
-        The live problems move to the front of the batch: those beyond its new
-        length fill the slots of recorded ones, so that only their kernels are
-        copied, within the kernel array itself (the kernel becomes a view of its
-        front, cropped to the largest live problem's shape ``(n, m)``). Every other
-        per-problem field is indexed by the returned order (the live problems'
-        positions before compaction) and cropped to ``(n, m)``; the history keeps
-        its last 11 entries (all that the over-relaxation reads).
-        """
-        keep = ~self.recorded
-        k = int(keep.sum())
-        order = np.arange(k)
-        holes = np.flatnonzero(~keep[:k])
-        fillers = np.flatnonzero(keep[k:]) + k
-        order[holes] = fillers
-        n, m = sizes[self.alive[order]].max(axis=0)
-        for h, f in zip(holes, fillers, strict=True):
-            self.K[h, :n, :m] = self.K[f, :n, :m]
-        self.K = self.K[:k, :n, :m]
-        crop = {
-            "": (),
-            "n": (slice(n),),
-            "m": (slice(m),),
-            "nn": (slice(n), slice(n)),
-        }
-        for f in fields(self):
-            axes = f.metadata.get("axes")
-            x = getattr(self, f.name)
-            if axes is None or x is None or axes == "nm":
-                continue
-            if axes == "history":
-                setattr(self, f.name, [h[order] for h in x[-11:]])
-            else:
-                setattr(self, f.name, x[(order, *crop[axes])])
-        return order
 
 
 def _relaxed(x: np.ndarray, ratio: np.ndarray, omega: np.ndarray) -> np.ndarray:
@@ -687,29 +456,6 @@ def _relaxed(x: np.ndarray, ratio: np.ndarray, omega: np.ndarray) -> np.ndarray:
 def _norms(x: np.ndarray) -> np.ndarray:
     """Euclidean norm of every row of ``x`` (B, k) -> (B,)."""
     return np.sqrt(np.einsum("bk,bk->b", x, x))
-
-
-def _adapt_omega(
-    omega: np.ndarray, err_then: np.ndarray, err_now: np.ndarray, window: int
-) -> np.ndarray:
-    """Adapt the over-relaxation of each problem from its last 10 iterations.
-
-    The observed linear rate ``rho`` of the marginal error under relaxation ``w``
-    gives, through Young's relation for two-block SOR,
-    ``theta = (rho + w - 1)^2 / (rho w^2)``, the rate of plain Sinkhorn; the
-    optimal relaxation for it is ``2 / (1 + sqrt(1 - theta))``. ``w`` only grows
-    this way (capped at 1.9); an error that grew over the window halves ``w - 1``.
-    """
-    with np.errstate(divide="ignore", invalid="ignore"):
-        rho = (err_now / err_then) ** (1.0 / window)
-    omega = omega.copy()
-    grew = ~(rho < 1.0)
-    omega[grew] = 1.0 + 0.5 * (omega[grew] - 1.0)
-    ok = ~grew & (rho > 0.0)
-    r, w = rho[ok], omega[ok]
-    theta = np.clip((r + w - 1.0) ** 2 / (r * w * w), 0.0, 1.0 - 1e-9)
-    omega[ok] = np.minimum(np.maximum(w, 2.0 / (1.0 + np.sqrt(1.0 - theta))), _OMEGA_MAX)
-    return omega
 
 
 def _record(finished, st: State, out, n_iter, sizes, tol) -> None:
@@ -743,7 +489,7 @@ def _record(finished, st: State, out, n_iter, sizes, tol) -> None:
             plans[i] = P
     else:
         rows = u * st.Kv[J]
-        # (K^T u is floored at _TINY: 0 off the problems' columns, as b is)
+        # (K^T u is floored at TINY: 0 off the problems' columns, as b is)
         cols = np.where(b > 0, v * st.KTu[J], 0.0)
         for i, (j, k, (n_k, m_k)) in enumerate(problems):
             KC = np.multiply(st.K[j, :n_k, :m_k], st.costs[k], out=st.workspace(n_k, m_k))

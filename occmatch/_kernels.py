@@ -24,7 +24,7 @@ import numpy as np
 _EXP_FLOOR = 700.0
 _FLOOR = float(np.exp(-_EXP_FLOOR))
 #: A column or row sum below this is treated as zero (guards divisions).
-_TINY = 1e-300
+TINY = 1e-300
 #: Scalings whose log exceeds this are absorbed into the potentials (and a Newton
 #: step moves a log-scaling by at most this).
 ABSORB_LOG = 50.0

@@ -20,7 +20,7 @@ iterations (``n^2 m``), so the polish runs only while the smaller side of a
 chunk has at most ``NEWTON_MAX_SIDE`` points.
 
 The functions here read and update the iteration state
-(:class:`occmatch._iteration.State`) in place; the iteration calls
+(:class:`occmatch._state.State`) in place; the iteration calls
 :func:`enter` once per iteration and :func:`polish` after the column update.
 """
 
@@ -33,7 +33,7 @@ import numpy as np
 from occmatch import _kernels as kern
 
 if TYPE_CHECKING:
-    from occmatch._iteration import State
+    from occmatch._state import State
 
 #: Newton polishing starts when the marginal error falls below this (times 1/sqrt(n)).
 NEWTON_START = 3e-2
@@ -125,7 +125,7 @@ def semi_dual(st: State, sel: Any = slice(None)) -> np.ndarray:
     ``st.KTu``, the column sums of the current iteration.
     """
     # a, b are 0 off the problems' points, where u, v are 1, F, G are 0 and K^T u is
-    # floored at _TINY: every term there is exactly 0.
+    # floored at TINY: every term there is exactly 0.
     a, b, eps = st.a[sel], st.b[sel], st.eps[sel]
     rows = np.einsum("bi,bi->b", a, st.F[sel] + eps[:, None] * np.log(st.u[sel]))
     cols = np.einsum("bj,bj->b", b, st.G[sel])
@@ -203,7 +203,7 @@ def judge_steps(st: State, stepped: np.ndarray, u_new: np.ndarray, g: np.ndarray
         st.u[j] = np.where(st.row_ok[j], np.exp((st.saved_f[j] - st.F[j]) / eps), 1.0)
         st.v[j] = np.where(st.col_ok[j], np.exp((st.saved_g[j] - st.G[j]) / eps), 1.0)
         st.Kv[j] = kern.kernel_times(st.K[j], st.v[j])
-        u_new[j] = np.where(st.row_ok[j], st.a[j] / np.maximum(st.Kv[j], kern._TINY), 1.0)
+        u_new[j] = np.where(st.row_ok[j], st.a[j] / np.maximum(st.Kv[j], kern.TINY), 1.0)
         g[j], st.J[j] = st.polish_err[j], st.saved_J[j]
         st.lam[j] = np.where(st.fresh[j], np.maximum(10.0 * st.lam[j], _LAM_MIN), st.lam[j])
         # a fresh Hessian is kept (only the damping grows); a reused one is dropped

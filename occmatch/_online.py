@@ -58,9 +58,9 @@ first trial moves no potential by more than ``_STEP_MAX`` eps) keeps each step a
 ascent, and a step that fails sends the solve back to Sinkhorn for
 ``_POLISH_COOLDOWN`` iterations. The stopping rule is unchanged: the final pass
 measures both marginals of the returned plan. An epsilon-scaling stage before the
-last ends with the same polish, to the stage's tolerance ``_STAGE_TOL``, under the
-same two conditions (Sinkhorn slows down most in the late stages of costs whose
-spread is thousands of ``reg``).
+last ends with the same polish, to the stage's tolerance ``STAGE_TOL``
+(:mod:`occmatch._schedule`), under the same two conditions (Sinkhorn slows down most
+in the late stages of costs whose spread is thousands of ``reg``).
 
 At small ``reg`` the Hessian is ill-conditioned and conjugate gradients take
 hundreds of products a step. Where the smaller side has at most
@@ -106,15 +106,16 @@ from __future__ import annotations
 import abc
 import os
 import sys
-import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from occmatch._iteration import _adapt_omega
+from occmatch._progress import Reporter
+from occmatch._schedule import STAGE_ITERS, STAGE_TOL, eps_schedule, relaxation, stage_over
 from occmatch._typing import ArrayLike, ProgressOption
+from occmatch.costs import normalized_rows
 
 #: Bytes per entry of a dense solve of one problem: the cost, the stabilised
 #: kernel and its exponent, the plan (float64) and a mask (measured: 6.5 GB for a
@@ -131,17 +132,11 @@ _CPU_BLOCK_ENTRIES = 2**18
 MIN_BLOCK_ENTRIES = 2**10
 #: Block-sized buffers alive at once in the bounded path (the block, the cost block
 #: and the plan block of the final pass).
-_BLOCK_BUFFERS = 4
+BLOCK_BUFFERS = 4
 #: Vectors of length n + m the bounded path holds (potentials, weights, logs,
 #: offsets, sums, over-relaxation state; the Newton-CG polish's gradient, step,
 #: trial point and conjugate-gradient vectors), beside the samples' factors.
 _VECTORS = 32
-#: An epsilon-scaling stage before the last ends at this marginal error ...
-_STAGE_TOL = 1e-5
-#: ... or after this many iterations.
-_STAGE_ITERS = 300
-#: Epsilon-scaling is on by default when the cost's spread exceeds this many regs.
-_AUTO_SCALING_RATIO = 1000.0
 #: A float32 solve's marginal error floor, relative to the weights' L2 norm ...
 _FLOAT32_TOL = 1e-5
 #: ... or this times the cost's spread over reg where more: the exponent
@@ -170,10 +165,6 @@ _POLISH_STALL = 10
 _STALL_CHECKS = 8
 #: Stand-in for log 0 (zero weights) in a block: exp of it, shifted, is exactly 0.
 _LOG_ZERO = -1e30
-#: Over-relaxation is first adapted at this iteration of the final stage, then every 10.
-_ADAPT_FIRST = 6
-#: Seconds before the first progress report, and between reports.
-_PROGRESS_AFTER = 2.0
 #: The Newton-CG polish of the final stage is on (a switch for comparisons).
 _POLISH = True
 #: ... and ends an epsilon-scaling stage before the last where Sinkhorn is slow.
@@ -271,7 +262,7 @@ def _format_bytes(x: float) -> str:
 # --------------------------------------------------------------------------- arrays
 
 
-class _Ops:
+class Ops:
     """The few array operations of the bounded path, for numpy or torch.
 
     ``vec`` is the dtype of vectors (float64), ``blk`` that of blocks; ``device`` is
@@ -490,7 +481,7 @@ class BlockCost(abc.ABC):
     factor_bytes: int = 0
     spread: float
 
-    def __init__(self, ops: _Ops) -> None:
+    def __init__(self, ops: Ops) -> None:
         self.ops = ops
 
     @abc.abstractmethod
@@ -561,7 +552,7 @@ class BlockCost(abc.ABC):
 class MatrixCost(BlockCost):
     """Blocks of a given cost matrix ``C`` (n, m)."""
 
-    def __init__(self, C: Any, ops: _Ops) -> None:
+    def __init__(self, C: Any, ops: Ops) -> None:
         super().__init__(ops)
         self.C = C
         self.n, self.m = C.shape
@@ -579,16 +570,17 @@ class SamplesCost(BlockCost):
     factors of the exponent, computed once.
     """
 
-    def __init__(self, x: Any, y: Any, cost: Any, name: str | None, ops: _Ops) -> None:
+    def __init__(self, x: Any, y: Any, cost: Any, name: str | None, ops: Ops) -> None:
         super().__init__(ops)
         self.x, self.y, self.cost, self.name = x, y, cost, name
         self.n, self.m = x.shape[0], y.shape[0]
         d = x.shape[1]
         self._fac = None
         if name == "cosine":
-            from occmatch.costs import _unit_rows
-
-            U, V = ops.asblk(_unit_rows(ops.asvec(x))), ops.asblk(_unit_rows(ops.asvec(y)))
+            U, V = (
+                ops.asblk(normalized_rows(ops.asvec(x))),
+                ops.asblk(normalized_rows(ops.asvec(y))),
+            )
             self._fac = (U, V, -1.0)
             self.spread = 2.0
         elif name == "sqeuclidean" and ops.itemsize == 8:
@@ -670,15 +662,15 @@ def block_entries_for(
     """Entries per block under a memory budget; raises ValueError when none fits."""
     fixed = factor_bytes + _VECTORS * (n + m) * 8 + (8 * n * m if plan else 0)
     free = memory - fixed
-    entries = min(MAX_BLOCK_ENTRIES, free // (_BLOCK_BUFFERS * max(itemsize, 8)))
+    entries = min(MAX_BLOCK_ENTRIES, free // (BLOCK_BUFFERS * max(itemsize, 8)))
     if entries < min(MIN_BLOCK_ENTRIES, n * m):
-        need = fixed + _BLOCK_BUFFERS * 8 * min(MIN_BLOCK_ENTRIES, n * m)
+        need = fixed + BLOCK_BUFFERS * 8 * min(MIN_BLOCK_ENTRIES, n * m)
         what = " and the requested dense plan" if plan else ""
         raise ValueError(
             f"memory={memory} bytes ({_format_bytes(memory)}) is too small for the bounded "
             f"path of a {n} x {m} problem: its vectors, factors{what} need "
             f"{_format_bytes(fixed)}, and blocks at least "
-            f"{_format_bytes(_BLOCK_BUFFERS * 8 * min(MIN_BLOCK_ENTRIES, n * m))}; "
+            f"{_format_bytes(BLOCK_BUFFERS * 8 * min(MIN_BLOCK_ENTRIES, n * m))}; "
             f"give memory of at least {need} bytes"
         )
     return int(max(1, min(entries, n * m)))
@@ -868,15 +860,6 @@ def _sinkhorn_left(history: list, tol: float) -> float:
     if not (0.0 < err < then):
         return np.inf
     return float(np.log(tol / err) / np.log(err / then) * 3.0)
-
-
-def _relax(omega: np.ndarray, history: list, it_stage: int, overrelax: bool) -> np.ndarray:
-    """The over-relaxation of the final stage, adapted as on the dense path."""
-    if overrelax and it_stage == _ADAPT_FIRST:
-        return _adapt_omega(omega, history[1], history[-1], it_stage - 2)
-    if overrelax and len(history) > 10 and it_stage % 10 == 0:
-        return _adapt_omega(omega, history[-11], history[-1], 10)
-    return omega
 
 
 # --------------------------------------------------------------------------- Newton-CG polish
@@ -1106,6 +1089,82 @@ def _cg(product, r, grad, precond, target, max_passes):
     return y, s_norm, passes
 
 
+@dataclass
+class _PolishState:
+    """The iterate of :func:`_polish` (internal): the Newton side's potentials ``h``,
+    the results of the pass at them, the forcing term and the loop's counters."""
+
+    sd: _SemiDual
+    tiles: dict  # the passes' tiles (by side): the direct ones once the Hessian is formed
+    h: Any
+    k: Any = None
+    r: Any = None
+    dsq: Any = None
+    J: float = 0.0
+    grad: Any = None
+    err: float = 0.0
+    passes: int = 0
+    eta: float = 0.0
+    tol_local: float = 0.0
+    steps: int = 0
+    misses: int = 0
+    since_best: int = 0
+    best: float = 0.0
+    exact: bool = False  # each step is the exact Newton step (a float64 Hessian)
+    formed: bool = False  # the Hessian was formed (from the start or on slow CG)
+
+    def evaluate(self, h: Any) -> tuple:
+        """One pass at ``h``.
+
+        Returns
+        -------
+        tuple
+            ``(k, r, dsq, J, grad, err)``: :meth:`_SemiDual.evaluate`'s results, the
+            semi-dual's gradient ``a - r`` (0 at zero-weight points) and its L2 norm.
+        """
+        sd = self.sd
+        k, r, dsq, J = sd.evaluate(h)
+        grad = sd.ops.where(sd.pos_a, sd.a - r, 0.0)
+        return k, r, dsq, J, grad, sd.ops.norm(grad)
+
+    def take(self, evaluated: tuple) -> None:
+        """Make ``evaluated`` (an :meth:`evaluate` result) the current pass's."""
+        self.k, self.r, self.dsq, self.J, self.grad, self.err = evaluated
+
+    def potentials(self) -> tuple[Any, Any]:
+        """The current potentials.
+
+        Returns
+        -------
+        tuple
+            ``(f, g)``: the rows' and the columns' potentials.
+        """
+        return (self.h, self.k) if self.sd.s == 0 else (self.k, self.h)
+
+    def form(self, direct: tuple[dict, int]) -> None:
+        """Form the Hessian from the next pass on, on the tiles of ``direct``.
+
+        float64: exact Newton steps; float32: the preconditioner of conjugate gradients.
+        """
+        sd = self.sd
+        self.tiles, itemsize = direct
+        sd.bi = self.tiles[1 - sd.s][0]
+        sd.W = sd.ops.hessian_buffer(sd.N, itemsize)
+        self.exact = itemsize == 8
+        self.formed = True
+
+    def outcome(self, result: tuple | None) -> _Polished:
+        """The polish's outcome at the current potentials.
+
+        Returns
+        -------
+        _Polished
+            The potentials, passes, steps and ``result`` (None: back to Sinkhorn).
+        """
+        f, g = self.potentials()
+        return _Polished(f, g, self.passes, result, self.steps, self.formed)
+
+
 def _polish(
     src, la, lb, f, g, eps, tiles, stop_tol, max_passes, want_plan, tick, direct=None,
     direct_after=0.0, noise=0.0,
@@ -1138,139 +1197,273 @@ def _polish(
     polish starts with diagonally preconditioned conjugate gradients and forms
     the Hessian from the first step whose conjugate gradients took more products
     than that (the result's ``formed`` says whether it did).
+
+    The steps: :func:`_polish_final` (the final pass), :func:`_polish_direction`
+    (the Newton direction), :func:`_polish_line_search`, :func:`_polish_advance`
+    (the accepted step and the next forcing term) and :func:`_polish_stalled`.
     """
-    ops = src.ops
     s = 0 if src.n <= src.m else 1
     laN, lbO = (la, lb) if s == 0 else (lb, la)
-    sd = _SemiDual(src, s, laN, lbO, eps, tiles)
-    exact = formed = False
-
-    def form():
-        # float64: exact Newton steps; float32: the preconditioner of conjugate
-        # gradients.
-        nonlocal tiles, exact, formed
-        tiles, itemsize = direct
-        sd.bi = tiles[1 - s][0]
-        sd.W = ops.hessian_buffer(sd.N, itemsize)
-        exact = itemsize == 8
-        formed = True
-
+    ps = _PolishState(_SemiDual(src, s, laN, lbO, eps, tiles), tiles, f if s == 0 else g)
     if direct is not None and direct_after <= 0.0:
-        form()
-    h = f if s == 0 else g
-    pos = sd.pos_a
-
-    def state(h):
-        k, r, dsq, J = sd.evaluate(h)
-        grad = ops.where(pos, sd.a - r, 0.0)
-        return k, r, dsq, J, grad, ops.norm(grad)
-
-    def potentials(h, k):
-        return (h, k) if s == 0 else (k, h)
-
-    k, r, dsq, J, grad, err = state(h)
-    passes = 1
-    eta = _ETA_MAX
-    tol_local = stop_tol
-    steps = misses = since_best = 0
-    best = err
+        ps.form(direct)
+    ps.take(ps.evaluate(ps.h))
+    ps.passes = 1
+    ps.eta = _ETA_MAX
+    ps.tol_local = stop_tol
+    ps.best = ps.err
     while True:
-        if err <= tol_local or passes >= max_passes:
-            f_, g_ = potentials(h, k)
-            result = _final_pass(src, la, lb, f_, g_, eps, tiles[0], want_plan)
-            passes += 1
-            if result[3] <= stop_tol or passes >= max_passes:
-                return _Polished(f_, g_, passes, result, steps, formed)
-            misses += 1
-            if misses >= _POLISH_MISSES or err <= _CG_TARGET * stop_tol:
-                # Missed though the semi-dual's gradient is far below tol (or again
-                # and again): the final pass measures another rounding than the
-                # semi-dual's passes resolve, and more steps cannot close the gap.
-                return _Polished(f_, g_, passes, None, steps, formed)
-            # The final pass measured more than the semi-dual's pass (rounding of
-            # its other side): aim lower.
-            tol_local = 0.5 * min(tol_local, err)
-        x = precond = None
-        if sd.W is not None:
-            solver = sd.factorize(r)
-            if solver is None:
-                # Not positive definite to rounding: conjugate gradients from here,
-                # on the diagonal of one more (plain) pass.
+        if ps.err <= ps.tol_local or ps.passes >= max_passes:
+            done = _polish_final(ps, src, la, lb, eps, stop_tol, max_passes, want_plan)
+            if done is not None:
+                return done
+        x, lin_res = _polish_direction(ps, stop_tol, max_passes, direct, direct_after)
+        step = _polish_line_search(ps, x)
+        if step is None:
+            return ps.outcome(None)
+        _polish_advance(ps, *step, lin_res)
+        tick(ps.passes, ps.err)
+        if _polish_stalled(ps, noise):
+            # Held above tol by the blocks' rounding: back to Sinkhorn (whose own
+            # window then stops the solve).
+            return ps.outcome(None)
+
+
+def _polish_final(ps, src, la, lb, eps, stop_tol, max_passes, want_plan) -> _Polished | None:
+    """The final pass of the polish at its current potentials.
+
+    Run where the semi-dual's gradient met the local tolerance or the passes are
+    spent; where the final pass misses the stopping rule, the local tolerance is
+    lowered.
+
+    Returns
+    -------
+    _Polished or None
+        The polish's outcome where it ends (with the final pass's result where that
+        met the stopping rule or the passes are spent, else with None: back to
+        Sinkhorn); None where the polish goes on.
+    """
+    f, g = ps.potentials()
+    result = _final_pass(src, la, lb, f, g, eps, ps.tiles[0], want_plan)
+    ps.passes += 1
+    if result[3] <= stop_tol or ps.passes >= max_passes:
+        return ps.outcome(result)
+    ps.misses += 1
+    if ps.misses >= _POLISH_MISSES or ps.err <= _CG_TARGET * stop_tol:
+        # Missed though the semi-dual's gradient is far below tol (or again
+        # and again): the final pass measures another rounding than the
+        # semi-dual's passes resolve, and more steps cannot close the gap.
+        return ps.outcome(None)
+    # The final pass measured more than the semi-dual's pass (rounding of
+    # its other side): aim lower.
+    ps.tol_local = 0.5 * min(ps.tol_local, ps.err)
+    return None
+
+
+def _polish_direction(ps, stop_tol, max_passes, direct, direct_after) -> tuple[Any, float]:
+    """The Newton direction at the current potentials.
+
+    From the formed Hessian (an exact solve, or the preconditioner of conjugate
+    gradients), else from conjugate gradients preconditioned by the Hessian's
+    diagonal; slow conjugate gradients form the Hessian from the next pass on.
+
+    Returns
+    -------
+    tuple
+        ``(x, lin_res)``: the direction (the step is ``eps x``) and the linear
+        system's residual norm (0 for an exact solve).
+    """
+    sd = ps.sd
+    ops = sd.ops
+    x = precond = None
+    if sd.W is not None:
+        solver = sd.factorize(ps.r)
+        if solver is None:
+            # Not positive definite to rounding: conjugate gradients from here,
+            # on the diagonal of one more (plain) pass.
+            sd.W = None
+            ps.take(ps.evaluate(ps.h))
+            ps.passes += 1
+        elif ps.exact:
+            x, lin_res = solver(ps.grad), 0.0
+            if not bool(ops.isfinite(x).all()):
+                x = None
                 sd.W = None
-                k, r, dsq, J, grad, err = state(h)
-                passes += 1
-            elif exact:
-                x, lin_res = solver(grad), 0.0
-                if not bool(ops.isfinite(x).all()):
-                    x = None
-                    sd.W = None
-                    k, r, dsq, J, grad, err = state(h)
-                    passes += 1
-            else:
-                precond = solver
-        if x is None:
-            if precond is None:
-                # The Hessian's diagonal r_i - sum_j P_ij^2 / b_j (times 1 / eps).
-                precond = ops.where(pos, ops.maximum(r - dsq, _PRECOND_FLOOR * r), 1.0)
-            target = max(eta * err, _CG_TARGET * stop_tol)
-            budget = min(_CG_MAX, max(1, max_passes - passes - 1))
-            x, lin_res, cg_passes = _cg(sd.hessian_times(h, k), r, grad, precond, target, budget)
-            passes += cg_passes
-            if direct is not None and not formed and cg_passes > direct_after:
-                # Slow conjugate gradients: the Hessian from the next pass on (the
-                # line search's trials form it).
-                form()
-        d = eps * x
-        slope = ops.dot(grad, d)
-        accepted = None
-        if slope > 0.0 and np.isfinite(slope):
-            rounding = _J_ROUNDING[ops.itemsize] * (
-                ops.dot(sd.a, ops.where(pos, abs(h), 0.0))
-                + ops.dot(sd.b, ops.where(sd.pos_b, abs(k), 0.0))
-                + eps
-            )
-            # A step that moves a potential by more than _STEP_MAX eps leaves the
-            # region where the semi-dual is near its quadratic model (at small reg,
-            # an all but disconnected plan gives the Hessian a near-null direction
-            # along which the full step is millions of eps): it starts shorter, as
-            # the dense path bounds its Newton steps.
-            longest = float(abs(x).max())
-            t = 1.0 if longest <= _STEP_MAX else _STEP_MAX / longest
-            for _ in range(_LINE_SEARCH):
-                trial = state(h + t * d)
-                passes += 1
-                J_t, err_t = trial[3], trial[5]
-                if J_t >= J + _ARMIJO * t * slope or (J_t >= J - rounding and err_t < err):
-                    accepted = trial
-                    break
-                # the maximum of the quadratic through J, its slope and J_t
-                curv = t * slope - (J_t - J)
-                t_new = 0.5 * slope * t * t / curv if curv > 0 else 0.5 * t
-                t = min(max(t_new, 0.1 * t), 0.5 * t)
-        if accepted is None:
-            f_, g_ = potentials(h, k)
-            return _Polished(f_, g_, passes, None, steps, formed)
-        steps += 1
-        err_prev = err
-        h = h + t * d
-        k, r, dsq, J, grad, err = accepted
-        # Eisenstat-Walker's first choice: how far the linear model missed the new
-        # gradient (solve no better than the model predicts), safeguarded, capped.
-        eta_new = abs(err - lin_res) / err_prev
-        floor = eta ** ((1.0 + 5.0**0.5) / 2.0)
-        if floor > 0.1:
-            eta_new = max(eta_new, floor)
-        eta = min(eta_new, _ETA_MAX)
-        tick(passes, err)
-        if err < 0.5 * best:
-            best, since_best = err, 0
+                ps.take(ps.evaluate(ps.h))
+                ps.passes += 1
         else:
-            since_best += 1
-            if since_best >= _POLISH_STALL and err <= _STALL_NOISE * noise:
-                # Held above tol by the blocks' rounding: back to Sinkhorn (whose
-                # own window then stops the solve).
-                f_, g_ = potentials(h, k)
-                return _Polished(f_, g_, passes, None, steps, formed)
+            precond = solver
+    if x is not None:
+        return x, lin_res
+    if precond is None:
+        # The Hessian's diagonal r_i - sum_j P_ij^2 / b_j (times 1 / eps).
+        precond = ops.where(sd.pos_a, ops.maximum(ps.r - ps.dsq, _PRECOND_FLOOR * ps.r), 1.0)
+    target = max(ps.eta * ps.err, _CG_TARGET * stop_tol)
+    cg_max = min(_CG_MAX, max(1, max_passes - ps.passes - 1))
+    product = sd.hessian_times(ps.h, ps.k)
+    x, lin_res, cg_passes = _cg(product, ps.r, ps.grad, precond, target, cg_max)
+    ps.passes += cg_passes
+    if direct is not None and not ps.formed and cg_passes > direct_after:
+        # Slow conjugate gradients: the Hessian from the next pass on (the
+        # line search's trials form it).
+        ps.form(direct)
+    return x, lin_res
+
+
+def _polish_line_search(ps, x) -> tuple[float, Any, tuple] | None:
+    """Backtracking line search on the semi-dual along the step ``d = eps x``.
+
+    One pass per trial; a trial is accepted on Armijo's condition, or where it
+    keeps the semi-dual within its rounding and lowers the gradient norm.
+
+    Returns
+    -------
+    tuple or None
+        ``(t, d, trial)``: the accepted step length, the step and the accepted
+        trial's pass (:meth:`_PolishState.evaluate` at ``h + t d``); None where
+        ``d`` is no ascent direction or no trial was accepted.
+    """
+    sd = ps.sd
+    ops, eps = sd.ops, sd.eps
+    h, J, err = ps.h, ps.J, ps.err
+    d = eps * x
+    slope = ops.dot(ps.grad, d)
+    if not (slope > 0.0 and np.isfinite(slope)):
+        return None
+    rounding = _J_ROUNDING[ops.itemsize] * (
+        ops.dot(sd.a, ops.where(sd.pos_a, abs(h), 0.0))
+        + ops.dot(sd.b, ops.where(sd.pos_b, abs(ps.k), 0.0))
+        + eps
+    )
+    # A step that moves a potential by more than _STEP_MAX eps leaves the
+    # region where the semi-dual is near its quadratic model (at small reg,
+    # an all but disconnected plan gives the Hessian a near-null direction
+    # along which the full step is millions of eps): it starts shorter, as
+    # the dense path bounds its Newton steps.
+    longest = float(abs(x).max())
+    t = 1.0 if longest <= _STEP_MAX else _STEP_MAX / longest
+    for _ in range(_LINE_SEARCH):
+        trial = ps.evaluate(h + t * d)
+        ps.passes += 1
+        J_t, err_t = trial[3], trial[5]
+        if J_t >= J + _ARMIJO * t * slope or (J_t >= J - rounding and err_t < err):
+            return t, d, trial
+        # the maximum of the quadratic through J, its slope and J_t
+        curv = t * slope - (J_t - J)
+        t_new = 0.5 * slope * t * t / curv if curv > 0 else 0.5 * t
+        t = min(max(t_new, 0.1 * t), 0.5 * t)
+    return None
+
+
+def _polish_advance(ps, t, d, trial, lin_res) -> None:
+    """Take the accepted step ``t d`` (its pass ``trial``) and set the next forcing term.
+
+    Returns
+    -------
+    None
+        ``ps`` holds the new potentials, their pass and the forcing term.
+    """
+    ps.steps += 1
+    err_prev = ps.err
+    ps.h = ps.h + t * d
+    ps.take(trial)
+    # Eisenstat-Walker's first choice: how far the linear model missed the new
+    # gradient (solve no better than the model predicts), safeguarded, capped.
+    eta_new = abs(ps.err - lin_res) / err_prev
+    floor = ps.eta ** ((1.0 + 5.0**0.5) / 2.0)
+    if floor > 0.1:
+        eta_new = max(eta_new, floor)
+    ps.eta = min(eta_new, _ETA_MAX)
+
+
+def _polish_stalled(ps, noise) -> bool:
+    """Whether the polish stalled: ``_POLISH_STALL`` steps without halving its best
+    gradient norm, within ``_STALL_NOISE`` times ``noise``.
+
+    Returns
+    -------
+    bool
+        True where the polish should go back to Sinkhorn (``ps``'s best updated).
+    """
+    if ps.err < 0.5 * ps.best:
+        ps.best, ps.since_best = ps.err, 0
+        return False
+    ps.since_best += 1
+    return ps.since_best >= _POLISH_STALL and ps.err <= _STALL_NOISE * noise
+
+
+# --------------------------------------------------------------------------- the solve
+
+
+@dataclass
+class _Run:
+    """The state of one blockwise solve across its stages (internal, see :func:`solve`).
+
+    The problem (``src``, the log weights and their positive entries, the tiles), the
+    schedule and stopping rule, the potentials and passes so far, the polish's
+    settings and failures, and the final stage's stall and stopping-rule records.
+    """
+
+    src: BlockCost
+    la: Any
+    lb: Any
+    pos_a: Any
+    pos_b: Any
+    tiles: dict
+    schedule: list
+    stop_tol: float
+    max_iter: int
+    want_plan: bool
+    overrelax: bool
+    report: Reporter
+    f: Any
+    g: Any
+    n_iter: int  # passes over the blocks (each computes every block's exponent)
+    polish: bool
+    # The formed Hessian's tiles where it fits; used from the first polish whose
+    # conjugate gradients took more products than a pass forming it costs.
+    direct: tuple | None
+    direct_after: float
+    polish_start: float
+    polish_fails: int = 0
+    cooldown: int = 0  # final-stage iterations before the polish may run again
+    result: tuple | None = None  # the final pass's result where it ends the solve
+    stalled: bool = False
+    # The final pass's misses of the stopping rule (see _final_stalled), and the
+    # final stage's best marginal error before and within the current window.
+    misses: list = field(default_factory=list)
+    best_before: float = np.inf
+    best_window: float = np.inf
+
+
+@dataclass
+class _Stage:
+    """One stage of the schedule (internal): its ``eps`` and its iteration's state."""
+
+    index: int
+    eps: float
+    final: bool
+    noise: float  # the rounding of a marginal error recomputed from the stage's blocks
+    omega: np.ndarray
+    history: list
+    it_stage: int = 0
+    cooldown: int = 0  # the iteration from which a stage's polish may run again
+
+
+def _solve_tiles(src: BlockCost, memory: int, want_plan: bool) -> dict:
+    """The tiles (by side) of the passes within ``memory``.
+
+    Returns
+    -------
+    dict
+        Side (0: rows, 1: columns) -> ``(block rows, block columns)``.
+    """
+    ops = src.ops
+    n, m = src.n, src.m
+    entries = block_entries_for(n, m, src.factor_bytes, memory, ops.itemsize, want_plan)
+    if ops.device is None or ops.device.type == "cpu":
+        entries = min(entries, max(_CPU_BLOCK_ENTRIES, n, m))
+    return {0: tiles_for(n, m, entries), 1: tiles_for(m, n, entries)}
 
 
 def solve(
@@ -1296,199 +1489,298 @@ def solve(
     Newton-CG polish of the final stage on or off (None: ``_POLISH``, on).
     ``max_iter`` caps the passes: the solve stops at the first check after
     ``max_iter`` passes (the iteration in progress and the final pass may add a few).
+
+    The steps: :func:`_run_stage` for each stage of the schedule, and
+    :func:`_solved` for the result.
     """
     ops = src.ops
     n, m = src.n, src.m
-    entries = block_entries_for(n, m, src.factor_bytes, memory, ops.itemsize, want_plan)
-    if ops.device is None or ops.device.type == "cpu":
-        entries = min(entries, max(_CPU_BLOCK_ENTRIES, n, m))
-    tiles = {0: tiles_for(n, m, entries), 1: tiles_for(m, n, entries)}
+    tiles = _solve_tiles(src, memory, want_plan)
     la, lb = ops.log(ops.asvec(a)), ops.log(ops.asvec(b))
     pos_a, pos_b = la > -np.inf, lb > -np.inf
-    report = _Progress(progress, n, m)
+    report = Reporter(progress, n, m)
     w_norm = max(float(np.linalg.norm(a)), float(np.linalg.norm(b)))
 
     warm = init_f is not None
     spread_pass = src.spread is None
     spread = spread_of(src, tiles[0])
     stop_tol = max(tol, precision_floor(ops.itemsize, spread, reg, w_norm))
-    if eps_scaling is None:
-        eps_scaling = not warm and spread > _AUTO_SCALING_RATIO * reg
-    schedule = [reg]
-    if eps_scaling:
-        while schedule[-1] * 4.0 < spread:
-            schedule.append(schedule[-1] * 4.0)
-    schedule = schedule[::-1]
+    schedule = eps_schedule(reg, lambda: spread, eps_scaling, warm)
 
     f = ops.asvec(init_f) if warm else ops.full(n, 0.0)
-    # n_iter counts passes over the blocks (each computes every block's exponent).
     n_iter = 1 + spread_pass
     g = _lse_pass(src, 1, f / schedule[0] + la, schedule[0], tiles[1])
     if polish is None:
         polish = _POLISH
     # The polish needs blocks of whole rows of the larger side.
     polish = polish and tiles[0 if n > m else 1][1] == min(n, m)
-    # The formed Hessian's tiles where it fits; used from the first polish whose
-    # conjugate gradients took more products than a pass forming it costs.
-    direct = _direct_tiles(src, memory, want_plan) if polish else None
-    direct_after = 0.0 if _DIRECT else max(_DIRECT_MIN_CG, min(n, m) / _GRAM_PASSES)
-    polish_start = _POLISH_START * w_norm
-    polish_fails = cooldown = 0
-    result = None
-    stalled = False
-    # The final pass's misses of the stopping rule (see _final_stalled), and the
-    # final stage's best marginal error before and within the current window.
-    misses: list[float] = []
-    best_before = best_window = np.inf
+    run = _Run(
+        src=src,
+        la=la,
+        lb=lb,
+        pos_a=pos_a,
+        pos_b=pos_b,
+        tiles=tiles,
+        schedule=schedule,
+        stop_tol=stop_tol,
+        max_iter=max_iter,
+        want_plan=want_plan,
+        overrelax=overrelax,
+        report=report,
+        f=f,
+        g=g,
+        n_iter=n_iter,
+        polish=polish,
+        direct=_direct_tiles(src, memory, want_plan) if polish else None,
+        direct_after=0.0 if _DIRECT else max(_DIRECT_MIN_CG, min(n, m) / _GRAM_PASSES),
+        polish_start=_POLISH_START * w_norm,
+    )
     for stage, eps in enumerate(schedule):
-        final = stage == len(schedule) - 1
-        # The rounding of a marginal error recomputed from this stage's blocks.
         noise = _NOISE[ops.itemsize] * spread / eps * w_norm
-        omega = np.ones(1)
-        history: list[np.ndarray] = []
-        it_stage = stage_cooldown = 0
-        while True:
-            w = float(omega[0])
-            fused = None
-            if it_stage > 0 and tiles[0][1] == m:
-                fused = _fused_iteration(src, f, g, la, lb, pos_b, eps, w, tiles[0][0])
-                n_iter += 1
-            if fused is not None:
-                f, rows, cols = fused
-                err_r = ops.norm(rows - ops.exp(la))
-                err_c = ops.norm(cols - ops.exp(lb))
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    g_new = g - eps * (ops.log(cols) - lb)
-                g_new = ops.where(pos_b, g_new, g)
-                g = g_new if w == 1.0 else g + w * (g_new - g)
-            else:
-                f_new = _lse_pass(src, 0, g / eps + lb, eps, tiles[0])
-                # Row sums of the current plan: a_i exp((f_i - f_new_i) / eps).
-                rows = ops.where(pos_a, ops.exp(la + (f - f_new) / eps), 0.0)
-                err_r = ops.norm(rows - ops.exp(la))
-                f = f_new if w == 1.0 else f + w * (f_new - f)
-                g_new = _lse_pass(src, 1, f / eps + la, eps, tiles[1])
-                cols = ops.where(pos_b, ops.exp(lb + (g - g_new) / eps), 0.0)
-                err_c = ops.norm(cols - ops.exp(lb))
-                g = g_new if w == 1.0 else g + w * (g_new - g)
-                n_iter += 2
-            it_stage += 1
-            err = max(err_r, err_c)
-            history.append(np.array([err]))
-            report(stage, len(schedule), eps, n_iter, err)
-            if not final:
-                stage_tol = max(stop_tol, _STAGE_TOL)
-                if err <= stage_tol or it_stage >= _STAGE_ITERS or n_iter >= max_iter:
-                    break
-                if (
-                    polish
-                    and _POLISH_STAGES
-                    and it_stage >= stage_cooldown
-                    and err <= polish_start
-                    and _sinkhorn_left(history, stage_tol) > _POLISH_UNLESS
-                ):
-                    out = _polish(
-                        src, la, lb, f, g, eps, tiles, stage_tol, max_iter - n_iter, False,
-                        lambda p, e, n0=n_iter, st=stage, ep=eps: report(
-                            st, len(schedule), ep, n0 + p, e
-                        ),
-                        direct, direct_after, noise,
-                    )  # fmt: skip
-                    f, g, n_iter = out.f, out.g, n_iter + out.passes
-                    if out.formed:
-                        direct_after = 0.0
-                    if out.result is not None:
-                        break
-                    stage_cooldown = it_stage + _POLISH_COOLDOWN
-                    omega, history = np.ones(1), []
-                    continue
-                continue
-            cooldown = max(cooldown - 1, 0)
-            if (
-                polish
-                and not cooldown
-                and stop_tol < err <= polish_start
-                and n_iter < max_iter
-                and _sinkhorn_left(history, stop_tol) > _POLISH_UNLESS
-            ):
-                out = _polish(
-                    src,
-                    la,
-                    lb,
-                    f,
-                    g,
-                    eps,
-                    tiles,
-                    stop_tol,
-                    max_iter - n_iter,
-                    want_plan,
-                    lambda p, e, n0=n_iter, st=stage, ep=eps: report(
-                        st, len(schedule), ep, n0 + p, e
-                    ),
-                    direct,
-                    direct_after,
-                    noise,
-                )
-                f, g, n_iter = out.f, out.g, n_iter + out.passes
-                if out.formed:
-                    direct_after = 0.0
-                if out.result is not None:
-                    result = out.result
-                    break
-                # A failed step: Sinkhorn from the polish's potentials, its columns
-                # exact; the polish again after _POLISH_COOLDOWN more iterations.
-                polish_fails += 1
-                cooldown = _POLISH_COOLDOWN * polish_fails
-                polish = polish_fails < _POLISH_TRIES
-                omega, history, it_stage = np.ones(1), [], 1
-                continue
-            # A solve held above the tolerance by its blocks' rounding: no new best
-            # marginal error for a window of iterations, near the noise.
-            best_window = min(best_window, err)
-            if it_stage % _STALL_WINDOW == 0:
-                stalled = (
-                    stop_tol < err <= _STALL_NOISE * noise
-                    and best_window > _STALL_GAIN * best_before
-                )
-                best_before, best_window = min(best_before, best_window), np.inf
-            if (n_iter >= max_iter or stalled) and err > stop_tol and w != 1.0:
-                # Out of passes after an over-relaxed update, whose plan has neither
-                # marginal exact: a plain column update (one pass) makes the returned
-                # plan's column marginal b and its mass one.
-                g = _lse_pass(src, 1, f / eps + la, eps, tiles[1])
-                n_iter += 1
-            if err <= stop_tol or n_iter >= max_iter or stalled:
-                # The stopping rule, on the plan returned: both marginals measured.
-                result = _final_pass(src, la, lb, f, g, eps, tiles[0], want_plan)
-                n_iter += 1
-                if result[3] <= stop_tol or n_iter >= max_iter or stalled:
-                    break
-                misses.append(result[3])
-                if _final_stalled(misses):
-                    # The iteration keeps meeting tol, the plan measured does not:
-                    # the rounding of the iteration's blocks is above tol.
-                    stalled = True
-                    break
-                result = None
-            omega = _relax(omega, history, it_stage, overrelax)
-        if not final and n_iter >= max_iter:
-            # The budget ran out before the schedule reached reg: the outcome is this
-            # stage's, at its larger eps (the later stages would get one iteration each).
-            result = _final_pass(src, la, lb, f, g, eps, tiles[0], want_plan)
-            n_iter += 1
+        st = _Stage(stage, eps, stage == len(schedule) - 1, noise, np.ones(1), [])
+        if _run_stage(run, st):
             break
-    value, objective, plan, error = result
-    # Zero-weight points (no mass in the plan, so nothing above changes): their
-    # potentials are the soft c-transforms of the other side's, as on the dense path.
+    return _solved(run, eps, reg)
+
+
+def _run_stage(run: _Run, st: _Stage) -> bool:
+    """Iterate one stage of the schedule until it ends.
+
+    Returns
+    -------
+    bool
+        True where the solve ends at this stage before the last: the budget ran out
+        (``run.result`` then holds this stage's final pass).
+    """
+    while True:
+        w = float(st.omega[0])
+        err = _sinkhorn_iteration(run, st, w)
+        st.it_stage += 1
+        st.history.append(np.array([err]))
+        run.report(st.index, len(run.schedule), st.eps, run.n_iter, err)
+        done = _final_stage_step(run, st, err, w) if st.final else _stage_step(run, st, err)
+        if done:
+            break
+    if not st.final and run.n_iter >= run.max_iter:
+        # The budget ran out before the schedule reached reg: the outcome is this
+        # stage's, at its larger eps (the later stages would get one iteration each).
+        run.result = _final_pass(
+            run.src, run.la, run.lb, run.f, run.g, st.eps, run.tiles[0], run.want_plan
+        )
+        run.n_iter += 1
+        return True
+    return False
+
+
+def _sinkhorn_iteration(run: _Run, st: _Stage, w: float) -> float:
+    """One Sinkhorn iteration at the stage's eps, over-relaxed by ``w``.
+
+    One fused pass where the blocks hold whole rows (from the stage's second
+    iteration on, where it succeeds), else two passes (rows, then columns).
+
+    Returns
+    -------
+    float
+        The marginal error (the larger of the rows' and the columns' L2 errors)
+        of the plan before each side's update; ``run``'s potentials and passes
+        updated.
+    """
+    src, tiles, eps = run.src, run.tiles, st.eps
+    ops = src.ops
+    la, lb, pos_a, pos_b = run.la, run.lb, run.pos_a, run.pos_b
+    f, g = run.f, run.g
+    fused = None
+    if st.it_stage > 0 and tiles[0][1] == src.m:
+        fused = _fused_iteration(src, f, g, la, lb, pos_b, eps, w, tiles[0][0])
+        run.n_iter += 1
+    if fused is not None:
+        f, rows, cols = fused
+        err_r = ops.norm(rows - ops.exp(la))
+        err_c = ops.norm(cols - ops.exp(lb))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            g_new = g - eps * (ops.log(cols) - lb)
+        g_new = ops.where(pos_b, g_new, g)
+        g = g_new if w == 1.0 else g + w * (g_new - g)
+    else:
+        f_new = _lse_pass(src, 0, g / eps + lb, eps, tiles[0])
+        # Row sums of the current plan: a_i exp((f_i - f_new_i) / eps).
+        rows = ops.where(pos_a, ops.exp(la + (f - f_new) / eps), 0.0)
+        err_r = ops.norm(rows - ops.exp(la))
+        f = f_new if w == 1.0 else f + w * (f_new - f)
+        g_new = _lse_pass(src, 1, f / eps + la, eps, tiles[1])
+        cols = ops.where(pos_b, ops.exp(lb + (g - g_new) / eps), 0.0)
+        err_c = ops.norm(cols - ops.exp(lb))
+        g = g_new if w == 1.0 else g + w * (g_new - g)
+        run.n_iter += 2
+    run.f, run.g = f, g
+    return max(err_r, err_c)
+
+
+def _run_polish(run: _Run, st: _Stage, tol: float, want_plan: bool) -> _Polished:
+    """The Newton-CG polish from the current potentials, to ``tol``.
+
+    Returns
+    -------
+    _Polished
+        The polish's outcome; ``run``'s potentials, passes and ``direct_after``
+        updated from it.
+    """
+    out = _polish(
+        run.src, run.la, run.lb, run.f, run.g, st.eps, run.tiles, tol, run.max_iter - run.n_iter,
+        want_plan,
+        lambda p, e, n0=run.n_iter, i=st.index, ep=st.eps: run.report(
+            i, len(run.schedule), ep, n0 + p, e
+        ),
+        run.direct, run.direct_after, st.noise,
+    )  # fmt: skip
+    run.f, run.g, run.n_iter = out.f, out.g, run.n_iter + out.passes
+    if out.formed:
+        run.direct_after = 0.0
+    return out
+
+
+def _stage_step(run: _Run, st: _Stage, err: float) -> bool:
+    """The end of an iteration of a stage before the last: its tolerance, its polish.
+
+    Returns
+    -------
+    bool
+        True where the stage ends (its tolerance met by the iteration or a polish,
+        out of iterations or passes).
+    """
+    if stage_over(err, run.stop_tol, st.it_stage, STAGE_ITERS, run.n_iter, run.max_iter):
+        return True
+    stage_tol = max(run.stop_tol, STAGE_TOL)
+    if (
+        run.polish
+        and _POLISH_STAGES
+        and st.it_stage >= st.cooldown
+        and err <= run.polish_start
+        and _sinkhorn_left(st.history, stage_tol) > _POLISH_UNLESS
+    ):
+        if _run_polish(run, st, stage_tol, False).result is not None:
+            return True
+        st.cooldown = st.it_stage + _POLISH_COOLDOWN
+        st.omega, st.history = np.ones(1), []
+    return False
+
+
+def _final_stage_step(run: _Run, st: _Stage, err: float, w: float) -> bool:
+    """The end of an iteration of the final stage: the polish, the stall check, the
+    stopping rule and the over-relaxation's update.
+
+    Returns
+    -------
+    bool
+        True where the solve ends (``run.result`` then holds its final pass's result).
+    """
+    run.cooldown = max(run.cooldown - 1, 0)
+    if (
+        run.polish
+        and not run.cooldown
+        and run.stop_tol < err <= run.polish_start
+        and run.n_iter < run.max_iter
+        and _sinkhorn_left(st.history, run.stop_tol) > _POLISH_UNLESS
+    ):
+        out = _run_polish(run, st, run.stop_tol, run.want_plan)
+        if out.result is not None:
+            run.result = out.result
+            return True
+        # A failed step: Sinkhorn from the polish's potentials, its columns
+        # exact; the polish again after _POLISH_COOLDOWN more iterations.
+        run.polish_fails += 1
+        run.cooldown = _POLISH_COOLDOWN * run.polish_fails
+        run.polish = run.polish_fails < _POLISH_TRIES
+        st.omega, st.history, st.it_stage = np.ones(1), [], 1
+        return False
+    _update_stalled(run, st, err)
+    if _stopping_rule(run, st, err, w):
+        return True
+    if run.overrelax:
+        st.omega = relaxation(st.omega, st.history, st.it_stage)
+    return False
+
+
+def _update_stalled(run: _Run, st: _Stage, err: float) -> None:
+    """The stall check, at the end of each window of final-stage iterations.
+
+    A solve held above the tolerance by its blocks' rounding: no new best marginal
+    error for a window of iterations, near the noise.
+
+    Returns
+    -------
+    None
+        ``run.stalled`` and the window's best errors updated.
+    """
+    run.best_window = min(run.best_window, err)
+    if st.it_stage % _STALL_WINDOW == 0:
+        run.stalled = (
+            run.stop_tol < err <= _STALL_NOISE * st.noise
+            and run.best_window > _STALL_GAIN * run.best_before
+        )
+        run.best_before, run.best_window = min(run.best_before, run.best_window), np.inf
+
+
+def _stopping_rule(run: _Run, st: _Stage, err: float, w: float) -> bool:
+    """The stopping rule of the final stage, on the plan returned.
+
+    Where the iteration met the tolerance, is out of passes or stalled, the final
+    pass measures both marginals; its misses are recorded for :func:`_final_stalled`.
+
+    Returns
+    -------
+    bool
+        True where the solve ends (``run.result`` holds the final pass's result).
+    """
+    stop_tol, max_iter = run.stop_tol, run.max_iter
+    if (run.n_iter >= max_iter or run.stalled) and err > stop_tol and w != 1.0:
+        # Out of passes after an over-relaxed update, whose plan has neither
+        # marginal exact: a plain column update (one pass) makes the returned
+        # plan's column marginal b and its mass one.
+        run.g = _lse_pass(run.src, 1, run.f / st.eps + run.la, st.eps, run.tiles[1])
+        run.n_iter += 1
+    if not (err <= stop_tol or run.n_iter >= max_iter or run.stalled):
+        return False
+    run.result = _final_pass(
+        run.src, run.la, run.lb, run.f, run.g, st.eps, run.tiles[0], run.want_plan
+    )
+    run.n_iter += 1
+    if run.result[3] <= stop_tol or run.n_iter >= max_iter or run.stalled:
+        return True
+    run.misses.append(run.result[3])
+    if _final_stalled(run.misses):
+        # The iteration keeps meeting tol, the plan measured does not:
+        # the rounding of the iteration's blocks is above tol.
+        run.stalled = True
+        return True
+    run.result = None
+    return False
+
+
+def _solved(run: _Run, eps: float, reg: float) -> OnlineSolved:
+    """The solve's result from its last stage (at ``eps``) and final pass.
+
+    Zero-weight points (no mass in the plan, so nothing changes): their potentials
+    are the soft c-transforms of the other side's, as on the dense path.
+
+    Returns
+    -------
+    OnlineSolved
+        The value, objective, plan, potentials, passes and convergence.
+    """
+    src, tiles, pos_a, pos_b = run.src, run.tiles, run.pos_a, run.pos_b
+    ops = src.ops
+    f, g, n_iter, stop_tol = run.f, run.g, run.n_iter, run.stop_tol
+    value, objective, plan, error = run.result
     if not bool(pos_a.all()):
-        f_ct = _lse_pass(src, 0, g / eps + lb, eps, tiles[0])
+        f_ct = _lse_pass(src, 0, g / eps + run.lb, eps, tiles[0])
         f = ops.where(pos_a, f, 0.0) + ops.where(pos_a, 0.0, f_ct)
         n_iter += 1
     if not bool(pos_b.all()):
-        g_ct = _lse_pass(src, 1, f / eps + la, eps, tiles[1])
+        g_ct = _lse_pass(src, 1, f / eps + run.la, eps, tiles[1])
         g = ops.where(pos_b, g, 0.0) + ops.where(pos_b, 0.0, g_ct)
         n_iter += 1
-    report.done(n_iter, error)
+    run.report.done(n_iter, error)
     return OnlineSolved(
         value=value,
         objective=objective,
@@ -1500,88 +1792,5 @@ def solve(
         error=error,
         tol=stop_tol,
         reg=float(eps),
-        stalled=stalled and error > stop_tol,
-    )
-
-
-# --------------------------------------------------------------------------- progress
-
-
-@dataclass(frozen=True)
-class Progress:
-    """A progress report of a bounded solve.
-
-    Attributes
-    ----------
-    n, m : int
-        The problem's shape.
-    stage, n_stages : int
-        The epsilon-scaling stage (from 1) and the number of stages.
-    reg : float
-        The stage's regularisation (the target ``reg`` in the last stage).
-    n_iter : int
-        Passes over the blocks so far (all stages; see :mod:`occmatch.bounded`).
-    error : float
-        The last iteration's marginal error (L2 norm).
-    elapsed : float
-        Seconds since the solve started.
-    done : bool
-        Whether this is the final report.
-    """
-
-    n: int
-    m: int
-    stage: int
-    n_stages: int
-    reg: float
-    n_iter: int
-    error: float
-    elapsed: float
-    done: bool
-
-
-class _Progress:
-    """Reports a solve's progress after ``_PROGRESS_AFTER`` seconds, then every as many.
-
-    ``progress`` False: nothing; True: a line on ``sys.stderr``; a callable: called
-    with a :class:`Progress`.
-    """
-
-    def __init__(self, progress: ProgressOption | None, n: int, m: int) -> None:
-        self.sink: Callable[[Progress], None] | None
-        if progress is True:
-            self.sink = _print_progress
-        elif progress is False or progress is None:
-            self.sink = None
-        else:
-            self.sink = progress
-        self.n, self.m = n, m
-        self.start = time.perf_counter()
-        self.next = self.start + _PROGRESS_AFTER
-        self.last: tuple = (1, 1, 0.0)
-        self.reported = False
-
-    def __call__(self, stage: int, n_stages: int, eps: float, n_iter: int, err: float) -> None:
-        if self.sink is None:
-            return
-        self.last = (stage + 1, n_stages, eps)
-        now = time.perf_counter()
-        if now >= self.next:
-            self.next = now + _PROGRESS_AFTER
-            self.reported = True
-            self.sink(Progress(self.n, self.m, *self.last, n_iter, err, now - self.start, False))
-
-    def done(self, n_iter: int, err: float) -> None:
-        if self.sink is not None and self.reported:
-            elapsed = time.perf_counter() - self.start
-            self.sink(Progress(self.n, self.m, *self.last, n_iter, err, elapsed, True))
-
-
-def _print_progress(p: Progress) -> None:
-    state = "done" if p.done else f"stage {p.stage}/{p.n_stages} (reg {p.reg:.3g})"
-    print(
-        f"occmatch sinkhorn {p.n} x {p.m}: {state}, pass {p.n_iter}, "
-        f"marginal error {p.error:.2e}, {p.elapsed:.0f} s",
-        file=sys.stderr,
-        flush=True,
+        stalled=run.stalled and error > stop_tol,
     )

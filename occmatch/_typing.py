@@ -32,7 +32,7 @@ import numpy.typing as npt
 if TYPE_CHECKING:
     import torch
 
-    from occmatch.bounded import Progress
+    from occmatch._progress import Progress
 
 __all__ = [
     "Array",

@@ -35,10 +35,10 @@ import numpy as np
 
 from occmatch import _iteration, _online
 from occmatch._arrays import is_tensor
-from occmatch._online import Progress
+from occmatch._progress import Progress
 from occmatch._typing import Array, ArrayLike, CostLike
-from occmatch.costs import COSTS, LearnedCosineCost, cost_matrix, resolve_cost
-from occmatch.validation import check_pair
+from occmatch.costs import COSTS, LearnedCosineCost, cost_matrix, cost_range, resolve_cost
+from occmatch.validation import check_pair, check_reg_scale, check_weights
 
 __all__ = ["Progress", "SampleCost", "default_memory"]
 
@@ -109,8 +109,26 @@ class SampleCost:
         return cost_matrix(self.cost, self.x, self.y)
 
 
+def dense_bytes(shapes: list[tuple[int, int]]) -> int:
+    """The memory a dense solve of problems of these shapes needs.
+
+    Returns
+    -------
+    int
+        Bytes: 32 per entry of their cost matrices, ``sum(n m)``.
+    """
+    return _online.dense_bytes(shapes)
+
+
 def uses_bounded(shapes: list[tuple[int, int]], memory: int | None) -> bool:
-    """Whether problems of these shapes take the bounded path under ``memory``."""
+    """Whether problems of these shapes take the bounded path under ``memory``.
+
+    Returns
+    -------
+    bool
+        True where their dense solve (:func:`dense_bytes`) exceeds the budget
+        ``memory`` (None: :func:`default_memory`).
+    """
     return _online.dense_bytes(shapes) > _online.budget(memory)
 
 
@@ -177,7 +195,7 @@ def solve_source(
     the epsilon-scaling schedule reached ``reg``, unless ``allow_coarser`` (the
     outcome's ``reg`` then says which regularisation it belongs to).
     """
-    ops = _online._Ops(like, block_dtype(like))
+    ops = _online.Ops(like, block_dtype(like))
     with _no_grad(like):
         src = make_source(ops)
         solved = _online.solve(
@@ -196,6 +214,94 @@ def solve_source(
         )
     _iteration.check_schedule([solved.reg], reg, max_iter, allow_coarser)
     return solved
+
+
+def solve_samples(x, y, a, b, cost, reg, max_iter, tol, memory, progress) -> _online.OnlineSolved:
+    """One problem of samples on the bounded path: the entry of the metric functions.
+
+    Parameters
+    ----------
+    x, y : arrays (n, d), (m, d)
+        Checked samples of one array type.
+    a, b : arrays (n,), (m,) or None
+        Their weights (None: uniform), checked here.
+    cost, reg, max_iter, tol, memory, progress
+        As in :func:`occmatch.sinkhorn_distance`.
+
+    Returns
+    -------
+    occmatch._online.OnlineSolved
+        The solve: value, objective, potentials (n,), (m,), passes, error and
+        convergence, without a plan.
+
+    Raises
+    ------
+    ValueError
+        Inputs that require a gradient, weights that are wrong, a budget the solve
+        cannot fit, or a ``reg`` too small for the cost's magnitude.
+    """
+    refuse_grad(x, y, a, b)
+    a64 = check_weights(a, x.shape[0], "expert_weights")
+    b64 = check_weights(b, y.shape[0], "learner_weights")
+    check_budget(x.shape[0], y.shape[0], x, cost, memory, False)
+
+    def make(ops):
+        src = source(x, y, cost, ops)
+        check_reg_scale(reg, [np.array([[magnitude(src, memory)]])])
+        return src
+
+    return solve_source(
+        make, x, a64, b64, reg, max_iter=max_iter, tol=tol, memory=memory, progress=progress
+    )
+
+
+def divergence_solves(
+    x, y, a, b, cost, reg, max_iter, tol, memory, progress
+) -> list[_online.OnlineSolved]:
+    """The three bounded solves of the debiased divergence: x-y, x-x and y-y.
+
+    Parameters as :func:`solve_samples`'s; ``reg`` is checked against the largest
+    magnitude of the three costs so far, as the debiased divergence wants it.
+
+    Returns
+    -------
+    list of three occmatch._online.OnlineSolved
+        The solves of ``(x, y)``, ``(x, x)`` and ``(y, y)``, in that order.
+
+    Raises
+    ------
+    ValueError
+        As :func:`solve_samples`.
+    """
+    refuse_grad(x, y, a, b)
+    n, m = x.shape[0], y.shape[0]
+    for p, q in ((n, m), (n, n), (m, m)):
+        check_budget(p, q, x, cost, memory, False)
+    a64 = check_weights(a, n, "expert_weights")
+    b64 = check_weights(b, m, "learner_weights")
+    scale_checked = []
+    results = []
+    pairs = ((x, y), (x, x), (y, y))
+    weights = ((a64, b64), (a64, a64), (b64, b64))
+    for (p, q), (wp, wq) in zip(pairs, weights, strict=True):
+
+        def make(ops, p=p, q=q):
+            src = source(p, q, cost, ops)
+            scale_checked.append(magnitude(src, memory))
+            check_reg_scale(
+                reg,
+                [np.array([[max(scale_checked)]])],
+                debiased=True,
+                cost_range=cost_range(cost),
+            )
+            return src
+
+        results.append(
+            solve_source(
+                make, x, wp, wq, reg, max_iter=max_iter, tol=tol, memory=memory, progress=progress
+            )
+        )
+    return results
 
 
 def check_budget(n: int, m: int, like: Any, cost: Any, memory: int | None, want_plan: bool) -> None:
@@ -236,6 +342,39 @@ def magnitude(src: _online.BlockCost, memory: int | None) -> float:
 
 # --------------------------------------------------------------------------- MMD
 
+#: Bytes per kernel entry of the dense MMD (a distance matrix and its kernel).
+DENSE_MMD_BYTES = 16
+
+
+def mmd_uses_bounded(n: int, m: int, memory: int | None) -> bool:
+    """Whether the MMD of ``n`` and ``m`` samples takes the blocked path under ``memory``.
+
+    Returns
+    -------
+    bool
+        True where its dense matrices, ``DENSE_MMD_BYTES (n^2 + m^2 + n m)`` bytes,
+        exceed the budget (None: :func:`default_memory`).
+    """
+    return DENSE_MMD_BYTES * (n * n + m * m + n * m) > _online.budget(memory)
+
+
+def mmd_trace(k: Any, x: Any, memory: int | None) -> float:
+    """The trace of the kernel matrix ``k(x, x)``, from its diagonal blocks.
+
+    Returns
+    -------
+    float
+        The sum of the diagonal of the (n, n) kernel matrix, never formed whole.
+    """
+    budget = _online.budget(memory)
+    side = max(1, int(np.sqrt(max(1, budget // (8 * _online.BLOCK_BUFFERS)))))
+    side = min(side, int(np.sqrt(_online.MAX_BLOCK_ENTRIES)))
+    total = 0.0
+    for i0 in range(0, x.shape[0], side):
+        K = k(x[i0 : i0 + side], x[i0 : i0 + side])
+        total += float(K.diagonal().sum())
+    return total
+
 
 def mmd_sums(
     k: Any, x: Any, y: Any, wx: Any, wy: Any, memory: int | None, symmetric: bool
@@ -250,11 +389,11 @@ def mmd_sums(
     n, m = x.shape[0], y.shape[0]
     budget = _online.budget(memory)
     fixed = 8 * (n + m) * 4
-    entries = min(_online.MAX_BLOCK_ENTRIES, (budget - fixed) // (8 * _online._BLOCK_BUFFERS))
+    entries = min(_online.MAX_BLOCK_ENTRIES, (budget - fixed) // (8 * _online.BLOCK_BUFFERS))
     if entries < min(_online.MIN_BLOCK_ENTRIES, n * m):
         raise ValueError(
             f"memory={budget} bytes is too small for the bounded MMD of {n} x {m} samples; "
-            f"give at least {fixed + 8 * _online._BLOCK_BUFFERS * _online.MIN_BLOCK_ENTRIES} bytes"
+            f"give at least {fixed + 8 * _online.BLOCK_BUFFERS * _online.MIN_BLOCK_ENTRIES} bytes"
         )
     side = max(1, int(np.sqrt(entries)))
     bi, bj = (side, side) if symmetric else _online.tiles_for(n, m, int(entries))

@@ -18,9 +18,10 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from occmatch._arrays import read_only
 from occmatch._typing import Samples
-from occmatch.protocol import _check_confidence, _read_only, evaluate, pair_episodes
-from occmatch.validation import check_int
+from occmatch.protocol import evaluate, pair_episodes
+from occmatch.validation import check_confidence, check_int
 
 __all__ = ["Aggregate", "Comparison", "aggregate", "compare"]
 
@@ -215,7 +216,7 @@ def compare(
     seed = check_int(seed, "seed", 0)
     n_boot = check_int(n_boot, "n_boot", 1)
     n_perm = check_int(n_perm, "n_perm", 1)
-    confidence = _check_confidence(confidence)
+    confidence = check_confidence(confidence)
     alpha = _alpha(alpha)
     for key in ("seed", "pairing", "bootstrap", "confidence", "all_trajectories", "pooled"):
         if key in metric:
@@ -246,9 +247,9 @@ def compare(
         difference=float(a.mean() - b.mean()),
         mean_a=float(a.mean()),
         mean_b=float(b.mean()),
-        per_episode_a=_read_only(a),
-        per_episode_b=_read_only(b),
-        pairing=_read_only(pairing),
+        per_episode_a=read_only(a),
+        per_episode_b=read_only(b),
+        pairing=read_only(pairing),
         paired=paired,
         ci=ci,
         confidence=confidence,
@@ -354,7 +355,7 @@ def aggregate(
     """
     seed = check_int(seed, "seed", 0)
     n_boot = check_int(n_boot, "n_boot", 1)
-    confidence = _check_confidence(confidence)
+    confidence = check_confidence(confidence)
     try:
         x = np.asarray(values_per_run, dtype=np.float64)
     except (TypeError, ValueError):
@@ -383,5 +384,5 @@ def aggregate(
         confidence=confidence,
         n_runs=n_runs,
         n_tasks=n_tasks,
-        values=_read_only(x.copy()),
+        values=read_only(x.copy()),
     )

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from occmatch._arrays import _as_2d, _check_finite, backend_of, is_tensor
+from occmatch._arrays import as_2d, backend_of, check_finite, is_tensor
 from occmatch._typing import Array, ArrayLike, CostLike
 from occmatch.validation import check_cost_matrix
 
@@ -31,6 +31,7 @@ __all__ = [
     "COSTS",
     "LearnedCosineCost",
     "cosine_cost",
+    "cost_range",
     "euclidean_cost",
     "sqeuclidean_cost",
     "unit_rows",
@@ -45,8 +46,8 @@ def _points(x: Any, name: str) -> Any:
     are read with ``numpy.asarray``. Complex or non-numeric data raise TypeError;
     anything but 2-D, and NaN or inf entries, raise ValueError, naming ``name``.
     """
-    x = _as_2d(x, name)
-    _check_finite(x, name)
+    x = as_2d(x, name)
+    check_finite(x, name)
     return x
 
 
@@ -73,12 +74,13 @@ def _row_scale(x: Any) -> Any:
 
 
 #: Squared row norms within which scaling rows first is unnecessary (far inside
-#: float64's range, squares of entries included: see _unit_rows).
+#: float64's range, squares of entries included: see normalized_rows).
 _SAFE_SQ_LO, _SAFE_SQ_HI = 1e-280, 1e280
 
 
-def _unit_rows(x: Any) -> Any:
-    """Rows scaled to unit norm, rows of zeros kept at zero.
+def normalized_rows(x: Any) -> Any:
+    """:func:`unit_rows` of an array or tensor already read and checked (2-D, floating,
+    finite): rows scaled to unit norm, rows of zeros kept at zero, shape (n, d).
 
     Each row is divided by its largest absolute entry before its norm is taken,
     so that the norm neither overflows (entries above about 1e154 in float64,
@@ -135,7 +137,7 @@ def unit_rows(x: ArrayLike) -> Array:
     array([[0.6, 0.8],
            [0. , 0. ]])
     """
-    return _unit_rows(_points(x, "x"))
+    return normalized_rows(_points(x, "x"))
 
 
 def _max_abs(x: Any) -> float:
@@ -144,8 +146,9 @@ def _max_abs(x: Any) -> float:
     return float(np.abs(x).max()) if x.size else 0.0
 
 
-def _common_scale(x: Any, y: Any) -> float:
-    """A power of two within a factor 2 of the largest absolute entry (1 if all 0).
+def common_scale(x: Any, y: Any) -> float:
+    """The scale that keeps distances of ``x`` and ``y`` in range: a float, the power of
+    two within a factor 2 of their largest absolute entry (1 if all are 0).
 
     Dividing by a power of two is exact, so distances computed from the scaled
     data and multiplied back differ from the unscaled ones only where those
@@ -217,12 +220,17 @@ def cosine_cost(x: ArrayLike, y: ArrayLike) -> Array:
     """
     x, y = _inputs(x, y)
     x, y = _promote(x, y)
-    s = _unit_rows(x) @ _unit_rows(y).T
+    s = normalized_rows(x) @ normalized_rows(y).T
     if is_tensor(s):
         return _clip(1.0 - s, 0.0, 2.0)
     # In place: the (n, m) product is the only matrix allocated.
     np.subtract(1.0, s, out=s)
     return np.clip(s, 0.0, 2.0, out=s)
+
+
+#: The width of the interval the cost's values lie in (a cost may declare it so; see
+#: :func:`cost_range`).
+cosine_cost.value_range = 2.0  # type: ignore[attr-defined]
 
 
 def sqeuclidean_cost(x: ArrayLike, y: ArrayLike) -> Array:
@@ -287,7 +295,7 @@ def euclidean_cost(x: ArrayLike, y: ArrayLike) -> Array:
     # Distances of the data divided by a power of two near its largest entry,
     # multiplied back: exact where nothing overflows, and no square of a
     # coordinate difference over- or underflows (entries near 1e200 or 1e-200).
-    s = _common_scale(x, y)
+    s = common_scale(x, y)
     if not is_tensor(x):
         from scipy.spatial.distance import cdist
 
@@ -335,6 +343,9 @@ class LearnedCosineCost:
     >>> cost(torch.zeros(4, 3), torch.ones(5, 3)).shape
     torch.Size([4, 5])
     """
+
+    #: The width of the interval the cost's values lie in (:func:`cost_range`).
+    value_range: float = 2.0
 
     def __init__(self, embedding: torch.nn.Module) -> None:
         torch = _import_torch("LearnedCosineCost")
@@ -405,7 +416,7 @@ class LearnedCosineCost:
         torch.Tensor, shape (n, k)
             Keeps autograd.
         """
-        return _unit_rows(self.features(x, name))
+        return normalized_rows(self.features(x, name))
 
     def __call__(self, x: ArrayLike, y: ArrayLike) -> Array:
         """Return the cost matrix ``(n, m)`` between ``x`` (n, d) and ``y`` (m, d).
@@ -458,6 +469,29 @@ def resolve_cost(cost: CostLike, name: str = "cost") -> Callable[[Array, Array],
     if callable(cost):
         return cost
     raise TypeError(f"{name} must be a string or a callable (x, y) -> (n, m), got {cost!r}")
+
+
+def cost_range(cost: CostLike) -> float | None:
+    """The width of the interval a cost's values lie in, where the cost declares it.
+
+    A cost declares it by a ``value_range`` attribute: 2 for ``"cosine"`` and
+    :class:`LearnedCosineCost` (values in [0, 2]); a user's callable may carry one too.
+    The horizon variants use it to set the default absorbing cost, and the
+    regularisation check of the debiased divergence to judge ``reg``.
+
+    Returns
+    -------
+    float or None
+        The declared width; None where the cost declares none (its range is then read
+        from the cost matrices themselves).
+
+    Raises
+    ------
+    ValueError, TypeError
+        As :func:`resolve_cost`, for an unknown name or a non-callable.
+    """
+    value = getattr(resolve_cost(cost), "value_range", None)
+    return None if value is None else float(value)
 
 
 def cost_matrix(cost: CostLike, x: Array, y: Array, name: str = "cost") -> Array:

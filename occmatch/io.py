@@ -60,7 +60,17 @@ import numpy as np
 
 from occmatch._npz import DEFAULT_MAX_BYTES, ArchiveError, open_arrays
 
-__all__ = ["DataError", "EpisodeFile", "read_episodes"]
+#: The checked archive reader under :func:`read_episodes`, for readers of other
+#: layouts (the trainer's demonstration and expert-set files):
+#: :func:`open_arrays`, its :class:`ArchiveError` and its default ``max_bytes``.
+__all__ = [
+    "DEFAULT_MAX_BYTES",
+    "ArchiveError",
+    "DataError",
+    "EpisodeFile",
+    "open_arrays",
+    "read_episodes",
+]
 
 
 class DataError(ValueError):

@@ -22,10 +22,12 @@ from typing import Any
 
 import numpy as np
 
+from occmatch import bounded
 from occmatch._arrays import is_tensor, to_float64
 from occmatch._typing import KernelLike, Samples, Scalar, Terminated
-from occmatch.costs import _common_scale, cost_matrix
-from occmatch.validation import check_int, check_pair, check_reg
+from occmatch.costs import common_scale, cost_matrix
+from occmatch.validation import check_int, check_memory, check_pair, check_reg
+from occmatch.variants import variant_sides, variants_on
 
 __all__ = ["KERNELS", "median_bandwidth", "mmd"]
 
@@ -152,7 +154,7 @@ def median_bandwidth(
     x64, y64 = to_float64(x), to_float64(y)
     # Distances of the samples divided by a power of two near their largest
     # entry (exact), so that no squared coordinate difference overflows.
-    t = _common_scale(x64, y64)
+    t = common_scale(x64, y64)
     s = _scaled_median(x64 / t, y64 / t, max_points, seed)
     if s is None:
         return 1.0
@@ -311,34 +313,13 @@ def mmd(
     >>> bool(mmd(expert, learner) > 0.1), bool(abs(mmd(expert, expert[::-1])) < 0.05)
     (True, True)
     """
-    kernel = _resolve_kernel(kernel)
-    if not isinstance(unbiased, (bool, np.bool_)):
-        raise TypeError(f"unbiased must be a bool, got {unbiased!r}")
-    builtin = isinstance(kernel, str)
-    if isinstance(bandwidth, str):
-        if bandwidth != "median":
-            raise ValueError(f"bandwidth must be 'median' or a positive number, got {bandwidth!r}")
-    elif not builtin:
-        raise ValueError(
-            f"bandwidth={bandwidth!r} applies to the built-in kernels only; a callable "
-            "kernel carries its own scale"
-        )
-    else:
-        bandwidth = check_reg(bandwidth, "bandwidth")
-    from occmatch.sinkhorn import _variant_sides, _variants_on
-
-    weighted = _variants_on(horizon, discount, expert_terminated, learner_terminated, None)
+    kernel, builtin, bandwidth = _check_estimator(kernel, bandwidth, unbiased)
+    weighted = variants_on(horizon, discount, expert_terminated, learner_terminated, None)
+    wa = wb = None
+    alpha = beta = 0.0
     if weighted:
-        if unbiased:
-            raise ValueError(
-                "with horizon or discount, mmd is the weighted V-statistic: pass unbiased=False"
-            )
-        if not builtin:
-            raise ValueError(
-                "horizon and discount work with the built-in kernels only (the absorbing "
-                "point's kernel values are those of a point at infinite distance)"
-            )
-        x, wa, alpha, y, wb, beta = _variant_sides(
+        _check_weighted(unbiased, builtin)
+        x, wa, alpha, y, wb, beta = variant_sides(
             expert,
             learner,
             None,
@@ -361,67 +342,144 @@ def mmd(
             f"shape {tuple(x.shape)} and learner shape {tuple(y.shape)}; "
             "use unbiased=False for the V-statistic"
         )
-    from occmatch import bounded
-    from occmatch.validation import check_memory
-
     memory = check_memory(memory)
-    if _online_mmd(n, m, memory):
+    if bounded.mmd_uses_bounded(n, m, memory):
         bounded.refuse_grad(x, y)
         return _bounded_mmd(
-            x,
-            y,
-            kernel,
-            builtin,
-            bandwidth,
-            unbiased,
-            weighted,
-            wa if weighted else None,
-            wb if weighted else None,
-            alpha if weighted else 0.0,
-            beta if weighted else 0.0,
-            memory,
+            x, y, kernel, builtin, bandwidth, unbiased, weighted, wa, wb, alpha, beta, memory
         )
     if builtin and not weighted and not is_tensor(x) and n + m <= _MEDIAN_MAX_POINTS:
         # Small numpy sets: one condensed distance vector of the pooled samples
         # gives the median and all three kernel sums (a third of the distances
         # that three kernel matrices need).
         x64, y64 = _to64(x), _to64(y)
-        t = _common_scale(x64, y64)
+        t = common_scale(x64, y64)
         value = _pooled_value(x64 / t, y64 / t, kernel, bandwidth, t, unbiased)
         return np.asarray(value, dtype=x.dtype)[()]
+    Kxx, Kyy, Kxy = _kernel_matrices(x, y, kernel, builtin, bandwidth)
+    if weighted:
+        value = _weighted_value(Kxx, Kyy, Kxy, wa, wb, alpha, beta)
+    else:
+        value = _dense_value(Kxx, Kyy, Kxy, n, m, builtin, unbiased)
+    if is_tensor(x):
+        return value.to(x.dtype)
+    return np.asarray(value, dtype=x.dtype)[()]
+
+
+def _check_estimator(kernel: Any, bandwidth: Any, unbiased: Any) -> tuple[Any, bool, Any]:
+    """The checked kernel, estimator and bandwidth options of :func:`mmd`.
+
+    Returns
+    -------
+    kernel : str or callable
+        A built-in kernel's name, or the callable as given.
+    builtin : bool
+        Whether ``kernel`` is a built-in one.
+    bandwidth : "median" or float
+        ``"median"``, or a positive finite float (built-in kernels only).
+    """
+    kernel = _resolve_kernel(kernel)
+    if not isinstance(unbiased, (bool, np.bool_)):
+        raise TypeError(f"unbiased must be a bool, got {unbiased!r}")
+    builtin = isinstance(kernel, str)
+    if isinstance(bandwidth, str):
+        if bandwidth != "median":
+            raise ValueError(f"bandwidth must be 'median' or a positive number, got {bandwidth!r}")
+    elif not builtin:
+        raise ValueError(
+            f"bandwidth={bandwidth!r} applies to the built-in kernels only; a callable "
+            "kernel carries its own scale"
+        )
+    else:
+        bandwidth = check_reg(bandwidth, "bandwidth")
+    return kernel, builtin, bandwidth
+
+
+def _check_weighted(unbiased: bool, builtin: bool) -> None:
+    """Refuse the options the weighted estimate (``horizon`` or ``discount``) does not take.
+
+    Returns
+    -------
+    None
+
+    Raises
+    ------
+    ValueError
+        ``unbiased=True``, or a callable kernel.
+    """
+    if unbiased:
+        raise ValueError(
+            "with horizon or discount, mmd is the weighted V-statistic: pass unbiased=False"
+        )
+    if not builtin:
+        raise ValueError(
+            "horizon and discount work with the built-in kernels only (the absorbing "
+            "point's kernel values are those of a point at infinite distance)"
+        )
+
+
+def _kernel_matrices(x: Any, y: Any, kernel: Any, builtin: bool, bandwidth: Any) -> tuple:
+    """The three dense kernel matrices of :func:`mmd`, in float64.
+
+    Returns
+    -------
+    Kxx, Kyy, Kxy : numpy.ndarray or torch.Tensor
+        Of shapes (n, n), (m, m) and (n, m), in the inputs' array type.
+    """
     if builtin:
         # The kernels depend on distance / bandwidth only: both are computed for
         # the samples divided by a power of two near their largest entry, so
         # that no distance overflows (samples near 1e200) or underflows.
         x64, y64 = _to64(x), _to64(y)
-        t = _common_scale(x64, y64)
+        t = common_scale(x64, y64)
         s = _scaled_bandwidth(x, y, bandwidth, t)
         k = KERNELS[kernel]
         x64, y64 = x64 / t, y64 / t
-        Kxx, Kyy, Kxy = k(x64, x64, s), k(y64, y64, s), k(x64, y64, s)
-    else:
-        Kxx = _to64(cost_matrix(kernel, x, x, name="kernel"))
-        Kyy = _to64(cost_matrix(kernel, y, y, name="kernel"))
-        Kxy = _to64(cost_matrix(kernel, x, y, name="kernel"))
-    if weighted:
-        if is_tensor(Kxx):
-            torch = sys.modules["torch"]
-            wa, wb = torch.as_tensor(wa), torch.as_tensor(wb)
-        value = wa @ Kxx @ wa + wb @ Kyy @ wb - 2.0 * (wa @ Kxy @ wb) + (alpha - beta) ** 2
-        value = value.clamp(min=0.0) if is_tensor(value) else max(float(value), 0.0)
-    elif unbiased:
-        value = (
+        return k(x64, x64, s), k(y64, y64, s), k(x64, y64, s)
+    Kxx = _to64(cost_matrix(kernel, x, x, name="kernel"))
+    Kyy = _to64(cost_matrix(kernel, y, y, name="kernel"))
+    Kxy = _to64(cost_matrix(kernel, x, y, name="kernel"))
+    return Kxx, Kyy, Kxy
+
+
+def _weighted_value(
+    Kxx: Any, Kyy: Any, Kxy: Any, wa: Any, wb: Any, alpha: float, beta: float
+) -> Any:
+    """The weighted V-statistic of :func:`mmd` with the absorbing masses, clipped at 0.
+
+    Returns
+    -------
+    float or 0-d torch.Tensor
+        ``wa^T Kxx wa + wb^T Kyy wb - 2 wa^T Kxy wb + (alpha - beta)^2``, for weights
+        ``wa`` (n,) and ``wb`` (m,).
+    """
+    if is_tensor(Kxx):
+        torch = sys.modules["torch"]
+        wa, wb = torch.as_tensor(wa), torch.as_tensor(wb)
+    value = wa @ Kxx @ wa + wb @ Kyy @ wb - 2.0 * (wa @ Kxy @ wb) + (alpha - beta) ** 2
+    return value.clamp(min=0.0) if is_tensor(value) else max(float(value), 0.0)
+
+
+def _dense_value(
+    Kxx: Any, Kyy: Any, Kxy: Any, n: int, m: int, builtin: bool, unbiased: bool
+) -> Any:
+    """The U- or V-statistic of :func:`mmd` from its kernel matrices (n, n), (m, m), (n, m).
+
+    Returns
+    -------
+    numpy scalar or 0-d torch.Tensor
+        The estimate in float64; the V-statistic of a built-in kernel clipped at 0.
+    """
+    if unbiased:
+        return (
             (_sum(Kxx) - _trace(Kxx)) / (n * (n - 1))
             + (_sum(Kyy) - _trace(Kyy)) / (m * (m - 1))
             - 2.0 * _sum(Kxy) / (n * m)
         )
-    else:
-        value = _sum(Kxx) / (n * n) + _sum(Kyy) / (m * m) - 2.0 * _sum(Kxy) / (n * m)
-        if builtin:
-            value = value.clamp(min=0.0) if is_tensor(value) else max(value, 0.0)
-    if is_tensor(x):
-        return value.to(x.dtype)
-    return np.asarray(value, dtype=x.dtype)[()]
+    value = _sum(Kxx) / (n * n) + _sum(Kyy) / (m * m) - 2.0 * _sum(Kxy) / (n * m)
+    if builtin:
+        value = value.clamp(min=0.0) if is_tensor(value) else max(value, 0.0)
+    return value
 
 
 def _median_of(d: np.ndarray) -> float | None:
@@ -491,25 +549,12 @@ def _pooled_value(
     return value
 
 
-#: Bytes per kernel entry of the dense MMD (a distance matrix and its kernel).
-_DENSE_MMD_BYTES = 16
-
-
-def _online_mmd(n: int, m: int, memory: int | None) -> bool:
-    """Whether the MMD of n and m samples takes the blocked path under ``memory``."""
-    from occmatch import _online
-
-    return _DENSE_MMD_BYTES * (n * n + m * m + n * m) > _online.budget(memory)
-
-
 def _bounded_mmd(x, y, kernel, builtin, bandwidth, unbiased, weighted, wa, wb, alpha, beta, memory):
     """The estimate of :func:`mmd` from kernel sums over blocks (no matrix held whole)."""
-    from occmatch import bounded
-
     n, m = x.shape[0], y.shape[0]
     if builtin:
         x64, y64 = _to64(x), _to64(y)
-        t = _common_scale(x64, y64)
+        t = common_scale(x64, y64)
         s = _scaled_bandwidth(x, y, bandwidth, t)
         kfun = KERNELS[kernel]
         x64, y64 = x64 / t, y64 / t
@@ -539,8 +584,8 @@ def _bounded_mmd(x, y, kernel, builtin, bandwidth, unbiased, weighted, wa, wb, a
         syy, tyy = bounded.mmd_sums(k, y64, y64, None, None, memory, symmetric)
         sxy, _ = bounded.mmd_sums(k, x64, y64, None, None, memory, False)
         if not symmetric:
-            txx = _blocked_trace(k, x64, memory)
-            tyy = _blocked_trace(k, y64, memory)
+            txx = bounded.mmd_trace(k, x64, memory)
+            tyy = bounded.mmd_trace(k, y64, memory)
         if unbiased:
             value = (sxx - txx) / (n * (n - 1)) + (syy - tyy) / (m * (m - 1)) - 2.0 * sxy / (n * m)
         else:
@@ -550,17 +595,3 @@ def _bounded_mmd(x, y, kernel, builtin, bandwidth, unbiased, weighted, wa, wb, a
     if is_tensor(x):
         return sys.modules["torch"].as_tensor(value, dtype=x.dtype, device=x.device)
     return np.asarray(value, dtype=x.dtype)[()]
-
-
-def _blocked_trace(k: Any, x: Any, memory: int | None) -> float:
-    """The trace of ``k(x, x)`` from its diagonal blocks."""
-    from occmatch import _online
-
-    budget = _online.budget(memory)
-    side = max(1, int(np.sqrt(max(1, budget // (8 * _online._BLOCK_BUFFERS)))))
-    side = min(side, int(np.sqrt(_online.MAX_BLOCK_ENTRIES)))
-    total = 0.0
-    for i0 in range(0, x.shape[0], side):
-        K = k(x[i0 : i0 + side], x[i0 : i0 + side])
-        total += float(K.diagonal().sum())
-    return total

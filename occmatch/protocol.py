@@ -14,7 +14,6 @@ pooled data sets, and a bootstrap confidence interval of the mean.
 from __future__ import annotations
 
 import contextlib
-import numbers
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -24,10 +23,17 @@ import numpy as np
 import numpy.typing as npt
 
 from occmatch import bounded
-from occmatch._arrays import as_samples, backend_of, is_tensor, to_float64
+from occmatch._arrays import as_samples, backend_of, is_tensor, read_only, to_float64
 from occmatch._typing import Array, CostLike, ProgressOption, Samples, Seed, Terminated
-from occmatch.sinkhorn import _bounded_solve, _solve_pairs, _warn_unconverged
-from occmatch.validation import check_int, check_memory, check_progress, check_reg, check_tol
+from occmatch.sinkhorn import solve_pairs, warn_metric_unconverged
+from occmatch.validation import (
+    check_confidence,
+    check_int,
+    check_memory,
+    check_progress,
+    check_reg,
+    check_tol,
+)
 from occmatch.variants import (
     check_absorbing_cost,
     check_discount,
@@ -242,15 +248,6 @@ def _check_flag(x: Any, name: str) -> bool:
     return bool(x)
 
 
-def _check_confidence(confidence: Any) -> float:
-    if isinstance(confidence, bool) or not isinstance(confidence, numbers.Real):
-        raise TypeError(f"confidence must be a number in (0, 1), got {confidence!r}")
-    confidence = float(confidence)
-    if not 0.0 < confidence < 1.0:
-        raise ValueError(f"confidence must lie in (0, 1), got {confidence}")
-    return confidence
-
-
 def _bootstrap_ci(
     values: np.ndarray, n_boot: int, confidence: float, rng: np.random.Generator
 ) -> tuple[float, float]:
@@ -260,11 +257,6 @@ def _bootstrap_ci(
     alpha = 1.0 - confidence
     low, high = np.quantile(means, [alpha / 2.0, 1.0 - alpha / 2.0])
     return float(low), float(high)
-
-
-def _read_only(x: np.ndarray) -> np.ndarray:
-    x.setflags(write=False)
-    return x
 
 
 def _check_pairing(pairing: Any, n_learner: int, n_expert: int) -> np.ndarray:
@@ -482,17 +474,99 @@ def evaluate(
     >>> ev.converged, ev.max_marginal_error <= 1e-9
     (True, True)
     """
+    reg, seed, all_trajectories, pooled, n_boot, confidence, max_iter, tol, subsample_every = (
+        _check_options(
+            reg, seed, all_trajectories, pooled, bootstrap, confidence, max_iter, tol,
+            subsample_every,
+        )
+    )  # fmt: skip
+    variants, horizon, discount, absorbing_cost = _check_variant_options(
+        horizon, discount, expert_terminated, learner_terminated, absorbing_cost
+    )
+    experts = _sample_sets(expert_trajectories, "expert_trajectories", "expert trajectory")
+    learners = _sample_sets(learner_episodes, "learner_episodes", "learner episode")
+    _check_dims(experts, learners)
+    sub_seq, pair_seq, boot_seq = np.random.SeedSequence(seed).spawn(3)
+    experts, learners, occ = _solved_sets(
+        (expert_trajectories, experts, expert_terminated),
+        (learner_episodes, learners, learner_terminated),
+        variants, horizon, discount, subsample_every, np.random.default_rng(sub_seq),
+    )  # fmt: skip
+    n_learner, n_expert = len(learners), len(experts)
+    if pairing is None:
+        pairing = pair_episodes(n_learner, n_expert, rng=np.random.default_rng(pair_seq))
+    else:
+        pairing = _check_pairing(pairing, n_learner, n_expert)
+
+    e_index, l_index = _pair_indices(pairing, n_learner, n_expert, all_trajectories)
+    pair_experts = [experts[k] for k in e_index]
+    pair_learners = [learners[i] for i in l_index]
+    memory = check_memory(memory)
+    progress = check_progress(progress)
+    bounded_pool = None
+    if pooled:
+        pool, on_bounded = _pooled_pair(experts, learners, variants, memory)
+        if on_bounded:
+            bounded_pool = pool
+        else:
+            pair_experts.append(pool[0])
+            pair_learners.append(pool[1])
+    e_weights, l_weights, absorbing = _pair_weights(occ, e_index, l_index, pooled, absorbing_cost)
+    values, converged, errors, stalled = _solve_all(
+        pair_experts, pair_learners, bounded_pool, is_tensor(experts[0]),
+        cost=cost, reg=reg, expert_weights=e_weights, learner_weights=l_weights,
+        max_iter=max_iter, tol=tol, absorbing=absorbing, memory=memory, progress=progress,
+    )  # fmt: skip
+    warn_metric_unconverged(
+        converged,
+        errors,
+        max_iter,
+        tol,
+        "The Evaluation returned records this: see its converged and max_marginal_error.",
+        stalled=stalled,
+    )
+    return _evaluation(
+        values, converged, errors, pairing, n_expert, all_trajectories, pooled, n_boot,
+        confidence, boot_seq,
+    )  # fmt: skip
+
+
+def _check_options(
+    reg, seed, all_trajectories, pooled, bootstrap, confidence, max_iter, tol, subsample_every
+):
+    """The checked numeric and flag options of :func:`evaluate`, in its order of checks.
+
+    Returns
+    -------
+    tuple
+        ``(reg, seed, all_trajectories, pooled, n_boot, confidence, max_iter, tol,
+        subsample_every)``: floats, ints and bools (``n_boot`` 0 for no interval,
+        ``subsample_every`` None when not given).
+    """
     reg = check_reg(reg)
     seed = check_int(seed, "seed", 0)
     all_trajectories = _check_flag(all_trajectories, "all_trajectories")
     pooled = _check_flag(pooled, "pooled")
     n_boot = 0 if bootstrap is None else check_int(bootstrap, "bootstrap", 0)
-    confidence = _check_confidence(confidence)
+    confidence = check_confidence(confidence)
     max_iter = check_int(max_iter, "max_iter", 1)
     tol = check_tol(tol)
     if subsample_every is not None:
         subsample_every = check_int(subsample_every, "subsample_every", 1)
+    return reg, seed, all_trajectories, pooled, n_boot, confidence, max_iter, tol, subsample_every
 
+
+def _check_variant_options(
+    horizon, discount, expert_terminated, learner_terminated, absorbing_cost
+):
+    """The checked occupancy-variant options of :func:`evaluate`.
+
+    Returns
+    -------
+    tuple
+        ``(variants, horizon, discount, absorbing_cost)``: whether ``horizon`` or
+        ``discount`` is set, and the three options checked (None where not given).
+    """
     variants = horizon is not None or discount is not None
     if not variants and not (
         expert_terminated is None and learner_terminated is None and absorbing_cost is None
@@ -503,110 +577,193 @@ def evaluate(
         )
     horizon, discount = check_horizon(horizon), check_discount(discount)
     absorbing_cost = check_absorbing_cost(absorbing_cost)
-    experts = _sample_sets(expert_trajectories, "expert_trajectories", "expert trajectory")
-    learners = _sample_sets(learner_episodes, "learner_episodes", "learner episode")
-    _check_dims(experts, learners)
-    sub_seq, pair_seq, boot_seq = np.random.SeedSequence(seed).spawn(3)
-    sub_rng = np.random.default_rng(sub_seq)
+    return variants, horizon, discount, absorbing_cost
+
+
+def _solved_sets(expert_side, learner_side, variants, horizon, discount, every, rng):
+    """The sample sets that enter the solves, subsampled and weighted as the options say.
+
+    ``expert_side`` and ``learner_side`` are ``(raw, sets, terminated)``: the sets as
+    given, as :func:`_sample_sets` read them, and their terminated flags. Only the
+    expert sets are subsampled (every ``every`` rows, offsets drawn from ``rng``).
+
+    Returns
+    -------
+    experts, learners : list of arrays
+        The K expert sets, each (n_k, d) (or fewer rows when subsampled), and the N
+        learner sets, each (L_i, d).
+    occupancies : tuple or None
+        ``(e_occ, e_pool, l_occ, l_pool)`` of :func:`_occupancies` for both sides
+        with ``horizon`` or ``discount``; None without.
+    """
+    e_raw, experts, e_terminated = expert_side
+    l_raw, learners, l_terminated = learner_side
     if variants:
         e_occ, e_pool = _occupancies(
-            expert_trajectories,
+            e_raw,
             experts,
-            expert_terminated,
+            e_terminated,
             "expert_trajectories",
             horizon,
             discount,
-            subsample_every,
-            sub_rng,
+            every,
+            rng,
         )
         l_occ, l_pool = _occupancies(
-            learner_episodes,
+            l_raw,
             learners,
-            learner_terminated,
+            l_terminated,
             "learner_episodes",
             horizon,
             discount,
             None,
-            sub_rng,
+            rng,
         )
         experts, learners = [o[0] for o in e_occ], [o[0] for o in l_occ]
-    elif subsample_every is not None:
-        experts = [subsample(e, every=subsample_every, rng=sub_rng) for e in experts]
-    n_learner, n_expert = len(learners), len(experts)
-    if pairing is None:
-        pairing = pair_episodes(n_learner, n_expert, rng=np.random.default_rng(pair_seq))
-    else:
-        pairing = _check_pairing(pairing, n_learner, n_expert)
+        return experts, learners, (e_occ, e_pool, l_occ, l_pool)
+    if every is not None:
+        experts = [subsample(e, every=every, rng=rng) for e in experts]
+    return experts, learners, None
 
+
+def _pair_indices(
+    pairing: np.ndarray, n_learner: int, n_expert: int, all_trajectories: bool
+) -> tuple[list[int], list[int]]:
+    """The expert and learner index of each solved pair but the pooled one.
+
+    Returns
+    -------
+    e_index, l_index : list of int
+        Of length ``n_learner * n_expert`` (learner-major: every expert for each
+        episode) with ``all_trajectories``, else ``n_learner`` (the pairing).
+    """
     if all_trajectories:
-        e_index = [k for _ in learners for k in range(n_expert)]
-        l_index = [i for i in range(n_learner) for _ in experts]
+        e_index = [k for _ in range(n_learner) for k in range(n_expert)]
+        l_index = [i for i in range(n_learner) for _ in range(n_expert)]
     else:
         e_index, l_index = [int(k) for k in pairing], list(range(n_learner))
-    pair_experts = [experts[k] for k in e_index]
-    pair_learners = [learners[i] for i in l_index]
-    memory = check_memory(memory)
-    progress = check_progress(progress)
-    bounded_pool = None
-    if pooled:
-        pool_x, pool_y = _concat_rows(experts), _concat_rows(learners)
-        shape = (pool_x.shape[0] + variants, pool_y.shape[0] + variants)
-        if bounded.uses_bounded([shape], memory):
-            if variants:
-                raise ValueError(
-                    "the pooled distance's dense solve does not fit memory, and the "
-                    "memory-bounded path does not take horizon or discount: give "
-                    f"memory of at least {bounded._online.dense_bytes([shape])} bytes, "
-                    "or pooled=False"
-                )
-            bounded_pool = tuple(p.detach() if is_tensor(p) else p for p in (pool_x, pool_y))
-        else:
-            pair_experts.append(pool_x)
-            pair_learners.append(pool_y)
-    absorbing = e_weights = l_weights = None
-    if variants:
-        e_sides = [e_occ[k] for k in e_index] + ([e_pool] if pooled else [])
-        l_sides = [l_occ[i] for i in l_index] + ([l_pool] if pooled else [])
-        e_weights, l_weights = [o[1] for o in e_sides], [o[1] for o in l_sides]
-        absorbing = ([o[2] for o in e_sides], [o[2] for o in l_sides], absorbing_cost)
-    no_grad = sys.modules["torch"].no_grad() if is_tensor(experts[0]) else contextlib.nullcontext()
+    return e_index, l_index
+
+
+def _pooled_pair(experts: list, learners: list, variants: bool, memory: int | None):
+    """The pooled pair and whether its dense solve exceeds ``memory``.
+
+    Returns
+    -------
+    pool : tuple (pool_x, pool_y)
+        All expert samples, shape (sum_k n_k, d), and all learner samples, shape
+        (sum_i L_i, d); detached from autograd when they go to the bounded path.
+    on_bounded : bool
+        Whether the pair is solved on the memory-bounded path.
+
+    Raises
+    ------
+    ValueError
+        When it does not fit ``memory`` with ``horizon`` or ``discount``.
+    """
+    pool_x, pool_y = _concat_rows(experts), _concat_rows(learners)
+    shape = (pool_x.shape[0] + variants, pool_y.shape[0] + variants)
+    if bounded.uses_bounded([shape], memory):
+        if variants:
+            raise ValueError(
+                "the pooled distance's dense solve does not fit memory, and the "
+                "memory-bounded path does not take horizon or discount: give "
+                f"memory of at least {bounded.dense_bytes([shape])} bytes, "
+                "or pooled=False"
+            )
+        return tuple(p.detach() if is_tensor(p) else p for p in (pool_x, pool_y)), True
+    return (pool_x, pool_y), False
+
+
+def _pair_weights(occ, e_index: list, l_index: list, pooled: bool, absorbing_cost):
+    """The weights and absorbing masses of the batched pairs under the variant options.
+
+    Returns
+    -------
+    e_weights, l_weights : list or None
+        One weight vector (or None for uniform weights) per batched pair, the pooled
+        one last when ``pooled``; None without ``horizon`` and ``discount``
+        (``occ`` None).
+    absorbing : tuple or None
+        ``(alphas, betas, absorbing_cost)`` of :func:`occmatch.sinkhorn.solve_pairs`,
+        None without the variants.
+    """
+    if occ is None:
+        return None, None, None
+    e_occ, e_pool, l_occ, l_pool = occ
+    e_sides = [e_occ[k] for k in e_index] + ([e_pool] if pooled else [])
+    l_sides = [l_occ[i] for i in l_index] + ([l_pool] if pooled else [])
+    e_weights, l_weights = [o[1] for o in e_sides], [o[1] for o in l_sides]
+    absorbing = ([o[2] for o in e_sides], [o[2] for o in l_sides], absorbing_cost)
+    return e_weights, l_weights, absorbing
+
+
+def _solve_all(
+    pair_experts, pair_learners, bounded_pool, torch_inputs, *, memory, progress, **solve
+):
+    """Every solve of :func:`evaluate`: the batched pairs, then a bounded pooled pair.
+
+    ``solve`` holds the keyword arguments of :func:`occmatch.sinkhorn.solve_pairs`
+    (``cost``, ``reg``, ``max_iter`` and ``tol`` are also those of the bounded solve).
+
+    Returns
+    -------
+    values : numpy.ndarray of float64, shape (B,)
+        The distance of each pair, the bounded pooled one last where there is one.
+    converged, errors, stalled : numpy.ndarray, shape (B,)
+        Each solve's convergence flag, marginal error and stall flag (False for the
+        batched solves).
+    """
+    no_grad = sys.modules["torch"].no_grad() if torch_inputs else contextlib.nullcontext()
     with no_grad:
-        res = _solve_pairs(
-            pair_experts,
-            pair_learners,
-            cost=cost,
-            reg=reg,
-            expert_weights=e_weights,
-            learner_weights=l_weights,
-            max_iter=max_iter,
-            tol=tol,
-            absorbing=absorbing,
-        )
+        res = solve_pairs(pair_experts, pair_learners, **solve)
     values = np.array(to_float64(res.values), dtype=np.float64)
     converged, errors = np.asarray(res.converged), np.asarray(res.errors)
     stalled = np.zeros(converged.shape, dtype=bool)
     if bounded_pool is not None:
-        pool = _bounded_solve(*bounded_pool, None, None, cost, reg, max_iter, tol, memory, progress)
+        cost, reg, max_iter, tol = (solve[k] for k in ("cost", "reg", "max_iter", "tol"))
+        pool = bounded.solve_samples(
+            *bounded_pool, None, None, cost, reg, max_iter, tol, memory, progress
+        )
         values = np.append(values, pool.value)
         converged = np.append(converged, pool.converged)
         errors = np.append(errors, pool.error)
         stalled = np.append(stalled, pool.stalled)
-    _warn_unconverged(
-        converged,
-        errors,
-        max_iter,
-        tol,
-        "The Evaluation returned records this: see its converged and max_marginal_error.",
-        stalled=stalled,
-    )
+    return values, converged, errors, stalled
 
+
+def _evaluation(
+    values,
+    converged,
+    errors,
+    pairing,
+    n_expert,
+    all_trajectories,
+    pooled,
+    n_boot,
+    confidence,
+    boot_seq,
+) -> Evaluation:
+    """The :class:`Evaluation` of the solves' results.
+
+    ``values`` (B,) lists the pairs' distances in solve order: the N x K pairs
+    learner-major with ``all_trajectories`` (else the N paired ones), then the
+    pooled pair when ``pooled``; the bootstrap draws from ``boot_seq``.
+
+    Returns
+    -------
+    Evaluation
+        With read-only arrays: ``per_episode`` (N,), ``pairing`` (N,) and
+        ``distances`` (N, K) or None.
+    """
+    n_learner = len(pairing)
     pooled_value = float(values[-1]) if pooled else None
     distances = None
     if all_trajectories:
         distances = values[: n_learner * n_expert].reshape(n_learner, n_expert)
         per_episode = distances[np.arange(n_learner), pairing].copy()
         all_value = float(distances.mean(axis=1).mean())
-        distances = _read_only(distances.copy())
+        distances = read_only(distances.copy())
     else:
         per_episode = values[:n_learner].copy()
         all_value = None
@@ -614,10 +771,10 @@ def evaluate(
     if n_boot:
         ci = _bootstrap_ci(per_episode, n_boot, confidence, np.random.default_rng(boot_seq))
     return Evaluation(
-        per_episode=_read_only(per_episode),
+        per_episode=read_only(per_episode),
         mean=float(per_episode.mean()),
         std=float(per_episode.std()),
-        pairing=_read_only(pairing),
+        pairing=read_only(pairing),
         all_trajectories=all_value,
         pooled=pooled_value,
         ci=ci,

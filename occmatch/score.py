@@ -154,34 +154,15 @@ def score_files(
 
     t0 = time.perf_counter()
     report = progress if progress is not None else _no_progress
-    expert = read_episodes(expert_path, max_bytes=max_bytes)
-    # the learners' form and widths are checked from their headers, before their arrays
-    learners = [read_episodes(p, like=expert, max_bytes=max_bytes) for p in learner_paths]
+    expert, learners, experts, stats, horizon = _read_inputs(
+        expert_path, learner_paths, features, normalize, horizon, max_bytes
+    )
     labels = _labels([f.path for f in learners])
-    stats = _stats(expert, normalize)
-    experts = _features(expert, features, stats)
-    if horizon is None:
-        horizon = int(expert.lengths.max())
-    for f in [expert, *learners]:
-        if f.lengths.max() > horizon:
-            i = int(np.argmax(f.lengths))
-            raise DataError(
-                f"{f.path}: episode {i} has {f.lengths[i]} steps, more than the horizon "
-                f"{horizon}; give --horizon"
-            )
     n_max = max(len(f.episodes) for f in learners)
     pair_seq, boot_seq = np.random.SeedSequence(seed).spawn(2)
     pairing = occmatch.pair_episodes(n_max, len(experts), rng=np.random.default_rng(pair_seq))
     sub_every = None if every == 1 else every
-    # The expert points of the paper's metric, Wasserstein and MMD (evaluate draws
-    # the same offsets from the same seed for the weighted variants).
-    sub_rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[0])
-    points = [
-        e["samples"]
-        if sub_every is None
-        else occmatch.subsample(e["samples"], every=sub_every, rng=sub_rng)
-        for e in experts
-    ]
+    points = _expert_points(experts, sub_every, seed)
     ex_maps = [
         {
             "observations": e["samples"],
@@ -212,31 +193,170 @@ def score_files(
     expert_flags = any(bool(e["terminations"].any()) for e in experts)
     rows, episode_sets = [], []
     for k, f in enumerate(learners):
-        eps = _features(f, features, stats)
-        samples = [e["samples"] for e in eps]
-        flags = [bool(e["terminations"].any()) for e in eps]
-        episode_sets.append((samples, flags))
-        pair = pairing[: len(eps)]
-        who = f"learner {k + 1}/{len(learners)} {labels[k]} ({len(eps)} episodes)"
-        values = _metric_values(
-            ex_maps, samples, flags, pair, points, common,
-            horizon=horizon if any(flags) or expert_flags else None,
-            discount=discount, report=report, who=who,
+        who = f"learner {k + 1}/{len(learners)} {labels[k]} ({len(f.episodes)} episodes)"
+        row, episodes = _learner_row(
+            f, _features(f, features, stats), pairing, ex_maps, points, common, boot_seq,
+            horizon=horizon, expert_flags=expert_flags, discount=discount, n_boot=n_boot,
+            confidence=confidence, report=report, who=who,
         )  # fmt: skip
-        # The interval of every metric resamples the same episodes.
-        idx = np.random.default_rng(boot_seq.spawn(1)[0]).integers(
-            0, len(eps), size=(n_boot, len(eps))
-        )
-        row = {
-            "path": f.path,
-            "episodes": len(eps),
-            "mean_length": float(f.lengths.mean()),
-            "terminated": int(sum(flags)),
-        }
-        for name in METRICS:
-            row[name] = _mean_ci(np.asarray(values[name]), idx, confidence)
-            row[name]["per_episode"] = [float(v) for v in values[name]]
         rows.append(row)
+        episode_sets.append(episodes)
+    comparisons = _comparisons(
+        ex_maps, learners, labels, episode_sets,
+        seed=seed, reg=reg, sub_every=sub_every, horizon=horizon, n_boot=n_boot,
+        confidence=confidence, report=report,
+    )  # fmt: skip
+    return {
+        "options": options,
+        "expert": {"path": expert.path, "episodes": len(experts)},
+        "learners": rows,
+        "comparisons": comparisons,
+        "seconds": time.perf_counter() - t0,
+    }
+
+
+def _read_inputs(
+    expert_path: str | os.PathLike[str],
+    learner_paths: list[str | os.PathLike[str]],
+    features: str,
+    normalize: str,
+    horizon: int | None,
+    max_bytes: int,
+) -> tuple:
+    """The expert and learner files of :func:`score_files`, read and checked.
+
+    Returns
+    -------
+    expert : EpisodeFile
+    learners : list of EpisodeFile
+    experts : list of dict
+        The expert's episodes as :func:`_features` gives them.
+    stats : tuple or None
+        The state normalisation of :func:`_stats`.
+    horizon : int
+        The given horizon, or the longest expert episode.
+
+    Raises
+    ------
+    DataError
+        A bad file, or an episode longer than the horizon.
+    """
+    expert = read_episodes(expert_path, max_bytes=max_bytes)
+    # the learners' form and widths are checked from their headers, before their arrays
+    learners = [read_episodes(p, like=expert, max_bytes=max_bytes) for p in learner_paths]
+    stats = _stats(expert, normalize)
+    experts = _features(expert, features, stats)
+    if horizon is None:
+        horizon = int(expert.lengths.max())
+    for f in [expert, *learners]:
+        if f.lengths.max() > horizon:
+            i = int(np.argmax(f.lengths))
+            raise DataError(
+                f"{f.path}: episode {i} has {f.lengths[i]} steps, more than the horizon "
+                f"{horizon}; give --horizon"
+            )
+    return expert, learners, experts, stats, horizon
+
+
+def _expert_points(experts: list, sub_every: int | None, seed: int) -> list:
+    """The expert points of the paper's metric, Wasserstein and MMD.
+
+    :func:`occmatch.evaluate` draws the same offsets from the same seed for the
+    weighted variants.
+
+    Returns
+    -------
+    list of numpy.ndarray
+        Each expert episode's samples, (n_k, d), or every ``sub_every``-th of them
+        from a seeded random offset.
+    """
+    import occmatch
+
+    sub_rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[0])
+    return [
+        e["samples"]
+        if sub_every is None
+        else occmatch.subsample(e["samples"], every=sub_every, rng=sub_rng)
+        for e in experts
+    ]
+
+
+def _learner_row(
+    f: EpisodeFile,
+    eps: list,
+    pairing: np.ndarray,
+    ex_maps: list,
+    points: list,
+    common: dict,
+    boot_seq: np.random.SeedSequence,
+    *,
+    horizon: int,
+    expert_flags: bool,
+    discount: float,
+    n_boot: int,
+    confidence: float,
+    report: Callable[[str, int, int], None],
+    who: str,
+) -> tuple[dict, tuple[list, list]]:
+    """One learner's entry of :func:`score_files` from its episodes ``eps``.
+
+    Returns
+    -------
+    row : dict
+        ``path``, ``episodes``, ``mean_length``, ``terminated`` and, per metric of
+        :data:`METRICS`, ``mean``, ``std``, ``ci`` and ``per_episode``.
+    episodes : tuple (samples, flags)
+        The episodes' feature rows, each (L_i, d), and whether each terminated.
+    """
+    samples = [e["samples"] for e in eps]
+    flags = [bool(e["terminations"].any()) for e in eps]
+    pair = pairing[: len(eps)]
+    values = _metric_values(
+        ex_maps, samples, flags, pair, points, common,
+        horizon=horizon if any(flags) or expert_flags else None,
+        discount=discount, report=report, who=who,
+    )  # fmt: skip
+    # The interval of every metric resamples the same episodes.
+    idx = np.random.default_rng(boot_seq.spawn(1)[0]).integers(0, len(eps), size=(n_boot, len(eps)))
+    row = {
+        "path": f.path,
+        "episodes": len(eps),
+        "mean_length": float(f.lengths.mean()),
+        "terminated": int(sum(flags)),
+    }
+    for name in METRICS:
+        row[name] = _mean_ci(np.asarray(values[name]), idx, confidence)
+        row[name]["per_episode"] = [float(v) for v in values[name]]
+    return row, (samples, flags)
+
+
+def _comparisons(
+    ex_maps: list,
+    learners: list,
+    labels: list,
+    episode_sets: list,
+    *,
+    seed: int,
+    reg: float,
+    sub_every: int | None,
+    horizon: int,
+    n_boot: int,
+    confidence: float,
+    report: Callable[[str, int, int], None],
+) -> list:
+    """Every pair of learners compared on the paper's and the termination-aware metrics.
+
+    ``episode_sets`` holds each learner's ``(samples, flags)``, compared by
+    :func:`occmatch.compare` against ``ex_maps``.
+
+    Returns
+    -------
+    list of dict
+        One per pair and metric: ``a``, ``b``, ``metric`` and the
+        :class:`occmatch.Comparison` fields.
+    """
+    import occmatch
+
     comparisons = []
     for (i, a), (j, b) in itertools.combinations(enumerate(episode_sets), 2):
         for name, extra in (("paper", {}), ("termination", {"horizon": horizon})):
@@ -268,13 +388,7 @@ def score_files(
                 }
             )
             report(stage, 1, 1)
-    return {
-        "options": options,
-        "expert": {"path": expert.path, "episodes": len(experts)},
-        "learners": rows,
-        "comparisons": comparisons,
-        "seconds": time.perf_counter() - t0,
-    }
+    return comparisons
 
 
 def _metric_values(

@@ -27,15 +27,15 @@ from occmatch._typing import (
     Terminated,
     Weights,
 )
-from occmatch.costs import LearnedCosineCost, cosine_cost, cost_matrix, resolve_cost
+from occmatch.costs import cost_matrix, cost_range
 from occmatch.solver import (
     STALLED_ADVICE,
     STALLED_PRECISION,
     ConvergenceWarning,
     SinkhornBatchResult,
-    _sinkhorn_batch,
     sinkhorn,
     sinkhorn_batch,
+    solve_batch,
 )
 from occmatch.validation import (
     check_bool,
@@ -47,15 +47,14 @@ from occmatch.validation import (
     check_reg_scale,
     check_sample_weights,
     check_sequence,
-    check_weights,
 )
 from occmatch.variants import (
     augment,
     check_absorbing_cost,
-    check_discount,
-    check_horizon,
     default_absorbing_cost,
-    side,
+    variant_problem,
+    variant_sides,
+    variants_on,
 )
 
 __all__ = [
@@ -79,7 +78,7 @@ def _check_pair_weights(
 def _quietly(solve: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
     """Run a solver call with its own ConvergenceWarning silenced.
 
-    The metric functions warn themselves (:func:`_warn_unconverged`), saying where
+    The metric functions warn themselves (:func:`warn_metric_unconverged`), saying where
     their caller can find the convergence information.
     """
     with warnings.catch_warnings():
@@ -105,7 +104,7 @@ _INSPECT_BOUNDED = (
 )
 
 
-def _warn_unconverged(
+def warn_metric_unconverged(
     converged: ArrayLike,
     errors: ArrayLike,
     max_iter: int,
@@ -114,9 +113,11 @@ def _warn_unconverged(
     stacklevel: int = 3,
     stalled: ArrayLike | None = None,
 ) -> None:
-    """Warn (ConvergenceWarning) when some solve stopped at ``max_iter`` or stalled.
+    """Warn (ConvergenceWarning) when some solve of a metric function stopped at
+    ``max_iter`` or stalled; return None.
 
-    ``stalled`` (bounded solves) flags the solves that stopped before ``max_iter``
+    ``where`` says where the caller finds the convergence information; ``stalled``
+    (bounded solves) flags the solves that stopped before ``max_iter``
     because their marginal error no longer fell: the precision their blocks
     resolve is above ``tol`` (see :mod:`occmatch._online`).
     """
@@ -151,66 +152,6 @@ def _warn_unconverged(
     )
 
 
-def _cost_range(cost: CostLike) -> float | None:
-    """The width of the range a cost's values lie in, where it is known: 2 for cosine costs."""
-    if isinstance(cost, str):
-        cost = resolve_cost(cost)
-    if cost is cosine_cost or isinstance(cost, LearnedCosineCost):
-        return 2.0
-    return None
-
-
-def _variants_on(horizon, discount, expert_terminated, learner_terminated, absorbing_cost) -> bool:
-    """Whether any variant option is set (None everywhere keeps the paper's weights)."""
-    if horizon is None and (
-        expert_terminated is not None
-        or learner_terminated is not None
-        or absorbing_cost is not None
-    ):
-        raise ValueError(
-            "expert_terminated, learner_terminated and absorbing_cost apply with a "
-            "horizon only: give horizon=T (the episodes' time limit)"
-        )
-    return horizon is not None or discount is not None
-
-
-def _variant_sides(
-    expert, learner, expert_weights, learner_weights, horizon, discount, e_term, l_term, names
-):
-    """Samples, weights and absorbing masses of both sides under the variant options."""
-    if expert_weights is not None or learner_weights is not None:
-        raise ValueError(
-            "horizon and discount set the sample weights themselves: give them or "
-            "expert_weights / learner_weights, not both"
-        )
-    horizon, discount = check_horizon(horizon), check_discount(discount)
-    x, a, alpha = side(expert, horizon=horizon, discount=discount, terminated=e_term, name=names[0])
-    y, b, beta = side(learner, horizon=horizon, discount=discount, terminated=l_term, name=names[1])
-    return x, a, alpha, y, b, beta
-
-
-def _variant_problem(
-    expert, learner, expert_weights, learner_weights, horizon, discount,
-    expert_terminated, learner_terminated, absorbing_cost,
-):  # fmt: skip
-    """The checked sides of a termination-aware or discounted distance of one pair.
-
-    Returns
-    -------
-    tuple
-        ``(x, a, alpha, y, b, beta, absorbing_cost)``: :func:`_variant_sides` with the
-        pair checked by :func:`~occmatch.validation.check_pair` and the absorbing cost
-        by :func:`~occmatch.variants.check_absorbing_cost`.
-    """
-    absorbing_cost = check_absorbing_cost(absorbing_cost)
-    x, a, alpha, y, b, beta = _variant_sides(
-        expert, learner, expert_weights, learner_weights, horizon, discount,
-        expert_terminated, learner_terminated, ("expert", "learner"),
-    )  # fmt: skip
-    x, y = check_pair(x, y)
-    return x, a, alpha, y, b, beta, absorbing_cost
-
-
 def _weights_per_pair(weights: Any, n_pairs: int, name: str) -> list:
     if weights is None:
         return [None] * n_pairs
@@ -220,23 +161,6 @@ def _weights_per_pair(weights: Any, n_pairs: int, name: str) -> list:
             f"{name} must hold one weight vector per pair ({n_pairs}), got {len(weights)}"
         )
     return weights
-
-
-def _bounded_solve(x, y, a, b, cost, reg, max_iter, tol, memory, progress):
-    """One problem on the bounded path: returns the solve (values, potentials, errors)."""
-    bounded.refuse_grad(x, y, a, b)
-    a64 = check_weights(a, x.shape[0], "expert_weights")
-    b64 = check_weights(b, y.shape[0], "learner_weights")
-    bounded.check_budget(x.shape[0], y.shape[0], x, cost, memory, False)
-
-    def make(ops):
-        src = bounded.source(x, y, cost, ops)
-        check_reg_scale(reg, [np.array([[bounded.magnitude(src, memory)]])])
-        return src
-
-    return bounded.solve_source(
-        make, x, a64, b64, reg, max_iter=max_iter, tol=tol, memory=memory, progress=progress
-    )
 
 
 def _scalar_like(value: float, x: Array) -> Scalar:
@@ -392,27 +316,27 @@ def sinkhorn_distance(
     reg = check_reg(reg)
     memory = check_memory(memory)
     progress = check_progress(progress)
-    if _variants_on(horizon, discount, expert_terminated, learner_terminated, absorbing_cost):
-        x, a, alpha, y, b, beta, absorbing_cost = _variant_problem(
+    if variants_on(horizon, discount, expert_terminated, learner_terminated, absorbing_cost):
+        x, a, alpha, y, b, beta, absorbing_cost = variant_problem(
             expert, learner, expert_weights, learner_weights, horizon, discount,
             expert_terminated, learner_terminated, absorbing_cost,
         )  # fmt: skip
         shape = (x.shape[0] + 1, y.shape[0] + 1)
         if memory is not None and bounded.uses_bounded([shape], memory):
-            need = bounded._online.dense_bytes([shape])
+            need = bounded.dense_bytes([shape])
             raise ValueError(_NO_BOUNDED_VARIANTS.format(need=need))
         C = cost_matrix(cost, x, y)
         if absorbing_cost is None:
-            absorbing_cost = default_absorbing_cost(_cost_range(cost), [C])
+            absorbing_cost = default_absorbing_cost(cost_range(cost), [C])
         C, expert_weights, learner_weights = augment(C, a, alpha, b, beta, absorbing_cost)
     else:
         x, y = check_pair(expert, learner)
         _check_pair_weights(x, y, expert_weights, learner_weights)
         if bounded.uses_bounded([(x.shape[0], y.shape[0])], memory):
-            res = _bounded_solve(
+            res = bounded.solve_samples(
                 x, y, expert_weights, learner_weights, cost, reg, max_iter, tol, memory, progress
             )
-            _warn_unconverged(
+            warn_metric_unconverged(
                 res.converged, res.error, max_iter, res.tol, _INSPECT_BOUNDED, stalled=res.stalled
             )
             return _scalar_like(res.value, x)
@@ -428,7 +352,7 @@ def sinkhorn_distance(
         tol=tol,
         plan=False,
     )
-    _warn_unconverged(
+    warn_metric_unconverged(
         res.converged, res.error, max_iter, tol, _INSPECT.format(func="sinkhorn_distance")
     )
     return res.value
@@ -489,7 +413,7 @@ def sinkhorn_distances(
     (3,)
     """
     absorbing = None
-    if _variants_on(horizon, discount, expert_terminated, learner_terminated, absorbing_cost):
+    if variants_on(horizon, discount, expert_terminated, learner_terminated, absorbing_cost):
         absorbing_cost = check_absorbing_cost(absorbing_cost)
         experts = check_sequence(experts, "experts")
         learners = check_sequence(learners, "learners")
@@ -501,7 +425,7 @@ def sinkhorn_distances(
         e_terms = _weights_per_pair(expert_terminated, len(experts), "expert_terminated")
         l_terms = _weights_per_pair(learner_terminated, len(learners), "learner_terminated")
         sides = [
-            _variant_sides(
+            variant_sides(
                 e,
                 l,
                 expert_weights,
@@ -520,7 +444,7 @@ def sinkhorn_distances(
             [s[i] for s in sides] for i in range(6)
         )
         absorbing = (alphas, betas, absorbing_cost)
-    res = _solve_pairs(
+    res = solve_pairs(
         experts,
         learners,
         cost=cost,
@@ -531,13 +455,13 @@ def sinkhorn_distances(
         tol=tol,
         absorbing=absorbing,
     )
-    _warn_unconverged(
+    warn_metric_unconverged(
         res.converged, res.errors, max_iter, tol, _INSPECT.format(func="sinkhorn_distances")
     )
     return res.values
 
 
-def _solve_pairs(
+def solve_pairs(
     experts: Sequence[Samples],
     learners: Sequence[Samples],
     *,
@@ -556,8 +480,11 @@ def _solve_pairs(
     the real samples, summing to ``1 - alpha`` and ``1 - beta``) and the cost of
     the absorbing points (None for the cost's maximum).
 
-    Returns the :class:`occmatch.SinkhornBatchResult` of the B pairs (for callers
-    that report convergence themselves, such as :func:`occmatch.evaluate`).
+    Returns
+    -------
+    SinkhornBatchResult
+        The solves of the B pairs (for callers that report convergence themselves,
+        such as :func:`occmatch.evaluate`).
     """
     reg = check_reg(reg)
     experts = check_sequence(experts, "experts")
@@ -582,7 +509,7 @@ def _solve_pairs(
     if absorbing is not None:
         alphas, betas, c_abs = absorbing
         if c_abs is None:
-            c_abs = default_absorbing_cost(_cost_range(cost), costs)
+            c_abs = default_absorbing_cost(cost_range(cost), costs)
         for k in range(len(costs)):
             costs[k], expert_weights[k], learner_weights[k] = augment(
                 costs[k], expert_weights[k], alphas[k], learner_weights[k], betas[k], c_abs
@@ -590,7 +517,7 @@ def _solve_pairs(
     check_reg_scale(reg, costs)
     # Values only: no plan is formed (a cost carrying autograd still gets one).
     return _quietly(
-        _sinkhorn_batch,
+        solve_batch,
         costs,
         reg=reg,
         a=expert_weights,
@@ -679,18 +606,18 @@ def sinkhorn_divergence(
     reg = check_reg(reg)
     memory = check_memory(memory)
     progress = check_progress(progress)
-    if _variants_on(horizon, discount, expert_terminated, learner_terminated, absorbing_cost):
-        x, a, alpha, y, b, beta, absorbing_cost = _variant_problem(
+    if variants_on(horizon, discount, expert_terminated, learner_terminated, absorbing_cost):
+        x, a, alpha, y, b, beta, absorbing_cost = variant_problem(
             expert, learner, expert_weights, learner_weights, horizon, discount,
             expert_terminated, learner_terminated, absorbing_cost,
         )  # fmt: skip
         shapes = [(x.shape[0] + 1, y.shape[0] + 1), (x.shape[0] + 1,) * 2, (y.shape[0] + 1,) * 2]
         if memory is not None and bounded.uses_bounded(shapes, memory):
-            need = bounded._online.dense_bytes(shapes)
+            need = bounded.dense_bytes(shapes)
             raise ValueError(_NO_BOUNDED_VARIANTS.format(need=need))
         costs = [cost_matrix(cost, x, y), cost_matrix(cost, x, x), cost_matrix(cost, y, y)]
         if absorbing_cost is None:
-            absorbing_cost = default_absorbing_cost(_cost_range(cost), costs[:1])
+            absorbing_cost = default_absorbing_cost(cost_range(cost), costs[:1])
         costs[0], expert_weights, learner_weights = augment(
             costs[0], a, alpha, b, beta, absorbing_cost
         )
@@ -706,7 +633,7 @@ def sinkhorn_divergence(
             )
         costs = [cost_matrix(cost, x, y), cost_matrix(cost, x, x), cost_matrix(cost, y, y)]
         a_xx, b_yy = expert_weights, learner_weights
-    check_reg_scale(reg, costs, debiased=True, cost_range=_cost_range(cost))
+    check_reg_scale(reg, costs, debiased=True, cost_range=cost_range(cost))
     res = _quietly(
         sinkhorn_batch,
         costs,
@@ -716,7 +643,7 @@ def sinkhorn_divergence(
         max_iter=max_iter,
         tol=tol,
     )
-    _warn_unconverged(
+    warn_metric_unconverged(
         res.converged, res.errors, max_iter, tol, _INSPECT.format(func="sinkhorn_divergence")
     )
     o = res.objectives
@@ -725,35 +652,8 @@ def sinkhorn_divergence(
 
 def _bounded_divergence(x, y, a, b, cost, reg, max_iter, tol, memory, progress):
     """The debiased divergence from three bounded solves (x-y, x-x, y-y)."""
-    bounded.refuse_grad(x, y, a, b)
-    n, m = x.shape[0], y.shape[0]
-    for p, q in ((n, m), (n, n), (m, m)):
-        bounded.check_budget(p, q, x, cost, memory, False)
-    a64 = check_weights(a, n, "expert_weights")
-    b64 = check_weights(b, m, "learner_weights")
-    scale_checked = []
-    results = []
-    pairs = ((x, y), (x, x), (y, y))
-    weights = ((a64, b64), (a64, a64), (b64, b64))
-    for (p, q), (wp, wq) in zip(pairs, weights, strict=True):
-
-        def make(ops, p=p, q=q):
-            src = bounded.source(p, q, cost, ops)
-            scale_checked.append(bounded.magnitude(src, memory))
-            check_reg_scale(
-                reg,
-                [np.array([[max(scale_checked)]])],
-                debiased=True,
-                cost_range=_cost_range(cost),
-            )
-            return src
-
-        results.append(
-            bounded.solve_source(
-                make, x, wp, wq, reg, max_iter=max_iter, tol=tol, memory=memory, progress=progress
-            )
-        )
-    _warn_unconverged(
+    results = bounded.divergence_solves(x, y, a, b, cost, reg, max_iter, tol, memory, progress)
+    warn_metric_unconverged(
         [r.converged for r in results],
         [r.error for r in results],
         max_iter,
@@ -766,7 +666,9 @@ def _bounded_divergence(x, y, a, b, cost, reg, max_iter, tol, memory, progress):
     return _scalar_like(o[0] - 0.5 * o[1] - 0.5 * o[2], x)
 
 
-def transport_rewards(plan: ArrayLike, C: ArrayLike, *, shaped: bool = False) -> Array:
+def transport_rewards(
+    plan: ArrayLike, C: ArrayLike, *, shaped: bool = False, check: bool = True
+) -> Array:
     r"""Per-learner-sample reward proxy from a plan and its cost matrix.
 
     The reward of learner sample :math:`j` is minus its transported cost
@@ -789,6 +691,10 @@ def transport_rewards(plan: ArrayLike, C: ArrayLike, *, shaped: bool = False) ->
         non-numeric data, NaN and inf are refused).
     shaped : bool, default False
         A bool (or numpy bool); anything else raises TypeError.
+    check : bool, default True
+        False skips every check of ``plan``, ``C`` and ``shaped``: for a caller that
+        has them already as floating arrays of one type and shape, finite, and a bool
+        (a trainer's inner loop); the rewards are the same.
 
     Returns
     -------
@@ -813,6 +719,8 @@ def transport_rewards(plan: ArrayLike, C: ArrayLike, *, shaped: bool = False) ->
     >>> transport_rewards(P, C, shaped=True)
     array([1., 0.])
     """
+    if not check:
+        return _transport_rewards(plan, C, shaped)
     shaped = check_bool(shaped, "shaped")
     backend_of(plan, C)
     plan = check_cost_matrix(plan, "plan")
@@ -886,7 +794,7 @@ def sinkhorn_rewards(
     res = _quietly(
         sinkhorn, expert_weights, learner_weights, C, reg=reg, max_iter=max_iter, tol=tol
     )
-    _warn_unconverged(
+    warn_metric_unconverged(
         res.converged, res.error, max_iter, tol, _INSPECT.format(func="sinkhorn_rewards")
     )
     return transport_rewards(res.plan, C, shaped=shaped)

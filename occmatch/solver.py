@@ -613,7 +613,7 @@ def sinkhorn_batch(
     >>> res.values.shape, [p.shape for p in res.plans], bool(res.converged.all())
     ((2,), [(3, 5), (4, 2)], True)
     """
-    return _sinkhorn_batch(
+    return solve_batch(
         costs,
         reg=reg,
         a=a,
@@ -702,7 +702,7 @@ def _tensor_batch_result(solved: list[Solved], like: Any, plans: bool) -> Sinkho
     )
 
 
-def _sinkhorn_batch(
+def solve_batch(
     costs: Any,
     *,
     reg: float,
@@ -717,8 +717,15 @@ def _sinkhorn_batch(
     checked: bool = False,
     allow_coarser: bool = False,
 ) -> SinkhornBatchResult:
-    """:func:`sinkhorn_batch`; without ``plans`` its ``plans`` are None.
+    """:func:`sinkhorn_batch` with the options of the metric functions (package-internal).
 
+    Returns
+    -------
+    SinkhornBatchResult
+        As :func:`sinkhorn_batch`'s; without ``plans`` its ``plans`` are None.
+
+    Notes
+    -----
     The values, objectives, potentials and errors are those of the solve with
     plans; a cost carrying autograd still gets its plan, from which its value is
     formed (and dropped then). ``checked`` says that the costs have passed

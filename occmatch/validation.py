@@ -27,6 +27,7 @@ __all__ = [
     "REG_MAX_RELATIVE_DEBIASED",
     "REG_MIN_RELATIVE",
     "check_bool",
+    "check_confidence",
     "check_cost_matrix",
     "check_int",
     "check_memory",
@@ -70,6 +71,29 @@ def check_int(x: Any, name: str, minimum: int) -> int:
     if x < minimum:
         raise ValueError(f"{name} must be >= {minimum}, got {x}")
     return int(x)
+
+
+def check_confidence(confidence: Any) -> float:
+    """The confidence level of an interval or a test, checked.
+
+    Returns
+    -------
+    float
+        ``confidence`` as a float in (0, 1).
+
+    Raises
+    ------
+    TypeError
+        Not a real number (a bool included).
+    ValueError
+        Outside (0, 1).
+    """
+    if isinstance(confidence, bool) or not isinstance(confidence, numbers.Real):
+        raise TypeError(f"confidence must be a number in (0, 1), got {confidence!r}")
+    confidence = float(confidence)
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence must lie in (0, 1), got {confidence}")
+    return confidence
 
 
 def check_tol(tol: Any, name: str = "tol") -> float:

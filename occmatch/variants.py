@@ -50,8 +50,9 @@ from typing import Any
 
 import numpy as np
 
-from occmatch._arrays import _is_episode_like, as_samples, is_tensor
+from occmatch._arrays import as_samples, is_episode_like, is_tensor
 from occmatch._typing import Samples, Terminated
+from occmatch.validation import check_pair
 
 __all__ = ["OccupancyWeights", "occupancy_weights"]
 
@@ -125,7 +126,7 @@ def _flag(x: Any) -> Any:
 
 def _episodes(x: Any) -> list:
     """The episodes of a sample set: a list of episodes, or the one episode given."""
-    if isinstance(x, list) and x and all(_is_episode_like(e) for e in x):
+    if isinstance(x, list) and x and all(is_episode_like(e) for e in x):
         return list(x)
     return [x]
 
@@ -350,3 +351,80 @@ def default_absorbing_cost(cost_range: float | None, costs: list) -> float:
     for C in costs:
         top = max(top, float(C.detach().max()) if is_tensor(C) else float(np.max(C)))
     return top
+
+
+def variants_on(horizon, discount, expert_terminated, learner_terminated, absorbing_cost) -> bool:
+    """Whether any variant option of a distance is set.
+
+    Returns
+    -------
+    bool
+        True when ``horizon`` or ``discount`` is given; False when every option is None
+        (the paper's weights, computed as without the options, bit for bit).
+
+    Raises
+    ------
+    ValueError
+        A termination flag or ``absorbing_cost`` given without ``horizon``.
+    """
+    if horizon is None and (
+        expert_terminated is not None
+        or learner_terminated is not None
+        or absorbing_cost is not None
+    ):
+        raise ValueError(
+            "expert_terminated, learner_terminated and absorbing_cost apply with a "
+            "horizon only: give horizon=T (the episodes' time limit)"
+        )
+    return horizon is not None or discount is not None
+
+
+def variant_sides(
+    expert, learner, expert_weights, learner_weights, horizon, discount, e_term, l_term, names
+):
+    """Samples, weights and absorbing masses of both sides under the variant options.
+
+    Returns
+    -------
+    tuple
+        ``(x, a, alpha, y, b, beta)``: the expert's samples (n, d), weights ((n,) float64
+        or None for uniform) and absorbing mass (float), then the learner's (m, d), (m,)
+        or None, and float, as :func:`side` gives them (``names`` names the two sides in
+        errors).
+
+    Raises
+    ------
+    ValueError
+        Sample weights given beside ``horizon`` or ``discount``, or a bad option.
+    """
+    if expert_weights is not None or learner_weights is not None:
+        raise ValueError(
+            "horizon and discount set the sample weights themselves: give them or "
+            "expert_weights / learner_weights, not both"
+        )
+    horizon, discount = check_horizon(horizon), check_discount(discount)
+    x, a, alpha = side(expert, horizon=horizon, discount=discount, terminated=e_term, name=names[0])
+    y, b, beta = side(learner, horizon=horizon, discount=discount, terminated=l_term, name=names[1])
+    return x, a, alpha, y, b, beta
+
+
+def variant_problem(
+    expert, learner, expert_weights, learner_weights, horizon, discount,
+    expert_terminated, learner_terminated, absorbing_cost,
+):  # fmt: skip
+    """The checked sides of a termination-aware or discounted distance of one pair.
+
+    Returns
+    -------
+    tuple
+        ``(x, a, alpha, y, b, beta, absorbing_cost)``: :func:`variant_sides` with the
+        pair checked by :func:`~occmatch.validation.check_pair` and the absorbing cost
+        by :func:`check_absorbing_cost`.
+    """
+    absorbing_cost = check_absorbing_cost(absorbing_cost)
+    x, a, alpha, y, b, beta = variant_sides(
+        expert, learner, expert_weights, learner_weights, horizon, discount,
+        expert_terminated, learner_terminated, ("expert", "learner"),
+    )  # fmt: skip
+    x, y = check_pair(x, y)
+    return x, a, alpha, y, b, beta, absorbing_cost

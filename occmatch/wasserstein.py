@@ -17,10 +17,10 @@ import numpy as np
 
 from occmatch._arrays import from_float64, is_tensor, to_float64
 from occmatch._typing import CostLike, Samples, Scalar, Terminated, Weights
-from occmatch.costs import cost_matrix
+from occmatch.costs import cost_matrix, cost_range
 from occmatch.solver import ConvergenceWarning
 from occmatch.validation import check_int, check_pair, check_sample_weights
-from occmatch.variants import augment, default_absorbing_cost
+from occmatch.variants import augment, default_absorbing_cost, variant_problem, variants_on
 
 __all__ = ["wasserstein_distance"]
 
@@ -168,17 +168,16 @@ def wasserstein_distance(
     >>> bool(w <= sinkhorn_distance(expert, learner))
     True
     """
-    from occmatch.sinkhorn import _cost_range, _variant_problem, _variants_on
 
     max_iter = check_int(max_iter, "max_iter", 1)
-    if _variants_on(horizon, discount, expert_terminated, learner_terminated, absorbing_cost):
-        x, a, alpha, y, b, beta, absorbing_cost = _variant_problem(
+    if variants_on(horizon, discount, expert_terminated, learner_terminated, absorbing_cost):
+        x, a, alpha, y, b, beta, absorbing_cost = variant_problem(
             expert, learner, expert_weights, learner_weights, horizon, discount,
             expert_terminated, learner_terminated, absorbing_cost,
         )  # fmt: skip
         C = cost_matrix(cost, x, y)
         if absorbing_cost is None:
-            absorbing_cost = default_absorbing_cost(_cost_range(cost), [C])
+            absorbing_cost = default_absorbing_cost(cost_range(cost), [C])
         a = np.full(x.shape[0], (1 - alpha) / x.shape[0]) if a is None else a
         b = np.full(y.shape[0], (1 - beta) / y.shape[0]) if b is None else b
         C, a, b = augment(C, a, alpha, b, beta, absorbing_cost)

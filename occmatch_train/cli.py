@@ -134,7 +134,7 @@ COMMANDS: dict[str, Command] = {
 }
 
 
-def _field_kind(tp) -> tuple[type, bool, bool]:
+def field_kind(tp) -> tuple[type, bool, bool]:
     """Return (scalar type, optional, is_tuple) for a supported field annotation."""
     optional = False
     origin = typing.get_origin(tp)
@@ -184,7 +184,7 @@ def add_config_arguments(parser: argparse.ArgumentParser, config_cls: type) -> N
         text = f.metadata.get("help")
         if not text:
             raise TypeError(f"{config_cls.__name__}.{f.name} has no help metadata")
-        scalar, optional, is_tuple = _field_kind(hints[f.name])
+        scalar, optional, is_tuple = field_kind(hints[f.name])
         flags = ["--" + f.name.replace("_", "-"), *f.metadata.get("aliases", ())]
         if "default" not in text.lower():
             text = f"{text} (default: {_shown(getattr(defaults, f.name), is_tuple)})"
@@ -210,9 +210,9 @@ def add_config_arguments(parser: argparse.ArgumentParser, config_cls: type) -> N
             )
 
 
-def _check_type(config_cls: type, name: str, value, tp) -> object:
+def check_type(config_cls: type, name: str, value, tp) -> object:
     """``value`` as the field's type, or a ValueError naming the field."""
-    scalar, optional, is_tuple = _field_kind(tp)
+    scalar, optional, is_tuple = field_kind(tp)
     if value is None:
         if optional:
             return None
@@ -271,7 +271,7 @@ def make_config(config_cls: type, preset: str | None = None, **overrides):
         raise ValueError(f"unknown {config_cls.__name__} fields: {sorted(unknown)}")
     values.update(overrides)
     hints = typing.get_type_hints(config_cls)
-    values = {n: _check_type(config_cls, n, v, hints[n]) for n, v in values.items()}
+    values = {n: check_type(config_cls, n, v, hints[n]) for n, v in values.items()}
     config = config_cls(**values)
     if hasattr(config, "validate"):
         config.validate()

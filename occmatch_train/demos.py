@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from occmatch._npz import DEFAULT_MAX_BYTES, ArchiveError, open_arrays
+from occmatch.io import DEFAULT_MAX_BYTES, ArchiveError, open_arrays
 
 from .checkpoint import atomic_write_bytes
 from .envs import RunningNormalizer

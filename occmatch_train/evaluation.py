@@ -648,12 +648,12 @@ def evaluate_policy_file(
 
 def _beside_the_expert(env_id: str, demos_path: Path, protocol: str, spec: dict, ret) -> dict:
     """The bundled expert's return and, for the same expert trajectories, its floor."""
-    from .run_summary import _floor_of, expert_reference
+    from .run_summary import expert_reference, floor_of
 
     ref = expert_reference(env_id) or {}
     bundled = bundled_data_dir(env_id) / "demos.npz"
     same_file = bundled.is_file() and Path(demos_path).resolve() == bundled.resolve()
-    floor = _floor_of(ref, {"protocol": protocol, "expert": spec}) if same_file else None
+    floor = floor_of(ref, {"protocol": protocol, "expert": spec}) if same_file else None
     expert_return = ref.get("return_mean")
     return {
         "expert_return_mean": expert_return,

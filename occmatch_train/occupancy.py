@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 import occmatch
-from occmatch._npz import ArchiveError, open_arrays
+from occmatch.io import ArchiveError, open_arrays
 
 from .checkpoint import atomic_write_bytes
 from .demos import Demonstrations

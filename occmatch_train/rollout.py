@@ -206,7 +206,7 @@ def episode_seed(seed: int, *keys: int) -> int:
     return int(ss.generate_state(1, dtype=np.uint32)[0])
 
 
-def _make_actor(policy, deterministic: bool, generator):
+def make_actor(policy, deterministic: bool, generator):
     """A fast ``obs_norm (n, obs_dim) float32 -> actions (n, act_dim) float32`` function.
 
     The policy is fixed during a collection, so its MLP is evaluated with numpy on copies
@@ -384,7 +384,7 @@ def collect_episodes(
         (n, act_dim) for a batch of n observations.
     """
     limit = _episode_limit(envs, normalizer, steps, episodes, max_episode_steps, action_noise)
-    actor = _make_actor(policy, deterministic, generator)
+    actor = make_actor(policy, deterministic, generator)
     if action_noise > 0:
         actor = _noisy(actor, envs, action_noise, seed)
     n_env = envs.num_envs

@@ -134,7 +134,7 @@ def expert_reference(env_id: str) -> dict | None:
     return ref
 
 
-def _floor_of(ref: dict, evaluation: dict) -> dict | None:
+def floor_of(ref: dict, evaluation: dict) -> dict | None:
     """The expert's floor scored against the same expert set as ``evaluation``, if any."""
     if evaluation.get("protocol", "in-sample") == "held-out":
         floor = ref.get("floor")
@@ -617,7 +617,7 @@ def run_summary(cfg, evaluation: dict, rows: list[dict] | None = None) -> tuple[
         Those numbers, what the per-iteration columns mean, and the next command.
     """
     ref = expert_reference(cfg.env_id) or {}
-    floor = _floor_of(ref, evaluation)
+    floor = floor_of(ref, evaluation)
     same_set = floor is not None
     protocol = evaluation.get("protocol", "in-sample")
     summary = {

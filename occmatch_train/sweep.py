@@ -61,7 +61,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from . import run_state
-from .cli import COMMANDS, _check_type, _field_kind, config_to_json, make_config
+from .cli import COMMANDS, check_type, config_to_json, field_kind, make_config
 from .config import TENSORBOARD_MISSING, bundled_data_dir
 from .methods import sweep_methods
 from .run_state import (
@@ -331,11 +331,11 @@ def _axes(grid: dict, where: str) -> dict:
 def _coerce(cls: type, name: str, value, where: str):
     """``value`` checked against the field ``cls.name`` ("none" is None where optional)."""
     hints = typing.get_type_hints(cls)
-    _, optional, _ = _field_kind(hints[name])
+    _, optional, _ = field_kind(hints[name])
     if optional and isinstance(value, str) and value.lower() == "none":
         value = None
     try:
-        return _check_type(cls, name, value, hints[name])
+        return check_type(cls, name, value, hints[name])
     except ValueError as exc:
         raise ValueError(f"{where}: {exc}") from None
 

@@ -271,9 +271,9 @@ def play_episode(
     """
     import torch
 
-    from .rollout import _make_actor
+    from .rollout import make_actor
 
-    actor = _make_actor(policy, True, torch.Generator().manual_seed(0))
+    actor = make_actor(policy, True, torch.Generator().manual_seed(0))
     low = np.asarray(env.action_space.low, dtype=np.float64)
     high = np.asarray(env.action_space.high, dtype=np.float64)
     obs, _ = env.reset(seed=int(reset_seed))

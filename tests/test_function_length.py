@@ -2,10 +2,8 @@
 
 A function's code lines are the lines of its body that hold code: its docstring, blank
 lines and comment-only lines do not count (the docstrings of functions defined inside it
-neither); a function defined inside another counts in both. The check is enabled package
-by package (:data:`ENABLED`): occmatch_train now, occmatch once its long functions are
-split (until then its test is an expected failure, strict, so that it reports when the
-last one is split; ``too_long("occmatch")`` lists them).
+neither); a function defined inside another counts in both. Both packages are checked
+(:data:`PACKAGES`); ``too_long(package)`` lists the functions over the limit.
 """
 
 from __future__ import annotations
@@ -22,11 +20,8 @@ ROOT = Path(__file__).resolve().parents[1]
 #: The most code lines a function may have.
 MAX_CODE_LINES = 80
 
-#: Package -> whether the check is enabled for it.
-ENABLED = {
-    "occmatch_train": True,
-    "occmatch": False,  # to be enabled once its long functions are split
-}
+#: The packages checked.
+PACKAGES = ("occmatch", "occmatch_train")
 
 
 def _docstring_lines(node: ast.AST) -> set[int]:
@@ -104,18 +99,7 @@ def test_code_lines_leave_out_docstrings_comments_and_blank_lines():
     assert function_lengths(source) == {"f (line 1)": 4, "g (line 8)": 2}
 
 
-@pytest.mark.parametrize(
-    "package",
-    [
-        pytest.param(
-            name,
-            marks=[]
-            if on
-            else pytest.mark.xfail(strict=True, reason=f"{name}: long functions not yet split"),
-        )
-        for name, on in ENABLED.items()
-    ],
-)
+@pytest.mark.parametrize("package", PACKAGES)
 def test_no_function_is_longer_than_the_limit(package):
     long = too_long(package)
     assert not long, "split these along their steps:\n" + "\n".join(long)

@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 import occmatch
-from occmatch.sinkhorn import _transport_rewards
+from occmatch.sinkhorn import transport_rewards
 
 from ..occupancy import iteration_pairing, learner_samples
 from ..policies import mlp
@@ -420,7 +420,9 @@ class SinkhornReward(BatchRewardModel):
                 )
             else:
                 # (plans and costs finite and of one shape by construction: unchecked)
-                rewards[torch.from_numpy(cols)] = _transport_rewards(plan, block, True).double()
+                rewards[torch.from_numpy(cols)] = transport_rewards(
+                    plan, block, shaped=True, check=False
+                ).double()
             if learned:
                 plan = plan.to(ue.dtype)
                 objective = objective - (plan.sum() - (ue * (plan @ ul)).sum())

@@ -17,7 +17,7 @@ from occmatch import (
     sinkhorn_distance,
     sqeuclidean_cost,
 )
-from occmatch.costs import COSTS, cost_matrix, resolve_cost
+from occmatch.costs import COSTS, cost_matrix, cost_range, resolve_cost
 from tests.strategies import point_sets, seeds
 
 SCIPY_METRIC = {"cosine": "cosine", "sqeuclidean": "sqeuclidean", "euclidean": "euclidean"}
@@ -396,3 +396,18 @@ def test_cost_functions_reject_non_finite_samples(backend):
     for fn in COSTS.values():
         with pytest.raises(ValueError, match="x contains 1 non-finite"):
             fn(backend(x), backend(np.ones((1, 2))))
+
+
+def test_a_cost_declares_its_range_and_others_have_none():
+    assert cost_range("cosine") == 2.0 and cost_range(cosine_cost) == 2.0
+    assert cost_range(LearnedCosineCost(torch.nn.Linear(3, 2))) == 2.0
+    assert cost_range("sqeuclidean") is None and cost_range("euclidean") is None
+
+    def bounded_cost(x, y):
+        return np.minimum(cost_matrix("sqeuclidean", x, y), 5.0)
+
+    assert cost_range(bounded_cost) is None
+    bounded_cost.value_range = 5
+    assert cost_range(bounded_cost) == 5.0
+    with pytest.raises(ValueError, match="unknown cost"):
+        cost_range("manhattan")

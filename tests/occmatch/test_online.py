@@ -24,7 +24,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import occmatch
-from occmatch import SampleCost, _online, bounded, sinkhorn
+from occmatch import SampleCost, _online, _progress, bounded, sinkhorn
 from occmatch.costs import cosine_cost, cost_matrix, sqeuclidean_cost
 from occmatch.validation import check_memory, check_progress
 from tests.strategies import planted_problems, problems, random_weights, sample_pairs, seeds
@@ -261,7 +261,7 @@ def test_polish_cuts_passes():
     x, y, a, b = _gaussian_problem(150, 150, False, seed=0)
     runs = {}
     for polish in (False, True):
-        ops = _online._Ops(x)
+        ops = _online.Ops(x)
         src = _online.SamplesCost(x, y, cosine_cost, "cosine", ops)
         runs[polish] = _online.solve(
             src,
@@ -289,7 +289,7 @@ def test_numpy_kernels_route_equals_torch_route(cost):
     runs = {}
     for route in (None, False):
         with mock.patch.object(_online, "_TORCH_KERNELS", route):
-            ops = _online._Ops(x)
+            ops = _online.Ops(x)
             assert (ops._tfrom is None) == (route is False)
             A, B = np.random.default_rng(0).normal(size=(2, 37, 16))
             product = ops.matmul_t(A, B[:29])
@@ -322,7 +322,7 @@ def test_cpu_blocks_stay_in_cache_but_hold_whole_rows():
     x, y, a, b = _gaussian_problem(40, 30, False, seed=0)
     for cap in (64, 16):
         seen.clear()
-        ops = _online._Ops(x)
+        ops = _online.Ops(x)
         src = _online.SamplesCost(x, y, cosine_cost, "cosine", ops)
         with (
             mock.patch.object(_online, "_CPU_BLOCK_ENTRIES", cap),
@@ -351,7 +351,7 @@ def test_polish_ends_slow_scaling_stages():
             regs.append(eps)
             return polish(src, la, lb, f, g, eps, *args)
 
-        ops = _online._Ops(x)
+        ops = _online.Ops(x)
         src = _online.SamplesCost(x, y, sqeuclidean_cost, "sqeuclidean", ops)
         with (
             mock.patch.object(_online, "_POLISH_STAGES", on),
@@ -482,7 +482,7 @@ def test_check_memory_and_progress_options():
 
 
 def test_progress_reports(monkeypatch):
-    monkeypatch.setattr(_online, "_PROGRESS_AFTER", 0.0)
+    monkeypatch.setattr(_progress, "PROGRESS_AFTER", 0.0)
     rng = np.random.default_rng(0)
     x, y = rng.normal(size=(60, 4)), rng.normal(size=(50, 4))
     reports = []
@@ -578,7 +578,7 @@ def test_float32_blocks_keep_reg_001_correct():
     x, y = rng.normal(size=(400, 14)), rng.normal(size=(350, 14)) + 0.5
     ref = sinkhorn(None, None, cosine_cost(x, y), reg=0.01)
     xt, yt = torch.from_numpy(x).float(), torch.from_numpy(y).float()
-    ops = _online._Ops(xt, "float32")
+    ops = _online.Ops(xt, "float32")
     src = _online.SamplesCost(xt, yt, cosine_cost, "cosine", ops)
     a, b = np.full(400, 1 / 400), np.full(350, 1 / 350)
     res = _online.solve(src, a, b, 0.01, max_iter=20_000, tol=1e-9, eps_scaling=None, memory=10**8)
@@ -663,7 +663,7 @@ def test_float32_samples_converge_and_equal_dense():
 def _float32_blocks(x, y, cost="cosine"):
     """A float32-block source on the CPU (the CUDA default for float32 samples)."""
     xt, yt = torch.from_numpy(x).float(), torch.from_numpy(y).float()
-    ops = _online._Ops(xt, "float32")
+    ops = _online.Ops(xt, "float32")
     fn = {"cosine": cosine_cost, "sqeuclidean": sqeuclidean_cost}[cost]
     return _online.SamplesCost(xt, yt, fn, cost, ops)
 
@@ -739,7 +739,7 @@ def test_a_final_pass_that_keeps_missing_stops_the_solve():
     rounding of the iteration's blocks above tol), the solve stops unconverged after
     a few final passes that no longer improve, instead of running to max_iter."""
     x, y, a, b = _gaussian_problem(120, 90, False, seed=1)
-    ops = _online._Ops(x)
+    ops = _online.Ops(x)
     src = _SkewedCost(x, y, cosine_cost, "cosine", ops)
     res = _online.solve(src, a, b, 0.01, max_iter=100_000, tol=1e-9, eps_scaling=None, memory=10**7)
     assert res.stalled and not res.converged and res.n_iter < 1_000

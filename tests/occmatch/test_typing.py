@@ -12,11 +12,11 @@ import pytest
 import occmatch
 from occmatch import _typing
 
-# The modules whose public functions and classes have been annotated (occmatch._online
+# The modules whose public functions and classes have been annotated (occmatch._progress
 # exports Progress, through occmatch.bounded).
 COVERED = (
     "occmatch._arrays",
-    "occmatch._online",
+    "occmatch._progress",
     "occmatch.bounded",
     "occmatch.compare",
     "occmatch.costs",

@@ -158,3 +158,29 @@ def test_evaluate_with_horizon_and_no_terminations_is_the_paper_protocol():
     )
     assert c.per_episode[0] > a.per_episode[0] + 0.5
     assert c.per_episode[1:] == pytest.approx(a.per_episode[1:])
+
+
+def test_a_cost_that_declares_its_range_sets_the_absorbing_cost():
+    # without a declared range the absorbing point costs the matrix's largest entry;
+    # a cost's value_range replaces it, as an explicit absorbing_cost would
+    rng = np.random.default_rng(5)
+    a, b = _episode(rng, 20, terminated=True), _episode(rng, 30, terminated=False)
+
+    def capped(x, y):
+        return np.minimum(cost_matrix("sqeuclidean", x, y), 3.0)
+
+    kw = dict(horizon=100, reg=0.05)
+    x, y = occmatch.as_samples(a, "a"), occmatch.as_samples(b, "b")
+    top = float(capped(x, y).max())
+    undeclared = occmatch.sinkhorn_distance(a, b, cost=capped, **kw)
+    assert float(undeclared) == float(
+        occmatch.sinkhorn_distance(a, b, cost=capped, absorbing_cost=top, **kw)
+    )
+    capped.value_range = 7.0
+    declared = occmatch.sinkhorn_distance(a, b, cost=capped, **kw)
+    explicit = occmatch.sinkhorn_distance(a, b, cost=capped, absorbing_cost=7.0, **kw)
+    assert float(declared) == float(explicit) > float(undeclared)
+    w = occmatch.wasserstein_distance(a, b, cost=capped, horizon=100)
+    assert float(w) == float(
+        occmatch.wasserstein_distance(a, b, cost=capped, horizon=100, absorbing_cost=7.0)
+    )

@@ -1,0 +1,169 @@
+"""The epsilon-scaling schedule and the over-relaxation rule that every solver shares.
+
+Both solvers, the dense batched iteration (:mod:`occmatch._iteration`) and the
+bounded-memory one (:mod:`occmatch._online`), anneal the regularisation by the same
+schedule, end a stage by the same rule and adapt the over-relaxation the same way;
+this module is where those rules and their constants are written, and the solvers
+supply only their kernel operations around them.
+
+- :func:`eps_schedule`: the stages' regularisations, from the cost's range down to
+  ``reg`` by factors of 4 (by default when the range exceeds ``AUTO_SCALING_RATIO``
+  times ``reg`` and the solve is cold);
+- :func:`stage_over`: a stage before the last ends at a marginal error of
+  ``max(tol, STAGE_TOL)``, after ``STAGE_ITERS`` iterations or at the solve's
+  ``max_iter``;
+- :func:`adapt_omega` and :func:`relaxation`: the over-relaxation of the final
+  stage, first adapted at iteration ``ADAPT_FIRST`` (or the caller's earlier one),
+  then every 10 iterations, from the observed rate of the marginal error.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+__all__ = [
+    "ADAPT_FIRST",
+    "ADAPT_WINDOW",
+    "AUTO_SCALING_RATIO",
+    "OMEGA_MAX",
+    "STAGE_ITERS",
+    "STAGE_TOL",
+    "adapt_omega",
+    "eps_schedule",
+    "relaxation",
+    "stage_over",
+]
+
+#: Epsilon-scaling is on by default when the cost's range exceeds this many regs.
+AUTO_SCALING_RATIO = 1000.0
+#: A stage before the last ends at this marginal error (or after STAGE_ITERS).
+STAGE_TOL = 1e-5
+STAGE_ITERS = 300
+#: Cap of the over-relaxation parameter.
+OMEGA_MAX = 1.9
+#: The over-relaxation is first adapted at this iteration of the final stage ...
+ADAPT_FIRST = 6
+#: ... then every ADAPT_WINDOW iterations, from the error's rate over that window.
+ADAPT_WINDOW = 10
+
+
+def eps_schedule(
+    reg: float, spread: Callable[[], float], eps_scaling: bool | None, warm: bool
+) -> list[float]:
+    """The regularisations of the epsilon-scaling stages, the target ``reg`` last.
+
+    Parameters
+    ----------
+    reg : float
+        The target regularisation.
+    spread : callable () -> float
+        The range of the costs (largest entry less smallest), called only where the
+        schedule needs it.
+    eps_scaling : bool or None
+        True: scale; False: one stage at ``reg``; None: scale when cold (``warm``
+        False: a warm start replaces the annealing) and the range exceeds
+        ``AUTO_SCALING_RATIO * reg``.
+    warm : bool
+        Whether the solve starts from given potentials.
+
+    Returns
+    -------
+    list of float
+        Decreasing by factors of 4 from the first power-of-4 multiple of ``reg`` at
+        least the range, down to ``[..., 4 reg, reg]``; ``[reg]`` without scaling.
+    """
+    if eps_scaling is False or (eps_scaling is None and warm):
+        return [reg]
+    width = spread()
+    if eps_scaling is None:
+        eps_scaling = width > AUTO_SCALING_RATIO * reg
+    if not eps_scaling:
+        return [reg]
+    schedule = [reg]
+    while schedule[-1] * 4.0 < width:
+        schedule.append(schedule[-1] * 4.0)
+    return schedule[::-1]
+
+
+def stage_over(err, tol: float, it_stage: int, budget: int, n_iter: int, max_iter: int) -> bool:
+    """Whether a stage before the last is over.
+
+    Parameters
+    ----------
+    err : float or numpy.ndarray
+        The marginal error now: one problem's, or one per problem of a batch (the
+        stage is over when every problem's is small enough).
+    tol, it_stage, budget, n_iter, max_iter
+        The solve's tolerance, the stage's iterations so far and its budget
+        (``STAGE_ITERS`` or less), the solve's iterations so far and its limit.
+
+    Returns
+    -------
+    bool
+        True at an error of at most ``max(tol, STAGE_TOL)``, or once the stage or the
+        solve is out of iterations.
+    """
+    small = bool(np.all(err <= max(tol, STAGE_TOL)))
+    return small or it_stage >= budget or n_iter >= max_iter
+
+
+def adapt_omega(
+    omega: np.ndarray, err_then: np.ndarray, err_now: np.ndarray, window: int
+) -> np.ndarray:
+    """Adapt the over-relaxation of each problem from its error over ``window`` iterations.
+
+    The observed linear rate ``rho`` of the marginal error under relaxation ``w``
+    gives, through Young's relation for two-block SOR,
+    ``theta = (rho + w - 1)^2 / (rho w^2)``, the rate of plain Sinkhorn; the
+    optimal relaxation for it is ``2 / (1 + sqrt(1 - theta))``. ``w`` only grows
+    this way (capped at ``OMEGA_MAX``); an error that grew over the window halves
+    ``w - 1``.
+
+    Returns
+    -------
+    numpy.ndarray, shape (B,)
+        The new relaxations (a copy; ``omega`` is not changed).
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rho = (err_now / err_then) ** (1.0 / window)
+    omega = omega.copy()
+    grew = ~(rho < 1.0)
+    omega[grew] = 1.0 + 0.5 * (omega[grew] - 1.0)
+    ok = ~grew & (rho > 0.0)
+    r, w = rho[ok], omega[ok]
+    theta = np.clip((r + w - 1.0) ** 2 / (r * w * w), 0.0, 1.0 - 1e-9)
+    omega[ok] = np.minimum(np.maximum(w, 2.0 / (1.0 + np.sqrt(1.0 - theta))), OMEGA_MAX)
+    return omega
+
+
+def relaxation(
+    omega: np.ndarray, history: list, it_stage: int, adapt_first: int = ADAPT_FIRST
+) -> np.ndarray:
+    """The over-relaxation after iteration ``it_stage`` of the final stage.
+
+    Parameters
+    ----------
+    omega : numpy.ndarray, shape (B,)
+        The relaxations now.
+    history : list of numpy.ndarray, each (B,)
+        The marginal errors of the stage's past iterations, oldest first.
+    it_stage : int
+        The stage's iterations so far.
+    adapt_first : int
+        The iteration of the first adaptation (``ADAPT_FIRST`` unless the caller's
+        polish ends the relaxed phase sooner).
+
+    Returns
+    -------
+    numpy.ndarray, shape (B,)
+        Adapted (:func:`adapt_omega`) at ``adapt_first`` over the iterations since the
+        second, and every ``ADAPT_WINDOW`` iterations after over the last window;
+        ``omega`` itself otherwise.
+    """
+    if it_stage == adapt_first:
+        return adapt_omega(omega, history[1], history[-1], it_stage - 2)
+    if len(history) > ADAPT_WINDOW and it_stage % ADAPT_WINDOW == 0:
+        return adapt_omega(omega, history[-ADAPT_WINDOW - 1], history[-1], ADAPT_WINDOW)
+    return omega

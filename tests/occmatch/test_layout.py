@@ -1,0 +1,38 @@
+"""The modules of occmatch import each other without a circle and use no module's
+underscore names but their own (its underscore modules are its internal layers)."""
+
+from __future__ import annotations
+
+from tests.package_layout import find_cycle, import_graph, private_crossings
+
+
+def test_the_graph_is_read_from_every_module():
+    graph = import_graph("occmatch")
+    assert {"occmatch", "occmatch._online", "occmatch._schedule", "occmatch.sinkhorn"} <= set(graph)
+    assert "occmatch._schedule" in graph["occmatch._online"]
+    assert "occmatch._schedule" in graph["occmatch._iteration"]
+
+
+def test_no_module_of_occmatch_imports_itself_through_others():
+    # type-checking imports count: occmatch._typing names Progress from a leaf module
+    cycle = find_cycle(import_graph("occmatch"))
+    assert cycle is None, " -> ".join(cycle)
+
+
+def test_no_module_of_occmatch_uses_another_modules_private_names():
+    crossings = private_crossings("occmatch")
+    assert crossings == [], "\n".join(crossings)
+
+
+def test_both_solvers_take_the_schedule_from_one_module():
+    # the stage rule and the relaxation are written once (occmatch._schedule)
+    import occmatch._iteration as dense
+    import occmatch._online as blocked
+    from occmatch import _schedule
+
+    for module in (dense, blocked):
+        assert module.eps_schedule is _schedule.eps_schedule
+        assert module.stage_over is _schedule.stage_over
+        assert module.relaxation is _schedule.relaxation
+        for name in ("_STAGE_TOL", "_STAGE_ITERS", "_AUTO_SCALING_RATIO", "_ADAPT_FIRST"):
+            assert not hasattr(module, name), f"{module.__name__}.{name}"
