@@ -226,16 +226,24 @@ def solve_chunk(
         if not final and n_iter >= max_iter:
             # The budget ran out before the schedule reached reg: the outcome is this
             # stage's, at its larger eps (the later stages would get no iteration).
-            st.KTu = kern.kernel_t_times(st.K, st.u)
-            st.KTu += kern.TINY
-            live = st.alive.copy()
+            st.duals.KTu = kern.kernel_t_times(st.problem.K, st.duals.u)
+            st.duals.KTu += kern.TINY
+            live = st.problem.alive.copy()
             _finish_unconverged(st, np.ones(len(live), dtype=bool))
             _record(np.ones(len(live), dtype=bool), st, out, n_iter, sizes, tol)
             for k in live:
                 out[k].converged = False
             break
         # The next stage starts from this one's potentials (scalings absorbed).
-        a, b, row_ok, col_ok, F, G, K = (st.a, st.b, st.row_ok, st.col_ok, st.F, st.G, st.K)
+        a, b, row_ok, col_ok, F, G, K = (
+            st.problem.a,
+            st.problem.b,
+            st.problem.row_ok,
+            st.problem.col_ok,
+            st.duals.F,
+            st.duals.G,
+            st.problem.K,
+        )
     return out  # type: ignore[return-value]
 
 
@@ -314,76 +322,82 @@ def _run_stage(
     every problem's error is at most ``max(tol, STAGE_TOL)`` or after ``budget``
     iterations.
     """
-    n = st.a.shape[1]  # the chunk's rows: Newton's entry threshold and size limit
+    n = st.problem.a.shape[1]  # the chunk's rows: Newton's entry threshold and size limit
     newton_ok = n <= newton.NEWTON_MAX_SIDE
     adapt_first = _ADAPT_FIRST_NEWTON if newton_ok else ADAPT_FIRST
     it_stage = 0
     while True:
         # Column sums K^T u, floored by adding TINY (padding: exactly TINY, as K is 0
         # there; any column sum above 1e-284 is unchanged, and none is 0).
-        st.KTu = kern.kernel_t_times(st.K, st.u)
-        st.KTu += kern.TINY
+        st.duals.KTu = kern.kernel_t_times(st.problem.K, st.duals.u)
+        st.duals.KTu += kern.TINY
         # Marginal errors of the current plan u K v (Kv is from v, unchanged).
-        err = np.maximum(_norms(st.u * st.Kv - st.a), _norms(st.v * st.KTu - st.b))
+        err = np.maximum(
+            _norms(st.duals.u * st.duals.Kv - st.problem.a),
+            _norms(st.duals.v * st.duals.KTu - st.problem.b),
+        )
         if final:
             # Converged, or out of iterations (recorded as unconverged).
             if n_iter < max_iter:
                 done = err <= tol
             else:
                 done = np.ones(len(err), dtype=bool)
-                late = (err > tol) & ~st.recorded
+                late = (err > tol) & ~st.stage.recorded
                 if late.any():
                     _finish_unconverged(st, late)
-            done &= ~st.recorded
+            done &= ~st.stage.recorded
             if done.any():
                 _record(done, st, out, n_iter, sizes, tol)
-            if st.recorded.any():
-                if st.recorded.all():
+            if st.stage.recorded.any():
+                if st.stage.recorded.all():
                     return n_iter
-                if st.recorded.sum() * _COMPACT_SHARE >= len(st.alive) or it_stage % 16 == 0:
+                if (
+                    st.stage.recorded.sum() * _COMPACT_SHARE >= len(st.problem.alive)
+                    or it_stage % 16 == 0
+                ):
                     err = err[st.compact(sizes)]
         elif stage_over(err, tol, it_stage, budget, n_iter, max_iter):
             # Carry the scalings into the potentials for the next stage.
-            st.absorb(np.ones(len(st.alive), dtype=bool))
+            st.absorb(np.ones(len(st.problem.alive), dtype=bool))
             return n_iter
-        if overrelax and st.history:
+        if overrelax and st.stage.history:
             # Over-relaxation adapted before the asymptotic regime (a poor warm start,
             # say) can diverge: a problem whose error grew by _OMEGA_RESET_GROWTH in one
             # iteration goes back to plain updates (a later adaptation may raise it).
-            grew = (err > _OMEGA_RESET_GROWTH * st.history[-1]) & (st.omega > 1.0)
+            grew = (err > _OMEGA_RESET_GROWTH * st.stage.history[-1]) & (st.stage.omega > 1.0)
             if grew.any():
-                st.omega = np.where(grew, 1.0, st.omega)
-        st.history.append(err)
+                st.stage.omega = np.where(grew, 1.0, st.stage.omega)
+        st.stage.history.append(err)
 
         # Newton mode: entered on a small error, with plain column updates.
         any_newton = newton_ok and newton.enter(st, err, n, tol)
-        omega = np.where(st.newton, 1.0, st.omega) if any_newton else st.omega
+        omega = np.where(st.polish.newton, 1.0, st.stage.omega) if any_newton else st.stage.omega
         plain = bool((omega == 1.0).all())
         # The Sinkhorn update, columns then rows (over-relaxed where omega > 1).
         # b_fill is b on the problem's columns and TINY elsewhere, where the update
         # is then TINY / TINY = 1: padding and zero-weight columns stay at one.
         if plain:
-            st.v = st.b_fill / st.KTu
+            st.duals.v = st.problem.b_fill / st.duals.KTu
         else:
             # v_new / v, 1 on padding (where b_fill = K^T u = TINY and v = 1)
-            ratio = np.divide(st.b_fill, st.KTu)
-            ratio /= st.v
-            st.v = _relaxed(st.v, ratio, omega)
-        st.Kv = kern.kernel_times(st.K, st.v)
-        u_new = st.a_fill / np.maximum(st.Kv, kern.TINY)
+            ratio = np.divide(st.problem.b_fill, st.duals.KTu)
+            ratio /= st.duals.v
+            st.duals.v = _relaxed(st.duals.v, ratio, omega)
+        st.duals.Kv = kern.kernel_times(st.problem.K, st.duals.v)
+        u_new = st.problem.a_fill / np.maximum(st.duals.Kv, kern.TINY)
         if any_newton:
             # With the columns exact, the plan's error is the row error g (a is 0,
             # u is 1 and K v is 0 off the problems' rows).
-            g = _norms(st.a - st.u * st.Kv)
-            finished = st.newton & (g <= tol) & ~st.recorded & final
+            g = _norms(st.problem.a - st.duals.u * st.duals.Kv)
+            finished = st.polish.newton & (g <= tol) & ~st.stage.recorded & final
             if finished.any():
                 _record(finished, st, out, n_iter, sizes, tol)
             newton.polish(st, u_new, g)
-        st.u = u_new if plain else _relaxed(st.u, u_new / st.u, omega)
+        st.duals.u = u_new if plain else _relaxed(st.duals.u, u_new / st.duals.u, omega)
         n_iter += 1
         it_stage += 1
         if overrelax:
-            st.omega = relaxation(st.omega, st.history, it_stage, adapt_first)
+            st.stage.omega = relaxation(st.stage.omega, st.stage.history, it_stage, adapt_first)
         st.absorb_if_large()
 
 
@@ -405,9 +419,9 @@ def _finish_unconverged(st: State, late: np.ndarray) -> None:
     Parameters
     ----------
     st : State
-        The final stage's state at the top of an iteration (``st.KTu`` is ``K^T u``
+        The final stage's state at the top of an iteration (``st.duals.KTu`` is ``K^T u``
         of the current ``u``, floored).
-    late : numpy.ndarray of bool, shape (len(st.alive),)
+    late : numpy.ndarray of bool, shape (len(st.problem.alive),)
         The unrecorded problems whose marginal error is above the tolerance.
 
     Returns
@@ -415,21 +429,23 @@ def _finish_unconverged(st: State, late: np.ndarray) -> None:
     None
     """
     js = np.flatnonzero(late).tolist()
-    stepped = late & st.newton & st.polished
+    stepped = late & st.polish.newton & st.polish.polished
     if stepped.any():
         # What the next iteration would do before judging: the column update (the
         # semi-dual's columns are exact), then the row error g and J.
         for j in js:
             _column_update(st, j)
         idx = np.flatnonzero(stepped)
-        st.J[idx] = newton.semi_dual(st, idx)
-        g = _norms(st.a - st.u * st.Kv)
-        undone = newton.judge_steps(st, stepped, np.ones_like(st.u), g)
+        st.polish.J[idx] = newton.semi_dual(st, idx)
+        g = _norms(st.problem.a - st.duals.u * st.duals.Kv)
+        undone = newton.judge_steps(st, stepped, np.ones_like(st.duals.u), g)
         for j in np.flatnonzero(undone).tolist():
             # The restored scalings are those of the step's start, after its column
             # update: K^T u again, so that the columns are exact to rounding.
-            st.KTu[j : j + 1] = kern.kernel_t_times(st.K[j : j + 1], st.u[j : j + 1])
-            st.KTu[j] += kern.TINY
+            st.duals.KTu[j : j + 1] = kern.kernel_t_times(
+                st.problem.K[j : j + 1], st.duals.u[j : j + 1]
+            )
+            st.duals.KTu[j] += kern.TINY
             _column_update(st, j)
     else:
         for j in js:
@@ -438,8 +454,8 @@ def _finish_unconverged(st: State, late: np.ndarray) -> None:
 
 def _column_update(st: State, j: int) -> None:
     """The plain column update ``v = b / K^T u`` of live problem ``j``, and ``K v``."""
-    st.v[j] = st.b_fill[j] / st.KTu[j]
-    st.Kv[j : j + 1] = kern.kernel_times(st.K[j : j + 1], st.v[j : j + 1])
+    st.duals.v[j] = st.problem.b_fill[j] / st.duals.KTu[j]
+    st.duals.Kv[j : j + 1] = kern.kernel_times(st.problem.K[j : j + 1], st.duals.v[j : j + 1])
 
 
 def _relaxed(x: np.ndarray, ratio: np.ndarray, omega: np.ndarray) -> np.ndarray:
@@ -465,40 +481,42 @@ def _record(finished, st: State, out, n_iter, sizes, tol) -> None:
     mass and value ``<P, C>``; the potentials, objectives and errors of the finished
     problems are then computed together, on their padded rows (the weights are 0
     and the scalings 1 on padding). The reported error is measured on the
-    stored plan itself. Without plans (``st.plans`` False) the marginals are
-    ``u * (K v)`` and ``v * (K^T u)``, from the products of this iteration (``st.Kv``
-    and ``st.KTu`` are those of the current scalings whenever a problem finishes),
+    stored plan itself. Without plans (``st.problem.plans`` False) the marginals are
+    ``u * (K v)`` and ``v * (K^T u)``, from the products of this iteration (``st.duals.Kv``
+    and ``st.duals.KTu`` are those of the current scalings whenever a problem finishes),
     and the value ``u^T (K * C) v``: one pass over the kernel, no plan.
     """
     J = np.flatnonzero(finished)
-    ks = st.alive[J]
-    u, v, a, b = st.u[J], st.v[J], st.a[J], st.b[J]
-    r_ok, c_ok = st.row_ok[J], st.col_ok[J]
-    eps = st.eps[J][:, None]
+    ks = st.problem.alive[J]
+    u, v, a, b = st.duals.u[J], st.duals.v[J], st.problem.a[J], st.problem.b[J]
+    r_ok, c_ok = st.problem.row_ok[J], st.problem.col_ok[J]
+    eps = st.problem.eps[J][:, None]
     own = sizes[ks]
     # (Python ints and floats in the per-problem loops: numpy scalars index slower)
     problems = list(zip(J.tolist(), ks.tolist(), own.tolist(), strict=True))
     values, mass = [0.0] * len(J), [0.0] * len(J)
     plans: list = [None] * len(J)
-    if st.plans:
+    if st.problem.plans:
         rows, cols = np.zeros_like(u), np.zeros_like(v)
         for i, (j, k, (n_k, m_k)) in enumerate(problems):
-            P = kern.plan_from_scalings(st.K[j, :n_k, :m_k], u[i, :n_k], v[i, :m_k])
+            P = kern.plan_from_scalings(st.problem.K[j, :n_k, :m_k], u[i, :n_k], v[i, :m_k])
             rows[i, :n_k], cols[i, :m_k] = P.sum(axis=1), P.sum(axis=0)
-            values[i], mass[i] = float(np.einsum("ij,ij->", P, st.costs[k])), float(P.sum())
+            values[i], mass[i] = float(np.einsum("ij,ij->", P, st.problem.costs[k])), float(P.sum())
             plans[i] = P
     else:
-        rows = u * st.Kv[J]
+        rows = u * st.duals.Kv[J]
         # (K^T u is floored at TINY: 0 off the problems' columns, as b is)
-        cols = np.where(b > 0, v * st.KTu[J], 0.0)
+        cols = np.where(b > 0, v * st.duals.KTu[J], 0.0)
         for i, (j, k, (n_k, m_k)) in enumerate(problems):
-            KC = np.multiply(st.K[j, :n_k, :m_k], st.costs[k], out=st.workspace(n_k, m_k))
+            KC = np.multiply(
+                st.problem.K[j, :n_k, :m_k], st.problem.costs[k], out=st.workspace(n_k, m_k)
+            )
             values[i] = float((KC @ v[i, :m_k]) @ u[i, :n_k])
             mass[i] = float(rows[i, :n_k].sum())
     mass = np.array(mass)
     with np.errstate(divide="ignore", invalid="ignore"):
-        f = st.F[J] + eps * np.log(u) - eps * np.log(a)
-        g = st.G[J] + eps * np.log(v) - eps * np.log(b)
+        f = st.duals.F[J] + eps * np.log(u) - eps * np.log(a)
+        g = st.duals.G[J] + eps * np.log(v) - eps * np.log(b)
     with np.errstate(invalid="ignore"):  # 0 * -inf on zero weights
         dual = np.where(r_ok, rows * f, 0.0).sum(axis=1) + np.where(c_ok, cols * g, 0.0).sum(axis=1)
     objectives = dual + eps[:, 0] * (1.0 - mass)
@@ -513,7 +531,7 @@ def _record(finished, st: State, out, n_iter, sizes, tol) -> None:
         f_k, g_k = f[i, :n_k], g[i, :m_k]
         # Zero-weight points: report the soft c-transform of the other potential.
         if part:
-            C = st.costs[k]
+            C = st.problem.costs[k]
             ro, co = r_ok[i, :n_k], c_ok[i, :m_k]
             if not ro.all():
                 f_k[~ro] = _ctransform(C[~ro], g_k, b[i, :m_k], float(eps[i, 0]))
@@ -527,7 +545,7 @@ def _record(finished, st: State, out, n_iter, sizes, tol) -> None:
         s.converged = s.error <= tol
         s.reg = float(eps[i, 0])
         out[k] = s
-    st.recorded[J] = True
+    st.stage.recorded[J] = True
 
 
 def _ctransform(C_rows: np.ndarray, g: np.ndarray, b: np.ndarray, eps: float) -> np.ndarray:

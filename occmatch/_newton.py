@@ -70,39 +70,40 @@ def enter(st: State, err: np.ndarray, n: int, tol: float) -> bool:
     ``n`` is the chunk's number of rows, ``tol`` the solve's tolerance. A problem
     enters once its error is below ``NEWTON_START / sqrt(n)`` and plain iterations at
     the rate of its last one (``err`` over the previous error, the last entry of
-    ``st.history`` before ``err``) would need more than ``NEWTON_MIN_REMAINING`` more
+    ``st.stage.history`` before ``err``) would need more than ``NEWTON_MIN_REMAINING`` more
     to reach ``tol``, or its rate is above ``NEWTON_FAST_RATE`` (plain iterations
     that slow may never reach ``tol``); a problem with no previous error waits an
     iteration. Problems cooling down after Newton gave up on them wait out their
-    cooldown first. Returns whether any problem is in Newton mode; if so, ``st.J`` is set to the
-    semi-dual of this iteration (the step acceptance of :func:`schedule` reads it).
+    cooldown first. Returns whether any problem is in Newton mode; if so,
+    ``st.polish.J`` is set to the semi-dual of this iteration (the step acceptance of
+    :func:`schedule` reads it).
     """
     entry = err <= NEWTON_START / np.sqrt(n)
-    if entry.any() and not st.newton.all():
-        if len(st.history) < 2:
+    if entry.any() and not st.polish.newton.all():
+        if len(st.stage.history) < 2:
             entry[:] = False
         else:
-            rate = err / np.maximum(st.history[-2], np.finfo(float).tiny)
+            rate = err / np.maximum(st.stage.history[-2], np.finfo(float).tiny)
             with np.errstate(divide="ignore", invalid="ignore"):
                 # (rate >= 1: no progress, Newton is due; err <= tol: none needed)
                 remaining = np.where(
                     rate < 1, np.log(tol / np.maximum(err, tol)) / np.log(rate), np.inf
                 )
             entry &= (remaining > NEWTON_MIN_REMAINING) | (rate > NEWTON_FAST_RATE)
-    if st.cooling:
-        entry &= st.cooldown == 0
-        st.cooldown = np.maximum(st.cooldown - 1, 0)
-        st.cooling = bool(st.cooldown.any())
-    st.newton |= entry
-    any_newton = bool(st.newton.any())
+    if st.polish.cooling:
+        entry &= st.polish.cooldown == 0
+        st.polish.cooldown = np.maximum(st.polish.cooldown - 1, 0)
+        st.polish.cooling = bool(st.polish.cooldown.any())
+    st.polish.newton |= entry
+    any_newton = bool(st.polish.newton.any())
     if any_newton:
         # (only problems in Newton mode read their J)
-        if st.newton.all():
-            st.J = semi_dual(st)
+        if st.polish.newton.all():
+            st.polish.J = semi_dual(st)
         else:
-            idx = np.flatnonzero(st.newton)
-            st.J = np.full(len(err), -np.inf)
-            st.J[idx] = semi_dual(st, idx)
+            idx = np.flatnonzero(st.polish.newton)
+            st.polish.J = np.full(len(err), -np.inf)
+            st.polish.J[idx] = semi_dual(st, idx)
     return any_newton
 
 
@@ -122,14 +123,14 @@ def semi_dual(st: State, sel: Any = slice(None)) -> np.ndarray:
 
     ``J = sum_i a_i (F_i + eps log u_i) + sum_j b_j (G_j + eps log(b_j / (K^T u)_j))``,
     concave in the row potentials and maximised by the optimal plan. Uses
-    ``st.KTu``, the column sums of the current iteration.
+    ``st.duals.KTu``, the column sums of the current iteration.
     """
     # a, b are 0 off the problems' points, where u, v are 1, F, G are 0 and K^T u is
     # floored at TINY: every term there is exactly 0.
-    a, b, eps = st.a[sel], st.b[sel], st.eps[sel]
-    rows = np.einsum("bi,bi->b", a, st.F[sel] + eps[:, None] * np.log(st.u[sel]))
-    cols = np.einsum("bj,bj->b", b, st.G[sel])
-    cols += eps * (st.b_log_b[sel] - np.einsum("bj,bj->b", b, np.log(st.KTu[sel])))
+    a, b, eps = st.problem.a[sel], st.problem.b[sel], st.problem.eps[sel]
+    rows = np.einsum("bi,bi->b", a, st.duals.F[sel] + eps[:, None] * np.log(st.duals.u[sel]))
+    cols = np.einsum("bj,bj->b", b, st.duals.G[sel])
+    cols += eps * (st.problem.b_log_b[sel] - np.einsum("bj,bj->b", b, np.log(st.duals.KTu[sel])))
     return rows + cols
 
 
@@ -149,21 +150,21 @@ def schedule(st: State, u_new: np.ndarray, g: np.ndarray) -> np.ndarray:
     update) is corrected in place for the problems whose potentials were restored.
     """
     g = g.copy()
-    stepped = st.newton & st.polished
+    stepped = st.polish.newton & st.polish.polished
     if stepped.any():
         judge_steps(st, stepped, u_new, g)
-    st.newton &= ~st.recorded
-    live = st.newton
+    st.polish.newton &= ~st.stage.recorded
+    live = st.polish.newton
     if live.any():
-        eps = st.eps[live, None]
+        eps = st.problem.eps[live, None]
         with np.errstate(divide="ignore"):
-            st.saved_f[live] = st.F[live] + eps * np.log(st.u[live])
-            st.saved_g[live] = st.G[live] + eps * np.log(st.v[live])
-        st.saved_J[live] = st.J[live]
-    st.polish_err = np.where(live, g, np.inf)
-    st.fresh = live & ~st.has_hessian
-    st.polished = live.copy()
-    st.omega[live] = 1.0  # relaxation ends with Newton
+            st.polish.saved_f[live] = st.duals.F[live] + eps * np.log(st.duals.u[live])
+            st.polish.saved_g[live] = st.duals.G[live] + eps * np.log(st.duals.v[live])
+        st.polish.saved_J[live] = st.polish.J[live]
+    st.polish.polish_err = np.where(live, g, np.inf)
+    st.polish.fresh = live & ~st.polish.has_hessian
+    st.polish.polished = live.copy()
+    st.stage.omega[live] = 1.0  # relaxation ends with Newton
     return live
 
 
@@ -179,43 +180,57 @@ def judge_steps(st: State, stepped: np.ndarray, u_new: np.ndarray, g: np.ndarray
         The problems whose step was undone (their scalings restored).
     """
     # (saved_J is -inf for problems that took no step: no rounding there.)
-    rounding = np.where(np.isfinite(st.saved_J), 1e-13 * (np.abs(st.saved_J) + st.eps), 0.0)
+    rounding = np.where(
+        np.isfinite(st.polish.saved_J), 1e-13 * (np.abs(st.polish.saved_J) + st.problem.eps), 0.0
+    )
     # The semi-dual is evaluated on the truncated kernel, which overrates it when
     # a step starves columns (their scalings then explode): such a step is worse.
     # Off the problems' columns v = 1 and G = saved_g = 0: nothing moved there.
     js = slice(None) if stepped.all() else np.flatnonzero(stepped)
-    moved = np.log(st.v[js]) + (st.G[js] - st.saved_g[js]) / st.eps[js, None]
+    moved = (
+        np.log(st.duals.v[js]) + (st.duals.G[js] - st.polish.saved_g[js]) / st.problem.eps[js, None]
+    )
     starved = np.zeros(len(stepped), dtype=bool)
     starved[js] = (np.abs(moved) > _NEWTON_STARVED).any(axis=1)
     # A lower gradient norm only vouches for a step that did not lower J beyond
     # what evaluating J can resolve near the optimum (_FLAT_J): accepting steps that
     # lower J because g fell lets the iteration cycle and, with the truncated
     # kernel, leave the basin.
-    flat = st.J >= st.saved_J - _FLAT_J * (np.abs(st.saved_J) + st.eps)
+    flat = st.polish.J >= st.polish.saved_J - _FLAT_J * (np.abs(st.polish.saved_J) + st.problem.eps)
     # A step that left J within rounding must lower g to count: on a singular
     # Hessian (separated clusters) the undamped step can be empty, and keeping it
     # would repeat it forever; refusing it raises the damping, which moves on.
-    keep = (st.J > st.saved_J + rounding) | ((g < st.polish_err) & flat)
+    keep = (st.polish.J > st.polish.saved_J + rounding) | ((g < st.polish.polish_err) & flat)
     worse = stepped & (~keep | starved)
     if worse.any():
         j = np.flatnonzero(worse)
-        eps = st.eps[j, None]
-        st.u[j] = np.where(st.row_ok[j], np.exp((st.saved_f[j] - st.F[j]) / eps), 1.0)
-        st.v[j] = np.where(st.col_ok[j], np.exp((st.saved_g[j] - st.G[j]) / eps), 1.0)
-        st.Kv[j] = kern.kernel_times(st.K[j], st.v[j])
-        u_new[j] = np.where(st.row_ok[j], st.a[j] / np.maximum(st.Kv[j], kern.TINY), 1.0)
-        g[j], st.J[j] = st.polish_err[j], st.saved_J[j]
-        st.lam[j] = np.where(st.fresh[j], np.maximum(10.0 * st.lam[j], _LAM_MIN), st.lam[j])
+        eps = st.problem.eps[j, None]
+        st.duals.u[j] = np.where(
+            st.problem.row_ok[j], np.exp((st.polish.saved_f[j] - st.duals.F[j]) / eps), 1.0
+        )
+        st.duals.v[j] = np.where(
+            st.problem.col_ok[j], np.exp((st.polish.saved_g[j] - st.duals.G[j]) / eps), 1.0
+        )
+        st.duals.Kv[j] = kern.kernel_times(st.problem.K[j], st.duals.v[j])
+        u_new[j] = np.where(
+            st.problem.row_ok[j], st.problem.a[j] / np.maximum(st.duals.Kv[j], kern.TINY), 1.0
+        )
+        g[j], st.polish.J[j] = st.polish.polish_err[j], st.polish.saved_J[j]
+        st.polish.lam[j] = np.where(
+            st.polish.fresh[j], np.maximum(10.0 * st.polish.lam[j], _LAM_MIN), st.polish.lam[j]
+        )
         # a fresh Hessian is kept (only the damping grows); a reused one is dropped
-        st.has_hessian[j] = st.fresh[j]
-        gave_up = worse & (st.lam > _LAM_MAX)
-        st.newton &= ~gave_up
-        st.cooldown[gave_up] = _NEWTON_COOLDOWN
-        st.cooling = st.cooling or bool(gave_up.any())
-        st.lam[gave_up] = 0.0
+        st.polish.has_hessian[j] = st.polish.fresh[j]
+        gave_up = worse & (st.polish.lam > _LAM_MAX)
+        st.polish.newton &= ~gave_up
+        st.polish.cooldown[gave_up] = _NEWTON_COOLDOWN
+        st.polish.cooling = st.polish.cooling or bool(gave_up.any())
+        st.polish.lam[gave_up] = 0.0
     better = stepped & ~worse
-    st.lam[better] = np.where(st.lam[better] > _LAM_MIN, 0.1 * st.lam[better], 0.0)
-    st.has_hessian &= ~(better & (g > _CHORD_GAIN * st.polish_err))
+    st.polish.lam[better] = np.where(
+        st.polish.lam[better] > _LAM_MIN, 0.1 * st.polish.lam[better], 0.0
+    )
+    st.polish.has_hessian &= ~(better & (g > _CHORD_GAIN * st.polish.polish_err))
     return worse
 
 
@@ -247,22 +262,22 @@ def hessian(st: State, which: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         The row marginals (1 off the problems' rows), the scale of the
         Levenberg-Marquardt damping.
     """
-    u, row_ok = st.u[which], st.row_ok[which]
+    u, row_ok = st.duals.u[which], st.problem.row_ok[which]
     # Q = K diag(v / sqrt(b)), so that W = diag(u) Q Q^T diag(u); each problem on its
     # own rows and columns (the padding of its kernel is 0).
-    s = st.v[which] * st.inv_sqrt_b[which]
+    s = st.duals.v[which] * st.problem.inv_sqrt_b[which]
     n = u.shape[1]
-    if len(which) > 1 and n * st.K.shape[2] <= _BATCHED_GRAM_ENTRIES:
+    if len(which) > 1 and n * st.problem.K.shape[2] <= _BATCHED_GRAM_ENTRIES:
         # Small problems: one batched product on the padded kernels (0 on padding).
-        Q = st.K[which]
+        Q = st.problem.K[which]
         Q *= s[:, None, :]
         W = np.matmul(Q, Q.transpose(0, 2, 1))
     else:
         W = np.zeros((len(which), n, n))
         for i, j in enumerate(which):
-            n_j, m_j = st.sizes[st.alive[j]]
+            n_j, m_j = st.problem.sizes[st.problem.alive[j]]
             Q_j = st.workspace(n_j, m_j)
-            np.multiply(st.K[j, :n_j, :m_j], s[i, :m_j], out=Q_j)
+            np.multiply(st.problem.K[j, :n_j, :m_j], s[i, :m_j], out=Q_j)
             np.matmul(Q_j, Q_j.T, out=W[i, :n_j, :n_j])
     W *= u[:, :, None]
     W *= u[:, None, :]
@@ -273,7 +288,7 @@ def hessian(st: State, which: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     # problem, where M is otherwise 0).
     diag = -M.sum(axis=2)
     M[:, idx, idx] = np.where(row_ok, diag, 1.0)
-    r = u * st.Kv[which]
+    r = u * st.duals.Kv[which]
     # (r is 0 off the problems' rows, where K is)
     coupling = r.mean(axis=1)[:, None, None]
     if row_ok.all():
@@ -285,20 +300,20 @@ def hessian(st: State, which: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def newton_step(st: State, sel: Any) -> np.ndarray:
     """New row scalings ``u exp((M + lam diag(r))^-1 (a - r))`` of the selected problems."""
-    need = st.fresh[sel]
+    need = st.polish.fresh[sel]
     if need.any():
         which = np.flatnonzero(sel)[need] if not isinstance(sel, slice) else np.flatnonzero(need)
-        st.hess[which], st.hess_r[which] = hessian(st, which)
-        st.has_hessian[which] = True
-    u, row_ok = st.u[sel], st.row_ok[sel]
+        st.polish.hess[which], st.polish.hess_r[which] = hessian(st, which)
+        st.polish.has_hessian[which] = True
+    u, row_ok = st.duals.u[sel], st.problem.row_ok[sel]
     # The gradient a - r, 0 off the problems' rows (a and K v are 0 there, u is 1).
-    rhs = st.a[sel] - u * st.Kv[sel]
-    A = st.hess[sel]
-    lam = st.lam[sel]
+    rhs = st.problem.a[sel] - u * st.duals.Kv[sel]
+    A = st.polish.hess[sel]
+    lam = st.polish.lam[sel]
     if lam.any():
         A = A.copy()
         idx = np.arange(A.shape[1])
-        A[:, idx, idx] += lam[:, None] * st.hess_r[sel]
+        A[:, idx, idx] += lam[:, None] * st.polish.hess_r[sel]
     try:
         d = np.linalg.solve(A, rhs[:, :, None])[:, :, 0]
     except np.linalg.LinAlgError:

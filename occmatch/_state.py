@@ -16,7 +16,16 @@ import numpy as np
 
 from occmatch import _kernels as kern
 
-__all__ = ["ABSORB_HI", "ABSORB_LO", "State", "workspace"]
+__all__ = [
+    "ABSORB_HI",
+    "ABSORB_LO",
+    "Duals",
+    "Polish",
+    "Problem",
+    "StageProgress",
+    "State",
+    "workspace",
+]
 
 #: Scalings outside [ABSORB_LO, ABSORB_HI] are absorbed into the potentials.
 ABSORB_HI, ABSORB_LO = float(np.exp(kern.ABSORB_LOG)), float(np.exp(-kern.ABSORB_LOG))
@@ -42,13 +51,9 @@ _HISTORY = {"axes": "history"}  # a list of (B,) arrays, one per past iteration
 
 
 @dataclass(eq=False)
-class State:
-    """The arrays of one epsilon stage of a chunk, compacted as problems finish.
-
-    Every per-problem field (its metadata names its axes, ``_PER_ROW`` and so on)
-    has the live problems on its first axis; :meth:`compact` drops the finished
-    ones from all of them.
-    """
+class Problem:
+    """The problems of the chunk still live: their costs, kernels, weights, masks and
+    the stage's regularisation."""
 
     costs: list  # the chunk's costs, (n_k, m_k) each (not padded, indexed by alive)
     sizes: np.ndarray  # their shapes (B, 2)
@@ -62,20 +67,40 @@ class State:
     b_fill: np.ndarray = field(metadata=_PER_COLUMN)  # b, and TINY off the problem's columns
     inv_sqrt_b: np.ndarray = field(metadata=_PER_COLUMN)  # 1 / sqrt(b), 0 off the columns
     b_log_b: np.ndarray = field(metadata=_PER_PROBLEM)  # sum_j b_j log b_j
+    eps: np.ndarray = field(metadata=_PER_PROBLEM)  # regularisation of the stage
+    # Kernels with entries truncated to zero are rebuilt from the cost on
+    # absorption (so that entries can come back as the potentials move); the others
+    # are rescaled.
+    truncated: np.ndarray = field(metadata=_PER_PROBLEM)
+    plans: bool = True  # record the plans (else values and marginals from K v, K^T u)
+    scratch: np.ndarray | None = None  # one problem's (n, m) workspace, made on first use
+
+
+@dataclass(eq=False)
+class Duals:
+    """The potentials absorbed so far, the scalings on top of them and the kernel products."""
+
     F: np.ndarray = field(metadata=_PER_ROW)  # absorbed row potentials (cost units)
     G: np.ndarray = field(metadata=_PER_COLUMN)  # absorbed column potentials
     u: np.ndarray = field(metadata=_PER_ROW)  # row scalings
     v: np.ndarray = field(metadata=_PER_COLUMN)  # column scalings
     Kv: np.ndarray = field(metadata=_PER_ROW)  # K v
     KTu: np.ndarray | None = field(metadata=_PER_COLUMN)  # K^T u, floored (set each iteration)
-    eps: np.ndarray = field(metadata=_PER_PROBLEM)  # regularisation of the stage
-    # Kernels with entries truncated to zero are rebuilt from the cost on
-    # absorption (so that entries can come back as the potentials move); the others
-    # are rescaled.
-    truncated: np.ndarray = field(metadata=_PER_PROBLEM)
+
+
+@dataclass(eq=False)
+class StageProgress:
+    """Where the stage is: the over-relaxation, the error history, what is recorded."""
+
     omega: np.ndarray = field(metadata=_PER_PROBLEM)  # over-relaxation
     history: list = field(metadata=_HISTORY)  # marginal errors of past iterations
     recorded: np.ndarray = field(metadata=_PER_PROBLEM)  # finished and stored in the output
+
+
+@dataclass(eq=False)
+class Polish:
+    """The Newton polish's state and diagnostics (:mod:`occmatch._newton`)."""
+
     cooldown: np.ndarray = field(metadata=_PER_PROBLEM)  # iterations before Newton again
     newton: np.ndarray = field(metadata=_PER_PROBLEM)  # in Newton mode
     polished: np.ndarray = field(metadata=_PER_PROBLEM)  # took a Newton step last iteration
@@ -94,14 +119,28 @@ class State:
     hess: np.ndarray = field(metadata=_PER_ROW_PAIR)  # semi-dual Hessians (see _newton.hessian)
     hess_r: np.ndarray = field(metadata=_PER_ROW)  # their damping scale, the row marginals
     cooling: bool = False  # whether any cooldown is positive
-    plans: bool = True  # record the plans (else values and marginals from K v, K^T u)
-    scratch: np.ndarray | None = None  # one problem's (n, m) workspace, made on first use
+
+
+@dataclass(eq=False)
+class State:
+    """The arrays of one epsilon stage of a chunk, compacted as problems finish.
+
+    Four parts, by what they hold: :class:`Problem`, :class:`Duals`,
+    :class:`StageProgress` and :class:`Polish`. Every per-problem field of them (its
+    metadata names its axes, ``_PER_ROW`` and so on) has the live problems on its
+    first axis; :meth:`compact` drops the finished ones from all of them.
+    """
+
+    problem: Problem
+    duals: Duals
+    stage: StageProgress
+    polish: Polish
 
     def workspace(self, n: int, m: int) -> np.ndarray:
         """A contiguous ``(n, m)`` scratch array for one problem at a time (not zeroed)."""
-        if self.scratch is None:
-            self.scratch = np.empty(self.K.shape[1] * self.K.shape[2])
-        return workspace(self.scratch, n, m)
+        if self.problem.scratch is None:
+            self.problem.scratch = np.empty(self.problem.K.shape[1] * self.problem.K.shape[2])
+        return workspace(self.problem.scratch, n, m)
 
     @classmethod
     def start(cls, costs, sizes, K, low, a, b, row_ok, col_ok, F, G, eps_s, plans) -> State:
@@ -111,15 +150,13 @@ class State:
         own entries, masked ones included).
         """
         B = len(costs)
-        alive = np.arange(B)
-        eps = np.full(B, eps_s)
         b_fill = np.where(col_ok, b, kern.TINY)
         # Entries of zero-weight rows and columns are masked to 0 and never come back.
         masked = sizes.prod(axis=1) - row_ok.sum(axis=1) * col_ok.sum(axis=1)
-        return cls(
+        problem = Problem(
             costs=costs,
             sizes=sizes,
-            alive=alive,
+            alive=np.arange(B),
             K=K,
             a=a,
             b=b,
@@ -129,17 +166,20 @@ class State:
             b_fill=b_fill,
             inv_sqrt_b=np.where(col_ok, 1.0 / np.sqrt(b_fill), 0.0),
             b_log_b=np.einsum("bj,bj->b", b, np.log(b_fill)),
+            eps=np.full(B, eps_s),
+            truncated=low > masked,
+            plans=plans,
+        )
+        duals = Duals(
             F=F,
             G=G,
             u=np.ones_like(F),
             v=np.ones_like(G),
             Kv=kern.kernel_times(K, np.ones_like(G)),
             KTu=None,
-            eps=eps,
-            truncated=low > masked,
-            omega=np.ones(B),
-            history=[],
-            recorded=np.zeros(B, dtype=bool),
+        )
+        stage = StageProgress(omega=np.ones(B), history=[], recorded=np.zeros(B, dtype=bool))
+        polish = Polish(
             cooldown=np.zeros(B, dtype=np.int64),
             newton=np.zeros(B, dtype=bool),
             polished=np.zeros(B, dtype=bool),
@@ -153,8 +193,8 @@ class State:
             has_hessian=np.zeros(B, dtype=bool),
             hess=np.zeros((B, F.shape[1], F.shape[1])),
             hess_r=np.ones_like(F),
-            plans=plans,
         )
+        return cls(problem, duals, stage, polish)
 
     def absorb(self, which: np.ndarray) -> None:
         """Carry the scalings of the selected problems into their potentials and kernels.
@@ -163,36 +203,36 @@ class State:
         rescaled in place rather than rebuilt from the cost (two products instead of an
         exponential, and no rounding of ``(F + G - C) / eps`` in the exponent).
         """
-        eps = self.eps[which, None]
-        self.F[which] += eps * np.log(self.u[which])
-        self.G[which] += eps * np.log(self.v[which])
+        eps = self.problem.eps[which, None]
+        self.duals.F[which] += eps * np.log(self.duals.u[which])
+        self.duals.G[which] += eps * np.log(self.duals.v[which])
         for j in np.flatnonzero(which):
-            if self.truncated[j]:
-                k = self.alive[j]
-                n_k, m_k = self.sizes[k]
+            if self.problem.truncated[j]:
+                k = self.problem.alive[j]
+                n_k, m_k = self.problem.sizes[k]
                 kern.stabilised_kernel(
-                    self.K[j, :n_k, :m_k],
-                    self.costs[k],
-                    self.F[j, :n_k],
-                    self.G[j, :m_k],
-                    self.eps[j],
-                    self.row_ok[j, :n_k],
-                    self.col_ok[j, :m_k],
+                    self.problem.K[j, :n_k, :m_k],
+                    self.problem.costs[k],
+                    self.duals.F[j, :n_k],
+                    self.duals.G[j, :m_k],
+                    self.problem.eps[j],
+                    self.problem.row_ok[j, :n_k],
+                    self.problem.col_ok[j, :m_k],
                 )
-            elif kern.rescale_kernel(self.K[j], self.u[j], self.v[j]):
-                self.truncated[j] = True
-            self.Kv[j] = self.K[j].sum(axis=1)  # K v with v = 1
-        self.u[which], self.v[which] = 1.0, 1.0
+            elif kern.rescale_kernel(self.problem.K[j], self.duals.u[j], self.duals.v[j]):
+                self.problem.truncated[j] = True
+            self.duals.Kv[j] = self.problem.K[j].sum(axis=1)  # K v with v = 1
+        self.duals.u[which], self.duals.v[which] = 1.0, 1.0
 
     def absorb_if_large(self) -> None:
         """Absorb the problems whose scalings left ``[ABSORB_LO, ABSORB_HI]``."""
         # |log x| > ABSORB_LOG, without taking logs of the whole batch.
         hi, lo = ABSORB_HI, ABSORB_LO
-        u, v = self.u, self.v
+        u, v = self.duals.u, self.duals.v
         if u.max() <= hi and u.min() >= lo and v.max() <= hi and v.min() >= lo:
             return
-        big = (self.u.max(axis=1) > hi) | (self.u.min(axis=1) < lo)
-        big |= (self.v.max(axis=1) > hi) | (self.v.min(axis=1) < lo)
+        big = (self.duals.u.max(axis=1) > hi) | (self.duals.u.min(axis=1) < lo)
+        big |= (self.duals.v.max(axis=1) > hi) | (self.duals.v.min(axis=1) < lo)
         if big.any():
             self.absorb(big)
 
@@ -207,29 +247,30 @@ class State:
         positions before compaction) and cropped to ``(n, m)``; the history keeps
         its last 11 entries (all that the over-relaxation reads).
         """
-        keep = ~self.recorded
+        keep = ~self.stage.recorded
         k = int(keep.sum())
         order = np.arange(k)
         holes = np.flatnonzero(~keep[:k])
         fillers = np.flatnonzero(keep[k:]) + k
         order[holes] = fillers
-        n, m = sizes[self.alive[order]].max(axis=0)
+        n, m = sizes[self.problem.alive[order]].max(axis=0)
         for h, f in zip(holes, fillers, strict=True):
-            self.K[h, :n, :m] = self.K[f, :n, :m]
-        self.K = self.K[:k, :n, :m]
+            self.problem.K[h, :n, :m] = self.problem.K[f, :n, :m]
+        self.problem.K = self.problem.K[:k, :n, :m]
         crop = {
             "": (),
             "n": (slice(n),),
             "m": (slice(m),),
             "nn": (slice(n), slice(n)),
         }
-        for f in fields(self):
-            axes = f.metadata.get("axes")
-            x = getattr(self, f.name)
-            if axes is None or x is None or axes == "nm":
-                continue
-            if axes == "history":
-                setattr(self, f.name, [h[order] for h in x[-11:]])
-            else:
-                setattr(self, f.name, x[(order, *crop[axes])])
+        for part in (self.problem, self.duals, self.stage, self.polish):
+            for f in fields(part):
+                axes = f.metadata.get("axes")
+                x = getattr(part, f.name)
+                if axes is None or x is None or axes == "nm":
+                    continue
+                if axes == "history":
+                    setattr(part, f.name, [h[order] for h in x[-11:]])
+                else:
+                    setattr(part, f.name, x[(order, *crop[axes])])
         return order
