@@ -194,6 +194,15 @@ def _scaled_bandwidth(x: Any, y: Any, bandwidth: Any, t: float) -> float:
     return max(bandwidth / t, _SMALLEST)
 
 
+def _scaled_samples(x: Any, y: Any, bandwidth: Any) -> tuple[Any, Any, float]:
+    """Float64 samples divided by their common power-of-two scale, and the bandwidth in
+    the same units: ``(x (n, d), y (m, d), s)``."""
+    x64, y64 = _to64(x), _to64(y)
+    t = common_scale(x64, y64)
+    s = _scaled_bandwidth(x, y, bandwidth, t)
+    return x64 / t, y64 / t, s
+
+
 def _to64(x: Any) -> Any:
     if is_tensor(x):
         return x.to(sys.modules["torch"].float64)
@@ -430,11 +439,8 @@ def _kernel_matrices(x: Any, y: Any, kernel: Any, builtin: bool, bandwidth: Any)
         # The kernels depend on distance / bandwidth only: both are computed for
         # the samples divided by a power of two near their largest entry, so
         # that no distance overflows (samples near 1e200) or underflows.
-        x64, y64 = _to64(x), _to64(y)
-        t = common_scale(x64, y64)
-        s = _scaled_bandwidth(x, y, bandwidth, t)
+        x64, y64, s = _scaled_samples(x, y, bandwidth)
         k = KERNELS[kernel]
-        x64, y64 = x64 / t, y64 / t
         return k(x64, x64, s), k(y64, y64, s), k(x64, y64, s)
     Kxx = _to64(cost_matrix(kernel, x, x, name="kernel"))
     Kyy = _to64(cost_matrix(kernel, y, y, name="kernel"))
@@ -553,11 +559,8 @@ def _bounded_mmd(x, y, kernel, builtin, bandwidth, unbiased, weighted, wa, wb, a
     """The estimate of :func:`mmd` from kernel sums over blocks (no matrix held whole)."""
     n, m = x.shape[0], y.shape[0]
     if builtin:
-        x64, y64 = _to64(x), _to64(y)
-        t = common_scale(x64, y64)
-        s = _scaled_bandwidth(x, y, bandwidth, t)
+        x64, y64, s = _scaled_samples(x, y, bandwidth)
         kfun = KERNELS[kernel]
-        x64, y64 = x64 / t, y64 / t
 
         def k(p, q):
             return kfun(p, q, s)

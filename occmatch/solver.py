@@ -194,6 +194,16 @@ STALLED_PRECISION = (
 STALLED_ADVICE = "loosen tol, increase reg, or give float64 samples for float64 blocks"
 
 
+def _solver_options(reg, max_iter, tol, eps_scaling, overrelax) -> tuple:
+    """The solver's options, checked: ``(reg, max_iter, tol, eps_scaling, overrelax)``."""
+    reg = check_reg(reg)
+    max_iter = check_int(max_iter, "max_iter", 1)
+    tol = check_tol(tol)
+    eps_scaling = check_bool(eps_scaling, "eps_scaling", allow_none=True)
+    overrelax = check_bool(overrelax, "overrelax")
+    return reg, max_iter, tol, eps_scaling, overrelax
+
+
 def _warn_unconverged(
     n_bad: int,
     n_total: int,
@@ -418,11 +428,9 @@ def sinkhorn(
 
     sample_cost = isinstance(C, bounded.SampleCost)
     backend_of(a, b, C.x if sample_cost else C)
-    reg = check_reg(reg)
-    max_iter = check_int(max_iter, "max_iter", 1)
-    tol = check_tol(tol)
-    eps_scaling = check_bool(eps_scaling, "eps_scaling", allow_none=True)
-    overrelax = check_bool(overrelax, "overrelax")
+    reg, max_iter, tol, eps_scaling, overrelax = _solver_options(
+        reg, max_iter, tol, eps_scaling, overrelax
+    )
     memory = check_memory(memory)
     plan = check_bool(plan, "plan", allow_none=True)
     progress = check_progress(progress)
@@ -734,11 +742,9 @@ def solve_batch(
     """
     costs = check_sequence(costs, "costs")
     backend_of(*costs)
-    reg = check_reg(reg)
-    max_iter = check_int(max_iter, "max_iter", 1)
-    tol = check_tol(tol)
-    eps_scaling = check_bool(eps_scaling, "eps_scaling", allow_none=True)
-    overrelax = check_bool(overrelax, "overrelax")
+    reg, max_iter, tol, eps_scaling, overrelax = _solver_options(
+        reg, max_iter, tol, eps_scaling, overrelax
+    )
     B = len(costs)
     a_seq = [None] * B if a is None else check_sequence(a, "a")
     b_seq = [None] * B if b is None else check_sequence(b, "b")
