@@ -679,9 +679,15 @@ def _tensors_alike(costs: list) -> bool:
 def _tensor_batch_result(solved: list[Solved], like: Any, plans: bool) -> SinkhornBatchResult:
     """The batch result in ``like``'s dtype and device, converted once per field.
 
-    Each field's float64 arrays are concatenated, converted to one tensor and split
+    Each field's float64 arrays are concatenated, converted to one tensor and sliced
     into views (one tensor per problem, as :func:`_finish` gives, without a
     conversion per problem and field).
+
+    Returns
+    -------
+    SinkhornBatchResult
+        Values and objectives (B,) tensors, plans (n_k, m_k) and potentials (n_k,),
+        (m_k,) tensor views, in ``like``'s dtype and device.
     """
     torch = __import__("torch")
 
@@ -689,20 +695,19 @@ def _tensor_batch_result(solved: list[Solved], like: Any, plans: bool) -> Sinkho
         return torch.as_tensor(x, dtype=like.dtype, device=like.device)
 
     def split(arrays: list[np.ndarray]) -> tuple:
+        # Views by slicing the one converted tensor (torch.split costs about ten times
+        # as much per piece: 6.5 ms against 0.7 ms for 500 problems).
         flat = tensor(np.concatenate([x.reshape(-1) for x in arrays]))
-        parts = torch.split(flat, [x.size for x in arrays])
-        return tuple(p.view(x.shape) for p, x in zip(parts, arrays, strict=True))
+        ends = np.cumsum([x.size for x in arrays]).tolist()
+        starts = [0, *ends[:-1]]
+        return tuple(flat[i:j].view(x.shape) for i, j, x in zip(starts, ends, arrays, strict=True))
 
     return SinkhornBatchResult(
         values=tensor(np.array([s.value for s in solved])),
         objectives=tensor(np.array([s.objective for s in solved])),
         plans=split([s.plan for s in solved]) if plans else (None,) * len(solved),
-        f=tuple(
-            torch.split(tensor(np.concatenate([s.f for s in solved])), [len(s.f) for s in solved])
-        ),
-        g=tuple(
-            torch.split(tensor(np.concatenate([s.g for s in solved])), [len(s.g) for s in solved])
-        ),
+        f=split([s.f for s in solved]),
+        g=split([s.g for s in solved]),
         n_iter=np.array([s.n_iter for s in solved], dtype=np.int64),
         converged=np.array([s.converged for s in solved], dtype=bool),
         errors=np.array([s.error for s in solved]),
