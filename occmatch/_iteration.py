@@ -25,6 +25,7 @@ from occmatch._schedule import (
     STAGE_ITERS,
     eps_schedule,
     relaxation,
+    run_stages,
     stage_over,
 )
 from occmatch._state import State, workspace
@@ -214,36 +215,42 @@ def solve_chunk(
     else:
         F, G, low = _initial_kernels(K, costs, row_ok, col_ok, init, schedule[0])
     out: list[Solved | None] = [None] * B
-    n_iter = 0  # iterations so far, all stages (every live problem takes every one)
-    for stage, eps_s in enumerate(schedule):
-        final = stage == len(schedule) - 1
-        if stage:
+    # What one stage hands the next (its potentials, scalings absorbed, and kernels),
+    # the stage's state, and the iterations so far (every live problem takes every one).
+    carry = {"a": a, "b": b, "row_ok": row_ok, "col_ok": col_ok, "F": F, "G": G, "K": K}
+    run: dict = {"low": low, "n_iter": 0, "st": None}
+
+    def run_stage(index: int, eps_s: float, final: bool, budget: int) -> int:
+        c = carry
+        if index:
             # Kernels of this stage's epsilon from the last stage's potentials.
-            low = _stage_kernels(K, costs, F, G, eps_s, row_ok, col_ok)
-        st = State.start(costs, sizes, K, low, a, b, row_ok, col_ok, F, G, eps_s, plans)
-        budget = max_iter if final else max(1, min(max_iter, STAGE_ITERS))
-        n_iter = _run_stage(st, final, budget, n_iter, max_iter, tol, overrelax, out, sizes)
-        if not final and n_iter >= max_iter:
-            # The budget ran out before the schedule reached reg: the outcome is this
-            # stage's, at its larger eps (the later stages would get no iteration).
-            st.duals.KTu = kern.kernel_t_times(st.problem.K, st.duals.u)
-            st.duals.KTu += kern.TINY
-            live = st.problem.alive.copy()
-            _finish_unconverged(st, np.ones(len(live), dtype=bool))
-            _record(np.ones(len(live), dtype=bool), st, out, n_iter, sizes, tol)
-            for k in live:
-                out[k].converged = False
-            break
-        # The next stage starts from this one's potentials (scalings absorbed).
-        a, b, row_ok, col_ok, F, G, K = (
-            st.problem.a,
-            st.problem.b,
-            st.problem.row_ok,
-            st.problem.col_ok,
-            st.duals.F,
-            st.duals.G,
-            st.problem.K,
+            run["low"] = _stage_kernels(
+                c["K"], costs, c["F"], c["G"], eps_s, c["row_ok"], c["col_ok"]
+            )
+        st = State.start(costs, sizes, c["K"], run["low"], c["a"], c["b"], c["row_ok"],
+                         c["col_ok"], c["F"], c["G"], eps_s, plans)  # fmt: skip
+        run["st"] = st
+        run["n_iter"] = _run_stage(
+            st, final, budget, run["n_iter"], max_iter, tol, overrelax, out, sizes
         )
+        # The next stage starts from this one's potentials (scalings absorbed).
+        pb = st.problem
+        carry.update(a=pb.a, b=pb.b, row_ok=pb.row_ok, col_ok=pb.col_ok, K=pb.K)
+        carry.update(F=st.duals.F, G=st.duals.G)
+        return run["n_iter"]
+
+    def cut_short(eps_s: float) -> None:
+        # The outcome is this stage's, at its larger eps, every live problem unconverged.
+        st = run["st"]
+        st.duals.KTu = kern.kernel_t_times(st.problem.K, st.duals.u)
+        st.duals.KTu += kern.TINY
+        live = st.problem.alive.copy()
+        _finish_unconverged(st, np.ones(len(live), dtype=bool))
+        _record(np.ones(len(live), dtype=bool), st, out, run["n_iter"], sizes, tol)
+        for k in live:
+            out[k].converged = False
+
+    run_stages(schedule, max_iter, run_stage, cut_short)
     return out  # type: ignore[return-value]
 
 

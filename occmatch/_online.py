@@ -113,7 +113,14 @@ from typing import Any
 import numpy as np
 
 from occmatch._progress import Reporter
-from occmatch._schedule import STAGE_ITERS, STAGE_TOL, eps_schedule, relaxation, stage_over
+from occmatch._schedule import (
+    STAGE_ITERS,
+    STAGE_TOL,
+    eps_schedule,
+    relaxation,
+    run_stages,
+    stage_over,
+)
 from occmatch._typing import ArrayLike, ProgressOption
 from occmatch.costs import normalized_rows
 
@@ -1490,8 +1497,9 @@ def solve(
     ``max_iter`` caps the passes: the solve stops at the first check after
     ``max_iter`` passes (the iteration in progress and the final pass may add a few).
 
-    The steps: :func:`_run_stage` for each stage of the schedule, and
-    :func:`_solved` for the result.
+    The steps: :func:`occmatch._schedule.run_stages` over the schedule, with
+    :func:`_run_stage` for each stage and :func:`_cut_short` where the passes end it
+    early, and :func:`_solved` for the result.
     """
     ops = src.ops
     n, m = src.n, src.m
@@ -1535,23 +1543,20 @@ def solve(
         direct_after=0.0 if _DIRECT else max(_DIRECT_MIN_CG, min(n, m) / _GRAM_PASSES),
         polish_start=_POLISH_START * w_norm,
     )
-    for stage, eps in enumerate(schedule):
+
+    def run_stage(index: int, eps: float, final: bool, budget: int) -> int:
+        # (budget: the stage's end is stage_over's, at STAGE_ITERS or the solve's passes)
         noise = _NOISE[ops.itemsize] * spread / eps * w_norm
-        st = _Stage(stage, eps, stage == len(schedule) - 1, noise, np.ones(1), [])
-        if _run_stage(run, st):
-            break
+        _run_stage(run, _Stage(index, eps, final, noise, np.ones(1), []))
+        return run.n_iter
+
+    eps = run_stages(schedule, max_iter, run_stage, lambda eps: _cut_short(run, eps))
     return _solved(run, eps, reg)
 
 
-def _run_stage(run: _Run, st: _Stage) -> bool:
-    """Iterate one stage of the schedule until it ends.
-
-    Returns
-    -------
-    bool
-        True where the solve ends at this stage before the last: the budget ran out
-        (``run.result`` then holds this stage's final pass).
-    """
+def _run_stage(run: _Run, st: _Stage) -> None:
+    """Iterate one stage of the schedule until it ends (its tolerance, its polish, or
+    the passes), updating ``run`` in place."""
     while True:
         w = float(st.omega[0])
         err = _sinkhorn_iteration(run, st, w)
@@ -1560,16 +1565,17 @@ def _run_stage(run: _Run, st: _Stage) -> bool:
         run.report(st.index, len(run.schedule), st.eps, run.n_iter, err)
         done = _final_stage_step(run, st, err, w) if st.final else _stage_step(run, st, err)
         if done:
-            break
-    if not st.final and run.n_iter >= run.max_iter:
-        # The budget ran out before the schedule reached reg: the outcome is this
-        # stage's, at its larger eps (the later stages would get one iteration each).
-        run.result = _final_pass(
-            run.src, run.la, run.lb, run.f, run.g, st.eps, run.tiles[0], run.want_plan
-        )
-        run.n_iter += 1
-        return True
-    return False
+            return
+
+
+def _cut_short(run: _Run, eps: float) -> None:
+    """The budget ran out before the schedule reached reg: the outcome is this stage's,
+    at its larger ``eps`` (``run.result`` its final pass; the later stages would get
+    one iteration each)."""
+    run.result = _final_pass(
+        run.src, run.la, run.lb, run.f, run.g, eps, run.tiles[0], run.want_plan
+    )
+    run.n_iter += 1
 
 
 def _sinkhorn_iteration(run: _Run, st: _Stage, w: float) -> float:

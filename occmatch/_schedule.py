@@ -6,6 +6,8 @@ schedule, end a stage by the same rule and adapt the over-relaxation the same wa
 this module is where those rules and their constants are written, and the solvers
 supply only their kernel operations around them.
 
+- :func:`run_stages`: the stage loop itself, each solver supplying the iteration of one
+  stage and what its outcome is when the solve's budget ends the schedule early;
 - :func:`eps_schedule`: the stages' regularisations, from the cost's range down to
   ``reg`` by factors of 4 (by default when the range exceeds ``AUTO_SCALING_RATIO``
   times ``reg`` and the solve is cold);
@@ -33,6 +35,7 @@ __all__ = [
     "adapt_omega",
     "eps_schedule",
     "relaxation",
+    "run_stages",
     "stage_over",
 ]
 
@@ -167,3 +170,41 @@ def relaxation(
     if len(history) > ADAPT_WINDOW and it_stage % ADAPT_WINDOW == 0:
         return adapt_omega(omega, history[-ADAPT_WINDOW - 1], history[-1], ADAPT_WINDOW)
     return omega
+
+
+def run_stages(
+    schedule: list[float],
+    max_iter: int,
+    run_stage: Callable[[int, float, bool, int], int],
+    cut_short: Callable[[float], None],
+) -> float:
+    """Run the stages of ``schedule`` in order: the stage loop of both solvers.
+
+    Parameters
+    ----------
+    schedule : list of float
+        The stages' regularisations (:func:`eps_schedule`), the target last.
+    max_iter : int
+        The solve's iteration budget, all stages together.
+    run_stage : callable (index, eps, final, budget) -> int
+        Iterates one stage (``index`` from 0; ``final`` for the last; ``budget`` its
+        iterations: ``max_iter`` for the last, ``min(max_iter, STAGE_ITERS)`` before)
+        until it ends, and returns the solve's iterations so far.
+    cut_short : callable (eps) -> None
+        Called where a stage before the last leaves no iteration for the next: the
+        outcome is then that stage's, at its larger ``eps``.
+
+    Returns
+    -------
+    float
+        The regularisation of the last stage run: ``schedule[-1]``, or the stage's
+        where the budget cut the schedule short.
+    """
+    for index, eps in enumerate(schedule):
+        final = index == len(schedule) - 1
+        budget = max_iter if final else max(1, min(max_iter, STAGE_ITERS))
+        n_iter = run_stage(index, eps, final, budget)
+        if not final and n_iter >= max_iter:
+            cut_short(eps)
+            return eps
+    return schedule[-1]

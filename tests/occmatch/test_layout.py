@@ -34,5 +34,6 @@ def test_both_solvers_take_the_schedule_from_one_module():
         assert module.eps_schedule is _schedule.eps_schedule
         assert module.stage_over is _schedule.stage_over
         assert module.relaxation is _schedule.relaxation
+        assert module.run_stages is _schedule.run_stages
         for name in ("_STAGE_TOL", "_STAGE_ITERS", "_AUTO_SCALING_RATIO", "_ADAPT_FIRST"):
             assert not hasattr(module, name), f"{module.__name__}.{name}"
