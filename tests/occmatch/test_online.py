@@ -632,6 +632,7 @@ def _samples32(n=381, m=251, d=14, seed=0):
     return x, y
 
 
+@pytest.mark.slow  # (over 8 s beside a training: the full suite runs it)
 def test_float32_samples_converge_and_equal_dense():
     """float32 samples, squared Euclidean cost, 381 x 251 points under 1 MB (the
     bounded path). Before, the iteration took its exponent from float64 factors and
@@ -668,6 +669,7 @@ def _float32_blocks(x, y, cost="cosine"):
     return _online.SamplesCost(xt, yt, fn, cost, ops)
 
 
+@pytest.mark.slow  # (over 8 s beside a training: the full suite runs it)
 @pytest.mark.parametrize("reg", [1e-3, 1e-4])
 def test_float32_blocks_stop_at_their_precision(reg):
     """float32 blocks resolve the exponent ``(f_i + g_j - C_ij) / eps`` to about 6e-8
@@ -689,6 +691,7 @@ def test_float32_blocks_stop_at_their_precision(reg):
     assert abs(res.value - float(ref.value)) <= 1e-4 * float(ref.value)
 
 
+@pytest.mark.slow  # (over 8 s beside a training: the full suite runs it)
 def test_float32_blocks_that_stall_stop_and_warn(monkeypatch):
     """Where the floor underestimates what float32 blocks reach (here the old floor,
     1e-5 of the weights' norm, at reg 1e-3), the solve stops once its marginal error
@@ -825,6 +828,7 @@ def test_float32_hessian_preconditions_where_float64_does_not_fit(backend_name):
     assert abs(float(res.value) - float(ref.value)) <= 1e-8
 
 
+@pytest.mark.slow  # (over 8 s beside a training: the full suite runs it)
 def test_formed_hessian_stays_under_budget():
     """The formed Hessian counts against the budget: the blocks beside it shrink."""
     x, y, _, _ = _gaussian_problem(200, 150, False, seed=5)

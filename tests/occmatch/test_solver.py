@@ -661,6 +661,7 @@ def test_a_budget_ending_in_the_epsilon_schedule_is_an_error(memory):
     assert sinkhorn(None, None, C, reg=1e-4, memory=memory).reg == 1e-4
 
 
+@pytest.mark.slow  # (over 8 s beside a training: the full suite runs it)
 def test_no_budget_returns_another_problems_value_without_an_error():
     # every max_iter that ends inside the schedule (52 iterations here) raises; the
     # first that reaches reg = 1e-4 returns a value within 5% of the converged one
@@ -717,6 +718,7 @@ def _check_sweep(outcomes, reference, *, allow_far=()):
     return far
 
 
+@pytest.mark.slow  # (over 8 s beside a training: the full suite runs it)
 def test_an_unconverged_solve_at_reg_returns_its_best_iterate():
     # before: max_iter 55, 60 and 67 returned 2.4e5, 2.28 and 3e20 (plans of total mass
     # 5e5, 5.3 and 7e20): the Newton step of the last iteration, never judged, was
