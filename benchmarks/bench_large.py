@@ -17,6 +17,9 @@ Cases, for each ``reg``:
   torch is installed the path forms and exponentiates its blocks with torch's
   kernels; case ``occmatch-numpy`` runs it again with numpy's (``--numpy-kernels``
   makes that the only occmatch case);
+- the machine floor: one BLAS product and one vectorised exponential over the same
+  ``n^2`` entries in large blocks, no solver code, and each pass above as a multiple of
+  it;
 - the floor: the same matrix products and exponentials, done once per iteration
   (one pass over the solver's blocks: the product of the factors and the
   exponential of every entry, and the row sums), timed for one pass (with the
@@ -113,6 +116,10 @@ def case_occmatch(args) -> dict:
     }
 
 
+#: Entries of one block of the machine floor (128 MB of float64).
+MACHINE_BLOCK_ENTRIES = 2**24
+
+
 def case_floor(args) -> dict:
     """One pass of the bounded path's arithmetic: factor products, exponentials, sums.
 
@@ -143,6 +150,21 @@ def case_floor(args) -> dict:
         out[f"{key}seconds_per_pass"] = time.perf_counter() - t
         out[f"{key}cpu_seconds_per_pass"] = time.process_time() - cpu
         out["torch_kernels"] = out.get("torch_kernels", ops._tfrom is not None)
+    # The machine's floor: the same n^2 entries as one BLAS product and one in-place
+    # vectorised exponential per block of MACHINE_BLOCK_ENTRIES (large enough that
+    # the product runs at the BLAS's rate), and the sum; no solver code.
+    rows = max(1, MACHINE_BLOCK_ENTRIES // args.n)
+    Z = np.empty((rows, args.n))
+    t = time.perf_counter()
+    cpu = time.process_time()
+    total = 0.0
+    for i0 in range(0, args.n, rows):
+        block = Z[: min(rows, args.n - i0)]
+        np.matmul(A[i0 : i0 + rows], B.T, out=block)
+        np.exp(block, out=block)
+        total += float(block.sum())
+    out["machine_seconds_per_pass"] = time.perf_counter() - t
+    out["machine_cpu_seconds_per_pass"] = time.process_time() - cpu
     out["peak_rss_mb"] = _peak_rss_mb()
     return out
 
@@ -416,6 +438,19 @@ def main() -> None:
                     k = res["occmatch"]["n_iter"]
                     line += f", x {k} iterations = {fl[key + 'cpu_seconds_per_pass'] * k:.1f} s CPU"
                 print(line)
+            machine = fl["machine_cpu_seconds_per_pass"]
+            line = (
+                "machine floor (one BLAS product and one vectorised exponential over the "
+                f"same entries, blocks of {MACHINE_BLOCK_ENTRIES} entries): "
+                f"{fl['machine_seconds_per_pass']:.2f} s per pass ({machine:.2f} s CPU)"
+            )
+            if "occmatch" in res:
+                o = res["occmatch"]
+                line += (
+                    f"; occmatch's pass {o['cpu_seconds'] / o['n_iter'] / machine:.1f} x it, "
+                    f"the solver's own floor {fl['cpu_seconds_per_pass'] / machine:.2f} x it"
+                )
+            print(line)
         if "pot" not in args.skip:
             pt = run_case("pot", args, reg=reg)
             line = (
