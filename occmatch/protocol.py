@@ -40,6 +40,7 @@ from occmatch.variants import (
     check_horizon,
     episode_occupancy,
     occupancy_weights,
+    variants_on,
 )
 
 __all__ = ["Evaluation", "evaluate", "pair_episodes", "subsample"]
@@ -567,14 +568,7 @@ def _check_variant_options(
         ``(variants, horizon, discount, absorbing_cost)``: whether ``horizon`` or
         ``discount`` is set, and the three options checked (None where not given).
     """
-    variants = horizon is not None or discount is not None
-    if not variants and not (
-        expert_terminated is None and learner_terminated is None and absorbing_cost is None
-    ):
-        raise ValueError(
-            "expert_terminated, learner_terminated and absorbing_cost apply with a "
-            "horizon only: give horizon=T (the episodes' time limit)"
-        )
+    variants = variants_on(horizon, discount, expert_terminated, learner_terminated, absorbing_cost)
     horizon, discount = check_horizon(horizon), check_discount(discount)
     absorbing_cost = check_absorbing_cost(absorbing_cost)
     return variants, horizon, discount, absorbing_cost
