@@ -215,38 +215,31 @@ def solve_chunk(
     else:
         F, G, low = _initial_kernels(K, costs, row_ok, col_ok, init, schedule[0])
     out: list[Solved | None] = [None] * B
-    # What one stage hands the next (its potentials, scalings absorbed, and kernels),
-    # the stage's state, and the iterations so far (every live problem takes every one).
-    carry = {"a": a, "b": b, "row_ok": row_ok, "col_ok": col_ok, "F": F, "G": G, "K": K}
-    run: dict = {"low": low, "n_iter": 0, "st": None}
+    st: State | None = None  # the last stage's: the next one starts from its potentials
+    n_iter = 0  # iterations so far, all stages (every live problem takes every one)
 
     def run_stage(index: int, eps_s: float, final: bool, budget: int) -> int:
-        c = carry
+        nonlocal st, n_iter, low
+        if st is None:
+            K_s, a_s, b_s, rows, cols, F_s, G_s = K, a, b, row_ok, col_ok, F, G
+        else:  # (the last stage's scalings are absorbed into its potentials)
+            pb = st.problem
+            K_s, a_s, b_s, rows, cols = pb.K, pb.a, pb.b, pb.row_ok, pb.col_ok
+            F_s, G_s = st.duals.F, st.duals.G
         if index:
             # Kernels of this stage's epsilon from the last stage's potentials.
-            run["low"] = _stage_kernels(
-                c["K"], costs, c["F"], c["G"], eps_s, c["row_ok"], c["col_ok"]
-            )
-        st = State.start(costs, sizes, c["K"], run["low"], c["a"], c["b"], c["row_ok"],
-                         c["col_ok"], c["F"], c["G"], eps_s, plans)  # fmt: skip
-        run["st"] = st
-        run["n_iter"] = _run_stage(
-            st, final, budget, run["n_iter"], max_iter, tol, overrelax, out, sizes
-        )
-        # The next stage starts from this one's potentials (scalings absorbed).
-        pb = st.problem
-        carry.update(a=pb.a, b=pb.b, row_ok=pb.row_ok, col_ok=pb.col_ok, K=pb.K)
-        carry.update(F=st.duals.F, G=st.duals.G)
-        return run["n_iter"]
+            low = _stage_kernels(K_s, costs, F_s, G_s, eps_s, rows, cols)
+        st = State.start(costs, sizes, K_s, low, a_s, b_s, rows, cols, F_s, G_s, eps_s, plans)
+        n_iter = _run_stage(st, final, budget, n_iter, max_iter, tol, overrelax, out, sizes)
+        return n_iter
 
     def cut_short(eps_s: float) -> None:
         # The outcome is this stage's, at its larger eps, every live problem unconverged.
-        st = run["st"]
         st.duals.KTu = kern.kernel_t_times(st.problem.K, st.duals.u)
         st.duals.KTu += kern.TINY
         live = st.problem.alive.copy()
         _finish_unconverged(st, np.ones(len(live), dtype=bool))
-        _record(np.ones(len(live), dtype=bool), st, out, run["n_iter"], sizes, tol)
+        _record(np.ones(len(live), dtype=bool), st, out, n_iter, sizes, tol)
         for k in live:
             out[k].converged = False
 
