@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from occmatch import _iteration
-from occmatch._iteration import Solved
+from occmatch._schedule import Outcome
 
 #: Bytes of one chunk of the batched solver: its padded kernel and cost (8 bytes each).
 _CHUNK_BYTES = 64 * 2**20
@@ -66,8 +66,8 @@ def solve(
     init_f: list[np.ndarray | None] | None = None,
     plans: bool = True,
     allow_coarser: bool = False,
-) -> list[Solved]:
-    """Solve float64 problems, chunked by padded size; returns one Solved each.
+) -> list[Outcome]:
+    """Solve float64 problems, chunked by padded size; returns one Outcome each.
 
     Problems with more rows than columns are solved transposed, so that the
     Newton polish always works on the smaller side.
@@ -99,7 +99,7 @@ def solve(
         [b if t else a for a, b, t in zip(a_list, b_list, flip, strict=True)],
         [a if t else b for a, b, t in zip(a_list, b_list, flip, strict=True)],
     )
-    out: list[Solved | None] = [None] * len(costs)
+    out: list[Outcome | None] = [None] * len(costs)
     for idx in chunks([c.shape for c in costs]):
         solved = _iteration.solve_chunk(
             [costs[k] for k in idx],

@@ -23,7 +23,10 @@ from occmatch import _newton as newton
 from occmatch._schedule import (
     ADAPT_FIRST,
     STAGE_ITERS,
+    Outcome,
+    converged,
     eps_schedule,
+    final_stop,
     relaxation,
     run_stages,
     stage_over,
@@ -50,17 +53,6 @@ _ADAPT_FIRST_NEWTON = 4
 _BATCHED_START_ENTRIES = 2**14
 #: A chunk is compacted once 1 / _COMPACT_SHARE of its live problems have finished.
 _COMPACT_SHARE = 4
-
-
-class Solved:
-    """Float64 numpy outcome of one problem (internal).
-
-    ``reg`` is the regularisation the outcome belongs to: the requested one, or,
-    where ``max_iter`` ran out before the epsilon-scaling schedule reached it, the
-    larger one of the stage it ran out in (``converged`` is then False).
-    """
-
-    __slots__ = ("converged", "error", "f", "g", "n_iter", "objective", "plan", "reg", "value")
 
 
 class EpsilonScalingError(ValueError):
@@ -103,7 +95,7 @@ def check_schedule(regs: list[float], reg: float, max_iter: int, allow_coarser: 
     Parameters
     ----------
     regs : list of float
-        The ``reg`` of each outcome (:class:`Solved`, ``OnlineSolved``).
+        The ``reg`` of each outcome (:class:`occmatch._schedule.Outcome`).
     reg : float
         The requested regularisation.
     max_iter : int
@@ -130,7 +122,7 @@ def solve_chunk(
     overrelax: bool,
     init: list[tuple[str, np.ndarray] | None],
     plans: bool = True,
-) -> list[Solved]:
+) -> list[Outcome]:
     r"""Solve a chunk of entropic OT problems together, padded to one shape.
 
     Each problem ``k`` is :math:`\min_P \langle P, C_k\rangle + \mathrm{reg}\,
@@ -155,7 +147,7 @@ def solve_chunk(
 
     Returns
     -------
-    list of B :class:`Solved`
+    list of B :class:`occmatch._schedule.Outcome`
         Plan, value, objective, potentials, iteration count, error and convergence
         of each problem, in the order given.
 
@@ -214,7 +206,7 @@ def solve_chunk(
         F, G, low = kern.initial_kernels(K, costs, row_ok, col_ok, init, schedule[0])
     else:
         F, G, low = _initial_kernels(K, costs, row_ok, col_ok, init, schedule[0])
-    out: list[Solved | None] = [None] * B
+    out: list[Outcome | None] = [None] * B
     st: State | None = None  # the last stage's: the next one starts from its potentials
     n_iter = 0  # iterations so far, all stages (every live problem takes every one)
 
@@ -230,7 +222,7 @@ def solve_chunk(
             # Kernels of this stage's epsilon from the last stage's potentials.
             low = _stage_kernels(K_s, costs, F_s, G_s, eps_s, rows, cols)
         st = State.start(costs, sizes, K_s, low, a_s, b_s, rows, cols, F_s, G_s, eps_s, plans)
-        n_iter = _run_stage(st, final, budget, n_iter, max_iter, tol, overrelax, out, sizes)
+        n_iter = _run_stage(st, final, budget, n_iter, max_iter, tol, reg, overrelax, out, sizes)
         return n_iter
 
     def cut_short(eps_s: float) -> None:
@@ -239,9 +231,8 @@ def solve_chunk(
         st.duals.KTu += kern.TINY
         live = st.problem.alive.copy()
         _finish_unconverged(st, np.ones(len(live), dtype=bool))
-        _record(np.ones(len(live), dtype=bool), st, out, n_iter, sizes, tol)
-        for k in live:
-            out[k].converged = False
+        # (recorded at the stage's eps, larger than reg: not converged, see converged)
+        _record(np.ones(len(live), dtype=bool), st, out, n_iter, sizes, tol, reg)
 
     run_stages(schedule, max_iter, run_stage, cut_short)
     return out  # type: ignore[return-value]
@@ -311,6 +302,7 @@ def _run_stage(
     n_iter: int,
     max_iter: int,
     tol: float,
+    reg: float,
     overrelax: bool,
     out: list,
     sizes: np.ndarray,
@@ -338,16 +330,14 @@ def _run_stage(
         )
         if final:
             # Converged, or out of iterations (recorded as unconverged).
-            if n_iter < max_iter:
-                done = err <= tol
-            else:
-                done = np.ones(len(err), dtype=bool)
+            done = final_stop(err, tol, n_iter, max_iter)
+            if n_iter >= max_iter:
                 late = (err > tol) & ~st.stage.recorded
                 if late.any():
                     _finish_unconverged(st, late)
             done &= ~st.stage.recorded
             if done.any():
-                _record(done, st, out, n_iter, sizes, tol)
+                _record(done, st, out, n_iter, sizes, tol, reg)
             if st.stage.recorded.any():
                 if st.stage.recorded.all():
                     return n_iter
@@ -391,7 +381,7 @@ def _run_stage(
             g = _norms(st.problem.a - st.duals.u * st.duals.Kv)
             finished = st.polish.newton & (g <= tol) & ~st.stage.recorded & final
             if finished.any():
-                _record(finished, st, out, n_iter, sizes, tol)
+                _record(finished, st, out, n_iter, sizes, tol, reg)
             newton.polish(st, u_new, g)
         st.duals.u = u_new if plain else _relaxed(st.duals.u, u_new / st.duals.u, omega)
         n_iter += 1
@@ -474,7 +464,7 @@ def _norms(x: np.ndarray) -> np.ndarray:
     return np.sqrt(np.einsum("bk,bk->b", x, x))
 
 
-def _record(finished, st: State, out, n_iter, sizes, tol) -> None:
+def _record(finished, st: State, out, n_iter, sizes, tol, reg) -> None:
     """Store the outcome of the problems that just finished (in place of st).
 
     Each problem's plan is formed from its block of the kernel, with its marginals,
@@ -484,7 +474,9 @@ def _record(finished, st: State, out, n_iter, sizes, tol) -> None:
     stored plan itself. Without plans (``st.problem.plans`` False) the marginals are
     ``u * (K v)`` and ``v * (K^T u)``, from the products of this iteration (``st.duals.Kv``
     and ``st.duals.KTu`` are those of the current scalings whenever a problem finishes),
-    and the value ``u^T (K * C) v``: one pass over the kernel, no plan.
+    and the value ``u^T (K * C) v``: one pass over the kernel, no plan. Each outcome is
+    an :class:`occmatch._schedule.Outcome`, converged by :func:`occmatch._schedule.converged`
+    against the requested ``reg``.
     """
     J = np.flatnonzero(finished)
     ks = st.problem.alive[J]
@@ -526,8 +518,6 @@ def _record(finished, st: State, out, n_iter, sizes, tol) -> None:
     partial = (n_ok < own[:, 0]) | (m_ok < own[:, 1])
     objectives, errors = objectives.tolist(), errors.tolist()
     for i, ((_, k, (n_k, m_k)), part) in enumerate(zip(problems, partial.tolist(), strict=True)):
-        s = Solved()
-        s.plan = plans[i]
         f_k, g_k = f[i, :n_k], g[i, :m_k]
         # Zero-weight points: report the soft c-transform of the other potential.
         if part:
@@ -537,14 +527,19 @@ def _record(finished, st: State, out, n_iter, sizes, tol) -> None:
                 f_k[~ro] = _ctransform(C[~ro], g_k, b[i, :m_k], float(eps[i, 0]))
             if not co.all():
                 g_k[~co] = _ctransform(C[:, ~co].T, f_k, a[i, :n_k], float(eps[i, 0]))
-        s.value = values[i]
-        s.objective = objectives[i]
-        s.f, s.g = f_k, g_k
-        s.n_iter = int(n_iter)
-        s.error = errors[i]
-        s.converged = s.error <= tol
-        s.reg = float(eps[i, 0])
-        out[k] = s
+        eps_k = float(eps[i, 0])
+        out[k] = Outcome(
+            value=values[i],
+            objective=objectives[i],
+            plan=plans[i],
+            f=f_k,
+            g=g_k,
+            n_iter=int(n_iter),
+            error=errors[i],
+            tol=tol,
+            reg=eps_k,
+            converged=converged(errors[i], tol, eps_k, reg),
+        )
     st.stage.recorded[J] = True
 
 

@@ -116,7 +116,10 @@ from occmatch._progress import Reporter
 from occmatch._schedule import (
     STAGE_ITERS,
     STAGE_TOL,
+    Outcome,
+    converged,
     eps_schedule,
+    final_stop,
     relaxation,
     run_stages,
     stage_over,
@@ -746,27 +749,6 @@ def _fused_iteration(src, f, g, la, lb, pos_b, eps, omega, bi):
     if not (bool(ops.isfinite(cols).all()) and bool((cols[pos_b] > 0).all())):
         return None
     return f - omega * eps * log_s, a * ops.exp(log_s), cols
-
-
-@dataclass
-class OnlineSolved:
-    """Outcome of a bounded solve: float64 vectors in the inputs' array type (internal).
-
-    ``n_iter`` counts passes over the blocks (see the module notes), the final
-    pass included.
-    """
-
-    value: float
-    objective: float
-    plan: Any
-    f: Any
-    g: Any
-    n_iter: int
-    converged: bool
-    error: float
-    tol: float
-    reg: float = 0.0  # the reg the outcome belongs to (larger where the schedule was cut)
-    stalled: bool = False  # stopped before max_iter, its marginal error held above tol
 
 
 def _final_pass(src, la, lb, f, g, eps, tiles, want_plan):
@@ -1488,7 +1470,7 @@ def solve(
     want_plan: bool = False,
     progress: ProgressOption = False,
     polish: bool | None = None,
-) -> OnlineSolved:
+) -> Outcome:
     """Solve one entropic OT problem on the blocks of ``src``; see the module notes.
 
     ``a`` (n,) and ``b`` (m,) are float64 weight vectors (numpy, checked), ``init_f``
@@ -1745,13 +1727,13 @@ def _stopping_rule(run: _Run, st: _Stage, err: float, w: float) -> bool:
         # plan's column marginal b and its mass one.
         run.g = _lse_pass(run.src, 1, run.f / st.eps + run.la, st.eps, run.tiles[1])
         run.n_iter += 1
-    if not (err <= stop_tol or run.n_iter >= max_iter or run.stalled):
+    if not final_stop(err, stop_tol, run.n_iter, max_iter, run.stalled):
         return False
     run.result = _final_pass(
         run.src, run.la, run.lb, run.f, run.g, st.eps, run.tiles[0], run.want_plan
     )
     run.n_iter += 1
-    if run.result[3] <= stop_tol or run.n_iter >= max_iter or run.stalled:
+    if final_stop(run.result[3], stop_tol, run.n_iter, max_iter, run.stalled):
         return True
     run.misses.append(run.result[3])
     if _final_stalled(run.misses):
@@ -1763,7 +1745,7 @@ def _stopping_rule(run: _Run, st: _Stage, err: float, w: float) -> bool:
     return False
 
 
-def _solved(run: _Run, eps: float, reg: float) -> OnlineSolved:
+def _solved(run: _Run, eps: float, reg: float) -> Outcome:
     """The solve's result from its last stage (at ``eps``) and final pass.
 
     Zero-weight points (no mass in the plan, so nothing changes): their potentials
@@ -1771,7 +1753,7 @@ def _solved(run: _Run, eps: float, reg: float) -> OnlineSolved:
 
     Returns
     -------
-    OnlineSolved
+    Outcome
         The value, objective, plan, potentials, passes and convergence.
     """
     src, tiles, pos_a, pos_b = run.src, run.tiles, run.pos_a, run.pos_b
@@ -1787,16 +1769,16 @@ def _solved(run: _Run, eps: float, reg: float) -> OnlineSolved:
         g = ops.where(pos_b, g, 0.0) + ops.where(pos_b, 0.0, g_ct)
         n_iter += 1
     run.report.done(n_iter, error)
-    return OnlineSolved(
+    return Outcome(
         value=value,
         objective=objective,
         plan=plan,
         f=f,
         g=g,
         n_iter=n_iter,
-        converged=error <= stop_tol and eps == reg,
         error=error,
         tol=stop_tol,
         reg=float(eps),
+        converged=converged(error, stop_tol, eps, reg),
         stalled=run.stalled and error > stop_tol,
     )

@@ -16,12 +16,24 @@ supply only their kernel operations around them.
   ``max_iter``;
 - :func:`adapt_omega` and :func:`relaxation`: the over-relaxation of the final
   stage, first adapted at iteration ``ADAPT_FIRST`` (or the caller's earlier one),
-  then every 10 iterations, from the observed rate of the marginal error.
+  then every 10 iterations, from the observed rate of the marginal error;
+- :func:`final_stop`: the stopping rule of the final stage (the tolerance met, the
+  iterations spent, or the solve stalled at its precision);
+- :class:`Outcome` and :func:`converged`: the convergence record both solvers return
+  for a problem, and when it counts as converged (its error at most the tolerance, at
+  the requested ``reg``).
+
+The warm start's rule is :func:`eps_schedule`'s: a warm solve skips epsilon-scaling
+unless asked for it. What a solver starts from (hard c-transforms of the given row
+potentials on the dense path, one column log-sum-exp pass on the bounded one) is a
+kernel operation, and stays with the solver.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -32,8 +44,11 @@ __all__ = [
     "OMEGA_MAX",
     "STAGE_ITERS",
     "STAGE_TOL",
+    "Outcome",
     "adapt_omega",
+    "converged",
     "eps_schedule",
+    "final_stop",
     "relaxation",
     "run_stages",
     "stage_over",
@@ -110,6 +125,87 @@ def stage_over(err, tol: float, it_stage: int, budget: int, n_iter: int, max_ite
     """
     small = bool(np.all(err <= max(tol, STAGE_TOL)))
     return small or it_stage >= budget or n_iter >= max_iter
+
+
+def final_stop(err, tol: float, n_iter: int, max_iter: int, stalled: bool = False):
+    """The stopping rule of the final stage, for one problem or each of a batch.
+
+    Parameters
+    ----------
+    err : float or numpy.ndarray
+        The marginal error now (the larger of the rows' and the columns' L2 errors):
+        one problem's, or one per problem of a batch.
+    tol : float
+        The solve's tolerance (on the bounded path at least its precision floor).
+    n_iter, max_iter : int
+        The solve's iterations (or passes) so far and its limit.
+    stalled : bool, default False
+        Whether the solve is held above ``tol`` by its rounding (the bounded path's
+        stall check; the dense float64 path never stalls).
+
+    Returns
+    -------
+    bool or numpy.ndarray of bool (like ``err``)
+        True where the problem stops: its error at most ``tol``, or the solve out of
+        iterations, or stalled. What is returned then is recorded by
+        :class:`Outcome`, converged or not (:func:`converged`).
+    """
+    return (err <= tol) | (n_iter >= max_iter) | stalled
+
+
+def converged(error: float, tol: float, eps: float, reg: float) -> bool:
+    """Whether an outcome counts as converged: error at most ``tol``, at ``reg`` itself.
+
+    Returns
+    -------
+    bool
+        ``error <= tol`` and ``eps == reg``: an outcome of a larger ``eps``, where the
+        budget cut the schedule short (:func:`run_stages`), is not converged whatever
+        its error.
+    """
+    return bool(error <= tol) and eps == reg
+
+
+@dataclass(slots=True)
+class Outcome:
+    """The convergence record of one solved problem, on either solver's path.
+
+    Attributes
+    ----------
+    value : float
+        The transport cost ``<P, C>`` of the plan returned.
+    objective : float
+        The regularised objective (the dual value at the potentials returned).
+    plan : array or None
+        The plan (n, m), or None where it was not formed.
+    f, g : arrays, shapes (n,) and (m,)
+        The potentials, in the result's convention.
+    n_iter : int
+        Iterations (dense path) or passes over the blocks (bounded path), all stages.
+    error : float
+        The marginal error of the plan returned (the larger L2 error of the two).
+    tol : float
+        The tolerance the error was judged by.
+    reg : float
+        The regularisation the outcome belongs to: the requested one, or the larger
+        one of the stage where the budget cut the schedule short.
+    converged : bool
+        :func:`converged` of ``error``, ``tol``, ``reg`` and the requested reg.
+    stalled : bool, default False
+        Stopped before the iteration limit, its error held above ``tol`` by rounding.
+    """
+
+    value: float
+    objective: float
+    plan: Any
+    f: Any
+    g: Any
+    n_iter: int
+    error: float
+    tol: float
+    reg: float
+    converged: bool
+    stalled: bool = False
 
 
 def adapt_omega(

@@ -36,6 +36,7 @@ import numpy as np
 from occmatch import _iteration, _online
 from occmatch._arrays import is_tensor
 from occmatch._progress import Progress
+from occmatch._schedule import Outcome
 from occmatch._typing import Array, ArrayLike, CostLike
 from occmatch.costs import COSTS, LearnedCosineCost, cost_matrix, cost_range, resolve_cost
 from occmatch.validation import check_pair, check_reg_scale, check_weights
@@ -188,7 +189,7 @@ def solve_source(
     want_plan: bool = False,
     progress: Any = False,
     allow_coarser: bool = False,
-) -> _online.OnlineSolved:
+) -> Outcome:
     """Run the bounded solver on ``make_source(ops)``, under no gradient.
 
     Raises :class:`occmatch.EpsilonScalingError` where ``max_iter`` ran out before
@@ -216,7 +217,7 @@ def solve_source(
     return solved
 
 
-def solve_samples(x, y, a, b, cost, reg, max_iter, tol, memory, progress) -> _online.OnlineSolved:
+def solve_samples(x, y, a, b, cost, reg, max_iter, tol, memory, progress) -> Outcome:
     """One problem of samples on the bounded path: the entry of the metric functions.
 
     Parameters
@@ -230,7 +231,7 @@ def solve_samples(x, y, a, b, cost, reg, max_iter, tol, memory, progress) -> _on
 
     Returns
     -------
-    occmatch._online.OnlineSolved
+    occmatch._schedule.Outcome
         The solve: value, objective, potentials (n,), (m,), passes, error and
         convergence, without a plan.
 
@@ -255,9 +256,7 @@ def solve_samples(x, y, a, b, cost, reg, max_iter, tol, memory, progress) -> _on
     )
 
 
-def divergence_solves(
-    x, y, a, b, cost, reg, max_iter, tol, memory, progress
-) -> list[_online.OnlineSolved]:
+def divergence_solves(x, y, a, b, cost, reg, max_iter, tol, memory, progress) -> list[Outcome]:
     """The three bounded solves of the debiased divergence: x-y, x-x and y-y.
 
     Parameters as :func:`solve_samples`'s; ``reg`` is checked against the largest
@@ -265,7 +264,7 @@ def divergence_solves(
 
     Returns
     -------
-    list of three occmatch._online.OnlineSolved
+    list of three occmatch.Outcome
         The solves of ``(x, y)``, ``(x, x)`` and ``(y, y)``, in that order.
 
     Raises

@@ -48,7 +48,8 @@ import numpy as np
 
 from occmatch import _batching
 from occmatch._arrays import backend_of, from_float64, is_tensor, to_float64
-from occmatch._iteration import EpsilonScalingError, Solved
+from occmatch._iteration import EpsilonScalingError
+from occmatch._schedule import Outcome
 from occmatch._typing import Array, ArrayLike, ProgressOption, Scalar, Weights
 from occmatch.validation import (
     check_bool,
@@ -270,7 +271,7 @@ def _warn_coarser(regs: list[float], reg: float, max_iter: int, stacklevel: int 
         )
 
 
-def _finish(solved: Solved, like: Any, C_orig: Any) -> SinkhornResult:
+def _finish(solved: Outcome, like: Any, C_orig: Any) -> SinkhornResult:
     plan = None if solved.plan is None else from_float64(solved.plan, like)
     if is_tensor(C_orig) and C_orig.requires_grad:
         # Envelope theorem: d objective / dC = P; value = <P, C> with P fixed.
@@ -676,7 +677,7 @@ def _tensors_alike(costs: list) -> bool:
     return all(c.dtype == dtype and c.device == device and not c.requires_grad for c in costs)
 
 
-def _tensor_batch_result(solved: list[Solved], like: Any, plans: bool) -> SinkhornBatchResult:
+def _tensor_batch_result(solved: list[Outcome], like: Any, plans: bool) -> SinkhornBatchResult:
     """The batch result in ``like``'s dtype and device, converted once per field.
 
     Each field's float64 arrays are concatenated, converted to one tensor and sliced

@@ -35,5 +35,10 @@ def test_both_solvers_take_the_schedule_from_one_module():
         assert module.stage_over is _schedule.stage_over
         assert module.relaxation is _schedule.relaxation
         assert module.run_stages is _schedule.run_stages
+        assert module.final_stop is _schedule.final_stop
+        assert module.converged is _schedule.converged
+        assert module.Outcome is _schedule.Outcome
+        for name in ("Solved", "OnlineSolved"):  # the per-path records, now one
+            assert not hasattr(module, name), f"{module.__name__}.{name}"
         for name in ("_STAGE_TOL", "_STAGE_ITERS", "_AUTO_SCALING_RATIO", "_ADAPT_FIRST"):
             assert not hasattr(module, name), f"{module.__name__}.{name}"

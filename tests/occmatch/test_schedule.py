@@ -69,3 +69,41 @@ def test_the_relaxation_adapts_at_the_first_iteration_then_every_window():
     assert again.shape == (2,) and (again >= first).all()
     grew = sched.adapt_omega(np.array([1.8]), np.array([1.0]), np.array([2.0]), 10)
     assert grew[0] == 1.4  # an error that grew halves omega - 1
+
+
+def test_the_final_stage_stops_at_tol_at_the_budget_or_on_a_stall():
+    err = np.array([1e-10, 1e-9, 2e-9])
+    assert sched.final_stop(err, 1e-9, 10, 100).tolist() == [True, True, False]
+    assert sched.final_stop(err, 1e-9, 100, 100).tolist() == [True, True, True]
+    assert sched.final_stop(err, 1e-9, 10, 100, stalled=True).tolist() == [True] * 3
+    assert not sched.final_stop(2e-9, 1e-9, 99, 100)
+    assert sched.final_stop(1e-9, 1e-9, 99, 100)
+
+
+def test_an_outcome_is_converged_only_at_its_tolerance_and_the_requested_reg():
+    assert sched.converged(1e-9, 1e-9, 0.01, 0.01)
+    assert not sched.converged(2e-9, 1e-9, 0.01, 0.01)
+    assert not sched.converged(1e-12, 1e-9, 0.04, 0.01)  # a schedule cut short
+    assert sched.converged(np.float64(0.0), 1e-9, 0.01, 0.01) is True
+
+
+def test_both_paths_return_the_same_record_with_the_same_convergence():
+    import occmatch
+    from occmatch import _batching, _online, bounded
+
+    rng = np.random.default_rng(0)
+    x, y = rng.normal(size=(40, 3)), rng.normal(size=(50, 3))
+    C = occmatch.costs.cost_matrix("cosine", x, y)
+    a, b = np.full(40, 1 / 40), np.full(50, 1 / 50)
+    for max_iter, done in ((10_000, True), (3, False)):
+        (dense,) = _batching.solve([C], [a], [b], 0.05, max_iter, 1e-9, False, True, [None])
+        blocked = bounded.solve_source(
+            lambda ops: _online.MatrixCost(C, ops), C, a, b, 0.05,
+            max_iter=max_iter, tol=1e-9, memory=2**20, eps_scaling=False,
+        )  # fmt: skip
+        for out in (dense, blocked):
+            assert isinstance(out, sched.Outcome)
+            assert out.converged is done and out.reg == 0.05 and out.tol == 1e-9
+            assert out.converged == (out.error <= 1e-9)
+        if done:
+            assert abs(dense.value - blocked.value) <= 1e-9
