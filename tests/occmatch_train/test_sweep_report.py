@@ -407,9 +407,10 @@ def _parse(cell: str) -> dict:
     return match.groupdict()
 
 
-@pytest.fixture
-def planted(tmp_path):
-    s = tmp_path / "planted"
+@pytest.fixture(scope="module")
+def planted(tmp_path_factory):
+    # one report for the module's tests, which only read it
+    s = tmp_path_factory.mktemp("report") / "planted"
     floors = _plant(s)
     write_report(s, evaluate=False, floors=floors, seed=0)
     return s, floors
@@ -724,9 +725,10 @@ def _planted_values(sweep: Path, env: str, method: str, key: str) -> list[float]
     ]  # fmt: skip
 
 
-@pytest.fixture
-def two_envs(tmp_path):
-    s = tmp_path / "two-envs"
+@pytest.fixture(scope="module")
+def two_envs(tmp_path_factory):
+    # one report for the module's tests, which only read it
+    s = tmp_path_factory.mktemp("report") / "two-envs"
     floors = _plant_two_envs(s)
     write_report(s, evaluate=False, floors=floors, seed=0)
     return s, floors
