@@ -101,18 +101,9 @@ def solve(
     )
     out: list[Outcome | None] = [None] * len(costs)
     for idx in chunks([c.shape for c in costs]):
-        solved = _iteration.solve_chunk(
-            [costs[k] for k in idx],
-            [a_list[k] for k in idx],
-            [b_list[k] for k in idx],
-            reg,
-            max_iter,
-            tol,
-            eps_scaling,
-            overrelax,
-            [init[k] for k in idx],
-            plans,
-        )
+        problems = ([costs[k] for k in idx], [a_list[k] for k in idx], [b_list[k] for k in idx])
+        settings = (reg, max_iter, tol, eps_scaling, overrelax)
+        solved = _iteration.solve_chunk(problems, settings, [init[k] for k in idx], plans)
         for k, s in zip(idx, solved, strict=True):
             if flip[k]:
                 s.plan, s.f, s.g = None if s.plan is None else s.plan.T, s.g, s.f

@@ -112,14 +112,8 @@ def check_schedule(regs: list[float], reg: float, max_iter: int, allow_coarser: 
 
 
 def solve_chunk(
-    costs: list[np.ndarray],
-    a_list: list[np.ndarray],
-    b_list: list[np.ndarray],
-    reg: float,
-    max_iter: int,
-    tol: float,
-    eps_scaling: bool | None,
-    overrelax: bool,
+    problems: tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]],
+    settings: tuple[float, int, float, bool | None, bool],
     init: list[tuple[str, np.ndarray] | None],
     plans: bool = True,
 ) -> list[Outcome]:
@@ -132,10 +126,11 @@ def solve_chunk(
 
     Parameters
     ----------
-    costs, a_list, b_list : lists of B float64 arrays, shapes (n_k, m_k), (n_k,), (m_k,)
-        The problems, with ``n_k <= m_k`` (the caller transposes tall ones, so that
-        the Newton polish works on the smaller side).
-    reg, max_iter, tol, eps_scaling, overrelax
+    problems : tuple (costs, a_list, b_list)
+        Lists of B float64 arrays, shapes (n_k, m_k), (n_k,), (m_k,): the problems,
+        with ``n_k <= m_k`` (the caller transposes tall ones, so that the Newton
+        polish works on the smaller side).
+    settings : tuple (reg, max_iter, tol, eps_scaling, overrelax)
         As in :func:`occmatch.sinkhorn`.
     init : list of B entries, None or ``(side, X)``
         Warm starts: ``X`` are the internal row (``side == "rows"``) or column
@@ -191,6 +186,8 @@ def solve_chunk(
        per-problem array of the state and the padding is cropped to the largest
        live problem (:meth:`State.compact`).
     """
+    costs, a_list, b_list = problems
+    reg, max_iter, tol, eps_scaling, overrelax = settings
     B = len(costs)
     sizes = np.array([c.shape for c in costs])
     n, m = sizes.max(axis=0)

@@ -112,18 +112,8 @@ from typing import Any
 
 import numpy as np
 
+from occmatch import _schedule as sched
 from occmatch._progress import Reporter
-from occmatch._schedule import (
-    STAGE_ITERS,
-    STAGE_TOL,
-    Outcome,
-    converged,
-    eps_schedule,
-    final_stop,
-    relaxation,
-    run_stages,
-    stage_over,
-)
 from occmatch._typing import ArrayLike, ProgressOption
 from occmatch.costs import normalized_rows
 
@@ -1470,7 +1460,7 @@ def solve(
     want_plan: bool = False,
     progress: ProgressOption = False,
     polish: bool | None = None,
-) -> Outcome:
+) -> sched.Outcome:
     """Solve one entropic OT problem on the blocks of ``src``; see the module notes.
 
     ``a`` (n,) and ``b`` (m,) are float64 weight vectors (numpy, checked), ``init_f``
@@ -1495,7 +1485,7 @@ def solve(
     spread_pass = src.spread is None
     spread = spread_of(src, tiles[0])
     stop_tol = max(tol, precision_floor(ops.itemsize, spread, reg, w_norm))
-    schedule = eps_schedule(reg, lambda: spread, eps_scaling, warm)
+    schedule = sched.eps_schedule(reg, lambda: spread, eps_scaling, warm)
 
     f = ops.asvec(init_f) if warm else ops.full(n, 0.0)
     n_iter = 1 + spread_pass
@@ -1532,7 +1522,7 @@ def solve(
         _run_stage(run, _Stage(index, eps, final, noise, np.ones(1), []))
         return run.n_iter
 
-    eps = run_stages(schedule, max_iter, run_stage, lambda eps: _cut_short(run, eps))
+    eps = sched.run_stages(schedule, max_iter, run_stage, lambda eps: _cut_short(run, eps))
     return _solved(run, eps, reg)
 
 
@@ -1636,9 +1626,10 @@ def _stage_step(run: _Run, st: _Stage, err: float) -> bool:
         True where the stage ends (its tolerance met by the iteration or a polish,
         out of iterations or passes).
     """
-    if stage_over(err, run.stop_tol, st.it_stage, STAGE_ITERS, run.n_iter, run.max_iter):
+    n_iter, max_iter = run.n_iter, run.max_iter
+    if sched.stage_over(err, run.stop_tol, st.it_stage, sched.STAGE_ITERS, n_iter, max_iter):
         return True
-    stage_tol = max(run.stop_tol, STAGE_TOL)
+    stage_tol = max(run.stop_tol, sched.STAGE_TOL)
     if (
         run.polish
         and _POLISH_STAGES
@@ -1685,7 +1676,7 @@ def _final_stage_step(run: _Run, st: _Stage, err: float, w: float) -> bool:
     if _stopping_rule(run, st, err, w):
         return True
     if run.overrelax:
-        st.omega = relaxation(st.omega, st.history, st.it_stage)
+        st.omega = sched.relaxation(st.omega, st.history, st.it_stage)
     return False
 
 
@@ -1727,13 +1718,13 @@ def _stopping_rule(run: _Run, st: _Stage, err: float, w: float) -> bool:
         # plan's column marginal b and its mass one.
         run.g = _lse_pass(run.src, 1, run.f / st.eps + run.la, st.eps, run.tiles[1])
         run.n_iter += 1
-    if not final_stop(err, stop_tol, run.n_iter, max_iter, run.stalled):
+    if not sched.final_stop(err, stop_tol, run.n_iter, max_iter, run.stalled):
         return False
     run.result = _final_pass(
         run.src, run.la, run.lb, run.f, run.g, st.eps, run.tiles[0], run.want_plan
     )
     run.n_iter += 1
-    if final_stop(run.result[3], stop_tol, run.n_iter, max_iter, run.stalled):
+    if sched.final_stop(run.result[3], stop_tol, run.n_iter, max_iter, run.stalled):
         return True
     run.misses.append(run.result[3])
     if _final_stalled(run.misses):
@@ -1745,7 +1736,7 @@ def _stopping_rule(run: _Run, st: _Stage, err: float, w: float) -> bool:
     return False
 
 
-def _solved(run: _Run, eps: float, reg: float) -> Outcome:
+def _solved(run: _Run, eps: float, reg: float) -> sched.Outcome:
     """The solve's result from its last stage (at ``eps``) and final pass.
 
     Zero-weight points (no mass in the plan, so nothing changes): their potentials
@@ -1769,7 +1760,7 @@ def _solved(run: _Run, eps: float, reg: float) -> Outcome:
         g = ops.where(pos_b, g, 0.0) + ops.where(pos_b, 0.0, g_ct)
         n_iter += 1
     run.report.done(n_iter, error)
-    return Outcome(
+    return sched.Outcome(
         value=value,
         objective=objective,
         plan=plan,
@@ -1779,6 +1770,6 @@ def _solved(run: _Run, eps: float, reg: float) -> Outcome:
         error=error,
         tol=stop_tol,
         reg=float(eps),
-        converged=converged(error, stop_tol, eps, reg),
+        converged=sched.converged(error, stop_tol, eps, reg),
         stalled=run.stalled and error > stop_tol,
     )

@@ -238,10 +238,10 @@ def sqeuclidean_cost(x: ArrayLike, y: ArrayLike) -> Array:
 
     Parameters
     ----------
-    x : numpy.ndarray, torch.Tensor or array_like, shape (n, d)
-    y : numpy.ndarray, torch.Tensor or array_like, shape (m, d)
-        Of the same array type as ``x`` and the same feature dimension. Integer
-        and boolean data are read as float64 (torch: the default dtype).
+    x, y : arrays, shapes (n, d) and (m, d)
+        As in :func:`cosine_cost`. On torch the expansion
+        :math:`|x|^2 + |y|^2 - 2 x \cdot y` is taken about ``y``'s mean, accurate for
+        data far from the origin; numpy takes coordinate differences.
 
     Returns
     -------
@@ -274,10 +274,10 @@ def euclidean_cost(x: ArrayLike, y: ArrayLike) -> Array:
 
     Parameters
     ----------
-    x : numpy.ndarray, torch.Tensor or array_like, shape (n, d)
-    y : numpy.ndarray, torch.Tensor or array_like, shape (m, d)
-        Of the same array type as ``x`` and the same feature dimension. Integer
-        and boolean data are read as float64 (torch: the default dtype).
+    x, y : arrays, shapes (n, d) and (m, d)
+        As in :func:`cosine_cost`. Any finite entries (near 1e200 or 1e-200 too): the
+        distances are those of the data divided by a power of two near its largest
+        entry, multiplied back.
 
     Returns
     -------

@@ -255,10 +255,9 @@ def mmd(
 
     Parameters
     ----------
-    expert : array_like (n, d), tuple (observations, actions), mapping, or list of episodes
-        Expert samples (see :func:`occmatch.as_samples` for the accepted forms).
-    learner : same forms, (m, d)
-        Learner samples, of the same array type and feature dimension.
+    expert, learner : samples, (n, d) and (m, d)
+        In any form :func:`occmatch.sinkhorn_distance` takes (:func:`occmatch.as_samples`),
+        of one array type and feature dimension.
     kernel : {"rbf", "laplacian"} or callable, default "rbf"
         A built-in kernel, or ``kernel(x, y) -> (n, m)`` returning the kernel
         matrix in the inputs' array type (called on the samples as given).

@@ -91,26 +91,27 @@ def check_horizon(horizon: Any) -> int | None:
     return int(horizon)
 
 
+def _real_or_none(value: Any, name: str, what: str) -> float | None:
+    """``value`` as a float, or None; a TypeError naming ``name`` and ``what`` else."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be {what} or None, got {value!r}")
+    return float(value)
+
+
 def check_discount(discount: Any) -> float | None:
     """Return ``discount`` as a float in (0, 1], or None."""
-    if discount is None:
-        return None
-    if isinstance(discount, bool) or not isinstance(discount, numbers.Real):
-        raise TypeError(f"discount must be a number in (0, 1] or None, got {discount!r}")
-    discount = float(discount)
-    if not 0.0 < discount <= 1.0:
+    discount = _real_or_none(discount, "discount", "a number in (0, 1]")
+    if discount is not None and not 0.0 < discount <= 1.0:
         raise ValueError(f"discount must lie in (0, 1], got {discount}")
     return discount
 
 
 def check_absorbing_cost(c: Any) -> float | None:
     """Return ``absorbing_cost`` as a nonnegative finite float, or None."""
-    if c is None:
-        return None
-    if isinstance(c, bool) or not isinstance(c, numbers.Real):
-        raise TypeError(f"absorbing_cost must be a nonnegative number or None, got {c!r}")
-    c = float(c)
-    if not (np.isfinite(c) and c >= 0.0):
+    c = _real_or_none(c, "absorbing_cost", "a nonnegative number")
+    if c is not None and not (np.isfinite(c) and c >= 0.0):
         raise ValueError(f"absorbing_cost must be nonnegative and finite, got {c}")
     return c
 

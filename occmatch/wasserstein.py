@@ -113,13 +113,11 @@ def wasserstein_distance(
 
     Parameters
     ----------
-    expert : array_like (n, d), tuple (observations, actions), mapping, or list of episodes
-        Expert samples (see :func:`occmatch.as_samples` for the accepted forms).
-    learner : same forms, (m, d)
-        Learner samples, of the same array type and feature dimension.
+    expert, learner : samples, (n, d) and (m, d)
+        In any form :func:`occmatch.sinkhorn_distance` takes, of one array type and
+        feature dimension.
     cost : str or callable, default "cosine"
-        ``"cosine"``, ``"sqeuclidean"``, ``"euclidean"``, or ``cost(x, y) -> (n, m)``
-        such as :class:`occmatch.LearnedCosineCost`.
+        As in :func:`occmatch.sinkhorn_distance`.
     expert_weights, learner_weights : None or array_like, shapes (n,) and (m,)
         Sample weights (nonnegative, summing to 1); None means uniform.
     max_iter : int, default 1000000

@@ -30,14 +30,15 @@ def test_both_solvers_take_the_schedule_from_one_module():
     import occmatch._online as blocked
     from occmatch import _schedule
 
+    # (the dense path imports the names, the bounded one the module as sched)
+    shared = ("eps_schedule", "stage_over", "relaxation", "run_stages", "final_stop",
+              "converged", "Outcome")  # fmt: skip
     for module in (dense, blocked):
-        assert module.eps_schedule is _schedule.eps_schedule
-        assert module.stage_over is _schedule.stage_over
-        assert module.relaxation is _schedule.relaxation
-        assert module.run_stages is _schedule.run_stages
-        assert module.final_stop is _schedule.final_stop
-        assert module.converged is _schedule.converged
-        assert module.Outcome is _schedule.Outcome
+        for name in shared:
+            if module is blocked:
+                assert blocked.sched is _schedule and not hasattr(blocked, name), name
+            else:
+                assert getattr(module, name) is getattr(_schedule, name), name
         for name in ("Solved", "OnlineSolved"):  # the per-path records, now one
             assert not hasattr(module, name), f"{module.__name__}.{name}"
         for name in ("_STAGE_TOL", "_STAGE_ITERS", "_AUTO_SCALING_RATIO", "_ADAPT_FIRST"):

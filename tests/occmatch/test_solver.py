@@ -384,9 +384,9 @@ def test_batch_splits_unequal_sizes_into_chunks_and_matches_singles(monkeypatch)
     chunks = []
     real = _iteration.solve_chunk
 
-    def spy(cs, *args):
-        chunks.append(sorted(c.shape for c in cs))
-        return real(cs, *args)
+    def spy(problems, *args):
+        chunks.append(sorted(c.shape for c in problems[0]))
+        return real(problems, *args)
 
     monkeypatch.setattr(_iteration, "solve_chunk", spy)
     batch = sinkhorn_batch(costs, reg=0.05)
