@@ -145,6 +145,11 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
 def save_checkpoint(path: str | os.PathLike, payload: dict) -> Path:
     """Save a checkpoint dict atomically with :func:`torch.save`.
 
+    The payload is serialised in memory first and then written by
+    :func:`atomic_write_bytes` (the same bytes as ``torch.save`` into the file), so that
+    a full disk is an OSError with its errno, not a torch RuntimeError about file
+    positions.
+
     Parameters
     ----------
     path : path-like
@@ -154,15 +159,8 @@ def save_checkpoint(path: str | os.PathLike, payload: dict) -> Path:
     Returns
     -------
     pathlib.Path
-        The written path.
-
-    Raises
-    ------
-    WriteError
-        As :func:`atomic_write_bytes`. The payload is serialised in memory first and
-        then written by :func:`atomic_write_bytes` (the same bytes as ``torch.save``
-        into the file), so that a full disk is an OSError with its errno, not a torch
-        RuntimeError about file positions.
+        The path, written by :func:`atomic_write_bytes` (whose :class:`WriteError` it
+        raises where the file cannot be written).
     """
     if not isinstance(payload, dict):
         raise TypeError(f"payload must be a dict, got {type(payload).__name__}")

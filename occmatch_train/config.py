@@ -46,6 +46,7 @@ __all__ = [
     "TrainConfig",
     "VideoConfig",
     "bundled_env_ids",
+    "config_values",
     "needs_sb3",
     "option",
     "suggest_env_id",
@@ -77,6 +78,23 @@ def needs_sb3(config: Any) -> bool:
     policy = getattr(config, "policy", None)
     kind = getattr(config, "policy_kind", "auto")
     return bool(policy) and (kind == "sb3" or (kind == "auto" and policy.endswith(".zip")))
+
+
+def config_values(config: Any, names: Iterable[str]) -> dict[str, Any]:
+    """Fields of a config, to pass on as the keyword arguments of the same names.
+
+    Parameters
+    ----------
+    config : dataclass instance
+    names : iterable of str
+        Field names of ``config``.
+
+    Returns
+    -------
+    dict
+        name -> ``getattr(config, name)``, in the order of ``names``.
+    """
+    return {name: getattr(config, name) for name in names}
 
 
 #: Where the bundled experts and demonstrations live (``data/<env_id lower-case>``).
@@ -211,6 +229,10 @@ def suggest_env_id(env_id: str, candidates: Iterable[str] | None = None) -> str 
     return by_lower[close[0]] if close else None
 
 
+#: The help of every command's ``num_envs``.
+_NUM_ENVS_HELP = "Environments stepped in process per policy call."
+
+
 @dataclass
 class TRPOConfig:
     """TRPO settings; defaults follow the SIL reference (imitation, max KL 0.1)."""
@@ -271,7 +293,7 @@ class RunConfig:
 
     env_id: str = option("Gymnasium environment id (alias --env).", "Hopper-v5", aliases=("--env",))
     seed: int = option("Seed for initialisation, action noise, resets and pairing.", 0)
-    num_envs: int = option("Environments stepped in process per policy call.", 8)
+    num_envs: int = option(_NUM_ENVS_HELP, 8)
     iterations: int | None = option("Number of training iterations.", 20)
     run_dir: str | None = option(
         "Run directory (default: runs/<command>/<name>, with -2, -3, ... appended when "
@@ -569,6 +591,24 @@ class ImitationConfig(TrainConfig, ExpertDataConfig):
     run_name = ExpertDataConfig.run_name
 
 
+#: The budgets of the imitation learners' presets (SIL's, the adversarial baselines'):
+#: 3M steps (``small``), or the paper's budget and TRPO settings (``paper``); each preset
+#: ends with its final test.
+_SMALL_BUDGET = {
+    "iterations": 300,
+    "steps_per_iteration": 10000,
+    "max_env_steps": 3_000_000,
+    "max_kl": 0.03,
+}
+_PAPER_BUDGET = {
+    "iterations": None,
+    "steps_per_iteration": 50000,
+    "max_kl": 0.1,
+    "fvp_subsample": 1,
+}
+_FINAL_TEST = {"final_eval_episodes": 50}
+
+
 @dataclass
 class SILConfig(ImitationConfig):
     """Sinkhorn Imitation Learning from demonstrations (writes a run directory)."""
@@ -636,31 +676,21 @@ class SILConfig(ImitationConfig):
 
     COMMAND: ClassVar[str] = "sil"
     PRESETS: ClassVar[dict[str, dict]] = {
-        "small": {
-            # 3M steps in 300 TRPO steps of 10,000: on Hopper-v5 this learns much
-            # faster than 150 steps of 20,000, and a critic slower than the paper's
-            # 5e-4 keeps the policy on the expert's gait once it has found it: 1e-4
-            # was chosen against 2e-4 and 5e-4 on tuning seeds 0 and 1 by the held-out
-            # metric (docs/results.md, "The reward cost from scratch").
-            "iterations": 300,
-            "steps_per_iteration": 10000,
-            "max_env_steps": 3_000_000,
-            "max_kl": 0.03,
-            "critic_lr": 1e-4,
-            "final_eval_episodes": 50,
-        },
+        # 3M steps in 300 TRPO steps of 10,000: on Hopper-v5 this learns much faster
+        # than 150 steps of 20,000, and a critic slower than the paper's 5e-4 keeps the
+        # policy on the expert's gait once it has found it: 1e-4 was chosen against 2e-4
+        # and 5e-4 on tuning seeds 0 and 1 by the held-out metric (docs/results.md, "The
+        # reward cost from scratch").
+        "small": {**_SMALL_BUDGET, "critic_lr": 1e-4, **_FINAL_TEST},
+        # The reference: its budget and TRPO settings, and its reward (the 1/L form,
+        # divided by a running std and clipped).
         "paper": {
-            # The reference: its budget and TRPO settings, and its reward (the 1/L
-            # form, divided by a running std and clipped).
-            "iterations": None,
-            "steps_per_iteration": 50000,
-            "max_kl": 0.1,
-            "fvp_subsample": 1,
+            **_PAPER_BUDGET,
             "reward_form": "paper",
             "reward_scale": "running",
             "reward_cost": "transported",
             "critic_lr": 5e-4,
-            "final_eval_episodes": 50,
+            **_FINAL_TEST,
         },
     }
     RUN_CONTROL: ClassVar[tuple[str, ...]] = (*ImitationConfig.RUN_CONTROL, "plot_every")
@@ -693,23 +723,6 @@ class SILConfig(ImitationConfig):
         return f"{self.env_id}-{self.cost}-traj{self.trajectories}-seed{self.seed}"
 
 
-#: The 3M-step budget shared by the adversarial baselines (the SIL small preset's).
-_SMALL_BUDGET = {
-    "iterations": 300,
-    "steps_per_iteration": 10000,
-    "max_env_steps": 3_000_000,
-    "max_kl": 0.03,
-    "final_eval_episodes": 50,
-}
-_PAPER_BUDGET = {
-    "iterations": None,
-    "steps_per_iteration": 50000,
-    "max_kl": 0.1,
-    "fvp_subsample": 1,
-    "final_eval_episodes": 50,
-}
-
-
 @dataclass
 class AdversarialConfig(ImitationConfig):
     """What GAIL and AIRL share: a discriminator trained against the expert's pairs."""
@@ -723,7 +736,10 @@ class AdversarialConfig(ImitationConfig):
         "Clip rewards, after division by their running std, to +-reward_clip.", 10.0
     )
 
-    PRESETS: ClassVar[dict[str, dict]] = {"small": _SMALL_BUDGET, "paper": _PAPER_BUDGET}
+    PRESETS: ClassVar[dict[str, dict]] = {
+        "small": {**_SMALL_BUDGET, **_FINAL_TEST},
+        "paper": {**_PAPER_BUDGET, **_FINAL_TEST},
+    }
 
     def validate(self) -> None:
         """Raise ValueError naming the first invalid field."""
@@ -828,7 +844,7 @@ class DemosConfig:
     )
     episodes: int = option("Number of demonstration episodes.", 32)
     seed: int = option("Base seed of the episode resets.", 1)
-    num_envs: int = option("Environments stepped in process per policy call.", 8)
+    num_envs: int = option(_NUM_ENVS_HELP, 8)
     output: str | None = option("Output .npz path (default: runs/demos/<env_id>.npz).", None)
     deterministic: bool = option("Act with the policy mean (the reference's choice).", True)
     threads: int = option("CPU threads of torch and of numpy's BLAS.", 1)
@@ -850,7 +866,7 @@ class ExportExpertConfig:
     output: str | None = option("Output directory (required).", None)
     episodes: int = option("Deterministic evaluation episodes.", 50)
     seed: int = option("Base seed of the evaluation resets.", 12345)
-    num_envs: int = option("Environments stepped in process per policy call.", 8)
+    num_envs: int = option(_NUM_ENVS_HELP, 8)
     threads: int = option("CPU threads of torch and of numpy's BLAS.", 1)
 
     def validate(self) -> None:
@@ -885,6 +901,11 @@ _VEC_NORMALIZE_HELP = (
     "runs code from the file, so give only a file you trust."
 )
 _POLICY_KINDS = ("auto", "sb3", "torchscript", "callable")
+#: The help of the positional RUN_DIR of the commands that take it or ``--policy``.
+_TARGET_HELP = (
+    "Run directory, expert directory or expert/checkpoint file (required unless "
+    "--policy; also accepted as the positional RUN_DIR)."
+)
 
 
 def _check_policy_source(cfg) -> None:
@@ -920,12 +941,7 @@ def _check_policy_source(cfg) -> None:
 class EvaluateConfig:
     """Evaluate a run, an expert or another library's policy: return and Sinkhorn metric."""
 
-    run_dir: str | None = option(
-        "Run directory, expert directory or expert/checkpoint file (required unless "
-        "--policy; also accepted as the positional RUN_DIR).",
-        None,
-        positional=True,
-    )
+    run_dir: str | None = option(_TARGET_HELP, None, positional=True)
     policy: str | None = option(
         _POLICY_HELP + " Scored as runs are, against the held-out demonstrations of --env "
         "(default: none, RUN_DIR is scored).",
@@ -972,7 +988,7 @@ class EvaluateConfig:
         2000,
     )
     bootstrap: int = option("Bootstrap resamples for the metric's interval (0 = off).", 1000)
-    num_envs: int = option("Environments stepped in process per policy call.", 8)
+    num_envs: int = option(_NUM_ENVS_HELP, 8)
     output: str | None = option(
         "JSON file to write (default: evaluation.json in the run directory, or next to "
         "the file evaluated; for --policy, STEM.evaluation.json next to its file, or "
@@ -1028,7 +1044,7 @@ class RolloutConfig:
         "test episodes.",
         12345,
     )
-    num_envs: int = option("Environments stepped in process per policy call.", 8)
+    num_envs: int = option(_NUM_ENVS_HELP, 8)
     output: str | None = option("The .npz file to write (required: no default).", None)
 
     def validate(self) -> None:
@@ -1060,12 +1076,7 @@ class RolloutConfig:
 class VideoConfig:
     """A GIF of a deterministic test episode of a run or a policy beside the bundled expert's."""
 
-    run_dir: str | None = option(
-        "Run directory, expert directory or expert/checkpoint file (required unless "
-        "--policy; also accepted as the positional RUN_DIR).",
-        None,
-        positional=True,
-    )
+    run_dir: str | None = option(_TARGET_HELP, None, positional=True)
     policy: str | None = option(
         _POLICY_HELP + " Shown instead of RUN_DIR (default: none, RUN_DIR is shown).", None
     )

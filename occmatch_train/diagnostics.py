@@ -66,13 +66,8 @@ def plot_diagnostics(run_dirs, output, labels=None, title: str | None = None) ->
 
     Parameters
     ----------
-    run_dirs : sequence of path-like
-        Run directories holding ``progress.jsonl`` or ``progress.csv`` and
-        ``config.json``.
-    output : path-like
-        PNG file to write.
-    labels : sequence of str, optional
-        Legend labels (default: directory names).
+    run_dirs, output, labels
+        As for :func:`~occmatch_train.run_summary.plot_runs`.
     title : str, optional
         Figure title (default: the environments of the runs).
 

@@ -56,7 +56,7 @@ import torch
 import occmatch
 
 from .checkpoint import atomic_write_bytes
-from .config import EvaluateConfig, bundled_data_dir
+from .config import EvaluateConfig, bundled_data_dir, config_values
 from .demos import load_demonstrations
 from .envs import make_env_group
 from .expert_files import evaluate_policy, load_expert
@@ -663,6 +663,23 @@ def _beside_the_expert(env_id: str, demos_path: Path, protocol: str, spec: dict,
     }
 
 
+#: The options of ``evaluate`` that :func:`evaluate_run` and :func:`evaluate_policy_file`
+#: both take, under the same names.
+_SCORING_OPTIONS = (
+    "episodes",
+    "seed",
+    "demos",
+    "trajectories",
+    "subsample_every",
+    "subsample_seed",
+    "perturbed",
+    "reg",
+    "pool_points",
+    "bootstrap",
+    "num_envs",
+)
+
+
 def main(cfg: EvaluateConfig) -> int:
     """The ``evaluate`` command: evaluate, print the headline numbers as JSON.
 
@@ -681,20 +698,7 @@ def main(cfg: EvaluateConfig) -> int:
     limit_threads(1)
     output = cfg.output if cfg.output is not None else _default_output(cfg.run_dir, cfg.replace)
     result = evaluate_run(
-        cfg.run_dir,
-        episodes=cfg.episodes,
-        seed=cfg.seed,
-        demos=cfg.demos,
-        trajectories=cfg.trajectories,
-        subsample_every=cfg.subsample_every,
-        subsample_seed=cfg.subsample_seed,
-        in_sample=cfg.in_sample,
-        perturbed=cfg.perturbed,
-        reg=cfg.reg,
-        pool_points=cfg.pool_points,
-        bootstrap=cfg.bootstrap,
-        num_envs=cfg.num_envs,
-        output=output,
+        cfg.run_dir, in_sample=cfg.in_sample, output=output, **config_values(cfg, _SCORING_OPTIONS)
     )
     keys = (*HEADLINE_FIELDS, "sinkhorn_termination_aware", "converged", "output")
     print(json.dumps({k: result[k] for k in keys}, indent=2))
@@ -747,24 +751,8 @@ def _policy_main(cfg: EvaluateConfig) -> int:
     the expert's floor and its interval, the pooled distances, each perturbed mode's
     return and metric and the skipped modes; then the same in words on stderr.
     """
-    result = evaluate_policy_file(
-        cfg.policy,
-        cfg.env_id,
-        policy_kind=cfg.policy_kind,
-        vec_normalize=cfg.vec_normalize,
-        episodes=cfg.episodes,
-        seed=cfg.seed,
-        demos=cfg.demos,
-        trajectories=cfg.trajectories,
-        subsample_every=cfg.subsample_every,
-        subsample_seed=cfg.subsample_seed,
-        perturbed=cfg.perturbed,
-        reg=cfg.reg,
-        pool_points=cfg.pool_points,
-        bootstrap=cfg.bootstrap,
-        num_envs=cfg.num_envs,
-        output=cfg.output,
-    )
+    options = config_values(cfg, ("policy_kind", "vec_normalize", *_SCORING_OPTIONS, "output"))
+    result = evaluate_policy_file(cfg.policy, cfg.env_id, **options)
     keys = (
         "target", "env_id", "protocol", "episodes", "return_mean", "return_std",
         "expert_return_mean", "return_pct_of_expert", "sinkhorn_mean", "sinkhorn_std",

@@ -29,7 +29,7 @@ from .checkpoint import (
     require_keys,
     save_checkpoint,
 )
-from .config import DATA_DIR
+from .config import DATA_DIR, config_values
 from .envs import EnvGroup, RunningNormalizer, make_env_group
 from .policies import GaussianPolicy
 from .rollout import EpisodeBatch, collect_episodes
@@ -330,9 +330,8 @@ def _snapshot_provenance(path: Path, iteration) -> dict:
 def main(cfg) -> int:
     """The ``export-expert`` command: export a checkpoint with its measured return.
 
-    Parameters
-    ----------
-    cfg : ExportExpertConfig
+    ``cfg`` is an :class:`~occmatch_train.config.ExportExpertConfig`; the evaluation of
+    the exported policy is printed as JSON.
 
     Returns
     -------
@@ -350,13 +349,7 @@ def main(cfg) -> int:
     else:
         provenance.update(_snapshot_provenance(Path(cfg.checkpoint), info.get("iteration")))
     provenance["source_sha256"] = hashlib.sha256(Path(cfg.checkpoint).read_bytes()).hexdigest()
-    record = export_expert(
-        cfg.checkpoint,
-        cfg.output,
-        episodes=cfg.episodes,
-        seed=cfg.seed,
-        num_envs=cfg.num_envs,
-        provenance=provenance,
-    )
+    options = config_values(cfg, ("episodes", "seed", "num_envs"))
+    record = export_expert(cfg.checkpoint, cfg.output, provenance=provenance, **options)
     print(json.dumps(record["evaluation"], indent=2))
     return 0

@@ -46,7 +46,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .config import SB3_MISSING
+from .config import SB3_MISSING, config_values
 from .envs import RunningNormalizer, make_env
 from .threads import limit_threads
 
@@ -567,24 +567,14 @@ def write_policy_episodes(
 def rollout_main(cfg) -> int:
     """The ``rollout`` command: write a policy's test episodes, print a JSON summary.
 
-    Parameters
-    ----------
-    cfg : RolloutConfig
+    ``cfg`` is a :class:`~occmatch_train.config.RolloutConfig`.
 
     Returns
     -------
     int
         0.
     """
-    summary = write_policy_episodes(
-        cfg.policy,
-        cfg.env_id,
-        cfg.output,
-        policy_kind=cfg.policy_kind,
-        vec_normalize=cfg.vec_normalize,
-        episodes=cfg.episodes,
-        seed=cfg.seed,
-        num_envs=cfg.num_envs,
-    )
+    options = config_values(cfg, ("policy_kind", "vec_normalize", "episodes", "seed", "num_envs"))
+    summary = write_policy_episodes(cfg.policy, cfg.env_id, cfg.output, **options)
     print(json.dumps(summary, indent=2))
     return 0

@@ -261,6 +261,12 @@ def _env_key(env_id: str):
     return (_ENV_ORDER.index(name) if name in _ENV_ORDER else len(_ENV_ORDER), env_id)
 
 
+def _row_keys(groups: Mapping, methods) -> list[tuple]:
+    """The ``(env_id, trajectories)`` of the ``groups`` of ``methods``, in the tables' order."""
+    return sorted({(e, t) for e, t, m in groups if m in methods},
+                  key=lambda k: (_env_key(k[0]), k[1] is None, k[1]))  # fmt: skip
+
+
 # ---------------------------------------------------------------------- the trials' values
 
 
@@ -356,11 +362,7 @@ def _floor(floors: Mapping | None, env_id: str) -> _Trial | None:
 
 
 def bundled_floors(env_ids) -> dict:
-    """The bundled experts' held-out floors that exist.
-
-    Parameters
-    ----------
-    env_ids : iterable of str
+    """The held-out floors of the bundled experts of ``env_ids`` (iterable of str), if any.
 
     Returns
     -------
@@ -653,8 +655,7 @@ def comparison_tables(
         raise TypeError(f"evaluations must be a mapping, got {type(evaluations).__name__}")
     groups = _trials(rows, evaluations)
     methods = [m for m in methods if any(k[2] == m for k in groups)]
-    keys = sorted({(e, t) for e, t, m in groups if m in methods},
-                  key=lambda k: (_env_key(k[0]), k[1] is None, k[1]))  # fmt: skip
+    keys = _row_keys(groups, methods)
     shown = [t for k, ts in groups.items() if k[2] in methods for t in ts]
     c = _Comparison(
         quantity=quantity, methods=methods, paper=paper, paper_methods=paper_methods,
@@ -979,8 +980,7 @@ def ranking_table(
     """
     seed = _check_seed(seed)
     groups = _trials(rows, evaluations)
-    keys = sorted({(e, t) for e, t, m in groups if m in methods},
-                  key=lambda k: (_env_key(k[0]), k[1] is None, k[1]))  # fmt: skip
+    keys = _row_keys(groups, methods)
     table = Table(
         title="Ranking: the Sinkhorn metric against the return",
         caption="Methods best first by their mean test Sinkhorn metric over seeds (smallest "
@@ -1103,8 +1103,7 @@ def perturbed_tables(
         return []
     modes = [m for m in PERTURBED_MODES if m in found] + sorted(found - set(PERTURBED_MODES))
     names = [PERTURBED_MODES.get(m, m) for m in modes]
-    keys = sorted({(e, t) for e, t, m in groups if m in methods},
-                  key=lambda k: (_env_key(k[0]), k[1] is None, k[1]))  # fmt: skip
+    keys = _row_keys(groups, methods)
     values = Table(
         title="Table 5: perturbed evaluation",
         caption="Test return and Sinkhorn metric of the trained policies under perturbed "
@@ -1181,11 +1180,9 @@ def _perturbed_tau(by_method: list[list[_Trial]], mode: str, rng, n_boot: int) -
 
 
 def expert_table(env_ids) -> Table:
-    """The experts' returns (the paper's first table; this report's Table 3).
+    """The returns of the experts of ``env_ids`` (the paper's first table; this report's Table 3).
 
-    Parameters
-    ----------
-    env_ids : iterable of str
+    ``env_ids``: an iterable of str, as for :func:`bundled_floors`.
 
     Returns
     -------
@@ -1525,7 +1522,7 @@ def plot_metric_return(
         One per trial: ``env_id``, ``method``, ``sinkhorn`` (its test metric) and
         ``fraction`` (its test return divided by its environment's expert return).
     output : path-like
-        The PNG to write.
+        As for :func:`plot_training`.
     floors : mapping, optional
         env_id -> the expert's metric floor in that environment.
     ylabel : str, default "test Sinkhorn metric (fixed cosine cost)"
@@ -1533,7 +1530,7 @@ def plot_metric_return(
     Returns
     -------
     pathlib.Path
-        The written PNG.
+        The written PNG, ``output``.
 
     Raises
     ------

@@ -279,8 +279,9 @@ def fit_value_lbfgs(
     value_fn : ValueFunction
     obs : torch.Tensor, shape (n, obs_dim)
     targets : torch.Tensor, shape (n,)
-    iters : int
-    l2 : float
+    iters, l2 : int and float
+        The L-BFGS iterations and the weight of the L2 penalty (``vf_iters`` and
+        ``vf_l2`` of :class:`~occmatch_train.config.TRPOConfig`).
 
     Returns
     -------

@@ -17,19 +17,25 @@ from __future__ import annotations
 from ..config import AIRLConfig
 from ..rewards import AIRLReward, GAILReward
 from ..run import columns_of
-from .common import discriminator_reward, train_imitation
+from .common import train_adversarial
+from .gail import REWARD_COLUMNS
 from .results import print_result
 
 __all__ = ["CHECKPOINT_FORMAT", "COLUMNS", "AIRLConfig", "main", "train_airl"]
 
 CHECKPOINT_FORMAT = "occmatch_train.airl-checkpoint/1"
-REWARD_COLUMNS = (*AIRLReward.columns, "sinkhorn_fixed", "time_monitor_s")
-REWARD_COLUMNS += ("reward_raw_mean", "reward_std")
 COLUMNS = columns_of(REWARD_COLUMNS)
 
 
 def train_airl(cfg: AIRLConfig) -> dict:
     """Train (or resume) AIRL (or the reference variant, ``cfg.variant``).
+
+    Parameters
+    ----------
+    cfg : AIRLConfig
+        Its ``variant`` ``"airl"`` trains an :class:`~occmatch_train.rewards.AIRLReward`
+        (with an absorbing state where ``absorbing``), ``"reference"`` a
+        :class:`~occmatch_train.rewards.GAILReward` of the clipped logit and bonus.
 
     Returns
     -------
@@ -37,26 +43,17 @@ def train_airl(cfg: AIRLConfig) -> dict:
         As :func:`~occmatch_train.algos.common.train_imitation`'s result.
     """
 
-    def make_reward(demos, expert, normalizer, agent):
-        def build(data, **kw):
-            if cfg.variant == "reference":
-                return GAILReward(data, normalizer, form="logit_bonus", **kw)
-            return AIRLReward(
-                data, normalizer, agent.policy, gamma=cfg.gamma, absorbing=cfg.absorbing, **kw
-            )
+    def build(data, normalizer, agent, **kw):
+        if cfg.variant == "reference":
+            return GAILReward(data, normalizer, form="logit_bonus", **kw)
+        return AIRLReward(
+            data, normalizer, agent.policy, gamma=cfg.gamma, absorbing=cfg.absorbing, **kw
+        )
 
-        absorbing = cfg.absorbing and cfg.variant == "airl"
-        return discriminator_reward(cfg, demos, expert, normalizer, build, absorbing=absorbing)
-
-    return train_imitation(cfg, CHECKPOINT_FORMAT, REWARD_COLUMNS, make_reward)[1]
+    absorbing = cfg.absorbing and cfg.variant == "airl"
+    return train_adversarial(cfg, CHECKPOINT_FORMAT, REWARD_COLUMNS, build, absorbing=absorbing)
 
 
 def main(cfg: AIRLConfig) -> int:
-    """The ``airl`` command: train, then print the result as JSON and the summary.
-
-    Returns
-    -------
-    int
-        0.
-    """
+    """The ``airl`` command: train, then print the result as JSON and the summary; returns 0."""
     return print_result(cfg, train_airl(cfg))

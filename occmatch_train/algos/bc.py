@@ -227,11 +227,5 @@ def train_bc(cfg: BCConfig) -> dict:
 
 
 def main(cfg: BCConfig) -> int:
-    """The ``bc`` command: train, then print the result as JSON and the summary.
-
-    Returns
-    -------
-    int
-        0.
-    """
+    """The ``bc`` command: train, then print the result as JSON and the summary; returns 0."""
     return print_result(cfg, train_bc(cfg))

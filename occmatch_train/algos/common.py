@@ -43,6 +43,8 @@ from .results import final_evaluation
 
 __all__ = [
     "discriminator_reward",
+    "run_iterations",
+    "train_adversarial",
     "train_imitation",
     "trpo_iteration",
 ]
@@ -86,6 +88,50 @@ def trpo_iteration(it: Iteration, envs, agent, reward, normalizer, cfg, *, updat
     with it.phase("update"):
         stats |= agent.update(batch, reward.rewards(batch))
     return batch, stats
+
+
+def run_iterations(
+    run: Run,
+    envs,
+    agent,
+    reward,
+    normalizer,
+    cfg,
+    *,
+    update_normalizer: bool,
+    after_iteration: Callable | None = None,
+) -> None:
+    """Run the iterations left to ``run``: each a :func:`trpo_iteration`, logged, checkpointed.
+
+    After every ``cfg.snapshot_every`` iterations (0 = never) the policy is also kept as
+    the expert file ``snapshots/iter_NNNNN.pt`` (:meth:`Run.export_policy`, N the
+    iteration's index).
+
+    Parameters
+    ----------
+    run : Run
+    envs, agent, reward, normalizer, cfg, update_normalizer
+        As for :func:`trpo_iteration`.
+    after_iteration : callable, optional
+        ``after_iteration(run, it)`` after each iteration's checkpoint and snapshot.
+
+    Returns
+    -------
+    None
+        The run's rows and checkpoint hold the result.
+    """
+    for it in run.iterations():
+        batch, stats = trpo_iteration(
+            it, envs, agent, reward, normalizer, cfg, update_normalizer=update_normalizer
+        )
+        run.log(it, batch, stats)
+        run.checkpoint(it, agent, reward, normalizer=normalizer)
+        if cfg.snapshot_every and (it.index + 1) % cfg.snapshot_every == 0:
+            snapshot = run.dir / "snapshots" / f"iter_{it.index:05d}.pt"
+            weights, statistics = agent.policy.state_dict(), normalizer.state_dict()
+            run.export_policy(snapshot, weights, statistics, it.index)
+        if after_iteration is not None:
+            after_iteration(run, it)
 
 
 def train_imitation(
@@ -140,20 +186,10 @@ def train_imitation(
     elif fresh and cfg.init_policy:
         record = warm_start(agent.policy, cfg, normalizer)
         atomic_write_bytes(run.dir / "init.json", (json.dumps(record, indent=2) + "\n").encode())
-    for it in run.iterations():
-        batch, stats = trpo_iteration(
-            it, envs, agent, reward, normalizer, cfg, update_normalizer=False
-        )
-        run.log(it, batch, stats)
-        run.checkpoint(it, agent, reward, normalizer=normalizer)
-        if cfg.snapshot_every and (it.index + 1) % cfg.snapshot_every == 0:
-            snapshot = run.dir / "snapshots" / f"iter_{it.index:05d}.pt"
-            snapshot.parent.mkdir(exist_ok=True)
-            run.export_policy(
-                snapshot, agent.policy.state_dict(), normalizer.state_dict(), it.index
-            )
-        if after_iteration is not None:
-            after_iteration(run, it)
+    run_iterations(
+        run, envs, agent, reward, normalizer, cfg, update_normalizer=False,
+        after_iteration=after_iteration,
+    )  # fmt: skip
     envs.close()
     result = run.close(export_policy=True)
     result["evaluation"] = result["summary"] = None
@@ -195,3 +231,35 @@ def discriminator_reward(cfg, demos, expert, normalizer, build: Callable, *, abs
     )  # fmt: skip
     model = MonitoredReward(model, expert.trajectories, normalizer, seed=cfg.seed)
     return ScaledReward(model, clip=cfg.reward_clip)
+
+
+def train_adversarial(
+    cfg, fmt: str, reward_columns: tuple[str, ...], build: Callable, *, absorbing: bool = False
+) -> dict:
+    """Train (or resume) GAIL or AIRL: :func:`train_imitation` with a :func:`discriminator_reward`.
+
+    Parameters
+    ----------
+    cfg : AdversarialConfig
+    fmt, reward_columns
+        As for :func:`train_imitation`.
+    build : callable
+        ``build(transitions, normalizer, agent, **settings) -> model``: the ``build`` of
+        :func:`discriminator_reward`, also given the run's normaliser and its agent (built
+        first, as for :func:`train_imitation`'s ``make_reward``).
+    absorbing : bool, default False
+        As for :func:`discriminator_reward`.
+
+    Returns
+    -------
+    dict
+        :func:`train_imitation`'s result.
+    """
+
+    def make_reward(demos, expert, normalizer, agent):
+        def model(data, **settings):
+            return build(data, normalizer, agent, **settings)
+
+        return discriminator_reward(cfg, demos, expert, normalizer, model, absorbing=absorbing)
+
+    return train_imitation(cfg, fmt, reward_columns, make_reward)[1]

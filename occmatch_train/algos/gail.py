@@ -14,12 +14,13 @@ from __future__ import annotations
 from ..config import GAILConfig
 from ..rewards import GAILReward
 from ..run import columns_of
-from .common import discriminator_reward, train_imitation
+from .common import train_adversarial
 from .results import print_result
 
 __all__ = ["CHECKPOINT_FORMAT", "COLUMNS", "GAILConfig", "main", "train_gail"]
 
 CHECKPOINT_FORMAT = "occmatch_train.gail-checkpoint/1"
+#: The reward model's progress columns (AIRL's too: both discriminators log the same).
 REWARD_COLUMNS = (*GAILReward.columns, "sinkhorn_fixed", "time_monitor_s")
 REWARD_COLUMNS += ("reward_raw_mean", "reward_std")
 COLUMNS = columns_of(REWARD_COLUMNS)
@@ -34,21 +35,12 @@ def train_gail(cfg: GAILConfig) -> dict:
         As :func:`~occmatch_train.algos.common.train_imitation`'s result.
     """
 
-    def make_reward(demos, expert, normalizer, agent):
-        def build(data, **kw):
-            return GAILReward(data, normalizer, **kw)
+    def build(data, normalizer, agent, **kw):
+        return GAILReward(data, normalizer, **kw)
 
-        return discriminator_reward(cfg, demos, expert, normalizer, build)
-
-    return train_imitation(cfg, CHECKPOINT_FORMAT, REWARD_COLUMNS, make_reward)[1]
+    return train_adversarial(cfg, CHECKPOINT_FORMAT, REWARD_COLUMNS, build)
 
 
 def main(cfg: GAILConfig) -> int:
-    """The ``gail`` command: train, then print the result as JSON and the summary.
-
-    Returns
-    -------
-    int
-        0.
-    """
+    """The ``gail`` command: train, then print the result as JSON and the summary; returns 0."""
     return print_result(cfg, train_gail(cfg))

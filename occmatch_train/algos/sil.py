@@ -100,11 +100,5 @@ def train_sil(cfg: SILConfig) -> dict:
 
 
 def main(cfg: SILConfig) -> int:
-    """The ``sil`` command: train, then print the result as JSON and the summary.
-
-    Returns
-    -------
-    int
-        0.
-    """
+    """The ``sil`` command: train, then print the result as JSON and the summary; returns 0."""
     return print_result(cfg, train_sil(cfg))

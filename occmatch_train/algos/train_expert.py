@@ -33,7 +33,7 @@ from ..rollout import episode_seed
 from ..run import Run, columns_of
 from ..threads import limit_threads
 from ..trpo import TRPOAgent
-from .common import trpo_iteration
+from .common import run_iterations
 
 __all__ = ["CHECKPOINT_FORMAT", "COLUMNS", "ExpertConfig", "main", "train_expert"]
 
@@ -59,15 +59,7 @@ def train_expert(cfg: ExpertConfig) -> dict:
     agent, reward = TRPOAgent(envs.obs_dim, envs.act_dim, cfg), EnvironmentReward()
     normalizer = RunningNormalizer(envs.obs_dim, clip=cfg.obs_clip)
     run.restore(agent, reward, normalizer=normalizer)
-    for it in run.iterations():
-        batch, stats = trpo_iteration(
-            it, envs, agent, reward, normalizer, cfg, update_normalizer=True
-        )
-        run.log(it, batch, stats)
-        run.checkpoint(it, agent, reward, normalizer=normalizer)
-        if cfg.snapshot_every and (it.index + 1) % cfg.snapshot_every == 0:
-            snapshot = run.dir / "snapshots" / f"iter_{it.index:05d}.pt"
-            run.export_policy(snapshot, agent.policy.state_dict(), normalizer.state_dict(), it)
+    run_iterations(run, envs, agent, reward, normalizer, cfg, update_normalizer=True)
     result = run.close(export_policy=True)
     result["eval"] = None
     if cfg.eval_episodes and run.rows and not run.finished:

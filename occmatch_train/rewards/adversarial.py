@@ -145,6 +145,8 @@ class _Discriminator(BatchRewardModel, abc.ABC):
     #: +1 where the discriminator's logit is positive on expert pairs (AIRL), -1 where
     #: it is positive on learner pairs (GAIL's D is the probability of "learner").
     expert_sign: float = 1.0
+    #: The attributes holding the discriminator's networks, in the order of its state.
+    networks: tuple[str, ...] = ()
 
     @abc.abstractmethod
     def parameters(self):
@@ -203,6 +205,32 @@ class _Discriminator(BatchRewardModel, abc.ABC):
             self._keep(batch, self._reward(learner).double().numpy())
         return stats
 
+    def state_dict(self) -> dict:
+        """The networks' (:attr:`networks`), optimiser's and generator's state.
+
+        Returns
+        -------
+        dict
+            One entry per network, by its name, then ``optimizer`` and ``generator``.
+        """
+        return {
+            **{name: getattr(self, name).state_dict() for name in self.networks},
+            "optimizer": self.optimizer.state_dict(),
+            "generator": self.generator.get_state(),
+        }
+
+    def load_state_dict(self, state: dict, path=None) -> None:
+        """Restore :meth:`state_dict` (errors name ``path``)."""
+        from ..checkpoint import load_state_dict_checked, require_keys, restore_rng
+
+        path = path or "checkpoint"
+        require_keys(state, (*self.networks, "optimizer", "generator"), path, "reward_model")
+        for name in self.networks:
+            net = getattr(self, name)
+            load_state_dict_checked(net, state[name], f"reward_model.{name}", path)
+        load_state_dict_checked(self.optimizer, state["optimizer"], "reward_model.optimizer", path)
+        restore_rng(self.generator, state["generator"], path, "reward_model.generator")
+
     def _learner_data(self, batch: EpisodeBatch) -> dict:
         return {"rows": learner_samples(batch, self.normalizer)}
 
@@ -227,6 +255,7 @@ class GAILReward(_Discriminator):
     """
 
     expert_sign = -1.0  # D is the probability of "learner"
+    networks = ("net",)
 
     def __init__(
         self,
@@ -260,29 +289,6 @@ class GAILReward(_Discriminator):
             return F.softplus(-z)  # -log sigmoid(z) = -log D
         return (-z).clamp(-10.0, 10.0) + 11.0
 
-    def state_dict(self) -> dict:
-        """Discriminator, optimiser and generator state.
-
-        Returns
-        -------
-        dict
-        """
-        return {
-            "net": self.net.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
-            "generator": self.generator.get_state(),
-        }
-
-    def load_state_dict(self, state: dict, path=None) -> None:
-        """Restore :meth:`state_dict` (errors name ``path``)."""
-        from ..checkpoint import load_state_dict_checked, require_keys, restore_rng
-
-        path = path or "checkpoint"
-        require_keys(state, ("net", "optimizer", "generator"), path, "reward_model")
-        load_state_dict_checked(self.net, state["net"], "reward_model.net", path)
-        load_state_dict_checked(self.optimizer, state["optimizer"], "reward_model.optimizer", path)
-        restore_rng(self.generator, state["generator"], path, "reward_model.generator")
-
 
 class AIRLReward(_Discriminator):
     """AIRL's reward ``f(s, a, s') - log pi(a|s)`` (see the module docstring).
@@ -305,6 +311,8 @@ class AIRLReward(_Discriminator):
         Lead terminations into a learned absorbing state (see the module docstring);
         ``expert`` must then come from ``expert_transitions(..., absorbing=True)``.
     """
+
+    networks = ("g", "h")
 
     def __init__(
         self,
@@ -384,28 +392,3 @@ class AIRLReward(_Discriminator):
             reward = reward.clone()
             reward[ends] += self.gamma / (1.0 - self.gamma) * stay
         return reward
-
-    def state_dict(self) -> dict:
-        """``g``, ``h``, optimiser and generator state.
-
-        Returns
-        -------
-        dict
-        """
-        return {
-            "g": self.g.state_dict(),
-            "h": self.h.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
-            "generator": self.generator.get_state(),
-        }
-
-    def load_state_dict(self, state: dict, path=None) -> None:
-        """Restore :meth:`state_dict` (errors name ``path``)."""
-        from ..checkpoint import load_state_dict_checked, require_keys, restore_rng
-
-        path = path or "checkpoint"
-        require_keys(state, ("g", "h", "optimizer", "generator"), path, "reward_model")
-        load_state_dict_checked(self.g, state["g"], "reward_model.g", path)
-        load_state_dict_checked(self.h, state["h"], "reward_model.h", path)
-        load_state_dict_checked(self.optimizer, state["optimizer"], "reward_model.optimizer", path)
-        restore_rng(self.generator, state["generator"], path, "reward_model.generator")

@@ -283,11 +283,12 @@ class ScaledReward(BatchRewardModel):
         return stats
 
     def state_dict(self) -> dict:
-        """Entries ``reward_model`` and ``reward_scaler``.
+        """The inner model's state and the scaler's (see the class docstring).
 
         Returns
         -------
         dict
+            Keys ``reward_model`` and ``reward_scaler``.
         """
         return {"reward_model": self.model.state_dict(), "reward_scaler": self.scaler.state_dict()}
 

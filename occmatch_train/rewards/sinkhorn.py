@@ -563,11 +563,12 @@ class MonitoredReward(BatchRewardModel):
         return {**stats, "sinkhorn_fixed": fixed, "time_monitor_s": time.perf_counter() - t0}
 
     def state_dict(self) -> dict:
-        """Entries ``model`` (the inner state) and ``monitor`` (its warm starts).
+        """The inner model's state and the monitor's.
 
         Returns
         -------
         dict
+            Keys ``model`` (the inner state) and ``monitor`` (its warm starts).
         """
         return {"model": self.model.state_dict(), "monitor": self.monitor.state_dict()}
 
