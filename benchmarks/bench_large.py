@@ -53,9 +53,22 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import numpy as np  # noqa: E402
 
+#: The kind of data (``--data``) the cases draw; set from the arguments in main.
+DATA = "isotropic"
+
 
 def data(n: int, m: int, d: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Expert ~ N(0, I) and learner ~ N(0.5, I) samples, (n, d) and (m, d)."""
+    """Expert and learner samples, (n, d) and (m, d), of the kind ``DATA`` names.
+
+    ``isotropic``: expert ~ N(0, I), learner ~ N(0.5, I). ``structured``: two noisy
+    copies of one closed curve, the learner's shifted along it
+    (:func:`structured_data.structured_pair`), where Sinkhorn needs many more
+    iterations.
+    """
+    if DATA == "structured":
+        from structured_data import structured_pair
+
+        return structured_pair(n, m, d, seed=seed)
     rng = np.random.default_rng(seed)
     return rng.normal(size=(n, d)), rng.normal(size=(m, d)) + 0.5
 
@@ -369,6 +382,12 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--n", type=int, default=32_000, help="points per side")
     p.add_argument("--d", type=int, default=14, help="feature dimension")
+    p.add_argument(
+        "--data",
+        choices=["isotropic", "structured"],
+        default="isotropic",
+        help="Gaussian clouds, or trajectory-like curves (benchmarks/structured_data.py)",
+    )
     p.add_argument("--regs", type=float, nargs="+", default=[0.05, 0.01])
     p.add_argument("--reg", type=float, default=0.05, help=argparse.SUPPRESS)
     p.add_argument("--memory", default="256MB", help="occmatch's memory budget")
@@ -396,13 +415,18 @@ def main() -> None:
     )
     p.add_argument("--with-pot", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args()
+    global DATA
+    DATA = args.data
     if args.case:
         print(json.dumps(CASES[args.case](args)))
         return
     sizes = f"n = m = {args.n}" if not {"occmatch", "floor", "pot"} <= set(args.skip) else ""
     if args.polish_sizes:
         sizes += f" polish off/on at n = m = {args.polish_sizes}"
-    print(f"load average at start: {os.getloadavg()}; one thread; {sizes.strip()}, d = {args.d}")
+    print(
+        f"load average at start: {os.getloadavg()}; one thread; {sizes.strip()}, d = {args.d}, "
+        f"{args.data} data"
+    )
     for reg in args.regs:
         print(f"\n== cosine, reg {reg}")
         res = {}

@@ -312,8 +312,9 @@ def _run_stage(
     iterations.
     """
     n = st.problem.a.shape[1]  # the chunk's rows: Newton's entry threshold and size limit
-    newton_ok = n <= newton.NEWTON_MAX_SIDE
-    adapt_first = _ADAPT_FIRST_NEWTON if newton_ok else ADAPT_FIRST
+    # (a formed Hessian up to NEWTON_MAX_SIDE rows, conjugate gradients beyond)
+    newton_ok = True
+    adapt_first = _ADAPT_FIRST_NEWTON if n <= newton.NEWTON_MAX_SIDE else ADAPT_FIRST
     it_stage = 0
     while True:
         # Column sums K^T u, floored by adding TINY (padding: exactly TINY, as K is 0
@@ -379,7 +380,7 @@ def _run_stage(
             finished = st.polish.newton & (g <= tol) & ~st.stage.recorded & final
             if finished.any():
                 _record(finished, st, out, n_iter, sizes, tol, reg)
-            newton.polish(st, u_new, g)
+            newton.polish(st, u_new, g, tol)
         st.duals.u = u_new if plain else _relaxed(st.duals.u, u_new / st.duals.u, omega)
         n_iter += 1
         it_stage += 1

@@ -16,8 +16,12 @@ is ``a - r`` (``r`` the row marginals) and whose Hessian ``M / eps`` is formed b
 ``J`` (:func:`judge_steps`), and the Hessian is reused while it keeps paying off
 (a chord method). Newton converges quadratically where Sinkhorn is linear with a
 rate close to one at small ``reg``; one Hessian costs about ``n`` Sinkhorn
-iterations (``n^2 m``), so the polish runs only while the smaller side of a
-chunk has at most ``NEWTON_MAX_SIDE`` points.
+iterations (``n^2 m``), so it is formed only while the smaller side of a chunk has
+at most ``NEWTON_MAX_SIDE`` points. Beyond that the Newton system is solved by
+preconditioned conjugate gradients (:func:`occmatch._cg.cg`) on Hessian-vector
+products, each two products with the kernel (the cost of one Sinkhorn iteration),
+to a forcing tolerance ``min(CG_FORCING, sqrt(g))`` times the gradient norm ``g``
+(an inexact Newton method), with the Hessian's diagonal as preconditioner.
 
 The functions here read and update the iteration state
 (:class:`occmatch._state.State`) in place; the iteration calls
@@ -31,15 +35,14 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from occmatch import _kernels as kern
+from occmatch._cg import cg
+from occmatch._state import NEWTON_MAX_SIDE
 
 if TYPE_CHECKING:
     from occmatch._state import State
 
 #: Newton polishing starts when the marginal error falls below this (times 1/sqrt(n)).
 NEWTON_START = 3e-2
-#: Newton polishing is used while the smaller side has at most this many points
-#: (its Hessian costs n^2 m, about n Sinkhorn iterations).
-NEWTON_MAX_SIDE = 1024
 #: Relative decrease of the semi-dual within which a Newton step that lowered the
 #: gradient norm still counts as an improvement (J is flat to rounding there).
 _FLAT_J = 1e-10
@@ -62,6 +65,15 @@ NEWTON_FAST_RATE = 0.8
 #: Problems whose padded kernel has at most this many entries form their Hessians'
 #: Gram products in one batched product (:func:`hessian`).
 _BATCHED_GRAM_ENTRIES = 2**14
+#: Beyond NEWTON_MAX_SIDE rows: conjugate gradients to at most this times the gradient
+#: norm (or its square root, where smaller), ...
+CG_FORCING = 0.1
+#: ... and at most this many Hessian-vector products a Newton step.
+CG_PRODUCTS = 200
+#: The preconditioner, the Hessian's diagonal, is at least this times the marginal.
+_CG_DIAG_FLOOR = 1e-3
+#: Step lengths (halved from 1) tried along a conjugate-gradient Newton step at most.
+_BACKTRACK_TRIALS = 4
 
 
 def enter(st: State, err: np.ndarray, n: int, tol: float) -> bool:
@@ -107,15 +119,19 @@ def enter(st: State, err: np.ndarray, n: int, tol: float) -> bool:
     return any_newton
 
 
-def polish(st: State, u_new: np.ndarray, g: np.ndarray) -> None:
+def polish(st: State, u_new: np.ndarray, g: np.ndarray, tol: float) -> None:
     """Replace the plain row update ``u_new`` by a Newton step where one is due.
 
-    ``g`` is the row error (the semi-dual's gradient norm) after the column update.
+    ``g`` is the row error (the semi-dual's gradient norm) after the column update,
+    ``tol`` the solve's tolerance (conjugate gradients need not go below a tenth of it).
     """
     due = schedule(st, u_new, g)
     if due.any():
         sel = slice(None) if due.all() else due
-        u_new[sel] = newton_step(st, sel)
+        if st.problem.a.shape[1] > NEWTON_MAX_SIDE:
+            u_new[sel] = newton_cg_step(st, np.flatnonzero(due), tol)
+        else:
+            u_new[sel] = newton_step(st, sel)
 
 
 def semi_dual(st: State, sel: Any = slice(None)) -> np.ndarray:
@@ -327,3 +343,68 @@ def newton_step(st: State, sel: Any) -> np.ndarray:
     np.maximum(d, -kern.ABSORB_LOG, out=d)
     np.minimum(d, kern.ABSORB_LOG, out=d)
     return np.where(row_ok, u * np.exp(d), 1.0)
+
+
+def newton_cg_step(st: State, which: np.ndarray, tol: float) -> np.ndarray:
+    """New row scalings of problems ``which`` from an inexact Newton step (no Hessian formed).
+
+    Solves ``(M + lam diag(r)) d = a - r`` (:func:`hessian`'s system) by
+    :func:`occmatch._cg.cg`, each product ``W p = u K (v^2 / b) K^T (u p)`` two products
+    with the problem's kernel, to ``max(min(CG_FORCING, sqrt(g)) g, tol / 10)`` (``g``
+    the gradient norm ``|a - r|`` at the step's start) or ``CG_PRODUCTS`` products; the
+    preconditioner is the Hessian's diagonal ``r - u^2 (K o K)(v^2 / b)`` (plus the
+    damping and coupling), at least ``_CG_DIAG_FLOOR r``. The step's length is then
+    halved until it raises the semi-dual (:func:`_backtrack`).
+
+    Returns
+    -------
+    numpy.ndarray, shape (len(which), n)
+        ``u exp(d)`` on each problem's rows, 1 off them.
+    """
+    out = np.ones((len(which), st.problem.a.shape[1]))
+    for i, j in enumerate(which.tolist()):
+        K, ok = st.problem.K[j], st.problem.row_ok[j]
+        u, v = st.duals.u[j], st.duals.v[j]
+        w = v * v * st.problem.inv_sqrt_b[j] ** 2  # v^2 / b on the columns, 0 off them
+        r = u * st.duals.Kv[j]  # the row marginals (0 off the rows)
+        coupling = float(r.mean())  # (as hessian's: removes the null vector 1)
+        scale = 1.0 + float(st.polish.lam[j])
+        diag_r = np.where(ok, scale * r, 1.0)
+
+        def product(p, K=K, u=u, w=w, ok=ok, coupling=coupling):
+            Wp = u * (K @ (w * ((u * p) @ K)))
+            return Wp - np.where(ok, coupling * float(p[ok].sum()), 0.0)
+
+        w_ii = u * u * np.einsum("ij,ij,j->i", K, K, w)
+        precond = np.where(ok, np.maximum(diag_r - w_ii + coupling, _CG_DIAG_FLOOR * r), 1.0)
+        rhs = np.where(ok, st.problem.a[j] - r, 0.0)
+        g_j = float(np.sqrt(rhs @ rhs))
+        target = max(min(CG_FORCING, g_j**0.5) * g_j, 0.1 * tol)
+        d, _, _ = cg(product, diag_r, rhs, precond, target, CG_PRODUCTS)
+        d[~np.isfinite(d)] = 0.0
+        np.clip(d, -kern.ABSORB_LOG, kern.ABSORB_LOG, out=d)
+        out[i] = _backtrack(st, j, d)
+    return out
+
+
+def _backtrack(st: State, j: int, d: np.ndarray) -> np.ndarray:
+    """The row scalings ``u exp(t d)`` of the first ``t`` in 1, 1/2, ... that raises J.
+
+    The semi-dual's change along the step, in units of ``eps``, is
+    ``t a.d - sum_j b_j log((K^T u_t)_j / (K^T u)_j)``: one product with the kernel a
+    trial (``st.duals.KTu`` is ``K^T u`` at the step's start). Where none of
+    ``_BACKTRACK_TRIALS`` trials raises it, the last is returned (the step is then
+    judged, and undone, as any other).
+    """
+    K, ok, u = st.problem.K[j], st.problem.row_ok[j], st.duals.u[j]
+    a, b = st.problem.a[j], st.problem.b[j]
+    cols = b > 0
+    log_ktu = np.log(st.duals.KTu[j][cols])
+    t = 1.0
+    for _ in range(_BACKTRACK_TRIALS):
+        u_t = np.where(ok, u * np.exp(t * d), 1.0)
+        ktu = (u_t @ K)[cols] + kern.TINY
+        if float(a @ (t * d)) > float(b[cols] @ (np.log(ktu) - log_ktu)):
+            break
+        t *= 0.5
+    return u_t

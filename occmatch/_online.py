@@ -113,6 +113,7 @@ from typing import Any
 import numpy as np
 
 from occmatch import _schedule as sched
+from occmatch._cg import cg
 from occmatch._progress import Reporter
 from occmatch._typing import ArrayLike, ProgressOption
 from occmatch.costs import normalized_rows
@@ -1023,51 +1024,6 @@ class _Polished:
     formed: bool = False  # it formed the Hessian (from the start or on slow CG)
 
 
-def _cg(product, r, grad, precond, target, max_passes):
-    """Preconditioned conjugate gradients for ``(diag(r) - M) x = grad``, residual smoothed.
-
-    ``product(p)`` gives ``M p`` (one pass), ``precond`` the positive diagonal of the
-    preconditioner or a function applying its inverse. The iterates are smoothed
-    so that the residual's L2 norm never grows (minimal residual smoothing: each
-    smoothed iterate is the point of least residual on the segment from the last
-    one to the new CG iterate); CG's own residual can grow for a while on an
-    ill-conditioned Hessian. Stops when the smoothed residual's L2 norm is at most
-    ``target``, after ``max_passes`` products, or at a direction of no curvature
-    (the null vector of the semi-dual's Hessian, or rounding). Returns ``(y,
-    residual norm, passes)``.
-    """
-    inverse = precond if callable(precond) else (lambda v: v / precond)
-    x = grad * 0.0
-    res = grad
-    y, s = x, res
-    s_norm = float((s * s).sum()) ** 0.5
-    z = inverse(res)
-    p = z
-    rz = float((res * z).sum())
-    passes = 0
-    while passes < max_passes and s_norm > target:
-        Ap = r * p - product(p)
-        passes += 1
-        pAp = float((p * Ap).sum())
-        if not (pAp > 0.0 and np.isfinite(pAp)):
-            break
-        alpha = rz / pAp
-        x = x + alpha * p
-        res = res - alpha * Ap
-        u = res - s
-        uu = float((u * u).sum())
-        if uu > 0.0:
-            theta = -float((s * u).sum()) / uu
-            y = y + theta * (x - y)
-            s = s + theta * u
-            s_norm = float((s * s).sum()) ** 0.5
-        z = inverse(res)
-        rz_new = float((res * z).sum())
-        p = z + (rz_new / rz) * p
-        rz = rz_new
-    return y, s_norm, passes
-
-
 @dataclass
 class _PolishState:
     """The iterate of :func:`_polish` (internal): the Newton side's potentials ``h``,
@@ -1280,7 +1236,7 @@ def _polish_direction(ps, stop_tol, max_passes, direct, direct_after) -> tuple[A
     target = max(ps.eta * ps.err, _CG_TARGET * stop_tol)
     cg_max = min(_CG_MAX, max(1, max_passes - ps.passes - 1))
     product = sd.hessian_times(ps.h, ps.k)
-    x, lin_res, cg_passes = _cg(product, ps.r, ps.grad, precond, target, cg_max)
+    x, lin_res, cg_passes = cg(product, ps.r, ps.grad, precond, target, cg_max)
     ps.passes += cg_passes
     if direct is not None and not ps.formed and cg_passes > direct_after:
         # Slow conjugate gradients: the Hessian from the next pass on (the

@@ -16,6 +16,11 @@ import numpy as np
 
 from occmatch import _kernels as kern
 
+#: The Newton polish forms its Hessian while the smaller side has at most this many
+#: points (it costs n^2 m, about n Sinkhorn iterations); beyond, it solves by conjugate
+#: gradients and the state holds no Hessian (occmatch._newton).
+NEWTON_MAX_SIDE = 1024
+
 __all__ = [
     "ABSORB_HI",
     "ABSORB_LO",
@@ -191,7 +196,8 @@ class State:
             polish_err=np.full(B, np.inf),
             fresh=np.zeros(B, dtype=bool),
             has_hessian=np.zeros(B, dtype=bool),
-            hess=np.zeros((B, F.shape[1], F.shape[1])),
+            # (beyond NEWTON_MAX_SIDE rows no Hessian is formed: conjugate gradients)
+            hess=np.zeros((B, *(2 * (F.shape[1] if F.shape[1] <= NEWTON_MAX_SIDE else 0,)))),
             hess_r=np.ones_like(F),
         )
         return cls(problem, duals, stage, polish)

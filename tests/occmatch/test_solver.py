@@ -889,22 +889,69 @@ def above_newton_size():
     return _clustered_problem(n, n + 40, seed=5)
 
 
+def _count_cg_steps(monkeypatch) -> list:
+    """Record the number of problems of every conjugate-gradient Newton step."""
+    steps = []
+    real = _newton.newton_cg_step
+
+    def spy(st, which, tol):
+        u = real(st, which, tol)
+        steps.append(len(u))
+        return u
+
+    monkeypatch.setattr(_newton, "newton_cg_step", spy)
+    return steps
+
+
 @pytest.mark.parametrize("overrelax", [True, False])
-def test_plain_iteration_above_the_newton_size_matches_pot(
+def test_above_the_newton_size_the_polish_takes_conjugate_gradients_and_matches_pot(
     overrelax, above_newton_size, monkeypatch
 ):
-    """Both sides above the Newton size limit: the plain (unpolished) iteration,
-    over-relaxed or not, single and batched (with a problem solved transposed)."""
-    steps = _count_newton_steps(monkeypatch)
+    """Both sides above the size limit of a formed Hessian: no Hessian is formed, the
+    Newton steps solve by conjugate gradients, over-relaxed or not, single and batched
+    (with a problem solved transposed), and the plan is POT's."""
+    formed, cg_steps = _count_newton_steps(monkeypatch), _count_cg_steps(monkeypatch)
     a, b, C = above_newton_size
-    reg = 0.05  # the kernel stays above float64's range: POT's plain Sinkhorn is exact
+    reg = 0.01  # the kernel stays above float64's range: POT's plain Sinkhorn is exact
     res = sinkhorn(a, b, C, reg=reg, overrelax=overrelax)
-    assert steps == []
+    assert formed == [] and cg_steps and set(cg_steps) == {1}
     _check_against_pot(a, b, C, reg, res, method="sinkhorn")
     batch = sinkhorn_batch([C, C.T], reg=reg, a=[a, b], b=[b, a], overrelax=overrelax)
-    assert steps == []
+    assert formed == [] and 2 in cg_steps
     np.testing.assert_allclose(batch.plans[0], res.plan, atol=1e-9)
     np.testing.assert_allclose(batch.plans[1], res.plan.T, atol=1e-9)
+
+
+@pytest.mark.slow
+def test_conjugate_gradient_steps_cut_the_iterations_above_the_newton_size(monkeypatch):
+    """Trajectory-like data (noisy copies of one curve, shifted along it) at reg 0.01,
+    where plain iterations are slow: with the polish's entry made impossible they need
+    more than ten times the iterations, for the same plan."""
+    rng = np.random.default_rng(0)
+    k = np.arange(1, 15)
+    x = np.sin(np.outer(rng.uniform(0, 2 * np.pi, 1100), k)) + 0.1 * rng.normal(size=(1100, 14))
+    y = np.sin(np.outer(rng.uniform(0, 2 * np.pi, 1120), k) + 0.4)
+    y += 0.1 * rng.normal(size=y.shape)
+    C = cosine_cost(x, y)
+    polished = sinkhorn(None, None, C, reg=0.01)
+    monkeypatch.setattr(_newton, "NEWTON_START", 0.0)
+    plain = sinkhorn(None, None, C, reg=0.01)
+    assert polished.converged and plain.converged
+    assert polished.n_iter * 10 < plain.n_iter, (polished.n_iter, plain.n_iter)
+    np.testing.assert_allclose(polished.plan, plain.plan, rtol=0, atol=2e-9)
+    assert polished.value == pytest.approx(plain.value, rel=1e-8)
+
+
+def test_the_state_holds_no_hessian_above_the_newton_size():
+    from occmatch._state import State
+
+    for n, side in ((_newton.NEWTON_MAX_SIDE, _newton.NEWTON_MAX_SIDE), (1100, 0)):
+        C = np.zeros((1, n, n + 3))
+        F, G = np.zeros((1, n)), np.zeros((1, n + 3))
+        ok_r, ok_c = np.ones((1, n), bool), np.ones((1, n + 3), bool)
+        st = State.start([C[0]], np.array([[n, n + 3]]), C, np.zeros(1), F + 1 / n,
+                         G + 1 / (n + 3), ok_r, ok_c, F, G, 0.1, False)  # fmt: skip
+        assert st.polish.hess.shape == (1, side, side)
 
 
 def test_a_poor_warm_start_does_not_make_over_relaxation_diverge():
