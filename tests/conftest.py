@@ -28,6 +28,15 @@ settings.register_profile("dev", max_examples=10, deadline=None)
 settings.register_profile("ci", max_examples=100, deadline=None, derandomize=True, print_blob=True)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "dev"))
 
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # Under pytest-xdist (-n N) the workers share the cores: one BLAS and one torch
+    # thread each. Two workers with two spinning BLAS threads each made small solves
+    # 40 times slower (0.28 s alone, 11.9 s under -n 2 on two cores).
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
+    torch.set_num_threads(1)
+
 
 @dataclass(frozen=True)
 class Backend:
