@@ -80,6 +80,7 @@ not_in_nav: |
   /reproduction/fair/report/*.md
   /reproduction/fair/reevaluated/*.md
   /reproduction/reward-cross/report/*.md
+  /reproduction/three-envs/report/*.md
   /results/*/README.md
   /results/*/results.md
 
