@@ -81,6 +81,7 @@ not_in_nav: |
   /reproduction/fair/reevaluated/*.md
   /reproduction/reward-cross/report/*.md
   /reproduction/three-envs/report/*.md
+  /reproduction/three-envs-all/report/*.md
   /results/*/README.md
   /results/*/results.md
 
