@@ -392,14 +392,15 @@ def _backtrack(st: State, j: int, d: np.ndarray) -> np.ndarray:
 
     The semi-dual's change along the step, in units of ``eps``, is
     ``t a.d - sum_j b_j log((K^T u_t)_j / (K^T u)_j)``: one product with the kernel a
-    trial (``st.duals.KTu`` is ``K^T u`` at the step's start). Where none of
-    ``_BACKTRACK_TRIALS`` trials raises it, the last is returned (the step is then
-    judged, and undone, as any other).
+    trial, and one for ``K^T u`` at the step's start (``st.duals.KTu`` is not that for a
+    problem whose last step was just undone). Where none of ``_BACKTRACK_TRIALS``
+    trials raises it, the last is returned (the step is then judged, and undone, as
+    any other).
     """
     K, ok, u = st.problem.K[j], st.problem.row_ok[j], st.duals.u[j]
     a, b = st.problem.a[j], st.problem.b[j]
     cols = b > 0
-    log_ktu = np.log(st.duals.KTu[j][cols])
+    log_ktu = np.log((u @ K)[cols] + kern.TINY)
     t = 1.0
     for _ in range(_BACKTRACK_TRIALS):
         u_t = np.where(ok, u * np.exp(t * d), 1.0)
