@@ -14,12 +14,14 @@ Cases, for each ``reg``:
 - occmatch's bounded path (``sinkhorn_distance(..., memory=budget)``): time,
   iterations, peak memory. ``--max-iter`` caps the iterations of the large run (the
   output then says the solve did not converge, and the time per iteration). Where
-  torch is installed the path forms and exponentiates its blocks with torch's
-  kernels; case ``occmatch-numpy`` runs it again with numpy's (``--numpy-kernels``
-  makes that the only occmatch case);
+  numpy's float64 exp runs AVX-512 code the path forms and exponentiates its blocks
+  with numpy's kernels, elsewhere with torch's where torch is installed; case
+  ``occmatch-numpy`` or ``occmatch-torch`` runs it again with the other route
+  (``--numpy-kernels`` makes numpy's the only occmatch case, ``--torch-kernels``
+  torch's the default one);
 - the machine floor: one BLAS product and one vectorised exponential over the same
-  ``n^2`` entries in large blocks, no solver code, and each pass above as a multiple of
-  it;
+  ``n^2`` entries, the fastest of four block sizes (2 MB to 128 MB, each buffer written
+  once before it is timed), no solver code, and each pass above as a multiple of it;
 - the floor: the same matrix products and exponentials, done once per iteration
   (one pass over the solver's blocks: the product of the factors and the
   exponential of every entry, and the row sums), timed for one pass (with the
@@ -91,6 +93,8 @@ def case_occmatch(args) -> dict:
     if args.numpy_kernels:
         _online._TORCH_KERNELS = False
     else:
+        if args.torch_kernels:
+            _online._TORCH_KERNELS = True
         _online.Ops(np.zeros(1))  # torch's import (about 2 s, 60 MB traced) not timed
     x, y = data(args.n, args.n, args.d)
     tracemalloc.start()
@@ -129,15 +133,15 @@ def case_occmatch(args) -> dict:
     }
 
 
-#: Entries of one block of the machine floor (128 MB of float64).
-MACHINE_BLOCK_ENTRIES = 2**24
+#: Entries of the blocks the machine floor tries (2 MB to 128 MB of float64).
+MACHINE_BLOCK_SIZES = (2**18, 2**20, 2**22, 2**24)
 
 
 def case_floor(args) -> dict:
     """One pass of the bounded path's arithmetic: factor products, exponentials, sums.
 
-    In the solver's CPU blocks, with its products and exponentials (torch's kernels
-    where torch is installed) and with numpy's.
+    In the solver's CPU blocks, with torch's products and exponentials (where torch is
+    installed) and with numpy's.
     """
     from occmatch import _online
     from occmatch.costs import unit_rows
@@ -149,7 +153,7 @@ def case_floor(args) -> dict:
     entries = min(_online.MAX_BLOCK_ENTRIES, max(_online._CPU_BLOCK_ENTRIES, args.n))
     rows = max(1, entries // args.n)
     out = {}
-    for route in (None, False):
+    for route in (True, False):
         _online._TORCH_KERNELS = route
         ops = _online.Ops(x)
         t = time.perf_counter()
@@ -164,20 +168,27 @@ def case_floor(args) -> dict:
         out[f"{key}cpu_seconds_per_pass"] = time.process_time() - cpu
         out["torch_kernels"] = out.get("torch_kernels", ops._tfrom is not None)
     # The machine's floor: the same n^2 entries as one BLAS product and one in-place
-    # vectorised exponential per block of MACHINE_BLOCK_ENTRIES (large enough that
-    # the product runs at the BLAS's rate), and the sum; no solver code.
-    rows = max(1, MACHINE_BLOCK_ENTRIES // args.n)
-    Z = np.empty((rows, args.n))
-    t = time.perf_counter()
-    cpu = time.process_time()
-    total = 0.0
-    for i0 in range(0, args.n, rows):
-        block = Z[: min(rows, args.n - i0)]
-        np.matmul(A[i0 : i0 + rows], B.T, out=block)
-        np.exp(block, out=block)
-        total += float(block.sum())
-    out["machine_seconds_per_pass"] = time.perf_counter() - t
-    out["machine_cpu_seconds_per_pass"] = time.process_time() - cpu
+    # vectorised exponential per block, and the sum; no solver code. The fastest of
+    # MACHINE_BLOCK_SIZES (blocks in cache, or large enough that the product runs at
+    # the BLAS's rate), each block buffer written once before it is timed (a first
+    # write to fresh memory costs more than the arithmetic).
+    best = None
+    for entries in MACHINE_BLOCK_SIZES:
+        rows = max(1, min(args.n, entries // args.n))
+        Z = np.zeros((rows, args.n))
+        t = time.perf_counter()
+        cpu = time.process_time()
+        total = 0.0
+        for i0 in range(0, args.n, rows):
+            block = Z[: min(rows, args.n - i0)]
+            np.matmul(A[i0 : i0 + rows], B.T, out=block)
+            np.exp(block, out=block)
+            total += float(block.sum())
+        wall, cpu = time.perf_counter() - t, time.process_time() - cpu
+        if best is None or cpu < best[1]:
+            best = (wall, cpu, rows * args.n)
+    out["machine_seconds_per_pass"], out["machine_cpu_seconds_per_pass"] = best[:2]
+    out["machine_block_entries"] = best[2]
     out["peak_rss_mb"] = _peak_rss_mb()
     return out
 
@@ -355,6 +366,7 @@ def case_mmd(args) -> dict:
 CASES = {
     "occmatch": case_occmatch,
     "occmatch-numpy": case_occmatch,
+    "occmatch-torch": case_occmatch,
     "floor": case_floor,
     "pot": case_pot,
     "accuracy": case_accuracy,
@@ -411,7 +423,14 @@ def main() -> None:
     p.add_argument(
         "--numpy-kernels",
         action="store_true",
-        help="block products and exponentials by numpy, not torch (the default with torch)",
+        help="block products and exponentials by numpy (the default where numpy's exp runs "
+        "AVX-512)",
+    )
+    p.add_argument(
+        "--torch-kernels",
+        action="store_true",
+        help="block products and exponentials by torch (the default where numpy's exp lacks "
+        "AVX-512)",
     )
     p.add_argument("--with-pot", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args()
@@ -430,15 +449,21 @@ def main() -> None:
     for reg in args.regs:
         print(f"\n== cosine, reg {reg}")
         res = {}
-        for case in ("occmatch", "occmatch-numpy"):
+        # the default route (numpy's kernels where numpy's exp runs AVX-512, else torch's),
+        # then the other one
+        for case in ("occmatch", "occmatch-numpy", "occmatch-torch"):
             if case in args.skip or (case != "occmatch" and args.numpy_kernels):
                 continue
-            over = {"numpy_kernels": True} if case != "occmatch" else {}
+            over = {"numpy_kernels": True} if case == "occmatch-numpy" else {}
+            over = {"torch_kernels": True} if case == "occmatch-torch" else over
+            default = res.get("occmatch", {}).get("torch_kernels")
+            if case != "occmatch" and default is not None and default == (case == "occmatch-torch"):
+                continue  # the default route was this one
             o = run_case(case, args, reg=reg, **over)
             if case == "occmatch":
                 res["occmatch"] = o
-            elif not o["torch_kernels"] and not res.get("occmatch", {}).get("torch_kernels", True):
-                continue  # no torch: the case above was this one
+            elif case == "occmatch-torch" and not o["torch_kernels"]:
+                continue  # no torch
             state = "converged" if o["converged"] else "NOT converged (--max-iter)"
             exp = "torch's kernels" if o["torch_kernels"] else "numpy's kernels"
             print(
@@ -450,7 +475,7 @@ def main() -> None:
             )
         if "floor" not in args.skip:
             fl = run_case("floor", args, reg=reg)
-            for key, exp in (("", "the solver's kernels"), ("numpy_", "numpy's kernels")):
+            for key, exp in (("", "torch's kernels"), ("numpy_", "numpy's kernels")):
                 if key == "" and not fl["torch_kernels"]:
                     continue
                 line = f"floor (products and exponentials once, {exp}): "
@@ -465,7 +490,8 @@ def main() -> None:
             machine = fl["machine_cpu_seconds_per_pass"]
             line = (
                 "machine floor (one BLAS product and one vectorised exponential over the "
-                f"same entries, blocks of {MACHINE_BLOCK_ENTRIES} entries): "
+                f"same entries, the fastest of blocks of {MACHINE_BLOCK_SIZES} entries: "
+                f"{fl['machine_block_entries']}): "
                 f"{fl['machine_seconds_per_pass']:.2f} s per pass ({machine:.2f} s CPU)"
             )
             if "occmatch" in res:

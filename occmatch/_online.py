@@ -104,6 +104,7 @@ without halving while the iteration met it, it stops: unconverged, with
 from __future__ import annotations
 
 import abc
+import functools
 import os
 import sys
 from collections.abc import Callable
@@ -222,16 +223,38 @@ _GRAM_PASSES = 32
 #: The formed Hessian's item sizes, in order of preference: float64 (exact Newton
 #: steps), float32 (a Cholesky preconditioner, half the memory).
 _HESSIAN_ITEMSIZES = (8, 4)
-#: Exponentials and matrix products of numpy blocks through torch's kernels when
-#: torch is installed (None: whenever it imports; False: numpy's; a switch for
-#: comparisons). On CPUs without AVX-512 numpy's float64 exp is scalar, about 2.5x
-#: slower than torch's; and the exponent blocks are products with few columns
-#: (the dimension plus two), where torch's BLAS (MKL) took 1.2-1.6 ns an entry against
-#: 2.1-2.8 ns for numpy's (OpenBLAS, AVX2) on blocks of 64 rows or more, 1.33 against
-#: 1.57 on 32 x 8000 and the same on 8 x 32,000. Both routes round to about 1 ulp an
-#: entry, so results agree far within ``tol``. The arrays stay numpy's: torch only
+#: Exponentials and matrix products of numpy blocks through torch's kernels (True),
+#: numpy's (False), or by the CPU (None, the default): numpy's where its float64 exp
+#: runs AVX-512 code (:func:`numpy_exp_avx512`), else torch's where torch imports.
+#: Measured on one core, n = m = 32,000, d = 14, cosine: on a CPU with AVX-512 (numpy
+#: 2.4's exp dispatching to X86_V4, OpenBLAS) one pass of the solver's products and
+#: exponentials took 2.32 s with numpy's kernels against 4.66 s with torch's, and the
+#: solve 64.3 s against 122.0 s; on an earlier machine without it, where numpy's float64
+#: exp was scalar, torch's took 8.81 s against 14.02 s. Both routes round to about 1 ulp
+#: an entry, so results agree far within ``tol``. The arrays stay numpy's: torch only
 #: views them (``torch.from_numpy``) and writes its products into fresh ones.
 _TORCH_KERNELS: bool | None = None
+
+
+@functools.cache
+def numpy_exp_avx512() -> bool:
+    """Whether numpy's float64 ``exp`` runs its AVX-512 loop (``X86_V4``) on this CPU.
+
+    Asked once a process (about 5 ms, at the first bounded solve, not at import).
+
+    Returns
+    -------
+    bool
+        From :func:`numpy.lib.introspect.opt_func_info` (numpy 2); False where numpy
+        cannot say.
+    """
+    try:
+        from numpy.lib.introspect import opt_func_info
+
+        info = opt_func_info(func_name="^exp$", signature="float64")
+        return any(v.get("current") == "X86_V4" for v in info.get("exp", {}).values())
+    except Exception:  # (an older numpy, or another layout of its answer)
+        return False
 
 
 def default_memory() -> int:
@@ -456,8 +479,9 @@ class Ops:
 
 
 def _torch_from_numpy() -> Callable[[np.ndarray], Any] | None:
-    """``torch.from_numpy`` where :data:`_TORCH_KERNELS` allows it and torch imports, else None."""
-    if _TORCH_KERNELS is False:
+    """``torch.from_numpy`` where :data:`_TORCH_KERNELS` asks for torch's kernels and torch
+    imports, else None (numpy's kernels)."""
+    if _TORCH_KERNELS is False or (_TORCH_KERNELS is None and numpy_exp_avx512()):
         return None
     try:
         import torch

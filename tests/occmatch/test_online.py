@@ -280,14 +280,24 @@ def test_polish_cuts_passes():
     assert abs(polished.value - plain.value) <= 1e-9 * plain.value
 
 
+@pytest.mark.parametrize(("avx512", "torch_route"), [(True, False), (False, True)])
+def test_the_default_route_is_numpys_where_its_exp_runs_avx512(avx512, torch_route):
+    # (None: by the CPU; numpy's exp dispatch read from numpy.lib.introspect)
+    with (
+        mock.patch.object(_online, "_TORCH_KERNELS", None),
+        mock.patch.object(_online, "numpy_exp_avx512", lambda: avx512),
+    ):
+        assert (_online.Ops(np.zeros(3))._tfrom is not None) is torch_route
+    assert isinstance(_online.numpy_exp_avx512(), bool)
+
+
 @pytest.mark.parametrize("cost", ["cosine", "sqeuclidean"])
 def test_numpy_kernels_route_equals_torch_route(cost):
-    """numpy blocks multiplied and exponentiated by torch's kernels (the default where
-    torch imports) or by numpy's give the same solve: the same passes, and values and
-    potentials to 1e-12 relative."""
+    """numpy blocks multiplied and exponentiated by torch's kernels or by numpy's give
+    the same solve: the same passes, and values and potentials to 1e-12 relative."""
     x, y, a, b = _gaussian_problem(300, 200, True, seed=3)
     runs = {}
-    for route in (None, False):
+    for route in (True, False):
         with mock.patch.object(_online, "_TORCH_KERNELS", route):
             ops = _online.Ops(x)
             assert (ops._tfrom is None) == (route is False)
@@ -300,7 +310,7 @@ def test_numpy_kernels_route_equals_torch_route(cost):
             runs[route] = _online.solve(
                 src, a, b, 0.05, max_iter=20_000, tol=1e-9, eps_scaling=None, memory=10**7
             )
-    fast, plain = runs[None], runs[False]
+    fast, plain = runs[True], runs[False]
     assert fast.converged and plain.converged
     assert fast.n_iter == plain.n_iter
     assert abs(fast.value - plain.value) <= 1e-12 * abs(plain.value)
@@ -777,7 +787,7 @@ def test_tiny_reg_forms_the_hessian_and_equals_dense(route):
     x, y, a, b = _gaussian_problem(120, 90, True, seed=2)
     ref = sinkhorn(a, b, cosine_cost(x, y), reg=1e-6)
     assert ref.converged
-    kernels = False if route == "numpy-blas" else None
+    kernels = False if route == "numpy-blas" else True
     as_ = torch.from_numpy if route == "torch" else np.asarray
     with (
         bounded_path(),
