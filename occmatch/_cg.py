@@ -3,7 +3,7 @@
 The semi-dual's Hessian in one side's potentials is ``diag(r) - W`` (``r`` that side's
 marginal, ``W = P diag(1/c) P^T`` with ``c`` the other side's), applied without forming
 it: the bounded path's polish applies ``W`` blockwise (one pass a product), the dense
-path's beyond :data:`occmatch._newton.NEWTON_MAX_SIDE` rows by two products with its
+path's beyond :data:`occmatch._state.NEWTON_MAX_SIDE` rows by two products with its
 kernel. Works on numpy arrays and torch tensors alike.
 """
 
@@ -11,7 +11,11 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["cg"]
+__all__ = ["PRECOND_FLOOR", "cg"]
+
+#: A diagonal preconditioner, the Hessian's diagonal ``r_i - W_ii``, is at least this
+#: times ``r_i`` (the diagonal is a difference of nearly equal numbers).
+PRECOND_FLOOR = 1e-3
 
 
 def cg(product, r, grad, precond, target, max_passes):

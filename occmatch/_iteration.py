@@ -312,8 +312,7 @@ def _run_stage(
     iterations.
     """
     n = st.problem.a.shape[1]  # the chunk's rows: Newton's entry threshold and size limit
-    # (a formed Hessian up to NEWTON_MAX_SIDE rows, conjugate gradients beyond)
-    newton_ok = True
+    # (the polish forms its Hessian up to NEWTON_MAX_SIDE rows, conjugate gradients beyond)
     adapt_first = _ADAPT_FIRST_NEWTON if n <= newton.NEWTON_MAX_SIDE else ADAPT_FIRST
     it_stage = 0
     while True:
@@ -358,7 +357,7 @@ def _run_stage(
         st.stage.history.append(err)
 
         # Newton mode: entered on a small error, with plain column updates.
-        any_newton = newton_ok and newton.enter(st, err, n, tol)
+        any_newton = newton.enter(st, err, n, tol)
         omega = np.where(st.polish.newton, 1.0, st.stage.omega) if any_newton else st.stage.omega
         plain = bool((omega == 1.0).all())
         # The Sinkhorn update, columns then rows (over-relaxed where omega > 1).

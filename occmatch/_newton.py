@@ -35,7 +35,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from occmatch import _kernels as kern
-from occmatch._cg import cg
+from occmatch._cg import PRECOND_FLOOR, cg
 from occmatch._state import NEWTON_MAX_SIDE
 
 if TYPE_CHECKING:
@@ -70,8 +70,6 @@ _BATCHED_GRAM_ENTRIES = 2**14
 CG_FORCING = 0.1
 #: ... and at most this many Hessian-vector products a Newton step.
 CG_PRODUCTS = 200
-#: The preconditioner, the Hessian's diagonal, is at least this times the marginal.
-_CG_DIAG_FLOOR = 1e-3
 #: Step lengths (halved from 1) tried along a conjugate-gradient Newton step at most.
 _BACKTRACK_TRIALS = 4
 
@@ -353,7 +351,7 @@ def newton_cg_step(st: State, which: np.ndarray, tol: float) -> np.ndarray:
     with the problem's kernel, to ``max(min(CG_FORCING, sqrt(g)) g, tol / 10)`` (``g``
     the gradient norm ``|a - r|`` at the step's start) or ``CG_PRODUCTS`` products; the
     preconditioner is the Hessian's diagonal ``r - u^2 (K o K)(v^2 / b)`` (plus the
-    damping and coupling), at least ``_CG_DIAG_FLOOR r``. The step's length is then
+    damping and coupling), at least ``PRECOND_FLOOR r``. The step's length is then
     halved until it raises the semi-dual (:func:`_backtrack`).
 
     Returns
@@ -376,7 +374,7 @@ def newton_cg_step(st: State, which: np.ndarray, tol: float) -> np.ndarray:
             return Wp - np.where(ok, coupling * float(p[ok].sum()), 0.0)
 
         w_ii = u * u * np.einsum("ij,ij,j->i", K, K, w)
-        precond = np.where(ok, np.maximum(diag_r - w_ii + coupling, _CG_DIAG_FLOOR * r), 1.0)
+        precond = np.where(ok, np.maximum(diag_r - w_ii + coupling, PRECOND_FLOOR * r), 1.0)
         rhs = np.where(ok, st.problem.a[j] - r, 0.0)
         g_j = float(np.sqrt(rhs @ rhs))
         target = max(min(CG_FORCING, g_j**0.5) * g_j, 0.1 * tol)

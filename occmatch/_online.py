@@ -114,7 +114,7 @@ from typing import Any
 import numpy as np
 
 from occmatch import _schedule as sched
-from occmatch._cg import cg
+from occmatch._cg import PRECOND_FLOOR, cg
 from occmatch._progress import Reporter
 from occmatch._typing import ArrayLike, ProgressOption
 from occmatch.costs import normalized_rows
@@ -176,9 +176,6 @@ _POLISH_START = 3e-2
 #: ... unless Sinkhorn, at its rate of the last three iterations, would need at most
 #: this many more iterations (passes) to reach the tolerance.
 _POLISH_UNLESS = 20
-#: Its conjugate gradients' preconditioner, the Hessian's diagonal, is at least this
-#: times the marginal (the diagonal is a difference of nearly equal numbers).
-_PRECOND_FLOOR = 1e-3
 #: A float32 Hessian, a preconditioner, has its diagonal raised by this share: at
 #: small reg an all but disconnected plan leaves the Laplacian near-null directions
 #: beside the constant one (eigenvalues 1e-15 of the largest), which float32's
@@ -1256,7 +1253,7 @@ def _polish_direction(ps, stop_tol, max_passes, direct, direct_after) -> tuple[A
         return x, lin_res
     if precond is None:
         # The Hessian's diagonal r_i - sum_j P_ij^2 / b_j (times 1 / eps).
-        precond = ops.where(sd.pos_a, ops.maximum(ps.r - ps.dsq, _PRECOND_FLOOR * ps.r), 1.0)
+        precond = ops.where(sd.pos_a, ops.maximum(ps.r - ps.dsq, PRECOND_FLOOR * ps.r), 1.0)
     target = max(ps.eta * ps.err, _CG_TARGET * stop_tol)
     cg_max = min(_CG_MAX, max(1, max_passes - ps.passes - 1))
     product = sd.hessian_times(ps.h, ps.k)
